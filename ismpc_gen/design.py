@@ -1,0 +1,329 @@
+"""The solved design as one typed record, and its file form ``design.json``.
+
+``design.json`` (schema ``ismpc-gen/design/1``) is the single source of truth for rendering and
+simulation: keys sorted, floats printed by ``repr`` (shortest round-trip), no timestamps. Every
+matrix is in physical (unscaled) coordinates; the solver's scaling is stored separately in
+``certificate.scaling``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import DesignFileError
+
+SCHEMA = "ismpc-gen/design/1"
+
+
+@dataclass(frozen=True, eq=False)
+class DesignSlab:
+    index: int
+    lower: float
+    upper: float
+    theta: np.ndarray            # (N,)
+    operating_point: np.ndarray  # (N,)
+    contains_origin: bool
+    A: np.ndarray                # (n, n)
+    B: np.ndarray                # (n, m)
+    C: np.ndarray                # (n,)
+    Q: np.ndarray                # (1, N)
+    f: float
+    K: np.ndarray                # (m, N)
+    D: np.ndarray                # (m,)
+    alpha: float
+    upsilon_coeff: float
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """Typed view of design.json. ``data`` is the full JSON tree (certificate, provenance...)."""
+
+    name: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    parameters: tuple[tuple[str, str], ...]   # (name, expression text) in declaration order
+    dynamics: tuple[str, ...]                 # expression text per state, as in the spec
+    lower: np.ndarray                         # (N,) box over xbar
+    upper: np.ndarray
+    theta: np.ndarray                         # (N,)
+    breakpoints: np.ndarray                   # (l+2,)
+    slabs: tuple[DesignSlab, ...]
+    S: np.ndarray                             # (m, N)
+    gamma: float
+    delta: float
+    sample_time: float
+    data: dict                                # the whole JSON tree
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def N(self) -> int:
+        return self.n + self.m
+
+    @property
+    def origin_slab(self) -> int:
+        return next(s.index for s in self.slabs if s.contains_origin)
+
+    def to_json(self) -> bytes:
+        return dumps(self.data)
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.to_json()).hexdigest()
+
+
+# ----------------------------------------------------------------------------- JSON helpers
+
+def _plain(obj: Any) -> Any:
+    """numpy -> lists of Python floats; tuples -> lists; reject non-finite floats."""
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        if not math.isfinite(v):
+            raise DesignFileError(f"non-finite number {v!r} cannot be stored in design.json")
+        return 0.0 if v == 0.0 else v      # no negative zero: keeps bytes stable
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def dumps(data: dict) -> bytes:
+    """Canonical bytes of a design tree: sorted keys, one-space indent, trailing newline."""
+    text = json.dumps(_plain(data), sort_keys=True, indent=1, allow_nan=False,
+                      ensure_ascii=True)
+    return (text + "\n").encode("ascii")
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("casadi", "clarabel", "cvxpy", "numpy", "python-flint", "piqp", "scs", "sympy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:  # pragma: no cover - all are dependencies
+            out[pkg] = None
+    return out
+
+
+def _bracket(b) -> dict | None:
+    if b is None:
+        return None
+    return {"lower": b.lower, "upper": b.upper}
+
+
+def _eps(e) -> dict:
+    return {"value": e.value, "lower": e.lower, "upper": e.upper, "method": e.method}
+
+
+def _checks(checks) -> list:
+    return [{"label": c.label, "slab": c.slab, "value": c.max_eig} for c in checks]
+
+
+def from_synthesis(syn) -> Design:
+    """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`."""
+    bounds = syn.bounds
+    palm = bounds.palm
+    spec = palm.spec
+    opts = spec.design
+    slabs = []
+    for s, sb in zip(palm.slabs, bounds.slabs):
+        i = s.index
+        slabs.append({
+            "index": i, "lower": s.lower, "upper": s.upper, "theta": s.theta,
+            "operating_point": s.operating_point, "contains_origin": s.contains_origin,
+            "A": s.A, "B": s.B, "C": s.C, "Q": s.Q, "f": s.f,
+            "error_ratio": _bracket(sb.error_ratio), "error_abs": _bracket(sb.error_abs),
+            "eps": {"f": syn.theorem2.eps[i][0], "g": syn.theorem2.eps[i][1]},
+        })
+    inv = syn.invariant_set
+    data = {
+        "schema": SCHEMA,
+        "system": {
+            "name": spec.name, "states": list(spec.states), "inputs": list(spec.inputs),
+            "spec_sha256": spec.source_sha256,
+            "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
+            "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
+        },
+        "region": {"lower": palm.lower, "upper": palm.upper},
+        "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
+        "slabs": slabs,
+        "bounds": {"mode": bounds.mode, "eps_f0": _eps(bounds.eps_f0),
+                   "eps_f": _eps(bounds.eps_f), "eps_g": _eps(bounds.eps_g)},
+        "gains": {
+            "K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
+            "delta": syn.delta, "alpha": list(syn.alpha),
+            "upsilon_coeff": list(syn.upsilon_coeff), "sample_time": opts.sample_time,
+        },
+        "certificate": {
+            "scaling": syn.scaling, "margin": syn.margin,
+            "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),
+                       "lambda": list(syn.lemma1.lam), "max_eig": _checks(syn.lemma1.checks)},
+            "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
+                         "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
+                         "eps": [list(e) for e in syn.theorem2.eps],
+                         "max_eig": _checks(syn.theorem2.checks)},
+            "invariant_set": None if inv is None else {
+                "P": inv.P, "level": inv.level, "max_abs": list(inv.max_abs),
+                "max_eig": _checks(inv.checks)},
+        },
+        "provenance": {
+            "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
+            "versions": _versions(), "sdp_count": syn.sdp_count,
+            "attempts": list(syn.attempts),
+            "options": {k: getattr(opts, k) for k in sorted(vars(opts))},
+        },
+    }
+    return from_dict(json.loads(dumps(data)))
+
+
+# ----------------------------------------------------------------------------- loading
+
+def _get(tree: dict, path: str):
+    node: Any = tree
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise DesignFileError(f"missing key {path!r}", field="design.json")
+        node = node[part]
+    return node
+
+
+def _array(tree: dict, path: str, shape: tuple[int, ...], value=None) -> np.ndarray:
+    raw = _get(tree, path) if value is None else value
+    try:
+        arr = np.array(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise DesignFileError(f"{path} is not a numeric array", field="design.json") from None
+    if arr.shape != shape:
+        raise DesignFileError(f"{path} has shape {arr.shape}, expected {shape}",
+                              field="design.json")
+    if not np.all(np.isfinite(arr)):
+        raise DesignFileError(f"{path} holds a non-finite number", field="design.json")
+    return arr
+
+
+def _num(tree: dict, path: str, value=None) -> float:
+    raw = _get(tree, path) if value is None else value
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+        raise DesignFileError(f"{path} must be a finite number, got {raw!r}", field="design.json")
+    return float(raw)
+
+
+def from_dict(data: dict) -> Design:
+    """Validate a design tree (schema, shapes, finiteness) and build the typed record."""
+    if not isinstance(data, dict):
+        raise DesignFileError("top level must be a JSON object", field="design.json")
+    schema = data.get("schema")
+    if schema != SCHEMA:
+        raise DesignFileError(f"schema is {schema!r}, this tool reads {SCHEMA!r}",
+                              field="design.json",
+                              hint="Consider regenerating it with `ismpc-gen design`")
+    states = tuple(_get(data, "system.states"))
+    inputs = tuple(_get(data, "system.inputs"))
+    n, m = len(states), len(inputs)
+    N = n + m
+    name = _get(data, "system.name")
+    if not isinstance(name, str) or not name.isidentifier():
+        raise DesignFileError(f"system.name {name!r} is not an identifier", field="design.json")
+    raw_slabs = _get(data, "slabs")
+    bps = _array(data, "partition.breakpoints", (len(raw_slabs) + 1,))
+    if not np.all(np.diff(bps) > 0):
+        raise DesignFileError("partition.breakpoints are not strictly increasing",
+                              field="design.json")
+    K = _get(data, "gains.K")
+    D = _get(data, "gains.D")
+    alpha = _get(data, "gains.alpha")
+    ups = _get(data, "gains.upsilon_coeff")
+    for key, seq in (("gains.K", K), ("gains.D", D), ("gains.alpha", alpha),
+                     ("gains.upsilon_coeff", ups)):
+        if not isinstance(seq, list) or len(seq) != len(raw_slabs):
+            raise DesignFileError(f"{key} must have one entry per slab ({len(raw_slabs)})",
+                                  field="design.json")
+    slabs = []
+    for i, s in enumerate(raw_slabs):
+        p = f"slabs[{i}]"
+        if not isinstance(s, dict):
+            raise DesignFileError(f"{p} is not an object", field="design.json")
+        try:
+            slabs.append(DesignSlab(
+                index=i, lower=_num(s, "lower"), upper=_num(s, "upper"),
+                theta=_array(s, "theta", (N,)),
+                operating_point=_array(s, "operating_point", (N,)),
+                contains_origin=bool(_get(s, "contains_origin")),
+                A=_array(s, "A", (n, n)), B=_array(s, "B", (n, m)), C=_array(s, "C", (n,)),
+                Q=_array(s, "Q", (1, N)), f=_num(s, "f"),
+                K=_array(data, f"gains.K[{i}]", (m, N), K[i]),
+                D=_array(data, f"gains.D[{i}]", (m,), D[i]),
+                alpha=_num(data, f"gains.alpha[{i}]", alpha[i]),
+                upsilon_coeff=_num(data, f"gains.upsilon_coeff[{i}]", ups[i]),
+            ))
+        except DesignFileError as exc:
+            raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None
+    if sum(s.contains_origin for s in slabs) != 1:
+        raise DesignFileError("exactly one slab must contain the origin", field="design.json")
+    S = _array(data, "gains.S", (m, N))
+    if abs(np.linalg.det(S[:, n:])) < 1e-300:
+        raise DesignFileError("gains.S: S_u is singular", field="design.json")
+    dyn = _get(data, "system.dynamics")
+    if not isinstance(dyn, dict) or sorted(dyn) != sorted(states):
+        raise DesignFileError("system.dynamics must have one entry per state",
+                              field="design.json")
+    params = tuple((p["name"], str(p["expr"])) for p in _get(data, "system.parameters"))
+    lower = _array(data, "region.lower", (N,))
+    upper = _array(data, "region.upper", (N,))
+    if not np.all(lower < upper):
+        raise DesignFileError("region.lower must be below region.upper", field="design.json")
+    sample_time = _num(data, "gains.sample_time")
+    if sample_time <= 0:
+        raise DesignFileError("gains.sample_time must be positive", field="design.json")
+    return Design(
+        name=name, states=states, inputs=inputs, parameters=params,
+        dynamics=tuple(str(dyn[s]) for s in states),
+        lower=lower, upper=upper,
+        theta=_array(data, "partition.theta", (N,)), breakpoints=bps,
+        slabs=tuple(slabs), S=S, gamma=_num(data, "gains.gamma"),
+        delta=_num(data, "gains.delta"), sample_time=sample_time, data=data,
+    )
+
+
+def load(path: str | Path) -> Design:
+    """Read and validate a design.json."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "design.json"
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise DesignFileError(f"cannot read {p}: {exc.strerror}", field="design.json") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DesignFileError(f"{p.name} is not valid JSON ({exc.msg} at line {exc.lineno})",
+                              field="design.json",
+                              hint="Consider regenerating it with `ismpc-gen design`") from None
+    return from_dict(data)
+
+
+def save(design: Design, path: str | Path) -> None:
+    Path(path).write_bytes(design.to_json())
