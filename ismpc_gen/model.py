@@ -94,6 +94,56 @@ class Palm:
         return min(max(k, 0), len(self.slabs) - 1)
 
 
+def _eval(M: sp.Matrix, subs: dict) -> np.ndarray:
+    """Evaluate a SymPy matrix at a point to float64, exactly rounded from 30 digits."""
+    return np.array(M.subs(subs).evalf(30).tolist(), dtype=float)
+
+
 def build_palm(spec: Spec) -> Palm:
-    """Linearise the spec's dynamics at each slab's operating point (eq. ``pls``)."""
-    raise NotImplementedError  # filled in below by the model stage
+    """Linearise the spec's dynamics at each slab's operating point (eq. ``pls``).
+
+    Parameters
+    ----------
+    spec : Spec
+        A validated spec.
+
+    Returns
+    -------
+    Palm
+        One :class:`Slab` per partition interval, in ascending theta^T xbar order, with
+        A_i = df/dx, B_i = df/du at the operating point, C_i = f(xbar*) - A_i x* - B_i u*
+        (exactly 0 on the origin slab), and the slab as a degenerate ellipsoid (eq. ``par3``).
+    """
+    n, m = len(spec.states), len(spec.inputs)
+    symbols = spec.symbols
+    f = sp.Matrix(spec.dynamics)
+    jac = f.jacobian(sp.Matrix(symbols))
+    theta = np.array(spec.theta, dtype=float)
+    bps = np.array(spec.breakpoints, dtype=float)
+    slabs = []
+    origin_slab = -1
+    for k, op in enumerate(spec.operating_points):
+        lo, hi = float(bps[k]), float(bps[k + 1])
+        contains = lo < 0.0 < hi
+        point = np.array(op, dtype=float)
+        subs = dict(zip(symbols, (sp.Float(v, 30) if v != 0 else sp.Integer(0) for v in op)))
+        J = _eval(jac, subs)
+        A, B = J[:, :n], J[:, n:]
+        if contains:
+            origin_slab = k
+            C = np.zeros(n)
+        else:
+            # C_i = f(xbar*) - J xbar*, computed in 30 digits before rounding
+            Cs = f.subs(subs) - jac.subs(subs) * sp.Matrix([subs[s] for s in symbols])
+            C = np.array(Cs.evalf(30).tolist(), dtype=float).reshape(n)
+        width = hi - lo
+        slabs.append(Slab(
+            index=k, lower=lo, upper=hi, theta=theta.copy(), operating_point=point,
+            contains_origin=contains, A=A, B=B, C=C,
+            Q=(2.0 * theta / width).reshape(1, n + m), f=-(hi + lo) / width + 0.0,
+        ))
+    return Palm(
+        spec=spec, n=n, m=m, symbols=symbols, f=f, jacobian=jac,
+        lower=np.array(spec.lower, dtype=float), upper=np.array(spec.upper, dtype=float),
+        theta=theta, breakpoints=bps, slabs=tuple(slabs), origin_slab=origin_slab,
+    )

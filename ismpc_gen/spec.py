@@ -6,9 +6,24 @@ Validation happens here, before any numeric work; every failure is a one-line
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import importlib.resources
+import keyword
+import math
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
 
+import numpy as np
 import sympy as sp
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from . import expr as _expr
+from .errors import SpecError
 
 
 @dataclass(frozen=True)
@@ -58,6 +73,624 @@ class Spec:
         return self.states + self.inputs
 
 
-def load_spec(source: str) -> Spec:
-    """Load a spec from a TOML path or a built-in example name (``pendulum``, ``chua``)."""
-    raise NotImplementedError
+# ============================================================================ loading
+
+
+
+
+
+#: Built-in examples shipped in ``ismpc_gen/examples``.
+EXAMPLES = ("chua", "pendulum")
+
+C_KEYWORDS = frozenset("""
+auto break case char const continue default do double else enum extern float for goto if inline
+int long register restrict return short signed sizeof static struct switch typedef union unsigned
+void volatile while _Bool _Complex _Imaginary bool true false NULL main
+alignas alignof and and_eq asm bitand bitor catch class compl constexpr const_cast decltype delete
+dynamic_cast explicit export friend mutable namespace new noexcept not not_eq nullptr operator or
+or_eq private protected public reinterpret_cast static_assert static_cast template this
+thread_local throw try typeid typename using virtual wchar_t xor xor_eq
+""".split())
+PY_KEYWORDS = frozenset(keyword.kwlist) | frozenset(getattr(keyword, "softkwlist", []))
+#: Identifiers the generated Python module defines at top level.
+GENERATED_NAMES = frozenset({"math", "Controller"})
+
+_TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design"}
+_PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
+_DESIGN_NUMBERS = {"gamma", "delta", "sample_time", "gain_bound", "decay_rate", "margin",
+                   "input_speed"}
+_DESIGN_KEYS = _DESIGN_NUMBERS | {"bounds", "offsets", "eps_split", "per_slab_eps",
+                                  "refine_limit", "invariant_set"}
+
+
+def example_path(name: str) -> Path | None:
+    """Path of a built-in example spec, or None."""
+    if name not in EXAMPLES:
+        return None
+    res = importlib.resources.files("ismpc_gen") / "examples" / f"{name}.toml"
+    return Path(str(res))
+
+
+def load_spec(source: str | Path) -> Spec:
+    """Load a spec from a TOML path or a built-in example name (``pendulum``, ``chua``).
+
+    Raises
+    ------
+    SpecError
+        On the first validation failure, naming the field.
+    """
+    src = str(source)
+    path = Path(src)
+    if path.is_file():
+        origin = src
+    elif (ex := example_path(src)) is not None:
+        path, origin = ex, f"builtin:{src}"
+    else:
+        hint = f"Consider one of the built-in examples: {', '.join(EXAMPLES)}"
+        raise SpecError(f"no such file or built-in example: {src!r}", field="spec", hint=hint)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SpecError(f"cannot read {src}: {exc.strerror}", field="spec") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise SpecError("file is not UTF-8 text", field="spec") from None
+    return parse_spec(text, origin=origin)
+
+
+def parse_spec(text: str, *, origin: str = "<string>") -> Spec:
+    """Parse and validate spec TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc).replace("\n", " ")
+        raise SpecError(f"invalid TOML: {msg}", field="spec") from None
+    return _Validator(data, text, origin).run()
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class _Validator:
+    def __init__(self, data: dict, text: str, origin: str):
+        self.d = data
+        self.text = text
+        self.origin = origin
+
+    # ------------------------------------------------------------------ helpers
+    def table(self, key: str, *, required: bool = True) -> dict:
+        v = self.d.get(key)
+        if v is None:
+            if required:
+                raise SpecError("missing section", field=key)
+            return {}
+        if not isinstance(v, dict):
+            raise SpecError(f"must be a table, got {type(v).__name__}", field=key)
+        return v
+
+    def number(self, value: object, field: str, names=None) -> float:
+        e = _expr.parse(value, names or {}, field=field)
+        if e.free_symbols:
+            raise SpecError(f"must be a constant, but uses {sorted(map(str, e.free_symbols))}",
+                            field=field)
+        try:
+            v = float(e)
+        except (TypeError, ValueError):
+            raise SpecError(f"{value!r} is not a real number", field=field) from None
+        if not math.isfinite(v):
+            raise SpecError(f"{value!r} is not finite", field=field)
+        return v
+
+    def check_name(self, name: object, field: str) -> str:
+        if not isinstance(name, str):
+            raise SpecError(f"names must be strings, got {name!r}", field=field)
+        if not name.isidentifier() or not name.isascii():
+            raise SpecError(f"{name!r} is not a valid identifier", field=field)
+        if name in C_KEYWORDS or name in PY_KEYWORDS:
+            raise SpecError(f"{name!r} is a C or Python keyword", field=field,
+                            hint="Consider another name")
+        if name in _expr.RESERVED or name in _expr.NON_SMOOTH:
+            raise SpecError(f"{name!r} is a reserved function or constant name", field=field)
+        if name in GENERATED_NAMES or name.startswith("_"):
+            raise SpecError(f"{name!r} collides with an identifier of the generated code",
+                            field=field)
+        return name
+
+    # ------------------------------------------------------------------ main
+    def run(self) -> Spec:
+        d = self.d
+        extra = sorted(set(d) - _TOP_KEYS)
+        if extra:
+            raise SpecError(f"unknown key {extra[0]!r}", field="spec",
+                            hint=f"Known keys: {', '.join(sorted(_TOP_KEYS))}")
+        name = d.get("name")
+        if name is None:
+            raise SpecError("missing", field="name")
+        if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", name):
+            raise SpecError(f"{name!r} must be a lowercase identifier ([a-z][a-z0-9_]*, at most "
+                            "32 characters): it becomes the C/Python prefix", field="name")
+        if name in C_KEYWORDS or name in PY_KEYWORDS:
+            raise SpecError(f"{name!r} is a C or Python keyword", field="name")
+        states = self.name_list("states")
+        inputs = self.name_list("inputs")
+        seen: dict[str, str] = {}
+        upper: dict[str, str] = {}
+        for field, names in (("states", states), ("inputs", inputs)):
+            for k, nm in enumerate(names):
+                if nm in seen:
+                    raise SpecError(f"duplicate name {nm!r} (also in {seen[nm]})",
+                                    field=f"{field}[{k}]")
+                if nm.upper() in upper:
+                    raise SpecError(f"{nm!r} and {upper[nm.upper()]!r} give the same generated "
+                                    f"C macro {name.upper()}_ISMPC_IDX_{nm.upper()}",
+                                    field=f"{field}[{k}]")
+                seen[nm] = field
+                upper[nm.upper()] = nm
+        symbols = tuple(sp.Symbol(s, real=True) for s in states + inputs)
+        symmap = dict(zip(states + inputs, symbols))
+
+        # parameters, in order, each may use earlier ones
+        params = self.table("parameters", required=False)
+        pvals: dict[str, sp.Expr] = {}
+        pexprs: list[tuple[str, str]] = []
+        pfloats: list[tuple[str, float]] = []
+        for pname, pval in params.items():
+            field = f"parameters.{pname}"
+            self.check_name(pname, field)
+            if pname in seen:
+                raise SpecError(f"duplicate name {pname!r} (also in {seen[pname]})", field=field)
+            if isinstance(pval, (dict, list)):
+                raise SpecError("must be a number or an expression string", field=field)
+            e = _expr.parse(pval, pvals, field=field)
+            v = self.number(pval, field, pvals)
+            seen[pname] = "parameters"
+            pvals[pname] = e
+            pexprs.append((pname, pval if isinstance(pval, str) else repr(pval)))
+            pfloats.append((pname, v))
+
+        # dynamics
+        dyn = self.table("dynamics")
+        for key in dyn:
+            if key not in states:
+                raise SpecError(f"{key!r} is not a state", field=f"dynamics.{key}",
+                                hint="There must be one entry per state")
+        names = {**pvals, **symmap}
+        dynamics, dyn_text = [], []
+        for s in states:
+            field = f"dynamics.{s}"
+            if s not in dyn:
+                raise SpecError("missing (one expression per state)", field=field)
+            val = dyn[s]
+            if isinstance(val, (dict, list)):
+                raise SpecError("must be an expression string", field=field)
+            dynamics.append(_expr.parse(val, names, field=field))
+            dyn_text.append(val if isinstance(val, str) else repr(val))
+
+        # region
+        reg = self.table("region")
+        for key in reg:
+            if key not in symmap:
+                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}")
+        lower, upper = [], []
+        for v in states + inputs:
+            field = f"region.{v}"
+            if v not in reg:
+                raise SpecError("missing bound [lower, upper]", field=field)
+            b = reg[v]
+            if not isinstance(b, list) or len(b) != 2:
+                raise SpecError(f"must be [lower, upper], got {b!r}", field=field)
+            lo = self.number(b[0], field + "[0]", pvals)
+            hi = self.number(b[1], field + "[1]", pvals)
+            if not lo < hi:
+                raise SpecError(f"lower {lo:.6g} >= upper {hi:.6g}", field=field)
+            if not lo < 0 < hi:
+                raise SpecError(f"[{lo:.6g}, {hi:.6g}] does not contain 0 in its interior",
+                                field=field, hint="The origin must lie inside X x U")
+            lower.append(lo)
+            upper.append(hi)
+        lo_a, hi_a = np.array(lower), np.array(upper)
+
+        _check_dynamics(dynamics, symbols, lo_a, hi_a, states)
+
+        design = self.design_options()
+        theta, bps, ops = self.partition(states + inputs, symmap, pvals, lo_a, hi_a)
+        n_slabs = len(bps) - 1
+        if design.offsets is not None:
+            design = replace(design, offsets=self.offsets(design.offsets, n_slabs, len(inputs),
+                                                          bps))
+        digest = hashlib.sha256(self.text.encode("utf-8")).hexdigest()
+        return Spec(
+            name=name, states=states, inputs=inputs, parameters=tuple(pfloats),
+            parameter_exprs=tuple(pexprs), dynamics=tuple(dynamics),
+            dynamics_text=tuple(dyn_text), symbols=symbols, lower=tuple(lower),
+            upper=tuple(upper), theta=theta, breakpoints=bps, operating_points=ops,
+            design=design, source=self.text, source_sha256=digest, origin=self.origin,
+        )
+
+    def name_list(self, key: str) -> tuple[str, ...]:
+        v = self.d.get(key)
+        if v is None:
+            raise SpecError("missing", field=key)
+        if not isinstance(v, list) or not v:
+            raise SpecError("must be a non-empty list of names", field=key)
+        if len(v) > 32:
+            raise SpecError("at most 32 names", field=key)
+        return tuple(self.check_name(nm, f"{key}[{k}]") for k, nm in enumerate(v))
+
+    # ------------------------------------------------------------------ partition
+    def partition(self, variables, symmap, pvals, lo, hi):
+        part = self.table("partition")
+        extra = sorted(set(part) - _PARTITION_KEYS)
+        if extra:
+            raise SpecError(f"unknown key {extra[0]!r}", field="partition",
+                            hint=f"Known keys: {', '.join(sorted(_PARTITION_KEYS))}")
+        th = part.get("theta")
+        if not isinstance(th, dict) or not th:
+            raise SpecError("must be a table of coefficients, e.g. { x1 = 1 }",
+                            field="partition.theta")
+        theta = np.zeros(len(variables))
+        for key, val in th.items():
+            if key not in symmap:
+                raise SpecError(f"{key!r} is not a state or input", field=f"partition.theta.{key}")
+            theta[variables.index(key)] = self.number(val, f"partition.theta.{key}", pvals)
+        if not np.any(theta != 0):
+            raise SpecError("theta is all zero", field="partition.theta")
+        smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
+        smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
+        tol = 1e-9 * max(1.0, abs(smin), abs(smax))
+
+        has_bp = "breakpoints" in part or "operating_points" in part
+        if "slabs" in part and has_bp:
+            raise SpecError("give either slabs or breakpoints/operating_points, not both",
+                            field="partition.slabs")
+        if "slabs" in part:
+            L = part["slabs"]
+            if not isinstance(L, int) or isinstance(L, bool) or not 1 <= L <= 1000:
+                raise SpecError(f"must be a whole number from 1 to 1000, got {L!r}",
+                                field="partition.slabs")
+            ks = np.arange(L + 1, dtype=float)
+            if abs(smin + smax) <= tol:     # symmetric box: exactly antisymmetric breakpoints
+                bps = smax * ((2.0 * ks - L) / L)
+            else:
+                bps = smin + (smax - smin) * (ks / L)
+            bps[0], bps[-1] = smin, smax
+            if np.any(np.abs(bps[1:-1]) <= tol):
+                raise SpecError(f"with {L} uniform slabs the origin lies on a slab boundary",
+                                field="partition.slabs", hint="Consider an odd number of slabs")
+            tt = float(theta @ theta)
+            ops = []
+            for k in range(L):
+                a, b = bps[k], bps[k + 1]
+                if a < 0 < b:
+                    ops.append(np.zeros(len(variables)))
+                else:
+                    op = theta * (0.5 * (a + b)) / tt
+                    if np.any(op < lo - tol) or np.any(op > hi + tol):
+                        raise SpecError(f"the centre of slab {k} lies outside the box",
+                                        field="partition.slabs",
+                                        hint="Give breakpoints and operating_points explicitly")
+                    ops.append(op)
+            return (tuple(map(float, theta)), tuple(map(float, bps)),
+                    tuple(tuple(map(float, o)) for o in ops))
+
+        raw_bp = part.get("breakpoints")
+        if not isinstance(raw_bp, list) or len(raw_bp) < 2:
+            raise SpecError("must be a list of at least 2 numbers (or give slabs = N)",
+                            field="partition.breakpoints")
+        bps = np.array([self.number(v, f"partition.breakpoints[{k}]", pvals)
+                        for k, v in enumerate(raw_bp)])
+        for k in range(1, len(bps)):
+            if not bps[k] > bps[k - 1]:
+                raise SpecError(f"not strictly increasing: {bps[k]:.6g} after {bps[k - 1]:.6g}",
+                                field=f"partition.breakpoints[{k}]")
+        if bps[0] > smin + tol or bps[-1] < smax - tol:
+            raise SpecError(f"[{bps[0]:.6g}, {bps[-1]:.6g}] does not cover theta^T xbar over the "
+                            f"box, which ranges over [{smin:.6g}, {smax:.6g}]",
+                            field="partition.breakpoints")
+        for k in range(1, len(bps) - 1):
+            if abs(bps[k]) <= tol:
+                raise SpecError("the origin lies on a slab boundary",
+                                field=f"partition.breakpoints[{k}]",
+                                hint="Move the breakpoint so one slab holds the origin inside")
+        L = len(bps) - 1
+        raw_op = part.get("operating_points")
+        if not isinstance(raw_op, list):
+            raise SpecError(f"must be a list with one table per slab ({L})",
+                            field="partition.operating_points")
+        if len(raw_op) != L:
+            raise SpecError(f"has {len(raw_op)} entries for {L} slabs",
+                            field="partition.operating_points")
+        ops = []
+        for k, op in enumerate(raw_op):
+            field = f"partition.operating_points[{k}]"
+            if not isinstance(op, dict):
+                raise SpecError("must be a table such as { x1 = 0.5 }", field=field)
+            pt = np.zeros(len(variables))
+            for key, val in op.items():
+                if key not in symmap:
+                    raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}")
+                pt[variables.index(key)] = self.number(val, f"{field}.{key}", pvals)
+            for j, v in enumerate(variables):
+                if not lo[j] - tol <= pt[j] <= hi[j] + tol:
+                    raise SpecError(f"{v} = {pt[j]:.6g} lies outside the box "
+                                    f"[{lo[j]:.6g}, {hi[j]:.6g}]", field=field)
+            sig = float(theta @ pt)
+            a, b = bps[k], bps[k + 1]
+            if not a - tol <= sig <= b + tol:
+                if np.count_nonzero(theta) == 1:
+                    j = int(np.flatnonzero(theta)[0])
+                    what = f"{variables[j]} = {pt[j]:.4g}"
+                    lo_s, hi_s = sorted((a / theta[j], b / theta[j]))
+                    raise SpecError(f"{what} lies outside its slab [{lo_s:.4g}, {hi_s:.4g}]",
+                                    field=field)
+                raise SpecError(f"theta^T xbar = {sig:.4g} lies outside its slab "
+                                f"[{a:.4g}, {b:.4g}]", field=field)
+            if a < 0 < b and np.any(pt != 0):
+                raise SpecError("the slab that holds the origin must have the origin as its "
+                                "operating point (C_0 = 0)", field=field)
+            ops.append(pt)
+        return (tuple(map(float, theta)), tuple(map(float, bps)),
+                tuple(tuple(map(float, o)) for o in ops))
+
+    # ------------------------------------------------------------------ design
+    def design_options(self) -> DesignOptions:
+        des = self.table("design", required=False)
+        extra = sorted(set(des) - _DESIGN_KEYS)
+        if extra:
+            raise SpecError(f"unknown key {extra[0]!r}", field="design",
+                            hint=f"Known keys: {', '.join(sorted(_DESIGN_KEYS))}")
+        kw: dict = {}
+        for key in sorted(_DESIGN_NUMBERS & set(des)):
+            v = des[key]
+            if not _is_number(v) or not math.isfinite(v):
+                raise SpecError(f"must be a finite number, got {v!r}", field=f"design.{key}")
+            if key in ("gamma", "delta", "sample_time", "gain_bound", "margin", "input_speed"):
+                if not v > 0:
+                    raise SpecError(f"must be positive, got {v!r}", field=f"design.{key}")
+            if key == "decay_rate" and v < 0:
+                raise SpecError(f"must be >= 0, got {v!r}", field="design.decay_rate")
+            kw[key] = float(v)
+        if "bounds" in des:
+            b = des["bounds"]
+            if isinstance(b, str):
+                if b not in ("certified", "sampled"):
+                    raise SpecError(f"must be \"certified\", \"sampled\" or a table "
+                                    f"{{ eps_f0, eps_f, eps_g }}, got {b!r}", field="design.bounds")
+                kw["bounds"] = b
+            elif isinstance(b, dict):
+                keys = ("eps_f0", "eps_f", "eps_g")
+                for key in b:
+                    if key not in keys:
+                        raise SpecError(f"unknown key {key!r} (expected eps_f0, eps_f, eps_g)",
+                                        field="design.bounds")
+                vals = []
+                for key in keys:
+                    if key not in b:
+                        raise SpecError("missing", field=f"design.bounds.{key}")
+                    v = b[key]
+                    if not _is_number(v) or not math.isfinite(v) or v < 0:
+                        raise SpecError(f"must be a finite number >= 0, got {v!r}",
+                                        field=f"design.bounds.{key}")
+                    vals.append(float(v))
+                kw["bounds"] = "explicit"
+                kw["eps"] = tuple(vals)
+            else:
+                raise SpecError("must be a string or a table", field="design.bounds")
+        if "eps_split" in des:
+            if des["eps_split"] not in ("tradeoff", "paper"):
+                raise SpecError("must be \"tradeoff\" or \"paper\"", field="design.eps_split")
+            kw["eps_split"] = des["eps_split"]
+        for key in ("per_slab_eps", "invariant_set"):
+            if key in des:
+                if not isinstance(des[key], bool):
+                    raise SpecError("must be true or false", field=f"design.{key}")
+                kw[key] = des[key]
+        if "refine_limit" in des:
+            r = des["refine_limit"]
+            if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= 10:
+                raise SpecError(f"must be a whole number from 0 to 10, got {r!r}",
+                                field="design.refine_limit")
+            kw["refine_limit"] = r
+        if "offsets" in des:
+            kw["offsets"] = des["offsets"]
+        return DesignOptions(**kw)
+
+    def offsets(self, raw, n_slabs: int, m: int, bps):
+        field = "design.offsets"
+        if not isinstance(raw, list):
+            raise SpecError("must be a list with one entry per slab", field=field)
+        if len(raw) != n_slabs:
+            raise SpecError(f"has {len(raw)} entries for {n_slabs} slabs", field=field)
+        out = []
+        for k, v in enumerate(raw):
+            f = f"{field}[{k}]"
+            if m == 1 and _is_number(v):
+                vec = [v]
+            elif isinstance(v, list):
+                vec = v
+            else:
+                raise SpecError(f"must be a list of {m} numbers (one per input)", field=f)
+            if len(vec) != m:
+                raise SpecError(f"has {len(vec)} values for {m} inputs", field=f)
+            for x in vec:
+                if not _is_number(x) or not math.isfinite(x):
+                    raise SpecError(f"{x!r} is not a finite number", field=f)
+            if bps[k] < 0 < bps[k + 1] and any(x != 0 for x in vec):
+                raise SpecError("the origin slab's offset must be 0 (D_0 = 0)", field=f)
+            out.append(tuple(float(x) for x in vec))
+        return tuple(out)
+
+
+# ============================================================================ model checks
+
+def _iv_eval(e: sp.Expr, env: dict):
+    """Enclose ``e`` over the flint ``arb`` balls in ``env`` (symbol -> arb)."""
+    import flint
+
+    if e.is_Symbol:
+        return env[e]
+    if e == sp.pi:
+        return flint.arb.pi()
+    if e == sp.E:
+        return flint.arb(1).exp()
+    if e.is_Integer:
+        return flint.arb(int(e))
+    if e.is_Rational:
+        return flint.arb(int(e.p)) / int(e.q)
+    if e.is_Number:
+        return flint.arb(float(e))
+    args = [_iv_eval(a, env) for a in e.args]
+    if e.is_Add:
+        out = args[0]
+        for a in args[1:]:
+            out = out + a
+        return out
+    if e.is_Mul:
+        out = args[0]
+        for a in args[1:]:
+            out = out * a
+        return out
+    if e.is_Pow:
+        base, ex = args
+        if e.args[1].is_Integer:
+            return base ** int(e.args[1])
+        return (ex * base.log()).exp()
+    name = e.func.__name__
+    if name in ("sin", "cos", "tan", "exp", "log", "tanh", "sinh", "cosh", "atan", "asin",
+                "acos"):
+        return getattr(args[0], name)()
+    raise ValueError(f"no interval form for {name}")
+
+
+def _conditions(e: sp.Expr):
+    """(what, expression that must stay away from 0 / stay positive, kind) for every singular
+    point of ``e``: denominators, log/sqrt/fractional-power arguments, tan poles, asin/acos."""
+    out = []
+    for node in sp.preorder_traversal(e):
+        if node.is_Pow:
+            base, p = node.args
+            if not base.free_symbols:
+                continue
+            if p.is_Number and p < 0 and p.is_Integer:
+                out.append(("denominator", base, "nonzero"))
+            elif p.is_Number and not p.is_Integer:
+                out.append((f"base of the power {sp.sstr(node)}", base, "positive"))
+            elif not p.is_Number:
+                out.append((f"base of the power {sp.sstr(node)}", base, "positive"))
+        elif node.func == sp.log and node.args[0].free_symbols:
+            out.append(("argument of log", node.args[0], "positive"))
+        elif node.func == sp.tan and node.args[0].free_symbols:
+            out.append(("cos of the argument of tan", sp.cos(node.args[0]), "nonzero"))
+        elif node.func in (sp.asin, sp.acos) and node.args[0].free_symbols:
+            out.append((f"1 - ({node.args[0]})^2 in {node.func.__name__}",
+                        1 - node.args[0] ** 2, "positive"))
+    return out
+
+
+def _prove(cond: sp.Expr, kind: str, symbols, lo, hi, max_boxes: int = 4000) -> tuple[bool, str]:
+    """Prove ``cond`` nonzero (or positive) on the box by interval bisection."""
+    import flint
+
+    used = [k for k, s in enumerate(symbols) if s in cond.free_symbols]
+    boxes = [(lo.copy(), hi.copy())]
+    count = 0
+    while boxes:
+        a, b = boxes.pop()
+        count += 1
+        if count > max_boxes:
+            return False, "could not be proved"
+        env = {symbols[k]: flint.arb(0.5 * (float(a[k]) + float(b[k])),
+                                     0.5 * (float(b[k]) - float(a[k])))
+               for k in range(len(symbols))}
+        try:
+            enc = _iv_eval(cond, env)
+            ok = bool(enc > 0) if kind == "positive" else bool(enc > 0 or enc < 0)
+        except (ValueError, ZeroDivisionError, TypeError):
+            ok = False
+        if ok:
+            continue
+        mid = 0.5 * (a + b)
+        pt = {symbols[k]: float(mid[k]) for k in range(len(symbols))}
+        val = float(cond.subs(pt))
+        if (kind == "positive" and val <= 0) or (kind == "nonzero" and val == 0):
+            where = ", ".join(f"{symbols[k]}={mid[k]:.4g}" for k in used)
+            return False, f"vanishes at {where}" if kind == "nonzero" else f"is {val:.3g} <= 0 " \
+                f"at {where}"
+        widths = [(b[k] - a[k], k) for k in used]
+        if not widths or max(widths)[0] < 1e-9:
+            return False, "could not be proved"
+        _, k = max(widths)
+        a2, b1 = a.copy(), b.copy()
+        b1[k] = a2[k] = mid[k]
+        boxes.append((a, b1))
+        boxes.append((a2, b))
+    return True, ""
+
+
+def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:
+    for s, e in zip(states, dynamics):
+        field = f"dynamics.{s}"
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, (sp.Abs, sp.sign, sp.Max, sp.Min, sp.Piecewise, sp.Heaviside)):
+                raise SpecError(f"{node.func.__name__} is not smooth (f must be C1 on the box)",
+                                field=field)
+        for what, cond, kind in _conditions(e):
+            ok, why = _prove(cond, kind, symbols, lo, hi)
+            if not ok:
+                raise SpecError(f"the {what} {sp.sstr(cond)} {why} on the box"
+                                if why != "could not be proved" else
+                                f"the {what} {sp.sstr(cond)} cannot be proved "
+                                f"{'positive' if kind == 'positive' else 'nonzero'} on the box",
+                                field=field,
+                                hint="f must be C1 on X x U; consider a smaller region")
+    origin = {sym: 0 for sym in symbols}
+    for s, e in zip(states, dynamics):
+        try:
+            v = complex(e.subs(origin).evalf())
+        except (TypeError, ZeroDivisionError):
+            raise SpecError("cannot be evaluated at the origin", field=f"dynamics.{s}") from None
+        if abs(v) > 1e-12:
+            raise SpecError(f"f(0,0) = {v.real:.6g}, not 0: the origin must be an equilibrium",
+                            field=f"dynamics.{s}")
+
+
+# ============================================================================ helpers for stages
+
+def parse_dynamics(states, inputs, parameters, dynamics):
+    """Rebuild the model from text (as stored in design.json).
+
+    Parameters
+    ----------
+    states, inputs : sequence of str
+    parameters : sequence of (name, expression text)
+    dynamics : sequence of expression text, one per state
+
+    Returns
+    -------
+    (symbols, exprs) : the xbar symbols and one SymPy expression per state.
+    """
+    symbols = tuple(sp.Symbol(s, real=True) for s in tuple(states) + tuple(inputs))
+    pvals: dict[str, sp.Expr] = {}
+    for name, text in parameters:
+        pvals[name] = _expr.parse(text, pvals, field=f"parameters.{name}")
+    names = {**pvals, **dict(zip(tuple(states) + tuple(inputs), symbols))}
+    exprs = tuple(_expr.parse(t, names, field=f"dynamics.{s}") for s, t in zip(states, dynamics))
+    return symbols, exprs
+
+
+def with_partition(spec: Spec, breakpoints, operating_points) -> Spec:
+    """A copy of ``spec`` with another partition along the same theta (Algorithm 2, step 4).
+
+    Offsets fixed in the spec no longer match the slabs and are dropped.
+    """
+    bps = tuple(float(b) for b in breakpoints)
+    ops = tuple(tuple(float(v) for v in op) for op in operating_points)
+    if len(ops) != len(bps) - 1 or any(b <= a for a, b in zip(bps, bps[1:])):
+        raise SpecError("breakpoints must increase and match the operating points",
+                        field="partition")
+    return replace(spec, breakpoints=bps, operating_points=ops,
+                   design=replace(spec.design, offsets=None))
+
+

@@ -1,0 +1,153 @@
+"""Safe expression parsing: Python's ``ast`` against a whitelist, then SymPy built node by node.
+
+This is the only place expressions from a spec are parsed. SymPy's ``parse_expr``/``sympify`` call
+``eval`` and are never used on spec text: the SymPy tree is built directly from a checked ``ast``
+tree, so nothing in a spec is ever executed.
+
+Accepted: int/float literals, declared names, the constants ``pi`` and ``E``, the operators
+``+ - * / **`` (unary ``+``/``-`` too), and calls of the whitelisted smooth functions with
+positional arguments.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Mapping
+
+import sympy as sp
+
+from .errors import SpecError
+
+#: Smooth functions a spec may call, with their arity.
+FUNCTIONS: dict[str, tuple[object, int]] = {
+    "sin": (sp.sin, 1), "cos": (sp.cos, 1), "tan": (sp.tan, 1),
+    "exp": (sp.exp, 1), "log": (sp.log, 1), "sqrt": (sp.sqrt, 1),
+    "tanh": (sp.tanh, 1), "sinh": (sp.sinh, 1), "cosh": (sp.cosh, 1),
+    "atan": (sp.atan, 1), "asin": (sp.asin, 1), "acos": (sp.acos, 1),
+}
+CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "E": sp.E}
+#: Functions that are recognised but rejected because f must be C1 on the box.
+NON_SMOOTH = frozenset({"abs", "Abs", "sign", "sgn", "Max", "Min", "max", "min", "Piecewise",
+                        "floor", "ceil", "ceiling", "Heaviside", "round", "mod", "fmod"})
+RESERVED = frozenset(FUNCTIONS) | frozenset(CONSTANTS)
+
+_BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+
+
+def parse(text: object, names: Mapping[str, sp.Expr], *, field: str) -> sp.Expr:
+    """Parse one expression into SymPy.
+
+    Parameters
+    ----------
+    text : str, int or float
+        The expression as written in the spec (TOML numbers are accepted as is).
+    names : mapping
+        The names the expression may use, each bound to its SymPy value (a symbol for states and
+        inputs, the parameter's value for parameters).
+    field : str
+        The spec field, for error messages (e.g. ``"dynamics.x2"``).
+    """
+    if isinstance(text, bool):
+        raise SpecError(f"expected a number or an expression string, got {text!r}", field=field)
+    if isinstance(text, (int, float)):
+        if not math.isfinite(text):
+            raise SpecError(f"{text!r} is not a finite number", field=field)
+        return _number(text)
+    if not isinstance(text, str):
+        raise SpecError(f"expected a number or an expression string, got {type(text).__name__}",
+                        field=field)
+    if len(text) > 10_000:
+        raise SpecError("expression longer than 10000 characters", field=field)
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise SpecError(f"invalid expression {text!r} ({exc.msg})", field=field) from None
+    return _Builder(names, field, text).build(tree.body)
+
+
+def _number(value: int | float) -> sp.Expr:
+    if isinstance(value, int):
+        return sp.Integer(value)
+    return sp.Float(value)
+
+
+class _Builder:
+    """Turns a whitelisted ``ast`` tree into SymPy; anything else is a SpecError."""
+
+    def __init__(self, names: Mapping[str, sp.Expr], field: str, text: str):
+        self.names = names
+        self.field = field
+        self.text = text
+        self.depth = 0
+
+    def fail(self, what: str) -> SpecError:
+        return SpecError(f"{what} in {self.text!r}", field=self.field)
+
+    def build(self, node: ast.AST) -> sp.Expr:
+        self.depth += 1
+        if self.depth > 200:
+            raise self.fail("expression nested too deeply")
+        try:
+            return self._build(node)
+        finally:
+            self.depth -= 1
+
+    def _build(self, node: ast.AST) -> sp.Expr:
+        if isinstance(node, ast.Constant):
+            v = node.value
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise self.fail(f"literal {v!r} is not a number")
+            if not math.isfinite(v):
+                raise self.fail("non-finite literal")
+            return _number(v)
+        if isinstance(node, ast.Name):
+            if node.id in self.names:
+                return self.names[node.id]
+            if node.id in CONSTANTS:
+                return CONSTANTS[node.id]
+            if node.id in FUNCTIONS:
+                raise self.fail(f"function {node.id!r} used without a call")
+            raise self.fail(f"unknown name {node.id!r}")
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            a, b = self.build(node.left), self.build(node.right)
+            op = _BINOPS[type(node.op)]
+            if op == "+":
+                return a + b
+            if op == "-":
+                return a - b
+            if op == "*":
+                return a * b
+            if op == "/":
+                if b == 0:
+                    raise self.fail("division by zero")
+                return a / b
+            if b.is_Number and abs(float(b)) > 64:
+                raise self.fail("exponent larger than 64")
+            return a ** b
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            v = self.build(node.operand)
+            return v if isinstance(node.op, ast.UAdd) else -v
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name):
+                raise self.fail("only calls of plain function names are allowed")
+            fname = node.func.id
+            if fname in NON_SMOOTH:
+                raise self.fail(f"{fname} is not smooth (f must be C1 on the box)")
+            if fname not in FUNCTIONS:
+                raise self.fail(f"unknown function {fname!r}")
+            if node.keywords:
+                raise self.fail(f"keyword arguments in a call of {fname}")
+            fn, arity = FUNCTIONS[fname]
+            if len(node.args) != arity or any(isinstance(a, ast.Starred) for a in node.args):
+                raise self.fail(f"{fname} takes {arity} argument")
+            return fn(*[self.build(a) for a in node.args])
+        if isinstance(node, ast.Attribute):
+            raise self.fail("attribute access is not allowed")
+        if isinstance(node, ast.BinOp):
+            raise self.fail(f"operator {type(node.op).__name__} is not allowed")
+        raise self.fail(f"{type(node).__name__} is not allowed")
+
+
+def free_names(expr: sp.Expr) -> set[str]:
+    return {str(s) for s in expr.free_symbols}
