@@ -359,14 +359,17 @@ class _Validator:
             if np.any(np.abs(bps[1:-1]) <= tol):
                 raise SpecError(f"with {L} uniform slabs the origin lies on a slab boundary",
                                 field="partition.slabs", hint="Consider an odd number of slabs")
-            tt = float(theta @ theta)
+            # operating point: the point of the slab's centre plane closest to the origin in the
+            # norm scaled by the box half-widths (on the theta axis when theta is one coordinate)
+            w = theta * (0.5 * (hi - lo)) ** 2
+            tt = float(theta @ w)
             ops = []
             for k in range(L):
                 a, b = bps[k], bps[k + 1]
                 if a < 0 < b:
                     ops.append(np.zeros(len(variables)))
                 else:
-                    op = theta * (0.5 * (a + b)) / tt
+                    op = w * (0.5 * (a + b)) / tt
                     if np.any(op < lo - tol) or np.any(op > hi + tol):
                         raise SpecError(f"the centre of slab {k} lies outside the box",
                                         field="partition.slabs",
@@ -612,12 +615,11 @@ def _prove(cond: sp.Expr, kind: str, symbols, lo, hi, max_boxes: int = 4000) -> 
         if ok:
             continue
         mid = 0.5 * (a + b)
-        pt = {symbols[k]: float(mid[k]) for k in range(len(symbols))}
-        val = float(cond.subs(pt))
-        if (kind == "positive" and val <= 0) or (kind == "nonzero" and val == 0):
-            where = ", ".join(f"{symbols[k]}={mid[k]:.4g}" for k in used)
-            return False, f"vanishes at {where}" if kind == "nonzero" else f"is {val:.3g} <= 0 " \
-                f"at {where}"
+        bad = _witness(cond, kind, symbols, used, a, b)
+        if bad is not None:
+            where = ", ".join(f"{symbols[k]}={bad[0][k]:.4g}" for k in used)
+            return False, (f"vanishes at {where}" if kind == "nonzero"
+                           else f"is {bad[1]:.3g} <= 0 at {where}")
         widths = [(b[k] - a[k], k) for k in used]
         if not widths or max(widths)[0] < 1e-9:
             return False, "could not be proved"
@@ -627,6 +629,40 @@ def _prove(cond: sp.Expr, kind: str, symbols, lo, hi, max_boxes: int = 4000) -> 
         boxes.append((a, b1))
         boxes.append((a2, b))
     return True, ""
+
+
+def _witness(cond, kind, symbols, used, a, b):
+    """A point of the box [a, b] where ``cond`` is zero (sign change, then bisection) or not
+    positive; None when the corners and the centre show none."""
+    fn = sp.lambdify(symbols, cond, modules="math")
+    pts = [0.5 * (a + b)]
+    for mask in range(2 ** min(len(used), 6)):
+        p = 0.5 * (a + b)
+        for j, k in enumerate(used[:6]):
+            p[k] = b[k] if mask >> j & 1 else a[k]
+        pts.append(p)
+    vals = []
+    for p in pts:
+        try:
+            vals.append(float(fn(*p)))
+        except (ValueError, ZeroDivisionError, OverflowError):
+            vals.append(float("nan"))
+    for p, v in zip(pts, vals):
+        if v == 0 or (kind == "positive" and v <= 0):
+            return p, v
+    if kind == "nonzero":
+        pos = [p for p, v in zip(pts, vals) if v > 0]
+        neg = [p for p, v in zip(pts, vals) if v < 0]
+        if pos and neg:
+            lo_p, hi_p = neg[0], pos[0]
+            for _ in range(60):
+                mid = 0.5 * (lo_p + hi_p)
+                v = float(fn(*mid))
+                if v == 0:
+                    break
+                lo_p, hi_p = (mid, hi_p) if v < 0 else (lo_p, mid)
+            return 0.5 * (lo_p + hi_p), 0.0
+    return None
 
 
 def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:

@@ -1,0 +1,58 @@
+"""Benchmarks: every stage's ``run(quick)`` rows, collected into one table (bench.md).
+
+Benchmarks print figures; they never assert timings. The machines are small and noisy, so the
+modules compare ratios measured in the same run where a comparison matters.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import platform
+import time
+
+from ..progress import SILENT, Progress
+
+STAGES = ("bounds", "synthesis", "codegen", "simulate")
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{platform.system()} {platform.machine()}")
+
+
+def run_all(*, quick: bool = False, only=None, progress: Progress = SILENT) -> str:
+    """Run the benchmarks and return bench.md text."""
+    stages = [s for s in STAGES if not only or s in only]
+    lines = ["# ismpc-gen benchmarks", "",
+             f"Machine: {machine()}.", "",
+             f"Mode: {'quick' if quick else 'full'}. Regenerate with "
+             f"`ismpc-gen bench{' --quick' if quick else ''}`.", "",
+             "| stage | benchmark | value | unit | note |", "|---|---|---|---|---|"]
+    with progress.task("benchmarks", total=len(stages)) as task:
+        for stage in stages:
+            t0 = time.perf_counter()
+            try:
+                mod = importlib.import_module(f"{__name__}.{stage}")
+                rows = mod.run(quick=quick)
+            except Exception as exc:  # noqa: BLE001 - a broken benchmark is a row, not a crash
+                rows = [{"benchmark": "(failed)", "value": "", "unit": "",
+                         "note": f"{type(exc).__name__}: {exc}"}]
+            for r in rows:
+                v = r.get("value", "")
+                if isinstance(v, float):
+                    v = f"{v:.4g}"
+                lines.append(f"| {stage} | {r.get('benchmark', '')} | {v} | {r.get('unit', '')} "
+                             f"| {r.get('note', '')} |")
+            lines.append(f"| {stage} | (stage wall time) | {time.perf_counter() - t0:.1f} | s | |")
+            task.advance()
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,452 @@
+"""Command line: argument parsing, exit codes and progress. No mathematics lives here.
+
+Exit codes: 0 success; 1 ``check`` found differences; 2 bad input (spec, design.json,
+arguments); 3 infeasible design; 130 interrupted. No traceback unless ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import InfeasibleError, InputError, IsmpcError
+from .progress import Progress, default
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own errors: exit 2, one line, no usage dump
+        self.exit(2, f"ismpc-gen: error: {message} (see `ismpc-gen {self.prog.split()[-1]} -h`)\n"
+                  if " " in self.prog else f"ismpc-gen: error: {message}\n")
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(highlight=False, soft_wrap=True)
+
+
+def _err(msg: str) -> None:
+    print(f"ismpc-gen: {msg}", file=sys.stderr)
+
+
+# ----------------------------------------------------------------------------- pipeline helpers
+
+def _palm(spec_src: str):
+    from .model import build_palm
+    from .spec import load_spec
+
+    return build_palm(load_spec(spec_src))
+
+
+def _with_refine(spec_src: str, refine: int | None):
+    from dataclasses import replace
+
+    from .model import build_palm
+    from .spec import load_spec
+
+    spec = load_spec(spec_src)
+    if refine is not None:
+        spec = replace(spec, design=replace(spec.design, refine_limit=refine))
+    return build_palm(spec)
+
+
+def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = None):
+    from . import design as design_mod
+    from .bounds import compute_bounds
+    from .synthesis import synthesize
+
+    palm = _with_refine(spec_src, refine)
+    bounds = compute_bounds(palm, progress=progress)
+    syn = synthesize(bounds, progress=progress)
+    return design_mod.from_synthesis(syn), syn
+
+
+def _load_design(path: str, *, certified: bool = True):
+    from . import design as design_mod
+
+    d = design_mod.load(path)
+    if certified:
+        _require_certificate(d)
+    return d
+
+
+def _require_certificate(d) -> None:
+    from .certify import check_tree
+    from .errors import DesignFileError
+
+    bad = [c for c in check_tree(d.data) if not c.ok]
+    if bad:
+        c = bad[0]
+        where = f" (slab {c.slab})" if c.slab is not None else ""
+        raise DesignFileError(
+            f"certificate does not hold: {c.label}{where} has max eigenvalue {c.max_eig:.3e}",
+            field="design.json", hint="Consider regenerating it with `ismpc-gen design`")
+
+
+def _design_or_spec(src: str, progress: Progress):
+    p = Path(src)
+    if p.suffix == ".json" or (p.is_dir() and (p / "design.json").exists()):
+        return _load_design(src)
+    return _design_from_spec(src, progress)[0]
+
+
+def _render_files(design, precision: str) -> dict[str, bytes]:
+    from .render import render
+
+    return render(design, precision=precision)
+
+
+def _print_table(console, title: str, columns: list[str], rows: list[list[str]]) -> None:
+    from rich.table import Table
+
+    t = Table(title=title, title_justify="left")
+    for c in columns:
+        t.add_column(c, justify="right" if c not in ("label", "LMI", "check", "step") else "left")
+    for r in rows:
+        t.add_row(*r)
+    console.print(t)
+
+
+def _lmi_rows(checks) -> list[list[str]]:
+    rows = []
+    for c in checks:
+        label, slab, val = (c.label, c.slab, c.max_eig) if hasattr(c, "label") else c
+        ok = getattr(c, "ok", None)
+        rows.append([str(label), "-" if slab is None else str(slab), f"{val:.3e}",
+                     "" if ok is None else ("ok" if ok else "FAIL")])
+    return rows
+
+
+# ----------------------------------------------------------------------------- commands
+
+def cmd_bounds(args, progress: Progress) -> int:
+    from .bounds import bounds_to_dict, compute_bounds
+
+    palm = _palm(args.spec)
+    b = compute_bounds(palm, mode=args.mode, tolerance=args.tolerance, progress=progress)
+    if args.json:
+        print(json.dumps(bounds_to_dict(b), sort_keys=True, indent=1))
+        return 0
+    con = _console()
+    rows = []
+    for sb in b.slabs:
+        s = palm.slabs[sb.index]
+        for what, br in (("||e||/||xbar||", sb.error_ratio), ("||e||", sb.error_abs)):
+            if br is None:
+                continue
+            rows.append([str(sb.index), f"[{s.lower:.4g}, {s.upper:.4g}]", what,
+                         f"{br.lower:.6g}", f"{br.upper:.6g}", f"{100 * br.gap:.2f}%",
+                         f"{br.seconds:.2f}"])
+    _print_table(con, f"{palm.spec.name}: approximation error per slab (eq. erro1)",
+                 ["slab", "theta^T xbar", "sup of", "lower", "upper", "gap", "s"], rows)
+    erows = [[k, f"{e.value:.6g}", "-" if e.lower is None else f"{e.lower:.6g}",
+              "-" if e.upper is None else f"{e.upper:.6g}", e.method]
+             for k, e in (("eps_f0", b.eps_f0), ("eps_f", b.eps_f), ("eps_g", b.eps_g))]
+    _print_table(con, "eps used by the design", ["eps", "value", "lower", "upper", "method"],
+                 erows)
+    return 0
+
+
+def cmd_design(args, progress: Progress) -> int:
+    from .output import write_tree
+
+    try:
+        design, syn = _design_from_spec(args.spec, progress, args.refine)
+    except InfeasibleError as exc:
+        _err(f"infeasible: {exc}")
+        if exc.table:
+            _print_table(_console(), "per-LMI check (max eigenvalue must be <= -margin)",
+                         ["label", "slab", "max eig", ""], _lmi_rows(exc.table))
+        for line in exc.attempts:
+            print(f"  attempt: {line}", file=sys.stderr)
+        return 3
+    files = _render_files(design, args.precision)
+    outdir = Path(args.output) if args.output else Path("generated") / design.name
+    if not args.no_report:
+        files.update(_report_files(design, progress))
+    written = write_tree(outdir, files)
+    if args.json:
+        print(json.dumps({"output": str(outdir), "files": written,
+                          "sdp_count": syn.sdp_count, "design_sha256": design.sha256},
+                         sort_keys=True))
+    elif not args.quiet:
+        con = _console()
+        con.print(f"[bold]{design.name}[/]: certified design, {syn.sdp_count} SDPs, "
+                  f"{len(design.slabs)} slabs -> {outdir}/ ({len(written)} files)")
+        inv = design.data["certificate"].get("invariant_set")
+        if inv:
+            axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
+                             zip(design.states + design.inputs, inv["max_abs"]))
+            con.print(f"certified set of initial states (along each axis): {axes}")
+    return 0
+
+
+def _report_files(design, progress: Progress) -> dict[str, bytes]:
+    """report.md, plots and summary.json, rendered in a scratch directory."""
+    import tempfile
+
+    try:
+        from . import report as report_mod
+    except ImportError:  # pragma: no cover - report stage missing
+        return {}
+    with tempfile.TemporaryDirectory() as tmp:
+        report_mod.write_report(design, Path(tmp), progress=progress)
+        out = {}
+        for p in sorted(Path(tmp).rglob("*")):
+            if p.is_file():
+                out[str(p.relative_to(tmp))] = p.read_bytes()
+        return out
+
+
+def cmd_report(args, progress: Progress) -> int:
+    from .output import write_tree
+
+    design = _load_design(args.design)
+    outdir = Path(args.output) if args.output else Path(args.design).resolve().parent \
+        if Path(args.design).is_file() else Path(args.design)
+    write_tree(outdir, _report_files(design, progress))
+    if not args.quiet:
+        print(f"report written to {outdir}/report.md")
+    return 0
+
+
+def cmd_render(args, progress: Progress) -> int:
+    from .output import write_tree
+
+    design = _load_design(args.design)
+    outdir = Path(args.output)
+    written = write_tree(outdir, _render_files(design, args.precision))
+    if args.json:
+        print(json.dumps({"output": str(outdir), "files": written}, sort_keys=True))
+    elif not args.quiet:
+        print(f"{design.name}: rendered {len(written)} files into {outdir}/")
+    return 0
+
+
+def cmd_check(args, progress: Progress) -> int:
+    from .render import check
+
+    dirs = [Path(d) for d in (args.dirs or ["generated"])]
+    targets = []
+    for d in dirs:
+        if (d / "design.json").exists():
+            targets.append(d)
+        elif d.is_dir():
+            targets += sorted(p.parent for p in d.glob("*/design.json"))
+        else:
+            raise InputError(f"{d} is not a directory", field="check")
+    if not targets:
+        raise InputError(f"no design.json under {', '.join(map(str, dirs))}", field="check")
+    dirty = 0
+    for d in targets:
+        _load_design(str(d))
+        diffs = check(d)
+        if diffs:
+            dirty += 1
+            for chunk in diffs:
+                sys.stdout.write(chunk if chunk.endswith("\n") else chunk + "\n")
+        if not args.quiet:
+            print(f"{d}: {'differs' if diffs else 'up to date'}", file=sys.stderr)
+    if dirty:
+        _err(f"{dirty} generated director{'y' if dirty == 1 else 'ies'} out of date; "
+             "Consider `ismpc-gen render DIR/design.json -o DIR` or `pytest --update-golden`")
+        return 1
+    return 0
+
+
+def cmd_certify(args, progress: Progress) -> int:
+    from . import design as design_mod
+    from .certify import check_tree
+
+    d = design_mod.load(args.design)
+    checks = check_tree(d.data)
+    bad = [c for c in checks if not c.ok]
+    if args.json:
+        print(json.dumps({"ok": not bad, "checks": [
+            {"label": c.label, "slab": c.slab, "max_eig": c.max_eig, "ok": c.ok}
+            for c in checks]}, sort_keys=True, indent=1))
+    else:
+        _print_table(_console(), f"{d.name}: certificate re-checked with numpy eigenvalues "
+                     f"(margin {d.data['certificate']['margin']:.1e})",
+                     ["label", "slab", "max eig", ""], _lmi_rows(checks))
+    if bad:
+        c = bad[0]
+        _err(f"certificate does not hold: {c.label}"
+             f"{'' if c.slab is None else f' (slab {c.slab})'} max eigenvalue {c.max_eig:.3e}")
+        return 2
+    return 0
+
+
+def cmd_verify(args, progress: Progress) -> int:
+    from .verify import verify
+
+    d = Path(args.dir)
+    _load_design(str(d))
+    rep = verify(d, target=args.target, progress=progress)
+    for line in rep.lines():
+        print(line)
+    return 0 if rep.ok else 1
+
+
+def cmd_simulate(args, progress: Progress) -> int:
+    from . import simulate as sim
+
+    design = _design_or_spec(args.design, progress)
+    x0 = sim.parse_assignments(args.x0, design.states, field="--x0")
+    u0 = sim.parse_assignments(args.u0, design.inputs, field="--u0") if args.u0 else None
+    res = sim.simulate(design, x0, u0=u0, t_end=args.t_end, mode=args.mode)
+    outdir = Path(args.output) if args.output else None
+    if outdir is not None:
+        from .output import write_tree
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            sim.write_outputs(res, design, Path(tmp))
+            files = {str(p.relative_to(tmp)): p.read_bytes()
+                     for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
+        write_tree(outdir, files)
+    summary = sim.summary(res) if hasattr(sim, "summary") else res.summary()
+    print(json.dumps(summary, sort_keys=True, indent=None if args.json else 1))
+    return 0
+
+
+def cmd_montecarlo(args, progress: Progress) -> int:
+    from . import montecarlo
+
+    design = _load_design(args.design)
+    res = montecarlo.run(design, samples=args.samples, seed=args.seed, workers=args.workers,
+                         progress=progress)
+    if args.output:
+        montecarlo.write_outputs(res, design, Path(args.output))
+    for line in res.lines():
+        print(line)
+    return 0 if res.sound else 1
+
+
+def cmd_bench(args, progress: Progress) -> int:
+    from .bench import run_all
+
+    text = run_all(quick=args.quick, only=args.only, progress=progress)
+    Path(args.output).write_text(text, encoding="utf-8")
+    print(text)
+    return 0
+
+
+def cmd_examples(args, progress: Progress) -> int:
+    from .spec import EXAMPLES, example_path
+
+    for name in EXAMPLES:
+        print(f"{name}\t{example_path(name)}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="ismpc-gen", description="Certified integral sliding-mode parallel "
+                "controllers from nonlinear plant models, emitted as C99 and pure Python.")
+    p.add_argument("--version", action="version", version=f"ismpc-gen {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="show tracebacks")
+    common.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    common.add_argument("--json", action="store_true", help="machine-readable output on stdout")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("design", parents=[common], help="bounds + synthesis + render + report")
+    s.add_argument("spec", help="TOML spec or built-in example (pendulum, chua)")
+    s.add_argument("-o", "--output", help="output directory (default generated/<name>)")
+    s.add_argument("--refine", type=int, default=None, metavar="N",
+                   help="split slabs up to N times when an LMI is infeasible (Algorithm 2)")
+    s.add_argument("--precision", choices=("double", "single"), default="double")
+    s.add_argument("--no-report", action="store_true", help="skip report.md and plots")
+    s.set_defaults(func=cmd_design)
+
+    s = sub.add_parser("bounds", parents=[common], help="certified approximation-error brackets")
+    s.add_argument("spec")
+    s.add_argument("--mode", choices=("certified", "sampled", "explicit"), default=None)
+    s.add_argument("--tolerance", type=float, default=0.01, help="relative gap (default 0.01)")
+    s.set_defaults(func=cmd_bounds)
+
+    s = sub.add_parser("certify", parents=[common], help="re-check a design's LMI certificate")
+    s.add_argument("design", help="design.json or its directory")
+    s.set_defaults(func=cmd_certify)
+
+    s = sub.add_parser("render", parents=[common], help="render C and Python from design.json")
+    s.add_argument("design")
+    s.add_argument("-o", "--output", required=True)
+    s.add_argument("--precision", choices=("double", "single"), default="double")
+    s.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("check", parents=[common],
+                       help="re-render committed designs; exit 1 with a diff if anything differs")
+    s.add_argument("dirs", nargs="*", help="generated directories (default: generated/)")
+    s.set_defaults(func=cmd_check)
+
+    s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")
+    s.add_argument("dir")
+    s.add_argument("--target", choices=("host", "cortex-m4"), default="host")
+    s.set_defaults(func=cmd_verify)
+
+    s = sub.add_parser("simulate", parents=[common], help="closed-loop simulation")
+    s.add_argument("design", help="design.json, its directory, or a spec")
+    s.add_argument("--x0", required=True, help='e.g. "x1=82deg,x2=0"')
+    s.add_argument("--u0", default=None)
+    s.add_argument("--t-end", type=float, default=5.0)
+    s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
+    s.add_argument("-o", "--output", default=None)
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("montecarlo", parents=[common], help="Monte Carlo over the certified set")
+    s.add_argument("design")
+    s.add_argument("--samples", type=int, default=1000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=None)
+    s.add_argument("-o", "--output", default=None)
+    s.set_defaults(func=cmd_montecarlo)
+
+    s = sub.add_parser("report", parents=[common], help="write report.md and plots for a design")
+    s.add_argument("design")
+    s.add_argument("-o", "--output", default=None)
+    s.set_defaults(func=cmd_report)
+
+    s = sub.add_parser("bench", parents=[common], help="run every benchmark, write bench.md")
+    s.add_argument("--quick", action="store_true")
+    s.add_argument("--only", action="append", default=None,
+                   help="stage(s) to run: bounds, synthesis, codegen, simulate")
+    s.add_argument("-o", "--output", default="bench.md")
+    s.set_defaults(func=cmd_bench)
+
+    s = sub.add_parser("examples", parents=[common], help="list built-in examples")
+    s.set_defaults(func=cmd_examples)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    progress = default(quiet=args.quiet or args.json)
+    try:
+        return int(args.func(args, progress) or 0)
+    except IsmpcError as exc:
+        if args.debug:
+            raise
+        _err(f"error: {exc}")
+        if isinstance(exc, InfeasibleError) and exc.table:
+            _print_table(_console(), "per-LMI check", ["label", "slab", "max eig", ""],
+                         _lmi_rows(exc.table))
+        return exc.exit_code
+    except KeyboardInterrupt:
+        _err("interrupted; nothing was written")
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback
+        if args.debug:
+            raise
+        _err(f"internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)")
+        return 70
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
