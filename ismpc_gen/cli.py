@@ -67,7 +67,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
 def _load_design(path: str, *, certified: bool = True):
     from . import design as design_mod
 
-    d = design_mod.load(path)
+    d = design_mod.load(path)  # validates schema, shapes and numbers first
     if certified:
         _require_certificate(d)
     return d
@@ -123,9 +123,9 @@ def _lmi_rows(checks) -> list[list[str]]:
 # ----------------------------------------------------------------------------- commands
 
 def cmd_bounds(args, progress: Progress) -> int:
+    palm = _palm(args.spec)
     from .bounds import bounds_to_dict, compute_bounds
 
-    palm = _palm(args.spec)
     b = compute_bounds(palm, mode=args.mode, tolerance=args.tolerance, progress=progress)
     if args.json:
         print(json.dumps(bounds_to_dict(b), sort_keys=True, indent=1))
@@ -259,9 +259,10 @@ def cmd_check(args, progress: Progress) -> int:
 
 def cmd_certify(args, progress: Progress) -> int:
     from . import design as design_mod
-    from .certify import check_tree
 
     d = design_mod.load(args.design)
+    from .certify import check_tree
+
     checks = check_tree(d.data)
     bad = [c for c in checks if not c.ok]
     if args.json:

@@ -1,0 +1,79 @@
+"""The command line: exit codes, one-line errors naming the field, never a traceback."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+BAD = sorted((ROOT / "tests" / "bad_specs").glob("*.toml"))
+
+
+def run(*args, cwd=None, timeout=600):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "ismpc_gen.cli", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=env, timeout=timeout)
+
+
+@pytest.mark.parametrize("path", BAD[::7], ids=[p.stem for p in BAD[::7]])
+@pytest.mark.parametrize("command", ["bounds", "design"])
+def test_bad_spec_exit_2_one_line(path, command, tmp_path):
+    r = run(command, str(path), "-q", cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("ismpc-gen: error: ")
+    assert not (tmp_path / "generated").exists(), "nothing written on bad input"
+
+
+def test_malicious_spec_via_cli_executes_nothing(tmp_path):
+    spec = (ROOT / "tests" / "bad_specs" / "code_injection.toml").read_text()
+    spec = spec.replace("touch pwned", f"touch {tmp_path / 'pwned'}")
+    (tmp_path / "evil.toml").write_text(spec)
+    r = run("design", str(tmp_path / "evil.toml"), cwd=tmp_path)
+    assert r.returncode == 2
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_argument_errors_exit_2():
+    r = run("simulate")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    r = run("no-such-command")
+    assert r.returncode == 2
+
+
+def test_unknown_example_suggests():
+    r = run("bounds", "pendulumm")
+    assert r.returncode == 2
+    assert "Consider one of the built-in examples: chua, pendulum" in r.stderr
+
+
+def test_examples_listed():
+    r = run("examples")
+    assert r.returncode == 0
+    assert [l.split("\t")[0] for l in r.stdout.splitlines()] == ["chua", "pendulum"]
+
+
+def test_bad_design_json_exit_2(tmp_path):
+    (tmp_path / "design.json").write_text('{"schema": "ismpc-gen/design/0"}')
+    for cmd in (["certify", str(tmp_path)], ["render", str(tmp_path / "design.json"), "-o",
+                                               str(tmp_path / "out")], ["check", str(tmp_path)]):
+        r = run(*cmd)
+        assert r.returncode == 2, (cmd, r.stderr)
+        assert "schema is 'ismpc-gen/design/0'" in r.stderr
+        assert "Traceback" not in r.stderr
+    (tmp_path / "design.json").write_text('{"schema": "ismpc-gen/design/1", "system": {')
+    r = run("certify", str(tmp_path / "design.json"))
+    assert r.returncode == 2 and "is not valid JSON" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_version():
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.startswith("ismpc-gen ")
+    assert json.loads('"' + r.stdout.strip().split()[-1] + '"')
