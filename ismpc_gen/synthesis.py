@@ -2,27 +2,72 @@
 (switching terms), Algorithm 2's refinement loop, and the certified set of initial states.
 
 cvxpy objects never leave this module. Every solve is re-checked by :mod:`ismpc_gen.certify`
-(numpy eigenvalues) before it is accepted.
+(numpy eigenvalues) before it is accepted: a solver status is never trusted.
+
+Coordinates. The solver works in ``xbar = T z``, ``T = diag(h)`` with ``h`` the box half-widths
+(``max(|lower|, |upper|)`` per axis); every matrix leaving this module is mapped back to physical
+coordinates (``W = T W_z T``, ``H_i = T_u H_z T``, ``K_i = T_u K_z T^-1``, ``P = T^-1 P_z T^-1``,
+``D_i = T_u D_z``); :mod:`ismpc_gen.certify` documents the exact congruences.
+
+Pipeline of one attempt (Algorithm 2, steps 2-3):
+
+1. Lemma 1 (eq. ``lemmaf``): ``W_z >= I`` (normalisation), every LMI ``<= -margin I``;
+   options ``decay_rate`` (``+ 2 a W`` in every block), ``gain_bound`` (``[[g^2 I, H_z],
+   [H_z^T, W_z]] >= 0``, so ``||K_z|| <= g`` because ``W_z >= I``), ``input_speed`` ``s``
+   (``H_u + H_u^T <= -2 s W_uu``: the input loop is at least that fast, the explicit
+   Lemma 1 -> Theorem 2 coupling) and ``speed_limit`` ``r`` (``[[-r W, Acl W], [*, -r W]] <= 0``:
+   every closed-loop eigenvalue inside the disc of radius r, so the sampled input loop stays
+   usable at ``sample_time``).
+2. Algorithm 1 (offsets D_i): fixed ``offsets`` skip the search. Otherwise D = 0 is tried
+   first (one SDP; it respects the odd symmetry ``D_mirror = -D`` trivially) and, only if that
+   fails, a convex alternation replaces the paper's grid: with W fixed, the primal S-procedure
+   form ``[[Omega_i - tau W Q^T Q W, c_i - tau f W Q^T], [*, -tau (f^2 - 1)]]`` is *linear* in
+   ``(H_i, D_i, tau)``, so one SDP moves every D at once (mirrors tied by ``D_j' = -D_j`` for
+   odd-symmetric plants), then Lemma 1 is re-solved with the new D. Each round costs 2 SDPs.
+3. Theorem 2 (eq. ``lmi2``) with K fixed: LMIs in (P, eta). ``sliding_form = "paper"`` is the
+   printed theorem (S = R2^T P); ``"exact"`` is the extension documented in
+   :mod:`ismpc_gen.certify` (exact sliding-motion derivative, S = [0, I_m] i.e. L = 0, the
+   projection that does not amplify the unmatched PALM error). When it fails, up to
+   ``alternations`` rounds of a K-step (P fixed, W = P^-1: LMIs in K, eta, lambda, Lemma 1 kept
+   feasible) and a P-step (K fixed) lower the largest eigenvalue; this is the "alternating
+   between the two" coupling.
+4. Certified set of initial states: the final Theorem 2 solve adds ``[[P_z, e_k], [e_k^T,
+   r_k^2]] >= 0`` for every axis (the sublevel set ``{V <= 1}`` in the box; Theorem 2 is
+   homogeneous in (P, eta), so these only fix the scale) and minimises ``sum_k P_z,kk`` over the
+   states (maximises the set along the state axes). Soundness: on the box the error bounds hold,
+   so V decreases on every slab of the box; a sublevel set inside the box is therefore
+   invariant, and its sliding motion never leaves X x U (Remark 3.1 made certain).
+5. Theorem 1 (eqs. ``cont``, ``errd``): ``alpha_0 = 0``, ``alpha_j = eps_g,j ||S_x E||``,
+   ``upsilon_coeff_i = eps_f,i ||S_x E||`` (E = I unless structured uncertainty is on).
+
+Extensions (clearly labelled, each proved sound in :mod:`ismpc_gen.certify`):
+``per_slab_eps`` (each slab its own pair, the S-procedure is per slab anyway),
+``uncertain_rows = "auto"`` (rows of f that are affine have zero PALM error: R1 -> R1 E),
+``sliding_form = "exact"``.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import certify
 from .bounds import Bounds
+from .certify import LmiCheck
+from .errors import InfeasibleError, InputError
 from .progress import SILENT, Progress
 
-
-@dataclass(frozen=True)
-class LmiCheck:
-    """One LMI block re-checked in numpy: its largest eigenvalue (must be <= -margin)."""
-
-    label: str               # e.g. "lemma1.origin", "lemma1.slab", "theorem2.slab", "invariant.box"
-    slab: int | None
-    max_eig: float
-    ok: bool
+__all__ = [
+    "InvariantSet",
+    "Lemma1Certificate",
+    "LmiCheck",
+    "Synthesis",
+    "Theorem2Certificate",
+    "euler_dt",
+    "synthesize",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,6 +78,7 @@ class Lemma1Certificate:
     H: tuple[np.ndarray, ...]              # per slab (m, N)
     lam: tuple[float | None, ...]          # per slab; None for the origin slab
     checks: tuple[LmiCheck, ...]
+    decay_rate: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +90,8 @@ class Theorem2Certificate:
     eta: tuple[tuple[float, float, float] | None, ...]   # per slab (eta1, eta2, eta3); None origin
     eps: tuple[tuple[float, float], ...]                 # per slab (eps_f, eps_g) used
     checks: tuple[LmiCheck, ...]
+    form: str = "paper"                                  # "paper" | "exact" (extension)
+    rows: tuple[int, ...] | None = None                  # uncertain rows of f (None = all)
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,8 +123,742 @@ class Synthesis:
     solver: str
     attempts: tuple[str, ...]              # one line per Algorithm 2 attempt
     seconds: float = 0.0
+    max_speed: float = 0.0                 # largest |eig(R1 Abar_i + R2 K_i)| over the slabs
+    euler_dt: float = 0.0                  # largest dt with |1 + dt lambda| < 1 for all of them
 
 
-def synthesize(bounds: Bounds, *, progress: Progress = SILENT) -> Synthesis:
-    """Run Algorithm 2 on a PALM with its bounds; raise InfeasibleError with a per-LMI table."""
-    raise NotImplementedError
+# ----------------------------------------------------------------------------- options
+
+_FORMS = ("paper", "exact")
+
+
+@dataclass(frozen=True)
+class _Opts:
+    margin: float
+    decay_rate: float
+    gain_bound: float | None
+    input_speed: float | None
+    speed_limit: float | None
+    per_slab_eps: bool
+    invariant_set: bool
+    form: str
+    rows_mode: str
+    alternations: int
+    offsets: tuple[tuple[float, ...], ...] | None
+    gamma: float
+    delta: float
+
+
+def _options(opts) -> _Opts:
+    g = getattr
+    form = str(g(opts, "sliding_form", "paper"))
+    if form not in _FORMS:
+        raise InputError(f"unknown sliding_form {form!r}, expected one of {_FORMS}",
+                         field="design.sliding_form")
+    rows_mode = str(g(opts, "uncertain_rows", "all"))
+    if rows_mode not in ("all", "auto"):
+        raise InputError(f"unknown uncertain_rows {rows_mode!r}, expected 'all' or 'auto'",
+                         field="design.uncertain_rows")
+    margin = float(g(opts, "margin", 1e-6))
+    if not margin > 0:
+        raise InputError(f"margin must be positive, got {margin!r}", field="design.margin")
+    return _Opts(margin=margin, decay_rate=float(g(opts, "decay_rate", 0.0) or 0.0),
+                 gain_bound=g(opts, "gain_bound", None), input_speed=g(opts, "input_speed", None),
+                 speed_limit=g(opts, "speed_limit", None),
+                 per_slab_eps=bool(g(opts, "per_slab_eps", False)),
+                 invariant_set=bool(g(opts, "invariant_set", True)), form=form,
+                 rows_mode=rows_mode, alternations=int(g(opts, "alternations", 3)),
+                 offsets=g(opts, "offsets", None), gamma=float(g(opts, "gamma", 1.0)),
+                 delta=float(g(opts, "delta", 0.02)))
+
+
+# ----------------------------------------------------------------------------- context
+
+@dataclass(frozen=True, eq=False)
+class _Ctx:
+    h: np.ndarray
+    n: int
+    m: int
+    N: int
+    R1: np.ndarray
+    R2: np.ndarray
+    Abar: tuple[np.ndarray, ...]       # scaled (n, N)
+    Cz: tuple[np.ndarray, ...]         # scaled (n,)
+    q: tuple[np.ndarray, ...]          # scaled Q_i^T, (N,)
+    f: tuple[float, ...]
+    origin: int
+    mirror: tuple[int | None, ...]     # odd-symmetric partner slab, if any
+    reach: np.ndarray                  # distance 0 -> nearest face per axis, scaled
+    E: np.ndarray                      # (n, r) uncertain-row selector
+    rows: tuple[int, ...] | None
+
+
+def _uncertain_rows(palm, mode: str) -> tuple[int, ...] | None:
+    """Rows of f with a possibly nonzero PALM error; None means all (the paper).
+
+    A row whose Jacobian is constant is affine; with f(0) = 0 it is linear, every slab's A_i,
+    B_i rows equal that Jacobian row and C_i's row is 0, so e_i's row vanishes identically.
+    """
+    if mode == "all":
+        return None
+    rows = []
+    for k in range(palm.n):
+        jrow = palm.jacobian[k, :]
+        affine = all(not getattr(v, "free_symbols", set()) for v in jrow)
+        exact = affine and all(abs(float(s.C[k])) <= 1e-12 for s in palm.slabs)
+        if not exact:
+            rows.append(k)
+    if not rows:
+        rows = [0]
+    return tuple(rows) if len(rows) < palm.n else None
+
+
+def _context(palm, rows_mode: str) -> _Ctx:
+    lower = np.asarray(palm.lower, float)
+    upper = np.asarray(palm.upper, float)
+    h = np.maximum(-lower, upper)
+    if not np.all(h > 0) or np.any(lower > 0) or np.any(upper < 0):
+        raise InputError("the box X x U must contain the origin with nonzero width",
+                         field="region")
+    n, m, N = palm.n, palm.m, palm.N
+    Ab, Cz, q, f = [], [], [], []
+    for s in palm.slabs:
+        a, c, Q = certify._scaled_slab(h, n, s.A, s.B, s.C, np.zeros(m), s.Q)
+        Ab.append(a)
+        Cz.append(c[:n])
+        q.append(Q.reshape(-1))
+        f.append(float(s.f))
+    mirror: list[int | None] = [None] * len(palm.slabs)
+    L = len(palm.slabs)
+    for s in palm.slabs:
+        j = L - 1 - s.index
+        o = palm.slabs[j]
+        if (np.allclose(s.A, o.A, atol=1e-9) and np.allclose(s.B, o.B, atol=1e-9)
+                and np.allclose(s.C, -o.C, atol=1e-9)
+                and np.isclose(s.lower, -o.upper) and j != s.index):
+            mirror[s.index] = j
+    rows = _uncertain_rows(palm, rows_mode)
+    E = np.eye(n) if rows is None else np.eye(n)[:, list(rows)]
+    reach = np.minimum(-lower, upper) / h
+    return _Ctx(h=h, n=n, m=m, N=N, R1=np.eye(N)[:, :n], R2=np.eye(N)[:, n:], Abar=tuple(Ab),
+                Cz=tuple(Cz), q=tuple(q), f=tuple(f), origin=palm.origin_slab,
+                mirror=tuple(mirror), reach=reach, E=E, rows=rows)
+
+
+# ----------------------------------------------------------------------------- solving
+
+class _Solver:
+    """Clarabel by default, SCS as fallback; counts the SDPs it was asked to solve."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.used: set[str] = set()
+
+    def solve(self, prob) -> str:
+        import cvxpy as cp
+
+        self.count += 1
+        for name, kw in (("CLARABEL", {}), ("SCS", {"eps": 1e-9, "max_iters": 200000})):
+            try:
+                prob.solve(solver=name, **kw)
+            except (cp.error.SolverError, ArithmeticError, ValueError):
+                continue
+            if prob.status in ("optimal", "optimal_inaccurate"):
+                self.used.add(name)
+                return prob.status
+            if prob.status in ("infeasible", "unbounded"):
+                self.used.add(name)
+                return prob.status
+        return prob.status or "solver_error"
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)
+
+
+def _neg(M, margin: float):
+    """The cvxpy constraint sym(M) <= -margin I."""
+    return _sym(M) << -margin * np.eye(M.shape[0])
+
+
+# ----------------------------------------------------------------------------- Lemma 1
+
+def _lemma1_blocks_cp(ctx: _Ctx, W, H, lam, D, decay: float, tau_form: bool = False):
+    """cvxpy Lemma 1 blocks (scaled), one per slab, in slab order (eq. ``lemmaf``).
+
+    ``tau_form``: W is a constant, D an expression, lam holds tau (primal S-procedure form).
+    """
+    import cvxpy as cp
+
+    out = []
+    N = ctx.N
+    for i in range(len(ctx.Abar)):
+        AW = ctx.R1 @ ctx.Abar[i] @ W + ctx.R2 @ H[i]
+        Om = AW + AW.T + 2.0 * decay * W
+        if i == ctx.origin:
+            out.append(Om)
+            continue
+        c = cp.hstack([ctx.Cz[i], D[i]]) if not isinstance(D[i], np.ndarray) \
+            else np.concatenate([ctx.Cz[i], D[i]])
+        c = cp.reshape(c, (N, 1), order="C")
+        f = ctx.f[i]
+        Wq = cp.reshape(W @ ctx.q[i], (N, 1), order="C") if not isinstance(W, np.ndarray) \
+            else (W @ ctx.q[i]).reshape(N, 1)
+        if tau_form:
+            t = lam[i]
+            top = Om - t * (Wq @ Wq.T)
+            off = c - t * f * Wq
+            corner = cp.reshape(-t * (f * f - 1.0), (1, 1), order="C")
+        else:
+            li = lam[i]
+            top = Om - li * (c @ c.T)
+            off = Wq - li * f * c
+            corner = cp.reshape(li * (1.0 - f * f), (1, 1), order="C")
+        out.append(cp.bmat([[top, off], [off.T, corner]]))
+    return out
+
+
+def _design_constraints(ctx: _Ctx, W, H, o: _Opts):
+    """gain_bound, input_speed and speed_limit constraints on (W, H) (scaled)."""
+    import cvxpy as cp
+
+    cons = []
+    N, m = ctx.N, ctx.m
+    for i in range(len(ctx.Abar)):
+        if o.gain_bound is not None:
+            g = float(o.gain_bound)
+            cons.append(_sym(cp.bmat([[g * g * np.eye(m), H[i]], [H[i].T, W]])) >> 0)
+        if o.input_speed is not None:
+            Hu = H[i] @ ctx.R2
+            cons.append(_sym(Hu + Hu.T) << -2.0 * float(o.input_speed) * (ctx.R2.T @ W @ ctx.R2))
+        if o.speed_limit is not None:
+            r = float(o.speed_limit)
+            AW = ctx.R1 @ ctx.Abar[i] @ W + ctx.R2 @ H[i]
+            cons.append(_sym(cp.bmat([[-r * W, AW], [AW.T, -r * W]])) << 0)
+    del N
+    return cons
+
+
+def _lemma1_solve(ctx: _Ctx, Dz, o: _Opts, solver: _Solver, *, phase1: bool = False):
+    """Solve Lemma 1 for fixed scaled offsets; returns (status, Wz, Hz, lam, t)."""
+    import cvxpy as cp
+
+    N, m, L = ctx.N, ctx.m, len(ctx.Abar)
+    W = cp.Variable((N, N), symmetric=True)
+    H = [cp.Variable((m, N)) for _ in range(L)]
+    lam = [cp.Variable(nonneg=True) for _ in range(L)]
+    blocks = _lemma1_blocks_cp(ctx, W, H, lam, Dz, o.decay_rate)
+    ms = 10.0 * o.margin
+    if phase1:
+        t = cp.Variable()
+        cons = [W >> 0, cp.trace(W) == N]
+        cons += [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
+        cons += [lam[i] >= 0 for i in range(L)]
+        prob = cp.Problem(cp.Minimize(t), cons + _design_constraints(ctx, W, H, o))
+    else:
+        t = None
+        cons = [_sym(W) >> np.eye(N)] + [_neg(b, ms) for b in blocks]
+        cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
+        prob = cp.Problem(cp.Minimize(0), cons + _design_constraints(ctx, W, H, o))
+    status = solver.solve(prob)
+    if W.value is None:
+        return status, None, None, None, None
+    Hv = [np.asarray(x.value, float) for x in H]
+    lv = [None if i == ctx.origin else float(lam[i].value) for i in range(L)]
+    return status, _sym(np.asarray(W.value, float)), Hv, lv, \
+        (None if t is None else float(t.value))
+
+
+def _offset_step(ctx: _Ctx, Wz: np.ndarray, o: _Opts, solver: _Solver):
+    """Algorithm 1, convex step: W fixed, LMIs linear in (H_i, D_i, tau_i); returns D_z."""
+    import cvxpy as cp
+
+    N, m, L = ctx.N, ctx.m, len(ctx.Abar)
+    H = [cp.Variable((m, N)) for _ in range(L)]
+    tau = [cp.Variable(nonneg=True) for _ in range(L)]
+    Dv = [cp.Variable(m) for _ in range(L)]
+    t = cp.Variable()
+    blocks = _lemma1_blocks_cp(ctx, Wz, H, tau, Dv, o.decay_rate, tau_form=True)
+    cons = [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
+    cons += [Dv[ctx.origin] == 0, t >= -1.0]
+    for i, j in enumerate(ctx.mirror):
+        if j is not None and j < i:
+            cons.append(Dv[i] == -Dv[j])
+    prob = cp.Problem(cp.Minimize(t), cons + _design_constraints(ctx, Wz, H, o))
+    solver.solve(prob)
+    if Dv[0].value is None:
+        return None
+    return [np.asarray(d.value, float).reshape(m) for d in Dv]
+
+
+# ----------------------------------------------------------------------------- Theorem 2
+
+def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str):
+    """cvxpy Theorem 2 blocks (scaled), one per slab (eq. ``lmi2`` or the exact extension).
+
+    Either P or every K[i] is a variable; the other is constant. ``K[i]`` is the scaled gain,
+    ``cz[i] = [C_z; D_z]`` the scaled affine term.
+    """
+    import cvxpy as cp
+
+    N, m = ctx.N, ctx.m
+    E = ctx.E
+    r = E.shape[1]
+    T2 = np.diag(ctx.h ** 2)
+    Ur2 = np.diag((E.T @ ctx.h[:ctx.n]) ** 2)
+    out, etas = [], []
+    for i in range(len(ctx.Abar)):
+        Acl = ctx.R1 @ ctx.Abar[i] + ctx.R2 @ K[i]
+        PA = P @ Acl
+        Lam = PA + PA.T
+        ef, eg = float(eps[i][0]), float(eps[i][1])
+        X = P @ ctx.R1 @ E
+        Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == "paper" else np.zeros((r, r))
+        PR2 = P @ ctx.R2
+        if i == ctx.origin:
+            e0 = cp.Variable(nonneg=True)
+            etas.append(e0)
+            rows = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
+            if form == "paper":
+                rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
+                        [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2)]]
+            out.append(cp.bmat(rows))
+            continue
+        e1, e2, e3 = (cp.Variable(nonneg=True) for _ in range(3))
+        etas.append((e1, e2, e3))
+        q = ctx.q[i].reshape(N, 1)
+        f = ctx.f[i]
+        c = np.asarray(cz[i], float).reshape(N, 1)
+        col = P @ c - e3 * f * q
+        corner = cp.reshape(e2 * eg * eg - e3 * (f * f - 1.0), (1, 1), order="C")
+        zr = np.zeros((r, r))
+        z1 = np.zeros((r, 1))
+        rows = [[Lam + e1 * ef * ef * T2 - e3 * (q @ q.T), X, X, col],
+                [X.T, Pee - e1 * Ur2, zr, z1],
+                [X.T, zr, Pee - e2 * Ur2, z1],
+                [col.T, z1.T, z1.T, corner]]
+        if form == "paper":
+            rows[0].append(PR2)
+            rows[1].append(np.zeros((r, m)))
+            rows[2].append(np.zeros((r, m)))
+            rows[3].append(np.zeros((1, m)))
+            rows.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
+                         -0.5 * (ctx.R2.T @ P @ ctx.R2)])
+        out.append(cp.bmat(rows))
+    return out, etas
+
+
+def _eta_values(ctx, etas):
+    eta0 = float(etas[ctx.origin].value)
+    eta = tuple(None if i == ctx.origin else tuple(float(v.value) for v in etas[i])
+                for i in range(len(etas)))
+    return eta0, eta
+
+
+def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: str):
+    """mode 'final': strict LMIs, box normalisation (+ invariant objective);
+    mode 'phase1': minimise the largest eigenvalue t with trace(P_z) = N."""
+    import cvxpy as cp
+
+    N = ctx.N
+    P = cp.Variable((N, N), symmetric=True)
+    blocks, etas = _theorem2_blocks_cp(ctx, P, Kz, cz, eps, o.form)
+    if mode == "phase1":
+        t = cp.Variable()
+        cons = [P >> 0, cp.trace(P) == N] + [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
+        prob = cp.Problem(cp.Minimize(t), cons)
+    else:
+        t = None
+        ms = 10.0 * o.margin
+        cons = [_neg(b, ms) for b in blocks] + [_sym(P) >> ms * np.eye(N)]
+        for k in range(N):
+            ek = np.zeros((N, 1))
+            ek[k] = 1.0
+            rk = ctx.reach[k] * (1.0 - 1e-6)
+            cons.append(_sym(cp.bmat([[P, ek], [ek.T, np.array([[rk * rk]])]])) >> 0)
+        for e in etas:
+            for v in (e if isinstance(e, tuple) else (e,)):
+                cons.append(v >= ms)
+        obj = cp.Minimize(sum(P[k, k] for k in range(ctx.n))) if o.invariant_set \
+            else cp.Minimize(0)
+        prob = cp.Problem(obj, cons)
+    status = solver.solve(prob)
+    if P.value is None or any(v.value is None for e in etas
+                              for v in (e if isinstance(e, tuple) else (e,))):
+        return status, None, None, None, None
+    eta0, eta = _eta_values(ctx, etas)
+    return status, _sym(np.asarray(P.value, float)), eta0, eta, \
+        (None if t is None else float(t.value))
+
+
+def _gain_step(ctx: _Ctx, Pz: np.ndarray, eps, Dz, o: _Opts, solver: _Solver):
+    """K-step of the alternation: P fixed, W_z = P_z^-1 (normalised to W_z >= I); variables
+    K_z, eta, lambda. Lemma 1 stays strictly feasible; Theorem 2's largest eigenvalue is
+    minimised. Returns scaled gains or None."""
+    import cvxpy as cp
+
+    N, m, L = ctx.N, ctx.m, len(ctx.Abar)
+    Wz = np.linalg.inv(Pz)
+    Wz = _sym(Wz / np.linalg.eigvalsh(Wz)[0])
+    K = [cp.Variable((m, N)) for _ in range(L)]
+    H = [K[i] @ Wz for i in range(L)]
+    lam = [cp.Variable(nonneg=True) for _ in range(L)]
+    t = cp.Variable()
+    ms = 10.0 * o.margin
+    cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
+    blocks, _ = _theorem2_blocks_cp(ctx, Pz, K, cz, eps, o.form)
+    l1 = _lemma1_blocks_cp(ctx, Wz, H, lam, Dz, o.decay_rate)
+    cons = [_sym(b) << t * np.eye(b.shape[0]) for b in blocks] + [_neg(b, ms) for b in l1]
+    cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
+    cons += _design_constraints(ctx, Wz, H, o)
+    prob = cp.Problem(cp.Minimize(t), cons)
+    solver.solve(prob)
+    if K[0].value is None:
+        return None
+    return [np.asarray(k.value, float) for k in K]
+
+
+# ----------------------------------------------------------------------------- assembly
+
+def _slab_dicts(palm, K, D):
+    return [{"A": s.A, "B": s.B, "C": s.C, "D": D[s.index], "Q": s.Q, "f": s.f,
+             "contains_origin": s.contains_origin, "K": K[s.index]} for s in palm.slabs]
+
+
+def _eps_per_slab(bounds: Bounds, o: _Opts) -> tuple[tuple[float, float], ...]:
+    out = []
+    for sb in bounds.slabs:
+        origin = sb.index == bounds.palm.origin_slab
+        if o.per_slab_eps:
+            out.append((float(sb.eps_f), 0.0 if origin else float(sb.eps_g)))
+        elif origin:
+            out.append((float(bounds.eps_f0.value), 0.0))
+        else:
+            out.append((float(bounds.eps_f.value), float(bounds.eps_g.value)))
+    return tuple(out)
+
+
+def euler_dt(K, palm) -> tuple[float, float]:
+    """(largest |eig|, largest stable forward-Euler step) of the nominal closed loops.
+
+    The sampled controller integrates ``u <- u + dt * udot``; for an eigenvalue ``lambda`` with
+    negative real part, ``|1 + dt lambda| < 1`` iff ``dt < -2 Re(lambda) / |lambda|^2``.
+    """
+    fastest, dt = 0.0, float("inf")
+    for s in palm.slabs:
+        Acl = np.vstack([s.Abar, K[s.index]])
+        ev = np.linalg.eigvals(Acl)
+        fastest = max(fastest, float(np.max(np.abs(ev))))
+        for lam in ev:
+            if lam.real < 0:
+                dt = min(dt, float(-2.0 * lam.real / abs(lam) ** 2))
+            else:
+                dt = 0.0
+    return fastest, dt
+
+
+def _table(checks) -> list[tuple[str, int | None, float]]:
+    return [(c.label, c.slab, c.max_eig) for c in checks]
+
+
+def _phys_K(ctx: _Ctx, Kz):
+    return [ctx.h[ctx.n:, None] * np.asarray(k) / ctx.h[None, :] for k in Kz]
+
+
+def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
+             log: list[str]) -> Synthesis:
+    palm = bounds.palm
+    ctx = _context(palm, o.rows_mode)
+    h, n, L = ctx.h, ctx.n, len(palm.slabs)
+    eps = _eps_per_slab(bounds, o)
+    label = f"{L} slabs, eps mode {bounds.mode}, form {o.form}"
+    # ---- Algorithm 1 + Lemma 1
+    if o.offsets is not None:
+        if len(o.offsets) != L or any(len(d) != ctx.m for d in o.offsets):
+            raise InputError(f"offsets must give {L} vectors of length {ctx.m}",
+                             field="design.offsets")
+        Dz = [np.asarray(d, float) / h[n:] for d in o.offsets]
+        if np.any(Dz[ctx.origin] != 0):
+            raise InputError("the origin slab's offset must be 0 (D_0 = 0, eq. surf)",
+                             field="design.offsets")
+        searches = 0
+    else:
+        Dz = [np.zeros(ctx.m) for _ in range(L)]
+        searches = 3
+    with progress.task("Lemma 1 (gains, offsets)", total=None) as task:
+        for rnd in range(searches + 1):
+            status, Wz, Hz, lam, _ = _lemma1_solve(ctx, Dz, o, solver)
+            task.advance()
+            ok = Wz is not None and all(
+                c.ok for c in _lemma1_checks(ctx, palm, Wz, Hz, lam, Dz, o))
+            if ok or rnd == searches:
+                break
+            _, Wp, _, _, _ = _lemma1_solve(ctx, Dz, o, solver, phase1=True)
+            if Wp is None:
+                break
+            Wn = Wp / max(np.linalg.eigvalsh(Wp)[0], 1e-12)
+            newD = _offset_step(ctx, _sym(Wn), o, solver)
+            if newD is None:
+                break
+            Dz = newD
+    if not ok:
+        _, Wp, Hp, lp, _ = _lemma1_solve(ctx, Dz, o, solver, phase1=True)
+        if Wp is not None:
+            Wp = Wp / max(np.linalg.eigvalsh(Wp)[0], 1e-12)
+            lp = [None if v is None else v for v in lp]
+            table = _table(_lemma1_checks(ctx, palm, Wp, Hp, lp, Dz, o, skip_norm=True))
+        else:
+            table = [("lemma1.origin", ctx.origin, float("inf"))]
+        log.append(f"{label}: Lemma 1 infeasible ({status})")
+        raise InfeasibleError(
+            f"Lemma 1 (eq. lemmaf) has no certified solution on {L} slabs", table=table,
+            hint=_hint(table, o), attempts=log)
+    Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(L)]
+    # ---- Theorem 2, with the K/P alternation if needed
+    cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
+    lam1 = lam
+    W1 = Wz
+    res = None
+    with progress.task("Theorem 2 (sliding surface)", total=None) as task:
+        for rnd in range(o.alternations + 1):
+            status, Pz, eta0, eta, _ = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="final")
+            task.advance()
+            if Pz is not None:
+                cand = _assemble(bounds, ctx, o, eps, Kz, Dz, W1, lam1, Pz, eta0, eta)
+                if all(c.ok for c in cand[1]):
+                    res = cand[0]
+                    break
+            if rnd == o.alternations:
+                break
+            _, Pp, _, _, tp = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="phase1")
+            if Pp is None:
+                break
+            progress.log(f"alternation {rnd + 1}: Theorem 2 largest eigenvalue {tp:.3g}")
+            newK = _gain_step(ctx, Pp, eps, Dz, o, solver)
+            if newK is None:
+                break
+            Kz = newK
+            W1 = np.linalg.inv(Pp)
+            W1 = _sym(W1 / np.linalg.eigvalsh(W1)[0])
+            lam1 = _lemma1_lambda(ctx, W1, Kz, Dz, o, solver)
+            if lam1 is None:
+                break
+    if res is None:
+        _, Pp, e0, et, tp = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="phase1")
+        if Pp is not None:
+            blocks = certify.theorem2_blocks(
+                h, n, _slab_dicts(palm, _phys_K(ctx, Kz), _phys_D(ctx, Dz)),
+                _phys_P(ctx, Pp), _surface(ctx, Pp, o), e0, et, eps, form=o.form,
+                rows=ctx.rows)
+            table = _table([c for c in certify.check_blocks(blocks, o.margin)
+                            if c.label in ("theorem2.origin", "theorem2.slab")])
+        else:
+            table = [("theorem2.slab", None, float("inf"))]
+        log.append(f"{label}: Theorem 2 infeasible (largest eigenvalue "
+                   f"{max(r[2] for r in table):.3g})")
+        raise InfeasibleError(
+            f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
+            f"with eps_f0={bounds.eps_f0.value:.4g}, eps_f={bounds.eps_f.value:.4g}, "
+            f"eps_g={bounds.eps_g.value:.4g} ({bounds.mode})",
+            table=table, hint=_hint(table, o), attempts=log)
+    log.append(f"{label}: designed")
+    return res
+
+
+def _phys_D(ctx: _Ctx, Dz):
+    return [ctx.h[ctx.n:] * np.asarray(d, float) for d in Dz]
+
+
+def _phys_P(ctx: _Ctx, Pz):
+    return _sym(Pz / np.outer(ctx.h, ctx.h))
+
+
+def _surface(ctx: _Ctx, Pz, o: _Opts) -> np.ndarray:
+    """S = R2^T P (paper) or [0, I_m] (exact extension, L = 0), physical."""
+    if o.form == "paper":
+        return _phys_P(ctx, Pz)[ctx.n:, :].copy()
+    return np.hstack([np.zeros((ctx.m, ctx.n)), np.eye(ctx.m)])
+
+
+def _lemma1_checks(ctx, palm, Wz, Hz, lam, Dz, o, skip_norm: bool = False):
+    h = ctx.h
+    W = Wz * np.outer(h, h)
+    H = [h[ctx.n:, None] * np.asarray(x) * h[None, :] for x in Hz]
+    Kp = [np.linalg.solve(W.T, x.T).T for x in H]
+    blocks = certify.lemma1_blocks(h, ctx.n, _slab_dicts(palm, Kp, _phys_D(ctx, Dz)), W, H,
+                                   lam, o.decay_rate)
+    if skip_norm:
+        blocks = [b for b in blocks if b.label in ("lemma1.origin", "lemma1.slab")]
+    return certify.check_blocks(blocks, o.margin)
+
+
+def _lemma1_lambda(ctx, Wz, Kz, Dz, o, solver):
+    """Lemma 1 multipliers for fixed W and K (after a K-step): one small SDP."""
+    import cvxpy as cp
+
+    L = len(ctx.Abar)
+    lam = [cp.Variable(nonneg=True) for _ in range(L)]
+    H = [np.asarray(Kz[i]) @ Wz for i in range(L)]
+    ms = 10.0 * o.margin
+    blocks = _lemma1_blocks_cp(ctx, Wz, H, lam, Dz, o.decay_rate)
+    cons = [_neg(b, ms) for i, b in enumerate(blocks) if i != ctx.origin]
+    cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
+    prob = cp.Problem(cp.Minimize(0), cons or [lam[0] >= 0])
+    solver.solve(prob)
+    if any(lam[i].value is None for i in range(L) if i != ctx.origin):
+        return None
+    return [None if i == ctx.origin else float(lam[i].value) for i in range(L)]
+
+
+def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
+    """Map a solution back to physical coordinates, re-check every LMI, build the record."""
+    palm = bounds.palm
+    h, n = ctx.h, ctx.n
+    K = _phys_K(ctx, Kz)
+    D = _phys_D(ctx, Dz)
+    W = _sym(Wz * np.outer(h, h))
+    H = [K[i] @ W for i in range(len(K))]
+    # K is recomputed from the stored (W, H) so the certificate and the gains agree exactly.
+    K = [np.linalg.solve(W.T, x.T).T for x in H]
+    P = _phys_P(ctx, Pz)
+    S = _surface(ctx, Pz, o)
+    slabs = _slab_dicts(palm, K, D)
+    l1 = certify.check_blocks(certify.lemma1_blocks(h, n, slabs, W, H, lam, o.decay_rate),
+                              o.margin)
+    t2 = certify.check_blocks(certify.theorem2_blocks(h, n, slabs, P, S, eta0, eta, eps,
+                                                      form=o.form, rows=ctx.rows), o.margin)
+    inv = None
+    ichecks: tuple[LmiCheck, ...] = ()
+    if o.invariant_set:
+        Pinv = np.linalg.inv(P)
+        reach = np.minimum(-np.asarray(palm.lower, float), np.asarray(palm.upper, float))
+        level = float(np.min(reach ** 2 / np.diag(Pinv))) * (1.0 - 1e-9)
+        ichecks = certify.check_blocks(
+            certify.invariant_blocks(h, palm.lower, palm.upper, P, level), o.margin)
+        max_abs = tuple(float(np.sqrt(level / P[k, k])) for k in range(ctx.N))
+        inv = InvariantSet(P=P, level=level, max_abs=max_abs, checks=ichecks)
+    Sx = S[:, :n] @ ctx.E
+    nS = float(np.linalg.norm(Sx, 2)) if Sx.size else 0.0
+    alpha = tuple(0.0 if s.contains_origin else eps[s.index][1] * nS for s in palm.slabs)
+    ups = tuple(eps[s.index][0] * nS for s in palm.slabs)
+    fastest, dt = euler_dt(K, palm)
+    syn = Synthesis(
+        bounds=bounds, K=tuple(K), D=tuple(D), S=S, alpha=alpha, upsilon_coeff=ups,
+        gamma=o.gamma, delta=o.delta,
+        lemma1=Lemma1Certificate(W=W, H=tuple(H), lam=tuple(lam), checks=l1,
+                                 decay_rate=o.decay_rate),
+        theorem2=Theorem2Certificate(P=P, eta0=eta0, eta=tuple(eta), eps=tuple(eps), checks=t2,
+                                     form=o.form, rows=ctx.rows),
+        invariant_set=inv, scaling=h.copy(), margin=o.margin, sdp_count=0, solver="",
+        attempts=(), max_speed=fastest, euler_dt=dt)
+    return syn, tuple(l1) + tuple(t2) + tuple(ichecks)
+
+
+def _hint(table, o: _Opts) -> str:
+    worst = max(table, key=lambda r: r[2]) if table else ("?", None, 0.0)
+    where = f"{worst[0]} on slab {worst[1]}" if worst[1] is not None else worst[0]
+    tips = ["Consider --refine (more slabs)", "a smaller region"]
+    if worst[0].startswith("theorem2"):
+        if o.form == "paper":
+            tips.append("design.sliding_form = 'exact' (extension)")
+        if not o.per_slab_eps:
+            tips.append("design.per_slab_eps = true (extension)")
+        if o.rows_mode == "all":
+            tips.append("design.uncertain_rows = 'auto' (extension)")
+    return f"Worst: {where} (max eigenvalue {worst[2]:.3g}). " + ", ".join(tips)
+
+
+def _refined_partition(palm, table) -> tuple[list[float], list[tuple[float, ...]]]:
+    """Split the slabs named in the failing rows (and their mirrors) at their midpoints.
+
+    The origin slab [a, b] is split into [a, a/2], [a/2, b/2], [b/2, b] so one slab keeps the
+    origin. Operating points: slab centres along theta (0 for the origin slab).
+    """
+    L = len(palm.slabs)
+    bad = {r[1] for r in table if r[1] is not None and r[2] > -1e-12}
+    if not bad:
+        bad = set(range(L))
+    bad |= {L - 1 - i for i in bad}
+    theta = np.asarray(palm.theta, float)
+    tt = float(theta @ theta)
+    bps: list[float] = []
+    ops: list[tuple[float, ...]] = []
+
+    def op_at(base, sigma):
+        base = np.asarray(base, float)
+        return tuple(float(v) for v in base + (sigma - float(theta @ base)) * theta / tt)
+
+    for s in palm.slabs:
+        a, b = float(s.lower), float(s.upper)
+        if s.index not in bad:
+            pieces = [(a, b, s.operating_point)]
+        elif s.contains_origin:
+            pieces = [(a, a / 2, None), (a / 2, b / 2, np.zeros(palm.N)), (b / 2, b, None)]
+        else:
+            mid = 0.5 * (a + b)
+            pieces = [(a, mid, None), (mid, b, None)]
+        for lo, hi, op in pieces:
+            if not bps:
+                bps.append(lo)
+            bps.append(hi)
+            if op is None:
+                op = op_at(s.operating_point, 0.5 * (lo + hi))
+            ops.append(tuple(float(v) for v in op))
+    return bps, ops
+
+
+def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
+               refine: int | None = None) -> Synthesis:
+    """Run Algorithm 2 on a PALM with its bounds; raise InfeasibleError with a per-LMI table.
+
+    Parameters
+    ----------
+    bounds : the bounds stage's record (its ``palm.spec.design`` holds the options).
+    progress : progress reporter.
+    refine : maximum number of refinements (Algorithm 2, step 4); defaults to
+        ``design.refine_limit``. Each refinement splits the failing slabs and recomputes the
+        PALM (eq. ``pls``) and the bounds (eq. ``erro1``).
+
+    Returns
+    -------
+    Synthesis
+        Gains, offsets, surface, switching terms and the re-checked certificates (physical
+        coordinates), with ``sdp_count`` and one line per attempt.
+
+    Raises
+    ------
+    InfeasibleError
+        With ``table`` = [(label, slab, max_eig), ...] (phase-1 eigenvalues: positive = the
+        LMI that fails) and ``attempts``.
+    """
+    t0 = time.perf_counter()
+    o = _options(bounds.palm.spec.design)
+    limit = int(getattr(bounds.palm.spec.design, "refine_limit", 0) if refine is None
+                else refine)
+    solver = _Solver()
+    log: list[str] = []
+    current = bounds
+    for attempt in range(limit + 1):
+        try:
+            syn = _attempt(current, o, solver, progress, log)
+        except InfeasibleError as exc:
+            if attempt == limit:
+                raise InfeasibleError(exc.message, table=exc.table, hint=exc.hint,
+                                      attempts=log) from None
+            from . import bounds as bounds_mod
+            from . import model as model_mod
+            from . import spec as spec_mod
+
+            bps, ops = _refined_partition(current.palm, exc.table)
+            progress.log(f"refine: {len(current.palm.slabs)} -> {len(ops)} slabs")
+            new_spec = spec_mod.with_partition(current.palm.spec, bps, ops)
+            palm = model_mod.build_palm(new_spec)
+            current = bounds_mod.compute_bounds(palm, mode=current.mode, progress=progress)
+            if o.offsets is not None:
+                o = _options(new_spec.design)
+            continue
+        solver_name = "+".join(sorted(solver.used)) or "CLARABEL"
+        return Synthesis(**{**syn.__dict__, "sdp_count": solver.count, "solver": solver_name,
+                            "attempts": tuple(log),
+                            "seconds": round(time.perf_counter() - t0, 3)})
+    raise AssertionError("unreachable")  # pragma: no cover

@@ -1,0 +1,70 @@
+"""Simulation benchmarks: wall time per example and mode, Monte Carlo throughput 1 vs 2 workers.
+
+Designs are the committed ``generated/<name>/design.json``; an example without one gives a row
+saying so. Timings are printed, never asserted; the 1- and 2-worker Monte Carlo runs use the
+same starts in the same invocation so their ratio is meaningful on a noisy machine.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .. import design as design_mod
+from .. import montecarlo, report
+from .. import simulate as sim
+
+EXAMPLES = ("pendulum", "chua")
+
+
+def _design(name: str):
+    for root in (Path.cwd(), Path(__file__).resolve().parents[2]):
+        p = root / "generated" / name / "design.json"
+        if p.exists():
+            return design_mod.load(p), str(p.relative_to(root))
+    return None, None
+
+
+def run(quick: bool = False) -> list[dict]:
+    """Rows ``{"benchmark", "value", "unit", "note"}``; see the module docstring."""
+    rows: list[dict] = []
+    for name in EXAMPLES:
+        d, where = _design(name)
+        if d is None:
+            rows.append({"benchmark": f"{name}: simulate", "value": "", "unit": "",
+                         "note": f"no generated/{name}/design.json; run `ismpc-gen design {name}`"})
+            continue
+        plant = sim.Plant(d)
+        starts = report.default_runs(d)
+        label, x0, t_end = starts[-1] if starts else ("origin", {}, 5.0)
+        if quick:
+            t_end = min(t_end, 2.0)
+        for mode in ("continuous", "sampled"):
+            t0 = time.perf_counter()
+            r = sim.simulate(d, x0, t_end=t_end, mode=mode, plant=plant)
+            dt = time.perf_counter() - t0
+            extra = (f"{r.stats.get('steps', 0)} steps, {r.stats.get('nfev', 0)} RHS evals"
+                     if mode == "continuous" else
+                     f"{r.stats.get('samples', 0)} samples of {d.sample_time:g} s")
+            rows.append({"benchmark": f"{name}: simulate {label}, {mode}", "value": dt,
+                         "unit": "s", "note": f"t_end {t_end:g} s, {r.status}; {extra} "
+                                              f"({where})"})
+        samples = 8 if quick else 40
+        mc_t_end = 2.0 if quick else 5.0
+        rates = {}
+        for workers in (1, 2):
+            res = montecarlo.run(d, samples=samples, seed=0, workers=workers, t_end=mc_t_end)
+            rates[workers] = samples / res.seconds
+            rows.append({"benchmark": f"{name}: Monte Carlo, {workers} worker(s)",
+                         "value": rates[workers], "unit": "runs/s",
+                         "note": f"{samples} starts, t_end {mc_t_end:g} s, "
+                                 f"{sum(o == 'converged' for o in res.outcomes)} converged"})
+        rows.append({"benchmark": f"{name}: Monte Carlo speed-up 2 vs 1 workers",
+                     "value": rates[2] / rates[1], "unit": "x",
+                     "note": "same starts, same run; the 2 cores are shared with other work"})
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for row in run(quick=True):
+        print(row)

@@ -1,0 +1,379 @@
+"""Monte Carlo over the certified set and the whole box: does the design hold on the real plant?
+
+Starts are drawn with a fixed seed: half uniformly inside the certified set of initial states
+``{xbar : xbar^T P xbar <= level}`` (design.json ``certificate.invariant_set``, the extension of
+Remark 3.1; these starts carry their ``u(0)`` component), half uniformly over X with the paper's
+``u(0) = 0``. Each start is simulated by :func:`ismpc_gen.simulate.simulate`, in parallel over a
+:class:`concurrent.futures.ProcessPoolExecutor` whose workers receive the design as its JSON bytes.
+
+Outcomes: ``converged`` (stayed in X x U and ``||x||`` settled below its tolerance by ``t_end``),
+``stayed`` (stayed but did not settle), ``left`` (left X x U; the time and face are kept),
+``failed`` (the integrator gave up). Every start inside the certified set that does not converge
+is a soundness failure of the certificate and is listed with its start, never dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import design as design_mod
+from .design import Design
+from .errors import InputError
+from .progress import SILENT, Progress
+from .simulate import Plant, _r, simulate
+
+OUTCOMES = ("converged", "stayed", "left", "failed")
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """All runs of one Monte Carlo study, in start order (independent of scheduling).
+
+    Attributes
+    ----------
+    starts : numpy.ndarray, shape (K, N)
+        ``xbar(0) = [x0; u0]`` per run.
+    source : tuple of str
+        ``"certified"`` (drawn inside the certified set) or ``"box"`` (drawn over X).
+    inside : numpy.ndarray of bool, shape (K,)
+        ``xbar(0)^T P xbar(0) <= level`` (a box start can fall inside the set too).
+    outcomes : tuple of str
+        One of :data:`OUTCOMES` per run.
+    left_time, converged_time, sliding_time : numpy.ndarray, shape (K,)
+        NaN where not applicable.
+    left_bound, messages : tuple of str
+    """
+
+    design_name: str
+    seed: int
+    samples: int
+    t_end: float
+    mode: str
+    starts: np.ndarray
+    source: tuple[str, ...]
+    inside: np.ndarray
+    outcomes: tuple[str, ...]
+    left_time: np.ndarray
+    left_bound: tuple[str, ...]
+    converged_time: np.ndarray
+    sliding_time: np.ndarray
+    messages: tuple[str, ...]
+    has_certified_set: bool
+    workers: int = 1
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def fractions(self) -> dict:
+        """Counts and fractions that stay in X x U and converge, inside vs outside the set."""
+        out = {}
+        inside = np.asarray(self.inside, bool)
+        oc = np.asarray(self.outcomes)
+        for key, sel in (("inside", inside), ("outside", ~inside), ("all", np.ones_like(inside))):
+            k = int(sel.sum())
+            stayed = int(np.isin(oc[sel], ("converged", "stayed")).sum())
+            conv = int((oc[sel] == "converged").sum())
+            out[key] = {
+                "count": k, "stayed": stayed, "converged": conv,
+                "stayed_fraction": None if k == 0 else stayed / k,
+                "converged_fraction": None if k == 0 else conv / k,
+            }
+        return out
+
+    def failures_inside(self) -> list[dict]:
+        """Starts inside the certified set that left X x U or failed: soundness failures."""
+        return [r for r in self._inside_rows() if r["outcome"] in ("left", "failed")]
+
+    def slow_inside(self) -> list[dict]:
+        """Starts inside the certified set that stayed but had not settled by ``t_end``.
+
+        Not a soundness failure by itself (the certificate promises asymptotic convergence,
+        not a settling time), but listed so that it is seen; consider a longer ``t_end``.
+        """
+        return [r for r in self._inside_rows() if r["outcome"] == "stayed"]
+
+    def _inside_rows(self) -> list[dict]:
+        rows = []
+        for k in range(len(self.outcomes)):
+            if self.inside[k] and self.outcomes[k] != "converged":
+                rows.append({
+                    "index": k, "start": [float(v) for v in self.starts[k]],
+                    "outcome": self.outcomes[k], "source": self.source[k],
+                    "left_time": None if math.isnan(self.left_time[k])
+                    else float(self.left_time[k]),
+                    "bound": self.left_bound[k] or None, "message": self.messages[k],
+                })
+        return rows
+
+    @property
+    def sound(self) -> bool:
+        """No start inside the certified set left X x U or failed (True without a set)."""
+        return not self.failures_inside()
+
+    def lines(self) -> list[str]:
+        """A human-readable summary: fractions inside/outside, then every start inside the
+        certified set that did not converge (soundness failures first)."""
+        fr = self.fractions()
+        out = [f"{self.design_name}: {self.samples} starts (seed {self.seed}, {self.mode}, "
+               f"t_end {self.t_end:g} s, {self.workers} workers, {self.seconds:.1f} s)"]
+        for key in ("inside", "outside"):
+            v = fr[key]
+            if v["count"] == 0:
+                out.append(f"  {key} the certified set: no starts")
+                continue
+            out.append(f"  {key} the certified set: {v['count']} starts, stayed in X x U "
+                       f"{v['stayed']} ({100 * v['stayed_fraction']:.1f}%), converged "
+                       f"{v['converged']} ({100 * v['converged_fraction']:.1f}%)")
+        if not self.has_certified_set:
+            out.append("  the design has no certified set of initial states")
+        fails = self.failures_inside()
+        if fails:
+            out.append(f"  SOUNDNESS FAILURE: {len(fails)} start(s) inside the certified set "
+                       "left X x U or failed:")
+            out += ["    " + _describe(f) for f in fails]
+        slow = self.slow_inside()
+        if slow:
+            out.append(f"  {len(slow)} start(s) inside the certified set stayed but had not "
+                       f"converged by t_end = {self.t_end:g} s (consider a longer --t-end):")
+            out += ["    " + _describe(f) for f in slow]
+        return out
+
+    def summary(self) -> dict:
+        """The ``montecarlo.json`` tree (no timings; numbers to 9 significant digits)."""
+        fr = self.fractions()
+        for part in fr.values():
+            for key in ("stayed_fraction", "converged_fraction"):
+                part[key] = _r(part[key])
+        fails, slow = self.failures_inside(), self.slow_inside()
+        for row in fails + slow:
+            row["start"] = [_r(v) for v in row["start"]]
+            row["left_time"] = _r(row["left_time"])
+        conv = self.converged_time[np.isfinite(self.converged_time)]
+        return {
+            "design": self.design_name, "seed": self.seed, "samples": self.samples,
+            "t_end": _r(self.t_end), "mode": self.mode,
+            "certified_set": self.has_certified_set,
+            "fractions": fr,
+            "outcomes": {k: int(sum(o == k for o in self.outcomes)) for k in OUTCOMES},
+            "soundness_failures": fails,
+            "not_converged_inside": slow,
+            "converged_time": None if conv.size == 0 else {
+                "median": _r(np.median(conv)), "max": _r(np.max(conv))},
+        }
+
+
+def _describe(f: dict) -> str:
+    start = ", ".join(f"{v:.6g}" for v in f["start"])
+    text = f"#{f['index']} [{start}]: {f['outcome']}"
+    if f["left_time"] is not None:
+        text += f" at t={f['left_time']:.6g} s ({f['bound']})"
+    if f["outcome"] == "failed":
+        text += f" - {f['message']}"
+    return text
+
+
+def draw_starts(design: Design, samples: int, seed: int = 0
+                ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Deterministic starts: half uniform in the certified set (over xbar), half uniform over X.
+
+    Without a certified set every start is drawn over X. Box starts have ``u(0) = 0``.
+    Returns ``(starts (K, N), source per start)``.
+    """
+    if samples < 1:
+        raise InputError(f"samples must be at least 1, got {samples}", field="--samples")
+    rng = np.random.default_rng(seed)
+    n, N = design.n, design.N
+    inv = (design.data.get("certificate") or {}).get("invariant_set")
+    k_cert = samples // 2 if inv else 0
+    rows, source = [], []
+    if k_cert:
+        P = np.array(inv["P"], float)
+        level = float(inv["level"])
+        L = np.linalg.cholesky((P + P.T) / 2)
+        y = rng.standard_normal((k_cert, N))
+        y /= np.linalg.norm(y, axis=1, keepdims=True)
+        y *= (rng.random(k_cert) ** (1.0 / N) * (1.0 - 1e-9))[:, None]
+        rows.append(np.sqrt(level) * np.linalg.solve(L.T, y.T).T)
+        source += ["certified"] * k_cert
+    k_box = samples - k_cert
+    xb = np.zeros((k_box, N))
+    xb[:, :n] = design.lower[:n] + rng.random((k_box, n)) * (design.upper[:n] - design.lower[:n])
+    rows.append(xb)
+    source += ["box"] * k_box
+    return np.vstack(rows), tuple(source)
+
+
+def inside_certified_set(design: Design, starts: np.ndarray) -> np.ndarray:
+    """``xbar^T P xbar <= level`` per row (all False without a certified set)."""
+    inv = (design.data.get("certificate") or {}).get("invariant_set")
+    starts = np.atleast_2d(np.asarray(starts, float))
+    if not inv:
+        return np.zeros(len(starts), bool)
+    P = np.array(inv["P"], float)
+    return np.einsum("ki,ij,kj->k", starts, P, starts) <= float(inv["level"])
+
+
+# ----------------------------------------------------------------------------- workers
+
+_WORKER: dict = {}
+
+
+def _init_worker(design_bytes: bytes, options: dict) -> None:
+    design = design_mod.from_dict(json.loads(design_bytes))
+    _WORKER.clear()
+    _WORKER.update(design=design, plant=Plant(design), options=options)
+
+
+def _run_chunk(chunk: list[tuple[int, list[float]]]) -> list[tuple]:
+    d = _WORKER["design"]
+    out = []
+    for k, xb in chunk:
+        xb = np.asarray(xb, float)
+        try:
+            r = simulate(d, xb[:d.n], u0=xb[d.n:], plant=_WORKER["plant"], **_WORKER["options"])
+        except Exception as exc:  # an integrator crash is an outcome, not a reason to stop
+            out.append((k, "failed", math.nan, "", math.nan, math.nan,
+                        f"{type(exc).__name__}: {exc}"))
+            continue
+        if r.status == "failed":
+            oc = "failed"
+        elif r.left_region is not None:
+            oc = "left"
+        elif r.converged_time is not None:
+            oc = "converged"
+        else:
+            oc = "stayed"
+        lt = r.left_region["time"] if r.left_region else math.nan
+        lb = r.left_region["bound"] if r.left_region else ""
+        ct = math.nan if r.converged_time is None else r.converged_time
+        st = math.nan if r.sliding_time is None else r.sliding_time
+        out.append((k, oc, lt, lb, ct, st, r.message))
+    return out
+
+
+def default_workers() -> int:
+    """The cores available to this process."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | None = None,
+        t_end: float = 10.0, mode: str = "continuous", sample_time: float | None = None,
+        x_tol: float | None = None, s_tol: float | None = None, starts: np.ndarray | None = None,
+        method: str = "LSODA", progress: Progress = SILENT) -> MonteCarloResult:
+    """Simulate many starts in parallel and classify each (stays in X x U? converges?).
+
+    Parameters
+    ----------
+    design : Design
+    samples : int
+        Number of starts (ignored when ``starts`` is given).
+    seed : int
+        Seed of :func:`draw_starts`.
+    workers : int, optional
+        Processes; all available cores by default. ``1`` runs in this process.
+    t_end, mode, sample_time, x_tol, s_tol
+        Passed to :func:`ismpc_gen.simulate.simulate`.
+    method : str
+        Integrator of the continuous mode; LSODA (stiff/non-stiff switching) by default, about
+        5x faster than Radau here with the same tolerances (``tests/test_simulate.py`` checks
+        that the methods agree).
+    starts : array (K, N), optional
+        Explicit starts ``[x0; u0]`` instead of drawn ones (source ``"given"``).
+    progress : Progress
+        One task advanced per finished run.
+
+    Returns
+    -------
+    MonteCarloResult
+    """
+    if starts is None:
+        starts, source = draw_starts(design, samples, seed)
+    else:
+        starts = np.atleast_2d(np.asarray(starts, float))
+        if starts.shape[1] != design.N:
+            raise InputError(f"starts must have {design.N} columns (x and u), got "
+                             f"{starts.shape[1]}", field="starts")
+        source = ("given",) * len(starts)
+    K = len(starts)
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise InputError(f"workers must be at least 1, got {workers}", field="--workers")
+    options = {"t_end": float(t_end), "mode": mode, "sample_time": sample_time,
+               "x_tol": x_tol, "s_tol": s_tol, "method": method}
+    tasks = [(k, [float(v) for v in starts[k]]) for k in range(K)]
+    size = max(1, min(25, K // (workers * 8) or 1))
+    chunks = [tasks[j:j + size] for j in range(0, K, size)]
+    rows: dict[int, tuple] = {}
+    t0 = time.perf_counter()
+    with progress.task(f"Monte Carlo {design.name}: {K} starts", total=K) as task:
+        if workers == 1:
+            _init_worker(design.to_json(), options)
+            for ch in chunks:
+                for row in _run_chunk(ch):
+                    rows[row[0]] = row
+                task.advance(len(ch))
+        else:
+            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                                     initargs=(design.to_json(), options)) as pool:
+                futs = {pool.submit(_run_chunk, ch): len(ch) for ch in chunks}
+                for fut in as_completed(futs):
+                    for row in fut.result():
+                        rows[row[0]] = row
+                    task.advance(futs[fut])
+    seconds = time.perf_counter() - t0
+    ordered = [rows[k] for k in range(K)]
+    return MonteCarloResult(
+        design_name=design.name, seed=int(seed), samples=K, t_end=float(t_end), mode=mode,
+        starts=starts, source=tuple(source), inside=inside_certified_set(design, starts),
+        outcomes=tuple(r[1] for r in ordered),
+        left_time=np.array([r[2] for r in ordered], float),
+        left_bound=tuple(r[3] for r in ordered),
+        converged_time=np.array([r[4] for r in ordered], float),
+        sliding_time=np.array([r[5] for r in ordered], float),
+        messages=tuple(r[6] for r in ordered),
+        has_certified_set=bool((design.data.get("certificate") or {}).get("invariant_set")),
+        workers=workers, seconds=seconds,
+    )
+
+
+def summary_bytes(mc: MonteCarloResult) -> bytes:
+    """Canonical ``montecarlo.json`` bytes (sorted keys, no timings)."""
+    return (json.dumps(mc.summary(), sort_keys=True, indent=1, allow_nan=False)
+            + "\n").encode("ascii")
+
+
+def write_outputs(mc: MonteCarloResult, design: Design, outdir: str | Path) -> dict[str, Path]:
+    """Write ``montecarlo.json``, ``montecarlo.csv`` (one row per start) and the scatter plot.
+
+    Returns ``{"summary": path, "table": path, "scatter": path}``.
+    """
+    from . import plots
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"summary": out / "montecarlo.json", "table": out / "montecarlo.csv",
+             "scatter": out / "montecarlo.png"}
+    paths["summary"].write_bytes(summary_bytes(mc))
+    names = list(design.states) + list(design.inputs)
+    lines = [",".join(["index", *names, "source", "inside", "outcome", "left_time", "bound",
+                       "converged_time", "sliding_time"])]
+    for k in range(mc.samples):
+        def num(v):
+            return "" if math.isnan(v) else repr(_r(v))
+        lines.append(",".join([str(k), *[repr(_r(v)) for v in mc.starts[k]], mc.source[k],
+                               str(bool(mc.inside[k])).lower(), mc.outcomes[k],
+                               num(mc.left_time[k]), mc.left_bound[k],
+                               num(mc.converged_time[k]), num(mc.sliding_time[k])]))
+    paths["table"].write_text("\n".join(lines) + "\n", encoding="ascii")
+    plots.plot_montecarlo(mc, design, paths["scatter"])
+    return paths

@@ -1,0 +1,329 @@
+"""The NumPy reference step: the one definition of the sampled ISMPC law.
+
+Every backend (the generated C, the generated pure Python, the simulator's sampled mode) must
+match :class:`Controller` on shared test vectors. The law is Theorem 1 (eq. ``cont``, with the
+switching gains of eq. ``errd``) on the integral sliding surface of eq. ``resurf`` (the paper's
+eq. ``surf`` written with ``Sbar``), with ``sgn(s)`` smoothed to ``s / (||s|| + delta)``.
+
+``init(x0, u0)``: ``xb0 = [x0; u0]``, ``I = 0``, ``u = u0``. ``step(x, dt)``:
+
+1. ``xb = [x; u]``; ``i`` = slab of ``theta^T xb`` (outside the box X x U: the nearest slab and
+   the :data:`OUTSIDE_REGION` flag; a non-finite input: :data:`NONFINITE`, state unchanged, the
+   last ``u`` returned; a non-finite or non-positive ``dt``: :data:`BAD_DT`, likewise);
+2. ``s = S (xb - xb0) - I``;
+3. ``udot = K_i xb + D_i - (gamma + alpha_i + upsilon_coeff_i ||xb||) S_u^-1 s / (||s|| + delta)``;
+4. ``I <- I + dt (M_i xb + c_i)`` with ``M_i = S [Abar_i; K_i]``, ``c_i = S [C_i; D_i]``
+   (the integrand of eq. ``resurf``, the nominal closed loop of eq. ``nomi``);
+5. ``u <- u + dt udot``; if the new ``u`` or ``I`` is not finite, :data:`NONFINITE` is flagged
+   and the state is kept.
+
+Region lookup (:func:`locate`): ``sigma = theta^T xb``; the slab is the number of interior
+breakpoints ``b_1 .. b_l`` with ``b_k <= sigma``. A point on a breakpoint belongs to the slab above
+it (as :meth:`ismpc_gen.model.Palm.slab_of`); ``sigma`` below/above every breakpoint gives the
+first/last slab; a NaN ``sigma`` gives slab 0 (every comparison is false), exactly what the
+generated binary search does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import Design
+
+OK = 0
+"""Status: the step used a slab of the partition and updated the state."""
+OUTSIDE_REGION = 1
+"""Status flag: ``xbar = [x; u]`` is outside the box X x U; the nearest slab was used."""
+NONFINITE = 2
+"""Status flag: a non-finite input, or the new ``u``/integral overflowed; the state was kept."""
+BAD_DT = 4
+"""Status flag: ``dt`` is not finite or not positive; the state was kept."""
+
+FLAG_NAMES = (("OUTSIDE_REGION", OUTSIDE_REGION), ("NONFINITE", NONFINITE), ("BAD_DT", BAD_DT))
+
+
+def dot(a, b) -> float:
+    """``sum_k a_k b_k`` summed left to right in double, exactly as the generated C and Python.
+
+    Machine-independent (no BLAS kernel choice), so rendered constants and vectors are
+    byte-identical on every machine.
+    """
+    acc = 0.0
+    for ak, bk in zip(np.asarray(a, dtype=float).tolist(), np.asarray(b, dtype=float).tolist()):
+        acc += ak * bk
+    return acc
+
+
+def matvec(A, x) -> np.ndarray:
+    """``A x`` with every row summed left to right (see :func:`dot`)."""
+    A = np.asarray(A, dtype=float)
+    x = np.asarray(x, dtype=float)
+    acc = np.zeros(A.shape[0])
+    with np.errstate(all="ignore"):
+        for k in range(A.shape[1]):
+            acc = acc + A[:, k] * x[k]
+    return acc
+
+
+def matmul(A, B) -> np.ndarray:
+    """``A B`` with every entry summed left to right (see :func:`dot`)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    acc = np.zeros((A.shape[0], B.shape[1]))
+    for k in range(A.shape[1]):
+        acc = acc + np.outer(A[:, k], B[k, :])
+    return acc
+
+
+def inverse(A) -> np.ndarray:
+    """Gauss-Jordan inverse with partial pivoting in Python floats (for the small ``S_u``)."""
+    a = [list(map(float, row)) for row in np.asarray(A, dtype=float)]
+    m = len(a)
+    inv = [[1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
+    for col in range(m):
+        piv = max(range(col, m), key=lambda r: (abs(a[r][col]), -r))
+        if a[piv][col] == 0.0:
+            raise np.linalg.LinAlgError("S_u is singular")
+        a[col], a[piv] = a[piv], a[col]
+        inv[col], inv[piv] = inv[piv], inv[col]
+        p = a[col][col]
+        a[col] = [v / p for v in a[col]]
+        inv[col] = [v / p for v in inv[col]]
+        for r in range(m):
+            if r != col and a[r][col] != 0.0:
+                f = a[r][col]
+                a[r] = [v - f * w for v, w in zip(a[r], a[col])]
+                inv[r] = [v - f * w for v, w in zip(inv[r], inv[col])]
+    return np.array(inv)
+
+
+def _frozen(a) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Constants:
+    """Everything the step needs, precomputed once from a :class:`~ismpc_gen.design.Design`.
+
+    Per slab ``i`` (stacked along axis 0): ``K[i]`` (m, N) = ``Kbar_i = [F_i, G_i]``, ``D[i]``
+    (m,), ``M[i] = S [Abar_i; Kbar_i]`` (m, N) and ``c[i] = S [C_i; D_i]`` (m,) (the integrand of
+    eq. ``resurf``), ``alpha[i]`` and ``upsilon_coeff[i]`` (eq. ``errd``: ``upsilon_i =
+    upsilon_coeff_i ||xbar||``). ``Su_inv`` is ``S_u^-1`` (m, m). The renderer prints these
+    very numbers, so every backend uses the same constants.
+    """
+
+    name: str
+    n: int
+    m: int
+    sample_time: float
+    theta: np.ndarray          # (N,)
+    breakpoints: np.ndarray    # (L+1,) for L slabs
+    lower: np.ndarray          # (N,) box over xbar
+    upper: np.ndarray          # (N,)
+    S: np.ndarray              # (m, N)
+    Su_inv: np.ndarray         # (m, m)
+    gamma: float
+    delta: float
+    K: np.ndarray              # (L, m, N)
+    D: np.ndarray              # (L, m)
+    M: np.ndarray              # (L, m, N)
+    c: np.ndarray              # (L, m)
+    alpha: np.ndarray          # (L,)
+    upsilon_coeff: np.ndarray  # (L,)
+    origin_slab: int
+
+    @property
+    def N(self) -> int:
+        return self.n + self.m
+
+    @property
+    def slab_count(self) -> int:
+        return int(self.K.shape[0])
+
+
+def constants(design: Design) -> Constants:
+    """Precompute the step's constants from a design (``M_i``, ``c_i``, ``S_u^-1``, ...).
+
+    Parameters
+    ----------
+    design : Design
+        A validated design (see :func:`ismpc_gen.design.from_dict`).
+
+    Returns
+    -------
+    Constants
+        Read-only arrays; ``M_i = S [A_i B_i; K_i]`` and ``c_i = S [C_i; D_i]`` (eq. ``resurf``).
+    """
+    n, m = design.n, design.m
+    S = np.array(design.S, dtype=float)
+    M, c = [], []
+    for sl in design.slabs:
+        top = np.hstack([sl.A, sl.B])                # Abar_i (n, N)
+        M.append(matmul(S, np.vstack([top, sl.K])))
+        c.append(matvec(S, np.concatenate([sl.C, sl.D])))
+    return Constants(
+        name=design.name, n=n, m=m, sample_time=float(design.sample_time),
+        theta=_frozen(design.theta), breakpoints=_frozen(design.breakpoints),
+        lower=_frozen(design.lower), upper=_frozen(design.upper),
+        S=_frozen(S), Su_inv=_frozen(inverse(S[:, n:])),
+        gamma=float(design.gamma), delta=float(design.delta),
+        K=_frozen([sl.K for sl in design.slabs]), D=_frozen([sl.D for sl in design.slabs]),
+        M=_frozen(M), c=_frozen(c),
+        alpha=_frozen([sl.alpha for sl in design.slabs]),
+        upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),
+        origin_slab=int(design.origin_slab),
+    )
+
+
+def locate(c: Constants, xbar) -> tuple[int, bool]:
+    """Slab of ``theta^T xbar`` and whether ``xbar`` lies outside the box X x U.
+
+    Parameters
+    ----------
+    c : Constants
+    xbar : array_like, shape (N,)
+
+    Returns
+    -------
+    (int, bool)
+        The slab index (the nearest slab when ``theta^T xbar`` is beyond the outer breakpoints;
+        0 when it is NaN) and ``True`` when some component is outside ``[lower, upper]`` or is
+        not finite.
+    """
+    xb = np.asarray(xbar, dtype=float)
+    sigma = dot(c.theta, xb)
+    index = int(np.count_nonzero(c.breakpoints[1:-1] <= sigma))
+    inside = bool(np.all((xb >= c.lower) & (xb <= c.upper)))
+    return index, not inside
+
+
+def norm(v) -> float:
+    """Euclidean norm as ``sqrt(sum v_k^2)`` (no rescaling, so it overflows like the C code)."""
+    return math.sqrt(dot(v, v))
+
+
+def udot(c: Constants, i: int, xbar, s) -> np.ndarray:
+    """The control law, Theorem 1 eq. ``cont`` with ``sgn(s) ~ s / (||s|| + delta)``.
+
+    ``udot = K_i xb + D_i - (gamma + alpha_i + upsilon_coeff_i ||xb||) S_u^-1 s / (||s|| + delta)``
+
+    Parameters
+    ----------
+    c : Constants
+    i : int
+        Slab index.
+    xbar : array_like, shape (N,)
+    s : array_like, shape (m,)
+        The sliding variable of eq. ``resurf``.
+    """
+    xb = np.asarray(xbar, dtype=float)
+    sv = np.asarray(s, dtype=float)
+    gain = (c.gamma + c.alpha[i] + c.upsilon_coeff[i] * norm(xb)) / (norm(sv) + c.delta)
+    return (matvec(c.K[i], xb) + c.D[i]) - gain * matvec(c.Su_inv, sv)
+
+
+def surface_rate(c: Constants, i: int, xbar) -> np.ndarray:
+    """The integrand of eq. ``resurf``: ``S [(R1 Abar_i + R2 Kbar_i) xb + Cbar_i]``.
+
+    Equal to ``M_i xb + c_i`` with the precomputed :class:`Constants`.
+    """
+    return matvec(c.M[i], xbar) + c.c[i]
+
+
+def _all_finite(*arrays) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+class Controller:
+    """The sampled controller, exactly what the generated C and Python do.
+
+    Parameters
+    ----------
+    design : Design or Constants
+    x0 : array_like, shape (n,)
+    u0 : array_like, shape (m,), optional
+        Defaults to zeros (the paper's ``u(0) = 0``).
+
+    Attributes
+    ----------
+    u : numpy.ndarray
+        The current input (the controller state, eq. ``cont`` integrates ``udot``).
+    integral : numpy.ndarray
+        ``I``, the integral term of eq. ``resurf``.
+    xbar0 : numpy.ndarray
+        ``[x0; u0]``.
+    region : int
+        Slab used by the last step (-1 before the first step or after a non-finite input).
+    status : int
+        Flags of the last call (:data:`OUTSIDE_REGION`, :data:`NONFINITE`, :data:`BAD_DT`).
+    """
+
+    def __init__(self, design: Design | Constants, x0, u0=None):
+        self.constants = design if isinstance(design, Constants) else constants(design)
+        self.init(x0, u0)
+
+    def init(self, x0, u0=None) -> int:
+        """(Re)start: ``xb0 = [x0; u0]``, ``I = 0``, ``u = u0``; returns the status.
+
+        A non-finite ``x0`` or ``u0`` gives :data:`NONFINITE` and the zero state; a start outside
+        the box gives :data:`OUTSIDE_REGION` (the state is set all the same).
+        """
+        c = self.constants
+        x = np.array(x0, dtype=float).reshape(c.n)
+        u = np.zeros(c.m) if u0 is None else np.array(u0, dtype=float).reshape(c.m)
+        self.region = -1
+        self.integral = np.zeros(c.m)
+        if not _all_finite(x, u):
+            self.xbar0 = np.zeros(c.N)
+            self.u = np.zeros(c.m)
+            self.status = NONFINITE
+            return self.status
+        self.xbar0 = np.concatenate([x, u])
+        self.u = u
+        self.status = OUTSIDE_REGION if locate(c, self.xbar0)[1] else OK
+        return self.status
+
+    def surface(self, x) -> np.ndarray:
+        """``s = S (xb - xb0) - I`` with ``xb = [x; u]`` (eq. ``resurf``)."""
+        c = self.constants
+        xb = np.concatenate([np.asarray(x, dtype=float).reshape(c.n), self.u])
+        with np.errstate(all="ignore"):
+            return matvec(c.S, xb - self.xbar0) - self.integral
+
+    def step(self, x, dt=None) -> np.ndarray:
+        """One sample of the law (steps 1-5 of the module docstring); returns a copy of ``u``."""
+        c = self.constants
+        dt = c.sample_time if dt is None else float(dt)
+        x = np.asarray(x, dtype=float).reshape(c.n)
+        status = 0
+        if not _all_finite(x):
+            status |= NONFINITE
+        if not (np.isfinite(dt) and dt > 0.0):
+            status |= BAD_DT
+        if status:
+            self.status, self.region = status, -1
+            return self.u.copy()
+        xb = np.concatenate([x, self.u])
+        i, outside = locate(c, xb)
+        status = OUTSIDE_REGION if outside else OK
+        with np.errstate(all="ignore"):      # overflow is flagged below, as in C
+            s = matvec(c.S, xb - self.xbar0) - self.integral
+            new_integral = self.integral + dt * surface_rate(c, i, xb)
+            new_u = self.u + dt * udot(c, i, xb, s)
+        if not _all_finite(new_u, new_integral):
+            status |= NONFINITE
+        else:
+            self.u, self.integral = new_u, new_integral
+        self.status, self.region = status, i
+        return self.u.copy()
+
+
+def flag_names(status: int) -> str:
+    """``"OK"`` or the OR-ed flags by name, e.g. ``"OUTSIDE_REGION|NONFINITE"``."""
+    names = [n for n, bit in FLAG_NAMES if status & bit]
+    return "|".join(names) if names else "OK"

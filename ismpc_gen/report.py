@@ -1,0 +1,389 @@
+"""``report.md`` for one design: model, bounds, gains, certificate, simulations, Monte Carlo.
+
+Everything in ``report.md`` is a function of design.json and of deterministic simulations, so
+re-running gives the same bytes; wall-clock figures go to ``timings.md`` only. Figures are PNG
+files under ``plots/``, embedded by relative links.
+
+Sections follow the pipeline: spec summary; the PALM per slab (eq. ``pls``, slabs as in eq.
+``par2``/``par3``); approximation-error brackets (eq. ``erro1``); gains ``Kbar_i``, ``D_i``
+(Lemma 1, eq. ``lemmaf``, and Algorithm 1); the sliding surface ``Sbar`` (Theorem 2, eq.
+``lmi2``) and switching terms (eq. ``errd``); the certificate table (every LMI's largest
+eigenvalue); the certified set of initial states (extension of Remark 3.1); closed-loop runs
+(eqs. ``nonl`` + ``cont`` + ``resurf``) and the Monte Carlo study; the generated code's size.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from . import montecarlo as mc_mod
+from . import simulate as sim_mod
+from .design import Design
+from .progress import SILENT, Progress
+
+#: The starts the paper simulates, per built-in example: (label, x0, t_end).
+PAPER_STARTS: dict[str, list[tuple[str, dict, float]]] = {
+    "pendulum": [("paper-82deg", {"x1": math.radians(82.0)}, 5.0),
+                 ("paper-88deg", {"x1": math.radians(88.0)}, 5.0)],
+    "chua": [("paper-4-0-1", {"x1": 4.0, "x2": 0.0, "x3": 1.0}, 30.0)],
+}
+CODE_SUFFIXES = (".c", ".h", ".py")
+
+
+def _g(v, digits: int = 6) -> str:
+    """A number for the report: ``digits`` significant digits, no negative zero."""
+    if v is None:
+        return "-"
+    v = float(v)
+    if not math.isfinite(v):
+        return str(v)
+    s = f"{v:.{digits}g}"
+    return "0" if s in ("-0", "0") else s
+
+
+def _mat(a) -> str:
+    """A matrix or vector as ``[a, b; c, d]``."""
+    arr = np.atleast_1d(np.asarray(a, float))
+    if arr.ndim == 1:
+        return "[" + ", ".join(_g(v) for v in arr) + "]"
+    return "[" + "; ".join(", ".join(_g(v) for v in row) for row in arr) + "]"
+
+
+def _cell(text) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    """A GitHub markdown table; ``|`` inside cells is escaped."""
+    out = ["| " + " | ".join(_cell(h) for h in header) + " |",
+           "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return out + [""]
+
+
+def largest_certified(design: Design) -> dict | None:
+    """Largest certified ``|xbar_k(0)|`` per axis, alone (others 0) and over the whole set.
+
+    ``alone``: ``sqrt(level / P_kk)`` (a start on axis k, all else 0, e.g. the largest
+    certified angle of the pendulum with ``x2 = u = 0``). ``any``: ``sqrt(level (P^-1)_kk)``
+    (the extent of the set along axis k, the other coordinates free).
+    """
+    inv = (design.data.get("certificate") or {}).get("invariant_set")
+    if not inv:
+        return None
+    P = np.array(inv["P"], float)
+    level = float(inv["level"])
+    return {"alone": np.sqrt(level / np.diag(P)),
+            "any": np.sqrt(level * np.diag(np.linalg.inv(P)))}
+
+
+def default_runs(design: Design) -> list[tuple[str, dict, float]]:
+    """The report's simulations: a start inside the certified set, then the paper's starts.
+
+    The certified start lies on the x1 axis at 90% of the largest certified ``|x1(0)|`` (other
+    coordinates 0); it is omitted when the design has no certified set.
+    """
+    runs = []
+    lc = largest_certified(design)
+    if lc is not None:
+        runs.append(("certified-x1", {design.states[0]: 0.9 * float(lc["alone"][0])}, 10.0))
+    for label, x0, t_end in PAPER_STARTS.get(design.name, []):
+        if set(x0) <= set(design.states):
+            runs.append((label, x0, t_end))
+    return runs
+
+
+def code_files(outdir: Path) -> list[tuple[str, int, int]]:
+    """Generated source files under ``outdir`` (``.c``, ``.h``, ``.py``): (path, bytes, lines)."""
+    rows = []
+    for p in sorted(Path(outdir).rglob("*")):
+        if p.is_file() and p.suffix in CODE_SUFFIXES and "plots" not in p.parts:
+            data = p.read_bytes()
+            rows.append((str(p.relative_to(outdir)), len(data), data.count(b"\n")))
+    return rows
+
+
+def write_report(design: Design, outdir: str | Path, *,
+                 sim: sim_mod.SimResult | Mapping[str, sim_mod.SimResult] | None = None,
+                 mc: mc_mod.MonteCarloResult | None = None, extra: Mapping[str, str] | None = None,
+                 progress: Progress = SILENT, run_defaults: bool = True, mc_samples: int = 200,
+                 workers: int | None = None, timings: Mapping[str, float] | None = None,
+                 code: Mapping[str, bytes] | None = None) -> Path:
+    """Write ``report.md``, ``timings.md``, ``plots/*.png`` and the run summaries.
+
+    Parameters
+    ----------
+    design : Design
+    outdir : path
+        Created if missing; generated code already there is listed with its size.
+    sim : SimResult or mapping label -> SimResult, optional
+        Runs to report. When None and ``run_defaults``, the runs of :func:`default_runs`.
+    mc : MonteCarloResult, optional
+        When None and ``run_defaults`` and ``mc_samples > 0``, a study of ``mc_samples``
+        starts (seed 0) is run.
+    extra : mapping title -> markdown, optional
+        Further sections (e.g. the generated code's cost from the render stage).
+    timings : mapping label -> seconds, optional
+        Written to ``timings.md`` with the simulation and Monte Carlo wall times.
+    code : mapping relative path -> bytes, optional
+        The rendered files, for the code-size table; by default the ``.c``/``.h``/``.py``
+        files already in ``outdir``.
+
+    Returns
+    -------
+    pathlib.Path
+        The path of ``report.md``.
+    """
+    import time
+
+    out = Path(outdir)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = dict(timings or {})
+    runs: dict[str, sim_mod.SimResult] = {}
+    if isinstance(sim, sim_mod.SimResult):
+        runs["run"] = sim
+    elif sim is not None:
+        runs.update(sim)
+    elif run_defaults:
+        plant = sim_mod.Plant(design)
+        with progress.task(f"report {design.name}: simulations",
+                           total=len(default_runs(design))) as task:
+            for label, x0, t_end in default_runs(design):
+                t0 = time.perf_counter()
+                runs[label] = sim_mod.simulate(design, x0, t_end=t_end, plant=plant)
+                times[f"simulate {label} (continuous)"] = time.perf_counter() - t0
+                task.advance()
+    if mc is None and run_defaults and mc_samples > 0:
+        mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress)
+    if mc is not None:
+        times[f"montecarlo {mc.samples} starts, {mc.workers} workers"] = mc.seconds
+
+    lines = [f"# {design.name}: ISMPC design report", "",
+             "Generated by ismpc-gen from `design.json` "
+             f"(sha256 `{design.sha256[:16]}`). Do not edit; re-run `ismpc-gen report`.", ""]
+    lines += _spec_section(design)
+    lines += _palm_section(design)
+    lines += _bounds_section(design)
+    lines += _gains_section(design)
+    lines += _certificate_section(design)
+    lines += _sim_section(design, runs, out)
+    lines += _mc_section(design, mc, out)
+    lines += _code_section(out, code)
+    for title in sorted(extra or {}):
+        lines += [f"## {title}", "", str(extra[title]).rstrip(), ""]
+    report = out / "report.md"
+    report.write_text("\n".join(lines).rstrip() + "\n", encoding="utf-8")
+    tl = ["# Timings (wall clock; not deterministic, kept out of report.md)", ""]
+    tl += _table(["what", "seconds"], [[k, f"{v:.3f}"] for k, v in sorted(times.items())])
+    (out / "timings.md").write_text("\n".join(tl).rstrip() + "\n", encoding="utf-8")
+    return report
+
+
+# ----------------------------------------------------------------------------- sections
+
+def _spec_section(d: Design) -> list[str]:
+    sysd = d.data.get("system", {})
+    names = d.states + d.inputs
+    lines = ["## Plant", "",
+             f"States {', '.join(d.states)}; inputs {', '.join(d.inputs)}; "
+             f"spec sha256 `{str(sysd.get('spec_sha256', ''))[:16]}`.", ""]
+    if d.parameters:
+        lines += _table(["parameter", "expression"], [[k, f"`{e}`"] for k, e in d.parameters])
+    lines += _table(["state", "derivative (eq. `nonl`)"],
+                    [[s, f"`{e}`"] for s, e in zip(d.states, d.dynamics)])
+    lines += ["Region X x U:", ""]
+    lines += _table(["variable", "lower", "upper"],
+                    [[v, _g(lo), _g(hi)] for v, lo, hi in zip(names, d.lower, d.upper)])
+    theta = " + ".join(f"{_g(t)} {v}" for t, v in zip(d.theta, names) if t != 0) or "0"
+    lines += [f"Partition: {len(d.slabs)} slabs on theta^T xbar = {theta}, breakpoints "
+              f"{_mat(d.breakpoints)}.", ""]
+    opts = (d.data.get("provenance") or {}).get("options") or {}
+    if opts:
+        lines += ["Design options: " + ", ".join(f"{k} = {json.dumps(opts[k], sort_keys=True)}"
+                                                 for k in sorted(opts)) + ".", ""]
+    return lines
+
+
+def _palm_section(d: Design) -> list[str]:
+    lines = ["## PALM per slab (eq. `pls`, slabs eq. `par2`)", "",
+             "A_i = df/dx, B_i = df/du at the operating point; C_i = f(xbar*) - A_i x* - B_i u*.",
+             ""]
+    rows = []
+    for s in d.slabs:
+        rows.append([str(s.index) + (" (origin)" if s.contains_origin else ""),
+                     f"[{_g(s.lower)}, {_g(s.upper)}]", _mat(s.operating_point), _mat(s.A),
+                     _mat(s.B), _mat(s.C)])
+    lines += _table(["slab", "theta^T xbar in", "xbar*", "A_i", "B_i", "C_i"], rows)
+    return lines
+
+
+def _bracket(b) -> str:
+    if not b:
+        return "-"
+    return f"[{_g(b.get('lower'))}, {_g(b.get('upper'))}]"
+
+
+def _bounds_section(d: Design) -> list[str]:
+    b = d.data.get("bounds") or {}
+    lines = [f"## Approximation-error bounds (eq. `erro1`), mode `{b.get('mode', '-')}`", ""]
+    rows = []
+    for key in ("eps_f0", "eps_f", "eps_g"):
+        e = b.get(key) or {}
+        rows.append([key, _g(e.get("value")), _g(e.get("lower")), _g(e.get("upper")),
+                     str(e.get("method", "-"))])
+    lines += _table(["eps", "value used", "lower (attained)", "upper (certified)", "method"],
+                    rows)
+    rows = []
+    for raw in d.data.get("slabs", []):
+        eps = raw.get("eps") or {}
+        rows.append([str(raw.get("index")), _bracket(raw.get("error_ratio")),
+                     _bracket(raw.get("error_abs")), _g(eps.get("f")), _g(eps.get("g"))])
+    lines += ["Per slab: brackets [lower, upper] of sup ||e_i||/||xbar|| and sup ||e_i||, and the "
+              "pair (eps_f, eps_g) Theorem 2 used.", ""]
+    lines += _table(["slab", "sup ||e||/||xbar||", "sup ||e||", "eps_f", "eps_g"], rows)
+    return lines
+
+
+def _gains_section(d: Design) -> list[str]:
+    n = d.n
+    lines = ["## Gains (Lemma 1 eq. `lemmaf`, Algorithm 1) and switching terms (eq. `errd`)", ""]
+    rows = []
+    for s in d.slabs:
+        G = s.K[:, n:]
+        lam = np.linalg.eigvals(G)
+        fast = float(np.max(np.abs(lam)))
+        rows.append([str(s.index), _mat(s.K), _mat(s.D), _g(s.alpha), _g(s.upsilon_coeff),
+                     _mat(np.sort(lam.real)), _g(2.0 / fast) if fast > 0 else "-"])
+    lines += _table(["slab", "Kbar_i = [F_i, G_i]", "D_i", "alpha_i", "upsilon coeff",
+                     "eig(G_i)", "max stable dt (2/|G_i|)"], rows)
+    lines += [f"Sliding surface (Theorem 2, eq. `lmi2`): Sbar = [S_x, S_u] = {_mat(d.S)}; "
+              f"gamma = {_g(d.gamma)}, delta = {_g(d.delta)}, sample_time = "
+              f"{_g(d.sample_time)} s.", ""]
+    return lines
+
+
+def _certificate_section(d: Design) -> list[str]:
+    cert = d.data.get("certificate") or {}
+    margin = float(cert.get("margin", 0.0))
+    lines = ["## Certificate (largest eigenvalue of every LMI, re-checked in numpy)", "",
+             f"Each LMI holds when its largest eigenvalue is <= -margin = {_g(-margin)}.", ""]
+    rows = []
+    for part in ("lemma1", "theorem2", "invariant_set"):
+        node = cert.get(part) or {}
+        for c in node.get("max_eig", []) or []:
+            v = float(c["value"])
+            rows.append([part, c.get("label", "-"), "-" if c.get("slab") is None
+                         else str(c["slab"]), _g(v, 4), "ok" if v <= -margin else "VIOLATED"])
+    lines += _table(["block", "LMI", "slab", "max eig", ""], rows) if rows else \
+        ["No certificate checks are stored in design.json.", ""]
+    inv = cert.get("invariant_set")
+    lines += ["### Certified set of initial states", ""]
+    if not inv:
+        lines += ["None: this design certifies no set of initial states (the sliding motion "
+                  "holds only \"in potential\", Remark 3.1).", ""]
+        return lines
+    lc = largest_certified(d)
+    names = d.states + d.inputs
+    lines += [f"{{xbar : xbar^T P xbar <= {_g(inv['level'])}}} with P = {_mat(inv['P'])}.", ""]
+    rows = [[v, _g(a), _g(b)] + ([_g(math.degrees(a)) + " deg"] if k == 0 else ["-"])
+            for k, (v, a, b) in enumerate(zip(names, lc["alone"], lc["any"]))]
+    lines += _table(["axis", "largest |start| alone (others 0)",
+                     "extent of the set (others free)", "x1 in degrees"], rows)
+    return lines
+
+
+def _sim_section(d: Design, runs: Mapping[str, sim_mod.SimResult], out: Path) -> list[str]:
+    lines = ["## Closed-loop simulations (plant eq. `nonl`, law eq. `cont`, surface eq. `resurf`)",
+             ""]
+    if not runs:
+        return lines + ["No simulation was run.", ""]
+    rows = []
+    summaries = {}
+    for label, r in runs.items():
+        summaries[label] = r.summary()
+        rows.append([label, r.mode, _mat(r.x0), _g(r.t_end),
+                     "-" if r.left_region is None else
+                     f"{_g(r.left_region['time'])} s ({r.left_region['bound']})",
+                     _g(r.sliding_time), _g(r.converged_time), _g(r.max_abs_u),
+                     _g(r.max_abs_s), str(len(r.switches)), _mat(r.final_state)])
+    lines += ["Tolerances: sliding reached when ||s|| stays below s_tol, converged when ||x|| "
+              "stays below x_tol, from that time to the end of the run; a run that leaves "
+              "X x U stops there (never clipped).", ""]
+    lines += _table(["run", "mode", "x0", "t_end", "left X x U", "sliding reached",
+                     "converged", "max |u|", "max |s|", "switches", "final x"], rows)
+    for label, r in runs.items():
+        tol = r.tolerances
+        lines += [f"### {label}", "",
+                  f"{r.message or r.status}; s_tol = {_g(tol.get('s'))}, "
+                  f"x_tol = {_g(tol.get('x'))}.", ""]
+        for w in r.warnings:
+            lines += [f"- warning: {w}"]
+        if r.warnings:
+            lines += [""]
+        prefix = f"sim-{label}-"
+        for key, fn in (("states", "plot_states"), ("input", "plot_input"),
+                        ("surface", "plot_surface"), ("phase", "plot_phase")):
+            from . import plots
+
+            getattr(plots, fn)(r, d, out / "plots" / f"{prefix}{key}.png")
+            lines += [f"![{label}: {key}](plots/{prefix}{key}.png)"]
+        lines += ["", "Phase portrait: the solid ellipse is the certified set sliced through "
+                  "the start's other coordinates, the dashed one its projection onto (x1, x2).",
+                  ""]
+    (out / "simulations.json").write_text(
+        json.dumps(summaries, sort_keys=True, indent=1, allow_nan=False) + "\n",
+        encoding="ascii")
+    return lines
+
+
+def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> list[str]:
+    lines = ["## Monte Carlo", ""]
+    if mc is None:
+        return lines + ["Not run (`ismpc-gen montecarlo DESIGN --samples 1000`).", ""]
+    mc_mod.write_outputs(mc, d, out)
+    # keep the scatter with the other figures
+    (out / "montecarlo.png").replace(out / "plots" / "montecarlo.png")
+    fr = mc.fractions()
+    lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {_g(mc.t_end)} s: "
+              "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
+              "uniformly over X with u(0) = 0.", ""]
+    rows = [[k, str(v["count"]), f"{v['stayed']} ({_g(v['stayed_fraction'], 4)})",
+             f"{v['converged']} ({_g(v['converged_fraction'], 4)})"]
+            for k, v in fr.items()]
+    lines += _table(["starts", "count", "stayed in X x U", "converged"], rows)
+    fails = mc.failures_inside()
+    if fails:
+        lines += [f"**{len(fails)} start(s) inside the certified set left X x U or failed: the "
+                  "certificate does not hold on the nonlinear plant (a soundness bug).**", ""]
+        lines += _table(["index", "start [x0; u0]", "outcome", "left at", "message"],
+                        [[str(f["index"]), _mat(f["start"]), f["outcome"],
+                          _g(f["left_time"]), f["message"]] for f in fails])
+    slow = mc.slow_inside()
+    if slow:
+        lines += [f"{len(slow)} start(s) inside the certified set stayed in X x U but had not "
+                  f"converged by t_end = {_g(mc.t_end)} s:", ""]
+        lines += _table(["index", "start [x0; u0]", "outcome"],
+                        [[str(f["index"]), _mat(f["start"]), f["outcome"]] for f in slow])
+    if mc.has_certified_set and not fails and not slow:
+        lines += ["Every start inside the certified set stayed in X x U and converged.", ""]
+    lines += ["![Monte Carlo starts by outcome](plots/montecarlo.png)", "",
+              "Per-start outcomes: `montecarlo.csv`; summary: `montecarlo.json`.", ""]
+    return lines
+
+
+def _code_section(out: Path, code: Mapping[str, bytes] | None) -> list[str]:
+    if code is not None:
+        rows = [(k, len(v), v.count(b"\n")) for k, v in sorted(code.items())
+                if Path(k).suffix in CODE_SUFFIXES]
+    else:
+        rows = code_files(out)
+    lines = ["## Generated code", ""]
+    if not rows:
+        return lines + ["No generated code in this directory yet (`ismpc-gen render`).", ""]
+    lines += _table(["file", "bytes", "lines"], [[p, str(b), str(n)] for p, b, n in rows])
+    return lines

@@ -1,0 +1,802 @@
+"""Closed-loop simulation of a design on its nonlinear plant (continuous and sampled ISMPC).
+
+The plant is the spec's ``xdot = f(x, u)`` (eq. ``nonl``), rebuilt from the text stored in
+design.json. The controller is the law of :mod:`ismpc_gen.reference` and nothing else:
+
+- ``continuous``: the paper's closed loop as an ODE in ``z = [x; u; I]``, with ``udot`` from
+  Theorem 1 (eq. ``cont``, smoothed sign ``s / (||s|| + delta)``) and ``Idot`` the integrand of
+  eq. ``resurf`` (:func:`ismpc_gen.reference.udot`, :func:`ismpc_gen.reference.surface_rate`).
+  It is integrated by a stiff solver (``solve_ivp``, Radau by default) piece by piece between
+  region switches, since the right-hand side jumps with the slab index at every breakpoint.
+- ``sampled``: :class:`ismpc_gen.reference.Controller` stepping every ``sample_time`` (exactly
+  what the generated code does) with zero-order hold on ``u``; the plant is integrated between
+  samples by an adaptive integrator (CasADi CVODES).
+
+Events are located by event functions, never by clipping or post-hoc sampling: leaving X x U
+(one terminal event per face of the box, named like ``"x1 upper"``), region switches
+(``theta^T xbar`` crossing a breakpoint), ``||s||`` crossing its tolerance ("sliding reached" is
+the time from which it stays below) and ``||x||`` crossing its tolerance ("converged"). A run
+that leaves X x U stops there and says so; the state is never clipped.
+
+CasADi objects are built and used inside this module only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+from scipy.integrate import solve_ivp
+
+from . import reference
+from .design import Design
+from .errors import InputError
+from .spec import parse_dynamics
+
+MODES = ("continuous", "sampled")
+METHODS = ("Radau", "BDF", "LSODA")
+
+
+# ----------------------------------------------------------------------------- result record
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """One closed-loop run.
+
+    Arrays are per recorded point (the integrator's steps and the events, in time order; in
+    ``sampled`` mode, the sample instants). ``region`` is the slab the controller used there.
+
+    Attributes
+    ----------
+    mode : str
+        ``"continuous"`` or ``"sampled"``.
+    t, x, u, s, region : numpy.ndarray
+        Shapes (K,), (K, n), (K, m), (K, m), (K,).
+    left_region : dict or None
+        ``{"time": t, "bound": "x1 upper"}`` when the state (or input) left X x U; the run
+        stopped at ``time``.
+    sliding_time : float or None
+        Time from which ``||s||`` stays below ``tolerances["s"]`` until the end of the run.
+    converged_time : float or None
+        Time from which ``||x||`` stays below ``tolerances["x"]`` until the end of the run.
+    switches : tuple of dict
+        Region switches ``{"time", "from", "to"}``.
+    max_abs_u, max_abs_s : float
+        Largest ``|u_k|`` and ``|s_k|`` over the recorded points.
+    final_state : numpy.ndarray
+        ``x`` at the end of the run (at the exit time when it left X x U).
+    final_input : numpy.ndarray
+        ``u`` at the end of the run.
+    status : str
+        ``"completed"``, ``"left_region"`` or ``"failed"`` (integrator failure, see message).
+    warnings : tuple of str
+        E.g. an unstable sampled input loop (``dt * |G_i|`` > 2).
+    """
+
+    mode: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+    region: np.ndarray
+    left_region: dict | None
+    sliding_time: float | None
+    converged_time: float | None
+    switches: tuple[dict, ...]
+    max_abs_u: float
+    max_abs_s: float
+    final_state: np.ndarray
+    final_input: np.ndarray
+    x0: np.ndarray
+    u0: np.ndarray
+    t_end: float
+    sample_time: float | None
+    tolerances: dict
+    status: str
+    message: str = ""
+    warnings: tuple[str, ...] = ()
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def stayed(self) -> bool:
+        """True when the run never left X x U and the integrator did not fail."""
+        return self.left_region is None and self.status == "completed"
+
+    @property
+    def converged(self) -> bool:
+        """Stayed in X x U and ``||x||`` settled below its tolerance."""
+        return self.stayed and self.converged_time is not None
+
+    def summary(self) -> dict:
+        """The ``summary.json`` tree (numbers rounded to 9 significant digits)."""
+        return {
+            "mode": self.mode,
+            "status": self.status,
+            "message": self.message,
+            "left_region": None if self.left_region is None else {
+                "time": _r(self.left_region["time"]), "bound": self.left_region["bound"]},
+            "sliding_time": _r(self.sliding_time),
+            "converged_time": _r(self.converged_time),
+            "max_abs_u": _r(self.max_abs_u),
+            "max_abs_s": _r(self.max_abs_s),
+            "final_state": [_r(v) for v in self.final_state],
+            "final_input": [_r(v) for v in self.final_input],
+            "x0": [_r(v) for v in self.x0],
+            "u0": [_r(v) for v in self.u0],
+            "t_end": _r(self.t_end),
+            "sample_time": _r(self.sample_time),
+            "tolerances": {k: _r(v) for k, v in sorted(self.tolerances.items())},
+            "region_switches": len(self.switches),
+            "switches": [{"time": _r(w["time"]), "from": w["from"], "to": w["to"]}
+                         for w in self.switches[:50]],
+            "warnings": list(self.warnings),
+        }
+
+
+def _r(v):
+    """Round to 9 significant digits (stable across BLAS builds); None stays None."""
+    if v is None:
+        return None
+    v = float(v)
+    if not math.isfinite(v):
+        return None
+    r = float(f"{v:.9g}")
+    return 0.0 if r == 0.0 else r
+
+
+# ----------------------------------------------------------------------------- input parsing
+
+_NUM = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(deg|rad)?\s*$")
+
+
+def parse_assignments(text: str, names: Sequence[str], *, field: str = "--x0") -> dict:
+    """Parse ``"x1=82deg,x2=0"`` into ``{"x1": 1.431..., "x2": 0.0}``.
+
+    Values are numbers with an optional ``deg`` or ``rad`` suffix (``deg`` is converted to
+    radians). Names must be among ``names``; each may appear once. Names not given are absent
+    from the result (the simulator takes them as 0).
+
+    Raises
+    ------
+    InputError
+        Naming the field and the offending entry.
+    """
+    out: dict[str, float] = {}
+    text = (text or "").strip()
+    if not text:
+        return out
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "=" not in part:
+            raise InputError(f"expected NAME=VALUE, got {part!r}", field=field,
+                             hint=f"e.g. {names[0]}=82deg" if names else None)
+        key, value = (p.strip() for p in part.split("=", 1))
+        if key not in names:
+            raise InputError(f"unknown variable {key!r}; expected one of {', '.join(names)}",
+                             field=field)
+        if key in out:
+            raise InputError(f"{key} is given twice", field=field)
+        mt = _NUM.match(value)
+        if mt is None:
+            raise InputError(f"{key}: cannot read {value!r} as a number "
+                             "(optionally suffixed deg or rad)", field=field)
+        v = float(mt.group(1))
+        if mt.group(2) == "deg":
+            v = math.radians(v)
+        if not math.isfinite(v):
+            raise InputError(f"{key}: {value!r} is not finite", field=field)
+        out[key] = v
+    return out
+
+
+def _vector(value, names: Sequence[str], what: str) -> np.ndarray:
+    if value is None:
+        return np.zeros(len(names))
+    if isinstance(value, str):
+        value = parse_assignments(value, names, field=what)
+    if isinstance(value, Mapping):
+        unknown = sorted(set(value) - set(names))
+        if unknown:
+            raise InputError(f"unknown variable {unknown[0]!r}; expected one of "
+                             f"{', '.join(names)}", field=what)
+        return np.array([float(value.get(k, 0.0)) for k in names])
+    arr = np.array(value, dtype=float).ravel()
+    if arr.shape != (len(names),):
+        raise InputError(f"expected {len(names)} values ({', '.join(names)}), got {arr.size}",
+                         field=what)
+    if not np.all(np.isfinite(arr)):
+        raise InputError("values must be finite", field=what)
+    return arr
+
+
+# ----------------------------------------------------------------------------- the plant
+
+_CASADI_FUNCS = ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "sinh", "cosh", "atan",
+                 "asin", "acos")
+
+
+class Plant:
+    """``xdot = f(x, u)`` of a design (eq. ``nonl``), as fast numeric functions.
+
+    Built from ``design.parameters`` and ``design.dynamics`` through
+    :func:`ismpc_gen.spec.parse_dynamics`.
+    """
+
+    def __init__(self, design: Design):
+        self.n, self.m = design.n, design.m
+        symbols, exprs = parse_dynamics(design.states, design.inputs, design.parameters,
+                                        design.dynamics)
+        self.symbols = tuple(symbols)
+        self.exprs = tuple(exprs)
+        self._f = sp.lambdify(self.symbols, list(self.exprs), modules="math", cse=True)
+        jac = sp.Matrix(self.exprs).jacobian(sp.Matrix(self.symbols))
+        self._jac = sp.lambdify(self.symbols, jac.tolist(), modules="math", cse=True)
+        self._integrators: dict[float, object] = {}
+
+    def f(self, xbar) -> np.ndarray:
+        """f at xbar = [x; u], shape (n,)."""
+        return np.array(self._f(*xbar), dtype=float)
+
+    def jacobian(self, xbar) -> np.ndarray:
+        """df/dxbar at xbar, shape (n, N)."""
+        return np.array(self._jac(*xbar), dtype=float)
+
+    def integrator(self, dt: float, rtol: float, atol: float):
+        """A CasADi CVODES integrator over ``[0, dt]`` with ``u`` held (a parameter)."""
+        key = (float(dt), float(rtol), float(atol))
+        F = self._integrators.get(key)
+        if F is None:
+            import casadi as ca
+
+            x = ca.SX.sym("x", self.n)
+            u = ca.SX.sym("u", self.m)
+            args = [x[k] for k in range(self.n)] + [u[k] for k in range(self.m)]
+            mod = {name: getattr(ca, name) for name in _CASADI_FUNCS}
+            mod.update({"pi": math.pi, "E": math.e})
+            fcas = sp.lambdify(self.symbols, list(self.exprs), modules=[mod])
+            ode = ca.vertcat(*[ca.SX(v) if isinstance(v, (int, float)) else v
+                               for v in fcas(*args)])
+            F = ca.integrator("plant", "cvodes", {"x": x, "p": u, "ode": ode}, 0.0, float(dt),
+                              {"abstol": atol, "reltol": rtol, "max_num_steps": 100000})
+            self._integrators[key] = F
+        return F
+
+
+# ----------------------------------------------------------------------------- simulation
+
+@dataclass
+class _Trace:
+    """Mutable accumulator of recorded points and events (internal)."""
+
+    t: list = field(default_factory=list)
+    z: list = field(default_factory=list)       # [x; u; I] (continuous) or [x; u; s] rows
+    region: list = field(default_factory=list)
+    switches: list = field(default_factory=list)
+    s_cross: list = field(default_factory=list)   # (time, direction +1 up / -1 down)
+    x_cross: list = field(default_factory=list)
+
+
+def simulate(design: Design, x0, *, u0=None, t_end: float = 5.0, mode: str = "continuous",
+             sample_time: float | None = None, s_tol: float | None = None,
+             x_tol: float | None = None, rtol: float = 1e-8, atol: float = 1e-10,
+             method: str = "Radau", t_eval: Sequence[float] | None = None,
+             max_switches: int = 10000, plant: Plant | None = None,
+             controller=None) -> SimResult:
+    """Simulate the closed loop of ``design`` on its nonlinear plant from ``x0``.
+
+    Parameters
+    ----------
+    design : Design
+    x0 : array_like (n,), mapping name -> value, or text ``"x1=82deg,x2=0"``
+        Initial state; names not given are 0.
+    u0 : same forms as ``x0`` over the inputs, optional
+        Initial input; the paper's ``u(0) = 0`` by default.
+    t_end : float
+        End time (s).
+    mode : {"continuous", "sampled"}
+        ``continuous`` integrates the ODE of eqs. ``nonl`` + ``cont`` + ``resurf`` with the
+        controller state ``[u; I]``; ``sampled`` runs :class:`ismpc_gen.reference.Controller`
+        with zero-order hold.
+    sample_time : float, optional
+        Sampled mode only; the design's ``sample_time`` by default.
+    s_tol : float, optional
+        Tolerance on ``||s||`` for "sliding reached"; ``design.delta`` by default (the
+        boundary layer of the smoothed sign).
+    x_tol : float, optional
+        Tolerance on ``||x||`` for "converged"; 1% of the norm of X's half-widths by default.
+    rtol, atol : float
+        Integrator tolerances; ``atol`` is relative to the box half-widths per component.
+    method : {"Radau", "BDF", "LSODA"}
+        ``solve_ivp`` method of the continuous mode.
+    t_eval : sequence of float, optional
+        Extra times (within ``[0, t_end]``) to record from the dense output (continuous mode).
+    max_switches : int
+        Safety stop for chattering across a breakpoint.
+    plant : Plant, optional
+        A prebuilt plant (saves the SymPy work when simulating many starts).
+    controller : callable, optional
+        Sampled mode only: ``controller(x0, u0)`` returns an object with ``step(x, dt) -> u``
+        and ``surface(x) -> s``, e.g. the ``Controller`` class of a generated Python module
+        (:func:`load_generated_controller`). :class:`ismpc_gen.reference.Controller` by default.
+
+    Returns
+    -------
+    SimResult
+    """
+    if mode not in MODES:
+        raise InputError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}",
+                         field="--mode")
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}",
+                         field="method")
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise InputError(f"t_end must be a positive number, got {t_end!r}", field="--t-end")
+    x0v = _vector(x0, design.states, "--x0")
+    u0v = _vector(u0, design.inputs, "--u0")
+    n = design.n
+    half = (design.upper - design.lower) / 2.0
+    tol = {
+        "s": float(design.delta if s_tol is None else s_tol),
+        "x": float(0.01 * np.linalg.norm(half[:n]) if x_tol is None else x_tol),
+        "rtol": float(rtol), "atol": float(atol),
+    }
+    plant = plant if plant is not None else Plant(design)
+    c = reference.constants(design)
+    if mode == "continuous":
+        return _continuous(design, c, plant, x0v, u0v, float(t_end), tol, method, t_eval,
+                           max_switches)
+    dt = float(design.sample_time if sample_time is None else sample_time)
+    if not (math.isfinite(dt) and dt > 0):
+        raise InputError(f"sample_time must be positive, got {sample_time!r}",
+                         field="--sample-time")
+    return _sampled(design, c, plant, x0v, u0v, float(t_end), dt, tol, controller)
+
+
+def _box_bound(design: Design, xbar: np.ndarray) -> str | None:
+    """Name of the first violated face (``"x1 upper"``), or None inside the closed box."""
+    names = design.states + design.inputs
+    for k, name in enumerate(names):
+        if xbar[k] < design.lower[k]:
+            return f"{name} lower"
+        if xbar[k] > design.upper[k]:
+            return f"{name} upper"
+    return None
+
+
+def _crossing_time(crossings: list, below_at_end: bool, below_at_start: bool) -> float | None:
+    """Time from which a quantity stays below its tolerance, from its crossing events."""
+    if not below_at_end:
+        return None
+    downs = sorted(t for t, d in crossings if d < 0)
+    ups = sorted(t for t, d in crossings if d > 0)
+    if downs and (not ups or downs[-1] >= ups[-1]):
+        return float(downs[-1])
+    if not ups and below_at_start:
+        return 0.0
+    return None
+
+
+def _continuous(design, c, plant, x0, u0, t_end, tol, method, t_eval, max_switches):
+    n, m, N = design.n, design.m, design.N
+    names = design.states + design.inputs
+    xb0 = np.concatenate([x0, u0])
+    S = c.S
+    bps = c.breakpoints
+    L = c.slab_count
+    half = (design.upper - design.lower) / 2.0
+    iscale = np.abs(S) @ half
+    atol_vec = tol["atol"] * np.concatenate([half, np.maximum(iscale, 1e-300)])
+    trace = _Trace()
+    extra_t = np.unique(np.clip(np.asarray(t_eval if t_eval is not None else [], float),
+                                0.0, t_end))
+
+    def surface(z):
+        return S @ (z[:N] - xb0) - z[N:]
+
+    bound = _box_bound(design, xb0)
+    i = reference.locate(c, xb0)[0]
+    z0 = np.concatenate([xb0, np.zeros(m)])
+    trace.t.append(0.0)
+    trace.z.append(z0.copy())
+    trace.region.append(i)
+    if bound is not None:
+        return _finish(design, "continuous", trace, {"time": 0.0, "bound": bound}, x0, u0,
+                       t_end, None, tol, "left_region", f"the start is outside X x U ({bound})",
+                       ())
+
+    # Event functions over z = [x; u; I]. Box faces first (terminal), then region boundaries.
+    def face(k, upper):
+        if upper:
+            def ev(t, z):
+                return design.upper[k] - z[k]
+        else:
+            def ev(t, z):
+                return z[k] - design.lower[k]
+        ev.terminal = True
+        ev.direction = -1
+        return ev
+
+    faces = [face(k, up) for k in range(N) for up in (False, True)]
+    face_names = [f"{names[k]} {'upper' if up else 'lower'}" for k in range(N)
+                  for up in (False, True)]
+
+    def level_event(kind, direction):
+        if kind == "s":
+            def ev(t, z):
+                return float(np.linalg.norm(surface(z))) - tol["s"]
+        else:
+            def ev(t, z):
+                return float(np.linalg.norm(z[:n])) - tol["x"]
+        ev.terminal = False
+        ev.direction = direction
+        return ev
+
+    # ||s|| and ||x|| crossing their tolerances: up (+1) and down (-1) separately.
+    levels = [("s", +1), ("s", -1), ("x", +1), ("x", -1)]
+    level_evs = [level_event(k, d) for k, d in levels]
+
+    theta = c.theta
+    t0 = 0.0
+    status, message, left = "completed", "", None
+    nfev = njev = steps = pieces = 0
+    came_from: tuple[int, int] | None = None     # (boundary index, side) just crossed
+    while True:
+        pieces += 1
+        slab = i
+        hyst = 1e-10 * (1.0 + abs(bps).max())
+        evs = list(faces) + level_evs
+        bnd_idx = []
+        if slab > 0:
+            b = float(bps[slab])
+            off = hyst if came_from == (slab, +1) else 0.0
+
+            def lo_ev(t, z, b=b, off=off):
+                return float(theta @ z[:N]) - b + off
+            lo_ev.terminal = True
+            lo_ev.direction = -1
+            evs.append(lo_ev)
+            bnd_idx.append((slab, slab - 1))
+        if slab < L - 1:
+            b = float(bps[slab + 1])
+            off = hyst if came_from == (slab + 1, -1) else 0.0
+
+            def hi_ev(t, z, b=b, off=off):
+                return float(theta @ z[:N]) - b - off
+            hi_ev.terminal = True
+            hi_ev.direction = +1
+            evs.append(hi_ev)
+            bnd_idx.append((slab + 1, slab + 1))
+
+        def rhs(t, z, slab=slab):
+            xb = z[:N]
+            s = S @ (xb - xb0) - z[N:]
+            return np.concatenate([plant.f(xb), reference.udot(c, slab, xb, s),
+                                   reference.surface_rate(c, slab, xb)])
+
+        def jac(t, z, slab=slab):
+            xb = z[:N]
+            J = np.zeros((N + m, N + m))
+            J[:n, :N] = plant.jacobian(xb)
+            s = S @ (xb - xb0) - z[N:]
+            base = reference.udot(c, slab, xb, s)
+            for k in range(N + m):
+                h = 1e-7 * max(1.0, abs(z[k]))
+                zp = z.copy()
+                zp[k] += h
+                sp_ = S @ (zp[:N] - xb0) - zp[N:]
+                J[n:N, k] = (reference.udot(c, slab, zp[:N], sp_) - base) / h
+            J[N:, :N] = c.M[slab]
+            return J
+
+        te = extra_t[(extra_t > t0) & (extra_t < t_end)]
+        sol = solve_ivp(rhs, (t0, t_end), z0, method=method, rtol=tol["rtol"], atol=atol_vec,
+                        events=evs, jac=jac if method != "LSODA" else None, dense_output=True)
+        nfev += sol.nfev
+        njev += sol.njev
+        steps += len(sol.t) - 1
+        t_stop = float(sol.t[-1])
+        # Record the solver's points plus requested extra times inside this piece.
+        pts_t = list(sol.t[1:])
+        pts_z = [sol.y[:, k] for k in range(1, sol.y.shape[1])]
+        te = te[te < t_stop]
+        if te.size:
+            pts_t += list(te)
+            pts_z += [sol.sol(tk) for tk in te]
+        # Tolerance crossings (the non-terminal events after the faces).
+        for q, (kind, d) in enumerate(levels):
+            store = trace.s_cross if kind == "s" else trace.x_cross
+            for tk, zk in zip(sol.t_events[len(faces) + q], sol.y_events[len(faces) + q]):
+                store.append((float(tk), d))
+                pts_t.append(float(tk))
+                pts_z.append(zk)
+        order = np.argsort(pts_t, kind="stable")
+        for k in order:
+            trace.t.append(float(pts_t[k]))
+            trace.z.append(np.asarray(pts_z[k], float))
+            trace.region.append(slab)
+        if sol.status == -1:
+            status, message = "failed", f"integrator failed at t={t_stop:.6g}: {sol.message}"
+            break
+        if sol.status == 0:
+            break
+        # A terminal event: which one fired?
+        hit = None
+        for k, ev in enumerate(evs):
+            if ev.terminal and len(sol.t_events[k]):
+                hit = k
+                break
+        if hit is None:                      # pragma: no cover - solve_ivp guarantees one
+            break
+        z0 = sol.y_events[hit][-1].copy()
+        t0 = float(sol.t_events[hit][-1])
+        if hit < len(faces):
+            left = {"time": t0, "bound": face_names[hit]}
+            status = "left_region"
+            message = f"left X x U at t={t0:.6g} s ({face_names[hit]})"
+            break
+        # Region switch.
+        j = hit - len(faces) - len(levels)
+        bnd, new = bnd_idx[j]
+        came_from = (bnd, +1 if new > slab else -1)
+        trace.switches.append({"time": t0, "from": int(slab), "to": int(new)})
+        i = new
+        if len(trace.switches) >= max_switches:
+            status = "failed"
+            message = (f"{max_switches} region switches by t={t0:.6g} s: the trajectory chatters "
+                       f"across breakpoint {bps[bnd]:.6g}. Consider a larger delta")
+            break
+        if t0 >= t_end:
+            break
+    stats = {"nfev": int(nfev), "njev": int(njev), "steps": int(steps), "pieces": pieces}
+    return _finish(design, "continuous", trace, left, x0, u0, t_end, None, tol, status, message,
+                   (), stats=stats, surface=surface)
+
+
+def _finish(design, mode, trace, left, x0, u0, t_end, dt, tol, status, message, warnings, *,
+            stats=None, surface=None):
+    n, N = design.n, design.N
+    t = np.asarray(trace.t, float)
+    Z = np.asarray(trace.z, float)
+    order = np.argsort(t, kind="stable")
+    t, Z = t[order], Z[order]
+    region = np.asarray(trace.region, int)[order]
+    x = Z[:, :n]
+    u = Z[:, n:N]
+    s = np.array([surface(z) for z in Z]) if surface is not None else Z[:, N:]
+    s_norm = np.linalg.norm(s, axis=1)
+    x_norm = np.linalg.norm(x, axis=1)
+    sliding = _crossing_time(trace.s_cross, bool(s_norm[-1] < tol["s"]),
+                             bool(s_norm[0] < tol["s"]))
+    converged = _crossing_time(trace.x_cross, bool(x_norm[-1] < tol["x"]),
+                               bool(x_norm[0] < tol["x"]))
+    if sliding is not None:        # guard against a crossing the event search missed
+        late = t[(s_norm > tol["s"] * (1 + 1e-6)) & (t > sliding)]
+        if late.size:
+            sliding = None if s_norm[-1] >= tol["s"] else float(late[-1])
+    if converged is not None:
+        late = t[(x_norm > tol["x"] * (1 + 1e-6)) & (t > converged)]
+        if late.size:
+            converged = None if x_norm[-1] >= tol["x"] else float(late[-1])
+    if status != "completed":
+        converged = None if left is not None or status == "failed" else converged
+    return SimResult(
+        mode=mode, t=t, x=x, u=u, s=s, region=region, left_region=left,
+        sliding_time=sliding, converged_time=converged, switches=tuple(trace.switches),
+        max_abs_u=float(np.max(np.abs(u))) if u.size else 0.0,
+        max_abs_s=float(np.max(np.abs(s))) if s.size else 0.0,
+        final_state=x[-1].copy(), final_input=u[-1].copy(), x0=np.asarray(x0, float),
+        u0=np.asarray(u0, float), t_end=float(t_end), sample_time=dt, tolerances=dict(tol),
+        status=status, message=message, warnings=tuple(warnings), stats=dict(stats or {}),
+    )
+
+
+def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None = None
+                          ) -> list[str]:
+    """Stability of the sampled input loop: ``u_{k+1} = (I + dt G_i) u_k + ...``.
+
+    Forward Euler on ``udot = G_i u + ...`` is unstable when ``|1 + dt lambda(G_i)| > 1``
+    (``dt |G_i| > 2`` for a real negative ``G_i``). The smoothed switching term adds a gain up to
+    ``(gamma + alpha_i + upsilon_coeff_i ||xbar||) / delta`` on ``s``; ``dt`` times it above 2
+    makes ``s`` oscillate inside the boundary layer. Returns one warning per offending slab.
+    """
+    n = design.n
+    out = []
+    for sl in design.slabs:
+        G = sl.K[:, n:]
+        lam = np.linalg.eigvals(G)
+        rho = float(np.max(np.abs(1.0 + dt * lam)))
+        if rho > 1.0:
+            out.append(f"sample_time {dt:.3g} s: the sampled input loop of slab {sl.index} is "
+                       f"unstable (max |1 + dt eig(G_{sl.index})| = {rho:.3g} > 1, "
+                       f"dt*|G| = {dt * float(np.max(np.abs(lam))):.3g}); consider "
+                       f"sample_time < {2.0 / float(np.max(np.abs(lam))):.3g} s")
+        if max_norm_xbar is not None:
+            k = (design.gamma + sl.alpha + sl.upsilon_coeff * max_norm_xbar) / design.delta
+            if dt * k > 2.0:
+                out.append(f"sample_time {dt:.3g} s: the smoothed switching term of slab "
+                           f"{sl.index} has gain {k:.3g}/s (dt*gain = {dt * k:.3g} > 2): s "
+                           "oscillates in the boundary layer; consider a smaller sample_time "
+                           "or a larger delta")
+    return out
+
+
+def _sampled(design, c, plant, x0, u0, t_end, dt, tol, controller=None):
+    steps = int(round(t_end / dt))
+    if steps < 1:
+        raise InputError(f"t_end {t_end} is shorter than one sample ({dt})", field="--t-end")
+    if controller is None:
+        ctrl = reference.Controller(c, x0, u0)
+    else:
+        ctrl = controller(list(map(float, x0)), list(map(float, u0)))
+    F = plant.integrator(dt, tol["rtol"], tol["atol"])
+    trace = _Trace()
+    x = x0.copy()
+    left = None
+    status, message = "completed", ""
+    max_norm = 0.0
+    s_prev = None
+    x_prev = None
+    for k in range(steps + 1):
+        tk = k * dt
+        s = np.array(ctrl.surface(list(map(float, x))), dtype=float).ravel()
+        xb = np.concatenate([x, np.array(ctrl.u, dtype=float).ravel()])
+        max_norm = max(max_norm, float(np.linalg.norm(xb)))
+        bound = _box_bound(design, xb)
+        region = reference.locate(c, xb)[0]
+        trace.t.append(tk)
+        trace.z.append(np.concatenate([xb, s]))
+        trace.region.append(region)
+        if trace.region[-2:-1] and trace.region[-2] != region:
+            trace.switches.append({"time": tk, "from": int(trace.region[-2]), "to": int(region)})
+        sn, xn = float(np.linalg.norm(s)), float(np.linalg.norm(x))
+        if s_prev is not None and (s_prev < tol["s"]) != (sn < tol["s"]):
+            trace.s_cross.append((tk, -1 if sn < tol["s"] else +1))
+        if x_prev is not None and (x_prev < tol["x"]) != (xn < tol["x"]):
+            trace.x_cross.append((tk, -1 if xn < tol["x"] else +1))
+        s_prev, x_prev = sn, xn
+        if bound is not None:
+            left = {"time": tk, "bound": bound}
+            status, message = "left_region", f"left X x U at t={tk:.6g} s ({bound})"
+            break
+        if k == steps:
+            break
+        u = np.array(ctrl.step(list(map(float, x)), dt), dtype=float).ravel()
+        if not np.all(np.isfinite(u)) or getattr(ctrl, "status", 0) & reference.NONFINITE:
+            status, message = "failed", f"the controller overflowed at t={tk:.6g} s"
+            break
+        xu = np.concatenate([x, u])
+        bound_u = _box_bound(design, xu)
+        if bound_u is not None and bound_u.split()[0] in design.inputs:
+            # u jumps at the sample instant: the held input leaves U there.
+            trace.t.append(tk)
+            trace.z.append(np.concatenate([xu, np.ravel(ctrl.surface(list(map(float, x))))]))
+            trace.region.append(region)
+            left = {"time": tk, "bound": bound_u}
+            status, message = "left_region", f"left X x U at t={tk:.6g} s ({bound_u})"
+            break
+        x_next = np.array(F(x0=x, p=u)["xf"], dtype=float).ravel()
+        if not np.all(np.isfinite(x_next)):
+            status, message = "failed", f"the plant integration failed at t={tk:.6g} s"
+            break
+        hit = _exit_within(design, plant, x, x_next, u, tk, dt, tol)
+        if hit is not None:
+            t_hit, bnd, x_hit = hit
+            trace.t.append(t_hit)
+            trace.z.append(np.concatenate([x_hit, u,
+                                           np.ravel(ctrl.surface(list(map(float, x_hit))))]))
+            trace.region.append(region)
+            left = {"time": t_hit, "bound": bnd}
+            status, message = "left_region", f"left X x U at t={t_hit:.6g} s ({bnd})"
+            break
+        x = x_next
+    warnings = sampled_loop_warnings(design, dt, max_norm)
+    return _finish(design, "sampled", trace, left, x0, u0, steps * dt, dt, tol, status,
+                   message, warnings, stats={"samples": len(trace.t)})
+
+
+def _exit_within(design, plant, x, x_next, u, tk, dt, tol):
+    """Locate an exit of X within one held-input interval with an event function.
+
+    Refines with ``solve_ivp`` when the end point is outside X, or when either end is closer
+    to a face than ``dt`` times the speed (an excursion that comes back within the sample).
+    """
+    n = design.n
+    lo, hi = design.lower[:n], design.upper[:n]
+    speed = np.maximum(np.abs(plant.f(np.concatenate([x, u]))),
+                       np.abs(plant.f(np.concatenate([x_next, u]))))
+    margin = 2.0 * dt * speed
+    near = np.minimum(np.minimum(x - lo, hi - x), np.minimum(x_next - lo, hi - x_next))
+    if np.all(near > margin):
+        return None
+    names = design.states
+
+    def face(k, upper):
+        def ev(t, y):
+            return (hi[k] - y[k]) if upper else (y[k] - lo[k])
+        ev.terminal = True
+        ev.direction = -1
+        return ev
+
+    evs = [face(k, up) for k in range(n) for up in (False, True)]
+    sol = solve_ivp(lambda t, y: plant.f(np.concatenate([y, u])), (tk, tk + dt), x,
+                    method="DOP853", rtol=tol["rtol"], atol=tol["atol"], events=evs)
+    for k, tev in enumerate(sol.t_events):
+        if len(tev):
+            j, up = divmod(k, 2)
+            return float(tev[0]), f"{names[j]} {'upper' if up else 'lower'}", sol.y_events[k][0]
+    return None
+
+
+def load_generated_controller(path: str | Path):
+    """The ``Controller`` class of a generated pure-Python module (``python/<name>.py``).
+
+    Loaded from its file, without importing the render stage, for
+    ``simulate(..., mode="sampled", controller=...)``.
+    """
+    import importlib.util
+
+    p = Path(path)
+    spec = importlib.util.spec_from_file_location(f"_ismpc_generated_{p.stem}", p)
+    if spec is None or spec.loader is None:
+        raise InputError(f"cannot load {p} as a Python module", field="controller")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except (OSError, SyntaxError) as exc:
+        raise InputError(f"cannot load {p}: {exc}", field="controller") from None
+    if not hasattr(module, "Controller"):
+        raise InputError(f"{p} defines no Controller class", field="controller",
+                         hint="Consider re-rendering it with `ismpc-gen render`")
+    return module.Controller
+
+
+# ----------------------------------------------------------------------------- outputs
+
+def summary_bytes(result: SimResult, design: Design | None = None) -> bytes:
+    """Canonical ``summary.json`` bytes: sorted keys, 9 significant digits, trailing newline."""
+    tree = result.summary()
+    if design is not None:
+        tree["design"] = design.name
+        tree["states"] = list(design.states)
+        tree["inputs"] = list(design.inputs)
+    return (json.dumps(tree, sort_keys=True, indent=1, allow_nan=False) + "\n").encode("ascii")
+
+
+def write_outputs(result: SimResult, design: Design, outdir: str | Path, *,
+                  prefix: str = "") -> dict[str, Path]:
+    """Write ``summary.json`` and the PNG figures (states, input, s(t), phase portrait).
+
+    Parameters
+    ----------
+    result : SimResult
+    design : Design
+    outdir : path
+        Created if missing.
+    prefix : str
+        Prepended to every file name (e.g. ``"sim_82deg_"``) so several runs share a folder.
+
+    Returns
+    -------
+    dict
+        ``{"summary": path, "states": path, "input": path, "surface": path, "phase": path}``.
+    """
+    from . import plots
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"summary": out / f"{prefix}summary.json"}
+    paths["summary"].write_bytes(summary_bytes(result, design))
+    for key, fn in (("states", plots.plot_states), ("input", plots.plot_input),
+                    ("surface", plots.plot_surface), ("phase", plots.plot_phase)):
+        p = out / f"{prefix}{key}.png"
+        fn(result, design, p)
+        paths[key] = p
+    return paths

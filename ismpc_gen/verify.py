@@ -1,0 +1,1026 @@
+"""Verify a rendered controller: compile it, replay its vectors, fuzz it, cross-build it.
+
+``verify(directory, target="host")`` works on a rendered ``generated/<name>/`` directory (the
+output of :mod:`ismpc_gen.render`) and returns a :class:`VerifyReport`, one
+:class:`VerifyStep` per check. Nothing is written into ``directory``; every build happens in a
+temporary work directory.
+
+``host``
+    the library compiled by gcc and clang as C99 with the strict warning set (:data:`STRICT_C`)
+    and as C++ by g++ and clang++ (plus a C++ consumer linked against the C object, which needs
+    ``extern "C"``); the test program replaying ``vectors/`` in double precision (the committed
+    rendering) and in single precision (re-rendered with ``render.render(design,
+    precision="single")``); ASan + UBSan over fuzzed ``step`` calls (``templates/verify/
+    fuzz_driver.c``: NaN, +-Inf, huge values, denormals, states outside the box, bad ``dt``);
+    valgrind memcheck on the test program; ``nm``: every exported symbol carries the prefix;
+    the ``c/CMakeLists.txt`` library target built with ``add_subdirectory`` (when cmake exists).
+``cortex-m4``
+    the single-precision rendering built with ``arm-none-eabi-gcc`` for a Cortex-M4F
+    (:data:`M4_FLAGS`), newlib + semihosting, ``templates/firmware/`` startup file and linker
+    script, run under ``qemu-system-arm -M mps2-an386 -semihosting`` (exit status through
+    semihosting SYS_EXIT); the library's ``.text/.data/.bss`` (``arm-none-eabi-size``) and its
+    worst stack use (``-fstack-usage`` frames along the ``-fcallgraph-info`` call graph). The
+    double rendering is run too (software double on the FPv4-SP).
+
+The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
+on the integral surface of eq. ``resurf``); the test vectors come from that reference.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from .design import Design
+from .design import load as load_design
+from .errors import InputError, ToolchainError
+from .progress import SILENT, Progress
+
+#: Strict C flags every generated C file must compile under (issue 4, DEVELOPERS.md).
+STRICT_C = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wshadow",
+            "-Wmissing-prototypes", "-Wdouble-promotion")
+#: Optimisation levels the library is compiled at (host, C).
+OPT_LEVELS = ("-O0", "-O2", "-O3", "-Os")
+#: The same set for C++ (``-Wmissing-prototypes`` is C-only in g++: ``-Wmissing-declarations``).
+STRICT_CXX = ("-x", "c++", "-std=c++11", "-pedantic", "-Wall", "-Wextra", "-Werror",
+              "-Wconversion", "-Wshadow", "-Wmissing-declarations", "-Wdouble-promotion")
+#: Sanitizers for the fuzz run; ``float-cast-overflow`` is not part of gcc's ``undefined``.
+SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-recover=all",
+            "-fno-omit-frame-pointer", "-g", "-O1")
+#: Cortex-M4F code generation (hard-float ABI, single-precision FPU).
+M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
+#: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
+FUZZ_STEPS = 100_000
+TARGETS = ("host", "cortex-m4")
+#: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
+HOST_CHECKS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake")
+
+#: tool -> Debian package that provides it (for the ToolchainError hint).
+APT_PACKAGES = {
+    "gcc": "gcc", "g++": "g++", "clang": "clang", "clang++": "clang", "nm": "binutils",
+    "valgrind": "valgrind", "cmake": "cmake",
+    "arm-none-eabi-gcc": "gcc-arm-none-eabi", "arm-none-eabi-size": "binutils-arm-none-eabi",
+    "arm-none-eabi-objdump": "binutils-arm-none-eabi",
+    "arm-none-eabi-nm": "binutils-arm-none-eabi",
+    "qemu-system-arm": "qemu-system-arm", "newlib (rdimon.specs)": "libnewlib-arm-none-eabi",
+}
+HOST_TOOLS = ("gcc", "g++", "clang", "clang++", "nm", "valgrind")
+M4_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump",
+            "arm-none-eabi-nm", "qemu-system-arm")
+
+
+# ----------------------------------------------------------------------------- records
+
+@dataclass(frozen=True)
+class VerifyStep:
+    """One check: its name, whether it passed, a one-to-few-line detail, and wall time (s)."""
+
+    name: str
+    ok: bool
+    detail: str
+    seconds: float
+
+
+@dataclass(frozen=True)
+class StackUse:
+    """Worst stack use of one entry point of the library (``-fstack-usage`` + call graph)."""
+
+    function: str
+    frame: int                 # bytes of the function's own frame
+    worst: int                 # bytes along the deepest call chain inside the library
+    chain: tuple[str, ...]     # that chain, entry first
+    external: tuple[str, ...]  # callees outside the library (libm...), not in ``worst``
+    bounded: bool              # every frame on the chain is static or bounded
+    image_worst: int | None = None        # deepest chain in the linked image, libm included
+    image_chain: tuple[str, ...] = ()     # (from the disassembly, see :func:`image_stack`)
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """What :func:`verify` found. ``ok`` is true when every step passed.
+
+    For ``cortex-m4``: ``text``/``data``/``bss`` are the library object's section sizes in
+    bytes (single precision), ``elf_text``... those of the whole test image, ``stack`` the worst
+    stack use per public function, and ``stack_bytes`` the largest of them.
+    """
+
+    name: str
+    target: str
+    directory: str
+    steps: tuple[VerifyStep, ...]
+    text: int | None = None
+    data: int | None = None
+    bss: int | None = None
+    elf_text: int | None = None
+    elf_data: int | None = None
+    elf_bss: int | None = None
+    stack: tuple[StackUse, ...] = ()
+    fuzz_steps: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.steps) and all(s.ok for s in self.steps)
+
+    @property
+    def stack_bytes(self) -> int | None:
+        """Worst stack over the public functions: the linked image's figure (libm included)
+        when the disassembly was analysed, else the library-only ``-fstack-usage`` chain."""
+        return max((s.worst if s.image_worst is None else max(s.worst, s.image_worst)
+                    for s in self.stack), default=None)
+
+    @property
+    def failed(self) -> tuple[VerifyStep, ...]:
+        return tuple(s for s in self.steps if not s.ok)
+
+    def lines(self) -> list[str]:
+        """A human-readable table: one row per step, then sizes and stack (cortex-m4)."""
+        width = max([len(s.name) for s in self.steps] + [4])
+        out = [f"verify {self.name} --target {self.target}: "
+               f"{'PASS' if self.ok else 'FAIL'} ({sum(s.ok for s in self.steps)}/"
+               f"{len(self.steps)} steps)"]
+        out.append(f"  {'step':<{width}}  result  time     detail")
+        for s in self.steps:
+            detail = s.detail.splitlines() or [""]
+            out.append(f"  {s.name:<{width}}  {'ok' if s.ok else 'FAIL':<6}  "
+                       f"{s.seconds:6.2f}s  {detail[0]}")
+            for extra in detail[1:]:
+                out.append(f"  {'':<{width}}  {'':<6}  {'':7}  {extra}")
+        if self.text is not None:
+            out.append(f"  library size (cortex-m4, single): .text {self.text} B, "
+                       f".data {self.data} B, .bss {self.bss} B")
+        if self.elf_text is not None:
+            out.append(f"  test image size: .text {self.elf_text} B, .data {self.elf_data} B, "
+                       f".bss {self.elf_bss} B")
+        for su in self.stack:
+            text = f"  stack {su.function}: {su.worst} B in the library ({' -> '.join(su.chain)})"
+            if su.image_worst is not None:
+                text += f"; {su.image_worst} B with libc/libm ({' -> '.join(su.image_chain)})"
+            elif su.external:
+                text += f" + {', '.join(su.external)} (not counted)"
+            out.append(text + ("" if su.bounded else " [NOT BOUNDED: dynamic or recursive]"))
+        return out
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able form (sorted keys when dumped), e.g. for ``--json`` output."""
+        return {
+            "name": self.name, "target": self.target, "ok": self.ok,
+            "steps": [{"name": s.name, "ok": s.ok, "detail": s.detail,
+                       "seconds": round(s.seconds, 3)} for s in self.steps],
+            "size": None if self.text is None else
+            {"text": self.text, "data": self.data, "bss": self.bss},
+            "elf_size": None if self.elf_text is None else
+            {"text": self.elf_text, "data": self.elf_data, "bss": self.elf_bss},
+            "stack": [{"function": s.function, "frame": s.frame, "worst": s.worst,
+                       "chain": list(s.chain), "external": list(s.external),
+                       "bounded": s.bounded, "image_worst": s.image_worst,
+                       "image_chain": list(s.image_chain)} for s in self.stack],
+            "fuzz_steps": self.fuzz_steps,
+        }
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def templates_dir() -> Path:
+    """The ``templates/`` folder: beside the package in a wheel, at the repo top level in a
+    checkout."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "templates", here.parent / "templates"):
+        if (cand / "verify").is_dir():
+            return cand
+    raise ToolchainError("cannot find the verification templates (templates/verify)",
+                         hint="Consider reinstalling ismpc-gen")
+
+
+def require_tool(tool: str, target: str = "host") -> str:
+    """Absolute path of ``tool``, or :class:`ToolchainError` naming its apt package."""
+    path = shutil.which(tool)
+    if path is None:
+        pkg = APT_PACKAGES.get(tool, tool)
+        raise ToolchainError(f"`{tool}` is not installed (needed by --target {target})",
+                             field="verify", hint=f"Consider `apt-get install {pkg}`")
+    return path
+
+
+def check_toolchain(target: str) -> None:
+    """Raise :class:`ToolchainError` for the first tool ``target`` needs and lacks."""
+    if target not in TARGETS:
+        raise InputError(f"unknown target {target!r}, expected one of {', '.join(TARGETS)}",
+                         field="--target")
+    tools = HOST_TOOLS if target == "host" else M4_TOOLS
+    for tool in tools:
+        require_tool(tool, target)
+    if target == "cortex-m4":
+        spec = _run(["arm-none-eabi-gcc", *M4_FLAGS, "-print-file-name=rdimon.specs"],
+                    timeout=30).stdout.strip()
+        if not spec or not Path(spec).is_file():
+            raise ToolchainError("arm-none-eabi newlib with semihosting (rdimon.specs) is not "
+                                 "installed", field="verify",
+                                 hint="Consider `apt-get install libnewlib-arm-none-eabi`")
+
+
+@dataclass(frozen=True)
+class _Result:
+    returncode: int
+    stdout: str
+    stderr: str
+    timed_out: bool = False
+
+
+def _run(cmd: Sequence[str], *, cwd: Path | None = None, timeout: float = 300,
+         env: dict | None = None) -> _Result:
+    try:
+        proc = subprocess.run(list(cmd), cwd=cwd, capture_output=True, text=True,
+                              errors="replace", timeout=timeout,
+                              env=None if env is None else {**os.environ, **env})
+    except subprocess.TimeoutExpired as exc:
+        def _s(v):
+            return v.decode(errors="replace") if isinstance(v, bytes) else (v or "")
+        return _Result(-1, _s(exc.stdout), _s(exc.stderr), timed_out=True)
+    except FileNotFoundError:
+        raise ToolchainError(f"`{cmd[0]}` is not installed", field="verify",
+                             hint=f"Consider `apt-get install {APT_PACKAGES.get(cmd[0], cmd[0])}`"
+                             ) from None
+    return _Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+def _tail(text: str, lines: int = 12) -> str:
+    rows = [r for r in text.strip().splitlines() if r.strip()]
+    if len(rows) > lines:
+        rows = [f"... ({len(rows) - lines} more lines)"] + rows[-lines:]
+    return "\n".join(rows)
+
+
+def _head(text: str, lines: int = 8) -> str:
+    rows = [r for r in text.strip().splitlines() if r.strip()]
+    if len(rows) > lines + 1:
+        rows = rows[:lines] + [f"... ({len(rows) - lines - 1} more lines)", rows[-1]]
+    return "\n".join(rows)
+
+
+def _failure(res: _Result, what: str, *, head: bool = False) -> str:
+    text = res.stdout + res.stderr if head else res.stderr + res.stdout
+    body = _head(text) if head else _tail(text)
+    if res.timed_out:
+        return f"{what}: timed out\n{body}"
+    return f"{what}: exit status {res.returncode}\n{body}"
+
+
+class _Steps:
+    """Collects :class:`VerifyStep` rows; a step is a callable returning ``(ok, detail)``."""
+
+    def __init__(self, task, enabled: frozenset[str] | None = None) -> None:
+        self.rows: list[VerifyStep] = []
+        self.task = task
+        self.enabled = enabled
+
+    def want(self, group: str) -> bool:
+        return self.enabled is None or group in self.enabled
+
+    def run(self, name: str, fn: Callable[[], tuple[bool, str]], group: str = "") -> bool:
+        if group and not self.want(group):
+            return False
+        self.task.update(f"verify: {name}")
+        t0 = time.perf_counter()
+        try:
+            ok, detail = fn()
+        except ToolchainError as exc:
+            ok, detail = False, str(exc)
+        self.rows.append(VerifyStep(name, bool(ok), detail, time.perf_counter() - t0))
+        self.task.advance()
+        return bool(ok)
+
+    def skip(self, name: str, reason: str) -> None:
+        self.rows.append(VerifyStep(name, False, f"not run: {reason}", 0.0))
+        self.task.advance()
+
+
+@dataclass(frozen=True)
+class Rendering:
+    """Paths of one rendering of a design (``c/``, ``vectors/`` files) and its names."""
+
+    root: Path
+    name: str
+    precision: str
+
+    @property
+    def prefix(self) -> str:
+        return f"{self.name}_ismpc"
+
+    @property
+    def macro(self) -> str:
+        return self.prefix.upper()
+
+    @property
+    def header(self) -> Path:
+        return self.root / "c" / f"{self.prefix}.h"
+
+    @property
+    def source(self) -> Path:
+        return self.root / "c" / f"{self.prefix}.c"
+
+    @property
+    def test_program(self) -> Path:
+        return self.root / "c" / f"{self.prefix}_test.c"
+
+    @property
+    def includes(self) -> tuple[str, ...]:
+        return ("-I", str(self.root / "c"), "-I", str(self.root / "vectors"))
+
+    def missing(self) -> list[str]:
+        need = [self.header, self.source, self.test_program]
+        return [str(p.relative_to(self.root)) for p in need if not p.is_file()]
+
+
+def _rendering(directory: Path, design: Design, precision: str) -> Rendering:
+    r = Rendering(directory, design.name, precision)
+    missing = r.missing()
+    if missing:
+        raise InputError(f"{directory} is not a rendered design: missing {', '.join(missing)}",
+                         field="verify",
+                         hint=f"Consider `ismpc-gen render {directory / 'design.json'} "
+                              f"-o {directory}`")
+    return r
+
+
+def render_into(design: Design, root: Path, precision: str) -> Rendering:
+    """Render ``design`` in ``precision`` into ``root`` (a scratch directory)."""
+    from . import render  # render is an earlier stage: the import is allowed, kept lazy
+
+    files = render.render(design, precision=precision)
+    for rel, data in sorted(files.items()):
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+    (root / "design.json").write_bytes(design.to_json())
+    return _rendering(root, design, precision)
+
+
+def header_flags(header: Path, macro: str) -> dict[str, int]:
+    """Status flags declared in the generated header: ``{"NONFINITE": 2, ...}``."""
+    text = header.read_text(encoding="utf-8", errors="replace")
+    pat = re.compile(rf"\b{re.escape(macro)}_([A-Z_]+)\s*=\s*(\d+)")
+    return {k: int(v) for k, v in pat.findall(text)}
+
+
+def exported_symbols(obj: Path, nm: str = "nm") -> list[str]:
+    """Global symbols an object file defines (``nm -g --defined-only``), sorted."""
+    res = _run([nm, "-g", "--defined-only", "-P", str(obj)], timeout=60)
+    if res.returncode != 0:
+        raise ToolchainError(f"nm failed on {obj.name}: {_tail(res.stderr, 3)}", field="verify")
+    names = set()
+    for line in res.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and not parts[0].endswith(":"):
+            names.add(parts[0])
+    return sorted(names)
+
+
+_DEFINE = re.compile(r"^\s*#\s*define\s+(\w+)", re.M)
+_TYPEDEF_SIMPLE = re.compile(r"\btypedef\s+[^;{}]*?\b(\w+)\s*;")
+_TYPEDEF_BRACED = re.compile(r"\}\s*(\w+)\s*;")
+_ENUM_BODY = re.compile(r"\benum\s*\w*\s*\{([^}]*)\}", re.S)
+_COMMENTS = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
+
+
+def header_names(header_text: str) -> list[str]:
+    """Names a generated header puts in the caller's namespace: macros, typedef names, enum
+    constants (comments stripped), sorted."""
+    text = _COMMENTS.sub(" ", header_text)
+    names = set(_DEFINE.findall(text))
+    names |= set(_TYPEDEF_SIMPLE.findall(text)) | set(_TYPEDEF_BRACED.findall(text))
+    for body in _ENUM_BODY.findall(text):
+        for item in body.split(","):
+            m = re.match(r"\s*(\w+)", item)
+            if m:
+                names.add(m[1])
+    return sorted(names)
+
+
+def foreign_symbols(symbols: Sequence[str], prefix: str) -> list[str]:
+    """Symbols that do not carry ``prefix`` (the rule: every export is ``<name>_ismpc_*``)."""
+    return [s for s in symbols if not s.startswith(prefix + "_")]
+
+
+# ----------------------------------------------------------------------------- stack usage
+
+_SU_LINE = re.compile(r"^(?P<loc>.*):(?P<func>[^:\s]+)\s+(?P<bytes>\d+)\s+(?P<kind>\S+)\s*$")
+_CI_NODE = re.compile(r'node:\s*\{\s*title:\s*"(?P<name>[^"]+)"\s*label:\s*"(?P<label>[^"]*)"')
+_CI_EDGE = re.compile(r'edge:\s*\{\s*sourcename:\s*"(?P<src>[^"]+)"\s*'
+                      r'targetname:\s*"(?P<dst>[^"]+)"')
+
+
+def parse_stack_usage(su_text: str) -> dict[str, tuple[int, str]]:
+    """``.su`` file -> ``{function: (bytes, "static"|"dynamic"|"dynamic,bounded")}``."""
+    out: dict[str, tuple[int, str]] = {}
+    for line in su_text.splitlines():
+        m = _SU_LINE.match(line.strip())
+        if m:
+            out[m["func"]] = (int(m["bytes"]), m["kind"])
+    return out
+
+
+def parse_call_graph(ci_text: str) -> dict[str, tuple[str, ...]]:
+    """``-fcallgraph-info`` (VCG) -> ``{caller: sorted callees}`` (names as in ``.su``)."""
+    def bare(title: str) -> str:
+        return title.rsplit(":", 1)[-1]     # static functions are titled "file.c:name"
+
+    edges: dict[str, set[str]] = {}
+    for m in _CI_NODE.finditer(ci_text):
+        edges.setdefault(bare(m["name"]), set())
+    for m in _CI_EDGE.finditer(ci_text):
+        edges.setdefault(bare(m["src"]), set()).add(bare(m["dst"]))
+    return {k: tuple(sorted(v)) for k, v in sorted(edges.items())}
+
+
+def worst_stack(frames: dict[str, tuple[int, str]], calls: dict[str, tuple[str, ...]],
+                entries: Sequence[str]) -> tuple[StackUse, ...]:
+    """Worst stack per entry point: the deepest frame sum along the call graph.
+
+    Callees without a frame (outside the library, e.g. ``sqrtf``) are listed in ``external``;
+    a recursive chain is reported with the cycle cut (and ``bounded=False``).
+    """
+    def walk(fn: str, seen: tuple[str, ...]) -> tuple[int, tuple[str, ...], set[str], bool]:
+        size, kind = frames[fn]
+        best, chain, ext, bounded = -1, (), set(), kind in ("static", "dynamic,bounded")
+        for callee in calls.get(fn, ()):
+            if callee in seen:
+                bounded = False
+                continue
+            if callee not in frames:
+                ext.add(callee)
+                continue
+            w, c, e, b = walk(callee, seen + (callee,))
+            ext |= e
+            bounded = bounded and b
+            if w > best:
+                best, chain = w, c
+        return size + max(best, 0), (fn,) + chain, ext, bounded
+
+    out = []
+    for fn in sorted(entries):
+        if fn not in frames:
+            continue
+        w, chain, ext, bounded = walk(fn, (fn,))
+        out.append(StackUse(fn, frames[fn][0], w, chain, tuple(sorted(ext)), bounded))
+    return tuple(out)
+
+
+_FN_HEAD = re.compile(r"^([0-9a-f]+) <([^>]+)>:$")
+_INSN = re.compile(r"^\s*[0-9a-f]+:\s+(\S+)\s*(.*)$")
+_REG_RANGE = re.compile(r"([rsd])(\d+)-[rsd]?(\d+)")
+
+
+def _reg_bytes(reglist: str) -> int:
+    """Bytes pushed by a register list such as ``{r4, r5, lr}`` or ``{d8-d9}``."""
+    total = 0
+    for item in reglist.strip("{} ").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        m = _REG_RANGE.fullmatch(item)
+        if m:
+            count = int(m[3]) - int(m[2]) + 1
+            total += count * (8 if m[1] == "d" else 4)
+        else:
+            total += 8 if item.startswith("d") else 4
+    return total
+
+
+def parse_disassembly(text: str) -> dict[str, tuple[int, tuple[str, ...], tuple[str, ...], bool]]:
+    """``objdump -d`` of an Arm Thumb image -> per function ``(frame, calls, tail_calls,
+    dynamic)``.
+
+    ``frame`` sums the function's ``push``/``stmdb sp!``/``vpush`` register lists and
+    ``sub sp, #N`` adjustments (every one, so a function with two prologue paths is
+    over-estimated, never under-estimated); ``calls`` are ``bl``/``blx`` targets; ``tail_calls``
+    are branches to another function's first instruction; ``dynamic`` flags an indirect call
+    or a register-sized stack adjustment.
+    """
+    funcs: dict[str, list] = {}
+    current = None
+    for line in text.splitlines():
+        head = _FN_HEAD.match(line.strip())
+        if head:
+            current = head[2]
+            funcs[current] = [0, set(), set(), False]
+            continue
+        if current is None:
+            continue
+        ins = _INSN.match(line)
+        if not ins:
+            continue
+        op, args = ins[1].lower(), ins[2].split("@")[0].strip()
+        rec = funcs[current]
+        if op in ("push", "push.w", "vpush") or (
+                op.startswith(("stmdb", "stmfd", "vstmdb")) and args.startswith("sp!")):
+            rec[0] += _reg_bytes(args[args.index("{"):] if "{" in args else "")
+        elif op.startswith("sub") and re.match(r"^sp,\s*(sp,\s*)?#", args):
+            rec[0] += int(re.search(r"#(\d+)", args)[1])
+        elif op.startswith("sub") and re.match(r"^sp,\s*(sp,\s*)?r", args):
+            rec[3] = True
+        elif op.startswith("str") and re.search(r"\[sp, #-(\d+)\]!", args):
+            rec[0] += int(re.search(r"\[sp, #-(\d+)\]!", args)[1])
+        elif op in ("bl", "blx") and "<" in args:
+            target = args[args.index("<") + 1:args.index(">")]
+            if "+" not in target:
+                rec[1].add(target)
+        elif op in ("blx",) or (op == "bx" and args != "lr"):
+            rec[3] = True
+        elif op.split(".")[0] == "b" and "<" in args:
+            target = args[args.index("<") + 1:args.index(">")]
+            if "+" not in target and target != current:
+                rec[2].add(target)
+    return {k: (v[0], tuple(sorted(v[1])), tuple(sorted(v[2])), v[3])
+            for k, v in sorted(funcs.items())}
+
+
+def image_stack(funcs: dict[str, tuple[int, tuple[str, ...], tuple[str, ...], bool]],
+                entry: str) -> tuple[int, tuple[str, ...], bool]:
+    """Worst stack from ``entry`` through a linked image (see :func:`parse_disassembly`):
+    ``(bytes, chain, bounded)``. A tail call reuses the caller's frame; recursion or an
+    indirect call makes the figure unbounded (``bounded=False``, the cycle cut)."""
+    memo: dict[str, tuple[int, tuple[str, ...], bool]] = {}
+
+    def walk(fn: str, seen: frozenset[str]) -> tuple[int, tuple[str, ...], bool]:
+        if fn in memo:
+            return memo[fn]
+        if fn not in funcs:
+            return 0, (fn,), False
+        frame, calls, tails, dynamic = funcs[fn]
+        best, chain, bounded = frame, (fn,), not dynamic
+        for callee, tail in [(c, False) for c in calls] + [(c, True) for c in tails]:
+            if callee in seen:
+                bounded = False
+                continue
+            w, c, b = walk(callee, seen | {callee})
+            bounded = bounded and b
+            total = w if tail else frame + w
+            if total > best or (total == best and len(chain) == 1):
+                best, chain = total, (fn,) + c
+        memo[fn] = (best, chain, bounded)
+        return memo[fn]
+
+    return walk(entry, frozenset({entry}))
+
+
+def size_of(obj: Path, tool: str = "arm-none-eabi-size") -> tuple[int, int, int]:
+    """``(.text, .data, .bss)`` in bytes (Berkeley format of ``size``)."""
+    res = _run([tool, "-B", str(obj)], timeout=60)
+    if res.returncode != 0:
+        raise ToolchainError(f"{tool} failed on {obj.name}: {_tail(res.stderr, 3)}",
+                             field="verify")
+    row = res.stdout.strip().splitlines()[-1].split()
+    return int(row[0]), int(row[1]), int(row[2])
+
+
+# ----------------------------------------------------------------------------- builders
+
+def _compile(cc: str, flags: Sequence[str], sources: Sequence[Path], out: Path,
+             *, link: bool, includes: Sequence[str] = (), libs: Sequence[str] = ()) -> _Result:
+    cmd = [cc, *flags, *includes]
+    if not link:
+        cmd += ["-c"]
+    cmd += [str(s) for s in sources] + ["-o", str(out)]
+    if link:
+        cmd += list(libs)
+    return _run(cmd, cwd=out.parent, timeout=300)
+
+
+def fuzz_config(design: Design, flags: dict[str, int], *, steps: int, seed: int,
+                single: bool) -> str:
+    """The ``fuzz_config.h`` the fuzz driver includes: box, slabs, flag values."""
+    def arr(v) -> str:
+        return ", ".join(repr(float(x)) for x in v)
+
+    nonfinite = flags.get("NONFINITE", 2)
+    dt_flag = flags.get("BAD_DT", nonfinite)
+    mask = 0
+    for v in flags.values():
+        if v > 0 and (v & (v - 1)) == 0:
+            mask |= v
+    return (
+        "/* written by ismpc_gen.verify for the fuzz driver; do not edit */\n"
+        f"#define FUZZ_STEPS {int(steps)}L\n"
+        f"#define FUZZ_SEED {int(seed)}ull\n"
+        f"#define FUZZ_SINGLE {1 if single else 0}\n"
+        f"#define FUZZ_NSLABS {len(design.slabs)}\n"
+        f"#define FUZZ_SAMPLE_TIME {design.sample_time!r}\n"
+        f"#define FUZZ_NONFINITE {nonfinite}\n"
+        f"#define FUZZ_DT_FLAG {dt_flag}\n"
+        f"#define FUZZ_BAD_DT {1 if 'BAD_DT' in flags else 0}\n"
+        f"#define FUZZ_FLAG_MASK {mask}\n"
+        f"static const double FUZZ_LO[{design.N}] = {{{arr(design.lower)}}};\n"
+        f"static const double FUZZ_HI[{design.N}] = {{{arr(design.upper)}}};\n"
+    )
+
+
+def _harness_macros(r: Rendering) -> list[str]:
+    return [f'-DFUZZ_HEADER="{r.prefix}.h"', f"-DFUZZ_P={r.prefix}_", f"-DFUZZ_U={r.macro}_"]
+
+
+# ----------------------------------------------------------------------------- host
+
+def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
+                fuzz_steps: int, seed: int) -> None:
+    tdir = templates_dir() / "verify"
+    objs: dict[str, Path] = {}
+
+    # 1. the library, strict C99 and C++, four compilers
+    for cc in ("gcc", "clang"):
+        def lib_c(cc=cc):
+            # some warnings (maybe-uninitialized, array-bounds) only appear when optimising
+            for opt in OPT_LEVELS:
+                out = work / f"lib.{cc}{opt}.o"
+                res = _compile(cc, [*STRICT_C, opt], [committed.source], out, link=False,
+                               includes=committed.includes)
+                if res.returncode != 0:
+                    return False, _failure(res, f"{cc} {opt} {' '.join(STRICT_C)}")
+            objs[cc] = work / f"lib.{cc}-O2.o"
+            return True, (f"{committed.source.name}: no warnings at {'/'.join(OPT_LEVELS)} "
+                          f"under {' '.join(STRICT_C)}")
+        steps.run(f"{cc} C99 strict", lib_c, "compile")
+    for cxx in ("g++", "clang++"):
+        def lib_cxx(cxx=cxx):
+            out = work / f"lib.{cxx}.o"
+            res = _compile(cxx, [*STRICT_CXX, "-O2"], [committed.source], out, link=False,
+                           includes=committed.includes)
+            if res.returncode != 0:
+                return False, _failure(res, f"{cxx} -x c++ (strict)")
+            objs[cxx] = out
+            if "gcc" not in objs:
+                return True, "library compiles as C++ (C++ link not checked: gcc build failed)"
+            exe = work / f"cxx_consumer.{cxx}"
+            res = _run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", *_harness_macros(
+                committed), *committed.includes, str(tdir / "cxx_consumer.cpp"),
+                str(objs["gcc"]), "-o", str(exe), "-lm"], cwd=work)
+            if res.returncode != 0:
+                return False, _failure(res, "C++ consumer linked against the C library "
+                                            "(is the header wrapped in extern \"C\"?)")
+            res = _run([str(exe)], cwd=work, timeout=60)
+            if res.returncode != 0:
+                return False, _failure(res, "C++ consumer")
+            return True, "library compiles as C++; a C++ caller links against the C object"
+        steps.run(f"{cxx} C++ strict", lib_cxx, "compile")
+
+    # 2. vectors: committed double rendering with both compilers, then a single rendering
+    exes: dict[str, Path] = {}
+
+    def vectors(r: Rendering, cc: str, tag: str):
+        exe = work / f"test.{tag}.{cc}"
+        res = _compile(cc, [*STRICT_C, "-O2", "-g"], [r.source, r.test_program], exe,
+                       link=True, includes=r.includes, libs=["-lm"])
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} build of {r.test_program.name} (strict flags)")
+        res = _run([str(exe)], cwd=work, timeout=300)
+        exes[f"{tag}.{cc}"] = exe
+        if res.returncode != 0:
+            return False, _failure(res, f"{r.test_program.name} ({r.precision}) reported "
+                                        "mismatches")
+        return True, _tail(res.stdout, 2) or "exit status 0"
+
+    for cc in ("gcc", "clang"):
+        steps.run(f"vectors double ({cc})", lambda cc=cc: vectors(committed, cc, "double"),
+                  "vectors")
+
+    single: list[Rendering] = []
+
+    def render_single():
+        single.append(render_into(design, work / "single", "single"))
+        return True, "render.render(design, precision='single') into a scratch directory"
+
+    if not (steps.want("vectors") or steps.want("sanitize")):
+        pass
+    elif steps.run("render single", render_single):
+        for cc in ("gcc", "clang"):
+            steps.run(f"vectors single ({cc})", lambda cc=cc: vectors(single[0], cc, "single"),
+                      "vectors")
+    else:
+        steps.skip("vectors single", "the single-precision rendering failed")
+
+    # 3. sanitizers: the fuzz driver and the test program under ASan + UBSan
+    san_env = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
+               "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
+
+    def fuzz(r: Rendering, cc: str):
+        fdir = work / f"fuzz.{r.precision}.{cc}"
+        fdir.mkdir(exist_ok=True)
+        flags = header_flags(r.header, r.macro)
+        (fdir / "fuzz_config.h").write_text(fuzz_config(
+            design, flags, steps=fuzz_steps, seed=seed, single=r.precision == "single"),
+            encoding="utf-8")
+        exe = fdir / "fuzz"
+        res = _run([cc, "-std=c99", "-Wall", "-Wextra", *SANITIZE, *_harness_macros(r),
+                    "-I", str(fdir), *r.includes, str(tdir / "fuzz_driver.c"), str(r.source),
+                    "-o", str(exe), "-lm"], cwd=fdir)
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} sanitizer build of the fuzz driver")
+        res = _run([str(exe)], cwd=fdir, timeout=600, env=san_env)
+        if res.returncode != 0:
+            return False, _failure(res, "fuzz run", head=True)
+        exe_t = fdir / "test"
+        res2 = _compile(cc, ["-std=c99", *SANITIZE], [r.source, r.test_program], exe_t,
+                        link=True, includes=r.includes, libs=["-lm"])
+        if res2.returncode != 0:
+            return False, _failure(res2, f"{cc} sanitizer build of the test program")
+        res2 = _run([str(exe_t)], cwd=fdir, timeout=600, env=san_env)
+        if res2.returncode != 0:
+            return False, _failure(res2, "test program under ASan+UBSan")
+        return True, (_tail(res.stdout, 1) + "; test program clean under ASan+UBSan")
+
+    for cc in ("clang", "gcc"):
+        steps.run(f"asan+ubsan fuzz double ({cc})", lambda cc=cc: fuzz(committed, cc),
+                  "sanitize")
+    if single:
+        steps.run("asan+ubsan fuzz single (clang)", lambda: fuzz(single[0], "clang"),
+                  "sanitize")
+
+    # 4. valgrind memcheck on the test program (gcc -O2 -g build)
+    def memcheck():
+        exe = exes.get("double.gcc")
+        if exe is None:
+            exe = work / "test.memcheck"
+            res = _compile("gcc", ["-std=c99", "-O2", "-g"], [committed.source,
+                           committed.test_program], exe, link=True,
+                           includes=committed.includes, libs=["-lm"])
+            if res.returncode != 0:
+                return False, _failure(res, "gcc build of the test program for valgrind")
+        res = _run(["valgrind", "--tool=memcheck", "--error-exitcode=99", "--leak-check=full",
+                    "--errors-for-leak-kinds=definite,indirect", "--track-origins=yes", "-q",
+                    str(exe)], cwd=work, timeout=900)
+        if res.returncode != 0:
+            return False, _failure(res, "valgrind memcheck")
+        return True, "0 errors, no leaks"
+    steps.run("valgrind memcheck", memcheck, "memcheck")
+
+    # 5. nm: every exported symbol carries the prefix (C and C++ objects)
+    def nm_check():
+        bad: list[str] = []
+        shown = []
+        for tag in ("gcc", "clang", "g++", "clang++"):
+            obj = objs.get(tag)
+            if obj is None:
+                continue
+            syms = exported_symbols(obj)
+            foreign = foreign_symbols(syms, committed.prefix)
+            bad += [f"{tag}: {s}" for s in foreign]
+            shown.append(f"{tag} {len(syms)}")
+        if not shown:
+            return False, "not run: no library object was built"
+        header = header_names(committed.header.read_text(encoding="utf-8", errors="replace"))
+        bad += [f"header: {h}" for h in header
+                if not (h.startswith(committed.prefix + "_")
+                        or h.startswith(committed.macro + "_"))]
+        shown.append(f"header {len(header)}")
+        if bad:
+            return False, (f"names without the prefix {committed.prefix}_ "
+                           f"(or {committed.macro}_):\n" + "\n".join(bad))
+        return True, (f"every exported symbol and header name starts with "
+                      f"{committed.prefix}_/{committed.macro}_ ({', '.join(shown)} names)")
+    steps.run("nm prefix", nm_check, "nm")
+
+    # 6. CMake: add_subdirectory(c) builds the static library with the caller's flags only
+    if shutil.which("cmake") and (committed.root / "c" / "CMakeLists.txt").is_file():
+        steps.run("cmake add_subdirectory", lambda: _cmake_check(committed, work / "cmake"),
+                  "cmake")
+
+
+def _cmake_check(r: Rendering, work: Path) -> tuple[bool, str]:
+    src = work / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    shutil.copy(r.test_program, src / "test.c")
+    caller = "-O1 -DCALLER_FLAG_SENTINEL=1"
+    (src / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\n"
+        "project(ismpc_verify_consumer C)\n"
+        f"add_subdirectory(\"{(r.root / 'c').as_posix()}\" ismpc)\n"
+        "add_executable(consumer test.c)\n"
+        f"target_include_directories(consumer PRIVATE \"{(r.root / 'vectors').as_posix()}\")\n"
+        f"target_link_libraries(consumer PRIVATE {r.prefix})\n", encoding="utf-8")
+    build = work / "build"
+    res = _run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_BUILD_TYPE=",
+                f"-DCMAKE_C_FLAGS={caller}", "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"],
+               cwd=work, timeout=300)
+    if res.returncode != 0:
+        return False, _failure(res, "cmake configure")
+    res = _run(["cmake", "--build", str(build)], cwd=work, timeout=300)
+    if res.returncode != 0:
+        return False, _failure(res, "cmake build")
+    if not (build / "ismpc" / f"lib{r.prefix}.a").is_file():
+        return False, f"no static library lib{r.prefix}.a from target {r.prefix}"
+    res = _run([str(build / "consumer")], cwd=work, timeout=300)
+    if res.returncode != 0:
+        return False, _failure(res, "test program built through CMake")
+    added: list[str] = []
+    try:
+        cmds = json.loads((build / "compile_commands.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        cmds = []
+    for c in cmds:
+        if Path(c.get("file", "")).name != r.source.name:
+            continue
+        words = c.get("command", "").split()
+        if "-DCALLER_FLAG_SENTINEL=1" not in words:
+            return False, "the library target does not see the caller's CMAKE_C_FLAGS"
+        added = sorted({w for w in words if re.match(r"^-(O|W|f|m|g)", w)} - {"-O1"})
+    if added:
+        return False, ("the library's CMakeLists.txt adds compiler flags of its own: "
+                       + " ".join(added))
+    return True, f"static library {r.prefix} builds with the caller's flags only; " \
+                 "test program passes"
+
+
+# ----------------------------------------------------------------------------- cortex-m4
+
+def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
+              timeout: float) -> dict:
+    fw = templates_dir() / "firmware"
+    figures: dict = {}
+    single: list[Rendering] = []
+
+    def render_single():
+        single.append(render_into(design, work / "single", "single"))
+        return True, "render.render(design, precision='single') into a scratch directory"
+
+    def build_and_run(r: Rendering, tag: str, with_figures: bool):
+        bdir = work / f"m4.{tag}"
+        bdir.mkdir(exist_ok=True)
+        cc = "arm-none-eabi-gcc"
+        lib = bdir / f"{r.prefix}.o"
+        lib_flags = [*M4_FLAGS, *STRICT_C, "-O2", "-ffunction-sections", "-fdata-sections"]
+        if with_figures:
+            lib_flags += ["-fstack-usage", "-fcallgraph-info=su"]
+        res = _compile(cc, lib_flags, [r.source], lib, link=False, includes=r.includes)
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} {' '.join(M4_FLAGS)} (strict) on {r.source.name}")
+        elf = bdir / "test.elf"
+        keep: list[str] = []
+        if with_figures:   # link every public function, so the image's stack covers them all
+            syms = _run(["arm-none-eabi-nm", "-g", "--defined-only", "-P", str(lib)], timeout=60)
+            nm_rows = [ln.split() for ln in syms.stdout.splitlines()]
+            exported = sorted(w[0] for w in nm_rows if len(w) >= 2 and w[1] in "TtWw")
+            figures["m4_symbols"] = exported
+            figures["m4_foreign"] = foreign_symbols(
+                exported_symbols(lib, "arm-none-eabi-nm"), r.prefix)
+            keep = [f"-Wl,--undefined={name}" for name in exported]
+        res = _run([cc, *M4_FLAGS, "-std=c99", "-O2", "-ffunction-sections", "-fdata-sections",
+                    *r.includes, "--specs=nano.specs", "--specs=rdimon.specs", "-nostartfiles",
+                    "-u", "_printf_float", *keep, "-T", str(fw / "mps2_an386.ld"),
+                    "-Wl,--gc-sections", str(fw / "startup_mps2_an386.c"),
+                    str(r.test_program), str(lib), "-lm", "-o", str(elf)], cwd=bdir)
+        if res.returncode != 0:
+            return False, _failure(res, "link of the test image (newlib nano + rdimon)")
+        if with_figures:
+            figures["lib"] = size_of(lib)
+            figures["elf"] = size_of(elf)
+            su = bdir / f"{r.prefix}.su"
+            ci = bdir / f"{r.prefix}.ci"
+            if su.is_file():
+                frames = parse_stack_usage(su.read_text(encoding="utf-8", errors="replace"))
+                calls = parse_call_graph(ci.read_text(encoding="utf-8", errors="replace")
+                                         ) if ci.is_file() else {}
+                public = [f for f in frames if f.startswith(r.prefix + "_")]
+                uses = worst_stack(frames, calls, public)
+                dis = _run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)],
+                           timeout=120)
+                if dis.returncode == 0:
+                    funcs = parse_disassembly(dis.stdout)
+                    # functions the test program does not call are not linked (gc-sections)
+                    uses = tuple(
+                        replace(u, image_worst=w, image_chain=c, bounded=u.bounded and b)
+                        if u.function in funcs else u
+                        for u in uses for (w, c, b) in [image_stack(funcs, u.function)])
+                    figures["frames_disasm"] = {f: funcs[f][0] for f in public if f in funcs}
+                figures["frames_su"] = {f: frames[f][0] for f in public}
+                figures["stack"] = uses
+        res = _run(["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-semihosting",
+                    "-nographic", "-monitor", "none", "-serial", "none", "-kernel", str(elf)],
+                   cwd=bdir, timeout=timeout)
+        if res.timed_out:
+            return False, f"qemu: no exit within {timeout:g} s\n{_tail(res.stdout, 4)}"
+        if res.returncode != 0:
+            note = " (fault handler)" if res.returncode == 126 else ""
+            return False, _failure(res, f"test image under qemu mps2-an386{note}")
+        return True, _tail(res.stdout, 2) or "semihosting exit status 0"
+
+    if steps.run("render single", render_single):
+        steps.run("cortex-m4 vectors single (qemu)",
+                  lambda: build_and_run(single[0], "single", True))
+    else:
+        steps.skip("cortex-m4 vectors single (qemu)", "the single-precision rendering failed")
+    steps.run("cortex-m4 vectors double (qemu, soft double)",
+              lambda: build_and_run(committed, "double", False))
+    if "m4_foreign" in figures:
+        bad = figures["m4_foreign"]
+        steps.run("cortex-m4 nm prefix", lambda: (
+            not bad, f"exported symbols without the prefix {single[0].prefix}_: "
+                     f"{', '.join(bad)}" if bad else
+            f"every exported symbol starts with {single[0].prefix}_ "
+            f"({len(figures['m4_symbols'])} symbols)"))
+    if "lib" in figures:
+        t, d, b = figures["lib"]
+        stack = figures.get("stack", ())
+        worst = max(stack, key=lambda s: s.worst) if stack else None
+        detail = f".text {t} B, .data {d} B, .bss {b} B (library object)"
+        if worst is not None:
+            detail += f"; worst stack {worst.worst} B in {' -> '.join(worst.chain)}"
+            if worst.image_worst is not None:
+                detail += (f", {worst.image_worst} B with libc/libm "
+                           f"({' -> '.join(worst.image_chain)})")
+        bounded = bool(stack) and all(s.bounded for s in stack)
+        su, dis = figures.get("frames_su", {}), figures.get("frames_disasm")
+        odd = sorted(f for f, b in su.items() if f in (dis or {}) and dis[f] != b)
+        if odd:
+            bounded = False
+            detail += ("; -fstack-usage and the disassembly disagree on a frame: "
+                       + ", ".join(f"{f} {su[f]} vs {dis[f]} B" for f in odd))
+        if not stack:
+            detail += "; no -fstack-usage data for the public functions"
+        elif not bounded:
+            detail += "; a frame is dynamic or recursive: the worst stack is not bounded"
+        steps.run("cortex-m4 size and stack", lambda: (bounded, detail))
+    return figures
+
+
+# ----------------------------------------------------------------------------- entry point
+
+def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT,
+           fuzz_steps: int = FUZZ_STEPS, seed: int = 20240, qemu_timeout: float = 120.0,
+           checks: Sequence[str] | None = None, workdir: Path | None = None) -> VerifyReport:
+    """Verify a rendered design directory on ``target`` (``"host"`` or ``"cortex-m4"``).
+
+    Parameters
+    ----------
+    directory : Path
+        A rendered ``generated/<name>/`` (``design.json``, ``c/``, ``vectors/``).
+    target : str
+        ``"host"``: gcc/clang C99 + C++, vectors in double and single, ASan+UBSan fuzz,
+        valgrind, ``nm``. ``"cortex-m4"``: cross-build, qemu mps2-an386 run, size, stack.
+    progress : Progress
+        Reporter for the running step.
+    fuzz_steps : int
+        Fuzzed ``step`` calls per sanitizer build (default 10^5).
+    seed : int
+        Seed of the fuzz driver's generator (runs are deterministic).
+    qemu_timeout : float
+        Seconds before a qemu run counts as hung.
+    checks : sequence of str, optional
+        Host only: run just these groups of :data:`HOST_CHECKS` (default: all). ``nm`` implies
+        ``compile``.
+    workdir : Path, optional
+        Keep the builds there (for inspection) instead of a temporary directory.
+
+    Returns
+    -------
+    VerifyReport
+        ``ok`` is true when every step passed; ``lines()`` gives the table.
+
+    Raises
+    ------
+    ToolchainError
+        A tool the target needs is missing (names the tool and its apt package).
+    InputError
+        ``directory`` is not a rendered design.
+    """
+    directory = Path(directory)
+    check_toolchain(target)
+    enabled = None
+    if checks is not None and target == "host":
+        unknown = sorted(set(checks) - set(HOST_CHECKS))
+        if unknown:
+            raise InputError(f"unknown check {unknown[0]!r}, expected some of "
+                             f"{', '.join(HOST_CHECKS)}", field="checks")
+        enabled = frozenset(checks) | ({"compile"} if "nm" in checks else frozenset())
+    design = load_design(directory)
+    committed = _rendering(directory.resolve(), design, "double")
+    total = 15 if target == "host" else 5
+    with progress.task(f"verify {design.name} ({target})", total=total) as task:
+        steps = _Steps(task, enabled)
+        with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
+            work = Path(workdir) if workdir is not None else Path(tmp)
+            work.mkdir(parents=True, exist_ok=True)
+            work = work.resolve()
+            if target == "host":
+                _host_steps(design, committed, work, steps, fuzz_steps, seed)
+                return VerifyReport(design.name, target, str(directory), tuple(steps.rows),
+                                    fuzz_steps=fuzz_steps)
+            figures = _m4_steps(design, committed, work, steps, qemu_timeout)
+    lib = figures.get("lib", (None, None, None))
+    elf = figures.get("elf", (None, None, None))
+    return VerifyReport(design.name, target, str(directory), tuple(steps.rows),
+                        text=lib[0], data=lib[1], bss=lib[2],
+                        elf_text=elf[0], elf_data=elf[1], elf_bss=elf[2],
+                        stack=tuple(figures.get("stack", ())))
+
+
+__all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain",
+           "require_tool", "exported_symbols", "foreign_symbols", "header_flags",
+           "parse_stack_usage", "parse_call_graph", "worst_stack", "size_of", "render_into",
+           "fuzz_config", "templates_dir", "STRICT_C", "M4_FLAGS"]

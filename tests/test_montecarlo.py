@@ -1,0 +1,98 @@
+"""Monte Carlo: deterministic starts, parallel == serial, soundness failures are shown."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+from test_simulate import pendulum
+
+from ismpc_gen import design as design_mod
+from ismpc_gen import montecarlo as mc
+from ismpc_gen.errors import InputError
+
+
+def _inflated(design, factor):
+    """The same design with its 'certified' level multiplied: an unsound certificate."""
+    data = copy.deepcopy(design.data)
+    data["certificate"]["invariant_set"]["level"] *= factor
+    return design_mod.from_dict(data)
+
+
+def test_starts_are_deterministic_and_where_they_claim():
+    d = pendulum()
+    a, src = mc.draw_starts(d, 41, seed=7)
+    b, _ = mc.draw_starts(d, 41, seed=7)
+    c, _ = mc.draw_starts(d, 41, seed=8)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert src.count("certified") == 20 and src.count("box") == 21
+    inv = d.data["certificate"]["invariant_set"]
+    P = np.array(inv["P"])
+    cert = a[np.array(src) == "certified"]
+    assert np.all(np.einsum("ki,ij,kj->k", cert, P, cert) <= inv["level"])
+    assert np.any(np.abs(cert[:, 2]) > 1.0)        # the u(0) component is sampled too
+    box = a[np.array(src) == "box"]
+    assert np.all(box[:, :2] >= d.lower[:2]) and np.all(box[:, :2] <= d.upper[:2])
+    assert np.all(box[:, 2] == 0.0)
+    assert np.array_equal(mc.inside_certified_set(d, cert), np.ones(len(cert), bool))
+
+
+def test_no_certified_set_draws_over_the_box(pendulum_design):
+    starts, src = mc.draw_starts(pendulum_design, 10)
+    assert set(src) == {"box"} and starts.shape == (10, 3)
+    assert not mc.inside_certified_set(pendulum_design, starts).any()
+
+
+def test_parallel_equals_serial_and_inside_starts_converge():
+    d = pendulum()
+    serial = mc.run(d, samples=12, seed=1, workers=1, t_end=6.0)
+    parallel = mc.run(d, samples=12, seed=1, workers=2, t_end=6.0)
+    assert serial.outcomes == parallel.outcomes
+    assert np.array_equal(serial.starts, parallel.starts)
+    np.testing.assert_array_equal(serial.converged_time, parallel.converged_time)
+    assert mc.summary_bytes(serial) == mc.summary_bytes(parallel)
+    fr = serial.fractions()
+    assert fr["inside"]["count"] >= 6
+    assert fr["inside"]["converged_fraction"] == 1.0 and serial.sound
+    assert fr["all"]["count"] == 12
+    assert fr["inside"]["count"] + fr["outside"]["count"] == 12
+    # Outcomes agree with the per-run fields.
+    for k, o in enumerate(serial.outcomes):
+        assert (o == "left") == (not math.isnan(serial.left_time[k]))
+        assert (o == "converged") == (not math.isnan(serial.converged_time[k]))
+
+
+def test_a_failure_inside_the_certified_set_is_listed_not_hidden(tmp_path):
+    d = _inflated(pendulum(), 60.0)
+    starts = np.array([[math.radians(82.0), 0.0, 0.0], [0.05, 0.0, 0.0]])
+    res = mc.run(d, starts=starts, workers=1, t_end=3.0)
+    assert res.inside.all()
+    assert res.outcomes == ("left", "converged")
+    assert not res.sound
+    fails = res.failures_inside()
+    assert [f["index"] for f in fails] == [0]
+    assert fails[0]["start"] == pytest.approx(list(starts[0]))
+    assert fails[0]["bound"] == "x1 upper" and fails[0]["left_time"] > 0
+    text = "\n".join(res.lines())
+    assert "SOUNDNESS FAILURE: 1 start(s) inside the certified set left X x U" in text
+    assert "#0 [1.43117, 0, 0]: left at t=" in text
+    paths = mc.write_outputs(res, d, tmp_path)
+    tree = json.loads(paths["summary"].read_text())
+    assert tree["soundness_failures"][0]["index"] == 0
+    assert tree["outcomes"] == {"converged": 1, "failed": 0, "left": 1, "stayed": 0}
+    rows = paths["table"].read_text().splitlines()
+    assert len(rows) == 3 and rows[1].split(",")[6] == "left"
+    assert paths["scatter"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_arguments():
+    d = pendulum()
+    with pytest.raises(InputError, match=r"--samples: samples must be at least 1, got 0"):
+        mc.run(d, samples=0)
+    with pytest.raises(InputError, match=r"starts: starts must have 3 columns"):
+        mc.run(d, starts=np.zeros((2, 2)))
+    with pytest.raises(InputError, match=r"--workers: workers must be at least 1"):
+        mc.run(d, samples=2, workers=0)
