@@ -18,10 +18,15 @@ slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i`
   current (a, b), and the chosen pair is certified by a branch and bound of
   ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b.
 
-Choice of the pair (``eps_split = "tradeoff"``): minimise ``a * R + b`` where ``R`` is the RMS of
-``||xbar||`` over the non-origin slabs (uniform measure on the slab boxes); ``R`` can be
-overridden by a ``DesignOptions.eps_weight`` field when the spec has one. ``eps_split = "paper"``
-takes the paper's half/half split (eq. ``norm11``/``re``) of the two certified sups.
+Choice of the pair (``eps_split = "tradeoff"``): minimise ``a * R + b`` on the valid set with
+``R = sup||e|| / sup(||e||/||xbar||)`` over the non-origin slabs (so the objective is
+``a / amax + b / bmax`` up to a factor, and the chosen pair is never worse in it than the paper's
+split ``(amax/2, bmax/2)``, which lies on ``a / amax + b / bmax = 1``). ``R`` can be overridden
+by a ``DesignOptions.eps_weight`` field when the spec has one. ``eps_split = "paper"`` takes the
+paper's half/half split (eq. ``norm11``/``re``) of the two certified sups.
+
+Cost: in "sampled" and "explicit" modes the brackets only inform the report, so they use a
+tolerance of at least ``CHEAP_TOLERANCE`` and skip the trade-off curve.
 
 CasADi, piqp and flint objects never leave this module.
 """
@@ -46,9 +51,11 @@ MODES = ("certified", "sampled", "explicit")
 SPLITS = ("tradeoff", "paper")
 SEED = 20240917          # fixed seed of the random multistart points
 RANDOM_STARTS = 8        # random IPOPT starts per slab and objective
+ASPECT = 8               # largest ratio of relative side lengths of a branch-and-bound box
 MAX_SPLITS = 40_000      # branch-and-bound budget (bisections) per sup
 SCREEN_POINTS = 400      # random points screened for extra starts
 SCREEN_STARTS = 4        # of which the best are IPOPT starts
+CHEAP_TOLERANCE = 0.05   # bracket tolerance floor in "sampled" and "explicit" modes
 SAMPLED_POINTS = 5       # grid points per dimension in "sampled" mode (vertices included)
 
 
@@ -85,6 +92,11 @@ class EpsValue:
 
 @dataclass(frozen=True)
 class SlabBounds:
+    """The brackets of one slab (eq. ``erro1``) and the (eps_f, eps_g) pair used on it.
+
+    Without ``DesignOptions.per_slab_eps`` the pair is the global one (valid on every slab).
+    """
+
     index: int
     error_ratio: Bracket                 # sup ||e|| / ||xbar|| on the slab
     error_abs: Bracket | None            # sup ||e|| on the slab; None for the origin slab
@@ -94,6 +106,8 @@ class SlabBounds:
 
 @dataclass(frozen=True)
 class Bounds:
+    """The bounds stage's record: per-slab brackets and the eps values the design will use."""
+
     palm: Palm
     mode: str                            # "certified" | "sampled" | "explicit"
     slabs: tuple[SlabBounds, ...]
@@ -104,7 +118,7 @@ class Bounds:
     seconds: float = 0.0
     split: str = "tradeoff"              # how (eps_f, eps_g) was chosen: "tradeoff" | "paper"
     weight: float = 0.0                  # R in "minimise eps_f * R + eps_g"
-    tolerance: float = 0.01              # requested relative gap
+    tolerance: float = 0.01              # relative gap the brackets were computed to
     evaluations: int = 0                 # CasADi evaluations over the whole stage
 
 
@@ -161,13 +175,42 @@ def _ipow(x, n: int):
     return arb.union(x.lower() ** n, x.upper() ** n)
 
 
+_DOMAIN = {"sqrt": (0, None), "log": (0, None), "asin": (-1, 1), "acos": (-1, 1)}
+
+
 def _monotone(name: str):
+    """A monotone function evaluated at the two ends of the ball (sharp)."""
+    dlo, dhi = _DOMAIN.get(name, (None, None))
+
     def fn(x):
+        arb = _flint()
         if x.rad() == 0:
             return getattr(x, name)()
-        return _flint().union(getattr(x.lower(), name)(), getattr(x.upper(), name)())
+        lo, hi = x.lower(), x.upper()
+        # a ball's radius is rounded up (30-bit): an end a hair outside the domain is an
+        # artefact when the box itself ends on the domain boundary
+        slack = arb(1e-8) * x.rad()
+        if dlo is not None and lo < dlo and lo + slack >= dlo:
+            lo = arb(dlo)
+        if dhi is not None and hi > dhi and hi - slack <= dhi:
+            hi = arb(dhi)
+        return arb.union(getattr(lo, name)(), getattr(hi, name)())
 
     return fn
+
+
+def _rpow(x, p: sp.Rational):
+    """x**p for a positive non-integer rational p: increasing on x >= 0, sharp at the ends."""
+    arb = _flint()
+    pe = arb(int(p.p)) / arb(int(p.q))
+    if not x.is_finite():
+        return arb.nan()
+    if x.rad() == 0:
+        return x ** pe
+    lo, hi = x.lower(), x.upper()
+    if lo < 0 and lo + arb(1e-8) * x.rad() >= 0:     # radius rounding at a boundary 0
+        lo = arb(0)
+    return arb.union(lo ** pe, hi ** pe)
 
 
 def _periodic(name: str, phase: float):
@@ -275,6 +318,9 @@ class _ArbTape:
             if ex == sp.Rational(-1, 2):
                 s = self._slot(("f", _monotone("sqrt"), b), ("sqrt", e))
                 return self._slot(("inv", s), e)
+            if ex.is_Rational:      # x**(p/q): monotone on x >= 0, evaluated at the ends
+                r = self._slot(("rpow", b, abs(ex)), ("rpow", e))
+                return self._slot(("inv", r), e) if ex < 0 else self._memo.setdefault(e, r)
             return self._slot(("pow", b, self._node(ex)), e)
         fn = _UNARY.get(type(e))
         if fn is None or len(e.args) != 1:
@@ -301,6 +347,8 @@ class _ArbTape:
                 ap(op[1])
             elif k == "inv":
                 ap(1 / s[op[1]])
+            elif k == "rpow":
+                ap(_rpow(s[op[1]], op[2]))
             else:  # "pow": real exponent, base must be positive
                 ap(s[op[1]] ** s[op[2]])
         return [s[i] for i in self.outputs]
@@ -691,7 +739,9 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
     With ``target``: stop as soon as U <= target (certified) or L > target (refuted).
     At each split every coordinate is tried and the bisection with the smallest child upper
     bound is kept, unless it lowers the bound by less than 5% of the remaining gap: then the
-    widest coordinate (relative to the slab box) is bisected.
+    widest coordinate (relative to the slab box) is bisected. Coordinates already ``ASPECT``
+    times thinner (relative to the slab box) than the widest one are not candidates: a box
+    whose bound is dominated by one long side would otherwise be sliced thinner forever.
     """
     reg = obj.region
     scale = np.where(reg.hi > reg.lo, reg.hi - reg.lo, 1.0)
@@ -722,8 +772,9 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
             if v > best:
                 best, best_x = v, c
         choice = None
+        rel = (hi - lo) / scale
         for j in range(len(lo)):
-            if hi[j] <= lo[j] or (hi[j] - lo[j]) <= 1e-12 * scale[j]:
+            if hi[j] <= lo[j] or rel[j] <= 1e-12 or rel[j] * ASPECT < rel.max():
                 continue
             m = 0.5 * (lo[j] + hi[j])
             h1 = hi.copy()
@@ -933,28 +984,28 @@ def _weight(opts, amax: float, bmax: float) -> float:
     return bmax / amax if amax > 0 else 1.0
 
 
-def _rms_norm(regions: Sequence[_Region]) -> float:
-    """RMS of ||xbar|| under the uniform measure on the union of the slab boxes."""
-    vol, acc = 0.0, 0.0
-    for r in regions:
-        w = np.where(r.hi > r.lo, r.hi - r.lo, 1.0)
-        v = float(np.prod(w))
-        ex2 = float(np.sum((r.lo ** 2 + r.lo * r.hi + r.hi ** 2) / 3))
-        vol += v
-        acc += v * ex2
-    return math.sqrt(acc / vol) if vol > 0 else 1.0
-
-
 def _trace(pts: _PairPoints, slabs: Sequence[int], w: float, amax: float, bmax: float,
            ) -> tuple[tuple[float, float], ...]:
-    """Points on the (outer) trade-off curve from the known cuts, for weights around w."""
+    """Pareto points of the outer trade-off curve from the known cuts, for weights around w.
+
+    Every valid pair lies on or above this curve (it is the lower envelope of cuts through
+    points that were actually evaluated); the certified pair is one of its points lifted by the
+    certification margin.
+    """
     rs, es = pts.arrays(slabs)
-    out = {(float(amax), 0.0)}
-    for k in (-4, -3, -2, -1, 0, 1, 2, 3, 4):
+    cand = set()
+    for k in range(-8, 9):
         a, b = _lp_pair(rs, es, w * 4.0 ** k, amax, bmax)
-        out.add((round(a, 12), round(b, 12)))
-    out.add((0.0, float(bmax)))
-    return tuple(sorted(out))
+        cand.add((a, b))
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(cand):
+        if out and a - out[-1][0] <= 1e-9 * (1 + amax):
+            if b < out[-1][1]:
+                out[-1] = (out[-1][0], b)
+            continue
+        if not out or b < out[-1][1] - 1e-12 * (1 + bmax):
+            out.append((a, b))
+    return tuple((float(a), float(b)) for a, b in out)
 
 
 # =============================================================================== sampled mode
@@ -988,7 +1039,9 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         vertex sampling, eq. ``norm11``/``re``, half/half split; not a bound) or "explicit"
         (``spec.design.eps``). Defaults to ``palm.spec.design.bounds``.
     tolerance
-        Target relative gap (upper - lower) / upper of every bracket.
+        Target relative gap (upper - lower) / upper of every bracket. In "sampled" and
+        "explicit" modes the brackets only inform the report and use
+        ``max(tolerance, CHEAP_TOLERANCE)``; ``Bounds.tolerance`` records the one used.
     progress
         Progress reporter.
 
@@ -1023,6 +1076,8 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
     if not 0 < tolerance < 1:
         raise InputError(f"tolerance must be in (0, 1), got {tolerance}", field="tolerance")
 
+    if mode != "certified":     # brackets only inform the report: keep them cheap
+        tolerance = max(tolerance, CHEAP_TOLERANCE)
     enc = _Enclosure(palm)
     f0 = enc.f([_flint()(0)] * palm.N)
     if not all(v.contains(0) for v in f0):
@@ -1082,6 +1137,10 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
                 if pair is None:
                     progress.log("bounds: the trade-off pair could not be certified within the "
                                  "budget; using the paper's split of the certified sups")
+                    split = "paper"
+                elif weight * pair[0] + pair[2] > weight * paper_f.value + paper_g.value:
+                    progress.log("bounds: the paper's split beats the certified trade-off "
+                                 "pair (its margin); using the split")
                     split = "paper"
                 else:
                     a, b_lo, bc, _ = pair
@@ -1147,9 +1206,23 @@ def _floats(a) -> list:
 
 
 def slab_to_dict(slab: Slab, sb: SlabBounds) -> dict:
-    """One slab entry of the ``--json`` tree (design.json reuses it)."""
+    """One slab entry of the ``--json`` tree (design.json reuses it).
+
+    Parameters
+    ----------
+    slab
+        The PALM slab (eq. ``pls``, ``par3``): its matrices and its degenerate ellipsoid.
+    sb
+        Its brackets (eq. ``erro1``).
+
+    Returns
+    -------
+    dict
+        ``lower, upper, theta, operating_point, contains_origin, A, B, C, Q, f`` and
+        ``error_ratio``/``error_abs`` as ``{"lower", "upper"}`` (``error_abs`` None on the
+        origin slab); plain Python floats and lists.
+    """
     return {
-        "index": int(slab.index),
         "lower": float(slab.lower),
         "upper": float(slab.upper),
         "theta": _floats(np.asarray(slab.theta, dtype=float)),
@@ -1162,13 +1235,25 @@ def slab_to_dict(slab: Slab, sb: SlabBounds) -> dict:
         "f": float(slab.f),
         "error_ratio": _br(sb.error_ratio),
         "error_abs": _br(sb.error_abs),
-        "eps_f": float(sb.eps_f),
-        "eps_g": float(sb.eps_g),
     }
 
 
 def bounds_to_dict(bounds: Bounds) -> dict:
-    """The ``ismpc-gen bounds SPEC --json`` tree: region, slabs, bounds (plain Python types)."""
+    """The ``ismpc-gen bounds SPEC --json`` tree.
+
+    Parameters
+    ----------
+    bounds
+        The stage's result.
+
+    Returns
+    -------
+    dict
+        ``{"region": {"lower", "upper"}, "slabs": [...], "bounds": {"eps_f0", "eps_f",
+        "eps_g"}}`` with the region over xbar = [x; u], one :func:`slab_to_dict` entry per
+        slab and each eps as ``{"value", "lower", "upper", "method"}`` (the keys design.json
+        carries). Plain Python types only.
+    """
     palm = bounds.palm
     by_index = {sb.index: sb for sb in bounds.slabs}
     return {
@@ -1180,17 +1265,5 @@ def bounds_to_dict(bounds: Bounds) -> dict:
     }
 
 
-def summary_rows(bounds: Bounds) -> list[dict]:
-    """Per-slab table rows for the CLI: slab, kind, lower, upper, relative gap, seconds."""
-    rows = []
-    for sb in bounds.slabs:
-        for kind, br in (("ratio", sb.error_ratio), ("abs", sb.error_abs)):
-            if br is None:
-                continue
-            rows.append({"slab": sb.index, "kind": kind, "lower": br.lower, "upper": br.upper,
-                         "gap": br.gap, "seconds": br.seconds, "converged": br.converged})
-    return rows
-
-
 __all__ = ["Bracket", "Bounds", "EpsValue", "SlabBounds", "bounds_to_dict", "compute_bounds",
-           "slab_to_dict", "summary_rows"]
+           "slab_to_dict"]

@@ -25,7 +25,10 @@ class _Parser(argparse.ArgumentParser):
 def _console():
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=True)
+    import shutil
+
+    width = max(110, shutil.get_terminal_size((110, 24)).columns)
+    return Console(highlight=False, soft_wrap=True, width=width)
 
 
 def _err(msg: str) -> None:

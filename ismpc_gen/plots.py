@@ -200,9 +200,12 @@ def plot_surface(result, design, path) -> Path:
     for k in range(design.m):
         _draw(ax, result, result.t, result.s[:, k], lw=1.2, label=f"s{k + 1}")
     tol = result.tolerances.get("s")
-    if tol is not None:
+    peak = float(np.max(np.abs(result.s))) if result.s.size else 0.0
+    if tol is not None and tol <= 10.0 * peak:
         ax.axhline(tol, color="0.4", lw=0.6, ls=":", label=f"|s| tolerance {tol:.3g}")
         ax.axhline(-tol, color="0.4", lw=0.6, ls=":")
+    elif tol is not None:      # keep s readable: the tolerance is far above it
+        ax.plot([], [], " ", label=f"|s| tolerance {tol:.3g} (off scale; max |s| {peak:.3g})")
     _events(ax, result)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("s")

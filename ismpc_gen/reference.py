@@ -59,13 +59,14 @@ def dot(a, b) -> float:
 
 def matvec(A, x) -> np.ndarray:
     """``A x`` with every row summed left to right (see :func:`dot`)."""
-    A = np.asarray(A, dtype=float)
-    x = np.asarray(x, dtype=float)
-    acc = np.zeros(A.shape[0])
-    with np.errstate(all="ignore"):
-        for k in range(A.shape[1]):
-            acc = acc + A[:, k] * x[k]
-    return acc
+    xs = np.asarray(x, dtype=float).tolist()
+    out = []
+    for row in np.asarray(A, dtype=float).tolist():
+        acc = 0.0
+        for ak, xk in zip(row, xs):
+            acc += ak * xk
+        out.append(acc)
+    return np.array(out)
 
 
 def matmul(A, B) -> np.ndarray:

@@ -222,6 +222,10 @@ def vectors(design: Design) -> dict:
     xlo, xhi, ulo, uhi = lo[:n], hi[:n], lo[n:], hi[n:]
     dt_fast = min(float(c.sample_time), _round_down(0.2 / max(_stiffness(c), 1e-300)))
     dt_real = float(c.sample_time)
+    # at the real sample time a stiff loop may amplify rounding by up to (1 + dt rate) a step:
+    # keep those segments short enough that single precision stays comparable (<= 1e3 growth)
+    growth = math.log1p(dt_real * _stiffness(c))
+    real_steps = int(max(3, min(30, math.floor(math.log(1e3) / growth)))) if growth > 0 else 30
     bps = np.array(c.breakpoints)
     rec = _Recorder(c, [])
     mid_x = (xlo + xhi) / 2
@@ -254,7 +258,8 @@ def vectors(design: Design) -> dict:
     # 2. sweeps across all breakpoints, both directions, and a slow one at the sample time
     for label, dt, frm, to, count in (("sweep up", dt_fast, bps[0], bps[-1], 40),
                                       ("sweep down", dt_fast, bps[-1], bps[0], 40),
-                                      ("sweep up, sample time", dt_real, bps[0], bps[-1], 30)):
+                                      ("sweep up, sample time", dt_real, bps[0], bps[-1],
+                                       real_steps)):
         base = inner(0.2)
         sig = [away(v) for v in np.linspace(frm, to, count)]
         xs = [(lambda ctl, ss=ss, bb=base: _x_at_sigma(c, bb, ctl.u, float(ss))) for ss in sig]
@@ -285,15 +290,17 @@ def vectors(design: Design) -> dict:
             u0[j] = (uhi[j] if sign > 0 else ulo[j]) + sign * 0.05 * (uhi[j] - ulo[j])
             rec.segment(f"u{j} {'above' if sign > 0 else 'below'} the box", inner(0.2), u0,
                         dt_fast, [inner(0.2) for _ in range(6)])
-    for label, mags, precs in (("huge values", (1e6, -1e8, 1e10), PRECISIONS),
-                               ("overflow", (1e30, 1e150, -1e200, 1e300, 1.7e308), ("double",))):
+    # huge values cancel catastrophically in s = S (xb - xb0) - I; in float that is far above
+    # any relative tolerance, so these run in double only (out-of-box states are tested above)
+    for label, mags in (("huge values", (1e6, -1e8, 1e10)),
+                        ("overflow", (1e30, 1e150, -1e200, 1e300, 1.7e308))):
         huge = []
         for mag in mags:
             for j in range(n):
                 x = inner(0.2)
                 x[j] = mag
                 huge += [x, inner(0.2)]
-        rec.segment(label, inner(0.2), np.zeros(m), dt_fast, huge, precisions=precs)
+        rec.segment(label, inner(0.2), np.zeros(m), dt_fast, huge, precisions=("double",))
 
     # 5. non-finite inputs and bad dt, interleaved with good steps (the state must be kept)
     bad = []
@@ -315,9 +322,9 @@ def vectors(design: Design) -> dict:
                 [inner(0.2) for _ in range(5)])
 
     # 6. short runs at the sample time, then random segments up to the step budget
-    for r in range(3):
+    for r in range(6):
         rec.segment(f"sample time {r}", inner(0.4), uinner(0.05), dt_real,
-                    [inner(0.4) for _ in range(10)])
+                    [inner(0.4) for _ in range(min(10, real_steps))])
     r = 0
     while rec.steps < VECTOR_MIN_STEPS + 200:
         rec.segment(f"random {r}", inner(0.8), uinner(0.2), dt_fast,

@@ -167,7 +167,7 @@ def _options(opts) -> _Opts:
                  speed_limit=g(opts, "speed_limit", None),
                  per_slab_eps=bool(g(opts, "per_slab_eps", False)),
                  invariant_set=bool(g(opts, "invariant_set", True)), form=form,
-                 rows_mode=rows_mode, alternations=int(g(opts, "alternations", 3)),
+                 rows_mode=rows_mode, alternations=int(g(opts, "alternations", 0)),
                  offsets=g(opts, "offsets", None), gamma=float(g(opts, "gamma", 1.0)),
                  delta=float(g(opts, "delta", 0.02)))
 
@@ -255,12 +255,16 @@ class _Solver:
         self.used: set[str] = set()
 
     def solve(self, prob) -> str:
+        import warnings
+
         import cvxpy as cp
 
         self.count += 1
         for name, kw in (("CLARABEL", {}), ("SCS", {"eps": 1e-9, "max_iters": 200000})):
             try:
-                prob.solve(solver=name, **kw)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    prob.solve(solver=name, **kw)
             except (cp.error.SolverError, ArithmeticError, ValueError):
                 continue
             if prob.status in ("optimal", "optimal_inaccurate"):
@@ -492,9 +496,9 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
 
 
 def _gain_step(ctx: _Ctx, Pz: np.ndarray, eps, Dz, o: _Opts, solver: _Solver):
-    """K-step of the alternation: P fixed, W_z = P_z^-1 (normalised to W_z >= I); variables
-    K_z, eta, lambda. Lemma 1 stays strictly feasible; Theorem 2's largest eigenvalue is
-    minimised. Returns scaled gains or None."""
+    """K-step of the alternation: P fixed; variables K_z and the multipliers. Minimises the
+    largest eigenvalue t of Theorem 2's blocks and of Lemma 1's blocks at W_z = P_z^-1 (a
+    common t, so the nominal loop stays certifiable). Returns scaled gains or None."""
     import cvxpy as cp
 
     N, m, L = ctx.N, ctx.m, len(ctx.Abar)
@@ -504,18 +508,35 @@ def _gain_step(ctx: _Ctx, Pz: np.ndarray, eps, Dz, o: _Opts, solver: _Solver):
     H = [K[i] @ Wz for i in range(L)]
     lam = [cp.Variable(nonneg=True) for _ in range(L)]
     t = cp.Variable()
-    ms = 10.0 * o.margin
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     blocks, _ = _theorem2_blocks_cp(ctx, Pz, K, cz, eps, o.form)
     l1 = _lemma1_blocks_cp(ctx, Wz, H, lam, Dz, o.decay_rate)
-    cons = [_sym(b) << t * np.eye(b.shape[0]) for b in blocks] + [_neg(b, ms) for b in l1]
-    cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
-    cons += _design_constraints(ctx, Wz, H, o)
+    cons = [_sym(b) << t * np.eye(b.shape[0]) for b in blocks + l1]
+    cons += _design_constraints(ctx, Wz, H, o) + [t >= -1.0]
     prob = cp.Problem(cp.Minimize(t), cons)
     solver.solve(prob)
     if K[0].value is None:
         return None
     return [np.asarray(k.value, float) for k in K]
+
+
+def _lemma1_fixed_gain(ctx: _Ctx, Kz, Dz, o: _Opts, solver: _Solver):
+    """Lemma 1 for fixed gains (after a K-step): LMIs in (W, lambda), H_i = K_i W."""
+    import cvxpy as cp
+
+    N, L = ctx.N, len(ctx.Abar)
+    W = cp.Variable((N, N), symmetric=True)
+    lam = [cp.Variable(nonneg=True) for _ in range(L)]
+    H = [np.asarray(Kz[i]) @ W for i in range(L)]
+    ms = 10.0 * o.margin
+    blocks = _lemma1_blocks_cp(ctx, W, H, lam, Dz, o.decay_rate)
+    cons = [_sym(W) >> np.eye(N)] + [_neg(b, ms) for b in blocks]
+    cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
+    solver.solve(cp.Problem(cp.Minimize(0), cons))
+    if W.value is None or any(lam[i].value is None for i in range(L) if i != ctx.origin):
+        return None, None
+    return _sym(np.asarray(W.value, float)), \
+        [None if i == ctx.origin else float(lam[i].value) for i in range(L)]
 
 
 # ----------------------------------------------------------------------------- assembly
@@ -637,12 +658,11 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
             newK = _gain_step(ctx, Pp, eps, Dz, o, solver)
             if newK is None:
                 break
-            Kz = newK
-            W1 = np.linalg.inv(Pp)
-            W1 = _sym(W1 / np.linalg.eigvalsh(W1)[0])
-            lam1 = _lemma1_lambda(ctx, W1, Kz, Dz, o, solver)
-            if lam1 is None:
+            W1n, lam1n = _lemma1_fixed_gain(ctx, newK, Dz, o, solver)
+            if W1n is None:
+                progress.log(f"alternation {rnd + 1}: Lemma 1 fails for the new gains; stop")
                 break
+            Kz, W1, lam1 = newK, W1n, lam1n
     if res is None:
         _, Pp, e0, et, tp = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="phase1")
         if Pp is not None:
@@ -690,24 +710,6 @@ def _lemma1_checks(ctx, palm, Wz, Hz, lam, Dz, o, skip_norm: bool = False):
     if skip_norm:
         blocks = [b for b in blocks if b.label in ("lemma1.origin", "lemma1.slab")]
     return certify.check_blocks(blocks, o.margin)
-
-
-def _lemma1_lambda(ctx, Wz, Kz, Dz, o, solver):
-    """Lemma 1 multipliers for fixed W and K (after a K-step): one small SDP."""
-    import cvxpy as cp
-
-    L = len(ctx.Abar)
-    lam = [cp.Variable(nonneg=True) for _ in range(L)]
-    H = [np.asarray(Kz[i]) @ Wz for i in range(L)]
-    ms = 10.0 * o.margin
-    blocks = _lemma1_blocks_cp(ctx, Wz, H, lam, Dz, o.decay_rate)
-    cons = [_neg(b, ms) for i, b in enumerate(blocks) if i != ctx.origin]
-    cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
-    prob = cp.Problem(cp.Minimize(0), cons or [lam[0] >= 0])
-    solver.solve(prob)
-    if any(lam[i].value is None for i in range(L) if i != ctx.origin):
-        return None
-    return [None if i == ctx.origin else float(lam[i].value) for i in range(L)]
 
 
 def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):

@@ -6,21 +6,27 @@ output of :mod:`ismpc_gen.render`) and returns a :class:`VerifyReport`, one
 temporary work directory.
 
 ``host``
-    the library compiled by gcc and clang as C99 with the strict warning set (:data:`STRICT_C`)
-    and as C++ by g++ and clang++ (plus a C++ consumer linked against the C object, which needs
-    ``extern "C"``); the test program replaying ``vectors/`` in double precision (the committed
-    rendering) and in single precision (re-rendered with ``render.render(design,
-    precision="single")``); ASan + UBSan over fuzzed ``step`` calls (``templates/verify/
-    fuzz_driver.c``: NaN, +-Inf, huge values, denormals, states outside the box, bad ``dt``);
-    valgrind memcheck on the test program; ``nm``: every exported symbol carries the prefix;
-    the ``c/CMakeLists.txt`` library target built with ``add_subdirectory`` (when cmake exists).
+    the library compiled by gcc and clang as C99 with the strict warning set (:data:`STRICT_C`,
+    at every level of :data:`OPT_LEVELS`) and as C++ by g++ and clang++ (plus a C++ consumer
+    linked against the C object, which needs ``extern "C"``); the test program replaying
+    ``vectors/`` in double precision (the committed rendering) and in single precision
+    (re-rendered with ``render.render(design, precision="single")``), by gcc and clang; ASan +
+    UBSan over fuzzed ``step`` calls (``templates/verify/fuzz_driver.c``: NaN, +-Inf, huge
+    values, denormals, states outside the box, bad ``dt``; it also checks the flags and that a
+    rejected call keeps the state) and over the test program; valgrind memcheck on the test
+    program; ``nm``: every exported symbol (and every header macro, typedef and enum constant)
+    carries the prefix; the ``c/CMakeLists.txt`` library target built with
+    ``add_subdirectory`` under the caller's flags only (when cmake exists).
 ``cortex-m4``
     the single-precision rendering built with ``arm-none-eabi-gcc`` for a Cortex-M4F
-    (:data:`M4_FLAGS`), newlib + semihosting, ``templates/firmware/`` startup file and linker
-    script, run under ``qemu-system-arm -M mps2-an386 -semihosting`` (exit status through
-    semihosting SYS_EXIT); the library's ``.text/.data/.bss`` (``arm-none-eabi-size``) and its
-    worst stack use (``-fstack-usage`` frames along the ``-fcallgraph-info`` call graph). The
-    double rendering is run too (software double on the FPv4-SP).
+    (:data:`M4_FLAGS`, strict warnings), newlib nano + semihosting (rdimon), the
+    ``templates/firmware/`` startup file (FPU enabled through CPACR) and linker script, run
+    under ``qemu-system-arm -M mps2-an386 -semihosting`` (the exit status comes back through
+    semihosting SYS_EXIT; a fault exits 126; a hang times out); ``nm`` on the target object;
+    the library's ``.text/.data/.bss`` (``arm-none-eabi-size``) and its worst stack use: the
+    ``-fstack-usage`` frames along the ``-fcallgraph-info`` call graph, and the same through
+    the linked image's disassembly (libc/libm included; the two must agree on every library
+    frame). The double rendering runs there too (software double on the FPv4-SP).
 
 The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
 on the integral surface of eq. ``resurf``); the test vectors come from that reference.
@@ -41,7 +47,7 @@ from pathlib import Path
 
 from .design import Design
 from .design import load as load_design
-from .errors import InputError, ToolchainError
+from .errors import InputError, IsmpcError, ToolchainError
 from .progress import SILENT, Progress
 
 #: Strict C flags every generated C file must compile under (issue 4, DEVELOPERS.md).
@@ -291,8 +297,8 @@ class _Steps:
         t0 = time.perf_counter()
         try:
             ok, detail = fn()
-        except ToolchainError as exc:
-            ok, detail = False, str(exc)
+        except (IsmpcError, OSError) as exc:   # e.g. a constant that does not fit in float
+            ok, detail = False, f"{type(exc).__name__}: {exc}"
         self.rows.append(VerifyStep(name, bool(ok), detail, time.perf_counter() - t0))
         self.task.advance()
         return bool(ok)
@@ -361,6 +367,13 @@ def render_into(design: Design, root: Path, precision: str) -> Rendering:
         p.write_bytes(data)
     (root / "design.json").write_bytes(design.to_json())
     return _rendering(root, design, precision)
+
+
+def header_precision(r: Rendering) -> str:
+    """``"single"`` when the header's ``<prefix>_real`` is ``float``, else ``"double"``."""
+    text = r.header.read_text(encoding="utf-8", errors="replace")
+    m = re.search(rf"typedef\s+(float|double)\s+{re.escape(r.prefix)}_real\s*;", text)
+    return "single" if m and m[1] == "float" else "double"
 
 
 def header_flags(header: Path, macro: str) -> dict[str, int]:
@@ -687,23 +700,26 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         return True, _tail(res.stdout, 2) or "exit status 0"
 
     for cc in ("gcc", "clang"):
-        steps.run(f"vectors double ({cc})", lambda cc=cc: vectors(committed, cc, "double"),
-                  "vectors")
+        steps.run(f"vectors {committed.precision} ({cc})",
+                  lambda cc=cc: vectors(committed, cc, committed.precision), "vectors")
 
-    single: list[Rendering] = []
+    # the other precision, rendered from design.json into the work directory
+    other_precision = "single" if committed.precision == "double" else "double"
+    other: list[Rendering] = []
 
-    def render_single():
-        single.append(render_into(design, work / "single", "single"))
-        return True, "render.render(design, precision='single') into a scratch directory"
+    def render_other():
+        other.append(render_into(design, work / other_precision, other_precision))
+        return True, (f"render.render(design, precision={other_precision!r}) into a scratch "
+                      "directory")
 
     if not (steps.want("vectors") or steps.want("sanitize")):
         pass
-    elif steps.run("render single", render_single):
+    elif steps.run(f"render {other_precision}", render_other):
         for cc in ("gcc", "clang"):
-            steps.run(f"vectors single ({cc})", lambda cc=cc: vectors(single[0], cc, "single"),
-                      "vectors")
+            steps.run(f"vectors {other_precision} ({cc})",
+                      lambda cc=cc: vectors(other[0], cc, other_precision), "vectors")
     else:
-        steps.skip("vectors single", "the single-precision rendering failed")
+        steps.skip(f"vectors {other_precision}", "the rendering failed")
 
     # 3. sanitizers: the fuzz driver and the test program under ASan + UBSan
     san_env = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
@@ -736,15 +752,15 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         return True, (_tail(res.stdout, 1) + "; test program clean under ASan+UBSan")
 
     for cc in ("clang", "gcc"):
-        steps.run(f"asan+ubsan fuzz double ({cc})", lambda cc=cc: fuzz(committed, cc),
-                  "sanitize")
-    if single:
-        steps.run("asan+ubsan fuzz single (clang)", lambda: fuzz(single[0], "clang"),
+        steps.run(f"asan+ubsan fuzz {committed.precision} ({cc})",
+                  lambda cc=cc: fuzz(committed, cc), "sanitize")
+    if other:
+        steps.run(f"asan+ubsan fuzz {other_precision} (clang)", lambda: fuzz(other[0], "clang"),
                   "sanitize")
 
     # 4. valgrind memcheck on the test program (gcc -O2 -g build)
     def memcheck():
-        exe = exes.get("double.gcc")
+        exe = exes.get(f"{committed.precision}.gcc")
         if exe is None:
             exe = work / "test.memcheck"
             res = _compile("gcc", ["-std=c99", "-O2", "-g"], [committed.source,
@@ -839,6 +855,47 @@ def _cmake_check(r: Rendering, work: Path) -> tuple[bool, str]:
 
 # ----------------------------------------------------------------------------- cortex-m4
 
+def _cmake_firmware_check(r: Rendering, work: Path, timeout: float) -> tuple[bool, str]:
+    """A firmware project cross-built by CMake (arm-none-eabi, ``CMAKE_SYSTEM_NAME=Generic``)
+    that ``add_subdirectory``-s ``c/``, links the test program against the library target
+    with only its own startup file, linker script and flags, and runs it under qemu."""
+    fw = templates_dir() / "firmware"
+    src = work / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    (src / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\n"
+        "project(ismpc_firmware C)\n"
+        f"add_subdirectory(\"{(r.root / 'c').as_posix()}\" ismpc)\n"
+        f"add_executable(firmware.elf \"{(fw / 'startup_mps2_an386.c').as_posix()}\"\n"
+        f"  \"{r.test_program.as_posix()}\")\n"
+        f"target_include_directories(firmware.elf PRIVATE \"{(r.root / 'vectors').as_posix()}\")\n"
+        f"target_link_libraries(firmware.elf PRIVATE {r.prefix})\n"
+        "target_link_options(firmware.elf PRIVATE --specs=nano.specs --specs=rdimon.specs\n"
+        f"  -nostartfiles -u _printf_float -T \"{(fw / 'mps2_an386.ld').as_posix()}\")\n",
+        encoding="utf-8")
+    build = work / "build"
+    res = _run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_SYSTEM_NAME=Generic",
+                "-DCMAKE_SYSTEM_PROCESSOR=arm", "-DCMAKE_C_COMPILER=arm-none-eabi-gcc",
+                "-DCMAKE_TRY_COMPILE_TARGET_TYPE=STATIC_LIBRARY", "-DCMAKE_BUILD_TYPE=",
+                f"-DCMAKE_C_FLAGS={' '.join(M4_FLAGS)} -O2"], cwd=work, timeout=300)
+    if res.returncode != 0:
+        return False, _failure(res, "cmake configure (arm-none-eabi, Generic)")
+    res = _run(["cmake", "--build", str(build)], cwd=work, timeout=300)
+    if res.returncode != 0:
+        hint = ""
+        if "undefined reference to `sqrt" in res.stdout + res.stderr:
+            hint = (" (libm is not linked: find_library(m) finds nothing in a cross build; "
+                    "consider target_link_libraries(<lib> PUBLIC m) on non-MSVC toolchains)")
+        return False, _failure(res, f"cmake build of a firmware image{hint}")
+    res = _run(["qemu-system-arm", "-M", "mps2-an386", "-semihosting", "-nographic",
+                "-monitor", "none", "-serial", "none", "-kernel", str(build / "firmware.elf")],
+               cwd=work, timeout=timeout)
+    if res.returncode != 0:
+        return False, _failure(res, "firmware image built through CMake, under qemu")
+    return True, (f"add_subdirectory(c) in a cross CMake build links and runs under qemu: "
+                  f"{_tail(res.stdout, 1)}")
+
+
 def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
               timeout: float) -> dict:
     fw = templates_dir() / "firmware"
@@ -848,6 +905,12 @@ def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
     def render_single():
         single.append(render_into(design, work / "single", "single"))
         return True, "render.render(design, precision='single') into a scratch directory"
+
+    double: list[Rendering] = []
+
+    def render_double():
+        double.append(render_into(design, work / "double", "double"))
+        return True, "render.render(design, precision='double') into a scratch directory"
 
     def build_and_run(r: Rendering, tag: str, with_figures: bool):
         bdir = work / f"m4.{tag}"
@@ -910,13 +973,27 @@ def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
             return False, _failure(res, f"test image under qemu mps2-an386{note}")
         return True, _tail(res.stdout, 2) or "semihosting exit status 0"
 
-    if steps.run("render single", render_single):
+    # the single rendering is the target's; the committed one is used for its precision
+    if committed.precision == "single":
+        single.append(committed)
+        steps.run("render double", render_double)
+    else:
+        double.append(committed)
+        steps.run("render single", render_single)
+    if single:
         steps.run("cortex-m4 vectors single (qemu)",
                   lambda: build_and_run(single[0], "single", True))
     else:
         steps.skip("cortex-m4 vectors single (qemu)", "the single-precision rendering failed")
-    steps.run("cortex-m4 vectors double (qemu, soft double)",
-              lambda: build_and_run(committed, "double", False))
+    if double:
+        steps.run("cortex-m4 vectors double (qemu, soft double)",
+                  lambda: build_and_run(double[0], "double", False))
+    else:
+        steps.skip("cortex-m4 vectors double (qemu, soft double)",
+                   "the double-precision rendering failed")
+    if single and shutil.which("cmake") and (single[0].root / "c" / "CMakeLists.txt").is_file():
+        steps.run("cortex-m4 cmake add_subdirectory", lambda: _cmake_firmware_check(
+            single[0], work / "cmake-m4", timeout))
     if "m4_foreign" in figures:
         bad = figures["m4_foreign"]
         steps.run("cortex-m4 nm prefix", lambda: (
@@ -1000,7 +1077,8 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
         enabled = frozenset(checks) | ({"compile"} if "nm" in checks else frozenset())
     design = load_design(directory)
     committed = _rendering(directory.resolve(), design, "double")
-    total = 15 if target == "host" else 5
+    committed = replace(committed, precision=header_precision(committed))
+    total = 15 if target == "host" else 6
     with progress.task(f"verify {design.name} ({target})", total=total) as task:
         steps = _Steps(task, enabled)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
@@ -1022,5 +1100,7 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
 
 __all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain",
            "require_tool", "exported_symbols", "foreign_symbols", "header_flags",
-           "parse_stack_usage", "parse_call_graph", "worst_stack", "size_of", "render_into",
-           "fuzz_config", "templates_dir", "STRICT_C", "M4_FLAGS"]
+           "header_names", "parse_stack_usage", "parse_call_graph", "worst_stack",
+           "parse_disassembly", "image_stack", "size_of", "render_into", "fuzz_config",
+           "templates_dir", "STRICT_C", "STRICT_CXX", "OPT_LEVELS", "M4_FLAGS", "HOST_CHECKS",
+           "TARGETS"]

@@ -1,8 +1,8 @@
 """Shared test fixtures: ``--update-golden`` and fixture designs for the renderer.
 
 Until the synthesis stage lands real designs, the fixture designs are built here: the PALM from
-the model stage when it is available (``model.build_palm(spec.load_spec(NAME))``), otherwise
-from the same equations linearised here with SymPy; the gains are plausible, not certified:
+the model stage (``model.build_palm(spec.load_spec(NAME))``; the synthetic two-input design is
+linearised here with SymPy), and gains that are plausible, not certified:
 an LQR gain on the augmented system ``xbar' = (R1 Abar_i + R2 Kbar_i) xbar`` per slab (scaled by
 the box half-widths), ``S = R2^T P`` from a Lyapunov solve of the origin slab's closed loop, and
 switching gains of the form of eq. ``errd``. A small synthetic design with two inputs (m = 2)
@@ -11,7 +11,6 @@ exercises the renderer for m > 1.
 
 from __future__ import annotations
 
-import math
 from functools import cache
 
 import numpy as np
@@ -33,17 +32,6 @@ def update_golden(request) -> bool:
 
 
 # ----------------------------------------------------------------------------- fixture designs
-
-def _palm_from_model(name: str):
-    """(A, B, C, Q, f, lower, upper, theta, breakpoints, ops, origin flags) from the model stage,
-    or None while ``build_palm``/``load_spec`` are not implemented yet."""
-    try:
-        from ismpc_gen import model, spec
-        palm = model.build_palm(spec.load_spec(name))
-    except (NotImplementedError, ImportError, AttributeError):
-        return None
-    return palm
-
 
 def _linearise(states, inputs, exprs, ops):
     syms = sp.symbols(" ".join(states + inputs))
@@ -115,56 +103,30 @@ def _tree(name, states, inputs, params, dyn_text, lower, upper, theta, bps, ops,
     return design_mod.from_dict(__import__("json").loads(design_mod.dumps(data)))
 
 
+def _from_spec(name: str, *, r: float, gamma: float, delta: float, eps):
+    """A fixture design on the model stage's PALM of a built-in example."""
+    from ismpc_gen import model, spec
+
+    sp_ = spec.load_spec(name)
+    palm = model.build_palm(sp_)
+    return _tree(name, tuple(sp_.states), tuple(sp_.inputs), list(sp_.parameter_exprs),
+                 list(sp_.dynamics_text), list(palm.lower), list(palm.upper), list(palm.theta),
+                 list(palm.breakpoints), [list(s.operating_point) for s in palm.slabs],
+                 [(s.A, s.B, s.C) for s in palm.slabs], palm.origin_slab, r=r, gamma=gamma,
+                 delta=delta, dt=sp_.design.sample_time, eps=eps)
+
+
 @cache
 def build_pendulum():
-    """The paper's inverted pendulum, 5 slabs on x1, with plausible (uncertified) gains."""
-    pi = math.pi
-    params = [("g", "9.8"), ("M", "4"), ("m", "2"), ("l", "0.5"), ("a", "1/(M + m)")]
-    dyn = ["x2",
-           "(g*sin(x1) - a*m*l*x2**2*sin(2*x1)/2 - a*cos(x1)*u)/(4*l/3 - a*m*l*cos(x1)**2)"]
-    a, ml = "(1/6)", "(2*0.5)"
-    num = ["x2", f"(9.8*sin(x1) - {a}*{ml}*x2**2*sin(2*x1)/2 - {a}*cos(x1)*u)"
-                 f"/(4*0.5/3 - {a}*{ml}*cos(x1)**2)"]
-    lower, upper = [-pi / 2, -3.0, -300.0], [pi / 2, 3.0, 300.0]
-    bps = [-pi / 2, -5 * pi / 12, -pi / 3, pi / 3, 5 * pi / 12, pi / 2]
-    ops = [[p, 0.0, 0.0] for p in (-13 * pi / 30, -pi / 3, 0.0, pi / 3, 13 * pi / 30)]
-    palm = _palm_from_model("pendulum")
-    if palm is not None:
-        models = [(s.A, s.B, s.C) for s in palm.slabs]
-        lower, upper = list(palm.lower), list(palm.upper)
-        bps = list(palm.breakpoints)
-        ops = [list(s.operating_point) for s in palm.slabs]
-    else:
-        models = _linearise(("x1", "x2"), ("u",), num, ops)
-    return _tree("pendulum", ("x1", "x2"), ("u",), params, dyn, lower, upper, [1.0, 0.0, 0.0],
-                 bps, ops, models, 2, r=1e-9, gamma=1.0, delta=0.02, dt=0.001,
-                 eps=(0.5, 0.2, 0.5))
+    """The paper's inverted pendulum (5 slabs on x1), with stiff paper-sized gains
+    (|K| ~ 3e4, like the paper's printed K_0), plausible but uncertified."""
+    return _from_spec("pendulum", r=1e-9, gamma=1.0, delta=0.02, eps=(0.5, 0.2, 0.5))
 
 
 @cache
 def build_chua():
-    """Chua's circuit (FACTS.md parameters), 13 uniform slabs on x1, plausible gains."""
-    params = [("C1", "1/10.4"), ("L", "1/16.5"), ("a", "-1.16"), ("c", "0.041")]
-    dyn = ["((x2 - x1) - (a*x1 + c*x1**3) - u)/C1", "(x1 - x2) - x3", "x2/L"]
-    C1, L, a, c = 1 / 10.4, 1 / 16.5, -1.16, 0.041
-    num = [f"((x2 - x1) - ({a}*x1 + {c}*x1**3) - u)/{C1!r}", "(x1 - x2) - x3", f"x2/{L!r}"]
-    lower, upper = [-5.0, -5.0, -5.0, -50.0], [5.0, 5.0, 5.0, 50.0]
-    bps = list(np.linspace(-5.0, 5.0, 14))
-    mids = [(bps[i] + bps[i + 1]) / 2 for i in range(13)]
-    ops = [[0.0 if i == 6 else mids[i], 0.0, 0.0, 0.0] for i in range(13)]
-    palm = _palm_from_model("chua")
-    if palm is not None and len(palm.slabs) == 13:
-        models = [(s.A, s.B, s.C) for s in palm.slabs]
-        lower, upper = list(palm.lower), list(palm.upper)
-        bps = list(palm.breakpoints)
-        ops = [list(s.operating_point) for s in palm.slabs]
-        origin = palm.origin_slab
-    else:
-        models = _linearise(("x1", "x2", "x3"), ("u",), num, ops)
-        origin = 6
-    return _tree("chua", ("x1", "x2", "x3"), ("u",), params, dyn, lower, upper,
-                 [1.0, 0.0, 0.0, 0.0], bps, ops, models, origin, r=1e-2, gamma=1.0,
-                 delta=0.02, dt=0.001, eps=(0.3, 0.1, 0.4))
+    """Chua's circuit (FACTS.md parameters, the example's slabs on x1), plausible gains."""
+    return _from_spec("chua", r=1e-2, gamma=1.0, delta=0.02, eps=(0.3, 0.1, 0.4))
 
 
 @cache

@@ -43,7 +43,9 @@ def test_pendulum_A_C_match_paper(pendulum):
 
 
 def test_pendulum_B_follows_the_model_not_the_paper(pendulum):
-    g_of = lambda x1: -(1 / 6) * np.cos(x1) / (4 * 0.5 / 3 - (1 / 6) * 2 * 0.5 * np.cos(x1) ** 2)
+    def g_of(x1):
+        return -(1 / 6) * np.cos(x1) / (4 * 0.5 / 3 - (1 / 6) * 2 * 0.5 * np.cos(x1) ** 2)
+
     for s in pendulum.slabs:
         fam, _ = paper_index(s)
         assert s.B[1, 0] == pytest.approx(g_of(s.operating_point[0]), rel=1e-12)

@@ -191,3 +191,20 @@ def test_init_flags(pendulum_design):
     assert ctl.init([d.upper[0] + 1.0, 0.0]) == OUTSIDE_REGION
     assert ctl.init([0.0, 0.0], [1.0]) == OK
     assert reference.flag_names(OK) == "OK"
+
+
+def test_ordered_linear_algebra_matches_numpy():
+    rng = np.random.default_rng(11)
+    for m in (1, 2, 3, 5):
+        A = rng.normal(size=(m, m)) + 3 * np.eye(m)
+        np.testing.assert_allclose(reference.inverse(A) @ A, np.eye(m), atol=1e-13)
+        B = rng.normal(size=(m, 4))
+        x = rng.normal(size=m)
+        np.testing.assert_allclose(reference.matmul(A, B), A @ B, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(reference.matvec(A, x), A @ x, rtol=1e-14, atol=1e-14)
+    # left-to-right order, exactly: (1e16 + 1) - 1e16 loses the 1, as the C loop does
+    assert reference.dot([1e16, 1.0, -1e16], [1.0, 1.0, 1.0]) == 0.0
+    assert reference.norm([3.0, 4.0]) == 5.0
+    assert reference.norm([1e200, 1e200]) == math.inf          # overflows like the C code
+    with pytest.raises(np.linalg.LinAlgError, match="S_u is singular"):
+        reference.inverse([[1.0, 2.0], [2.0, 4.0]])

@@ -275,6 +275,19 @@ def test_c_replays_the_vectors(fixture_design, precision, tmp_path):
 
 
 @pytest.mark.toolchain
+def test_c_single_precision_with_very_stiff_gains(tmp_path):
+    """|G| ~ 1e4, |K| ~ 3e6 (stiffer than the paper's printed gains): the per-segment dt keeps
+    single precision within 1e-4 of the double reference."""
+    import conftest
+
+    d = conftest._from_spec("pendulum", r=1e-13, gamma=5.0, delta=0.005, eps=(2.0, 1.0, 2.0))
+    assert abs(d.slabs[d.origin_slab].K[0, -1]) > 5e3
+    root = write(render.render(d, precision="single"), tmp_path)
+    run = compile_and_run(root, d.name)
+    assert run.returncode == 0 and "PASS" in run.stdout, run.stdout[-3000:]
+
+
+@pytest.mark.toolchain
 def test_c_test_program_fails_on_a_wrong_vector(pendulum_design, tmp_path):
     root = write(render.render(pendulum_design), tmp_path)
     path = root / "vectors" / "pendulum_ismpc_vectors.h"

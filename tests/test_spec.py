@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ismpc_gen.errors import SpecError
-from ismpc_gen.spec import EXAMPLES, load_spec, parse_spec, parse_dynamics, with_partition
+from ismpc_gen.spec import EXAMPLES, load_spec, parse_dynamics, parse_spec, with_partition
 
 BAD = sorted((Path(__file__).parent / "bad_specs").glob("*.toml"))
 

@@ -13,7 +13,7 @@ import time
 
 from ..progress import SILENT, Progress
 
-STAGES = ("bounds", "synthesis", "codegen", "simulate")
+STAGES = ("bounds", "synthesis", "render", "codegen", "simulate")
 
 
 def machine() -> str:

@@ -134,12 +134,13 @@ def casadi_agreement(design: Design, steps: int = 300, seed: int = 0) -> float:
     return worst
 
 
-def generate_casadi(design: Design, root: Path) -> Path:
-    """Emit ``casadi_step.c``/``.h`` with ``casadi.CodeGenerator`` into ``root``."""
+def generate_casadi(design: Design, root: Path, real: str = "double") -> Path:
+    """Emit ``casadi_step.c``/``.h`` with ``casadi.CodeGenerator`` into ``root``
+    (``real="float"`` sets CasADi's ``casadi_real`` option)."""
     import casadi as ca
 
     f = casadi_step_function(design)
-    cg = ca.CodeGenerator("casadi_step.c", {"with_header": True})
+    cg = ca.CodeGenerator("casadi_step.c", {"with_header": True, "casadi_real": real})
     cg.add(f)
     cg.generate(str(root) + "/")
     return root / "casadi_step.c"
@@ -173,6 +174,44 @@ def build_harnesses(design: Design, root: Path, cc: str = "gcc") -> dict[str, Pa
     _cc([cc, *CFLAGS, "-g", "-I", str(root), "-I", str(cas), "-DBENCH_CASADI=1", str(harness),
          str(src), "-o", str(exe_cas), "-lm"], root)
     return {"ismpc": exe_gen, "casadi": exe_cas, "gen": gen}
+
+
+#: qemu ``-icount shift=0`` runs one guest instruction per ns of virtual time, and the
+#: mps2-an386 SysTick counts the 25 MHz processor clock: one tick is 40 instructions.
+QEMU_INSNS_PER_TICK = 40
+
+
+def m4_instructions(design: Design, root: Path, *, precision: str, casadi: bool,
+                    steps: int = 20_000) -> tuple[float, float]:
+    """Instructions per step on the Cortex-M4 (qemu mps2-an386, ``-icount shift=0``) and the
+    run's checksum, for the generated step or the CasADi one in ``precision``."""
+    from .. import render, verify
+
+    fw = templates_dir() / "firmware"
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "bench_config.h").write_text(bench_config(design), encoding="utf-8")
+    harness = templates_dir() / "verify" / "bench_step.c"
+    prefix = f"{design.name}_ismpc"
+    if casadi:
+        src = generate_casadi(design, root, "float" if precision == "single" else "double")
+        extra = ["-DBENCH_CASADI=1", "-I", str(root)]
+    else:
+        _write(render.render(design, precision=precision), root / "gen")
+        src = root / "gen" / "c" / f"{prefix}.c"
+        extra = ["-DBENCH_CASADI=0", "-I", str(root / "gen" / "c"),
+                 f'-DFUZZ_HEADER="{prefix}.h"', f"-DFUZZ_P={prefix}_"]
+    elf = root / "bench.elf"
+    _cc(["arm-none-eabi-gcc", *verify.M4_FLAGS, *CFLAGS, "-ffunction-sections",
+         "-fdata-sections", "-I", str(root), *extra, "-DBENCH_M4=1", f"-DBENCH_STEPS={steps}L",
+         "--specs=nano.specs", "--specs=rdimon.specs", "-nostartfiles", "-u", "_printf_float",
+         "-T", str(fw / "mps2_an386.ld"), "-Wl,--gc-sections", str(fw / "startup_mps2_an386.c"),
+         str(harness), str(src), "-lm", "-o", str(elf)], root)
+    out = subprocess.run(["qemu-system-arm", "-M", "mps2-an386", "-icount", "shift=0",
+                          "-semihosting", "-nographic", "-monitor", "none", "-serial", "none",
+                          "-kernel", str(elf)], capture_output=True, text=True, timeout=300,
+                         check=True).stdout
+    ticks = float(re.search(r"ticks_per_step (\S+)", out)[1])
+    return ticks * QEMU_INSNS_PER_TICK, float(re.search(r"checksum (\S+)", out)[1])
 
 
 def time_harness(exe: Path, steps: int, repeats: int) -> tuple[float, float]:
@@ -256,7 +295,8 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
             t_cas, sum_cas = time_harness(exes["casadi"], steps, repeats)
             rows.append(_row(f"{name}: generated vs CasADi C, sum of u ({cc})",
                              abs(sum_gen - sum_cas) / max(1.0, abs(sum_gen)), "rel. diff",
-                             f"same {steps} inputs through both; 0 means the same trajectory"))
+                             f"same {steps} inputs through both (sum {sum_gen:.6g}); 0 means "
+                             "the same trajectory"))
             note = f"min of {repeats} runs x {steps} steps, {cc} {' '.join(CFLAGS)}"
             rows.append(_row(f"{name}: generated C step ({cc} -O2, double)", round(t_gen, 2),
                              "ns/step", note))
@@ -295,6 +335,24 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
             rows.append(_row(f"{name}: Cortex-M4 library .text", rep.text, "bytes", note))
             rows.append(_row(f"{name}: Cortex-M4 library .data + .bss",
                              None if rep.data is None else rep.data + rep.bss, "bytes", note))
+            m4_steps = 20_000
+            for prec in ("single", "double"):
+                ins_gen, sum_gen = m4_instructions(design, root / f"m4i.{prec}.gen",
+                                                   precision=prec, casadi=False, steps=m4_steps)
+                ins_cas, sum_cas = m4_instructions(design, root / f"m4i.{prec}.cas",
+                                                   precision=prec, casadi=True, steps=m4_steps)
+                inote = (f"qemu -icount shift=0, SysTick, {m4_steps} steps incl. harness loop; "
+                         "instructions, not cycles")
+                rows.append(_row(f"{name}: Cortex-M4 generated step ({prec})",
+                                 round(ins_gen, 1), "instr/step", inote))
+                rows.append(_row(f"{name}: Cortex-M4 CasADi step (casadi_real "
+                                 f"{'float' if prec == 'single' else 'double'})",
+                                 round(ins_cas, 1), "instr/step", inote + (
+                                     "; CasADi float code still calls double sqrt"
+                                     if prec == "single" else "")))
+                rows.append(_row(f"{name}: Cortex-M4 generated vs CasADi, sum of u ({prec})",
+                                 abs(sum_gen - sum_cas) / max(1.0, abs(sum_gen)), "rel. diff",
+                                 f"same inputs through both on the target; sum {sum_gen:.6g}"))
             step_use = [s for s in rep.stack if s.function == f"{name}_ismpc_step"]
             rows.append(_row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, library)",
                              step_use[0].worst if step_use else None, "bytes",
@@ -315,7 +373,11 @@ def run(quick: bool = False, designs: Sequence[Design] | None = None) -> list[di
                      "pendulum -o generated/pendulum` first")]
     rows: list[dict] = []
     for d in sorted(designs, key=lambda d: d.name):
-        rows += bench_design(d, quick=quick)
+        try:
+            rows += bench_design(d, quick=quick)
+        except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
+            rows.append(_row(f"{d.name}: codegen benchmark", None, "",
+                             f"failed: {type(exc).__name__}: {str(exc)[:300]}"))
     if len(designs) > 1:
         ratios = [r["value"] for r in rows if r["benchmark"].endswith("time (gcc)")]
         if ratios:

@@ -6,13 +6,24 @@
  * BENCH_CASADI=1: a CasADi-generated function casadi_step(x, dt, xbar0, I, u) -> (u+, I+)
  *   of the same step semantics (no NaN/dt guards), called through CasADi's C API.
  * bench_config.h (written by the benchmark) gives BENCH_NX, BENCH_NU, the box, the sample time.
- * Usage: ./bench STEPS  -> prints "ns_per_step <v>" and "checksum <v>". The states fed to the
- * step are drawn once (xorshift, fixed seed) uniformly in the box, 1024 of them, cycled. */
+ * Host: ./bench STEPS  -> prints "ns_per_step <v>" and "checksum <v>".
+ * BENCH_M4=1 (Cortex-M4 under qemu mps2-an386 -icount shift=0, where one guest instruction
+ * is one ns of virtual time): BENCH_STEPS steps timed by SysTick on the 25 MHz processor
+ * clock, so one tick is 40 instructions; prints "ticks_per_step <v>" and "checksum <v>".
+ * The states fed to the step are drawn once (xorshift, fixed seed) uniformly in the box,
+ * 1024 of them, cycled. The figure includes the harness loop (a few instructions). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#if BENCH_M4
+#include <stdint.h>
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+#else
 #include <time.h>
+#endif
 
 #include "bench_config.h"
 
@@ -40,18 +51,47 @@ static double uniform(void)
     return (double)((rng * 2685821657736338717ull) >> 11) * (1.0 / 9007199254740992.0);
 }
 
+#if BENCH_M4
+/* elapsed SysTick ticks since start_timer(), the 24-bit down-counter unwrapped by the
+ * caller keeping each timed run below 2^24 ticks (671 M instructions) */
+static uint32_t tick_start;
+
+static void start_timer(void)
+{
+    SYST_RVR = 0xFFFFFFu;
+    SYST_CVR = 0u;
+    SYST_CSR = 5u; /* enable, processor clock, no interrupt */
+    tick_start = SYST_CVR;
+}
+
+static double now_ns(void)
+{
+    return (double)((tick_start - SYST_CVR) & 0xFFFFFFu);
+}
+#else
+static void start_timer(void)
+{
+}
+
 static double now_ns(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
 }
+#endif
 
 static real table[TABLE][BENCH_NX];
 
+#if BENCH_M4
+int main(void)
+{
+    long steps = BENCH_STEPS;
+#else
 int main(int argc, char **argv)
 {
     long steps = argc > 1 ? atol(argv[1]) : 1000000L;
+#endif
     long k;
     int i, j;
     double t0, t1, checksum = 0.0;
@@ -67,6 +107,7 @@ int main(int argc, char **argv)
     for (j = 0; j < BENCH_NU; ++j) {
         u0[j] = (real)0;
     }
+    start_timer();
 #if BENCH_CASADI
     {
         casadi_int sz_arg, sz_res, sz_iw, sz_w;
@@ -113,7 +154,11 @@ int main(int argc, char **argv)
         t1 = now_ns();
     }
 #endif
+#if BENCH_M4
+    printf("ticks_per_step %.6f\n", (t1 - t0) / (double)(steps > 0 ? steps : 1));
+#else
     printf("ns_per_step %.6f\n", (t1 - t0) / (double)(steps > 0 ? steps : 1));
+#endif
     printf("checksum %.17g\n", checksum);
     return 0;
 }

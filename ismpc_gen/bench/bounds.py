@@ -1,0 +1,107 @@
+"""Benchmarks of the bounds stage (eq. ``erro1``): figures only, never assertions on timings.
+
+- time to a certified 1% bracket of every sup, per example (the whole ``compute_bounds`` run);
+- the CasADi/IPOPT multistart against a dense numpy grid of 10^6 points for the same sup: the
+  value each finds, the evaluations it costs and the wall time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import bounds as bnd
+from ..model import build_palm
+from ..spec import load_spec
+
+EXAMPLES = ("chua", "pendulum")
+# (example, slab index, objective): the sups compared with the grid
+GRID_CASES = (("pendulum", 2, "ratio"), ("pendulum", 4, "abs"), ("chua", 12, "abs"),
+              ("chua", 6, "ratio"))
+
+
+def _bracket_rows(name: str, tolerance: float) -> list[dict]:
+    palm = build_palm(load_spec(name))
+    t0 = time.perf_counter()
+    b = bnd.compute_bounds(palm, mode="certified", tolerance=tolerance)
+    secs = time.perf_counter() - t0
+    brs = [br for sb in b.slabs for br in (sb.error_ratio, sb.error_abs) if br is not None]
+    gap = max(br.gap for br in brs)
+    boxes = sum(br.boxes for br in brs)
+    return [
+        {"benchmark": f"{name}: certified bounds to a {100 * tolerance:g}% bracket",
+         "value": secs, "unit": "s",
+         "note": f"{len(palm.slabs)} slabs, {len(brs)} sups, worst gap {100 * gap:.2f}%, "
+                 f"{boxes} interval boxes, {b.evaluations} CasADi evaluations, "
+                 f"eps_f0={b.eps_f0.value:.4g} eps_f={b.eps_f.value:.4g} "
+                 f"eps_g={b.eps_g.value:.4g}"},
+    ]
+
+
+def _grid(palm, region, kind: str, points: int) -> tuple[float, float]:
+    """Max of the objective over a uniform grid of about ``points`` points of the slab box.
+
+    An odd number of points per axis, so the grid holds the slab box's centre (x2 = u = 0 for
+    both examples, where the ratio sups sit).
+    """
+    N = palm.N
+    per = per_axis(points, N)
+    axes = [np.linspace(a, c, per) for a, c in zip(region.lo, region.hi)]
+    t0 = time.perf_counter()
+    best = 0.0
+    mesh = np.meshgrid(*axes, indexing="ij")
+    pts = np.stack([m.ravel() for m in mesh], axis=1)
+    for chunk in np.array_split(pts, max(1, len(pts) // 200_000)):
+        e = np.linalg.norm(palm.error(region.slab, chunk), axis=1)
+        if kind == "abs":
+            best = max(best, float(np.max(e)))
+        else:
+            r = np.linalg.norm(chunk, axis=1)
+            keep = r > 0
+            best = max(best, float(np.max(e[keep] / r[keep])))
+    return best, time.perf_counter() - t0
+
+
+def per_axis(points: int, N: int) -> int:
+    return max(3, round(points ** (1.0 / N)) | 1)
+
+
+def _grid_rows(points: int) -> list[dict]:
+    rows = []
+    palms: dict = {}
+    for name, j, kind in GRID_CASES:
+        palm = palms.get(name) or palms.setdefault(name, build_palm(load_spec(name)))
+        enc, mx = bnd._Enclosure(palm), bnd._Maximiser(palm)
+        reg = bnd._region(palm, palm.slabs[j])
+        obj = bnd._Objective(palm, enc, reg, kind)
+        t0 = time.perf_counter()
+        value, _, _ = bnd._casadi_lower(obj, mx, bnd._starts(palm, reg, bnd.SEED, obj))
+        t_ca = time.perf_counter() - t0
+        gval, t_grid = _grid(palm, reg, kind, points)
+        what = "||e||/||xbar||" if kind == "ratio" else "||e||"
+        rows.append({"benchmark": f"{name} slab {j} sup {what}: CasADi multistart",
+                     "value": value, "unit": "",
+                     "note": f"{mx.evaluations} IPOPT evaluations (+{bnd.SCREEN_POINTS} "
+                             f"screened numpy points), {t_ca:.3f} s"})
+        rows.append({"benchmark": f"{name} slab {j} sup {what}: numpy grid",
+                     "value": gval, "unit": "",
+                     "note": f"{per_axis(points, palm.N) ** palm.N} points, {t_grid:.3f} s; "
+                             f"CasADi - grid = {value - gval:+.3g} "
+                             f"({100 * (value - gval) / gval:+.3g}%)"})
+    return rows
+
+
+def run(quick: bool = False) -> list[dict]:
+    """Rows ``{"benchmark", "value", "unit", "note"}`` (quick: 5% brackets, 10^5-point grid)."""
+    tol = 0.05 if quick else 0.01
+    rows: list[dict] = []
+    for name in EXAMPLES:
+        rows.extend(_bracket_rows(name, tol))
+    rows.extend(_grid_rows(10 ** 5 if quick else 10 ** 6))
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover - manual run
+    for row in run(quick=False):
+        print(row)

@@ -1,0 +1,463 @@
+"""Error bounds (eq. ``erro1``): brackets against closed forms, dense sampling and each other."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from itertools import product
+
+import numpy as np
+import pytest
+import sympy as sp
+from flint import arb
+
+from ismpc_gen import bounds as bnd
+from ismpc_gen.bounds import bounds_to_dict, compute_bounds
+from ismpc_gen.errors import InputError
+from ismpc_gen.model import build_palm
+from ismpc_gen.progress import Progress, Task
+from ismpc_gen.spec import load_spec
+
+# Chua's parameters as in FACTS.md / the shipped example
+C1, A_CHUA, C_CHUA = 1 / 10.4, -1.16, 0.041
+
+
+def with_design(palm, **changes):
+    spec = dataclasses.replace(palm.spec, design=dataclasses.replace(palm.spec.design, **changes))
+    return dataclasses.replace(palm, spec=spec)
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return build_palm(load_spec("pendulum"))
+
+
+@pytest.fixture(scope="module")
+def chua():
+    return build_palm(load_spec("chua"))
+
+
+@pytest.fixture(scope="module")
+def chua_bounds(chua):
+    return compute_bounds(chua, mode="certified", tolerance=0.01)
+
+
+@pytest.fixture(scope="module")
+def pendulum_bounds(pendulum):
+    return compute_bounds(pendulum, mode="certified", tolerance=0.01)
+
+
+def dense_points(lo, hi, per_dim: int, extra: int, seed: int = 0) -> np.ndarray:
+    """A grid (vertices included) plus seeded random points of the box [lo, hi]."""
+    axes = [np.linspace(a, b, per_dim) for a, b in zip(lo, hi)]
+    grid = np.array(list(product(*axes)))
+    rng = np.random.default_rng(seed)
+    rand = lo + (hi - lo) * rng.random((extra, len(lo)))
+    return np.vstack([grid, rand])
+
+
+def slab_points(palm, slab, per_dim=15, extra=20000):
+    lo, hi = palm.lower.copy(), palm.upper.copy()
+    lo[0], hi[0] = max(lo[0], slab.lower), min(hi[0], slab.upper)   # theta = e_1 in both
+    return dense_points(lo, hi, per_dim, extra, seed=slab.index)
+
+
+def sups(palm, slab, pts):
+    e = np.linalg.norm(palm.error(slab, pts), axis=1)
+    r = np.linalg.norm(pts, axis=1)
+    keep = r > 0
+    return float(np.max(e[keep] / r[keep])), float(np.max(e))
+
+
+# ----------------------------------------------------------------------------- closed forms
+
+def test_chua_tangent_error_closed_form(chua, chua_bounds):
+    """The shipped PALM is tangent at the slab midpoint x*: e_1 = -c (x1-x*)^2 (x1+2x*) / C1.
+
+    sup ||e|| is the max of |e_1| at the endpoints and at x1 = -x* (when inside); the ratio's sup
+    is at x2 = x3 = u = 0, so it is the 1-D sup of |e_1(x1)| / |x1|.
+    """
+    for s, sb in zip(chua.slabs, chua_bounds.slabs):
+        xs = s.operating_point[0]
+        p, q = s.lower, s.upper
+        def e1(x, xs=xs):
+            return -C_CHUA * (x - xs) ** 2 * (x + 2 * xs) / C1
+        # the closed form is the PALM's actual error
+        x = np.array([0.3 * p + 0.7 * q, 1.0, -2.0, 7.0])
+        assert chua.error(s, x) == pytest.approx([e1(x[0]), 0, 0], abs=1e-9)
+        cands = [p, q] + ([-xs] if p <= -xs <= q else [])
+        sup_abs = max(abs(e1(c)) for c in cands)
+        grid = np.linspace(p, q, 200001)
+        grid = grid[grid != 0]
+        sup_ratio = float(np.max(np.abs(e1(grid)) / np.abs(grid)))
+        br = sb.error_ratio
+        assert br.lower <= sup_ratio * (1 + 1e-9) and sup_ratio <= br.upper
+        assert br.lower >= sup_ratio * (1 - 1e-6)      # the maximiser found the true sup
+        if s.contains_origin:
+            assert sb.error_abs is None
+        else:
+            assert sb.error_abs.lower <= sup_abs * (1 + 1e-9) <= sb.error_abs.upper * (1 + 1e-9)
+            assert sb.error_abs.lower >= sup_abs * (1 - 1e-6)
+
+
+def chord_palm(chua, slabs=5):
+    """Chua with the chord PALM of FACTS.md on ``slabs`` uniform slabs (A, C from the chord)."""
+    bps = np.linspace(-5, 5, slabs + 1)
+    new = []
+    for s, (p, q) in zip(chua.slabs, zip(bps[:-1], bps[1:])):
+        slope = A_CHUA + C_CHUA * (p * p + p * q + q * q)
+        A = s.A.copy()
+        A[0, 0] = (-1 - slope) / C1
+        C = np.zeros(3)
+        C[0] = C_CHUA * p * q * (p + q) / C1
+        if p <= 0 <= q:
+            assert abs(C[0]) < 1e-12
+            C[0] = 0.0
+        op = np.zeros(4)
+        op[0] = 0.0 if p <= 0 <= q else (p + q) / 2
+        new.append(dataclasses.replace(s, index=len(new), lower=float(p), upper=float(q), A=A,
+                                       C=C, contains_origin=bool(p <= 0 <= q),
+                                       operating_point=op, Q=2 * s.theta[None, :] / (q - p),
+                                       f=-(q + p) / (q - p)))
+    return dataclasses.replace(chua, slabs=tuple(new), breakpoints=bps,
+                               origin_slab=next(s.index for s in new if s.contains_origin))
+
+
+def test_chua_chord_error_closed_form(chua):
+    """FACTS.md: the chord error c (x1-p)(x1-q)(x1+p+q)/C1, extremal at +-sqrt((p^2+pq+q^2)/3)."""
+    palm = chord_palm(chua, slabs=5)
+    b = compute_bounds(palm, mode="sampled", tolerance=0.01)
+    assert b.tolerance == bnd.CHEAP_TOLERANCE
+    for s, sb in zip(palm.slabs, b.slabs):
+        p, q = s.lower, s.upper
+        def e1(x, p=p, q=q):
+            return -C_CHUA * (x - p) * (x - q) * (x + p + q) / C1
+        x = np.array([0.5 * (p + q) + 0.1, 0.4, 1.5, -3.0])
+        assert chua.f_numeric(x)[0] - s.Abar[0] @ x - s.C[0] == pytest.approx(e1(x[0]))
+        r = math.sqrt((p * p + p * q + q * q) / 3)
+        sup_abs = max(abs(e1(c)) for c in (r, -r) if p <= c <= q)
+        if s.contains_origin:
+            grid = np.linspace(p, q, 200001)
+            grid = grid[grid != 0]
+            sup_ratio = float(np.max(np.abs(e1(grid)) / np.abs(grid)))
+            assert sb.error_ratio.lower <= sup_ratio * (1 + 1e-9) <= sb.error_ratio.upper
+        else:
+            assert sb.error_abs.lower <= sup_abs * (1 + 1e-9)
+            assert sup_abs <= sb.error_abs.upper
+            assert sb.error_abs.lower >= sup_abs * (1 - 1e-6)
+
+
+# ----------------------------------------------------------------------------- brackets
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_gap_at_most_one_percent(name, chua_bounds, pendulum_bounds):
+    b = {"chua": chua_bounds, "pendulum": pendulum_bounds}[name]
+    assert b.mode == "certified" and b.tolerance == 0.01
+    for sb in b.slabs:
+        for br in (sb.error_ratio, sb.error_abs):
+            if br is None:
+                continue
+            assert 0 <= br.lower <= br.upper
+            assert br.gap <= 0.01 * (1 + 1e-9)
+            assert br.converged
+            assert br.argmax is not None
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_brackets_contain_dense_sampling(name, chua, pendulum, chua_bounds, pendulum_bounds):
+    palm, b = {"chua": (chua, chua_bounds), "pendulum": (pendulum, pendulum_bounds)}[name]
+    for s, sb in zip(palm.slabs, b.slabs):
+        ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 15))
+        assert ratio <= sb.error_ratio.upper
+        assert ratio <= sb.error_ratio.lower * (1 + 1e-9)
+        if sb.error_abs is not None:
+            assert ab <= sb.error_abs.upper
+            assert ab <= sb.error_abs.lower * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_casadi_lower_bound_not_below_dense_sampling(name, chua, pendulum):
+    """The IPOPT multistart alone (no branch and bound) beats a dense grid on every slab."""
+    palm = {"chua": chua, "pendulum": pendulum}[name]
+    enc, mx = bnd._Enclosure(palm), bnd._Maximiser(palm)
+    for s in palm.slabs[:: 3 if palm.N == 4 else 1]:
+        reg = bnd._region(palm, s)
+        ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 21))
+        kinds = [("ratio", ratio)] + ([] if s.contains_origin else [("abs", ab)])
+        for kind, dense in kinds:
+            obj = bnd._Objective(palm, enc, reg, kind)
+            lo, x, _ = bnd._casadi_lower(obj, mx, bnd._starts(palm, reg, 7, obj))
+            assert lo >= dense * (1 - 1e-9), (s.index, kind, lo, dense)
+            assert reg.inside(x)
+            assert obj.exact_lower(x) <= lo * (1 + 1e-9)
+            assert lo <= obj.exact_lower(x) * (1 + 1e-9) + 1e-300
+    assert mx.evaluations > 0
+
+
+def test_pendulum_origin_ratio_is_facts_value(pendulum_bounds):
+    """FACTS.md: on |x1| <= pi/3 the ratio is about 6.6, attained at x1 = pi/3 near x2 = u = 0."""
+    sb = pendulum_bounds.slabs[2]
+    assert sb.error_abs is None
+    assert 6.55 < sb.error_ratio.lower <= sb.error_ratio.upper < 6.75
+    x1, x2, u = sb.error_ratio.argmax
+    assert abs(abs(x1) - math.pi / 3) < 1e-9 and abs(x2) < 1e-6 and abs(u) < 1.0
+    assert pendulum_bounds.eps_f0.value == sb.error_ratio.upper
+
+
+# ----------------------------------------------------------------------------- the eps pair
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_certified_pair_holds_on_every_slab(name, chua, pendulum, chua_bounds, pendulum_bounds):
+    palm, b = {"chua": (chua, chua_bounds), "pendulum": (pendulum, pendulum_bounds)}[name]
+    a, g = b.eps_f.value, b.eps_g.value
+    assert b.eps_f.method == b.eps_g.method == b.eps_f0.method == "certified"
+    assert b.split == "tradeoff"
+    rmax = max(sb.error_ratio.upper for sb in b.slabs if sb.error_abs is not None)
+    amax = max(sb.error_abs.upper for sb in b.slabs if sb.error_abs is not None)
+    # the chosen point is never worse than the paper's split in a/amax + b/amax (see _weight)
+    assert a / rmax + g / amax <= 1 + 1e-9
+    assert b.eps_g.lower <= b.eps_g.value <= b.eps_g.lower + 0.03 * (a * b.weight + g)
+    for s, sb in zip(palm.slabs, b.slabs):
+        pts = slab_points(palm, s, per_dim=9 if palm.N == 4 else 15, extra=5000)
+        e = np.linalg.norm(palm.error(s, pts), axis=1)
+        r = np.linalg.norm(pts, axis=1)
+        if s.contains_origin:
+            assert np.all(e <= b.eps_f0.value * r + 1e-12)
+            assert (sb.eps_f, sb.eps_g) == (b.eps_f0.value, 0.0)
+        else:
+            assert np.all(e <= a * r + g)
+            assert (sb.eps_f, sb.eps_g) == (a, g)
+    # a strictly smaller eps_g with the same eps_f is refuted by a known point
+    worst = max(float(np.max(np.linalg.norm(palm.error(s, slab_points(palm, s, 9, 2000)), axis=1)
+                             - a * np.linalg.norm(slab_points(palm, s, 9, 2000), axis=1)))
+                for s in palm.slabs if not s.contains_origin)
+    assert worst <= g and worst >= b.eps_g.lower - 0.02 * g
+
+
+def test_tradeoff_curve_is_monotone_and_spans_the_extremes(chua_bounds):
+    """The traced curve is the outer (cut) approximation: Pareto points from (~0, sup ||e||) to
+    (~sup ratio, ~0); the chosen certified pair lies on or above it."""
+    pts = chua_bounds.tradeoff
+    assert len(pts) >= 3
+    a = [p[0] for p in pts]
+    bb = [p[1] for p in pts]
+    assert a == sorted(a) and len(set(a)) == len(a)
+    assert all(b1 > b2 for b1, b2 in zip(bb, bb[1:]))
+    others = [sb for sb in chua_bounds.slabs if sb.error_abs is not None]
+    rlo = max(sb.error_ratio.lower for sb in others)
+    alo = max(sb.error_abs.lower for sb in others)
+    assert a[0] < 1e-6 * rlo and bb[0] == pytest.approx(alo, rel=1e-6)
+    assert bb[-1] < 1e-6 * alo and a[-1] == pytest.approx(rlo, rel=1e-3)
+    chosen_a, chosen_b = chua_bounds.eps_f.value, chua_bounds.eps_g.value
+    k = int(np.searchsorted(a, chosen_a))
+    if 0 < k < len(a):   # above the segment of the curve around the chosen eps_f
+        t = (chosen_a - a[k - 1]) / (a[k] - a[k - 1])
+        assert chosen_b >= (1 - t) * bb[k - 1] + t * bb[k] - 1e-9
+
+
+def test_paper_split_is_half_of_certified_sups(chua):
+    b = compute_bounds(with_design(chua, eps_split="paper"), mode="certified", tolerance=0.05)
+    assert b.split == "paper" and b.tradeoff == ()
+    others = [sb for sb in b.slabs if sb.error_abs is not None]
+    assert b.eps_f.value == max(sb.error_ratio.upper for sb in others) / 2
+    assert b.eps_g.value == max(sb.error_abs.upper for sb in others) / 2
+    for sb in others:
+        assert (sb.eps_f, sb.eps_g) == (sb.error_ratio.upper / 2, sb.error_abs.upper / 2)
+
+
+# ----------------------------------------------------------------------------- modes
+
+def test_sampled_mode_is_the_papers_vertex_sampling(pendulum):
+    b = compute_bounds(pendulum, mode="sampled")
+    assert {b.eps_f0.method, b.eps_f.method, b.eps_g.method} == {"sampled"}
+    o = pendulum.slabs[pendulum.origin_slab]
+    lo, hi = pendulum.lower.copy(), pendulum.upper.copy()
+    lo[0], hi[0] = o.lower, o.upper
+    grid = np.array(list(product(*[np.linspace(a, c, bnd.SAMPLED_POINTS)
+                                   for a, c in zip(lo, hi)])))
+    grid = grid[np.linalg.norm(grid, axis=1) > 0]
+    ratio = np.linalg.norm(pendulum.error(o, grid), axis=1) / np.linalg.norm(grid, axis=1)
+    assert b.eps_f0.value == pytest.approx(float(np.max(ratio)), rel=1e-12)
+    # a sample, never above the certified sup; the brackets are still reported
+    assert b.eps_f0.value <= b.eps_f0.upper and b.eps_f0.lower <= b.eps_f0.upper
+    assert b.eps_f.value <= b.eps_f.upper and b.eps_g.value <= b.eps_g.upper
+
+
+def test_explicit_mode_uses_spec_values(pendulum):
+    assert pendulum.spec.design.eps == (0.02, 0.01, 0.35)
+    b = compute_bounds(pendulum)                     # the shipped pendulum is explicit
+    assert b.mode == "explicit"
+    assert (b.eps_f0.value, b.eps_f.value, b.eps_g.value) == (0.02, 0.01, 0.35)
+    assert b.eps_f0.method == "explicit"
+    # the report can show how far these are from the truth: eps_f0 is ~300x too small
+    assert b.eps_f0.lower > 300 * b.eps_f0.value
+
+
+def test_explicit_without_values_is_an_input_error(chua):
+    with pytest.raises(InputError, match=r"design\.eps: explicit bounds need eps"):
+        compute_bounds(chua, mode="explicit")
+
+
+def test_unknown_mode_and_split(chua):
+    with pytest.raises(InputError, match=r"design\.bounds: unknown bounds mode 'exact'"):
+        compute_bounds(chua, mode="exact")
+    with pytest.raises(InputError, match=r"design\.eps_split: unknown eps split 'third'"):
+        compute_bounds(with_design(chua, eps_split="third"))
+    with pytest.raises(InputError, match=r"tolerance: tolerance must be in \(0, 1\)"):
+        compute_bounds(chua, tolerance=0.0)
+
+
+def test_origin_not_an_equilibrium_is_diagnosed(chua):
+    x1 = chua.symbols[0]
+    f = chua.f.copy()
+    f[1] = f[1] + 1
+    bad = dataclasses.replace(chua, f=f, jacobian=f.jacobian(sp.Matrix(chua.symbols)),
+                              _numeric={})
+    with pytest.raises(InputError, match=r"dynamics: f\(0\) != 0.*Assumption 2\.1"):
+        compute_bounds(bad, mode="certified")
+    assert x1 in f.free_symbols
+
+
+# ----------------------------------------------------------------------------- machinery
+
+FUNCS = {
+    "sin": (sp.sin, np.sin, (-7, 7)), "cos": (sp.cos, np.cos, (-7, 7)),
+    "tan": (sp.tan, np.tan, (-1.4, 1.4)), "exp": (sp.exp, np.exp, (-3, 3)),
+    "log": (sp.log, np.log, (0.1, 5)), "sqrt": (sp.sqrt, np.sqrt, (0.0, 5)),
+    "tanh": (sp.tanh, np.tanh, (-3, 3)), "sinh": (sp.sinh, np.sinh, (-3, 3)),
+    "cosh": (sp.cosh, np.cosh, (-3, 3)), "atan": (sp.atan, np.arctan, (-5, 5)),
+    "asin": (sp.asin, np.arcsin, (-0.99, 0.99)), "acos": (sp.acos, np.arccos, (-0.99, 0.99)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FUNCS))
+def test_ball_evaluator_encloses_every_function(name):
+    sfn, nfn, (a, c) = FUNCS[name]
+    x, y = sp.symbols("x y")
+    expr = sfn(x) * y ** 2 - x ** 3 / (2 + y ** 2) + sp.Rational(1, 3) * x ** sp.Rational(3, 2) \
+        if name in ("log", "sqrt") else sfn(x) * y ** 2 - x ** 3 / (2 + y ** 2)
+    tape = bnd._ArbTape([expr], (x, y))
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        lo = a + (c - a) * rng.random()
+        hi = min(c, lo + (c - a) * rng.random() ** 2)
+        ylo, yhi = sorted(rng.uniform(-2, 2, 2))
+        out = tape([bnd._interval(lo, hi), bnd._interval(ylo, yhi)])[0]
+        xs, ys = np.meshgrid(np.linspace(lo, hi, 41), np.linspace(ylo, yhi, 41))
+        vals = nfn(xs) * ys ** 2 - xs ** 3 / (2 + ys ** 2)
+        if name in ("log", "sqrt"):
+            vals = vals + xs ** 1.5 / 3
+        assert bnd._down(out) <= vals.min() and vals.max() <= bnd._up(out)
+        # sharpness: endpoints and critical points make single-function ranges exact-ish
+    one = bnd._ArbTape([sfn(x)], (x,))
+    r = one([bnd._interval(a, c)])[0]
+    grid = nfn(np.linspace(a, c, 100001))
+    assert bnd._up(r) - grid.max() < 1e-6 * (1 + abs(grid.max()))
+    assert grid.min() - bnd._down(r) < 1e-6 * (1 + abs(grid.min()))
+
+
+def test_even_powers_stay_nonnegative_and_unsupported_functions_are_named():
+    x = sp.Symbol("x")
+    r = bnd._ArbTape([x ** 2 - 1], (x,))([bnd._interval(-1, 2)])[0]
+    assert -1.0 - 1e-7 < bnd._down(r) <= -1.0 and 3.0 <= bnd._up(r) < 3.0 + 1e-7
+    with pytest.raises(InputError, match="function Abs is not supported by the interval"):
+        bnd._ArbTape([sp.Abs(x)], (x,))
+
+
+def test_outward_rounding():
+    third = arb(1) / 3
+    assert arb(bnd._up(third)) >= third and arb(bnd._down(third)) <= third
+    assert 0 < bnd._up(third) - bnd._down(third) <= 4 * math.ulp(1 / 3)
+    assert bnd._up(arb.nan()) == math.inf and bnd._down(arb.nan()) == -math.inf
+
+
+def test_casadi_conversion_matches_sympy(pendulum):
+    import casadi as ca
+
+    syms = [ca.SX.sym(str(s)) for s in pendulum.symbols]
+    memo: dict = {}
+    exprs = [bnd._to_casadi(pendulum.f[k], dict(zip(pendulum.symbols, syms)), memo)
+             for k in range(pendulum.n)]
+    fn = ca.Function("f", syms, [ca.vertcat(*exprs)])
+    rng = np.random.default_rng(1)
+    for x in pendulum.lower + (pendulum.upper - pendulum.lower) * rng.random((20, pendulum.N)):
+        got = np.asarray(fn(*x), dtype=float).ravel()
+        assert got == pytest.approx(pendulum.f_numeric(x), rel=1e-12, abs=1e-12)
+
+
+def test_lp_pair_is_the_lower_envelope():
+    rs = np.array([1.0, 2.0, 4.0])
+    es = np.array([1.0, 1.5, 2.0])
+    a, b = bnd._lp_pair(rs, es, 3.0, 10.0, 10.0)     # min 3a + b: vertex of cuts r=2, r=4
+    assert np.all(a * rs + b >= es - 1e-12)
+    assert a == pytest.approx(0.25, abs=1e-6) and b == pytest.approx(1.0, abs=1e-6)
+    a0, b0 = bnd._lp_pair(rs, es, 0.1, 10.0, 10.0)   # small weight: all in a
+    assert b0 == pytest.approx(0.0, abs=1e-6) and a0 == pytest.approx(1.0, abs=1e-6)
+
+
+class Recorder(Progress):
+    def __init__(self):
+        self.events = []
+
+    def task(self, description, total=None):
+        import contextlib
+
+        rec = self
+
+        class T(Task):
+            def advance(self, amount=1):
+                rec.events.append(("advance", amount))
+
+            def update(self, description):
+                rec.events.append(("update", description))
+
+        @contextlib.contextmanager
+        def cm():
+            rec.events.append(("task", description, total))
+            yield T()
+
+        return cm()
+
+    def log(self, message):
+        self.events.append(("log", message))
+
+
+def test_progress_and_json(chua):
+    rec = Recorder()
+    palm = chord_palm(chua, slabs=3)
+    b = compute_bounds(palm, mode="sampled", progress=rec)
+    assert rec.events[0] == ("task", "bounds: slab 1/3", 3 + 2)
+    assert sum(1 for ev in rec.events if ev[0] == "advance") == 5
+    assert ("update", "bounds: slab 3/3") in rec.events
+    d = bounds_to_dict(b)
+    text = json.dumps(d, allow_nan=False)
+    assert json.loads(text) == d
+    assert sorted(d) == ["bounds", "region", "slabs"]
+    assert d["region"] == {"lower": [-5.0, -5.0, -5.0, -50.0], "upper": [5.0, 5.0, 5.0, 50.0]}
+    assert sorted(d["bounds"]) == ["eps_f", "eps_f0", "eps_g"]
+    assert sorted(d["bounds"]["eps_g"]) == ["lower", "method", "upper", "value"]
+    keys = ["A", "B", "C", "Q", "contains_origin", "error_abs", "error_ratio", "f", "lower",
+            "operating_point", "theta", "upper"]
+    for s, entry in zip(palm.slabs, d["slabs"]):
+        assert sorted(entry) == keys
+        assert entry["A"] == s.A.tolist() and entry["Q"] == s.Q.tolist()
+        assert isinstance(entry["f"], float) and isinstance(entry["lower"], float)
+        assert (entry["error_abs"] is None) == s.contains_origin
+    mid = d["slabs"][1]
+    assert mid["error_ratio"] == {"lower": b.slabs[1].error_ratio.lower,
+                                  "upper": b.slabs[1].error_ratio.upper}
+
+
+def test_per_slab_pairs_are_certified_per_slab(chua):
+    palm = with_design(chord_palm(chua, slabs=5), per_slab_eps=True)
+    b = compute_bounds(palm, mode="certified", tolerance=0.02)
+    pairs = {(sb.eps_f, sb.eps_g) for sb in b.slabs if sb.error_abs is not None}
+    assert len(pairs) >= 2                       # not just the global pair copied
+    for s, sb in zip(palm.slabs, b.slabs):
+        if s.contains_origin:
+            continue
+        assert sb.eps_g <= b.eps_g.value + 1e-12 or sb.eps_f <= b.eps_f.value + 1e-12
+        pts = slab_points(palm, s, per_dim=9, extra=5000)
+        e = np.linalg.norm(palm.error(s, pts), axis=1)
+        assert np.all(e <= sb.eps_f * np.linalg.norm(pts, axis=1) + sb.eps_g)
