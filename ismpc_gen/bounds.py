@@ -1108,6 +1108,12 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
                     if reg.inside(x):
                         pts.add(j, palm, s, x)
                 task.advance()
+            for what, b_ in (("||e||/||xbar||", br), ("||e||", absb.get(j))):
+                if b_ is not None and not b_.converged:
+                    progress.log(f"bounds: slab {j}: the bracket of sup {what} stopped at a "
+                                 f"{100 * b_.gap:.2f}% gap (asked {100 * tolerance:g}%) after "
+                                 f"{MAX_SPLITS} bisections; its upper bound is still valid. "
+                                 "Consider more slabs, or a smaller region")
             progress.log(f"bounds: slab {j}: ratio [{br.lower:.6g}, {br.upper:.6g}]"
                          + (f", abs [{absb[j].lower:.6g}, {absb[j].upper:.6g}]"
                             if j in absb else ""))

@@ -23,9 +23,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _console():
-    from rich.console import Console
-
     import shutil
+
+    from rich.console import Console
 
     width = max(110, shutil.get_terminal_size((110, 24)).columns)
     return Console(highlight=False, soft_wrap=True, width=width)
@@ -304,8 +304,9 @@ def cmd_simulate(args, progress: Progress) -> int:
     res = sim.simulate(design, x0, u0=u0, t_end=args.t_end, mode=args.mode)
     outdir = Path(args.output) if args.output else None
     if outdir is not None:
-        from .output import write_tree
         import tempfile
+
+        from .output import write_tree
 
         with tempfile.TemporaryDirectory() as tmp:
             sim.write_outputs(res, design, Path(tmp))

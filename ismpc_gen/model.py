@@ -84,7 +84,7 @@ class Palm:
                          for c in cols], axis=1)
 
     def error(self, slab: Slab, xbar: np.ndarray) -> np.ndarray:
-        """e_i(xbar) = f(x,u) - A_i x - B_i u - C_i (eq. ``erro1``); (N,) -> (n,), (K,N) -> (K,n)."""
+        """e_i(xbar) = f(x,u) - A_i x - B_i u - C_i (eq. ``erro1``); (N,)->(n,), (K,N)->(K,n)."""
         xb = np.asarray(xbar, dtype=float)
         return self.f_numeric(xb) - xb @ slab.Abar.T - slab.C
 

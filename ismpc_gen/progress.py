@@ -16,7 +16,7 @@ class Progress:
     """Silent progress reporter; subclasses display something."""
 
     @contextlib.contextmanager
-    def task(self, description: str, total: int | None = None) -> Iterator["Task"]:
+    def task(self, description: str, total: int | None = None) -> Iterator[Task]:
         yield Task()
 
     def log(self, message: str) -> None:
@@ -47,11 +47,11 @@ class RichProgress(Progress):
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
-            Progress as _RP,
             SpinnerColumn,
             TextColumn,
             TimeElapsedColumn,
         )
+        from rich.progress import Progress as _RP
 
         with _RP(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(),
                  MofNCompleteColumn(), TimeElapsedColumn(), console=self.console,
