@@ -42,6 +42,7 @@ from itertools import product
 
 import numpy as np
 import sympy as sp
+from flint import arb
 
 from .errors import InputError
 from .model import Palm, Slab
@@ -54,7 +55,7 @@ RANDOM_STARTS = 8        # random IPOPT starts per slab and objective
 ASPECT = 8               # largest ratio of relative side lengths of a branch-and-bound box
 MAX_SPLITS = 40_000      # branch-and-bound budget (bisections) per sup
 SCREEN_POINTS = 400      # random points screened for extra starts
-SCREEN_STARTS = 4        # of which the best are IPOPT starts
+IPOPT_STARTS = 8         # IPOPT starts besides the operating point and the centre
 CHEAP_TOLERANCE = 0.05   # bracket tolerance floor in "sampled" and "explicit" modes
 SAMPLED_POINTS = 5       # grid points per dimension in "sampled" mode (vertices included)
 
@@ -124,15 +125,8 @@ class Bounds:
 
 # =============================================================================== ball arithmetic
 
-def _flint():
-    from flint import arb
-
-    return arb
-
-
 def _up(x) -> float:
     """The smallest double >= every point of the ball ``x`` (inf when not finite)."""
-    arb = _flint()
     if not x.is_finite():
         return math.inf
     u = x.upper()
@@ -144,7 +138,6 @@ def _up(x) -> float:
 
 def _down(x) -> float:
     """The largest double <= every point of the ball ``x`` (-inf when not finite)."""
-    arb = _flint()
     if not x.is_finite():
         return -math.inf
     lo = x.lower()
@@ -155,13 +148,11 @@ def _down(x) -> float:
 
 
 def _interval(lo: float, hi: float):
-    arb = _flint()
     return arb(lo) if lo == hi else arb.union(arb(lo), arb(hi))
 
 
 def _ipow(x, n: int):
     """x**n for an integer n, sharp on balls (even powers stay nonnegative)."""
-    arb = _flint()
     if n == 0:
         return arb(1)
     if n < 0:
@@ -183,7 +174,6 @@ def _monotone(name: str):
     dlo, dhi = _DOMAIN.get(name, (None, None))
 
     def fn(x):
-        arb = _flint()
         if x.rad() == 0:
             return getattr(x, name)()
         lo, hi = x.lower(), x.upper()
@@ -201,7 +191,6 @@ def _monotone(name: str):
 
 def _rpow(x, p: sp.Rational):
     """x**p for a positive non-integer rational p: increasing on x >= 0, sharp at the ends."""
-    arb = _flint()
     pe = arb(int(p.p)) / arb(int(p.q))
     if not x.is_finite():
         return arb.nan()
@@ -217,7 +206,6 @@ def _periodic(name: str, phase: float):
     """sin (phase pi/2) or cos (phase 0): endpoint values plus the extrema inside the ball."""
 
     def fn(x):
-        arb = _flint()
         if not x.is_finite():
             return arb.nan()
         if x.rad() == 0:
@@ -239,7 +227,6 @@ def _periodic(name: str, phase: float):
 
 
 def _cosh(x):
-    arb = _flint()
     out = _monotone("cosh")(x) if x.rad() == 0 else arb.union(x.lower().cosh(), x.upper().cosh())
     if x.rad() != 0 and x.contains(0):
         out = arb.union(out, arb(1))
@@ -286,7 +273,6 @@ class _ArbTape:
     def _node(self, e: sp.Expr) -> int:
         if e in self._memo:
             return self._memo[e]
-        arb = _flint()
         if e.is_Symbol:
             raise InputError(f"symbol {e} is not a state or input", field="dynamics")
         if e.is_Integer:
@@ -482,6 +468,17 @@ class _Region:
         return np.where(bits == 1, self.hi, self.lo)
 
 
+    def face_centres(self) -> np.ndarray:
+        """The 3^N grid {lo, mid, hi}^N: vertices, edge and face centres, the centre."""
+        N = len(self.lo)
+        axes = [(a, 0.5 * (a + b), b) for a, b in zip(self.lo, self.hi)]
+        if N <= 6:
+            return np.array(list(product(*axes)), dtype=float)
+        rng = np.random.default_rng(SEED + 1)
+        pick = rng.integers(0, 3, size=(729, N))
+        return np.array([[axes[j][k] for j, k in enumerate(row)] for row in pick], dtype=float)
+
+
 def _region(palm: Palm, slab: Slab) -> _Region:
     """Bounding box of {xbar in box: sigma_lo <= theta^T xbar <= sigma_hi} (LP per coordinate)."""
     lo, hi = palm.lower.astype(float).copy(), palm.upper.astype(float).copy()
@@ -536,7 +533,6 @@ class _Objective:
 
     def __init__(self, palm: Palm, enc: _Enclosure, region: _Region, kind: str,
                  a: float = 0.0, b: float = 0.0):
-        arb = _flint()
         self.palm, self.enc, self.region, self.kind = palm, enc, region, kind
         slab = region.slab
         self.slab = slab
@@ -625,7 +621,6 @@ class _Objective:
             return -math.inf
         vals = self.enc.fj(xs)
         c = (lo + hi) / 2
-        arb = _flint()
         cs = [arb(float(v)) for v in c]
         fc = self.enc.f(cs)
         e, ec, je = self._e(xs, vals, cs, fc)
@@ -689,9 +684,18 @@ class _Objective:
             return ne - self.af * nx - self.bf
         return ne / nx if nx > 0 else 0.0
 
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        """Float values at many points (K, N)."""
+        e = np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
+        if self.kind == "abs":
+            return e
+        r = np.linalg.norm(xs, axis=1)
+        if self.kind == "pair":
+            return e - self.af * r - self.bf
+        return np.divide(e, r, out=np.zeros_like(e), where=r > 0)
+
     def exact_lower(self, x: np.ndarray) -> float:
         """A certified lower bound of the objective at the point x (ball arithmetic)."""
-        arb = _flint()
         if not self.region.inside(x):
             return -math.inf
         xs = [arb(float(v)) for v in x]
@@ -821,19 +825,33 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
 
 def _starts(palm: Palm, region: _Region, seed: int, obj: _Objective | None = None,
             ) -> np.ndarray:
-    """Multistart points: vertices, operating point, centre, seeded random points, and (with
-    ``obj``) the best few of ``SCREEN_POINTS`` seeded random points."""
+    """Multistart points: the operating point, the centre, and the vertices and seeded random
+    points of the slab box; with ``obj``, only the ``IPOPT_STARTS`` best (by objective value,
+    at least 5% of the box apart) of the vertices, the edge and face centres, and
+    ``SCREEN_POINTS`` seeded random points, besides the first two."""
     rng = np.random.default_rng(seed)
-    pts = [region.vertices(), np.clip(region.slab.operating_point, region.lo, region.hi)[None],
-           ((region.lo + region.hi) / 2)[None],
-           region.lo + (region.hi - region.lo) * rng.random((RANDOM_STARTS, len(region.lo)))]
-    out = np.vstack(pts)
-    if obj is not None:     # screening: the best few of many seeded random points
-        cand = region.lo + (region.hi - region.lo) * rng.random((SCREEN_POINTS, len(region.lo)))
-        cand = cand[[region.inside(x) for x in cand]]
-        if len(cand):
-            vals = np.array([obj.value(x) for x in cand])
-            out = np.vstack([out, cand[np.argsort(-vals)[:SCREEN_STARTS]]])
+    fixed = np.vstack([np.clip(region.slab.operating_point, region.lo, region.hi)[None],
+                       ((region.lo + region.hi) / 2)[None]])
+    cand = np.vstack([region.vertices(),
+                      region.lo + (region.hi - region.lo)
+                      * rng.random((RANDOM_STARTS, len(region.lo)))])
+    if obj is not None:
+        more = region.lo + (region.hi - region.lo) * rng.random((SCREEN_POINTS, len(region.lo)))
+        cand = np.vstack([cand, region.face_centres(), more])
+        keep = np.array([region.inside(x) for x in cand])
+        if np.any(keep):
+            cand = cand[keep]
+            order = np.argsort(-obj.values(cand), kind="stable")
+            width = np.where(region.hi > region.lo, region.hi - region.lo, 1.0)
+            chosen: list[np.ndarray] = []
+            for k in order:          # the best points, at least 5% of the box apart
+                z = cand[k] / width
+                if all(np.max(np.abs(z - c / width)) > 0.05 for c in chosen):
+                    chosen.append(cand[k])
+                if len(chosen) == IPOPT_STARTS:
+                    break
+            cand = np.array(chosen)
+    out = np.vstack([fixed, cand])
     nrm = np.linalg.norm(out, axis=1)
     return out[nrm > 1e-9 * (1 + np.max(np.abs(palm.upper - palm.lower)))]
 
@@ -951,7 +969,7 @@ def _certify_pair(palm: Palm, enc: _Enclosure, regions: dict, mx: _Maximiser,
                 worst = max(worst, v)
         if worst <= 0.1 * tol * (w * a + b):
             break
-    margin = 0.5 * tol * (w * a + b)
+    margin = max(0.5 * tol * (w * a + b), 1e-12 * (1.0 + bmax))
     for _ in range(8):                          # certification, growing the margin if needed
         rs, es = pts.arrays(slabs)
         b_lo = max(float(np.max(es - a * rs)) if len(rs) else 0.0, 0.0)
@@ -1079,7 +1097,7 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
     if mode != "certified":     # brackets only inform the report: keep them cheap
         tolerance = max(tolerance, CHEAP_TOLERANCE)
     enc = _Enclosure(palm)
-    f0 = enc.f([_flint()(0)] * palm.N)
+    f0 = enc.f([arb(0)] * palm.N)
     if not all(v.contains(0) for v in f0):
         raise InputError("f(0) != 0: the origin is not an equilibrium, so eps_f0 "
                          "(sup ||e_0||/||xbar||) is unbounded", field="dynamics",

@@ -27,10 +27,15 @@ Pipeline of one attempt (Algorithm 2, steps 2-3):
 3. Theorem 2 (eq. ``lmi2``) with K fixed: LMIs in (P, eta). ``sliding_form = "paper"`` is the
    printed theorem (S = R2^T P); ``"exact"`` is the extension documented in
    :mod:`ismpc_gen.certify` (exact sliding-motion derivative, S = [0, I_m] i.e. L = 0, the
-   projection that does not amplify the unmatched PALM error). When it fails, up to
-   ``alternations`` rounds of a K-step (P fixed, W = P^-1: LMIs in K, eta, lambda, Lemma 1 kept
-   feasible) and a P-step (K fixed) lower the largest eigenvalue; this is the "alternating
-   between the two" coupling.
+   projection that does not amplify the unmatched PALM error).
+   The Lemma 1 -> Theorem 2 coupling is explicit (``design.coupling``): ``"none"`` solves each
+   once; ``"auto"`` (default, only when neither ``input_speed`` nor ``speed_limit`` is set)
+   re-solves Lemma 1 with ``speed_limit`` = 1/2, 1/4, 1/8 of the failed gains' fastest
+   eigenvalue when Theorem 2 fails (2 SDPs per try, each try one line of ``attempts``).
+   Measured: slower nominal loops made Theorem 2 feasible for Chua (13 slabs, certified eps)
+   and relax the sample time; for the pendulum a fast input loop (``input_speed``) enlarges the
+   certified set instead. ``alternations`` (default 0) adds K-step/P-step rounds (P fixed:
+   LMIs in K, eta, lambda; then K fixed); measured to stall on Chua, kept opt-in.
 4. Certified set of initial states: the final Theorem 2 solve adds ``[[P_z, e_k], [e_k^T,
    r_k^2]] >= 0`` for every axis (the sublevel set ``{V <= 1}`` in the box; Theorem 2 is
    homogeneous in (P, eta), so these only fix the scale) and minimises ``sum_k P_z,kk`` over the
@@ -49,7 +54,7 @@ Extensions (clearly labelled, each proved sound in :mod:`ismpc_gen.certify`):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -143,6 +148,7 @@ class _Opts:
     invariant_set: bool
     form: str
     rows_mode: str
+    coupling: str
     alternations: int
     offsets: tuple[tuple[float, ...], ...] | None
     gamma: float
@@ -159,6 +165,10 @@ def _options(opts) -> _Opts:
     if rows_mode not in ("all", "auto"):
         raise InputError(f"unknown uncertain_rows {rows_mode!r}, expected 'all' or 'auto'",
                          field="design.uncertain_rows")
+    coupling = str(g(opts, "coupling", "auto"))
+    if coupling not in ("auto", "none"):
+        raise InputError(f"unknown coupling {coupling!r}, expected 'auto' or 'none'",
+                         field="design.coupling")
     margin = float(g(opts, "margin", 1e-6))
     if not margin > 0:
         raise InputError(f"margin must be positive, got {margin!r}", field="design.margin")
@@ -167,7 +177,8 @@ def _options(opts) -> _Opts:
                  speed_limit=g(opts, "speed_limit", None),
                  per_slab_eps=bool(g(opts, "per_slab_eps", False)),
                  invariant_set=bool(g(opts, "invariant_set", True)), form=form,
-                 rows_mode=rows_mode, alternations=int(g(opts, "alternations", 0)),
+                 rows_mode=rows_mode, coupling=coupling,
+                 alternations=int(g(opts, "alternations", 0)),
                  offsets=g(opts, "offsets", None), gamma=float(g(opts, "gamma", 1.0)),
                  delta=float(g(opts, "delta", 0.02)))
 
@@ -248,7 +259,15 @@ def _context(palm, rows_mode: str) -> _Ctx:
 # ----------------------------------------------------------------------------- solving
 
 class _Solver:
-    """Clarabel by default, SCS as fallback; counts the SDPs it was asked to solve."""
+    """Clarabel by default, SCS as fallback; counts the SDPs it was asked to solve.
+
+    Any status Clarabel returns (including the ``*_inaccurate`` ones) is final: the caller
+    re-checks every LMI by eigenvalues, so a status is only a hint. SCS (fixed settings) is
+    used when Clarabel raises a solver error or returns no status.
+    """
+
+    _DONE = ("optimal", "optimal_inaccurate", "infeasible", "infeasible_inaccurate",
+             "unbounded", "unbounded_inaccurate")
 
     def __init__(self) -> None:
         self.count = 0
@@ -260,17 +279,14 @@ class _Solver:
         import cvxpy as cp
 
         self.count += 1
-        for name, kw in (("CLARABEL", {}), ("SCS", {"eps": 1e-9, "max_iters": 200000})):
+        for name, kw in (("CLARABEL", {}), ("SCS", {"eps": 1e-8, "max_iters": 5000})):
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     prob.solve(solver=name, **kw)
             except (cp.error.SolverError, ArithmeticError, ValueError):
                 continue
-            if prob.status in ("optimal", "optimal_inaccurate"):
-                self.used.add(name)
-                return prob.status
-            if prob.status in ("infeasible", "unbounded"):
+            if prob.status in self._DONE:
                 self.used.add(name)
                 return prob.status
         return prob.status or "solver_error"
@@ -327,7 +343,7 @@ def _design_constraints(ctx: _Ctx, W, H, o: _Opts):
     import cvxpy as cp
 
     cons = []
-    N, m = ctx.N, ctx.m
+    m = ctx.m
     for i in range(len(ctx.Abar)):
         if o.gain_bound is not None:
             g = float(o.gain_bound)
@@ -339,7 +355,6 @@ def _design_constraints(ctx: _Ctx, W, H, o: _Opts):
             r = float(o.speed_limit)
             AW = ctx.R1 @ ctx.Abar[i] @ W + ctx.R2 @ H[i]
             cons.append(_sym(cp.bmat([[-r * W, AW], [AW.T, -r * W]])) << 0)
-    del N
     return cons
 
 
@@ -587,12 +602,14 @@ def _phys_K(ctx: _Ctx, Kz):
 
 
 def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
-             log: list[str]) -> Synthesis:
+             log: list[str], diagnose: bool = True) -> Synthesis:
     palm = bounds.palm
     ctx = _context(palm, o.rows_mode)
     h, n, L = ctx.h, ctx.n, len(palm.slabs)
     eps = _eps_per_slab(bounds, o)
     label = f"{L} slabs, eps mode {bounds.mode}, form {o.form}"
+    if o.speed_limit is not None:
+        label += f", speed_limit {o.speed_limit:.4g}"
     # ---- Algorithm 1 + Lemma 1
     if o.offsets is not None:
         if len(o.offsets) != L or any(len(d) != ctx.m for d in o.offsets):
@@ -664,7 +681,9 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
                 break
             Kz, W1, lam1 = newK, W1n, lam1n
     if res is None:
-        _, Pp, e0, et, tp = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="phase1")
+        Pp = None
+        if diagnose:
+            _, Pp, e0, et, tp = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="phase1")
         if Pp is not None:
             blocks = certify.theorem2_blocks(
                 h, n, _slab_dicts(palm, _phys_K(ctx, Kz), _phys_D(ctx, Dz)),
@@ -674,15 +693,51 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
                             if c.label in ("theorem2.origin", "theorem2.slab")])
         else:
             table = [("theorem2.slab", None, float("inf"))]
-        log.append(f"{label}: Theorem 2 infeasible (largest eigenvalue "
-                   f"{max(r[2] for r in table):.3g})")
-        raise InfeasibleError(
+        worst = max(r[2] for r in table)
+        log.append(f"{label}: Theorem 2 infeasible" + (
+            f" (largest eigenvalue {worst:.3g})" if diagnose else ""))
+        exc = InfeasibleError(
             f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
             f"with eps_f0={bounds.eps_f0.value:.4g}, eps_f={bounds.eps_f.value:.4g}, "
             f"eps_g={bounds.eps_g.value:.4g} ({bounds.mode})",
             table=table, hint=_hint(table, o), attempts=log)
+        exc.fastest = euler_dt(_phys_K(ctx, Kz), palm)[0]
+        raise exc
     log.append(f"{label}: designed")
     return res
+
+
+_SLOWDOWN = (0.5, 0.25, 0.125)
+
+
+def _coupled(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
+             log: list[str]) -> Synthesis:
+    """Lemma 1 -> Theorem 2 with the explicit coupling of ``design.coupling``.
+
+    ``"none"``: one Lemma 1 solve, then Theorem 2. ``"auto"`` (when neither ``input_speed``
+    nor ``speed_limit`` is given): if Theorem 2 fails, Lemma 1 is solved again with a
+    ``speed_limit`` of 1/2, 1/4, 1/8 of the fastest closed-loop eigenvalue of the failed gains
+    (slower input loops were measured to help Theorem 2 for Chua, and they relax the sample
+    time); every try is one line of ``attempts``.
+    """
+    auto = o.coupling == "auto" and o.speed_limit is None and o.input_speed is None
+    try:
+        return _attempt(bounds, o, solver, progress, log)
+    except InfeasibleError as exc:
+        fastest = getattr(exc, "fastest", None)
+        if not auto or not fastest:   # no coupling asked for, or Lemma 1 itself failed
+            raise
+        first = exc
+    for factor in _SLOWDOWN:
+        limit = round(float(fastest) * factor, 1)
+        progress.log(f"coupling: Lemma 1 again with speed_limit {limit:g}")
+        try:
+            return _attempt(bounds, replace(o, speed_limit=limit), solver, progress, log,
+                            diagnose=False)
+        except InfeasibleError:
+            continue
+    # the uncoupled attempt's diagnosis is the informative one; the log lists every try
+    raise InfeasibleError(first.message, table=first.table, hint=first.hint, attempts=log)
 
 
 def _phys_D(ctx: _Ctx, Dz):
@@ -842,7 +897,7 @@ def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
     current = bounds
     for attempt in range(limit + 1):
         try:
-            syn = _attempt(current, o, solver, progress, log)
+            syn = _coupled(current, o, solver, progress, log)
         except InfeasibleError as exc:
             if attempt == limit:
                 raise InfeasibleError(exc.message, table=exc.table, hint=exc.hint,

@@ -197,3 +197,58 @@ def test_euler_step_bound_matches_the_eigenvalues():
         ev = np.linalg.eigvals(np.vstack([s.Abar, syn.K[s.index]]))
         assert np.all(np.abs(1 + 0.999 * dt * ev) < 1)
     assert 0 < dt < 2 / fastest * 1.0000001
+
+
+def _with(b, **extra):
+    """A copy of the bounds whose spec carries extra design options (not yet in DesignOptions)."""
+    from dataclasses import replace
+
+    d = replace(b.palm.spec.design)
+    for k, v in extra.items():
+        object.__setattr__(d, k, v)
+    return replace(b, palm=replace(b.palm, spec=replace(b.palm.spec, design=d)))
+
+
+def test_structured_uncertainty_exact_form_extension():
+    b = _with(_bounds(5, (0.01, 0.01, 0.01)), sliding_form="exact", uncertain_rows="auto")
+    syn = synthesis.synthesize(b)
+    assert syn.theorem2.rows == (0,)               # x2dot and x3dot are linear in Chua
+    assert syn.theorem2.form == "exact"
+    np.testing.assert_array_equal(syn.S, [[0.0, 0.0, 0.0, 1.0]])
+    assert syn.alpha == (0.0,) * 5 and syn.upsilon_coeff == (0.0,) * 5   # S_x = 0
+    assert all(c.ok for c in syn.theorem2.checks)
+    tree = design.from_synthesis(syn).data
+    t2 = tree["certificate"]["theorem2"]
+    t2.setdefault("form", "exact")
+    t2.setdefault("rows", [0])
+    assert all(c.ok for c in certify.check_tree(tree))
+    # the same certificate read as the paper's form (S = R2^T P) must not pass
+    t2["form"] = "paper"
+    assert not all(c.ok for c in certify.check_tree(tree))
+
+
+def test_per_slab_eps_uses_each_slabs_own_pair():
+    b = _bounds(13, None, "per_slab_eps = true\n")   # the shipped Chua partition, certified
+    syn = synthesis.synthesize(b)
+    for sb, e in zip(b.slabs, syn.theorem2.eps):
+        assert e == (sb.eps_f, 0.0 if sb.index == b.palm.origin_slab else sb.eps_g)
+    nS = np.linalg.norm(syn.S[:, :3], 2)
+    assert syn.upsilon_coeff[0] == pytest.approx(b.slabs[0].eps_f * nS)
+
+
+def test_shipped_chua_designs_in_certified_mode_through_the_coupling():
+    """13 uniform slabs, certified eps: the first Lemma 1 gains fail Theorem 2; the explicit
+    coupling (a speed limit on the nominal loop) makes it design, and says so."""
+    b = _bounds(13, None)
+    assert b.mode == "certified"
+    syn = _syn(13, None)
+    assert len(syn.attempts) == 2
+    assert "Theorem 2 infeasible" in syn.attempts[0]
+    assert "speed_limit" in syn.attempts[1] and syn.attempts[1].endswith("designed")
+    assert all(c.ok for c in certify.check_tree(design.from_synthesis(syn).data))
+    limit = float(syn.attempts[1].split("speed_limit ")[1].split(":")[0])
+    assert syn.max_speed <= limit * (1 + 1e-6)     # every eigenvalue in the disc
+    x0 = np.array([4.0, 0.0, 1.0, 0.0])              # the paper's initial state
+    assert x0 @ syn.invariant_set.P @ x0 <= syn.invariant_set.level
+    with pytest.raises(InfeasibleError, match="Theorem 2"):
+        synthesis.synthesize(_with(b, coupling="none"))

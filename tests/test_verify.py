@@ -473,9 +473,6 @@ def test_cortex_m4_verification_passes(tmp_path, pendulum_design):
 
 
 @pytest.mark.toolchain
-@pytest.mark.xfail(reason="c/CMakeLists.txt links libm through find_library(m), which finds "
-                          "nothing in an arm-none-eabi cross build (sqrtf undefined); fix "
-                          "requested from the renderer", strict=False)
 def test_cortex_m4_firmware_cmake_build(tmp_path, pendulum_design):
     need(*M4, "cmake")
     root = render_to(pendulum_design, tmp_path / "pendulum")

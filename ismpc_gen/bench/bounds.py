@@ -63,6 +63,11 @@ def _grid(palm, region, kind: str, points: int) -> tuple[float, float]:
     return best, time.perf_counter() - t0
 
 
+def screened(N: int) -> int:
+    """Points whose value ranks the IPOPT starts: vertices, 3^N grid, random, screening."""
+    return 2 ** N + 3 ** N + bnd.RANDOM_STARTS + bnd.SCREEN_POINTS
+
+
 def per_axis(points: int, N: int) -> int:
     return max(3, round(points ** (1.0 / N)) | 1)
 
@@ -82,7 +87,7 @@ def _grid_rows(points: int) -> list[dict]:
         what = "||e||/||xbar||" if kind == "ratio" else "||e||"
         rows.append({"benchmark": f"{name} slab {j} sup {what}: CasADi multistart",
                      "value": value, "unit": "",
-                     "note": f"{mx.evaluations} IPOPT evaluations (+{bnd.SCREEN_POINTS} "
+                     "note": f"{mx.evaluations} IPOPT evaluations (+{screened(palm.N)} "
                              f"screened numpy points), {t_ca:.3f} s"})
         rows.append({"benchmark": f"{name} slab {j} sup {what}: numpy grid",
                      "value": gval, "unit": "",
