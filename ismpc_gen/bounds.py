@@ -545,6 +545,11 @@ class _Objective:
         self.theta = [arb(float(t)) for t in slab.theta]
         self.sig = (slab.lower, slab.upper)
         self.boxes = 0
+        # absolute tolerance: rounding-level values (e.g. a PALM that is exact on the slab)
+        big = np.maximum(np.abs(region.lo), np.abs(region.hi))
+        amat = float(np.linalg.norm(slab.Abar)) + 1.0
+        self.atol = 1e-10 * (amat if kind == "ratio"
+                             else amat * float(np.linalg.norm(big)) + float(np.linalg.norm(slab.C)))
 
     # ---- ball arithmetic on a box
     def _e(self, xs, vals, cs, fc):
@@ -739,7 +744,8 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
                       *, target: float | None = None, budget: int = MAX_SPLITS) -> _BnbResult:
     """Best-first interval branch and bound of sup obj over the slab box.
 
-    Without ``target``: stop when (U - L) <= tol * U, U the largest box upper bound.
+    Without ``target``: stop when (U - L) <= max(tol * U, obj.atol), U the largest box upper
+    bound (``atol`` is a rounding-level absolute floor, for errors that vanish).
     With ``target``: stop as soon as U <= target (certified) or L > target (refuted).
     At each split every coordinate is tried and the bisection with the smallest child upper
     bound is kept, unless it lowers the bound by less than 5% of the remaining gap: then the
@@ -763,7 +769,7 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
             if U <= target or best > target:
                 converged = U <= target
                 break
-        elif U <= best or U - best <= tol * abs(U):
+        elif U <= best or U - best <= max(tol * abs(U), obj.atol):
             converged = True
             break
         if splits >= budget:
@@ -885,7 +891,7 @@ def _bracket(obj: _Objective, mx: _Maximiser, tol: float, seed: int,
     gap = 0.0 if upper == 0 else (upper - lower) / upper
     br = Bracket(lower, upper, None if res.argmax is None else tuple(float(v) for v in res.argmax),
                  time.perf_counter() - t0, mx.evaluations - ev0, res.boxes,
-                 res.converged and gap <= tol * (1 + 1e-9))
+                 res.converged and (gap <= tol * (1 + 1e-9) or upper - lower <= obj.atol))
     if res.argmax is not None:
         pts.append(res.argmax)
     return br, pts
@@ -1105,8 +1111,8 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
     mx = _Maximiser(palm)
     regions = {s.index: _region(palm, s) for s in palm.slabs}
     others = [s.index for s in palm.slabs if not s.contains_origin]
-    njobs = len(palm.slabs) + len(others) + (1 if mode == "certified" and split == "tradeoff"
-                                             else 0)
+    njobs = len(palm.slabs) + len(others) + (
+        1 if mode == "certified" and split == "tradeoff" and others else 0)
     ratio: dict[int, Bracket] = {}
     absb: dict[int, Bracket] = {}
     pts = _PairPoints({j: [] for j in others})

@@ -150,7 +150,7 @@ def lemma1_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], W: np.ndarray,
     N = h.size
     R1, R2 = _r(n, N - n)
     Wz = _sym(np.asarray(W, float) / np.outer(h, h))
-    blocks = [Block("lemma1.W", None, np.eye(N) - Wz)]   # normalisation W_z >= I
+    blocks = [Block("lemma1.W", None, -Wz)]              # W > 0 (the solver also had W_z >= I)
     for i, s in enumerate(slabs):
         Abar_z, c_z, Q_z = _scaled_slab(h, n, s["A"], s["B"], s["C"], s["D"], s["Q"])
         Hz = np.asarray(H[i], float) / np.outer(h[n:], h)

@@ -142,9 +142,16 @@ def cmd_bounds(args, progress: Progress) -> int:
                 continue
             rows.append([str(sb.index), f"[{s.lower:.4g}, {s.upper:.4g}]", what,
                          f"{br.lower:.6g}", f"{br.upper:.6g}", f"{100 * br.gap:.2f}%",
+                         "yes" if getattr(br, "converged", True) else "budget",
                          f"{br.seconds:.2f}"])
-    _print_table(con, f"{palm.spec.name}: approximation error per slab (eq. erro1)",
-                 ["slab", "theta^T xbar", "sup of", "lower", "upper", "gap", "s"], rows)
+    _print_table(con, f"{palm.spec.name}: approximation error per slab (eq. erro1); lower = "
+                 "attained by IPOPT, upper = interval branch and bound",
+                 ["slab", "theta^T xbar", "sup of", "lower", "upper", "gap", "converged", "s"],
+                 rows)
+    used_tol = getattr(b, "tolerance", args.tolerance)
+    if used_tol > args.tolerance:
+        con.print(f"note: mode {b.mode!r} brackets to {100 * used_tol:.0f}% only; "
+                  f"`--mode certified` brackets to {100 * args.tolerance:g}%")
     erows = [[k, f"{e.value:.6g}", "-" if e.lower is None else f"{e.lower:.6g}",
               "-" if e.upper is None else f"{e.upper:.6g}", e.method]
              for k, e in (("eps_f0", b.eps_f0), ("eps_f", b.eps_f), ("eps_g", b.eps_g))]

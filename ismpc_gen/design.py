@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .bounds import bounds_to_dict
 from .errors import DesignFileError
 
 SCHEMA = "ismpc-gen/design/1"
@@ -127,16 +128,6 @@ def _versions() -> dict:
     return out
 
 
-def _bracket(b) -> dict | None:
-    if b is None:
-        return None
-    return {"lower": b.lower, "upper": b.upper}
-
-
-def _eps(e) -> dict:
-    return {"value": e.value, "lower": e.lower, "upper": e.upper, "method": e.method}
-
-
 def _checks(checks) -> list:
     return [{"label": c.label, "slab": c.slab, "value": c.max_eig} for c in checks]
 
@@ -147,16 +138,11 @@ def from_synthesis(syn) -> Design:
     palm = bounds.palm
     spec = palm.spec
     opts = spec.design
-    slabs = []
-    for s, sb in zip(palm.slabs, bounds.slabs):
-        i = s.index
-        slabs.append({
-            "index": i, "lower": s.lower, "upper": s.upper, "theta": s.theta,
-            "operating_point": s.operating_point, "contains_origin": s.contains_origin,
-            "A": s.A, "B": s.B, "C": s.C, "Q": s.Q, "f": s.f,
-            "error_ratio": _bracket(sb.error_ratio), "error_abs": _bracket(sb.error_abs),
-            "eps": {"f": syn.theorem2.eps[i][0], "g": syn.theorem2.eps[i][1]},
-        })
+    tree = bounds_to_dict(bounds)
+    slabs = tree["slabs"]
+    for i, entry in enumerate(slabs):
+        entry["index"] = i
+        entry["eps"] = {"f": syn.theorem2.eps[i][0], "g": syn.theorem2.eps[i][1]}
     inv = syn.invariant_set
     data = {
         "schema": SCHEMA,
@@ -166,11 +152,14 @@ def from_synthesis(syn) -> Design:
             "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
             "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
         },
-        "region": {"lower": palm.lower, "upper": palm.upper},
+        "region": tree["region"],
         "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
         "slabs": slabs,
-        "bounds": {"mode": bounds.mode, "eps_f0": _eps(bounds.eps_f0),
-                   "eps_f": _eps(bounds.eps_f), "eps_g": _eps(bounds.eps_g)},
+        "bounds": {"mode": bounds.mode, **tree["bounds"],
+                   "split": getattr(bounds, "split", None),
+                   "weight": getattr(bounds, "weight", None),
+                   "tolerance": getattr(bounds, "tolerance", None),
+                   "tradeoff": [list(p) for p in bounds.tradeoff]},
         "gains": {
             "K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
             "delta": syn.delta, "alpha": list(syn.alpha),
@@ -179,8 +168,11 @@ def from_synthesis(syn) -> Design:
         "certificate": {
             "scaling": syn.scaling, "margin": syn.margin,
             "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),
-                       "lambda": list(syn.lemma1.lam), "max_eig": _checks(syn.lemma1.checks)},
+                       "lambda": list(syn.lemma1.lam), "max_eig": _checks(syn.lemma1.checks),
+                       "decay_rate": syn.lemma1.decay_rate},
             "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
+                         "form": syn.theorem2.form,
+                         "rows": None if syn.theorem2.rows is None else list(syn.theorem2.rows),
                          "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
                          "eps": [list(e) for e in syn.theorem2.eps],
                          "max_eig": _checks(syn.theorem2.checks)},
@@ -191,6 +183,7 @@ def from_synthesis(syn) -> Design:
         "provenance": {
             "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
             "versions": _versions(), "sdp_count": syn.sdp_count,
+            "max_speed": syn.max_speed, "euler_dt": syn.euler_dt,
             "attempts": list(syn.attempts),
             "options": {k: getattr(opts, k) for k in sorted(vars(opts))},
         },

@@ -268,19 +268,36 @@ def _gains_section(d: Design) -> list[str]:
 
 
 def _certificate_section(d: Design) -> list[str]:
+    from . import certify
+
     cert = d.data.get("certificate") or {}
     margin = float(cert.get("margin", 0.0))
-    lines = ["## Certificate (largest eigenvalue of every LMI, re-checked in numpy)", "",
-             f"Each LMI holds when its largest eigenvalue is <= -margin = {_g(-margin)}.", ""]
-    rows = []
+    lines = ["## Certificate (largest eigenvalue of every LMI)", "",
+             "`stored` is the value design.json records; `re-checked` is recomputed here with "
+             "numpy eigenvalues (:func:`ismpc_gen.certify.check_tree`), which decides the "
+             f"status (strict LMIs need <= -margin = {_g(-margin)}, non-strict ones <= 0).", ""]
+    try:
+        rechecked = {(c.label, c.slab): c for c in certify.check_tree(d.data)}
+    except Exception as exc:  # noqa: BLE001 - the report shows the failure instead
+        rechecked = {}
+        lines += [f"Re-check failed: {type(exc).__name__}: {exc}.", ""]
+    rows, seen = [], set()
     for part in ("lemma1", "theorem2", "invariant_set"):
         node = cert.get(part) or {}
         for c in node.get("max_eig", []) or []:
+            key = (c.get("label"), c.get("slab"))
+            seen.add(key)
             v = float(c["value"])
-            rows.append([part, c.get("label", "-"), "-" if c.get("slab") is None
-                         else str(c["slab"]), _g(v, 4), "ok" if v <= -margin else "VIOLATED"])
-    lines += _table(["block", "LMI", "slab", "max eig", ""], rows) if rows else \
-        ["No certificate checks are stored in design.json.", ""]
+            rc = rechecked.get(key)
+            ok = rc.ok if rc is not None else v <= -margin
+            rows.append([part, str(key[0]), "-" if key[1] is None else str(key[1]), _g(v, 4),
+                         "-" if rc is None else _g(rc.max_eig, 4), "ok" if ok else "VIOLATED"])
+    for key in sorted(set(rechecked) - seen, key=lambda k: (k[0], -1 if k[1] is None else k[1])):
+        rc = rechecked[key]
+        rows.append(["re-check", str(key[0]), "-" if key[1] is None else str(key[1]), "-",
+                     _g(rc.max_eig, 4), "ok" if rc.ok else "VIOLATED"])
+    lines += _table(["block", "LMI", "slab", "stored max eig", "re-checked", ""], rows) \
+        if rows else ["No certificate checks are stored in design.json.", ""]
     inv = cert.get("invariant_set")
     lines += ["### Certified set of initial states", ""]
     if not inv:
@@ -290,10 +307,12 @@ def _certificate_section(d: Design) -> list[str]:
     lc = largest_certified(d)
     names = d.states + d.inputs
     lines += [f"{{xbar : xbar^T P xbar <= {_g(inv['level'])}}} with P = {_mat(inv['P'])}.", ""]
-    rows = [[v, _g(a), _g(b)] + ([_g(math.degrees(a)) + " deg"] if k == 0 else ["-"])
+    # An angle-like x1 (its range within [-pi, pi]) is also given in degrees.
+    angle = bool(-math.pi <= d.lower[0] and d.upper[0] <= math.pi)
+    rows = [[v, _g(a) + (f" ({_g(math.degrees(a))} deg)" if k == 0 and angle else ""), _g(b)]
             for k, (v, a, b) in enumerate(zip(names, lc["alone"], lc["any"]))]
     lines += _table(["axis", "largest |start| alone (others 0)",
-                     "extent of the set (others free)", "x1 in degrees"], rows)
+                     "extent of the set (others free)"], rows)
     return lines
 
 
@@ -352,8 +371,11 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
     lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {_g(mc.t_end)} s: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
               "uniformly over X with u(0) = 0.", ""]
-    rows = [[k, str(v["count"]), f"{v['stayed']} ({_g(v['stayed_fraction'], 4)})",
-             f"{v['converged']} ({_g(v['converged_fraction'], 4)})"]
+    def pct(x):
+        return "-" if x is None else f"{100.0 * x:.1f}%"
+
+    rows = [[k, str(v["count"]), f"{v['stayed']} ({pct(v['stayed_fraction'])})",
+             f"{v['converged']} ({pct(v['converged_fraction'])})"]
             for k, v in fr.items()]
     lines += _table(["starts", "count", "stayed in X x U", "converged"], rows)
     fails = mc.failures_inside()

@@ -37,6 +37,7 @@ class DesignOptions:
     eps: tuple[float, float, float] | None = None    # (eps_f0, eps_f, eps_g) when explicit
     offsets: tuple[tuple[float, ...], ...] | None = None   # per slab, length m each
     eps_split: str = "tradeoff"                     # "tradeoff" | "paper" (half/half, eq. norm11)
+    eps_weight: float | None = None                 # R in "minimise eps_f R + eps_g" (tradeoff)
     per_slab_eps: bool = False                      # extension: Theorem 2 with per-slab eps
     gain_bound: float | None = None                 # bound on ||K_i|| in scaled coordinates
     decay_rate: float = 0.0                         # Lemma 1 decay rate (scaled time units)
@@ -44,6 +45,11 @@ class DesignOptions:
     input_speed: float | None = None                # minimum input-loop speed (Lemma 1 -> Thm 2)
     refine_limit: int = 0                           # Algorithm 2 step 4: max refinements
     invariant_set: bool = True                      # certified set of initial states
+    sliding_form: str = "paper"                     # Theorem 2: "paper" (eq. lmi2) | "exact"
+    uncertain_rows: str = "all"                     # "all" | "auto" (rows of f with error only)
+    coupling: str = "auto"                          # Lemma 1 -> Theorem 2: "auto" | "none"
+    speed_limit: float | None = None                # closed-loop eigenvalues within this radius
+    alternations: int = 0                           # K-step/P-step alternations (opt-in)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,9 +104,12 @@ GENERATED_NAMES = frozenset({"math", "Controller"})
 _TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design"}
 _PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
 _DESIGN_NUMBERS = {"gamma", "delta", "sample_time", "gain_bound", "decay_rate", "margin",
-                   "input_speed"}
-_DESIGN_KEYS = _DESIGN_NUMBERS | {"bounds", "offsets", "eps_split", "per_slab_eps",
-                                  "refine_limit", "invariant_set"}
+                   "input_speed", "speed_limit", "eps_weight"}
+#: String options and their allowed values.
+_DESIGN_CHOICES = {"eps_split": ("tradeoff", "paper"), "sliding_form": ("paper", "exact"),
+                   "uncertain_rows": ("all", "auto"), "coupling": ("auto", "none")}
+_DESIGN_KEYS = _DESIGN_NUMBERS | set(_DESIGN_CHOICES) | {
+    "bounds", "offsets", "per_slab_eps", "refine_limit", "invariant_set", "alternations"}
 
 
 def example_path(name: str) -> Path | None:
@@ -449,7 +458,8 @@ class _Validator:
             v = des[key]
             if not _is_number(v) or not math.isfinite(v):
                 raise SpecError(f"must be a finite number, got {v!r}", field=f"design.{key}")
-            if key in ("gamma", "delta", "sample_time", "gain_bound", "margin", "input_speed"):
+            if key in ("gamma", "delta", "sample_time", "gain_bound", "margin", "input_speed",
+                       "speed_limit", "eps_weight"):
                 if not v > 0:
                     raise SpecError(f"must be positive, got {v!r}", field=f"design.{key}")
             if key == "decay_rate" and v < 0:
@@ -481,21 +491,24 @@ class _Validator:
                 kw["eps"] = tuple(vals)
             else:
                 raise SpecError("must be a string or a table", field="design.bounds")
-        if "eps_split" in des:
-            if des["eps_split"] not in ("tradeoff", "paper"):
-                raise SpecError("must be \"tradeoff\" or \"paper\"", field="design.eps_split")
-            kw["eps_split"] = des["eps_split"]
+        for key, allowed in sorted(_DESIGN_CHOICES.items()):
+            if key in des:
+                if des[key] not in allowed:
+                    choices = " or ".join(f'"{a}"' for a in allowed)
+                    raise SpecError(f"must be {choices}, got {des[key]!r}", field=f"design.{key}")
+                kw[key] = des[key]
         for key in ("per_slab_eps", "invariant_set"):
             if key in des:
                 if not isinstance(des[key], bool):
                     raise SpecError("must be true or false", field=f"design.{key}")
                 kw[key] = des[key]
-        if "refine_limit" in des:
-            r = des["refine_limit"]
-            if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= 10:
-                raise SpecError(f"must be a whole number from 0 to 10, got {r!r}",
-                                field="design.refine_limit")
-            kw["refine_limit"] = r
+        for key in ("refine_limit", "alternations"):
+            if key in des:
+                r = des[key]
+                if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= 10:
+                    raise SpecError(f"must be a whole number from 0 to 10, got {r!r}",
+                                    field=f"design.{key}")
+                kw[key] = r
         if "offsets" in des:
             kw["offsets"] = des["offsets"]
         return DesignOptions(**kw)

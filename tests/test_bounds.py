@@ -181,7 +181,7 @@ def test_casadi_lower_bound_not_below_dense_sampling(name, chua, pendulum):
     """The IPOPT multistart alone (no branch and bound) beats a dense grid on every slab."""
     palm = {"chua": chua, "pendulum": pendulum}[name]
     enc, mx = bnd._Enclosure(palm), bnd._Maximiser(palm)
-    for s in palm.slabs[:: 3 if palm.N == 4 else 1]:
+    for s in palm.slabs:
         reg = bnd._region(palm, s)
         ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 21))
         kinds = [("ratio", ratio)] + ([] if s.contains_origin else [("abs", ab)])
@@ -461,3 +461,20 @@ def test_per_slab_pairs_are_certified_per_slab(chua):
         pts = slab_points(palm, s, per_dim=9, extra=5000)
         e = np.linalg.norm(palm.error(s, pts), axis=1)
         assert np.all(e <= sb.eps_f * np.linalg.norm(pts, axis=1) + sb.eps_g)
+
+
+def test_exact_palm_gives_rounding_level_eps(chua):
+    """A linear plant with its own linearisation on every slab: every sup is 0 (up to rounding),
+    reached through the absolute floor rather than a budget-exhausting relative gap."""
+    o = chua.slabs[chua.origin_slab]
+    X = sp.Matrix(chua.symbols)
+    f = sp.Matrix(o.Abar) * X
+    slabs = tuple(dataclasses.replace(s, A=o.A.copy(), B=o.B.copy(), C=np.zeros(3))
+                  for s in chua.slabs)
+    lin = dataclasses.replace(chua, f=f, jacobian=f.jacobian(X), slabs=slabs, _numeric={})
+    b = compute_bounds(lin, mode="certified")
+    for sb in b.slabs:
+        for br in (sb.error_ratio, sb.error_abs):
+            if br is not None:
+                assert br.converged and 0.0 <= br.lower <= br.upper < 1e-11
+    assert max(b.eps_f0.value, b.eps_f.value, b.eps_g.value) < 1e-11

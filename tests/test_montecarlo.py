@@ -96,3 +96,13 @@ def test_bad_arguments():
         mc.run(d, starts=np.zeros((2, 2)))
     with pytest.raises(InputError, match=r"--workers: workers must be at least 1"):
         mc.run(d, samples=2, workers=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_committed_design_is_sound_on_a_small_sample(name):
+    from test_simulate import real_design
+
+    d = real_design(name)
+    res = mc.run(d, samples=16, seed=0, workers=2, t_end=30.0)
+    assert res.sound, "\n".join(res.lines())

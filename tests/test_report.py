@@ -46,14 +46,16 @@ def test_report_content_links_and_determinism(tmp_path):
         assert report._mat(s.K) in text
     assert report._mat(d.S) in text
     assert "[0, 1; 19.6, 0]" in text and "[0; -0.333333]" in text
-    # The certificate table has a row per stored check.
+    # The certificate table has a row per stored check, and the numpy re-check rejects the
+    # fixture's hand-made certificate (it is not one).
     cert = d.data["certificate"]
     n_checks = sum(len(cert[k]["max_eig"]) for k in ("lemma1", "theorem2", "invariant_set"))
     assert len(re.findall(r"^\| (lemma1|theorem2|invariant_set) \|", text, re.M)) == n_checks
+    assert re.search(r"^\| re-check \| certificate\.\S+ \| .* \| VIOLATED \|$", text, re.M)
     # The largest certified angle: sqrt(level / P_11) in degrees.
     inv = cert["invariant_set"]
     deg = math.degrees(math.sqrt(inv["level"] / inv["P"][0][0]))
-    assert f"{deg:.6g} deg" in text
+    assert f"({deg:.6g} deg)" in text
     # Events of the runs, Monte Carlo fractions, code sizes, extra sections.
     r88 = runs["paper-88deg"]
     assert f"{report._g(r88.left_region['time'])} s (x1 upper)" in text
@@ -83,7 +85,7 @@ def test_report_shows_violations_and_soundness_failures(tmp_path):
     bad = design_mod.from_dict(data)
     res = mc.run(bad, starts=np.array([[math.radians(82.0), 0.0, 0.0]]), workers=1, t_end=2.0)
     text = report.write_report(bad, tmp_path, sim={}, mc=res).read_text()
-    assert "| lemma1 | lemma1.slab | 3 | 0.0025 | VIOLATED |" in text
+    assert "| lemma1 | lemma1.slab | 3 | 0.0025 | - | VIOLATED |" in text
     assert "**1 start(s) inside the certified set left X x U or failed" in text
     assert "| 0 | [1.43117, 0, 0] | left |" in text
 

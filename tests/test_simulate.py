@@ -410,3 +410,13 @@ def test_sampled_with_the_generated_python_module_matches_the_reference(tmp_path
         empty = tmp_path / "empty.py"
         empty.write_text("x = 1\n")
         sim.load_generated_controller(empty)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_committed_design_converges_from_a_certified_start(name):
+    d = real_design(name)
+    if not d.data["certificate"].get("invariant_set"):
+        pytest.skip(f"{name} has no certified set")
+    r = sim.simulate(d, certified_x1(d), t_end=30.0)
+    assert r.stayed and r.converged_time is not None, r.message
