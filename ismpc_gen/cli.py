@@ -176,7 +176,7 @@ def cmd_design(args, progress: Progress) -> int:
     files = _render_files(design, args.precision)
     outdir = Path(args.output) if args.output else Path("generated") / design.name
     if not args.no_report:
-        files.update(_report_files(design, progress))
+        files.update(_report_files(design, progress, code=files))
     written = write_tree(outdir, files)
     if args.json:
         print(json.dumps({"output": str(outdir), "files": written,
@@ -194,8 +194,12 @@ def cmd_design(args, progress: Progress) -> int:
     return 0
 
 
-def _report_files(design, progress: Progress) -> dict[str, bytes]:
-    """report.md, plots and summary.json, rendered in a scratch directory."""
+def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:
+    """report.md, plots and summary.json, rendered in a scratch directory.
+
+    ``code`` are the rendered files (for the report's code-size table); by default they are
+    rendered here.
+    """
     import tempfile
 
     try:
@@ -203,7 +207,9 @@ def _report_files(design, progress: Progress) -> dict[str, bytes]:
     except ImportError:  # pragma: no cover - report stage missing
         return {}
     with tempfile.TemporaryDirectory() as tmp:
-        report_mod.write_report(design, Path(tmp), progress=progress)
+        if code is None:
+            code = _render_files(design, "double")
+        report_mod.write_report(design, Path(tmp), progress=progress, code=code)
         out = {}
         for p in sorted(Path(tmp).rglob("*")):
             if p.is_file():
@@ -308,7 +314,8 @@ def cmd_simulate(args, progress: Progress) -> int:
     design = _design_or_spec(args.design, progress)
     x0 = sim.parse_assignments(args.x0, design.states, field="--x0")
     u0 = sim.parse_assignments(args.u0, design.inputs, field="--u0") if args.u0 else None
-    res = sim.simulate(design, x0, u0=u0, t_end=args.t_end, mode=args.mode)
+    res = sim.simulate(design, x0, u0=u0, t_end=args.t_end, mode=args.mode,
+                       sample_time=args.sample_time, s_tol=args.s_tol, x_tol=args.x_tol)
     outdir = Path(args.output) if args.output else None
     if outdir is not None:
         import tempfile
@@ -330,7 +337,7 @@ def cmd_montecarlo(args, progress: Progress) -> int:
 
     design = _load_design(args.design)
     res = montecarlo.run(design, samples=args.samples, seed=args.seed, workers=args.workers,
-                         progress=progress)
+                         t_end=args.t_end, mode=args.mode, progress=progress)
     if args.output:
         montecarlo.write_outputs(res, design, Path(args.output))
     for line in res.lines():
@@ -408,6 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--u0", default=None)
     s.add_argument("--t-end", type=float, default=5.0)
     s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
+    s.add_argument("--sample-time", type=float, default=None,
+                   help="sampled mode: controller period (default: the design's)")
+    s.add_argument("--s-tol", type=float, default=None,
+                   help="'sliding reached' tolerance on ||s|| (default: delta)")
+    s.add_argument("--x-tol", type=float, default=None,
+                   help="'converged' tolerance on ||x|| (default: 1%% of X's half-widths)")
     s.add_argument("-o", "--output", default=None)
     s.set_defaults(func=cmd_simulate)
 
@@ -416,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=1000)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None)
+    s.add_argument("--t-end", type=float, default=10.0)
+    s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
     s.add_argument("-o", "--output", default=None)
     s.set_defaults(func=cmd_montecarlo)
 

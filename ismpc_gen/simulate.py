@@ -18,6 +18,12 @@ Events are located by event functions, never by clipping or post-hoc sampling: l
 the time from which it stays below) and ``||x||`` crossing its tolerance ("converged"). A run
 that leaves X x U stops there and says so; the state is never clipped.
 
+In ``sampled`` mode the controller exists only at the sample instants, so ``s``, the region and
+the tolerance crossings are taken there, and a held input outside U is reported at the instant it
+is issued; an exit of x from X between samples is located by an event function inside the
+interval (re-integrated with ``solve_ivp`` whenever an end point is within two samples' travel
+of a face).
+
 CasADi objects are built and used inside this module only.
 """
 

@@ -420,3 +420,13 @@ def test_committed_design_converges_from_a_certified_start(name):
         pytest.skip(f"{name} has no certified set")
     r = sim.simulate(d, certified_x1(d), t_end=30.0)
     assert r.stayed and r.converged_time is not None, r.message
+
+
+@pytest.mark.slow
+def test_committed_chua_sampled_stability_warning_follows_its_input_loop():
+    d = real_design("chua")
+    G = max(abs(np.linalg.eigvals(s.K[:, d.n:])).max() for s in d.slabs)
+    ok = sim.simulate(d, [1.0, 0.0, 0.0], t_end=0.05, mode="sampled")
+    assert d.sample_time * G < 2 and not ok.warnings
+    bad = sim.simulate(d, [1.0, 0.0, 0.0], t_end=1.0, mode="sampled", sample_time=3.0 / G)
+    assert any("sampled input loop" in w and "unstable" in w for w in bad.warnings)

@@ -36,20 +36,28 @@ def run(quick: bool = False) -> list[dict]:
             continue
         plant = sim.Plant(d)
         starts = report.default_runs(d)
-        label, x0, t_end = starts[-1] if starts else ("origin", {}, 5.0)
+        # The run from inside the certified set lasts its whole t_end (a paper start may leave
+        # X x U within milliseconds, which times nothing).
+        label, x0, t_end = starts[0] if starts else ("origin", {}, 5.0)
         if quick:
             t_end = min(t_end, 2.0)
         for mode in ("continuous", "sampled"):
+            # The sampled run is capped (the chua design samples at 1e-4 s: 10^4 steps/s).
+            te = t_end if mode == "continuous" else min(t_end, 1.0 if quick else 5.0)
             t0 = time.perf_counter()
-            r = sim.simulate(d, x0, t_end=t_end, mode=mode, plant=plant)
+            r = sim.simulate(d, x0, t_end=te, mode=mode, plant=plant)
             dt = time.perf_counter() - t0
             extra = (f"{r.stats.get('steps', 0)} steps, {r.stats.get('nfev', 0)} RHS evals"
                      if mode == "continuous" else
                      f"{r.stats.get('samples', 0)} samples of {d.sample_time:g} s")
             rows.append({"benchmark": f"{name}: simulate {label}, {mode}", "value": dt,
-                         "unit": "s", "note": f"t_end {t_end:g} s, {r.status}; {extra} "
+                         "unit": "s", "note": f"t_end {te:g} s, {r.status}; {extra} "
                                               f"({where})"})
-        samples = 8 if quick else 40
+            if mode == "sampled" and r.stats.get("samples"):
+                rows.append({"benchmark": f"{name}: sampled mode cost per sample",
+                             "value": 1e6 * dt / r.stats["samples"], "unit": "us",
+                             "note": "reference step + CVODES plant interval + exit check"})
+        samples = 8 if quick else 100
         mc_t_end = 2.0 if quick else 5.0
         rates = {}
         for workers in (1, 2):
