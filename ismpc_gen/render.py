@@ -391,44 +391,8 @@ def _rows(p: CPrinter, mat) -> list[list[str]]:
     return [[p.lit(v) for v in row] for row in np.atleast_2d(mat)]
 
 
-def _c_context(design: Design, c: reference.Constants, precision: str) -> dict:
-    p = CPrinter(precision)
-    prefix = f"{design.name}_ismpc"
-    L = c.slab_count
-    return {
-        "prefix": prefix,
-        "PREFIX": prefix.upper(),
-        "name": design.name,
-        "real": p.real,
-        "precision": precision,
-        "sqrt": "sqrt" + p.suffix,
-        "fabs": "fabs" + p.suffix,
-        "zero": p.lit(0.0),
-        "one": p.lit(1.0),
-        "n": c.n, "m": c.m, "N": c.N, "slab_count": L,
-        "sample_time": p.lit(c.sample_time),
-        "states": list(design.states), "inputs": list(design.inputs),
-        "theta": [p.lit(v) for v in c.theta],
-        "breakpoints": [p.lit(v) for v in c.breakpoints],
-        "lower": [p.lit(v) for v in c.lower],
-        "upper": [p.lit(v) for v in c.upper],
-        "S": _rows(p, c.S),
-        "Su_inv": _rows(p, c.Su_inv),
-        "delta": p.lit(c.delta),
-        "K": [_rows(p, c.K[i]) for i in range(L)],
-        "D": [[p.lit(v) for v in c.D[i]] for i in range(L)],
-        "M": [_rows(p, c.M[i]) for i in range(L)],
-        "c": [[p.lit(v) for v in c.c[i]] for i in range(L)],
-        "gain0": [p.lit(c.gamma + c.alpha[i]) for i in range(L)],
-        "upsilon": [p.lit(v) for v in c.upsilon_coeff],
-        "origin_slab": c.origin_slab,
-        "flags": [(name, bit) for name, bit in reference.FLAG_NAMES],
-        "tolerance": p.lit(TOLERANCE[precision]),
-    }
-
-
-def _py_context(design: Design, c: reference.Constants) -> dict:
-    p = CPrinter("double")
+def _constants_context(design: Design, c: reference.Constants, p: CPrinter) -> dict:
+    """What both backends print: dimensions, names and every constant as a literal."""
     L = c.slab_count
     return {
         "prefix": f"{design.name}_ismpc",
@@ -451,6 +415,28 @@ def _py_context(design: Design, c: reference.Constants) -> dict:
         "upsilon": [p.lit(v) for v in c.upsilon_coeff],
         "flags": [(name, bit) for name, bit in reference.FLAG_NAMES],
     }
+
+
+def _c_context(design: Design, c: reference.Constants, precision: str) -> dict:
+    p = CPrinter(precision)
+    ctx = _constants_context(design, c, p)
+    ctx.update({
+        "PREFIX": ctx["prefix"].upper(),
+        "real": p.real,
+        "precision": precision,
+        "sqrt": "sqrt" + p.suffix,
+        "fabs": "fabs" + p.suffix,
+        "zero": p.lit(0.0),
+        "one": p.lit(1.0),
+        "origin_slab": c.origin_slab,
+        "tolerance": p.lit(TOLERANCE[precision]),
+    })
+    return ctx
+
+
+def _py_context(design: Design, c: reference.Constants) -> dict:
+    # Python floats print like C doubles: 17 significant digits
+    return _constants_context(design, c, CPrinter("double"))
 
 
 def _vec_context(vec: dict, p: CPrinter, prefix: str) -> dict:

@@ -13,6 +13,37 @@ import time
 
 from ..progress import SILENT, Progress
 
+
+def row(benchmark: str, value, unit: str, note: str = "") -> dict:
+    """One benchmark row."""
+    return {"benchmark": benchmark, "value": value, "unit": unit, "note": note}
+
+
+def committed_designs() -> list:
+    """Designs of ``generated/*/design.json`` (the working directory's, else the checkout's)."""
+    from pathlib import Path
+
+    from ..design import load as load_design
+
+    for root in (Path.cwd() / "generated", Path(__file__).resolve().parents[2] / "generated"):
+        paths = sorted(root.glob("*/design.json"))
+        if paths:
+            return [load_design(p) for p in paths]
+    return []
+
+
+def write_files(files: dict, root):
+    """Write rendered files (relative path -> bytes) under ``root``; returns ``root``."""
+    from pathlib import Path
+
+    root = Path(root)
+    for rel, data in sorted(files.items()):
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+    return root
+
+
 STAGES = ("bounds", "synthesis", "render", "codegen", "simulate")
 
 

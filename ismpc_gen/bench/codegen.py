@@ -34,30 +34,12 @@ import numpy as np
 
 from .. import reference
 from ..design import Design
-from ..design import load as load_design
 from ..verify import templates_dir
+from . import committed_designs, row, write_files
 
 CFLAGS = ("-std=c99", "-O2")
 
 
-def _row(benchmark: str, value, unit: str, note: str = "") -> dict:
-    return {"benchmark": benchmark, "value": value, "unit": unit, "note": note}
-
-
-def committed_designs() -> list[Design]:
-    """Designs of ``generated/*/design.json`` (the working directory's, else the checkout's)."""
-    for root in (Path.cwd() / "generated", Path(__file__).resolve().parents[2] / "generated"):
-        paths = sorted(root.glob("*/design.json"))
-        if paths:
-            return [load_design(p) for p in paths]
-    return []
-
-
-def _write(files: dict[str, bytes], root: Path) -> None:
-    for rel, data in sorted(files.items()):
-        p = root / rel
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_bytes(data)
 
 
 def bench_config(design: Design) -> str:
@@ -159,7 +141,7 @@ def build_harnesses(design: Design, root: Path, cc: str = "gcc") -> dict[str, Pa
     from .. import render
 
     gen = root / "gen"
-    _write(render.render(design, precision="double"), gen)
+    write_files(render.render(design, precision="double"), gen)
     prefix = f"{design.name}_ismpc"
     (root / "bench_config.h").write_text(bench_config(design), encoding="utf-8")
     harness = templates_dir() / "verify" / "bench_step.c"
@@ -196,7 +178,7 @@ def m4_instructions(design: Design, root: Path, *, precision: str, casadi: bool,
         src = generate_casadi(design, root, "float" if precision == "single" else "double")
         extra = ["-DBENCH_CASADI=1", "-I", str(root)]
     else:
-        _write(render.render(design, precision=precision), root / "gen")
+        write_files(render.render(design, precision=precision), root / "gen")
         src = root / "gen" / "c" / f"{prefix}.c"
         extra = ["-DBENCH_CASADI=0", "-I", str(root / "gen" / "c"),
                  f'-DFUZZ_HEADER="{prefix}.h"', f"-DFUZZ_P={prefix}_"]
@@ -283,7 +265,7 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
     repeats = 3 if quick else 7
     with tempfile.TemporaryDirectory(prefix="ismpc-bench-") as tmp:
         root = Path(tmp)
-        rows.append(_row(f"{name}: CasADi step vs reference", casadi_agreement(design),
+        rows.append(row(f"{name}: CasADi step vs reference", casadi_agreement(design),
                          "max rel. diff of u", "300 steps; checks the comparator itself"))
         compilers = [cc for cc in (("gcc",) if quick else ("gcc", "clang"))
                      if shutil.which(cc)]
@@ -293,23 +275,23 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
             gen = exes["gen"]
             t_gen, sum_gen = time_harness(exes["ismpc"], steps, repeats)
             t_cas, sum_cas = time_harness(exes["casadi"], steps, repeats)
-            rows.append(_row(f"{name}: generated vs CasADi C, sum of u ({cc})",
+            rows.append(row(f"{name}: generated vs CasADi C, sum of u ({cc})",
                              abs(sum_gen - sum_cas) / max(1.0, abs(sum_gen)), "rel. diff",
                              f"same {steps} inputs through both (sum {sum_gen:.6g}); 0 means "
                              "the same trajectory"))
             note = f"min of {repeats} runs x {steps} steps, {cc} {' '.join(CFLAGS)}"
-            rows.append(_row(f"{name}: generated C step ({cc} -O2, double)", round(t_gen, 2),
+            rows.append(row(f"{name}: generated C step ({cc} -O2, double)", round(t_gen, 2),
                              "ns/step", note))
-            rows.append(_row(f"{name}: CasADi-generated C step ({cc} -O2, double)",
+            rows.append(row(f"{name}: CasADi-generated C step ({cc} -O2, double)",
                              round(t_cas, 2), "ns/step", note))
-            rows.append(_row(f"{name}: generated / CasADi time ({cc})",
+            rows.append(row(f"{name}: generated / CasADi time ({cc})",
                              round(t_gen / t_cas, 3), "ratio", "below 1: generated is faster"))
             if cc == "gcc":
                 cg_steps = 2_000 if quick else 20_000
                 for tag, fn in (("ismpc", f"{name}_ismpc_step"), ("casadi", "casadi_step")):
                     ir = callgrind_per_step(exes[tag], fn, cg_steps, root / cc)
                     label = "generated C step" if tag == "ismpc" else "CasADi-generated C step"
-                    rows.append(_row(f"{name}: {label} instructions (gcc -O2)",
+                    rows.append(row(f"{name}: {label} instructions (gcc -O2)",
                                      None if ir is None else round(ir, 1), "instr/step",
                                      f"callgrind --toggle-collect={fn}, {cg_steps} steps, "
                                      "inclusive of sqrt" if ir is not None
@@ -317,23 +299,23 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
         if gen is None:
             from .. import render
             gen = root / "gen"
-            _write(render.render(design, precision="double"), gen)
+            write_files(render.render(design, precision="double"), gen)
         py_steps = 2_000 if quick else 20_000
-        rows.append(_row(f"{name}: generated Python step", round(python_us_per_step(
+        rows.append(row(f"{name}: generated Python step", round(python_us_per_step(
             gen, design, py_steps, repeats), 2), "us/step",
             f"min of {repeats} runs x {py_steps} steps, CPython {sys.version.split()[0]}"))
-        rows.append(_row(f"{name}: NumPy reference step", round(numpy_us_per_step(
+        rows.append(row(f"{name}: NumPy reference step", round(numpy_us_per_step(
             design, py_steps // 4, repeats), 2), "us/step", "ismpc_gen.reference.Controller"))
         if not quick and shutil.which("arm-none-eabi-gcc") and shutil.which("qemu-system-arm"):
             from .. import render, verify
 
             d = root / "m4"
-            _write(render.render(design, precision="double"), d)
+            write_files(render.render(design, precision="double"), d)
             (d / "design.json").write_bytes(design.to_json())
             rep = verify.verify(d, target="cortex-m4")
             note = "arm-none-eabi-gcc -O2 " + " ".join(verify.M4_FLAGS) + ", single precision"
-            rows.append(_row(f"{name}: Cortex-M4 library .text", rep.text, "bytes", note))
-            rows.append(_row(f"{name}: Cortex-M4 library .data + .bss",
+            rows.append(row(f"{name}: Cortex-M4 library .text", rep.text, "bytes", note))
+            rows.append(row(f"{name}: Cortex-M4 library .data + .bss",
                              None if rep.data is None else rep.data + rep.bss, "bytes", note))
             m4_steps = 20_000
             for prec in ("single", "double"):
@@ -343,22 +325,22 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
                                                    precision=prec, casadi=True, steps=m4_steps)
                 inote = (f"qemu -icount shift=0, SysTick, {m4_steps} steps incl. harness loop; "
                          "instructions, not cycles")
-                rows.append(_row(f"{name}: Cortex-M4 generated step ({prec})",
+                rows.append(row(f"{name}: Cortex-M4 generated step ({prec})",
                                  round(ins_gen, 1), "instr/step", inote))
-                rows.append(_row(f"{name}: Cortex-M4 CasADi step (casadi_real "
+                rows.append(row(f"{name}: Cortex-M4 CasADi step (casadi_real "
                                  f"{'float' if prec == 'single' else 'double'})",
                                  round(ins_cas, 1), "instr/step", inote + (
                                      "; CasADi float code still calls double sqrt"
                                      if prec == "single" else "")))
-                rows.append(_row(f"{name}: Cortex-M4 generated vs CasADi, sum of u ({prec})",
+                rows.append(row(f"{name}: Cortex-M4 generated vs CasADi, sum of u ({prec})",
                                  abs(sum_gen - sum_cas) / max(1.0, abs(sum_gen)), "rel. diff",
                                  f"same inputs through both on the target; sum {sum_gen:.6g}"))
             step_use = [s for s in rep.stack if s.function == f"{name}_ismpc_step"]
-            rows.append(_row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, library)",
+            rows.append(row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, library)",
                              step_use[0].worst if step_use else None, "bytes",
                              "-fstack-usage along -fcallgraph-info"
                              + ("" if rep.ok else "; verify FAILED")))
-            rows.append(_row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, with libm)",
+            rows.append(row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, with libm)",
                              step_use[0].image_worst if step_use else None, "bytes",
                              "linked image disassembly: " + (" -> ".join(
                                  step_use[0].image_chain) if step_use else "")))
@@ -369,19 +351,19 @@ def run(quick: bool = False, designs: Sequence[Design] | None = None) -> list[di
     """Benchmark rows for every committed design (or ``designs``)."""
     designs = committed_designs() if designs is None else list(designs)
     if not designs:
-        return [_row("codegen", None, "", "no generated/*/design.json: run `ismpc-gen design "
+        return [row("codegen", None, "", "no generated/*/design.json: run `ismpc-gen design "
                      "pendulum -o generated/pendulum` first")]
     rows: list[dict] = []
     for d in sorted(designs, key=lambda d: d.name):
         try:
             rows += bench_design(d, quick=quick)
         except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
-            rows.append(_row(f"{d.name}: codegen benchmark", None, "",
+            rows.append(row(f"{d.name}: codegen benchmark", None, "",
                              f"failed: {type(exc).__name__}: {str(exc)[:300]}"))
     if len(designs) > 1:
         ratios = [r["value"] for r in rows if r["benchmark"].endswith("time (gcc)")]
         if ratios:
-            rows.append(_row("codegen: median generated / CasADi time (gcc)",
+            rows.append(row("codegen: median generated / CasADi time (gcc)",
                              round(statistics.median(ratios), 3), "ratio", ""))
     return rows
 

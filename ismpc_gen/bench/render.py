@@ -20,30 +20,12 @@ from pathlib import Path
 
 from .. import render
 from ..design import Design
-from ..design import load as load_design
+from . import committed_designs, row, write_files
 
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wconversion",
           "-Wdouble-promotion")
 
 
-def _row(benchmark: str, value, unit: str, note: str = "") -> dict:
-    return {"benchmark": benchmark, "value": value, "unit": unit, "note": note}
-
-
-def committed_designs() -> list[Design]:
-    for root in (Path.cwd() / "generated", Path(__file__).resolve().parents[2] / "generated"):
-        paths = sorted(root.glob("*/design.json"))
-        if paths:
-            return [load_design(p) for p in paths]
-    return []
-
-
-def _write(files: dict[str, bytes], root: Path) -> Path:
-    for rel, data in sorted(files.items()):
-        p = root / rel
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_bytes(data)
-    return root
 
 
 def _rel(got: float, want: float) -> float:
@@ -88,7 +70,7 @@ def c_agreement(root: Path, name: str) -> tuple[float, str]:
 def run(quick: bool = False, designs: Sequence[Design] | None = None) -> list[dict]:
     designs = list(committed_designs() if designs is None else designs)
     if not designs:
-        return [_row("designs", 0, "", "no generated/*/design.json committed yet")]
+        return [row("designs", 0, "", "no generated/*/design.json committed yet")]
     rows = []
     gcc = shutil.which("gcc") is not None
     for d in designs:
@@ -96,32 +78,32 @@ def run(quick: bool = False, designs: Sequence[Design] | None = None) -> list[di
             t0 = time.perf_counter()
             files = render.render(d, precision=precision)
             dt = time.perf_counter() - t0
-            rows.append(_row(f"{d.name} render ({precision})", round(dt * 1e3, 1), "ms",
+            rows.append(row(f"{d.name} render ({precision})", round(dt * 1e3, 1), "ms",
                              f"{len(files)} files"))
             if precision == "double":
                 for rel in sorted(files):
                     if rel.startswith(("c/", "python/")) and not rel.endswith("_test.c"):
-                        rows.append(_row(f"{d.name} {rel}", len(files[rel]), "bytes"))
+                        rows.append(row(f"{d.name} {rel}", len(files[rel]), "bytes"))
             with tempfile.TemporaryDirectory() as tmp:
-                root = _write(files, Path(tmp))
+                root = write_files(files, Path(tmp))
                 vec = render.load_vectors(root / "vectors" / "vectors.json")
                 steps = sum(len(s["steps"]) for s in vec["segments"]
                             if precision in s["precisions"])
                 if precision == "double":
-                    rows.append(_row(f"{d.name} vector steps", steps, "steps",
+                    rows.append(row(f"{d.name} vector steps", steps, "steps",
                                      f"{len(vec['segments'])} segments, dt_fast "
                                      f"{vec['dt_fast']:.3g} s"))
                     if not quick:
                         worst, bad = python_agreement(root, d.name, vec)
-                        rows.append(_row(f"{d.name} generated Python vs reference", worst,
+                        rows.append(row(f"{d.name} generated Python vs reference", worst,
                                          "rel", f"{bad} status/region mismatches"))
                 if gcc:
                     worst, verdict = c_agreement(root, d.name)
-                    rows.append(_row(f"{d.name} C ({precision}) vs reference", worst, "rel",
+                    rows.append(row(f"{d.name} C ({precision}) vs reference", worst, "rel",
                                      f"{steps} steps, {verdict} at tolerance "
                                      f"{render.TOLERANCE[precision]:g}"))
                 else:
-                    rows.append(_row(f"{d.name} C ({precision}) vs reference", "", "",
+                    rows.append(row(f"{d.name} C ({precision}) vs reference", "", "",
                                      "gcc not found"))
     return rows
 
