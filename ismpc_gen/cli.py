@@ -22,13 +22,13 @@ class _Parser(argparse.ArgumentParser):
                   if " " in self.prog else f"ismpc-gen: error: {message}\n")
 
 
-def _console():
+def _console(stderr: bool = False):
     import shutil
 
     from rich.console import Console
 
     width = max(110, shutil.get_terminal_size((110, 24)).columns)
-    return Console(highlight=False, soft_wrap=True, width=width)
+    return Console(highlight=False, soft_wrap=True, width=width, stderr=stderr)
 
 
 def _err(msg: str) -> None:
@@ -168,7 +168,7 @@ def cmd_design(args, progress: Progress) -> int:
     except InfeasibleError as exc:
         _err(f"infeasible: {exc}")
         if exc.table:
-            _print_table(_console(), "per-LMI check (max eigenvalue must be <= -margin)",
+            _print_table(_console(stderr=True), "per-LMI check (max eigenvalue must be <= -margin)",
                          ["label", "slab", "max eig", ""], _lmi_rows(exc.table))
         for line in exc.attempts:
             print(f"  attempt: {line}", file=sys.stderr)
@@ -462,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         _err(f"error: {exc}")
         if isinstance(exc, InfeasibleError) and exc.table:
-            _print_table(_console(), "per-LMI check", ["label", "slab", "max eig", ""],
+            _print_table(_console(stderr=True), "per-LMI check", ["label", "slab", "max eig", ""],
                          _lmi_rows(exc.table))
         return exc.exit_code
     except KeyboardInterrupt:

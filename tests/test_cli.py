@@ -77,3 +77,21 @@ def test_version():
     r = run("--version")
     assert r.returncode == 0 and r.stdout.startswith("ismpc-gen ")
     assert json.loads('"' + r.stdout.strip().split()[-1] + '"')
+
+
+def test_infeasible_design_exit_3_with_table_and_nothing_written(tmp_path):
+    """The paper-faithful pendulum (its slabs, offsets and printed eps, Theorem 2 as printed)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    r = run("design", str(ROOT / "tests" / "specs" / "pendulum_paper.toml"), "-o", str(out),
+            cwd=tmp_path)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    assert r.stderr.startswith("ismpc-gen: infeasible: Theorem 2")
+    assert "Consider --refine" in r.stderr
+    rows = [ln for ln in r.stderr.splitlines() if ln.startswith("│ theorem2.")]
+    assert len(rows) == 5, "one row per slab"
+    # every row's eigenvalue is positive: the LMI really fails on every slab
+    assert all(float(ln.split("│")[3]) > 0 for ln in rows)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
