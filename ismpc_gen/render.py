@@ -400,6 +400,7 @@ def _constants_context(design: Design, c: reference.Constants, p: CPrinter) -> d
         "n": c.n, "m": c.m, "N": c.N, "slab_count": L,
         "sample_time": p.lit(c.sample_time),
         "states": list(design.states), "inputs": list(design.inputs),
+        "variables": list(design.states) + list(design.inputs),
         "theta": [p.lit(v) for v in c.theta],
         "breakpoints": [p.lit(v) for v in c.breakpoints],
         "lower": [p.lit(v) for v in c.lower],

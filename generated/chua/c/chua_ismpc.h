@@ -28,6 +28,12 @@ extern "C" {
 #define CHUA_ISMPC_NU 1
 #define CHUA_ISMPC_NXBAR (CHUA_ISMPC_NX + CHUA_ISMPC_NU)
 #define CHUA_ISMPC_NSLABS 13
+/* Index of each variable in xbar = [x; u] (x and u arrays use the same index for x, and
+   index - NX for u). */
+#define CHUA_ISMPC_IDX_X1 0
+#define CHUA_ISMPC_IDX_X2 1
+#define CHUA_ISMPC_IDX_X3 2
+#define CHUA_ISMPC_IDX_U 3
 #define CHUA_ISMPC_SAMPLE_TIME 0.0001          /* from the spec */
 
 typedef double chua_ismpc_real;                /* double precision */

@@ -20,6 +20,13 @@ NU = 1
 NXBAR = 4
 NSLABS = 13
 SAMPLE_TIME = 0.0001
+#: Index of each variable in xbar = [x; u].
+INDEX = {
+    "x1": 0,
+    "x2": 1,
+    "x3": 2,
+    "u": 3,
+}
 
 OK = 0
 OUTSIDE_REGION = 1

@@ -28,6 +28,11 @@ extern "C" {
 #define PENDULUM_ISMPC_NU 1
 #define PENDULUM_ISMPC_NXBAR (PENDULUM_ISMPC_NX + PENDULUM_ISMPC_NU)
 #define PENDULUM_ISMPC_NSLABS 5
+/* Index of each variable in xbar = [x; u] (x and u arrays use the same index for x, and
+   index - NX for u). */
+#define PENDULUM_ISMPC_IDX_X1 0
+#define PENDULUM_ISMPC_IDX_X2 1
+#define PENDULUM_ISMPC_IDX_U 2
 #define PENDULUM_ISMPC_SAMPLE_TIME 0.001          /* from the spec */
 
 typedef double pendulum_ismpc_real;                /* double precision */

@@ -20,6 +20,12 @@ NU = 1
 NXBAR = 3
 NSLABS = 5
 SAMPLE_TIME = 0.001
+#: Index of each variable in xbar = [x; u].
+INDEX = {
+    "x1": 0,
+    "x2": 1,
+    "u": 2,
+}
 
 OK = 0
 OUTSIDE_REGION = 1
