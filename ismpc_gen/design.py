@@ -288,15 +288,18 @@ def from_dict(data: dict) -> Design:
     if not np.all(lower < upper):
         raise DesignFileError("region.lower must be below region.upper", field="design.json")
     sample_time = _num(data, "gains.sample_time")
-    if sample_time <= 0:
-        raise DesignFileError("gains.sample_time must be positive", field="design.json")
+    gamma = _num(data, "gains.gamma")
+    delta = _num(data, "gains.delta")
+    for key, val in (("gains.sample_time", sample_time), ("gains.gamma", gamma),
+                     ("gains.delta", delta)):
+        if val <= 0:
+            raise DesignFileError(f"{key} must be positive, got {val!r}", field="design.json")
     return Design(
         name=name, states=states, inputs=inputs, parameters=params,
         dynamics=tuple(str(dyn[s]) for s in states),
         lower=lower, upper=upper,
         theta=_array(data, "partition.theta", (N,)), breakpoints=bps,
-        slabs=tuple(slabs), S=S, gamma=_num(data, "gains.gamma"),
-        delta=_num(data, "gains.delta"), sample_time=sample_time, data=data,
+        slabs=tuple(slabs), S=S, gamma=gamma, delta=delta, sample_time=sample_time, data=data,
     )
 
 

@@ -31,6 +31,8 @@ CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "E": sp.E}
 NON_SMOOTH = frozenset({"abs", "Abs", "sign", "sgn", "Max", "Min", "max", "min", "Piecewise",
                         "floor", "ceil", "ceiling", "Heaviside", "round", "mod", "fmod"})
 RESERVED = frozenset(FUNCTIONS) | frozenset(CONSTANTS)
+#: Largest magnitude of a constant (sub)expression: beyond it, doubles overflow.
+MAX_MAGNITUDE = 1e300
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 
@@ -51,6 +53,8 @@ def parse(text: object, names: Mapping[str, sp.Expr], *, field: str) -> sp.Expr:
     if isinstance(text, bool):
         raise SpecError(f"expected a number or an expression string, got {text!r}", field=field)
     if isinstance(text, (int, float)):
+        if isinstance(text, int) and abs(text) > MAX_MAGNITUDE:
+            raise SpecError("integer literal too large", field=field)
         if not math.isfinite(text):
             raise SpecError(f"{text!r} is not a finite number", field=field)
         return _number(text)
@@ -89,15 +93,33 @@ class _Builder:
         if self.depth > 200:
             raise self.fail("expression nested too deeply")
         try:
-            return self._build(node)
+            out = self._build(node)
         finally:
             self.depth -= 1
+        if not out.free_symbols:
+            self.check_constant(out)
+        return out
+
+    def check_constant(self, value: sp.Expr) -> None:
+        """A constant subexpression must be a finite real number (asin(2), log(0), 1e400 are
+        errors, not crashes)."""
+        try:
+            v = complex(value.evalf(20))
+        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+            raise self.fail(f"the constant {sp.sstr(value)[:40]} is not a finite real "
+                            "number") from None
+        if not (math.isfinite(v.real) and math.isfinite(v.imag)) or abs(v) > MAX_MAGNITUDE:
+            raise self.fail(f"the constant {sp.sstr(value)[:40]} is not finite")
+        if v.imag != 0:
+            raise self.fail(f"the constant {sp.sstr(value)[:40]} is not real")
 
     def _build(self, node: ast.AST) -> sp.Expr:
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise self.fail(f"literal {v!r} is not a number")
+            if isinstance(v, int) and abs(v) > MAX_MAGNITUDE:
+                raise self.fail("integer literal too large")
             if not math.isfinite(v):
                 raise self.fail("non-finite literal")
             return _number(v)
@@ -124,6 +146,10 @@ class _Builder:
                 return a / b
             if b.is_Number and abs(float(b)) > 64:
                 raise self.fail("exponent larger than 64")
+            if a.is_Number and b.is_Number and a != 0:
+                # constant power: refuse before SymPy computes a huge exact integer
+                if float(b) * math.log10(abs(float(a))) > 300:
+                    raise self.fail("constant too large")
             return a ** b
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
             v = self.build(node.operand)

@@ -681,6 +681,10 @@ def _witness(cond, kind, symbols, used, a, b):
 def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:
     for s, e in zip(states, dynamics):
         field = f"dynamics.{s}"
+        for atom in e.atoms(sp.Number):
+            if abs(complex(atom)) > _expr.MAX_MAGNITUDE:
+                raise SpecError(f"the coefficient {sp.sstr(atom)[:40]} is too large for double "
+                                "precision", field=field)
         for node in sp.preorder_traversal(e):
             if isinstance(node, (sp.Abs, sp.sign, sp.Max, sp.Min, sp.Piecewise, sp.Heaviside)):
                 raise SpecError(f"{node.func.__name__} is not smooth (f must be C1 on the box)",

@@ -34,16 +34,24 @@ def test_bad_spec_message(path):
     assert info.value.field, "every message names its field"
 
 
-def test_malicious_spec_executes_nothing(tmp_path, monkeypatch):
+PAYLOAD = "__import__('os').system('touch pwned')"
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ('x1 = "x2"', f'x1 = "{PAYLOAD}"', "dynamics.x1"),
+    ("g = 9.8", f'g = "{PAYLOAD}"', "parameters.g"),
+    ("x2 = [-3, 3]", f'x2 = ["-3", "{PAYLOAD}"]', r"region.x2\[1\]"),
+    ('theta = { x1 = 1 }', f'theta = {{ x1 = "{PAYLOAD}" }}', "partition.theta.x1"),
+    ('{ x1 = "pi/3" }', f'{{ x1 = "{PAYLOAD}" }}', r"partition.operating_points\[3\].x1"),
+    ('"5*pi/12", "pi/2"]', f'"5*pi/12", "{PAYLOAD}"]', r"partition.breakpoints\[5\]"),
+])
+def test_malicious_spec_executes_nothing(old, new, field, tmp_path, monkeypatch):
+    """A payload in any expression field is rejected, for that field, and never runs."""
     monkeypatch.chdir(tmp_path)
-    src = (Path(__file__).parent / "bad_specs" / "code_injection.toml").read_text()
-    with pytest.raises(SpecError):
-        parse_spec(src)
-    # also as a parameter, a region bound and an operating point
-    for old, new in (('g = 9.8', "g = \"__import__('os').system('touch pwned')\""),
-                     ('x2 = [-3, 3]', "x2 = [\"-3\", \"open('pwned','w')\"]")):
-        with pytest.raises(SpecError):
-            parse_spec(src.replace(old, new))
+    src = load_spec("pendulum").source
+    assert old in src
+    with pytest.raises(SpecError, match="^" + field + ": only calls of plain function names"):
+        parse_spec(src.replace(old, new, 1))
     assert not (tmp_path / "pwned").exists()
 
 
