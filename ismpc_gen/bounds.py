@@ -416,6 +416,7 @@ class _Maximiser:
         }
         g = ca.dot(ca.DM(palm.theta), x)
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "show_eval_warnings": False,
                 "ipopt.max_iter": 200, "ipopt.tol": 1e-10, "error_on_fail": False}
         self.solvers = {k: ca.nlpsol(f"ismpc_bounds_{k}", "ipopt",
                                      {"x": z, "p": p, "f": obj, "g": g}, opts)
@@ -1200,6 +1201,16 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
             eps_f0 = EpsValue(f0v, ratio[o].lower, ratio[o].upper, method)
             eps_f = EpsValue(fv, rmax_lo / 2, _half_up(rmax_up), method)
             eps_g = EpsValue(gv, amax_lo / 2, _half_up(amax_up), method)
+
+    if mode == "certified":
+        for j in sorted(ratio):
+            for what, br in (("||e||/||xbar||", ratio[j]), ("||e||", absb.get(j))):
+                if br is not None and not math.isfinite(br.upper):
+                    raise InputError(
+                        f"the sup of {what} on slab {j} is unbounded (lower bound "
+                        f"{br.lower:.3g}): f is not C1 on the closed box",
+                        field="region", hint="Consider a smaller region, away from the "
+                        "singularity")
 
     slabs = []
     for s in palm.slabs:

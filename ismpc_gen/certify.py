@@ -62,6 +62,18 @@ Why splitting the error is sound: any ``e`` with ``||e|| <= eps_f ||xbar|| + eps
 Invariant set (extension of Remark 3.1): ``{xbar : xbar^T P xbar <= level}`` lies in the box iff
 ``level (P^-1)_kk <= h_k^2`` for every axis k (``h_k`` the smaller distance from 0 to a face),
 i.e. ``[[P / level, e_k], [e_k^T, h_k^2]] >= 0``, checked here (scaled) as a non-strict LMI.
+
+Record checks (:func:`check_tree`). The blocks above are only as good as the numbers put into
+them, and a design.json carries those numbers itself. So every number that decides pass/fail is
+also checked against the record it must agree with: the margin (``>= MARGIN_FLOOR``) and decay
+rate (``>= 0``); Lemma 1 is built from the *stored gains* (``H_i := K_i W``); the eps of
+Theorem 2 against ``bounds`` (their certified upper ends in mode "certified", and the attained
+lower ends of the sups as necessary conditions, a warning for explicit or sampled eps); the
+uncertain rows (rows left out must be affine and exact on every slab); ``Cbar_0 = 0``; the
+partition the controller runs on against eq. ``par3``; Theorem 1's gamma, delta, alpha_i and
+upsilon_i (eqs. ``cont``, ``errd``). What stays out of reach without the model: that the
+stored A_i, B_i, C_i are the PALM of ``system.dynamics`` (eq. ``pls``), and that the attained
+and certified brackets were computed from it (re-run ``ismpc-gen bounds`` for that).
 """
 
 from __future__ import annotations
@@ -84,12 +96,20 @@ __all__ = [
 
 @dataclass(frozen=True)
 class LmiCheck:
-    """One LMI block re-checked in numpy: its largest eigenvalue (must be <= -margin)."""
+    """One re-checked row: an LMI block (largest eigenvalue, must be <= -margin) or a record check.
+
+    For a record check (``theorem2.eps``, ``partition.par3``, ...) ``max_eig`` holds the signed
+    relative shortfall or gap (``<= 0`` or tiny passes) and ``detail`` says what is wrong.
+    ``warning`` is set on a row that passes but whose claim does not cover the plant (explicit
+    or sampled eps below an attained lower bound of the sup they stand for): ``ok`` stays True.
+    """
 
     label: str               # e.g. "lemma1.origin", "lemma1.slab", "theorem2.slab", "invariant.box"
     slab: int | None
     max_eig: float
     ok: bool
+    warning: str | None = None
+    detail: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -297,63 +317,445 @@ def _opt(tree: dict, path: str, default):
     return default if v is None else v
 
 
-def check_tree(data: dict) -> tuple[LmiCheck, ...]:
-    """Re-check every LMI stored in a design.json tree, with numpy only.
+MARGIN_FLOOR = 1e-9      # strict LMIs are checked as max_eig <= -margin: margin must be > 0
+RTOL = 1e-9              # relative tolerance of the record checks (rounding of stored floats)
 
-    Reads ``slabs`` (A, B, C, Q, f, contains_origin), ``gains`` (K, D, S) and ``certificate``
-    (``scaling``, ``margin``, ``lemma1`` W/H/lambda, ``theorem2`` P/eta0/eta/eps and the optional
-    ``form``/``rows``/``decay_rate``, ``invariant_set`` P/level) and rebuilds Lemma 1
-    (eq. ``lemmaf``), Theorem 2 (eq. ``lmi2``) and the invariant-set blocks.
+
+def _row(label: str, slab: int | None, value: float, ok: bool, detail: str = "",
+         warning: str | None = None) -> LmiCheck:
+    return LmiCheck(label, slab, float(value), bool(ok), warning, detail)
+
+
+def _short(need: float, have: float) -> float:
+    """Relative shortfall of ``have`` below ``need`` (positive = below)."""
+    return (need - have) / max(abs(need), 1e-300)
+
+
+def _rel_gap(a, b) -> float:
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    if a.shape != b.shape:
+        return float("inf")
+    if a.size == 0:
+        return 0.0
+    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
+
+
+def _scalar_checks(margin: float, decay: float) -> list[LmiCheck]:
+    """``certificate.margin`` >= MARGIN_FLOOR and ``lemma1.decay_rate`` >= 0."""
+    return [
+        _row("certificate.margin", None, margin,
+             bool(np.isfinite(margin) and margin >= MARGIN_FLOOR),
+             f"margin {margin:.3g} must be >= {MARGIN_FLOOR:g} (strict LMIs are checked as "
+             "max eig <= -margin)"),
+        _row("lemma1.decay_rate", None, decay, bool(np.isfinite(decay) and decay >= 0.0),
+             f"decay rate {decay:.3g} must be >= 0 (Vdot <= -2 a V, eq. lemmaf)"),
+    ]
+
+
+def _partition_checks(data: dict, raw: list, lower: np.ndarray,
+                      upper: np.ndarray) -> list[LmiCheck]:
+    """The partition the controller runs on (``partition.theta``, ``partition.breakpoints``)
+    is the one the LMIs certify: eq. ``par3`` for every slab's (Q_i, f_i)."""
+    theta = np.asarray(_get(data, "partition.theta"), float)
+    bps = np.asarray(_get(data, "partition.breakpoints"), float).ravel()
+    L = len(raw)
+    out = []
+    # the partition covers the box along theta (the bounds were computed slab by slab)
+    lo_box = float(np.sum(np.minimum(theta * lower, theta * upper)))
+    hi_box = float(np.sum(np.maximum(theta * lower, theta * upper)))
+    scale = max(1.0, abs(lo_box), abs(hi_box))
+    ok = (bps.size == L + 1 and bool(np.all(np.isfinite(bps))) and bool(np.all(np.diff(bps) > 0))
+          and theta.shape == lower.shape and bool(np.any(theta != 0)))
+    gap = float("inf")
+    if ok:
+        gap = max(bps[0] - lo_box, hi_box - bps[-1]) / scale
+        ok = gap <= RTOL
+    out.append(_row("partition.breakpoints", None, gap, ok,
+                    f"{L + 1} strictly increasing breakpoints covering theta^T xbar over the box "
+                    f"[{lo_box:.6g}, {hi_box:.6g}]"))
+    if bps.size != L + 1:
+        return out
+    for i, s in enumerate(raw):
+        lo, hi = float(bps[i]), float(bps[i + 1])
+        g = max(_rel_gap(s["lower"], lo), _rel_gap(s["upper"], hi), _rel_gap(s["theta"], theta))
+        out.append(_row("partition.slab", i, g, g <= RTOL,
+                        f"slabs[{i}] lower/upper/theta must be breakpoints [{i}], [{i + 1}] and "
+                        "partition.theta"))
+        width = hi - lo
+        Q = (2.0 * theta / width).reshape(1, -1)
+        f = -(hi + lo) / width
+        g = max(_rel_gap(np.asarray(s["Q"], float).reshape(1, -1), Q), _rel_gap(s["f"], f))
+        out.append(_row("partition.par3", i, g, g <= RTOL,
+                        f"slabs[{i}] Q, f must be 2 theta^T/(hi - lo), -(hi + lo)/(hi - lo) "
+                        "(eq. par3) of the partition"))
+        inside = lo < 0.0 < hi
+        out.append(_row("partition.origin", i, 0.0 if bool(s["contains_origin"]) == inside
+                        else 1.0, bool(s["contains_origin"]) == inside,
+                        f"slabs[{i}].contains_origin must be {inside} (lower < 0 < upper)"))
+    return out
+
+
+def _origin_offset_checks(slabs: Sequence[dict]) -> list[LmiCheck]:
+    """The origin slab's blocks (eqs. ``lemmaf``, ``lmi2``) assume Cbar_0 = [C_0; D_0] = 0."""
+    out = []
+    for i, s in enumerate(slabs):
+        if s["contains_origin"]:
+            c = np.concatenate([np.asarray(s["C"], float).ravel(),
+                                np.asarray(s["D"], float).ravel()])
+            v = float(np.max(np.abs(c))) if c.size else 0.0
+            out.append(_row("slab.origin_offset", i, v, v == 0.0,
+                            "the origin slab needs C_0 = 0 and D_0 = 0 (its LMI blocks have no "
+                            "affine term)"))
+    return out
+
+
+def _rows_check(rows, n: int, slabs: Sequence[dict]) -> tuple[LmiCheck, tuple[int, ...] | None]:
+    """``theorem2.rows``: the rows of f left out of the error channel carry no PALM error.
+
+    A row k not in ``rows`` must have the same A_i, B_i rows on every slab and C_i[k] = 0: then
+    (f(0) = 0, the PALM linearises f) the row is affine and e_i's row k vanishes. Necessary
+    only: that the row of f itself is affine is the model's business (``uncertain_rows``).
+    Returns the row and the rows to use for the Theorem 2 blocks (None if malformed).
+    """
+    if rows is None:
+        return _row("theorem2.rows", None, 0.0, True, "all rows of f are uncertain"), None
+    try:
+        idx = [int(r) for r in rows]
+    except (TypeError, ValueError):
+        idx = []
+    if (not idx or len(set(idx)) != len(idx) or any(r < 0 or r >= n for r in idx)
+            or any(isinstance(r, bool) or float(r) != int(r) for r in rows)):
+        return _row("theorem2.rows", None, float("inf"), False,
+                    f"rows {rows!r} must be distinct row indices in [0, {n}), at least one"), None
+    worst = 0.0
+    bad = []
+    for k in sorted(set(range(n)) - set(idx)):
+        A0 = np.asarray(slabs[0]["A"], float)[k]
+        B0 = np.asarray(slabs[0]["B"], float)[k]
+        for s in slabs:
+            g = max(_rel_gap(np.asarray(s["A"], float)[k], A0),
+                    _rel_gap(np.asarray(s["B"], float)[k], B0),
+                    abs(float(np.asarray(s["C"], float).ravel()[k])))
+            if g > RTOL:
+                bad.append(k)
+            worst = max(worst, g)
+    bad = sorted(set(bad))
+    detail = (f"rows {sorted(idx)} uncertain; " + (
+        f"row(s) {bad} of f carry PALM error (A/B rows differ across slabs or C != 0) but are "
+        "left out of the error channel" if bad else "the others are affine and exact"))
+    return _row("theorem2.rows", None, worst, not bad, detail), tuple(sorted(idx))
+
+
+def _bracket(entry, key: str) -> float | None:
+    b = entry.get(key) if isinstance(entry, dict) else None
+    if not isinstance(b, dict) or b.get("lower") is None:
+        return None
+    return float(b["lower"])
+
+
+def _radii(theta: np.ndarray, lo: float, hi: float, lower: np.ndarray,
+           upper: np.ndarray) -> tuple[float, float]:
+    """(lower bound of min ||xbar||, upper bound of max ||xbar||) on {lo <= theta^T xbar <= hi}
+    intersected with the box."""
+    tn = float(np.linalg.norm(theta))
+    rmin = 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi)) / tn
+    a, b = lower.copy(), upper.copy()
+    nz = np.flatnonzero(theta)
+    if nz.size == 1:                        # a slab on one coordinate: clip that axis
+        k = int(nz[0])
+        e1, e2 = sorted((lo / theta[k], hi / theta[k]))
+        a[k], b[k] = max(a[k], e1), min(b[k], e2)
+    rmax = float(np.linalg.norm(np.maximum(np.abs(a), np.abs(b))))
+    return rmin, rmax
+
+
+def _covered(entry: dict, a: float, b: float, rmin: float, rmax: float) -> bool:
+    """Do the slab's certified sups alone prove ``||e|| <= a ||xbar|| + b`` on the slab?
+
+    ``||e|| <= min(R ||xbar||, A)`` with R, A the upper ends of ``error_ratio``/``error_abs``;
+    ``min(R r, A) - a r - b`` is concave in r, so it is checked at r_min, r_max and the kink.
+    """
+    er, ea = entry.get("error_ratio") or {}, entry.get("error_abs") or {}
+    if er.get("upper") is None or ea.get("upper") is None:
+        return False
+    R, A = float(er["upper"]), float(ea["upper"])
+    pts = [rmin, rmax] + ([min(max(A / R, rmin), rmax)] if R > 0 else [])
+    return all(min(R * r, A) <= a * r + b for r in pts)
+
+
+def _eps_checks(data: dict, raw: list, eps: list, lower: np.ndarray,
+                upper: np.ndarray) -> list[LmiCheck]:
+    """Where Theorem 2's eps come from (eq. ``erro1``): ``bounds.record``, ``theorem2.eps`` and
+    ``bounds.attained`` rows.
+
+    ``theorem2.eps`` (slab i): the pair used equals ``slabs[i].eps``; without ``per_slab_eps``
+    it is >= the global value (``bounds.eps_f0.value`` on the origin slab, ``eps_f``/``eps_g``
+    elsewhere); in mode "certified" it is >= the certified upper bound it stands for
+    (``bounds.eps_*.upper``; on the origin slab also ``slabs[o].error_ratio.upper``).
+
+    ``bounds.attained`` (slab i): necessary conditions from the *attained* lower bounds. Origin:
+    eps_f0 >= sup ||e_0||/||xbar|| >= lower. Slab j with (a, b): ||e|| <= a ||xbar|| + b on the
+    slab needs ``ratio_lower <= a + b / r_min`` and ``abs_lower <= a r_max + b`` (r_min, r_max
+    bounds of ||xbar|| on the slab in the box). Failing them, the certificate does not cover
+    the plant: a failure in mode "certified", a warning (ok stays True) for explicit or
+    sampled eps, which the user chose.
+    """
+    mode = str(_get(data, "bounds.mode"))
+    ev = {k: _get(data, f"bounds.{k}") for k in ("eps_f0", "eps_f", "eps_g")}
+    methods = {str(v.get("method")) for v in ev.values()}
+    per_slab = bool(_opt(data, "provenance.options.per_slab_eps", False))
+    out = []
+    ok = mode in ("certified", "sampled", "explicit") and methods == {mode}
+    detail = f"bounds.mode {mode!r}, eps methods {sorted(methods)}"
+    if ok and mode == "explicit":
+        given = _opt(data, "provenance.options.eps", None)
+        values = [float(ev[k]["value"]) for k in ("eps_f0", "eps_f", "eps_g")]
+        if given is not None and _rel_gap(values, given) > RTOL:
+            ok = False
+            detail += f"; eps values {values} differ from options.eps {list(given)}"
+    out.append(_row("bounds.record", None, 0.0 if ok else 1.0, ok, detail))
+    certified = mode == "certified"
+    theta = np.asarray(_get(data, "partition.theta"), float)
+    L = len(raw)
+    if len(eps) != L:
+        out.append(_row("theorem2.eps", None, float("inf"), False,
+                        f"{len(eps)} eps pairs for {L} slabs"))
+        return out
+    val = {k: float(v["value"]) for k, v in ev.items()}
+    up = {k: (None if v.get("upper") is None else float(v["upper"])) for k, v in ev.items()}
+    for i, s in enumerate(raw):
+        a, b = (float(v) for v in eps[i])
+        origin = bool(s["contains_origin"])
+        stored = s.get("eps") or {}
+        short, why = -np.inf, []
+        if not (np.isfinite(a) and np.isfinite(b) and a >= 0 and b >= 0):
+            short, why = np.inf, [f"eps ({a:.4g}, {b:.4g}) must be finite and >= 0"]
+        g = _rel_gap([a, b], [float(stored.get("f", np.nan)), float(stored.get("g", np.nan))])
+        if not g <= RTOL:
+            short = max(short, g if np.isfinite(g) else np.inf)
+            why.append(f"eps used ({a:.6g}, {b:.6g}) differ from slabs[{i}].eps "
+                       f"({stored.get('f')}, {stored.get('g')})")
+        need: list[tuple[str, float, float]] = []     # (what, required, used)
+        if not per_slab:
+            if origin:
+                need.append(("bounds.eps_f0.value", val["eps_f0"], a))
+            else:
+                need += [("bounds.eps_f.value", val["eps_f"], a),
+                         ("bounds.eps_g.value", val["eps_g"], b)]
+        warning = None
+        if certified:
+            if origin:
+                er = s.get("error_ratio") or {}
+                for what, v in (("bounds.eps_f0.upper", up["eps_f0"]),
+                                (f"slabs[{i}].error_ratio.upper", er.get("upper"))):
+                    if v is None:
+                        short, why = np.inf, why + [f"{what} is missing (certified mode)"]
+                    else:
+                        need.append((what, float(v), a))
+            elif not per_slab:
+                for key, used in (("eps_f", a), ("eps_g", b)):
+                    if up[key] is None:
+                        short, why = np.inf, why + [f"bounds.{key}.upper is missing"]
+                    else:
+                        need.append((f"bounds.{key}.upper", up[key], used))
+            elif not _covered(s, a, b, *_radii(theta, float(s["lower"]), float(s["upper"]),
+                                                lower, upper)):
+                warning = ("per-slab certified pair: design.json records no per-slab upper "
+                           "bound of it, only the attained lower bounds are re-checked")
+        for what, req, used in need:
+            sh = _short(req, used)
+            if sh > RTOL:
+                why.append(f"eps {used:.6g} below {what} = {req:.6g}")
+            short = max(short, sh)
+        out.append(_row("theorem2.eps", i, 0.0 if short == -np.inf else short, short <= RTOL,
+                        "; ".join(why) or f"eps ({a:.6g}, {b:.6g}) as recorded in bounds",
+                        warning))
+    # necessary conditions from the attained lower bounds
+    f0_lower = ev["eps_f0"].get("lower")
+    for i, s in enumerate(raw):
+        a, b = (float(v) for v in eps[i])
+        lo, hi = float(s["lower"]), float(s["upper"])
+        rl = _bracket(s, "error_ratio")
+        conds: list[tuple[str, float, float]] = []
+        if s["contains_origin"]:
+            lows = [v for v in (rl, f0_lower) if v is not None]
+            if lows:
+                conds.append(("sup ||e_0||/||xbar||", max(float(v) for v in lows), a))
+        else:
+            rmin, rmax = _radii(theta, lo, hi, lower, upper)
+            al = _bracket(s, "error_abs")
+            if rl is not None and rmin > 0:
+                conds.append(("sup ||e||/||xbar|| (vs eps_f + eps_g/r_min)", rl, a + b / rmin))
+            if al is not None:
+                conds.append(("sup ||e|| (vs eps_f r_max + eps_g)", al, a * rmax + b))
+        short, why = -np.inf, []
+        for what, req, have in conds:
+            sh = _short(req, have)
+            short = max(short, sh)
+            if sh > RTOL:
+                why.append(f"{what}: attained {req:.4g} > {have:.4g}")
+        bad = short > RTOL
+        msg = "; ".join(why)
+        if bad and not certified:
+            msg = (f"{mode} eps do not bound the PALM error on slab {i} ({msg}): the certificate "
+                   "does not cover the plant")
+        out.append(_row("bounds.attained", i, short if conds else 0.0, not (bad and certified),
+                        msg or "eps not below the attained lower bounds",
+                        msg if bad and not certified else None))
+    return out
+
+
+def _theorem1_checks(data: dict, S: np.ndarray, n: int, rows, eps: list,
+                     L: int) -> list[LmiCheck]:
+    """Theorem 1 (eqs. ``cont``, ``errd``): gamma, delta > 0, alpha_i >= eps_g,i ||S_x E||_2,
+    upsilon_coeff_i >= eps_f,i ||S_x E||_2."""
+    gamma = float(_get(data, "gains.gamma"))
+    delta = float(_get(data, "gains.delta"))
+    alpha = [float(v) for v in _get(data, "gains.alpha")]
+    ups = [float(v) for v in _get(data, "gains.upsilon_coeff")]
+    out = [_row("theorem1.gamma", None, gamma, bool(np.isfinite(gamma) and gamma > 0),
+                f"gamma {gamma:.3g} must be > 0 (eq. cont)"),
+           _row("theorem1.delta", None, delta, bool(np.isfinite(delta) and delta > 0),
+                f"delta {delta:.3g} must be > 0 (s/(||s|| + delta), eq. cont)")]
+    if len(alpha) != L or len(ups) != L or len(eps) != L:
+        out.append(_row("theorem1.alpha", None, float("inf"), False,
+                        "gains.alpha, gains.upsilon_coeff need one entry per slab"))
+        return out
+    Sx = S[:, :n] @ _selector(n, rows)
+    nS = float(np.linalg.norm(Sx, 2)) if Sx.size else 0.0
+    for i in range(L):
+        ef, eg = (float(v) for v in eps[i])
+        for label, have, e, what in (("theorem1.alpha", alpha[i], eg, "eps_g"),
+                                     ("theorem1.upsilon", ups[i], ef, "eps_f")):
+            need = e * nS
+            sh = _short(need, have) if need > 0 else (0.0 if have >= 0 else np.inf)
+            out.append(_row(label, i, sh, bool(np.isfinite(have)) and sh <= RTOL,
+                            f"{label.split('.')[1]} {have:.6g} must be >= {what} ||S_x E|| = "
+                            f"{need:.6g} (eq. errd)"))
+    return out
+
+
+def check_tree(data: dict) -> tuple[LmiCheck, ...]:
+    """Re-check every LMI stored in a design.json tree, with numpy only, and every number
+    that decides it against the records it must agree with.
+
+    Reads ``slabs`` (A, B, C, Q, f, contains_origin, eps, brackets), ``partition``, ``region``,
+    ``bounds``, ``gains`` (K, D, S, alpha, upsilon_coeff, gamma, delta) and ``certificate``
+    (``scaling``, ``margin``, ``lemma1`` W/lambda/decay_rate, ``theorem2`` P/eta0/eta/eps/form/
+    rows, ``invariant_set`` P/level) and rebuilds Lemma 1 (eq. ``lemmaf``) with
+    ``H_i = K_i W`` from the *stored gains* (so the certificate is of what is rendered),
+    Theorem 2 (eq. ``lmi2``) and the invariant-set blocks; then the record checks:
+
+    - ``certificate.margin`` (>= MARGIN_FLOOR), ``lemma1.decay_rate`` (>= 0);
+    - ``lemma1.gain``: the stored K_i equal H_i W^-1 of the stored H;
+    - ``theorem2.rows``: rows left out of the error channel are affine and exact on every slab;
+    - ``slab.origin_offset``: Cbar_0 = [C_0; D_0] = 0 on the origin slab;
+    - ``partition.breakpoints``, ``partition.slab``, ``partition.par3``, ``partition.origin``:
+      the partition the controller runs on is the certified one (eq. ``par3``);
+    - ``bounds.record``, ``theorem2.eps``, ``bounds.attained``: the eps of Theorem 2 are the
+      ones the bounds record (eq. ``erro1``), see :func:`_eps_checks`;
+    - ``theorem1.gamma``, ``theorem1.delta``, ``theorem1.alpha``, ``theorem1.upsilon``
+      (eqs. ``cont``, ``errd``).
 
     Returns
     -------
     tuple of LmiCheck
-        One row per LMI (label, slab, max eigenvalue, ok). A malformed tree gives a single
-        failing row labelled ``certificate.missing`` naming the key.
+        One row per LMI or record check (label, slab, value, ok, warning, detail), the LMI
+        rows first. When the LMI blocks cannot be built (a missing key, a wrong shape, absent
+        multipliers) the first row is a failing ``certificate.missing:<key>`` or
+        ``certificate.malformed:<error>``, followed by the record checks that could still be
+        read (they often name the edit).
     """
+    lmi = _guarded(_lmi_rows, data)
+    record = _guarded(_record_rows, data)
+    if not lmi[0].label.startswith("certificate.") or lmi[0].ok:
+        return lmi + record
+    # a malformed LMI section: its row first (the one the CLI names), then whatever record
+    # checks could still be read (they often say what was edited)
+    return lmi + tuple(r for r in record if not r.label.startswith("certificate."))
+
+
+_ERRORS = (TypeError, ValueError, IndexError, AttributeError, np.linalg.LinAlgError)
+
+
+def _guarded(fn, data: dict) -> tuple[LmiCheck, ...]:
+    """Run one section of :func:`check_tree`; a malformed tree gives one failing row."""
     try:
-        states = _get(data, "system.states")
-        n = len(states)
-        h = np.asarray(_get(data, "certificate.scaling"), float)
-        margin = float(_get(data, "certificate.margin"))
-        K = _get(data, "gains.K")
-        D = _get(data, "gains.D")
-        S = np.asarray(_get(data, "gains.S"), float)
-        slabs = []
-        for i, s in enumerate(_get(data, "slabs")):
-            slabs.append({"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
-                          "contains_origin": bool(s["contains_origin"]), "K": K[i],
-                          "D": D[i]})
-        l1 = _get(data, "certificate.lemma1")
-        t2 = _get(data, "certificate.theorem2")
-        decay = float(_opt(l1, "decay_rate",
-                           _opt(data, "provenance.options.decay_rate", 0.0)))
-        checks = list(check_blocks(lemma1_blocks(h, n, slabs, l1["W"], l1["H"], l1["lambda"],
-                                                 decay), margin))
-        # K_i = H_i W^-1 (Lemma 1) must be the gains actually stored.
-        W = np.asarray(l1["W"], float)
-        for i, s in enumerate(slabs):
-            Kl = np.linalg.solve(W.T, np.asarray(l1["H"][i], float).T).T
-            Kz = np.asarray(s["K"], float) / h[n:, None] * h[None, :]
-            Klz = Kl / h[n:, None] * h[None, :]
-            gap = float(np.max(np.abs(Kz - Klz)) / max(1.0, float(np.max(np.abs(Klz)))))
-            checks.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
-        form = str(_opt(t2, "form", "paper"))
-        rows = _opt(t2, "rows", None)
-        checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
-                                               t2["eps"], form=form, rows=rows), margin)
-        inv = _opt(data, "certificate.invariant_set", None)
-        if inv is not None:
-            lower = np.asarray(_get(data, "region.lower"), float)
-            upper = np.asarray(_get(data, "region.upper"), float)
-            checks += check_blocks(invariant_blocks(h, lower, upper, inv["P"], inv["level"]),
-                                   margin)
-            gap = float(np.max(np.abs(np.asarray(inv["P"], float) - np.asarray(t2["P"], float))
-                               * np.outer(h, h)))
-            checks.append(LmiCheck("invariant.lyapunov", None, gap, gap <= 1e-9))
+        return tuple(fn(data))
     except KeyError as exc:
         return (LmiCheck(f"certificate.missing:{exc.args[0]}", None, float("inf"), False),)
-    except (TypeError, ValueError, IndexError, np.linalg.LinAlgError) as exc:
+    except _ERRORS as exc:
         return (LmiCheck(f"certificate.malformed:{type(exc).__name__}", None, float("inf"),
                          False),)
-    return tuple(checks)
+
+
+def _slab_dicts(data: dict) -> tuple[int, list, list[dict]]:
+    n = len(_get(data, "system.states"))
+    K = _get(data, "gains.K")
+    D = _get(data, "gains.D")
+    raw = _get(data, "slabs")
+    slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
+              "contains_origin": bool(s["contains_origin"]), "K": K[i], "D": D[i]}
+             for i, s in enumerate(raw)]
+    return n, raw, slabs
+
+
+def _decay(data: dict) -> float:
+    l1 = _get(data, "certificate.lemma1")
+    return float(_opt(l1, "decay_rate", _opt(data, "provenance.options.decay_rate", 0.0)))
+
+
+def _lmi_rows(data: dict) -> list[LmiCheck]:
+    """Lemma 1 (of the stored gains), Theorem 2 and the invariant-set blocks."""
+    n, raw, slabs = _slab_dicts(data)
+    h = np.asarray(_get(data, "certificate.scaling"), float)
+    margin = float(_get(data, "certificate.margin"))
+    S = np.asarray(_get(data, "gains.S"), float)
+    l1 = _get(data, "certificate.lemma1")
+    t2 = _get(data, "certificate.theorem2")
+    W = np.asarray(l1["W"], float)
+    # Lemma 1 of the stored gains: H_i := K_i W (K_i = H_i W^-1, eq. lemmaf)
+    HK = [np.asarray(s["K"], float) @ W for s in slabs]
+    checks = list(check_blocks(lemma1_blocks(h, n, slabs, W, HK, l1["lambda"], _decay(data)),
+                               margin))
+    # the stored H agrees with the stored gains (a file whose two copies disagree is corrupt)
+    for i, s in enumerate(slabs):
+        Kl = np.linalg.solve(W.T, np.asarray(l1["H"][i], float).T).T
+        Kz = np.asarray(s["K"], float) / h[n:, None] * h[None, :]
+        Klz = Kl / h[n:, None] * h[None, :]
+        gap = float(np.max(np.abs(Kz - Klz)) / max(1.0, float(np.max(np.abs(Klz)))))
+        checks.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
+    form = str(_opt(t2, "form", "paper"))
+    _, rows = _rows_check(_opt(t2, "rows", None), n, slabs)
+    checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
+                                           list(t2["eps"]), form=form, rows=rows), margin)
+    inv = _opt(data, "certificate.invariant_set", None)
+    if inv is not None:
+        lower = np.asarray(_get(data, "region.lower"), float)
+        upper = np.asarray(_get(data, "region.upper"), float)
+        checks += check_blocks(invariant_blocks(h, lower, upper, inv["P"], inv["level"]),
+                               margin)
+        gap = float(np.max(np.abs(np.asarray(inv["P"], float) - np.asarray(t2["P"], float))
+                           * np.outer(h, h)))
+        checks.append(LmiCheck("invariant.lyapunov", None, gap, gap <= 1e-9))
+    return checks
+
+
+def _record_rows(data: dict) -> list[LmiCheck]:
+    """The numbers that decide the LMIs, against the records they must agree with."""
+    n, raw, slabs = _slab_dicts(data)
+    margin = float(_get(data, "certificate.margin"))
+    S = np.asarray(_get(data, "gains.S"), float)
+    t2 = _get(data, "certificate.theorem2")
+    eps = list(t2["eps"])
+    lower = np.asarray(_get(data, "region.lower"), float)
+    upper = np.asarray(_get(data, "region.upper"), float)
+    rows_row, rows = _rows_check(_opt(t2, "rows", None), n, slabs)
+    checks = _scalar_checks(margin, _decay(data))
+    checks.append(rows_row)
+    checks += _origin_offset_checks(slabs)
+    checks += _partition_checks(data, raw, lower, upper)
+    checks += _eps_checks(data, raw, eps, lower, upper)
+    checks += _theorem1_checks(data, S, n, rows, eps, len(raw))
+    return checks

@@ -8,8 +8,11 @@ Remark 3.1; these starts carry their ``u(0)`` component), half uniformly over X 
 
 Outcomes: ``converged`` (stayed in X x U and ``||x||`` settled below its tolerance by ``t_end``),
 ``stayed`` (stayed but did not settle), ``left`` (left X x U; the time and face are kept),
-``failed`` (the integrator gave up). Every start inside the certified set that does not converge
-is a soundness failure of the certificate and is listed with its start, never dropped.
+``failed`` (the integrator gave up). Every start inside the certified set that leaves X x U or
+fails is listed with its start, never dropped: the certificate covers the ideal sliding motion
+(s = 0), so such a start means the smoothed sign's boundary layer (or explicit eps below the true
+error) broke what the certificate promises for the real loop — a soundness failure of the tool's
+claim, which the Monte Carlo exists to expose.
 """
 
 from __future__ import annotations

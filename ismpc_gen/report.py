@@ -307,6 +307,13 @@ def _certificate_section(d: Design) -> list[str]:
     lc = largest_certified(d)
     names = d.states + d.inputs
     lines += [f"{{xbar : xbar^T P xbar <= {_g(inv['level'])}}} with P = {_mat(inv['P'])}.", ""]
+    lines += ["It is certified for the ideal sliding motion (s = 0, eq. `eqslm`) of the PALM with "
+              "the eps above; the real loop's smoothed sign keeps s small but not zero, which "
+              "the Monte Carlo below measures.", ""]
+    if d.data["bounds"].get("mode") == "explicit":
+        lines += ["**Conditional on explicit eps:** the eps used are the spec's explicit values. "
+                  "Where they are below the certified sup of the true error (table above), the "
+                  "set is certified for that uncertainty level only, not for this plant.", ""]
     # An angle-like x1 (its range within [-pi, pi]) is also given in degrees.
     angle = bool(-math.pi <= d.lower[0] and d.upper[0] <= math.pi)
     rows = [[v, _g(a) + (f" ({_g(math.degrees(a))} deg)" if k == 0 and angle else ""), _g(b)]

@@ -41,7 +41,11 @@ Pipeline of one attempt (Algorithm 2, steps 2-3):
    homogeneous in (P, eta), so these only fix the scale) and minimises ``sum_k P_z,kk`` over the
    states (maximises the set along the state axes). Soundness: on the box the error bounds hold,
    so V decreases on every slab of the box; a sublevel set inside the box is therefore
-   invariant, and its sliding motion never leaves X x U (Remark 3.1 made certain).
+   invariant for the *ideal* sliding motion (s = 0, eq. ``eqslm``), which then never leaves
+   X x U (Remark 3.1). The real loop with the smoothed sign s/(||s|| + delta) keeps s small but
+   not zero, so its state differs from the sliding motion by R2 S_u^-1 s: the Monte Carlo
+   measures that margin, it is not proved. With ``bounds`` "explicit" the set is certified only
+   for the eps given, not for the plant's true error.
 5. Theorem 1 (eqs. ``cont``, ``errd``): ``alpha_0 = 0``, ``alpha_j = eps_g,j ||S_x E||``,
    ``upsilon_coeff_i = eps_f,i ||S_x E||`` (E = I unless structured uncertainty is on).
 

@@ -16,7 +16,12 @@ temporary work directory.
     rejected call keeps the state) and over the test program; valgrind memcheck on the test
     program; ``nm``: every exported symbol (and every header macro, typedef and enum constant)
     carries the prefix; the ``c/CMakeLists.txt`` library target built with
-    ``add_subdirectory`` under the caller's flags only (when cmake exists).
+    ``add_subdirectory`` under the caller's flags only (when cmake exists); the library
+    compiled with ``-O2 -ffast-math`` (:data:`FASTMATH`, strict warnings, gcc and clang, both
+    precisions) and linked into the test program and the fuzz driver, which stay IEEE-compiled
+    so that their own NaN checks are honest: the statuses, regions and the kept state must be
+    exact, the values within :data:`FASTMATH_TOLERANCE` (fast-math reassociates and contracts,
+    and gcc's ``crtfastmath.o`` turns on flush-to-zero).
 ``cortex-m4``
     the single-precision rendering built with ``arm-none-eabi-gcc`` for a Cortex-M4F
     (:data:`M4_FLAGS`, strict warnings), newlib nano + semihosting (rdimon), the
@@ -26,7 +31,8 @@ temporary work directory.
     the library's ``.text/.data/.bss`` (``arm-none-eabi-size``) and its worst stack use: the
     ``-fstack-usage`` frames along the ``-fcallgraph-info`` call graph, and the same through
     the linked image's disassembly (libc/libm included; the two must agree on every library
-    frame). The double rendering runs there too (software double on the FPv4-SP).
+    frame). The double rendering runs there too (software double on the FPv4-SP), and the
+    single one once more with the library compiled with ``-ffast-math``.
 
 The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
 on the integral surface of eq. ``resurf``); the test vectors come from that reference.
@@ -63,11 +69,17 @@ SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-r
             "-fno-omit-frame-pointer", "-g", "-O1")
 #: Cortex-M4F code generation (hard-float ABI, single-precision FPU).
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
+#: Flags of the fast-math library build (common in Cortex-M firmware): ``-ffinite-math-only``
+#: lets compilers fold ``isfinite()`` away, so the generated code tests the bit pattern.
+FASTMATH = ("-O2", "-ffast-math")
+#: Relative tolerance of the vector replay against a fast-math library (the committed vectors'
+#: own tolerance is 1e-12 double / 1e-4 single; statuses and regions stay exact).
+FASTMATH_TOLERANCE = {"double": 1e-9, "single": 1e-3}
 #: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
 FUZZ_STEPS = 100_000
 TARGETS = ("host", "cortex-m4")
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
-HOST_CHECKS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake")
+HOST_CHECKS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake", "fastmath")
 
 #: tool -> Debian package that provides it (for the ToolchainError hint).
 APT_PACKAGES = {
@@ -367,6 +379,28 @@ def render_into(design: Design, root: Path, precision: str) -> Rendering:
         p.write_bytes(data)
     (root / "design.json").write_bytes(design.to_json())
     return _rendering(root, design, precision)
+
+
+def loosened(r: Rendering, root: Path, tolerance: float) -> Rendering:
+    """Copy ``r``'s ``c/`` and ``vectors/`` into ``root`` with the vectors' relative tolerance
+    (``<PREFIX>_VEC_TOLERANCE``) set to ``tolerance``; for replays that may differ from the
+    reference in the last bits (fast-math). Everything else is byte for byte the same;
+    ``root == r.root`` edits the header in place."""
+    if Path(root).resolve() != Path(r.root).resolve():
+        for sub in ("c", "vectors"):
+            if (root / sub).exists():
+                shutil.rmtree(root / sub)
+            shutil.copytree(r.root / sub, root / sub)
+    vec = root / "vectors" / f"{r.prefix}_vectors.h"
+    text = vec.read_text(encoding="utf-8")
+    lit = repr(float(tolerance)) + ("f" if r.precision == "single" else "")
+    text, count = re.subn(rf"^(#define {re.escape(r.macro)}_VEC_TOLERANCE )\S+",
+                          lambda m: m[1] + lit, text, count=1, flags=re.M)
+    if count != 1:
+        raise InputError(f"{vec.name} defines no {r.macro}_VEC_TOLERANCE", field="verify",
+                         hint="Consider re-rendering the design with `ismpc-gen render`")
+    vec.write_text(text, encoding="utf-8")
+    return Rendering(root, r.name, r.precision)
 
 
 def header_precision(r: Rendering) -> str:
@@ -712,7 +746,7 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         return True, (f"render.render(design, precision={other_precision!r}) into a scratch "
                       "directory")
 
-    if not (steps.want("vectors") or steps.want("sanitize")):
+    if not (steps.want("vectors") or steps.want("sanitize") or steps.want("fastmath")):
         pass
     elif steps.run(f"render {other_precision}", render_other):
         for cc in ("gcc", "clang"):
@@ -758,7 +792,56 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         steps.run(f"asan+ubsan fuzz {other_precision} (clang)", lambda: fuzz(other[0], "clang"),
                   "sanitize")
 
-    # 4. valgrind memcheck on the test program (gcc -O2 -g build)
+    # 4. the library under -ffast-math, in the IEEE-compiled test program and fuzz driver
+    def fastmath(r: Rendering, cc: str):
+        fdir = work / f"fastmath.{r.precision}.{cc}"
+        fdir.mkdir(exist_ok=True)
+        tol = FASTMATH_TOLERANCE[r.precision]
+        loose = loosened(r, fdir / "tree", tol)
+        lib = fdir / f"{r.prefix}.o"
+        res = _compile(cc, [*STRICT_C, *FASTMATH], [loose.source], lib, link=False,
+                       includes=loose.includes)
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} {' '.join(FASTMATH)} (strict) on "
+                                        f"{r.source.name}")
+        # linking with -ffast-math adds gcc's crtfastmath.o (flush-to-zero), as firmware would
+        link = ["-ffast-math", "-lm"]
+        exe = fdir / "test"
+        res = _compile(cc, ["-std=c99", "-O2"], [loose.test_program, lib], exe, link=True,
+                       includes=loose.includes, libs=link)
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} build of {r.test_program.name} against the "
+                                        "fast-math library")
+        vec = _run([str(exe)], cwd=fdir, timeout=300)
+        (fdir / "fuzz_config.h").write_text(fuzz_config(
+            design, header_flags(r.header, r.macro), steps=fuzz_steps, seed=seed,
+            single=r.precision == "single"), encoding="utf-8")
+        fexe = fdir / "fuzz"
+        res = _run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", *_harness_macros(r), "-I",
+                    str(fdir), *loose.includes, str(tdir / "fuzz_driver.c"), str(lib),
+                    "-o", str(fexe), *link], cwd=fdir)
+        if res.returncode != 0:
+            return False, _failure(res, f"{cc} build of the fuzz driver against the fast-math "
+                                        "library")
+        fz = _run([str(fexe)], cwd=fdir, timeout=600)
+        ok = vec.returncode == 0 and fz.returncode == 0
+        parts = [f"library {' '.join(FASTMATH)}: no warnings under the strict flags"]
+        parts.append(_tail(vec.stdout, 1) if vec.returncode == 0 else _failure(
+            vec, f"{r.test_program.name} against the fast-math library (tolerance {tol:g}, "
+                 "statuses and regions exact)"))
+        parts.append(_tail(fz.stdout, 1) if fz.returncode == 0 else _failure(
+            fz, "fuzz driver against the fast-math library", head=True))
+        return ok, "\n".join(parts)
+
+    for cc in ("gcc", "clang"):
+        steps.run(f"fast-math {committed.precision} ({cc})",
+                  lambda cc=cc: fastmath(committed, cc), "fastmath")
+    if other:
+        for cc in ("gcc", "clang"):
+            steps.run(f"fast-math {other_precision} ({cc})",
+                      lambda cc=cc: fastmath(other[0], cc), "fastmath")
+
+    # 5. valgrind memcheck on the test program (gcc -O2 -g build)
     def memcheck():
         exe = exes.get(f"{committed.precision}.gcc")
         if exe is None:
@@ -776,7 +859,7 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         return True, "0 errors, no leaks"
     steps.run("valgrind memcheck", memcheck, "memcheck")
 
-    # 5. nm: every exported symbol carries the prefix (C and C++ objects)
+    # 6. nm: every exported symbol carries the prefix (C and C++ objects)
     def nm_check():
         bad: list[str] = []
         shown = []
@@ -802,7 +885,7 @@ def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
                       f"{committed.prefix}_/{committed.macro}_ ({', '.join(shown)} names)")
     steps.run("nm prefix", nm_check, "nm")
 
-    # 6. CMake: add_subdirectory(c) builds the static library with the caller's flags only
+    # 7. CMake: add_subdirectory(c) builds the static library with the caller's flags only
     if shutil.which("cmake") and (committed.root / "c" / "CMakeLists.txt").is_file():
         steps.run("cmake add_subdirectory", lambda: _cmake_check(committed, work / "cmake"),
                   "cmake")
@@ -912,17 +995,20 @@ def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
         double.append(render_into(design, work / "double", "double"))
         return True, "render.render(design, precision='double') into a scratch directory"
 
-    def build_and_run(r: Rendering, tag: str, with_figures: bool):
+    def build_and_run(r: Rendering, tag: str, with_figures: bool,
+                      extra: Sequence[str] = ()):
         bdir = work / f"m4.{tag}"
         bdir.mkdir(exist_ok=True)
         cc = "arm-none-eabi-gcc"
         lib = bdir / f"{r.prefix}.o"
-        lib_flags = [*M4_FLAGS, *STRICT_C, "-O2", "-ffunction-sections", "-fdata-sections"]
+        lib_flags = [*M4_FLAGS, *STRICT_C, "-O2", *extra, "-ffunction-sections",
+                     "-fdata-sections"]
         if with_figures:
             lib_flags += ["-fstack-usage", "-fcallgraph-info=su"]
         res = _compile(cc, lib_flags, [r.source], lib, link=False, includes=r.includes)
         if res.returncode != 0:
-            return False, _failure(res, f"{cc} {' '.join(M4_FLAGS)} (strict) on {r.source.name}")
+            return False, _failure(res, f"{cc} {' '.join([*M4_FLAGS, *extra])} (strict) on "
+                                        f"{r.source.name}")
         elf = bdir / "test.elf"
         keep: list[str] = []
         if with_figures:   # link every public function, so the image's stack covers them all
@@ -991,6 +1077,13 @@ def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
     else:
         steps.skip("cortex-m4 vectors double (qemu, soft double)",
                    "the double-precision rendering failed")
+    if single:
+        def fastmath_single():
+            loose = loosened(single[0], work / "m4.fastmath.tree", FASTMATH_TOLERANCE["single"])
+            return build_and_run(loose, "fastmath", False, ("-ffast-math",))
+        steps.run("cortex-m4 fast-math single (qemu)", fastmath_single)
+    else:
+        steps.skip("cortex-m4 fast-math single (qemu)", "the single-precision rendering failed")
     if single and shutil.which("cmake") and (single[0].root / "c" / "CMakeLists.txt").is_file():
         steps.run("cortex-m4 cmake add_subdirectory", lambda: _cmake_firmware_check(
             single[0], work / "cmake-m4", timeout))
@@ -1039,7 +1132,8 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
         A rendered ``generated/<name>/`` (``design.json``, ``c/``, ``vectors/``).
     target : str
         ``"host"``: gcc/clang C99 + C++, vectors in double and single, ASan+UBSan fuzz,
-        valgrind, ``nm``. ``"cortex-m4"``: cross-build, qemu mps2-an386 run, size, stack.
+        valgrind, ``nm``, CMake, the ``-ffast-math`` library. ``"cortex-m4"``: cross-build,
+        qemu mps2-an386 run (IEEE and fast-math), size, stack.
     progress : Progress
         Reporter for the running step.
     fuzz_steps : int
@@ -1078,7 +1172,7 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     design = load_design(directory)
     committed = _rendering(directory.resolve(), design, "double")
     committed = replace(committed, precision=header_precision(committed))
-    total = 15 if target == "host" else 6
+    total = 19 if target == "host" else 7
     with progress.task(f"verify {design.name} ({target})", total=total) as task:
         steps = _Steps(task, enabled)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
@@ -1102,5 +1196,5 @@ __all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain"
            "require_tool", "exported_symbols", "foreign_symbols", "header_flags",
            "header_names", "parse_stack_usage", "parse_call_graph", "worst_stack",
            "parse_disassembly", "image_stack", "size_of", "render_into", "fuzz_config",
-           "templates_dir", "STRICT_C", "STRICT_CXX", "OPT_LEVELS", "M4_FLAGS", "HOST_CHECKS",
-           "TARGETS"]
+           "templates_dir", "loosened", "STRICT_C", "STRICT_CXX", "OPT_LEVELS", "M4_FLAGS",
+           "FASTMATH", "FASTMATH_TOLERANCE", "HOST_CHECKS", "TARGETS"]

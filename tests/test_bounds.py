@@ -478,3 +478,19 @@ def test_exact_palm_gives_rounding_level_eps(chua):
             if br is not None:
                 assert br.converged and 0.0 <= br.lower <= br.upper < 1e-11
     assert max(b.eps_f0.value, b.eps_f.value, b.eps_g.value) < 1e-11
+
+
+def test_pole_on_the_box_edge_is_an_error_in_certified_mode():
+    """tan(x1) on [-pi/2, pi/2]: the float box stops just short of the pole, so validation
+    passes, but the certified sup is unbounded: a one-line InputError, not eps = inf."""
+    from ismpc_gen.errors import InputError
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import load_spec, parse_spec
+
+    src = load_spec("pendulum").source
+    src = src.replace('x1 = "x2"', 'x1 = "x2 + 0.001*tan(x1)"')
+    src = src.replace("bounds = { eps_f0 = 0.02, eps_f = 0.01, eps_g = 0.35 }",
+                      'bounds = "certified"')
+    palm = build_palm(parse_spec(src))
+    with pytest.raises(InputError, match=r"^region: the sup of .* on slab 0 is unbounded"):
+        compute_bounds(palm, tolerance=0.05)

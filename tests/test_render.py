@@ -323,6 +323,156 @@ def test_c_exports_only_prefixed_symbols(pendulum_design, tmp_path):
                            ("init", "step", "surface", "region", "get_u"))
 
 
+# IEEE 754 patterns: (bits, finite, "small" = |v| <= 1 so no overflow can follow)
+_PATTERNS = {
+    "double": [(0x0000000000000000, True, True), (0x8000000000000000, True, True),
+               (0x0000000000000001, True, True), (0x000FFFFFFFFFFFFF, True, True),
+               (0x0010000000000000, True, True), (0x3FF0000000000000, True, True),
+               (0xBFF0000000000000, True, True), (0x7FEFFFFFFFFFFFFF, True, False),
+               (0xFFEFFFFFFFFFFFFF, True, False), (0x7FF0000000000000, False, False),
+               (0xFFF0000000000000, False, False), (0x7FF8000000000000, False, False),
+               (0xFFF8000000000000, False, False), (0x7FF0000000000001, False, False),
+               (0x7FFFFFFFFFFFFFFF, False, False), (0xFFF4000000000123, False, False)],
+    "single": [(0x00000000, True, True), (0x80000000, True, True), (0x00000001, True, True),
+               (0x007FFFFF, True, True), (0x00800000, True, True), (0x3F800000, True, True),
+               (0xBF800000, True, True), (0x7F7FFFFF, True, False), (0xFF7FFFFF, True, False),
+               (0x7F800000, False, False), (0xFF800000, False, False),
+               (0x7FC00000, False, False), (0xFFC00000, False, False),
+               (0x7F800001, False, False), (0x7FFFFFFF, False, False),
+               (0xFFA00123, False, False)],
+}
+
+
+def _fast_math_probe(p: str, precision: str, nx: int, nxbar: int) -> str:
+    """A C program (IEEE-compiled) feeding every pattern of :data:`_PATTERNS` to init, step (as
+    a component of x, and as dt) and region of the library; one line per call."""
+    bits = "uint64_t" if precision == "double" else "uint32_t"
+    pats = ", ".join(f"{b:#x}u" for b, _, _ in _PATTERNS[precision])
+    return f"""#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+#include "{p}.h"
+typedef {p}_real real_t;
+static const {bits} pats[] = {{ {pats} }};
+/* the state a rejected call must keep: xbar0, I and u, bit for bit */
+static int kept(const {p}_state *a, const {p}_state *b, const real_t *u)
+{{
+    return memcmp(a->xbar0, b->xbar0, sizeof a->xbar0) == 0
+        && memcmp(a->integral, b->integral, sizeof a->integral) == 0
+        && memcmp(a->u, b->u, sizeof a->u) == 0 && memcmp(a->u, u, sizeof a->u) == 0;
+}}
+int main(void)
+{{
+    const real_t base[{nx}] = {{ 0 }};
+    real_t x[{nx}], xb[{nxbar}], u[{nxbar}];
+    {p}_state st, before;
+    int i, j, s;
+    for (i = 0; i < (int)(sizeof pats / sizeof pats[0]); ++i) {{
+        real_t v;
+        memcpy(&v, &pats[i], sizeof v);
+        for (j = 0; j < {nx}; ++j) {{
+            memcpy(x, base, sizeof x);
+            x[j] = v;
+            {p}_init(&st, base, NULL);
+            {p}_step(&st, base, ({p}_real){p.upper()}_SAMPLE_TIME, u);
+            before = st;
+            s = {p}_step(&st, x, ({p}_real){p.upper()}_SAMPLE_TIME, u);
+            printf("x %d %d %d %d %d\\n", i, j, s, st.region, kept(&before, &st, u));
+            printf("init %d %d %d\\n", i, j, {p}_init(&st, x, NULL));
+        }}
+        {p}_init(&st, base, NULL);
+        {p}_step(&st, base, ({p}_real){p.upper()}_SAMPLE_TIME, u);
+        before = st;
+        s = {p}_step(&st, base, v, u);
+        printf("dt %d 0 %d %d %d\\n", i, s, st.region, kept(&before, &st, u));
+        for (j = 0; j < {nxbar}; ++j) {{
+            memset(xb, 0, sizeof xb);
+            xb[j] = v;
+            printf("region %d %d %d\\n", i, j, {p}_region(xb));
+        }}
+    }}
+    return 0;
+}}
+"""
+
+
+@pytest.mark.toolchain
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_c_flags_nonfinite_under_fast_math(pendulum_design, precision, cc, tmp_path):
+    """The library compiled with -O2 -ffast-math (where isfinite() folds to 1) still flags every
+    NaN/Inf bit pattern (quiet, signalling, negative, payloads) as NONFINITE or BAD_DT, keeps
+    the state, and region() gives -1; finite patterns (zeros, denormals) are not flagged."""
+    d = pendulum_design
+    p = f"{d.name}_ismpc"
+    root = write(render.render(d, precision=precision), tmp_path)
+    cdir = root / "c"
+    assert not d.lower[:d.n].max() > 0 and not d.upper[:d.n].min() < 0   # x = 0 is in the box
+    (cdir / "probe.c").write_text(_fast_math_probe(p, precision, d.n, d.N))
+    lib = tmp_path / "lib.o"
+    subprocess.run([need(cc), *WARN, "-O2", "-ffast-math", "-c", str(cdir / f"{p}.c"), "-o",
+                    str(lib)], check=True, capture_output=True, text=True)
+    exe = tmp_path / "probe"
+    # the probe is IEEE-compiled and linked without crtfastmath (no flush-to-zero): only the
+    # library's compile-time folding is under test
+    subprocess.run([need(cc), "-std=c99", "-O2", "-I", str(cdir), str(cdir / "probe.c"),
+                    str(lib), "-o", str(exe), "-lm"], check=True, capture_output=True, text=True)
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True, timeout=60)
+    mod = load_python(root, d.name)
+    rows = [line.split() for line in out.stdout.splitlines()]
+    pats = _PATTERNS[precision]
+    assert len(rows) == len(pats) * (2 * d.n + 1 + d.N)
+    for kind, i, _j, *vals in rows:
+        _, finite, small = pats[int(i)]
+        value = struct.unpack("<d" if precision == "double" else "<f",
+                              pats[int(i)][0].to_bytes(8 if precision == "double" else 4,
+                                                       "little"))[0]
+        assert math.isfinite(value) == finite
+        what = f"{kind} pattern {pats[int(i)][0]:#x}: {vals}"
+        if kind == "x":
+            status, region, kept = map(int, vals)
+            assert status & ~(mod.OUTSIDE_REGION | mod.NONFINITE | mod.BAD_DT) == 0, what
+            if not finite:
+                assert status == mod.NONFINITE and region == -1 and kept == 1, what
+            elif small:
+                assert status == mod.OK and region >= 0, what
+            if status & mod.NONFINITE:
+                assert kept == 1, what
+        elif kind == "init":
+            status = int(vals[0])
+            assert bool(status & mod.NONFINITE) == (not finite), what
+        elif kind == "dt":
+            status, region, kept = map(int, vals)
+            if not (finite and value > 0):
+                assert status == mod.BAD_DT and region == -1 and kept == 1, what
+            else:
+                assert not status & mod.BAD_DT, what
+            if status & mod.NONFINITE:
+                assert kept == 1, what
+        else:
+            region = int(vals[0])
+            if not finite:
+                assert region == -1, what
+            elif small:
+                assert region >= 0, what
+
+
+def test_c_tests_finiteness_on_the_bit_pattern(fixture_design):
+    """No isfinite()/isnan()/isinf() in the controller: -ffast-math folds them. Every check
+    goes through the bit-pattern helper, in both precisions."""
+    for precision in ("double", "single"):
+        src = render.render(fixture_design, precision=precision)[
+            f"c/{fixture_design.name}_ismpc.c"].decode()
+        code = re.sub(r"/\*.*?\*/", " ", src, flags=re.S)
+        assert not re.search(r"\b(isfinite|isnan|isinf|fpclassify|__builtin_is\w+)\b", code)
+        assert re.search(r"static int finite_real\(real_t v\)", code)
+        # dt, and through all_finite: x0/u0 in init, x, the new u and I in step, region
+        assert "finite_real(dt)" in code
+        assert code.count("all_finite(") == 1 + 5   # definition, init, x, u and I, region
+        region = code[code.index(f"int {fixture_design.name}_ismpc_region("):]
+        assert "all_finite(xbar, NXBAR)" in region.split("\n}\n")[0]
+
+
 def _region_points(d):
     c = reference.constants(d)
     k = int(np.argmax(np.abs(c.theta)))

@@ -219,8 +219,7 @@ def test_structured_uncertainty_exact_form_extension():
     assert all(c.ok for c in syn.theorem2.checks)
     tree = design.from_synthesis(syn).data
     t2 = tree["certificate"]["theorem2"]
-    t2.setdefault("form", "exact")
-    t2.setdefault("rows", [0])
+    assert t2["form"] == "exact" and t2["rows"] == [0]     # design.json stores both
     assert all(c.ok for c in certify.check_tree(tree))
     # the same certificate read as the paper's form (S = R2^T P) must not pass
     t2["form"] = "paper"
@@ -234,6 +233,12 @@ def test_per_slab_eps_uses_each_slabs_own_pair():
         assert e == (sb.eps_f, 0.0 if sb.index == b.palm.origin_slab else sb.eps_g)
     nS = np.linalg.norm(syn.S[:, :3], 2)
     assert syn.upsilon_coeff[0] == pytest.approx(b.slabs[0].eps_f * nS)
+    # design.json records no per-slab certified upper bound: the re-check passes, says so
+    checks = certify.check_tree(design.from_synthesis(syn).data)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    eps_rows = [c for c in checks if c.label == "theorem2.eps"]
+    assert len(eps_rows) == 13
+    assert all((c.warning is None) == (c.slab == b.palm.origin_slab) for c in eps_rows)
 
 
 def test_shipped_chua_designs_in_certified_mode_through_the_coupling():

@@ -67,6 +67,16 @@ def corrupt_vectors(root: Path, prefix: str) -> int:
     return count
 
 
+def inject_isfinite(src: Path) -> None:
+    """Put back the finiteness test the generated C had before the fast-math fix: isfinite(),
+    which gcc and clang fold to 1 under -ffast-math (-ffinite-math-only)."""
+    text, count = re.subn(r"(static int finite_real\(real_t v\)\n\{\n).*?\n\}\n",
+                          r"\1    return isfinite(v);\n}\n", src.read_text(encoding="utf-8"),
+                          count=1, flags=re.S)
+    assert count == 1
+    src.write_text(text, encoding="utf-8")
+
+
 def step(report: verify.VerifyReport, name: str) -> verify.VerifyStep:
     rows = [s for s in report.steps if s.name == name]
     assert rows, f"no step {name!r} in {[s.name for s in report.steps]}"
@@ -215,6 +225,30 @@ def test_fuzz_config_carries_box_flags_and_steps(pendulum_design):
     text = verify.fuzz_config(pendulum_design, {"NONFINITE": 2, "OUTSIDE_REGION": 1},
                               steps=1, seed=1, single=False)
     assert "#define FUZZ_DT_FLAG 2" in text and "#define FUZZ_BAD_DT 0" in text
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_loosened_copy_changes_only_the_tolerance(tmp_path, pendulum_design, precision):
+    root = render_to(pendulum_design, tmp_path / "p", precision=precision)
+    r = verify.Rendering(root, "pendulum", precision)
+    loose = verify.loosened(r, tmp_path / "loose", 1e-9)
+    assert loose.root == tmp_path / "loose" and loose.precision == precision
+    for rel in ("c/pendulum_ismpc.c", "c/pendulum_ismpc.h", "c/pendulum_ismpc_test.c"):
+        assert (loose.root / rel).read_bytes() == (root / rel).read_bytes()
+    old = (root / "vectors" / "pendulum_ismpc_vectors.h").read_text().splitlines()
+    new = (loose.root / "vectors" / "pendulum_ismpc_vectors.h").read_text().splitlines()
+    diff = [(a, b) for a, b in zip(old, new) if a != b]
+    assert len(old) == len(new) and len(diff) == 1
+    m = re.match(r"#define PENDULUM_ISMPC_VEC_TOLERANCE (\S+?)(f?)\s+/\*", diff[0][1])
+    assert m and float(m[1]) == 1e-9 and (m[2] == "f") == (precision == "single")
+    # a loosened copy of a loosened copy replaces the old tree
+    again = verify.loosened(loose, tmp_path / "loose", 1e-6)
+    assert "VEC_TOLERANCE 1e-06" in (again.root / "vectors" / "pendulum_ismpc_vectors.h"
+                                     ).read_text()
+    vec = root / "vectors" / "pendulum_ismpc_vectors.h"
+    vec.write_text(vec.read_text().replace("PENDULUM_ISMPC_VEC_TOLERANCE", "OTHER_NAME"))
+    with pytest.raises(InputError, match=r"defines no PENDULUM_ISMPC_VEC_TOLERANCE"):
+        verify.loosened(r, tmp_path / "broken", 1e-9)
 
 
 def test_report_table_lists_every_step():
@@ -410,6 +444,36 @@ def test_fuzz_detects_injected_bugs(tmp_path, pendulum_design, bug):
 
 
 @pytest.mark.toolchain
+def test_host_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_design):
+    """The library built with -O2 -ffast-math keeps the flags and the state; the pre-fix
+    isfinite() check passes every IEEE step but fails the fast-math ones (NaN input gave
+    OUTSIDE_REGION instead of NONFINITE, and u became NaN for good)."""
+    need(*HOST)
+    root = render_to(pendulum_design, tmp_path / "pendulum")
+    rep = verify.verify(root, target="host", checks=["fastmath"], fuzz_steps=20_000)
+    names = ["fast-math double (gcc)", "fast-math double (clang)", "fast-math single (gcc)",
+             "fast-math single (clang)"]
+    assert [s.name for s in rep.steps] == ["render single", *names]
+    assert rep.ok, "\n".join(rep.lines())
+    for name in names:
+        detail = step(rep, name).detail
+        assert "-ffast-math: no warnings" in detail
+        assert re.search(r"worst relative error \S+ \(tolerance (1e-09|0.001)\): PASS", detail)
+        assert re.search(r"fuzz: 20000 step calls .*, 0 violations$", detail, flags=re.M)
+
+    inject_isfinite(root / "c" / "pendulum_ismpc.c")
+    rep = verify.verify(root, target="host", checks=["fastmath", "vectors"], fuzz_steps=20_000)
+    for cc in ("gcc", "clang"):
+        assert step(rep, f"vectors double ({cc})").ok      # invisible without fast-math
+        bad = step(rep, f"fast-math double ({cc})")
+        assert not bad.ok
+        assert "non-finite x without the NONFINITE flag" in bad.detail, bad.detail
+        assert "u is not finite after a finite init" in bad.detail
+        assert re.search(r"init status \d+, expected 2", bad.detail), bad.detail
+        assert step(rep, f"fast-math single ({cc})").ok    # re-rendered from design.json
+
+
+@pytest.mark.toolchain
 @pytest.mark.parametrize("name", sorted(p.parent.name for p in
                                         (ROOT / "generated").glob("*/design.json")) or ["-"])
 def test_committed_generated_passes_host_verification(name):
@@ -455,6 +519,7 @@ def test_cortex_m4_verification_passes(tmp_path, pendulum_design):
         "\n".join(rep.lines())
     assert step(rep, "cortex-m4 vectors single (qemu)").ok
     assert step(rep, "cortex-m4 vectors double (qemu, soft double)").ok
+    assert "(tolerance 0.001): PASS" in step(rep, "cortex-m4 fast-math single (qemu)").detail
     assert rep.text is not None and rep.text > 0
     assert rep.elf_text > rep.text                 # the image holds libc too
     fns = {s.function: s for s in rep.stack}
@@ -504,6 +569,18 @@ def test_casadi_comparator_matches_the_reference(pendulum_design, mimo_design):
 
     for design in (pendulum_design, mimo_design):
         assert codegen.casadi_agreement(design, steps=150) < 1e-12
+
+
+@pytest.mark.toolchain
+def test_cortex_m4_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_design):
+    need(*M4)
+    root = render_to(pendulum_design, tmp_path / "pendulum", precision="single")
+    inject_isfinite(root / "c" / "pendulum_ismpc.c")
+    rep = verify.verify(root, target="cortex-m4")
+    assert step(rep, "cortex-m4 vectors single (qemu)").ok   # IEEE build: no symptom
+    bad = step(rep, "cortex-m4 fast-math single (qemu)")
+    assert not bad.ok and "exit status 1" in bad.detail
+    assert re.search(r"status \d+, expected [24]\b", bad.detail), bad.detail
 
 
 @pytest.mark.toolchain

@@ -16,7 +16,10 @@
  *     probe step bit for bit;
  *   - u stays finite after a finite init (overflow is flagged and the state kept);
  *   - region() is -1 outside the box, a valid slab strictly inside it, never anything else.
- * Exit status 0 when every check held, 1 otherwise (the first violations are printed). */
+ * Exit status 0 when every check held, 1 otherwise (the first violations are printed).
+ * The driver tests finiteness on the bit pattern (finite_bits), never with isfinite(): verify
+ * also links it against a library compiled with -ffast-math, and the oracle must stay honest
+ * even if the driver itself is built that way. */
 #include <float.h>
 #include <math.h>
 #include <stdint.h>
@@ -69,11 +72,26 @@ static double uniform(void)
     return (double)(next_u64() >> 11) * (1.0 / 9007199254740992.0);
 }
 
+/* distinct violation messages (string literals, compared by address) and their counts */
+#define MAX_KINDS 16
+static const char *kinds[MAX_KINDS];
+static long kind_count[MAX_KINDS];
+static int nkinds = 0;
+
 static void fail(const char *what, long step)
 {
+    int i;
     ++violations;
     if (violations <= 20) {
         printf("violation at call %ld: %s\n", step, what);
+    }
+    for (i = 0; i < nkinds && kinds[i] != what; ++i) {
+    }
+    if (i == nkinds && nkinds < MAX_KINDS) {
+        kinds[nkinds++] = what;
+    }
+    if (i < nkinds) {
+        ++kind_count[i];
     }
 }
 
@@ -129,11 +147,25 @@ static real random_dt(void)
     }
 }
 
+/* IEEE 754 binary32/binary64: NaN and +-Inf are exactly the all-ones exponents. */
+static int finite_bits(real v)
+{
+    if (sizeof v == sizeof(uint64_t)) {
+        uint64_t b = 0u;
+        memcpy(&b, &v, sizeof v);
+        return ((b >> 52) & 0x7FFu) != 0x7FFu;
+    } else {
+        uint32_t b = 0u;
+        memcpy(&b, &v, sizeof b);
+        return ((b >> 23) & 0xFFu) != 0xFFu;
+    }
+}
+
 static int all_finite(const real *v, int n)
 {
     int k;
     for (k = 0; k < n; ++k) {
-        if (!isfinite(v[k])) {
+        if (!finite_bits(v[k])) {
             return 0;
         }
     }
@@ -168,6 +200,11 @@ static void check_region(long step)
     int k, r, inside = 1, outside = 0;
     for (k = 0; k < NB; ++k) {
         xb[k] = component(FUZZ_LO[k], FUZZ_HI[k]);
+        if (!finite_bits(xb[k])) {
+            inside = 0;
+            outside = 1;
+            continue;
+        }
         if (!(xb[k] > (real)FUZZ_LO[k] && xb[k] < (real)FUZZ_HI[k])) {
             inside = 0;
         }
@@ -189,10 +226,11 @@ int main(void)
 {
     long call = 0;
     long episode;
+    int k;
     for (episode = 0; call < FUZZ_STEPS; ++episode) {
         state_t st;
         real x0[NX], u0[NU], prev_u[NU];
-        int k, finite_start;
+        int finite_start;
         long len = 1 + (long)(next_u64() % 200u);
         for (k = 0; k < NX; ++k) {
             x0[k] = (episode % 8 == 7) ? component(FUZZ_LO[k], FUZZ_HI[k])
@@ -220,9 +258,9 @@ int main(void)
             }
             bad_x = !all_finite(x, NX);
 #if FUZZ_BAD_DT
-            bad_dt = !(isfinite(dt) && dt > (real)0);
+            bad_dt = !(finite_bits(dt) && dt > (real)0);
 #else
-            bad_dt = !isfinite(dt);
+            bad_dt = !finite_bits(dt);
 #endif
             FN(surface)(&st, x, s);
             status = FN(step)(&st, x, dt, u);
@@ -256,6 +294,10 @@ int main(void)
         }
     }
     printf("fuzz: %ld step calls (%ld ok, %ld rejected, %ld outside the box), %ld checks, "
-           "%ld violations\n", call, clean, rejected, outside, checks, violations);
+           "%ld violations", call, clean, rejected, outside, checks, violations);
+    for (k = 0; k < nkinds; ++k) {
+        printf("%s%ld x %s", k == 0 ? " (" : "; ", kind_count[k], kinds[k]);
+    }
+    printf("%s\n", nkinds > 0 ? ")" : "");
     return violations == 0 ? 0 : 1;
 }
