@@ -776,6 +776,11 @@ def _branch_and_bound(obj: _Objective, tol: float, lower: float, argmax: np.ndar
         if splits >= budget:
             break
         _, _, lo, hi = heapq.heappop(heap)
+        if not math.isfinite(U) and float(((hi - lo) / scale).max()) < 1e-6:
+            # the enclosure stays infinite on a box a millionth of the slab: a singularity of
+            # f (e.g. a pole on the box edge); the sup is unbounded, stop here (upper = inf)
+            heapq.heappush(heap, (-U, count, lo, hi))
+            break
         splits += 1
         c = (lo + hi) / 2
         if reg.inside(c):

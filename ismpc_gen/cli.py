@@ -80,13 +80,22 @@ def _require_certificate(d) -> None:
     from .certify import check_tree
     from .errors import DesignFileError
 
-    bad = [c for c in check_tree(d.data) if not c.ok]
+    checks = check_tree(d.data)
+    bad = [c for c in checks if not c.ok]
     if bad:
-        c = bad[0]
-        where = f" (slab {c.slab})" if c.slab is not None else ""
-        raise DesignFileError(
-            f"certificate does not hold: {c.label}{where} has max eigenvalue {c.max_eig:.3e}",
-            field="design.json", hint="Consider regenerating it with `ismpc-gen design`")
+        raise DesignFileError(f"certificate does not hold: {_why(bad[0])}", field="design.json",
+                              hint="Consider regenerating it with `ismpc-gen design`")
+    warned = sorted({c.warning for c in checks if getattr(c, "warning", None)})
+    for w in warned:
+        _err(f"warning: {w}")
+
+
+def _why(c) -> str:
+    """What a failing check says: its detail, or its largest eigenvalue."""
+    where = f" (slab {c.slab})" if c.slab is not None else ""
+    detail = getattr(c, "detail", "")
+    return f"{c.label}{where}: {detail}" if detail else \
+        f"{c.label}{where} has max eigenvalue {c.max_eig:.3e}"
 
 
 def _design_or_spec(src: str, progress: Progress):
@@ -118,8 +127,11 @@ def _lmi_rows(checks) -> list[list[str]]:
     for c in checks:
         label, slab, val = (c.label, c.slab, c.max_eig) if hasattr(c, "label") else c
         ok = getattr(c, "ok", None)
-        rows.append([str(label), "-" if slab is None else str(slab), f"{val:.3e}",
-                     "" if ok is None else ("ok" if ok else "FAIL")])
+        warning = getattr(c, "warning", None)
+        status = "" if ok is None else ("FAIL" if not ok else ("warn" if warning else "ok"))
+        note = getattr(c, "detail", "") if ok is False else (warning or "")
+        rows.append([str(label), "-" if slab is None else str(slab), f"{val:.3e}", status,
+                     note or ""])
     return rows
 
 
@@ -169,7 +181,7 @@ def cmd_design(args, progress: Progress) -> int:
         _err(f"infeasible: {exc}")
         if exc.table:
             _print_table(_console(stderr=True), "per-LMI check (max eigenvalue must be <= -margin)",
-                         ["label", "slab", "max eig", ""], _lmi_rows(exc.table))
+                         ["label", "slab", "max eig", "", "note"], _lmi_rows(exc.table))
         for line in exc.attempts:
             print(f"  attempt: {line}", file=sys.stderr)
         return 3
@@ -283,16 +295,16 @@ def cmd_certify(args, progress: Progress) -> int:
     bad = [c for c in checks if not c.ok]
     if args.json:
         print(json.dumps({"ok": not bad, "checks": [
-            {"label": c.label, "slab": c.slab, "max_eig": c.max_eig, "ok": c.ok}
+            {"label": c.label, "slab": c.slab, "max_eig": c.max_eig, "ok": c.ok,
+             "warning": getattr(c, "warning", None), "detail": getattr(c, "detail", "")}
             for c in checks]}, sort_keys=True, indent=1))
     else:
-        _print_table(_console(), f"{d.name}: certificate re-checked with numpy eigenvalues "
-                     f"(margin {d.data['certificate']['margin']:.1e})",
-                     ["label", "slab", "max eig", ""], _lmi_rows(checks))
+        _print_table(_console(), f"{d.name}: certificate re-checked with numpy (LMI rows: "
+                     "largest eigenvalue <= -margin; record rows: shortfall <= 0; margin "
+                     f"{d.data['certificate']['margin']:.1e})",
+                     ["label", "slab", "value", "", "note"], _lmi_rows(checks))
     if bad:
-        c = bad[0]
-        _err(f"certificate does not hold: {c.label}"
-             f"{'' if c.slab is None else f' (slab {c.slab})'} max eigenvalue {c.max_eig:.3e}")
+        _err(f"certificate does not hold: {_why(bad[0])}")
         return 2
     return 0
 
@@ -462,8 +474,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         _err(f"error: {exc}")
         if isinstance(exc, InfeasibleError) and exc.table:
-            _print_table(_console(stderr=True), "per-LMI check", ["label", "slab", "max eig", ""],
-                         _lmi_rows(exc.table))
+            _print_table(_console(stderr=True), "per-LMI check",
+                         ["label", "slab", "max eig", "", "note"], _lmi_rows(exc.table))
         return exc.exit_code
     except KeyboardInterrupt:
         _err("interrupted; nothing was written")

@@ -491,6 +491,10 @@ def test_pole_on_the_box_edge_is_an_error_in_certified_mode():
     src = src.replace('x1 = "x2"', 'x1 = "x2 + 0.001*tan(x1)"')
     src = src.replace("bounds = { eps_f0 = 0.02, eps_f = 0.01, eps_g = 0.35 }",
                       'bounds = "certified"')
+    import re
+
+    src = re.sub(r"breakpoints = .*\noperating_points = .*\n", "slabs = 1\n", src)
+    src = src.replace("offsets = [-5, -3, 0, 3, 5]\n", "")
     palm = build_palm(parse_spec(src))
     with pytest.raises(InputError, match=r"^region: the sup of .* on slab 0 is unbounded"):
         compute_bounds(palm, tolerance=0.05)

@@ -9,6 +9,8 @@
 #include "pendulum_ismpc.h"
 
 #include <math.h>
+#include <stdint.h>
+#include <string.h>
 
 typedef pendulum_ismpc_real real_t;
 
@@ -92,22 +94,43 @@ static const real_t k_c[NSLABS][NU] = {
 static const real_t k_gain0[NSLABS] = { 1.0005242702868891, 1.0005242702868891, 1.0, 1.0005242702868891, 1.0005242702868891 };
 static const real_t k_upsilon[NSLABS] = { 1.4979151053976112e-05, 1.4979151053976112e-05, 2.9958302107952224e-05, 1.4979151053976112e-05, 1.4979151053976112e-05 };
 
+/* NaN/Inf are detected on the bit pattern (IEEE 754 binary32/binary64: the exponent field
+ * is all ones exactly for NaN and +-Inf), not with isfinite(): under -ffast-math
+ * (-ffinite-math-only) compilers fold isfinite() to true and x != x to false. The width is
+ * set by sizeof, so the code is the same in both precisions; neither memcpy reads or writes
+ * past an object (the untaken one included); optimising compilers make them register moves. */
+typedef char real_is_binary32_or_binary64[(sizeof(real_t) == 4 || sizeof(real_t) == 8) ? 1 : -1];
+
+static int finite_real(real_t v)
+{
+    if (sizeof v == sizeof(uint64_t)) {
+        uint64_t bits = 0u;
+        memcpy(&bits, &v, sizeof v);
+        return ((bits >> 52) & 0x7FFu) != 0x7FFu;
+    } else {
+        uint32_t bits = 0u;
+        memcpy(&bits, &v, sizeof bits);
+        return ((bits >> 23) & 0xFFu) != 0xFFu;
+    }
+}
+
 static int all_finite(const real_t *v, int count)
 {
     int k;
     for (k = 0; k < count; ++k) {
-        if (!isfinite(v[k])) {
+        if (!finite_real(v[k])) {
             return 0;
         }
     }
     return 1;
 }
 
+/* Callers reject NaN/Inf first (all_finite): under -ffast-math a comparison with NaN may be
+ * compiled either way, so these comparisons only ever see finite values. */
 static int inside_box(const real_t xbar[NXBAR])
 {
     int k;
     for (k = 0; k < NXBAR; ++k) {
-        /* false for NaN as well */
         if (!(xbar[k] >= k_lower[k] && xbar[k] <= k_upper[k])) {
             return 0;
         }
@@ -116,7 +139,9 @@ static int inside_box(const real_t xbar[NXBAR])
 }
 
 /* Number of interior breakpoints b_1..b_l with b_k <= sigma: a binary search that only
- * compares, so a NaN sigma gives 0 and the index is always in [0, NSLABS). */
+ * compares. The index is in [0, NSLABS) whatever the comparisons answer (the bounds are
+ * integer logic), so even a fast-math build cannot index out of range. The inputs are finite
+ * here; sigma is NaN or +-Inf only if theta^T xbar overflows (huge finite inputs). */
 static int locate(real_t sigma)
 {
     int lo = 0;
@@ -207,7 +232,7 @@ int pendulum_ismpc_step(pendulum_ismpc_state *st, const real_t x[NX], real_t dt,
     if (!all_finite(x, NX)) {
         status |= PENDULUM_ISMPC_NONFINITE;
     }
-    if (!(isfinite(dt) && dt > 0.0)) {
+    if (!(finite_real(dt) && dt > 0.0)) {
         status |= PENDULUM_ISMPC_BAD_DT;
     }
     if (status != PENDULUM_ISMPC_OK) {
@@ -274,7 +299,7 @@ void pendulum_ismpc_surface(const pendulum_ismpc_state *st, const real_t x[NX], 
 
 int pendulum_ismpc_region(const real_t xbar[NXBAR])
 {
-    if (!inside_box(xbar)) {
+    if (!all_finite(xbar, NXBAR) || !inside_box(xbar)) {
         return -1;
     }
     return locate(sigma_of(xbar));

@@ -16,6 +16,10 @@
  *   PENDULUM_ISMPC_NONFINITE       a NaN/Inf input, or the new u overflowed: the state was
  *                         kept and the last u written;
  *   PENDULUM_ISMPC_BAD_DT          dt is not finite or not positive: the state was kept.
+ *
+ * -ffast-math: NaN/Inf are detected on the bit pattern, not with isfinite(), so the flags and
+ * the kept state hold in a fast-math build too; only the values may differ from the reference
+ * in the last bits (reassociation, FMA contraction, flush-to-zero).
  */
 #ifndef PENDULUM_ISMPC_H
 #define PENDULUM_ISMPC_H
