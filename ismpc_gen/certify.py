@@ -52,7 +52,10 @@ S-procedure with ``||e_A|| <= eps_f ||xbar||``, ``||e_C|| <= eps_g`` and the sla
 
 ``Pi = R1 - R2 L``; on the origin slab ``[[Lam_0 + eta0 eps_f0^2 I, P Pi E], [*, -eta0 I]] < 0``.
 With ``S = R2^T P`` one has ``P Pi = R1 (P_xx - P_xu P_uu^-1 P_ux)``, which is what the paper's
-proof over-bounds, so ``exact`` accepts every design ``paper`` accepts (and more).
+proof over-bounds, so for the same surface ``S = R2^T P`` the ``exact`` check accepts every
+design the ``paper`` check accepts (and more). Synthesis in ``exact`` form uses ``S = [0, I]``
+instead (so ``s`` is the input error and the implication does not carry over); either way the
+check that is stored is the one re-done here.
 
 Why splitting the error is sound: any ``e`` with ``||e|| <= eps_f ||xbar|| + eps_g`` is
 ``e_A + e_C`` with ``e_A = e eps_f ||xbar|| / (eps_f ||xbar|| + eps_g)``, ``||e_A|| <= eps_f

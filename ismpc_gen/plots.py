@@ -158,20 +158,25 @@ def _draw(ax, result, t, y, *, held: bool = False, **kw):
         ax.plot(t, y, **kw)
 
 
+def _finish_time_plot(fig, ax, result, ylabel: str, title: str, path) -> Path:
+    """Events, labels, grid and legend of a plot over time; save it."""
+    _events(ax, result)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(_title(result, title))
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def plot_states(result, design, path) -> Path:
     """The states x(t) with their bounds (the paper's Fig. ``ex:invet`` (a))."""
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
     for k, name in enumerate(design.states):
         _draw(ax, result, result.t, result.x[:, k], lw=1.2, label=name)
-    _events(ax, result)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("x")
-    ax.set_title(_title(result, "states"))
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish_time_plot(fig, ax, result, "x", "states", path)
 
 
 def plot_input(result, design, path) -> Path:
@@ -183,14 +188,7 @@ def plot_input(result, design, path) -> Path:
         _draw(ax, result, result.t, result.u[:, k], held=True, lw=1.2, label=name)
         for lim in (design.lower[n + k], design.upper[n + k]):
             ax.axhline(lim, color="k", lw=0.6, ls="--")
-    _events(ax, result)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("u")
-    ax.set_title(_title(result, "input (dashed: bounds of U)"))
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish_time_plot(fig, ax, result, "u", "input (dashed: bounds of U)", path)
 
 
 def plot_surface(result, design, path) -> Path:
@@ -206,14 +204,7 @@ def plot_surface(result, design, path) -> Path:
         ax.axhline(-tol, color="0.4", lw=0.6, ls=":")
     elif tol is not None:      # keep s readable: the tolerance is far above it
         ax.plot([], [], " ", label=f"|s| tolerance {tol:.3g} (off scale; max |s| {peak:.3g})")
-    _events(ax, result)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("s")
-    ax.set_title(_title(result, "integral sliding variable s(t)"))
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish_time_plot(fig, ax, result, "s", "integral sliding variable s(t)", path)
 
 
 def plot_phase(result, design, path) -> Path:
