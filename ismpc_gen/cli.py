@@ -37,14 +37,8 @@ def _err(msg: str) -> None:
 
 # ----------------------------------------------------------------------------- pipeline helpers
 
-def _palm(spec_src: str):
-    from .model import build_palm
-    from .spec import load_spec
-
-    return build_palm(load_spec(spec_src))
-
-
-def _with_refine(spec_src: str, refine: int | None):
+def _palm(spec_src: str, refine: int | None = None):
+    """Load, validate and linearise a spec; ``refine`` overrides design.refine_limit."""
     from dataclasses import replace
 
     from .model import build_palm
@@ -61,7 +55,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     from .bounds import compute_bounds
     from .synthesis import synthesize
 
-    palm = _with_refine(spec_src, refine)
+    palm = _palm(spec_src, refine)
     bounds = compute_bounds(palm, progress=progress)
     syn = synthesize(bounds, progress=progress)
     return design_mod.from_synthesis(syn), syn
@@ -233,8 +227,8 @@ def cmd_report(args, progress: Progress) -> int:
     from .output import write_tree
 
     design = _load_design(args.design)
-    outdir = Path(args.output) if args.output else Path(args.design).resolve().parent \
-        if Path(args.design).is_file() else Path(args.design)
+    src = Path(args.design)
+    outdir = Path(args.output) if args.output else (src.parent if src.is_file() else src)
     write_tree(outdir, _report_files(design, progress))
     if not args.quiet:
         print(f"report written to {outdir}/report.md")

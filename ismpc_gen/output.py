@@ -39,8 +39,10 @@ def write_tree(outdir: Path, files: Mapping[str, bytes], *,
     try:
         if outdir.exists():
             shutil.copytree(outdir, tmp, dirs_exist_ok=True, symlinks=True)
-            managed_set = set(managed)
             new = {Path(r) for r in files}
+            # a managed sub-directory is replaced only when this write covers it (rendering
+            # replaces c/, python/, vectors/; a report replaces plots/ and keeps the code)
+            managed_set = set(managed) & {p.parts[0] for p in new if len(p.parts) > 1}
             for p in sorted(tmp.rglob("*")):
                 rel = p.relative_to(tmp)
                 if p.is_file() and rel.parts[0] in managed_set and rel not in new:

@@ -95,3 +95,18 @@ def test_infeasible_design_exit_3_with_table_and_nothing_written(tmp_path):
     # every row's eigenvalue is positive: the LMI really fails on every slab
     assert all(float(ln.split("│")[3]) > 0 for ln in rows)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_report_keeps_the_rendered_code(tmp_path):
+    """`ismpc-gen report DIR` rewrites report.md and plots/ and leaves c/, python/, vectors/."""
+    import shutil
+
+    d = tmp_path / "pendulum"
+    shutil.copytree(ROOT / "generated" / "pendulum", d)
+    before = {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+    r = run("report", str(d), "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    after = {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+    assert sorted(after) == sorted(before)
+    changed = sorted(k for k in before if before[k] != after[k])
+    assert changed == ["timings.md"], "everything but the timings is deterministic"

@@ -83,3 +83,13 @@ def test_sigint_leaves_no_half_written_directory(existing):
     assert snapshot(existing) == before
     assert [p.name for p in existing.parent.iterdir()] == ["pendulum"]
     assert os.path.isdir(existing)
+
+
+def test_a_partial_write_keeps_managed_directories_it_does_not_cover(existing):
+    """`ismpc-gen report` writes report.md and plots/: the rendered c/ must survive."""
+    write_tree(existing, {"report.md": b"r\n", "plots/a.png": b"png"})
+    snap = snapshot(existing)
+    assert snap["c/a.c"] == b"old\n" and snap["c/stale.c"] == b"x\n"
+    write_tree(existing, {"plots/b.png": b"png2"})
+    assert "plots/a.png" not in snapshot(existing), "stale plots of a covered dir go"
+    assert "c/a.c" in snapshot(existing)
