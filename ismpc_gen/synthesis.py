@@ -704,7 +704,7 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
             f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
             f"with eps_f0={bounds.eps_f0.value:.4g}, eps_f={bounds.eps_f.value:.4g}, "
             f"eps_g={bounds.eps_g.value:.4g} ({bounds.mode})",
-            table=table, hint=_hint(table, o), attempts=log)
+            table=table, hint=_hint(table, o, bounds.mode), attempts=log)
         exc.fastest = euler_dt(_phys_K(ctx, Kz), palm)[0]
         raise exc
     log.append(f"{label}: designed")
@@ -815,10 +815,13 @@ def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
     return syn, tuple(l1) + tuple(t2) + tuple(ichecks)
 
 
-def _hint(table, o: _Opts) -> str:
+def _hint(table, o: _Opts, mode: str = "certified") -> str:
     worst = max(table, key=lambda r: r[2]) if table else ("?", None, 0.0)
     where = f"{worst[0]} on slab {worst[1]}" if worst[1] is not None else worst[0]
-    tips = ["Consider --refine (more slabs)", "a smaller region"]
+    if mode == "explicit":   # more slabs cannot shrink eps the spec fixes
+        tips = ["Consider smaller explicit eps", "a smaller region"]
+    else:
+        tips = ["Consider --refine (more slabs)", "a smaller region"]
     if worst[0].startswith("theorem2"):
         if o.form == "paper":
             tips.append("design.sliding_form = 'exact' (extension)")

@@ -89,7 +89,7 @@ def test_infeasible_design_exit_3_with_table_and_nothing_written(tmp_path):
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr
     assert r.stderr.startswith("ismpc-gen: infeasible: Theorem 2")
-    assert "Consider --refine" in r.stderr
+    assert "Consider smaller explicit eps" in r.stderr, "explicit eps: refining cannot help"
     rows = [ln for ln in r.stderr.splitlines() if ln.startswith("│ theorem2.")]
     assert len(rows) == 5, "one row per slab"
     # every row's eigenvalue is positive: the LMI really fails on every slab

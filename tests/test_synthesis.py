@@ -154,7 +154,7 @@ def test_infeasible_theorem2_raises_with_a_table():
     assert err.table and all(len(r) == 3 for r in err.table)
     assert {r[0] for r in err.table} <= {"theorem2.origin", "theorem2.slab"}
     assert max(r[2] for r in err.table) > 0
-    assert "Consider --refine" in str(err)
+    assert "Consider smaller explicit eps" in str(err)  # explicit eps: refining cannot help
     assert err.attempts and "infeasible" in err.attempts[-1]
 
 
