@@ -161,3 +161,21 @@ def pendulum_design():
 @pytest.fixture
 def mimo_design():
     return build_mimo()
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    """The built-in pendulum's PALM (tests of the model and bounds stages)."""
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import load_spec
+
+    return build_palm(load_spec("pendulum"))
+
+
+@pytest.fixture(scope="module")
+def chua():
+    """The built-in Chua circuit's PALM."""
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import load_spec
+
+    return build_palm(load_spec("chua"))

@@ -29,16 +29,6 @@ def with_design(palm, **changes):
 
 
 @pytest.fixture(scope="module")
-def pendulum():
-    return build_palm(load_spec("pendulum"))
-
-
-@pytest.fixture(scope="module")
-def chua():
-    return build_palm(load_spec("chua"))
-
-
-@pytest.fixture(scope="module")
 def chua_bounds(chua):
     return compute_bounds(chua, mode="certified", tolerance=0.01)
 
@@ -484,8 +474,7 @@ def test_pole_on_the_box_edge_is_an_error_in_certified_mode():
     """tan(x1) on [-pi/2, pi/2]: the float box stops just short of the pole, so validation
     passes, but the certified sup is unbounded: a one-line InputError, not eps = inf."""
     from ismpc_gen.errors import InputError
-    from ismpc_gen.model import build_palm
-    from ismpc_gen.spec import load_spec, parse_spec
+    from ismpc_gen.spec import parse_spec
 
     src = load_spec("pendulum").source
     src = src.replace('x1 = "x2"', 'x1 = "x2 + 0.001*tan(x1)"')

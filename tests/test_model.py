@@ -5,24 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ismpc_gen.model import build_palm
-from ismpc_gen.spec import load_spec
-
 # The paper's printed Abar rows 2 and C (section "Inverted Pendulum"), in its slab order
 # P0 (origin), P1 = [pi/3, 5pi/12], P2 = [5pi/12, pi/2], P3 = -P1, P4 = -P2.
 PAPER_A_ROW2 = {0: 19.6000, 1: 4.7040, 2: 1.5955}
 PAPER_C2 = {0: 0.0, 1: 8.6533, 2: 12.3638}
 PAPER_B = {0: -0.6667, 1: -0.2667, 2: -0.1585}   # printed; does not follow from the model
-
-
-@pytest.fixture(scope="module")
-def pendulum():
-    return build_palm(load_spec("pendulum"))
-
-
-@pytest.fixture(scope="module")
-def chua():
-    return build_palm(load_spec("chua"))
 
 
 def paper_index(slab) -> tuple[int, int]:
