@@ -344,13 +344,13 @@ def cmd_certify(args, progress: Progress) -> int:
     the counts and every warning; ``--verbose`` adds the full table."""
     import time
 
-    from . import certify
+    from . import certify, implemented
     from . import design as design_mod
     from . import verdict as verdict_mod
 
     d = design_mod.load(args.design)
     t0 = time.perf_counter()
-    checks = certify.check_tree(d.data)
+    checks = certify.check_tree(d.data) + tuple(implemented.checks(d.data))
     t_lmi = time.perf_counter() - t0
     proof = None
     if not args.fast and hasattr(certify, "prove"):
@@ -397,6 +397,8 @@ def cmd_certify(args, progress: Progress) -> int:
         from .report import EXACT_FORM_NOTE
 
         con.print(f"  note: {EXACT_FORM_NOTE}")
+    for line in implemented.summary(d.data):
+        con.print(f"  {line}")
     if v.value == verdict_mod.NOT_CERTIFIED:
         first = bad[0] if bad else None
         _err("certificate does not hold: " + (_why(first) if first is not None else v.reason))

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
+from . import __version__, implemented
 from . import verdict as verdict_mod
 from .bounds import bounds_to_dict
 from .errors import DesignFileError
@@ -198,6 +198,8 @@ def from_synthesis(syn) -> Design:
     }
     tree = json.loads(dumps(data))
     tree["certificate"]["verdict"]["attained_ratio"] = verdict_mod.attained_ratio(tree)
+    if tree["certificate"]["invariant_set"] is not None:
+        tree["certificate"]["implemented"] = implemented.certificate(tree)
     return from_dict(json.loads(dumps(tree)))
 
 

@@ -57,6 +57,7 @@ Extensions (clearly labelled, each proved sound in :mod:`ismpc_gen.certify`):
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -169,6 +170,7 @@ class _Opts:
     budget: float = 0.0
     eps_split: str = "paper"
     given: tuple[str, ...] = ()
+    sliding_decay: float | None = None
 
 
 def _options(opts) -> _Opts:
@@ -200,7 +202,21 @@ def _options(opts) -> _Opts:
                  condition_bound=g(opts, "condition_bound", None),
                  search=bool(g(opts, "search", False)), budget=float(g(opts, "budget", 0.0)),
                  eps_split=str(g(opts, "eps_split", "paper")),
-                 given=tuple(g(opts, "given", ())))
+                 given=tuple(g(opts, "given", ())),
+                 sliding_decay=_decay_option(g(opts, "sliding_decay", "auto")))
+
+
+def _decay_option(value) -> float | None:
+    if value is None or value == "auto":
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0.0):
+        raise InputError(f"sliding_decay must be 'auto' or a number >= 0, got {value!r}",
+                         field="design.sliding_decay")
+    return v
 
 
 # ----------------------------------------------------------------------------- context
@@ -436,11 +452,13 @@ def _offset_step(ctx: _Ctx, Wz: np.ndarray, o: _Opts, solver: _Solver):
 
 # ----------------------------------------------------------------------------- Theorem 2
 
-def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str):
+def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0):
     """cvxpy Theorem 2 blocks (scaled), one per slab (eq. ``lmi2`` or the exact extension).
 
     Either P or every K[i] is a variable; the other is constant. ``K[i]`` is the scaled gain,
-    ``cz[i] = [C_z; D_z]`` the scaled affine term.
+    ``cz[i] = [C_z; D_z]`` the scaled affine term. ``decay`` ``a`` adds ``2 a P`` to every
+    ``Lambda_i`` (the sliding motion then has ``Vdot <= -2 a V``: the margin the certificate of
+    the implemented loop needs, :mod:`ismpc_gen.implemented`).
     """
     import cvxpy as cp
 
@@ -453,7 +471,7 @@ def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str):
     for i in range(len(ctx.Abar)):
         Acl = ctx.R1 @ ctx.Abar[i] + ctx.R2 @ K[i]
         PA = P @ Acl
-        Lam = PA + PA.T
+        Lam = PA + PA.T + 2.0 * decay * P if decay else PA + PA.T
         ef, eg = float(eps[i][0]), float(eps[i][1])
         X = P @ ctx.R1 @ E
         Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == "paper" else np.zeros((r, r))
@@ -498,14 +516,15 @@ def _eta_values(ctx, etas):
     return eta0, eta
 
 
-def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: str):
+def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: str,
+                    decay: float = 0.0):
     """mode 'final': strict LMIs, box normalisation (+ invariant objective);
     mode 'phase1': minimise the largest eigenvalue t with trace(P_z) = N."""
     import cvxpy as cp
 
     N = ctx.N
     P = cp.Variable((N, N), symmetric=True)
-    blocks, etas = _theorem2_blocks_cp(ctx, P, Kz, cz, eps, o.form)
+    blocks, etas = _theorem2_blocks_cp(ctx, P, Kz, cz, eps, o.form, decay)
     if mode == "phase1":
         t = cp.Variable()
         cons = [P >> 0, cp.trace(P) == N] + [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
@@ -532,6 +551,51 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
     eta0, eta = _eta_values(ctx, etas)
     return status, _sym(np.asarray(P.value, float)), eta0, eta, \
         (None if t is None else float(t.value))
+
+
+#: Bisection steps of the sliding-motion decay (``_with_decay``).
+DECAY_STEPS = 7
+
+
+def _sliding_decay_ok(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, a: float):
+    status, Pz, e0, et, _ = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="final", decay=a)
+    return None if Pz is None else (Pz, e0, et)
+
+
+def _with_decay(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, found):
+    """Re-solve the final Theorem 2 with half the largest sliding-motion decay rate it admits.
+
+    Theorem 2 alone proves ``Vdot < 0`` of the ideal sliding motion with no rate; the loop the
+    generated code closes (smoothed sign, Euler steps) is a perturbation of it and needs one
+    (:mod:`ismpc_gen.implemented`). The largest ``a`` with ``Lambda_i + 2 a P`` feasible is
+    bracketed by doubling from the slowest closed-loop eigenvalue, then bisected
+    (``DECAY_STEPS``); half of it is kept, so the trace objective (the certified set) keeps room.
+    With ``design.sliding_decay = 0`` (or any explicit value) that value is used as given.
+    Returns ``(P_z, eta0, eta)``: the original solution when no positive rate is feasible.
+    """
+    given = o.sliding_decay
+    if given is not None:
+        if given <= 0.0:
+            return found
+        got = _sliding_decay_ok(ctx, Kz, cz, eps, o, solver, float(given))
+        return found if got is None else got
+    lo, hi = 0.0, 1e-3
+    for _ in range(12):                 # bracket: hi infeasible
+        if _sliding_decay_ok(ctx, Kz, cz, eps, o, solver, hi) is None:
+            break
+        lo, hi = hi, 4.0 * hi
+    else:
+        hi = 2.0 * lo
+    for _ in range(DECAY_STEPS):
+        mid = 0.5 * (lo + hi) if lo > 0.0 else 0.25 * hi
+        if _sliding_decay_ok(ctx, Kz, cz, eps, o, solver, mid) is None:
+            hi = mid
+        else:
+            lo = mid
+    if lo <= 0.0:
+        return found
+    got = _sliding_decay_ok(ctx, Kz, cz, eps, o, solver, 0.5 * lo)
+    return found if got is None else got
 
 
 def _gain_step(ctx: _Ctx, Pz: np.ndarray, eps, Dz, o: _Opts, solver: _Solver):
@@ -1128,6 +1192,7 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     status, Pz, eta0, eta, _ = _theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="final")
     if Pz is not None:
+        Pz, eta0, eta = _with_decay(ctx, Kz, cz, eps, v, solver, (Pz, eta0, eta))
         syn, checks = _assemble(bounds, ctx, v, eps, Kz, Dz, Wz, lam, Pz, eta0, eta)
         if all(c.ok for c in checks):
             kmax = _eps_scale(ctx, palm, Kz, Dz, eps, v, solver, 1.0, 16.0)

@@ -1,0 +1,491 @@
+"""A certificate of the loop as the generated code implements it (design.json
+``certificate.implemented``).
+
+Theorem 2 (with the box-inscribed level set of the invariant-set extension) certifies the *ideal*
+sliding motion, ``s == 0``. The generated controller differs from it in two ways, and this module
+proves a level set of the same ``V = xbar^T P xbar`` for the loop it really closes:
+
+- ``sgn(s)`` is smoothed to ``s / (||s|| + delta)``;
+- ``u`` is integrated by forward Euler at ``dt``: at ``t_k`` the step reads ``x_k``, computes
+  ``udot_k`` from ``xbar_k = [x_k; u_k]`` and ``u_{k+1} = u_k + dt udot_k``, and the plant runs
+  with ``u_{k+1}`` held until ``t_{k+1}`` (zero-order hold, as ``simulate --sampled`` and a
+  firmware loop that applies the step's output at once).
+
+Arithmetic is exact here: single-precision rounding is **not** covered (say so wherever the
+certificate is printed).
+
+The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xbar_z = T^-1 xbar``)
+-------------------------------------------------------------------------------------------------
+1. **Decrease of the sliding motion, with a number.** Let ``mu_i = -lambda_max`` of slab ``i``'s
+   Theorem 2 block (eq. ``lmi2``). The proof of Theorem 2 bounds ``Vdot`` of the sliding motion
+   (eq. ``eqslm``) by ``[xbar_z; 1]^T N_i [xbar_z; 1]`` with ``N_i`` the Schur complement of the
+   block; ``block + mu_i I <= 0`` makes ``N_i + mu_i I <= 0`` (the eliminated diagonal blocks only
+   grow less negative), so on slab ``i`` inside the box
+   ``Vdot_slide(xbar) <= -mu_i (||xbar_z||^2 + b_i)``, ``b_i = 0`` on the origin slab, else 1.
+2. **A bound on s** (Theorem 1's reaching argument with the smoothed sign). With
+   ``a(xbar) = alpha_i + upsilon_i ||xbar|| >= ||S_x e_i(xbar)||`` and ``a_max`` its sup over the
+   certified set, ``d||s||/dt <= (a delta - gamma ||s||) / (||s|| + delta)``; from ``s(0) = 0``,
+   ``||s|| <= s_max = delta a_max / gamma``. Sampled at ``dt``: ``s_{k+1} = s_k - dt (gamma + a_k)
+   s_k/(||s_k|| + delta) + dt w_k`` with ``||w_k|| <= a_k + d``, ``d = ||S_x|| dt (L_x f_max +
+   L_u nu_max)``, so ``||s_k|| <= max(delta (a_max + d)/(gamma - d), dt (gamma + 2 a_max + d))``
+   (needs ``d < gamma``), plus ``dt (gamma + 2 a_max + d)`` between samples.
+3. **The state.** ``z = xbar - R2 S_u^-1 s`` obeys ``zdot = F_i(xbar_k) + q(t)`` exactly, where
+   ``F_i`` is the sliding-motion field of slab ``i`` and ``q = (R1 - R2 S_u^-1 S_x)
+   (f(x(t), u_{k+1}) - f(x_k, u_k))`` (zero in continuous time). Along it, with
+   ``W = V(z)`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand)::
+
+       Wdot <= -mu_i (tau^2 + b_i) + 2 s_t (G_i tau + g_i) + kappa,   tau = ||xbar_k,z||,
+
+   ``G_i = ||S_u^-T M_i T||``, ``g_i = ||S_u^-T c_i||``, ``s_t`` the bound of step 2 and
+   ``kappa = 2 dt v_max ||P|| F_max + 2 sqrt(c) ||P^1/2|| ||R1 - R2 S_u^-1 S_x|| d_f``. So
+   ``Wdot < 0`` once ``tau > tau*`` (the largest root over the slabs). In ``V`` terms, with
+   ``rho = ||P^1/2 R2 S_u^-1|| s_t`` and the drift ``dt v_max ||P^1/2||`` within a sample:
+   ``c_ult = (tau* sqrt(lambda_max(P_z)) + drift + rho)^2`` and ``c_impl = (sqrt(c) - rho)^2``.
+4. **Conclusion.** If ``c_ult < c_impl``, every start with ``V(xbar(0)) <= c_impl`` (and the step's
+   ``init``, so ``s(0) = 0``) keeps ``W <= c_impl``, hence ``V(xbar(t)) <= c`` and ``xbar(t)``
+   in X x U for all t (between samples too), and ``z`` enters ``{W <= c_ult}``: practical, not
+   asymptotic, stability (the boundary layer of the smoothed sign).
+
+``f_max``, ``L_x = sup ||df/dx||``, ``L_u = sup ||df/du||`` are enclosed over the box in
+outward-rounded arb arithmetic (:mod:`ismpc_gen.prove`'s tape, a grid of sub-boxes); every other
+number is a norm of stored matrices. :func:`checks` recomputes everything from the record (the
+dynamics text, the matrices, the LMI blocks) and compares it with what the record claims.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import certify, prove
+from .certify import LmiCheck
+
+#: What the certificate covers, word for word in design.json, report.md and the headers.
+LOOP = ("the generated step: sgn(s) smoothed to s/(||s|| + delta), u by forward Euler, the "
+        "plant input held between samples (zero-order hold), exact arithmetic")
+ROUNDING = "single-precision (and double) rounding of the step is not covered"
+#: Sub-boxes of the grid on which f and its Jacobian are enclosed.
+GRID_BOXES = 4096
+
+
+@dataclass(frozen=True)
+class Enclosure:
+    """Upper bounds over the box X x U: ``sup ||f||``, ``sup ||df/dx||_F``, ``sup ||df/du||_F``."""
+
+    f_max: float
+    L_x: float
+    L_u: float
+    boxes: int
+
+
+def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES) -> Enclosure:
+    """Enclose ``||f||`` and the Jacobian blocks' Frobenius norms on a grid of the box."""
+    n, N = rp.n, rp.N
+    per = max(1, int(math.floor(boxes ** (1.0 / N) + 1e-9)))
+    exprs = list(rp.f) + [e for row in rp.jacobian for e in row]
+    tape = prove._Tape(exprs, rp.symbols)
+    edges = [np.linspace(rp.lower[k], rp.upper[k], per + 1) for k in range(N)]
+    f_max = lx = lu = 0.0
+    count = 0
+    for idx in itertools.product(range(per), repeat=N):
+        xs = [prove._ball(float(edges[k][j]), float(edges[k][j + 1])) for k, j in enumerate(idx)]
+        vals = tape(xs)
+        fv, jv = vals[:n], vals[n:]
+        jx = [jv[r * N + c] for r in range(n) for c in range(n)]
+        ju = [jv[r * N + c] for r in range(n) for c in range(n, N)]
+        f_max = max(f_max, prove._hi(prove._norm_up(fv)))
+        lx = max(lx, prove._hi(prove._norm_up(jx)))
+        lu = max(lu, prove._hi(prove._norm_up(ju)))
+        count += 1
+    return Enclosure(f_max, lx, lu, count)
+
+
+def _norm(M) -> float:
+    M = np.atleast_2d(np.asarray(M, float))
+    return float(np.linalg.norm(M, 2)) if M.size else 0.0
+
+
+def decay_rate(block: np.ndarray, Pz: np.ndarray, origin: bool, r: int) -> float:
+    """The largest ``nu`` with ``Vdot <= -nu V`` on the slab, from its Theorem 2 block.
+
+    The proof of Theorem 2 bounds ``Vdot`` of the sliding motion by ``[xbar_z; 1]^T N [xbar_z; 1]``
+    (just ``xbar_z^T N xbar_z`` on the origin slab), ``N`` the Schur complement of the block's
+    auxiliary rows (the two error channels and the ``R2`` row). ``nu`` is the largest number with
+    ``N + nu diag(P_z, 0) <= 0``: ``1 / lambda_max((-N)^-1 diag(P_z, 0))``. Returns 0 (no
+    certified decrease) when the block or ``N`` is not negative definite.
+    """
+    M = np.asarray(block, float)
+    Nn = Pz.shape[0]
+    keep = list(range(Nn)) if origin else list(range(Nn)) + [Nn + 2 * r]
+    rest = [j for j in range(M.shape[0]) if j not in keep]
+    Mkk = M[np.ix_(keep, keep)]
+    if rest:
+        Mke = M[np.ix_(keep, rest)]
+        Mee = M[np.ix_(rest, rest)]
+        if np.max(np.linalg.eigvalsh(0.5 * (Mee + Mee.T))) >= 0.0:
+            return 0.0
+        Mkk = Mkk - Mke @ np.linalg.solve(Mee, Mke.T)
+    Ns = 0.5 * (Mkk + Mkk.T)
+    if np.max(np.linalg.eigvalsh(Ns)) >= 0.0:
+        return 0.0
+    Dm = np.zeros_like(Ns)
+    Dm[:Nn, :Nn] = Pz
+    top = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(-Ns, Dm)))))
+    return 1.0 / top if top > 0.0 else math.inf
+
+
+@dataclass(frozen=True)
+class SlabRates:
+    """Per slab, the coefficients of the bounds (``v = sqrt(V(xbar))`` on the slab, in the set).
+
+    ``Vdot_slide <= -mu v^2``; ``||S_u^-T (M_i xbar + c_i)|| <= G v + g``;
+    ``||f(xbar)|| <= f1 v + f0``; ``||K_i xbar + D_i|| <= k1 v + k0``;
+    ``||P^1/2 F_i(xbar)|| <= p1 v + p0`` (``F_i`` the sliding-motion field).
+    """
+
+    mu: float
+    G: float
+    g: float
+    f1: float
+    f0: float
+    k1: float
+    k0: float
+    p1: float
+    p0: float
+
+
+@dataclass(frozen=True, eq=False)
+class LoopData:
+    """The numbers the argument uses, all from the record (see the module docstring)."""
+
+    paper_form: bool
+    c: float                 # the ideal-loop level (certificate.invariant_set.level)
+    P: np.ndarray
+    P_max: float             # lambda_max(P)
+    gamma: float
+    delta: float
+    slabs: tuple[SlabRates, ...]
+    a_max: float             # sup of the switching magnitude alpha_i + upsilon_i ||xbar||
+    Su_inv: float            # ||S_u^-1||
+    f_max: float
+    L_x: float
+    L_u: float
+    Sx_norm: float
+    pi_norm: float           # ||P^1/2 (R1 - R2 S_u^-1 S_x)||
+    e_norm: float            # ||P^1/2 R2 S_u^-1||
+    r1_norm: float           # ||P^1/2 R1||
+
+    @property
+    def mu(self) -> tuple[float, ...]:
+        return tuple(r.mu for r in self.slabs)
+
+
+def _sqrt_p(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    w, V = np.linalg.eigh(P)
+    if np.min(w) <= 0.0:
+        raise ValueError("P is not positive definite")
+    return V @ np.diag(np.sqrt(w)) @ V.T, V @ np.diag(1.0 / np.sqrt(w)) @ V.T
+
+
+def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
+    """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed)."""
+    rp = prove.palm_from_record(data)
+    enc = enc or enclose(rp)
+    n, N = rp.n, rp.N
+    cert = data["certificate"]
+    t2 = cert["theorem2"]
+    inv = cert["invariant_set"]
+    if inv is None:
+        raise ValueError("the design has no certified set (certificate.invariant_set)")
+    h = np.asarray(cert["scaling"], float)
+    P = np.asarray(t2["P"], float)
+    c = float(inv["level"])
+    gains = data["gains"]
+    S = np.asarray(gains["S"], float)
+    Sx, Su = S[:, :n], S[:, n:]
+    Su_inv = np.linalg.inv(Su)
+    gamma, delta = float(gains["gamma"]), float(gains["delta"])
+    rows = t2.get("rows")
+    E = certify._selector(n, rows)
+    slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
+              "contains_origin": bool(s["contains_origin"]),
+              "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
+    blocks = certify.theorem2_blocks(h, n, slabs, P, S, t2["eta0"], t2["eta"], list(t2["eps"]),
+                                     form=str(t2.get("form", "paper")), rows=rows)
+    Pz = P * np.outer(h, h)
+    r_aux = n if rows is None else len(rows)
+    mu_of = {b.slab: decay_rate(b.matrix, Pz, b.label == "theorem2.origin", r_aux)
+             for b in blocks if b.label in ("theorem2.origin", "theorem2.slab")}
+    Ph, Pih = _sqrt_p(P)
+    p_inv = _norm(Pih)                                   # ||xbar|| <= p_inv v
+    reach = np.maximum(np.abs(rp.lower), np.abs(rp.upper))
+    r = min(float(np.linalg.norm(reach)), p_inv * math.sqrt(c))     # sup ||xbar|| on the set
+    alpha = [float(v) for v in gains["alpha"]]
+    ups = [float(v) for v in gains["upsilon_coeff"]]
+    a_max = max(a + u * r for a, u in zip(alpha, ups))
+    R1 = np.eye(N)[:, :n]
+    R2 = np.eye(N)[:, n:]
+    Pi = R1 - R2 @ Su_inv @ Sx
+    rates = []
+    for i, s in enumerate(slabs):
+        A = np.asarray(s["A"], float).reshape(n, n)
+        B = np.asarray(s["B"], float).reshape(n, N - n)
+        C = np.asarray(s["C"], float).reshape(n)
+        K = np.asarray(s["K"], float).reshape(N - n, N)
+        D = np.asarray(s["D"], float).reshape(N - n)
+        Abar = np.hstack([A, B])
+        Acl = R1 @ Abar + R2 @ K
+        Cbar = np.concatenate([C, D])
+        ef, eg = (float(v) for v in t2["eps"][i])
+        eg = 0.0 if s["contains_origin"] else eg
+        rates.append(SlabRates(
+            mu=float(mu_of[i]),
+            G=_norm(Su_inv.T @ S @ Acl @ Pih), g=float(np.linalg.norm(Su_inv.T @ S @ Cbar)),
+            f1=_norm(Abar @ Pih) + ef * p_inv, f0=float(np.linalg.norm(C)) + eg,
+            k1=_norm(K @ Pih), k0=float(np.linalg.norm(D)),
+            p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * ef * p_inv,
+            p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * eg))
+    return LoopData(
+        paper_form=str(t2.get("form", "paper")) == "paper", c=c, P=P,
+        P_max=float(np.max(np.linalg.eigvalsh(P))), gamma=gamma, delta=delta,
+        slabs=tuple(rates), a_max=float(a_max), Su_inv=_norm(Su_inv), f_max=enc.f_max,
+        L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx), pi_norm=_norm(Ph @ Pi),
+        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1))
+
+
+@dataclass(frozen=True)
+class LoopLevel:
+    """The implemented-loop certificate at one sample time (0 = continuous-time update)."""
+
+    dt: float
+    s_max: float        # sup ||s(t)|| along the loop (between samples too)
+    rho: float          # sup ||R2 S_u^-1 s||_P
+    level: float        # c_impl: starts with V <= level are certified (0 when none)
+    ultimate: float     # c_ult: W enters {W <= ultimate}
+    holds: bool
+    reason: str
+
+
+def _fail(dt: float, why: str) -> LoopLevel:
+    return LoopLevel(dt, math.inf, math.inf, 0.0, math.inf, False, why)
+
+
+@dataclass(frozen=True)
+class _Motion:
+    """Per slab, bounds over one sample: ``||xbar(t) - xbar_k||_P <= dt (w1 v + w0)`` and
+    ``||f(x(t), u_k+1) - f(x_k, u_k)|| <= dt (x1 v + x0)``."""
+
+    w1: float
+    w0: float
+    x1: float
+    x0: float
+
+
+def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float) -> _Motion:
+    k0 = r.k0 + (k.gamma + k.a_max) * k.Su_inv * sigma       # ||udot|| <= k1 v + k0
+    grow = math.exp(k.L_x * dt)                              # Gronwall over one sample
+    fx1 = grow * (r.f1 + k.L_u * dt * r.k1)                  # ||xdot(t)|| <= fx1 v + fx0
+    fx0 = grow * (r.f0 + k.L_u * dt * k0)
+    x1 = k.L_x * fx1 + k.L_u * r.k1
+    x0 = k.L_x * fx0 + k.L_u * k0
+    # xbar' = F_i(xbar_k) + R1 (f(x(t), u_k+1) - f(xbar_k)) + R2 S_u^-1 (S_x e_i - (gamma + a) sgn)
+    w1 = r.p1 + k.r1_norm * dt * x1
+    w0 = r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_max + (k.gamma + k.a_max) * sigma)
+    return _Motion(w1, w0, x1, x0)
+
+
+def _s_bound(k: LoopData, dt: float) -> tuple[float, float] | str:
+    """``(s_bar, sigma)``: the bound of ||s|| (between samples too) and of ||sgn_delta(s)||."""
+    if dt == 0.0:
+        s_bar = k.delta * k.a_max / k.gamma
+        return s_bar, s_bar / (s_bar + k.delta)
+    vc = math.sqrt(k.c)
+    sigma = 1.0
+    s_bar = math.inf
+    for _ in range(4):                  # each pass is sound; sigma shrinks with s_bar
+        d = max(k.Sx_norm * dt * (m.x1 * vc + m.x0)
+                for m in (_motion(k, r, dt, sigma) for r in k.slabs))
+        if d >= k.gamma:
+            return f"the sampling error of s ({d:.3g}) reaches gamma ({k.gamma:g})"
+        jump = dt * (k.gamma + 2.0 * k.a_max + d)
+        s_new = max(k.delta * (k.a_max + d) / (k.gamma - d), jump) + jump
+        s_bar = min(s_bar, s_new)
+        sigma = min(sigma, s_bar / (s_bar + k.delta))
+    return s_bar, sigma
+
+
+def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
+    """The certificate of the loop sampled at ``dt`` (``dt = 0``: continuous Euler limit)."""
+    if min(k.mu) <= 0.0:
+        return _fail(dt, "Theorem 2 has no decrease margin on some slab")
+    if k.gamma <= 0.0 or k.delta <= 0.0:
+        return _fail(dt, "gamma and delta must be positive")
+    got = _s_bound(k, dt)
+    if isinstance(got, str):
+        return _fail(dt, got)
+    s_bar, sigma = got
+    rho = k.e_norm * s_bar
+    vc = math.sqrt(k.c)
+    edge = 0.0
+    for r in k.slabs:
+        m = _motion(k, r, dt, sigma)
+        # Wdot <= -qa v^2 + qb v + qc on the slab (module docstring, step 3)
+        qa = r.mu - 2.0 * dt * m.w1 * r.p1
+        qb = (2.0 * s_bar * r.G + 2.0 * dt * (m.w1 * r.p0 + m.w0 * r.p1)
+              + 2.0 * vc * k.pi_norm * dt * m.x1)
+        qc = 2.0 * s_bar * r.g + 2.0 * dt * m.w0 * r.p0 + 2.0 * vc * k.pi_norm * dt * m.x0
+        if qa <= 0.0:
+            return _fail(dt, f"the sampling error outgrows the decrease of V "
+                             f"(rate {r.mu:.3g}) at this sample time")
+        vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
+        edge = max(edge, vstar * (1.0 + dt * m.w1) + dt * m.w0)
+    ultimate = (edge + rho) ** 2
+    room = vc - rho
+    level = room * room if room > 0.0 else 0.0
+    if level <= ultimate:
+        why = (f"the perturbation is too large: the ultimate level {ultimate:.3g} is not below "
+               f"the implemented-loop level {level:.3g}")
+        return LoopLevel(dt, s_bar, rho, 0.0, ultimate, False, why)
+    return LoopLevel(dt, s_bar, rho, level, ultimate, True, "")
+
+
+def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
+    """The largest ``dt`` (to a relative 1e-6) at which :func:`at_sample_time` holds; 0 if none."""
+    if not at_sample_time(k, 0.0).holds:
+        return 0.0
+    lo, hi = 0.0, max(float(start), 1e-12)
+    for _ in range(200):
+        if not at_sample_time(k, hi).holds:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        return lo
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if at_sample_time(k, mid).holds:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-6 * hi:
+            break
+    return lo
+
+
+def _half_widths(P: np.ndarray, level: float) -> list[float]:
+    """Per axis, the largest |xbar_k| of ``{V <= level}`` (the projection)."""
+    Pinv = np.linalg.inv(P)
+    return [float(math.sqrt(max(level, 0.0) * Pinv[j, j])) for j in range(P.shape[0])]
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _level_record(P: np.ndarray, lv: LoopLevel) -> dict:
+    """One level of the record; ``None`` where a bound is infinite (JSON has no inf)."""
+    ok = lv.holds
+    return {"sample_time": lv.dt, "holds": ok, "s_max": _finite(lv.s_max),
+            "rho": _finite(lv.rho), "level": lv.level,
+            "half_widths": _half_widths(P, lv.level) if ok else None,
+            "ultimate_level": _finite(lv.ultimate) if ok else None,
+            "ultimate_half_widths": _half_widths(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
+            if ok else None,
+            "reason": lv.reason}
+
+
+def certificate(data: dict) -> dict:
+    """``certificate.implemented`` of a design.json tree (see the module docstring)."""
+    try:
+        k = loop_data(data)
+    except (KeyError, ValueError, TypeError, IndexError, np.linalg.LinAlgError) as exc:
+        return {"loop": LOOP, "rounding": ROUNDING, "holds": False,
+                "reason": f"cannot be derived from the record: {exc}"}
+    dt = float(data["gains"]["sample_time"])
+    cont = at_sample_time(k, 0.0)
+    samp = at_sample_time(k, dt)
+    return {
+        "loop": LOOP, "rounding": ROUNDING, "holds": samp.holds,
+        "reason": samp.reason,
+        "form": "paper" if k.paper_form else "exact",
+        "continuous": _level_record(k.P, cont),
+        "sampled": _level_record(k.P, samp),
+        "max_sample_time": max_sample_time(k, dt),
+        "constants": {"a_max": k.a_max, "decay": list(k.mu), "f_max": k.f_max,
+                      "L_x": k.L_x, "L_u": k.L_u},
+    }
+
+
+def _rel(a: float, b: float) -> float:
+    """Signed relative excess of ``a`` over ``b``."""
+    if a == b:
+        return 0.0
+    return (a - b) / max(abs(b), 1e-300)
+
+
+def checks(data: dict) -> list[LmiCheck]:
+    """Re-derive ``certificate.implemented`` and compare it with the record.
+
+    Rows: ``implemented.loop`` (the stored claim at the spec's sample time is re-proved: the
+    stored level is at most the re-derived one) and ``implemented.max_dt`` (the stored largest
+    sample time is at most the re-derived one). A record without the field gives one row that
+    says the implemented loop is not certified (not a failure of the ideal-loop certificate).
+    """
+    stored = (data.get("certificate") or {}).get("implemented")
+    if not stored:
+        return [LmiCheck("implemented.loop", None, 0.0, True,
+                         "the record has no implemented-loop certificate",
+                         "only the ideal sliding motion (s = 0) is certified")]
+    again = certificate(data)
+    out = []
+    s_lv = (stored.get("sampled") or {}).get("level", 0.0) if stored.get("holds") else 0.0
+    a_lv = again["sampled"]["level"] if again.get("holds") else 0.0
+    ok = bool(not stored.get("holds") or (again.get("holds") and s_lv <= a_lv * (1 + 1e-9)))
+    detail = (f"level {a_lv:.6g} at dt = {data['gains']['sample_time']:g} s re-derived "
+              f"(record {s_lv:.6g})" if ok else
+              f"the record claims level {s_lv:.6g} but the re-derivation gives "
+              f"{a_lv:.6g}: {again.get('reason', '')}")
+    out.append(LmiCheck("implemented.loop", None, _rel(s_lv, a_lv) if a_lv else
+                        (0.0 if not s_lv else math.inf), ok, None, detail))
+    s_dt = float(stored.get("max_sample_time", 0.0))
+    a_dt = float(again.get("max_sample_time", 0.0))
+    ok_dt = s_dt <= a_dt * (1 + 1e-6)
+    out.append(LmiCheck("implemented.max_dt", None, _rel(s_dt, a_dt) if a_dt else
+                        (0.0 if not s_dt else math.inf), ok_dt, None,
+                        f"largest certified sample time {a_dt:.4g} s (record {s_dt:.4g} s)"))
+    return out
+
+
+def _axes(names, hw) -> str:
+    return ", ".join(f"|{k}| <= {v:.4g}" for k, v in zip(names, hw))
+
+
+def summary(data: dict) -> list[str]:
+    """Plain lines saying which loop is certified (design, certify, report.md, the headers)."""
+    imp = (data.get("certificate") or {}).get("implemented")
+    if not imp:
+        return ["implemented loop: not certified (the record has no implemented-loop "
+                "certificate); only the ideal sliding motion s = 0 is"]
+    names = list(data["system"]["states"]) + list(data["system"]["inputs"])
+    dt = float(data["gains"]["sample_time"])
+    lines = [f"implemented loop ({imp['loop']}):"]
+    samp, cont = imp.get("sampled") or {}, imp.get("continuous") or {}
+    if imp.get("holds"):
+        lines.append(f"  certified at the spec's sample time {dt:g} s: starts with "
+                     f"V <= {samp['level']:.6g} ({_axes(names, samp['half_widths'])}) stay in "
+                     f"X x U and enter V <= {samp['ultimate_level']:.3g}")
+    else:
+        lines.append(f"  NOT certified at the spec's sample time {dt:g} s: "
+                     f"{samp.get('reason') or imp.get('reason', '')}")
+    top = float(imp.get("max_sample_time") or 0.0)
+    if top > 0.0:
+        lines.append(f"  largest certified sample time {top:.3g} s ({top / dt:.3g} x the spec's)")
+    if cont.get("holds"):
+        lines.append(f"  continuous-time limit (dt -> 0): V <= {cont['level']:.6g}, "
+                     f"|s| <= {cont['s_max']:.3g}")
+    elif cont:
+        lines.append(f"  not certified even as dt -> 0: {cont.get('reason', '')}")
+    lines.append(f"  {imp.get('rounding', ROUNDING)}")
+    return lines
