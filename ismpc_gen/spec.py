@@ -24,6 +24,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from . import expr as _expr
 from .errors import SpecError
+from .walker import SympyWalker
 
 
 @dataclass(frozen=True)
@@ -572,43 +573,74 @@ class _Validator:
 
 # ============================================================================ model checks
 
-def _iv_eval(e: sp.Expr, env: dict):
-    """Enclose ``e`` over the flint ``arb`` balls in ``env`` (symbol -> arb)."""
-    import flint
+class _IntervalEvaluator(SympyWalker):
+    """Encloses an expression over flint ``arb`` balls (symbol -> arb in ``env``): each node's
+    arguments first, then the node's natural interval extension (no memo)."""
 
-    if e.is_Symbol:
-        return env[e]
-    if e == sp.pi:
+    def __init__(self, env: dict):
+        super().__init__()
+        self.env = env
+
+    def unsupported(self, e):
+        for a in e.args:
+            self.walk(a)
+        raise ValueError(f"no interval form for {e.func.__name__}")
+
+    def Symbol(self, e):
+        return self.env[e]
+
+    def Pi(self, e):
+        import flint
+
         return flint.arb.pi()
-    if e == sp.E:
+
+    def Exp1(self, e):
+        import flint
+
         return flint.arb(1).exp()
-    if e.is_Integer:
+
+    def Integer(self, e):
+        import flint
+
         return flint.arb(int(e))
-    if e.is_Rational:
+
+    def Rational(self, e):
+        import flint
+
         return flint.arb(int(e.p)) / int(e.q)
-    if e.is_Number:
+
+    def Number(self, e):
+        import flint
+
         return flint.arb(float(e))
-    args = [_iv_eval(a, env) for a in e.args]
-    if e.is_Add:
+
+    def Add(self, e):
+        args = [self.walk(a) for a in e.args]
         out = args[0]
         for a in args[1:]:
             out = out + a
         return out
-    if e.is_Mul:
+
+    def Mul(self, e):
+        args = [self.walk(a) for a in e.args]
         out = args[0]
         for a in args[1:]:
             out = out * a
         return out
-    if e.is_Pow:
-        base, ex = args
+
+    def Pow(self, e):
+        base, ex = (self.walk(a) for a in e.args)
         if e.args[1].is_Integer:
             return base ** int(e.args[1])
         return (ex * base.log()).exp()
-    name = e.func.__name__
-    if name in ("sin", "cos", "tan", "exp", "log", "tanh", "sinh", "cosh", "atan", "asin",
-                "acos"):
-        return getattr(args[0], name)()
-    raise ValueError(f"no interval form for {name}")
+
+    def function(self, e, name):
+        return getattr(self.walk(e.args[0]), name)()
+
+
+def _iv_eval(e: sp.Expr, env: dict):
+    """Enclose ``e`` over the flint ``arb`` balls in ``env`` (symbol -> arb)."""
+    return _IntervalEvaluator(env).walk(e)
 
 
 def _conditions(e: sp.Expr):

@@ -169,14 +169,14 @@ def test_brackets_contain_dense_sampling(name, chua, pendulum, chua_bounds, pend
 def test_casadi_lower_bound_not_below_dense_sampling(name, chua, pendulum):
     """The IPOPT multistart alone (no branch and bound) beats a dense grid on every slab."""
     palm = {"chua": chua, "pendulum": pendulum}[name]
-    enc, mx = bnd._Enclosure(palm), bnd._Maximiser(palm)
+    enc, mx = bnd.Enclosure(palm), bnd.Maximiser(palm)
     for s in palm.slabs:
-        reg = bnd._region(palm, s)
+        reg = bnd.slab_region(palm, s)
         ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 21))
         kinds = [("ratio", ratio)] + ([] if s.contains_origin else [("abs", ab)])
         for kind, dense in kinds:
-            obj = bnd._Objective(palm, enc, reg, kind)
-            lo, x, _ = bnd._casadi_lower(obj, mx, bnd._starts(palm, reg, 7, obj))
+            obj = bnd.Objective(palm, enc, reg, kind)
+            lo, x, _ = bnd.casadi_lower(obj, mx, bnd.start_points(palm, reg, 7, obj))
             assert lo >= dense * (1 - 1e-9), (s.index, kind, lo, dense)
             assert reg.inside(x)
             assert obj.exact_lower(x) <= lo * (1 + 1e-9)
@@ -335,39 +335,39 @@ def test_ball_evaluator_encloses_every_function(name):
     x, y = sp.symbols("x y")
     expr = sfn(x) * y ** 2 - x ** 3 / (2 + y ** 2) + sp.Rational(1, 3) * x ** sp.Rational(3, 2) \
         if name in ("log", "sqrt") else sfn(x) * y ** 2 - x ** 3 / (2 + y ** 2)
-    tape = bnd._ArbTape([expr], (x, y))
+    tape = bnd.ArbTape([expr], (x, y))
     rng = np.random.default_rng(3)
     for _ in range(30):
         lo = a + (c - a) * rng.random()
         hi = min(c, lo + (c - a) * rng.random() ** 2)
         ylo, yhi = sorted(rng.uniform(-2, 2, 2))
-        out = tape([bnd._interval(lo, hi), bnd._interval(ylo, yhi)])[0]
+        out = tape([bnd.ball(lo, hi), bnd.ball(ylo, yhi)])[0]
         xs, ys = np.meshgrid(np.linspace(lo, hi, 41), np.linspace(ylo, yhi, 41))
         vals = nfn(xs) * ys ** 2 - xs ** 3 / (2 + ys ** 2)
         if name in ("log", "sqrt"):
             vals = vals + xs ** 1.5 / 3
-        assert bnd._down(out) <= vals.min() and vals.max() <= bnd._up(out)
+        assert bnd.round_down(out) <= vals.min() and vals.max() <= bnd.round_up(out)
         # sharpness: endpoints and critical points make single-function ranges exact-ish
-    one = bnd._ArbTape([sfn(x)], (x,))
-    r = one([bnd._interval(a, c)])[0]
+    one = bnd.ArbTape([sfn(x)], (x,))
+    r = one([bnd.ball(a, c)])[0]
     grid = nfn(np.linspace(a, c, 100001))
-    assert bnd._up(r) - grid.max() < 1e-6 * (1 + abs(grid.max()))
-    assert grid.min() - bnd._down(r) < 1e-6 * (1 + abs(grid.min()))
+    assert bnd.round_up(r) - grid.max() < 1e-6 * (1 + abs(grid.max()))
+    assert grid.min() - bnd.round_down(r) < 1e-6 * (1 + abs(grid.min()))
 
 
 def test_even_powers_stay_nonnegative_and_unsupported_functions_are_named():
     x = sp.Symbol("x")
-    r = bnd._ArbTape([x ** 2 - 1], (x,))([bnd._interval(-1, 2)])[0]
-    assert -1.0 - 1e-7 < bnd._down(r) <= -1.0 and 3.0 <= bnd._up(r) < 3.0 + 1e-7
+    r = bnd.ArbTape([x ** 2 - 1], (x,))([bnd.ball(-1, 2)])[0]
+    assert -1.0 - 1e-7 < bnd.round_down(r) <= -1.0 and 3.0 <= bnd.round_up(r) < 3.0 + 1e-7
     with pytest.raises(InputError, match="function Abs is not supported by the interval"):
-        bnd._ArbTape([sp.Abs(x)], (x,))
+        bnd.ArbTape([sp.Abs(x)], (x,))
 
 
 def test_outward_rounding():
     third = arb(1) / 3
-    assert arb(bnd._up(third)) >= third and arb(bnd._down(third)) <= third
-    assert 0 < bnd._up(third) - bnd._down(third) <= 4 * math.ulp(1 / 3)
-    assert bnd._up(arb.nan()) == math.inf and bnd._down(arb.nan()) == -math.inf
+    assert arb(bnd.round_up(third)) >= third and arb(bnd.round_down(third)) <= third
+    assert 0 < bnd.round_up(third) - bnd.round_down(third) <= 4 * math.ulp(1 / 3)
+    assert bnd.round_up(arb.nan()) == math.inf and bnd.round_down(arb.nan()) == -math.inf
 
 
 def test_casadi_conversion_matches_sympy(pendulum):
@@ -375,7 +375,7 @@ def test_casadi_conversion_matches_sympy(pendulum):
 
     syms = [ca.SX.sym(str(s)) for s in pendulum.symbols]
     memo: dict = {}
-    exprs = [bnd._to_casadi(pendulum.f[k], dict(zip(pendulum.symbols, syms)), memo)
+    exprs = [bnd.to_casadi(pendulum.f[k], dict(zip(pendulum.symbols, syms)), memo)
              for k in range(pendulum.n)]
     fn = ca.Function("f", syms, [ca.vertcat(*exprs)])
     rng = np.random.default_rng(1)
@@ -387,10 +387,10 @@ def test_casadi_conversion_matches_sympy(pendulum):
 def test_lp_pair_is_the_lower_envelope():
     rs = np.array([1.0, 2.0, 4.0])
     es = np.array([1.0, 1.5, 2.0])
-    a, b = bnd._lp_pair(rs, es, 3.0, 10.0, 10.0)     # min 3a + b: vertex of cuts r=2, r=4
+    a, b = bnd.lp_pair(rs, es, 3.0, 10.0, 10.0)     # min 3a + b: vertex of cuts r=2, r=4
     assert np.all(a * rs + b >= es - 1e-12)
     assert a == pytest.approx(0.25, abs=1e-6) and b == pytest.approx(1.0, abs=1e-6)
-    a0, b0 = bnd._lp_pair(rs, es, 0.1, 10.0, 10.0)   # small weight: all in a
+    a0, b0 = bnd.lp_pair(rs, es, 0.1, 10.0, 10.0)   # small weight: all in a
     assert b0 == pytest.approx(0.0, abs=1e-6) and a0 == pytest.approx(1.0, abs=1e-6)
 
 
@@ -611,7 +611,7 @@ def assert_brackets_hold(palm, b):
             assert 0 <= br.lower <= br.upper and br.gap <= 0.01 * (1 + 1e-9)
             assert float(np.max(vals)) <= br.upper
             x = np.array(br.argmax)                      # the lower end is attained there
-            assert bnd._region(palm, s).inside(x)
+            assert bnd.slab_region(palm, s).inside(x)
             ex = np.linalg.norm(palm.error(s, x))
             v = ex if br is sb.error_abs else ex / np.linalg.norm(x)
             assert br.lower <= v * (1 + 1e-12)
@@ -621,7 +621,7 @@ def test_mixed_theta_gives_finite_certified_bounds(mixed):
     """theta = x1 + x2: every slab's bounding box contains 0 (the old root bound was inf and
     counted as converged); the brackets are finite, certified and hold on box ∩ slab."""
     palm, b = mixed
-    assert any(bnd._region(palm, s).lo[0] < 0 < bnd._region(palm, s).hi[0]
+    assert any(bnd.slab_region(palm, s).lo[0] < 0 < bnd.slab_region(palm, s).hi[0]
                for s in palm.slabs if not s.contains_origin)
     assert b.mode == "certified"
     assert all(math.isfinite(v.value) for v in (b.eps_f0, b.eps_f, b.eps_g))
@@ -683,16 +683,16 @@ def test_work_items_pickle_without_solver_objects(mixed):
     import pickle
 
     palm, _ = mixed
-    problem = bnd._Problem.of(palm)
-    task = bnd._SupTask(problem, bnd._region(palm, palm.slabs[1]), "abs", 0.05, 1)
+    problem = bnd.Problem.of(palm)
+    task = bnd.SupTask(problem, bnd.slab_region(palm, palm.slabs[1]), "abs", 0.05, 1)
     blob = pickle.dumps(task)
     assert b"casadi" not in blob and b"flint" not in blob
-    out = bnd._run_sup(pickle.loads(blob))
+    out = bnd.run_sup(pickle.loads(blob))
     assert out[0] == "ok" and isinstance(out[1], bnd.Bracket)
     pickle.dumps(out)                         # and the result travels back
 
 
-class _InfObjective(bnd._Objective):
+class _InfObjective(bnd.Objective):
     """An objective whose enclosure is infinite on every box of width above ``finite_below``
     (relative), and the float value elsewhere."""
 
@@ -708,23 +708,23 @@ class _InfObjective(bnd._Objective):
 
 def test_an_infinite_upper_bound_is_never_converged(chua):
     palm = chord_palm(chua, slabs=3)
-    reg = bnd._region(palm, palm.slabs[0])
-    obj = _InfObjective(palm, bnd._Enclosure(palm), reg, "abs")
-    res = bnd._branch_and_bound(obj, 0.5, 1.0, reg.lo.copy())
+    reg = bnd.slab_region(palm, palm.slabs[0])
+    obj = _InfObjective(palm, bnd.Enclosure(palm), reg, "abs")
+    res = bnd.branch_and_bound(obj, 0.5, 1.0, reg.lo.copy())
     assert not res.converged and math.isinf(res.upper)
     assert res.singular is not None and reg.inside(res.singular)      # a point, in the slab
     assert res.splits < 500                   # the dive reaches a tiny box, not the budget
-    br, _, singular = bnd._bracket(obj, bnd._Maximiser(palm), 0.5, 1)
+    br, _, singular = bnd.bracket(obj, bnd.Maximiser(palm), 0.5, 1)
     assert not br.converged and math.isinf(br.upper) and singular is not None
 
 
 def test_an_infinite_root_bound_is_refined_not_accepted(chua):
     """Infinite on big boxes only: the branch and bound must split on to a finite bound."""
     palm = chord_palm(chua, slabs=3)
-    reg = bnd._region(palm, palm.slabs[0])
-    obj = _InfObjective(palm, bnd._Enclosure(palm), reg, "abs")
+    reg = bnd.slab_region(palm, palm.slabs[0])
+    obj = _InfObjective(palm, bnd.Enclosure(palm), reg, "abs")
     obj.finite_below = 0.3
-    res = bnd._branch_and_bound(obj, 0.9, 1.0, reg.lo.copy())
+    res = bnd.branch_and_bound(obj, 0.9, 1.0, reg.lo.copy())
     assert math.isfinite(res.upper) and res.converged and res.singular is None
     assert res.splits > 0
 
@@ -774,7 +774,7 @@ def test_geometry_of_box_and_slab(seed):
         mid = float(th @ c0)
         sig = (mid - rng.uniform(0.01, 1), mid + rng.uniform(0.01, 1))
         tha = [arb(float(t)) for t in th]
-        box = bnd._shrink(tha, th, sig, lo, hi)
+        box = bnd.shrink_box(tha, th, sig, lo, hi)
         assert box is not None
         pts = lo + (hi - lo) * rng.random((40000, N))
         s = pts @ th
@@ -790,7 +790,7 @@ def test_geometry_of_box_and_slab(seed):
                 v = r.x[j]
                 edge = box[0][j] if sign > 0 else box[1][j]
                 assert abs(edge - v) <= 1e-9 * (1 + abs(v))
-        d = bnd._dist_low(lo, hi, th, tha, sig)
+        d = bnd.dist_low_bound(lo, hi, th, tha, sig)
         nx = np.linalg.norm(pts, axis=1)
         box_d = float(np.linalg.norm(np.clip(0.0, lo, hi)))
         assert d <= nx.min()
@@ -802,8 +802,8 @@ def test_geometry_of_box_and_slab(seed):
         m = rng.normal(size=N)
         rr = np.abs(rng.normal(size=N)) * (rng.random(N) < 0.5)
         c = (lo + hi) / 2
-        frame = bnd._Objective.cut_frame(obj, lo, hi, c)
-        up = bnd._Objective.lin_sup(obj, list(m), list(rr), frame)
+        frame = bnd.Objective.cut_frame(obj, lo, hi, c)
+        up = bnd.Objective.lin_sup(obj, list(m), list(rr), frame)
         dd = pts - c
         assert float(np.max(dd @ m + np.abs(dd) @ rr)) <= up
         if not rr.any():
@@ -814,7 +814,7 @@ def test_geometry_of_box_and_slab(seed):
 def test_slab_coordinates_reproduce_f(mixed, three):
     """The slab-coordinate tapes are f(T y): compared with the PALM's numpy f at random y."""
     for palm, _ in (mixed, three):
-        fr = bnd._Enclosure(palm).frame(palm.theta)
+        fr = bnd.Enclosure(palm).frame(palm.theta)
         assert fr.theta[fr.k] != 0
         rng = np.random.default_rng(1)
         for y in palm.lower + (palm.upper - palm.lower) * rng.random((20, palm.N)):
@@ -834,16 +834,17 @@ def test_inert_coordinates_are_those_e_ignores(coef, inert, mixed):
 
     palm = build_palm(parse_spec(THREE_SPEC.replace("0.3*z", f"{coef}*z"), origin="test"))
     for s in palm.slabs:
-        assert bnd._inert(palm, s) == inert
+        assert bnd.inert_coordinates(palm, s) == inert
         x = np.array([0.3, -0.2, 0.1, 0.5])
         for j in inert:
             y = x.copy()
             y[j] = -0.7
             assert palm.error(s, x) == pytest.approx(palm.error(s, y), rel=0, abs=1e-15)
-        lo, hi = bnd._objective(palm, bnd._Enclosure(palm), bnd._region(palm, s), "ratio").root()
+        reg = bnd.slab_region(palm, s)
+        lo, hi = bnd.make_objective(palm, bnd.Enclosure(palm), reg, "ratio").root()
         assert all(lo[j] == hi[j] == 0.0 for j in inert)
     mp, _ = mixed
-    assert all(bnd._inert(mp, s) == [2] for s in mp.slabs)
+    assert all(bnd.inert_coordinates(mp, s) == [2] for s in mp.slabs)
 
 
 # ----------------------------------------------------------------------------- per-slab cache
@@ -921,13 +922,13 @@ def test_warm_cache_gives_the_cold_runs_results(cached_refinement):
     # the seed comes from the slab's content, not its position
     s = fine.slabs[5]
     moved = dataclasses.replace(s, index=0)
-    content = bnd._palm_content(fine)
-    assert bnd._sup_identity(content, s, "ratio", 0.01, "certified") == \
-        bnd._sup_identity(content, moved, "ratio", 0.01, "certified")
-    assert bnd._sup_identity(content, s, "ratio", 0.01, "certified") != \
-        bnd._sup_identity(content, s, "abs", 0.01, "certified")
-    assert bnd._sup_identity(content, s, "ratio", 0.01, "certified") != \
-        bnd._sup_identity(content, s, "ratio", 0.02, "certified")
+    content = bnd.palm_content(fine)
+    assert bnd.sup_identity(content, s, "ratio", 0.01, "certified") == \
+        bnd.sup_identity(content, moved, "ratio", 0.01, "certified")
+    assert bnd.sup_identity(content, s, "ratio", 0.01, "certified") != \
+        bnd.sup_identity(content, s, "abs", 0.01, "certified")
+    assert bnd.sup_identity(content, s, "ratio", 0.01, "certified") != \
+        bnd.sup_identity(content, s, "ratio", 0.02, "certified")
 
 
 def test_disk_cache_round_trips(tmp_path, monkeypatch, cached_refinement):

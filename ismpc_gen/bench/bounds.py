@@ -82,11 +82,11 @@ def _grid_rows(points: int) -> list[dict]:
     palms: dict = {}
     for name, j, kind in GRID_CASES:
         palm = palms.get(name) or palms.setdefault(name, build_palm(load_spec(name)))
-        enc, mx = bnd._Enclosure(palm), bnd._Maximiser(palm)
-        reg = bnd._region(palm, palm.slabs[j])
-        obj = bnd._Objective(palm, enc, reg, kind)
+        enc, mx = bnd.Enclosure(palm), bnd.Maximiser(palm)
+        reg = bnd.slab_region(palm, palm.slabs[j])
+        obj = bnd.Objective(palm, enc, reg, kind)
         t0 = time.perf_counter()
-        value, _, _ = bnd._casadi_lower(obj, mx, bnd._starts(palm, reg, bnd.SEED, obj))
+        value, _, _ = bnd.casadi_lower(obj, mx, bnd.start_points(palm, reg, bnd.SEED, obj))
         t_ca = time.perf_counter() - t0
         gval, t_grid = _grid(palm, reg, kind, points)
         what = "||e||/||xbar||" if kind == "ratio" else "||e||"

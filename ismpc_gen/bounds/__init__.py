@@ -1,0 +1,139 @@
+"""Approximation-error bounds of the PALM (paper eq. ``erro1``).
+
+For the origin slab, eps_f0 >= sup ||e_0(xbar)|| / ||xbar||. For the other slabs j, a pair
+(eps_f, eps_g) with ||e_j(xbar)|| <= eps_f ||xbar|| + eps_g on every slab. All sups are over the
+slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i``.
+
+- lower bounds: CasADi + IPOPT maximisation, multistart from the vertices, the operating point,
+  the slab centre and seeded random points; the best point is re-evaluated in ball arithmetic
+  (python-flint ``arb``) and the lower end of that enclosure is reported;
+- upper bounds: interval branch and bound in ``arb`` ball arithmetic, with the mean-value
+  (centred) form against the dependency effect. On the origin slab the ratio's singularity at 0
+  is handled through ``e_0(xbar) = int_0^1 (J(t xbar) - [A_0 B_0]) dt . xbar``: on a box X,
+  ``||e_0||/||xbar|| <= sup_{z in hull(X u {0})} ||J(z) - [A_0 B_0]||_2`` (matrix 2-norm enclosed
+  by min(Frobenius, sqrt(||.||_1 ||.||_inf))), which needs ``f(0) = 0`` (Assumption 2.1);
+- the (eps_f, eps_g) trade-off curve by cutting planes: the valid set
+  ``{(a, b) >= 0: ||e(xbar)|| <= a ||xbar|| + b on every slab}`` is convex; an LP in (a, b)
+  solved by piqp keeps one cut per known point, CasADi supplies the most violated point for the
+  current (a, b), and the chosen pair is certified by a branch and bound of
+  ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b.
+
+Choice of the pair (``eps_split = "tradeoff"``): minimise ``a * R + b`` on the valid set with
+``R = sup||e|| / sup(||e||/||xbar||)`` over the non-origin slabs (so the objective is
+``a / amax + b / bmax`` up to a factor, and the chosen pair is never worse in it than the paper's
+split ``(amax/2, bmax/2)``, which lies on ``a / amax + b / bmax = 1``). ``R`` can be overridden
+by a ``DesignOptions.eps_weight`` field when the spec has one. ``eps_split = "paper"`` takes the
+paper's half/half split (eq. ``norm11``/``re``) of the two certified sups.
+
+Any partition direction theta. With one non-zero entry the slab is a box and the branch and
+bound runs on it as it always has (the committed designs' floats). With several, the sup is over
+the polytope box ∩ slab:
+
+- the branch and bound runs in slab coordinates (:class:`SlabFrame`): ``y_k = theta^T xbar`` for a
+  pivot k, the other coordinates unchanged, f substituted symbolically, so the slab is a side of
+  the y-box and the one cut left is the box bound on ``xbar_k``; nodes that miss the cut are
+  pruned and the others shrunk to the bounding box of node ∩ cut;
+- on a node that only meets the cut, the mean-value forms expand around a point of node ∩ cut
+  and take their linear part over node ∩ cut exactly (LP duality, :meth:`Objective.lin_sup`),
+  and ``||xbar||`` is bounded below by the distance from 0 to node ∩ slab (a dual bound,
+  :func:`dist_low_bound`); every one of these is evaluated in ball arithmetic or rounded up by an
+  a-priori rounding-error bound;
+- coordinates the slab does not involve and e does not depend on are fixed where ``|xbar_j|`` is
+  smallest (:func:`inert_coordinates`); the coordinate to bisect is the one of largest influence.
+
+An infinite upper bound never counts as converged: boxes with an infinite bound are split
+depth-first, and the sup is reported unbounded (naming the point) only when the enclosure stays
+infinite on a box ``TINY_BOX`` of the slab's size that meets the slab.
+
+Each (slab, sup) bracket is an independent work item (:class:`SupTask`: the palm as bytes, the
+slab region, the seed), run by an :mod:`ismpc_gen.executor` (``workers``; the same floats, in the
+same order, from any executor). Workers rebuild the tapes and solvers from the bytes.
+
+Per-slab cache (:class:`BoundsCache`): a work item's result is a function of its content only
+(the dynamics, the box, theta, the slab's sigma range, operating point and A, B, C, the mode,
+the tolerance and the kind of sup; not the slab's position), and its seed is derived from that
+content too. So the design search's refinements and the region search reuse every unchanged
+slab's brackets and pairs, and get exactly the floats of a fresh run. The process-wide default
+is in memory; the environment variable ``ISMPC_GEN_CACHE_DIR`` (unset by default) backs it with
+a directory of JSON files, one per work item, shared by later processes.
+
+Cost: in "sampled" and "explicit" modes the brackets only inform the report, so they use a
+tolerance of at least ``CHEAP_TOLERANCE`` and skip the trade-off curve.
+
+Layout (one module per concern; this package re-exports the names other modules and the
+tests use):
+
+- :mod:`.records`: the constants, the records (:class:`Bracket`, :class:`EpsValue`,
+  :class:`SlabBounds`, :class:`Bounds`) and the ``--json`` tree;
+- :mod:`.enclosure`: ball arithmetic (outward rounding, sharp function extensions), the
+  expression tape :class:`ArbTape`, :class:`Enclosure` and the slab coordinates
+  :class:`SlabFrame`;
+- :mod:`.geometry`: :class:`Region` (slab ∩ box) and the certified geometry on it;
+- :mod:`.objectives`: the sups as classes, :class:`ErrorRatio` (``||e|| / ||xbar||``),
+  :class:`ErrorNorm` (``||e||``) and :class:`PairExcess` (``||e|| - a ||xbar|| - b``), on a
+  common :class:`Objective`, in slab coordinates for a mixed theta (:func:`make_objective`);
+- :mod:`.local`: SymPy -> CasADi and the IPOPT multistart (:class:`Maximiser`);
+- :mod:`.branch`: :func:`branch_and_bound` and :func:`bracket`;
+- :mod:`.tradeoff`: the cutting-plane trade-off curve and the certified pair;
+- :mod:`.tasks`: the picklable work items and their worker entries;
+- :mod:`.cache`: :class:`BoundsCache`;
+- :mod:`.stage`: :func:`compute_bounds`.
+
+CasADi, piqp and flint objects never leave this package.
+"""
+
+from .branch import BnbResult, bracket, branch_and_bound
+from .cache import (
+    CACHE_ENV,
+    CACHE_VERSION,
+    BoundsCache,
+    default_cache,
+    palm_content,
+    sup_identity,
+)
+from .enclosure import ArbTape, Enclosure, SlabFrame, ball, round_down, round_up
+from .geometry import (
+    Region,
+    dist_low_bound,
+    hyper_point,
+    inert_coordinates,
+    shrink_box,
+    slab_region,
+)
+from .local import Maximiser, casadi_lower, start_points, to_casadi
+from .objectives import Objective, make_objective
+from .records import (
+    ASPECT,
+    CHEAP_TOLERANCE,
+    IPOPT_STARTS,
+    MAX_SPLITS,
+    MODES,
+    PAIR_SPLITS,
+    RANDOM_STARTS,
+    SAMPLED_POINTS,
+    SCREEN_POINTS,
+    SEED,
+    SPLITS,
+    TINY_BOX,
+    Bounds,
+    Bracket,
+    EpsValue,
+    SlabBounds,
+    bounds_to_dict,
+    slab_to_dict,
+)
+from .stage import compute_bounds
+from .tasks import PairTask, Problem, SupTask, run_pair, run_sup
+from .tradeoff import PairPoints, certify_pair, lp_pair, trace_curve, tradeoff_weight
+
+__all__ = ["Bracket", "Bounds", "BoundsCache", "EpsValue", "SlabBounds", "bounds_to_dict",
+           "compute_bounds", "default_cache", "slab_to_dict"] + [
+    # internals, public for the tests and the benchmarks
+    "ASPECT", "ArbTape", "BnbResult", "CACHE_ENV", "CACHE_VERSION", "CHEAP_TOLERANCE",
+    "Enclosure", "IPOPT_STARTS", "MAX_SPLITS", "MODES", "Maximiser", "Objective",
+    "PAIR_SPLITS", "PairPoints", "PairTask", "Problem", "RANDOM_STARTS", "Region",
+    "SAMPLED_POINTS", "SCREEN_POINTS", "SEED", "SPLITS", "SlabFrame", "SupTask", "TINY_BOX",
+    "ball", "bracket", "branch_and_bound", "casadi_lower", "certify_pair", "dist_low_bound",
+    "hyper_point", "inert_coordinates", "lp_pair", "make_objective", "palm_content",
+    "round_down", "round_up", "run_pair", "run_sup", "shrink_box", "slab_region",
+    "start_points", "sup_identity", "to_casadi", "trace_curve", "tradeoff_weight"]

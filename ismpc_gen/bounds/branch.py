@@ -1,0 +1,195 @@
+"""Interval branch and bound of one sup, and its bracket (local-search lower bound, branch-and-
+bound upper bound)."""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .local import Maximiser, casadi_lower, start_points
+from .objectives import Objective
+from .records import ASPECT, MAX_SPLITS, TINY_BOX, Bracket
+
+
+@dataclass
+class BnbResult:
+    lower: float
+    upper: float
+    argmax: np.ndarray | None
+    splits: int
+    boxes: int
+    converged: bool
+    singular: np.ndarray | None = None     # centre of a tiny box whose enclosure stays inf
+
+
+def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
+    """A node: its upper bound on box ∩ slab, the box (shrunk to an outer box of box ∩ slab
+    for a mixed theta) and, for a mixed theta, the influence of each coordinate (or None)."""
+    if obj.mixed:
+        sh = obj.shrink(lo, hi)
+        if sh is None:
+            return -math.inf, lo, hi, None
+        lo, hi = sh
+    u = obj.upper(lo, hi)
+    return u, lo, hi, obj.influence
+
+
+def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarray | None,
+                      *, target: float | None = None, budget: int = MAX_SPLITS) -> BnbResult:
+    """Best-first interval branch and bound of sup obj over the slab box.
+
+    Without ``target``: stop when (U - L) <= max(tol * U, obj.atol), U the largest box upper
+    bound (``atol`` is a rounding-level absolute floor, for errors that vanish); an infinite U
+    never passes this test. With ``target``: stop as soon as U <= target (certified) or
+    L > target (refuted). When the largest bound is still infinite on a box ``TINY_BOX`` of the
+    slab box per side, that box's centre is returned as ``singular`` (upper = inf); boxes with
+    an infinite bound are split newest first, so that such a box is reached in a few dozen
+    bisections rather than after the whole budget.
+    The sup is over box ∩ slab: nodes that miss the slab are pruned and, for a slab cut by
+    several coordinates (mixed theta), every child is shrunk to an outer box of box ∩ slab.
+    At each split every coordinate is tried and the bisection with the smallest child upper
+    bound is kept, unless it lowers the bound by less than 5% of the remaining gap: then the
+    widest coordinate (relative to the slab box) is bisected. Coordinates already ``ASPECT``
+    times thinner (relative to the slab box) than the widest one are not candidates: a box
+    whose bound is dominated by one long side would otherwise be sliced thinner forever.
+    For a mixed theta, where each node carries the influence of its coordinates (gradient
+    enclosure times width), the coordinate of largest influence is bisected instead (2 bound
+    evaluations per split rather than 2N), and the ratio sups also test each node against the
+    level ``best * (1 + tol / 2)`` (``Objective.probe``).
+    """
+    reg = obj.region
+    lo0, hi0 = obj.root()
+    scale = np.where(hi0 > lo0, hi0 - lo0, 1.0)
+    # mixed theta, ratio: boxes are also tested against the level best * (1 + tol / 2), which
+    # settles the many boxes near a flat maximum (see Objective.upper)
+    probing = obj.mixed and obj.kind == "ratio" and target is None
+    if probing and lower > 0:
+        obj.probe = lower * (1 + 0.5 * tol)
+    u0 = obj.upper(lo0, hi0)
+    heap = [(-u0, 0, lo0, hi0, obj.influence)]
+    count = 1
+    pruned = -math.inf
+    splits = 0
+    best, best_x = lower, argmax
+    converged = False
+    singular = None
+    while heap:
+        U = -heap[0][0]
+        if target is not None:
+            if U <= target or best > target:
+                converged = U <= target
+                break
+        elif math.isfinite(U) and (U <= best or U - best <= max(tol * abs(U), obj.atol)):
+            converged = True
+            break
+        if splits >= budget:
+            break
+        _, _, lo, hi, infl = heapq.heappop(heap)
+        if not math.isfinite(U) and float(((hi - lo) / scale).max()) < TINY_BOX:
+            # the enclosure stays infinite on a box a millionth of the slab that meets the
+            # slab: a singularity of f (e.g. a pole on the box edge); the sup is unbounded,
+            # stop here (upper = inf)
+            singular = obj.to_x((lo + hi) / 2)
+            heapq.heappush(heap, (-U, count, lo, hi, infl))
+            break
+        splits += 1
+        c = obj.to_x((lo + hi) / 2)
+        if not reg.inside(c) and obj.mixed:
+            c = obj.to_x(obj.centre(lo, hi)[0])
+        if reg.inside(c):
+            v = obj.value(c)
+            if v > best:
+                best, best_x = v, c
+        if probing and best > 0:
+            obj.probe = best * (1 + 0.5 * tol)
+        choice = None
+        rel = (hi - lo) / scale
+        smear = None
+        if infl is not None and np.all(np.isfinite(infl)) and infl.max() > 0:
+            # mixed theta: bisect the coordinate of largest influence (the "smear" rule: the
+            # spread of the mean-value form it causes; a coordinate the objective does not see
+            # is never cut), 2 evaluations instead of 2N
+            ok = (hi > lo) & (rel > 1e-12)
+            if np.any(ok):
+                smear = int(np.argmax(np.where(ok, infl, -1.0)))
+        for j in range(len(lo)):
+            if smear is not None:
+                if j != smear:
+                    continue
+            elif hi[j] <= lo[j] or rel[j] <= 1e-12 or rel[j] * ASPECT < rel.max():
+                continue
+            m = 0.5 * (lo[j] + hi[j])
+            h1 = hi.copy()
+            h1[j] = m
+            l2 = lo.copy()
+            l2[j] = m
+            c1, c2 = _child(obj, lo, h1), _child(obj, l2, hi)
+            u1, u2 = c1[0], c2[0]
+            key = (max(u1, u2), u1 + u2 if math.isfinite(u1 + u2) else math.inf,
+                   -(hi[j] - lo[j]) / scale[j])
+            if choice is None or key < choice[0]:
+                choice = (key, (c1, c2))
+        if choice is None:      # a box too small to split: keep its bound
+            pruned = max(pruned, U)
+            continue
+        thresh = target if target is not None else best
+        if smear is None and U - choice[0][0] < 0.05 * (U - thresh):
+            # myopic choice barely helps (e.g. the bound needs several cuts along one
+            # coordinate before it moves): bisect the widest coordinate, relative to the slab
+            j = int(np.argmax((hi - lo) / scale))
+            m = 0.5 * (lo[j] + hi[j])
+            h1 = hi.copy()
+            h1[j] = m
+            l2 = lo.copy()
+            l2[j] = m
+            choice = (None, (_child(obj, lo, h1), _child(obj, l2, hi)))
+        thresh = target if target is not None else best
+        for u, bl, bh, inf_ in choice[1]:
+            if u == -math.inf:
+                continue
+            if u <= thresh:
+                pruned = max(pruned, u)
+            else:
+                # infinite bounds are explored newest first (a depth-first dive): either the
+                # enclosure becomes finite on smaller boxes, or a box TINY_BOX small is reached
+                # quickly and the singularity is located
+                heapq.heappush(heap, (-u, count if math.isfinite(u) else -count, bl, bh, inf_))
+                count += 1
+    obj.probe = None
+    upper = max(-heap[0][0] if heap else -math.inf, pruned)
+    if not heap:                # everything pruned: the bound holds on the whole box
+        converged = (math.isfinite(upper) or upper == -math.inf) if target is None \
+            else (best <= target and upper <= target)
+    if target is None:
+        upper = max(upper, best) if math.isfinite(upper) else upper
+    return BnbResult(best, upper, best_x, splits, obj.boxes, converged, singular)
+
+
+
+def bracket(obj: Objective, mx: Maximiser, tol: float, seed: int,
+             ) -> tuple[Bracket, list[np.ndarray], np.ndarray | None]:
+    """Bracket sup obj on its slab: CasADi lower bound, interval B&B upper bound.
+
+    Returns the bracket, the candidate points (cuts for the trade-off curve) and, when the sup
+    is unbounded, the point where the enclosure stays infinite.
+    """
+    t0 = time.perf_counter()
+    ev0 = mx.evaluations
+    lo, x, pts = casadi_lower(obj, mx, start_points(obj.palm, obj.region, seed, obj))
+    res = branch_and_bound(obj, tol, lo, x)
+    lower = -math.inf
+    if res.argmax is not None:
+        lower = obj.exact_lower(res.argmax)
+    lower = max(lower, 0.0)
+    upper = max(res.upper, lower)
+    gap = 0.0 if upper == 0 else (upper - lower) / upper
+    br = Bracket(lower, upper, None if res.argmax is None else tuple(float(v) for v in res.argmax),
+                 time.perf_counter() - t0, mx.evaluations - ev0, res.boxes,
+                 res.converged and (gap <= tol * (1 + 1e-9) or upper - lower <= obj.atol))
+    if res.argmax is not None:
+        pts.append(res.argmax)
+    return br, pts, res.singular

@@ -1,0 +1,547 @@
+"""The sups to bracket on one slab, enclosed from above on boxes (ball arithmetic)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from flint import arb
+
+from ..model import Palm
+from .enclosure import Enclosure, ball, ipow, raise_floor, round_down, round_up
+from .geometry import Region, dist_low_bound, hyper_point, inert_coordinates, shrink_box
+
+
+class Objective:
+    """One sup to bracket on one slab: ``kind`` in ratio, abs, pair.
+
+    ``upper(lo, hi)`` encloses the sup over a box from above; ``value(x)`` is the float value at
+    a point; ``exact_lower(x)`` is a certified lower bound of the value at a point.
+    """
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region, kind: str,
+                 a: float = 0.0, b: float = 0.0):
+        self.palm, self.enc, self.region, self.kind = palm, enc, region, kind
+        slab = region.slab
+        self.slab = slab
+        self.n, self.N = palm.n, palm.N
+        self.Ab = [[arb(float(v)) for v in row] for row in slab.Abar]
+        self.Ae = self.Ab           # [A B] in the objective's coordinates
+        self.frame = False          # slab coordinates (see _FrameObjective)
+        self.C = [arb(float(v)) for v in slab.C]
+        self.a, self.b = arb(float(a)), arb(float(b))
+        self.af, self.bf = float(a), float(b)
+        self.origin = slab.contains_origin and kind == "ratio"
+        self.theta = [arb(float(t)) for t in slab.theta]
+        self.thf = np.asarray(slab.theta, dtype=float)
+        self.thl = [float(t) for t in self.thf]
+        self.sig = (slab.lower, slab.upper)
+        self.sig_in = self.sig      # an inner interval: "certainly in the set" tests use it
+        # a slab cut by more than one coordinate: the box of a branch-and-bound node is no
+        # longer inside the slab, so nodes are shrunk to box ∩ slab and ||xbar|| is bounded
+        # below on box ∩ slab (an axis-aligned slab is a box: nothing to do)
+        self.mixed = int(np.count_nonzero(self.thf)) > 1
+        self.influence: np.ndarray | None = None   # mixed: |d objective / dx_j| * width_j
+        self.probe: float | None = None   # mixed, ratio: a level t to try ||e||^2 <= t^2 ||x||^2
+        self.boxes = 0
+        # absolute tolerance: rounding-level values (e.g. a PALM that is exact on the slab)
+        big = np.maximum(np.abs(region.lo), np.abs(region.hi))
+        amat = float(np.linalg.norm(slab.Abar)) + 1.0
+        self.atol = 1e-10 * (amat if kind == "ratio"
+                             else amat * float(np.linalg.norm(big)) + float(np.linalg.norm(slab.C)))
+
+    # ---- geometry of box ∩ slab (mixed theta only)
+    def _in_slab(self, x: np.ndarray) -> bool:
+        """Is the point x in the slab, certainly (ball arithmetic)?"""
+        s = 0
+        for t, v in zip(self.theta, x):
+            s = s + t * arb(float(v))
+        return bool(s >= self.sig_in[0] and s <= self.sig_in[1])
+
+    def shrink(self, lo: np.ndarray, hi: np.ndarray):
+        """An outer box of box ∩ slab, ``(lo, hi)`` (outward rounded), or None when empty."""
+        if not self.mixed:
+            return lo, hi
+        return shrink_box(self.theta, self.thf, self.sig, lo, hi)
+
+    def dist_low(self, lo: np.ndarray, hi: np.ndarray, xs=None) -> float:
+        """A certified lower bound of ||xbar|| on box ∩ slab (0 when the box's own bound, the
+        distance from 0 to the box, is as good); see :func:`dist_low_bound`."""
+        return dist_low_bound(lo, hi, self.thf, self.theta, self.sig)
+
+    def centre(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+        """A point of box ∩ slab near the box centre and True, or the centre and False.
+
+        The projection of the centre onto the hyperplane through the middle of the part of
+        [sigma_lo, sigma_hi] the box reaches, checked in ball arithmetic.
+        """
+        c = (lo + hi) / 2
+        if not self.mixed or self._in_slab(c):
+            return c, True
+        tl = float(np.sum(np.minimum(self.thf * lo, self.thf * hi)))
+        th = float(np.sum(np.maximum(self.thf * lo, self.thf * hi)))
+        a, b = max(self.sig_in[0], tl), min(self.sig_in[1], th)
+        if a > b:
+            return c, False
+        x, _ = hyper_point(c, lo, hi, self.thf, 0.5 * (a + b))
+        if np.all(x >= lo) and np.all(x <= hi) and self._in_slab(x):
+            return x, True
+        return c, False
+
+    def cut_frame(self, lo: np.ndarray, hi: np.ndarray, c: np.ndarray) -> tuple:
+        """What :meth:`lin_sup` needs of a box and a centre c: the ranges ``[a_j, b_j]`` of
+        ``d_j = x_j - c_j``, ``w_j = max |d_j|``, the range ``[ls, hs]`` of ``theta^T d`` on the
+        slab, and the magnitude of the slab terms (for the rounding-error bound)."""
+        th = self.thl
+        N = len(th)
+        a = [float(lo[j]) - float(c[j]) for j in range(N)]
+        b = [float(hi[j]) - float(c[j]) for j in range(N)]
+        w = [max(abs(a[j]), abs(b[j])) for j in range(N)]
+        tcs = [th[j] * float(c[j]) for j in range(N)]
+        tc = sum(tcs)
+        mag = abs(self.sig[0]) + abs(self.sig[1]) + abs(tc) + sum(abs(v) for v in tcs)
+        return a, b, w, self.sig[0] - tc, self.sig[1] - tc, mag
+
+    def lin_sup(self, m: Sequence[float], r: Sequence[float], frame: tuple) -> float:
+        """A certified upper bound of ``sup sum_j (m_j d_j + r_j |d_j|)``, ``d = x - c``, over x
+        in box ∩ slab (``frame`` from :meth:`cut_frame`): the linear part by LP duality, the
+        ``r`` part over the box.
+
+        For any lam, ``m^T d <= sum_j max_{d_j} (m_j - lam theta_j) d_j + lam (sigma -
+        theta^T c)`` on the slab, sigma = sigma_hi for lam >= 0 and sigma_lo for lam < 0. The
+        dual is convex and piecewise linear with kinks at 0 and m_j / theta_j; lam = 0 (the box
+        bound) when the box maximiser lies in the slab, else the best kink. Evaluated in floats
+        and rounded up by an a-priori bound on the rounding error (each of the O(N) operations
+        errs by at most 2^-53 times the magnitude ``mag`` of the terms it combines).
+        """
+        a, b, w, ls, hs, smag = frame
+        th = self.thl
+        N = len(m)
+
+        def dual(lam: float) -> float:
+            tot = lam * (hs if lam >= 0 else ls)
+            for j in range(N):
+                g = m[j] - lam * th[j]
+                ga, gb = g * a[j], g * b[j]
+                tot += ga if ga > gb else gb
+            return tot
+
+        t0 = 0.0
+        for j in range(N):
+            t0 += th[j] * (b[j] if m[j] > 0 else a[j])
+        lam = 0.0
+        val = dual(0.0)
+        if not ls <= t0 <= hs:
+            for j in range(N):
+                if th[j] != 0:
+                    k = m[j] / th[j]
+                    v = dual(k)
+                    if v < val:
+                        val, lam = v, k
+        mag = abs(lam) * smag
+        for j in range(N):
+            val += r[j] * w[j]
+            mag += (abs(m[j]) + abs(lam * th[j]) + r[j]) * w[j]
+        if not (math.isfinite(val) and math.isfinite(mag)):
+            return math.inf
+        return val + 8 * (N + 4) * 2.0 ** -53 * mag + 1e-300
+
+    def _mv(self, base, grads, dx, c, lo, hi, cut: bool):
+        """The mean-value form ``base + sum_j grads_j dx_j`` (balls) on the box; on a box that
+        only meets the slab, its sup over box ∩ slab: with ``grads_j`` in ``m_j +- r_j``,
+        ``base + sup_{box ∩ slab} m^T (x - c) + sum_j r_j |x_j - c_j|``, so that the part of
+        the box outside the slab costs only second order (returned as a point ball).
+        """
+        if not cut:
+            if self.mixed:
+                self.influence = np.array(
+                    [round_up(gj.abs_upper()) * float(h - l) if gj.is_finite() else math.inf
+                     for gj, l, h in zip(grads, lo, hi)], dtype=float)
+            mv = base
+            for gj, d in zip(grads, dx):
+                mv = mv + gj * d
+            return mv
+        if not (base.is_finite() and all(gj.is_finite() for gj in grads)):
+            self.influence = np.full(len(grads), math.inf)
+            return arb.nan()
+        m, r, infl = [], [], []
+        for gj, l, h in zip(grads, lo, hi):
+            gu, gd = round_up(gj), round_down(gj)
+            mj = float(gj.mid())
+            m.append(mj)
+            r.append(math.nextafter(max(gu - mj, mj - gd, 0.0), math.inf))
+            infl.append(max(abs(gu), abs(gd)) * float(h - l))
+        self.influence = np.array(infl, dtype=float)
+        return arb(math.nextafter(round_up(base) + self.lin_sup(m, r, self._frame), math.inf))
+
+    # ---- ball arithmetic on a box
+    def _e(self, xs, vals, cs, fc, cut=None):
+        """e on the box (mean-value form ∩ natural form), e at the centre, J_e on the box, and
+        e on box ∩ slab.
+
+        ``cut`` (a :meth:`cut_frame`) for a box that only meets the slab: e on box ∩ slab is
+        then the mean-value form taken over box ∩ slab (its linear part by :meth:`lin_sup`),
+        its range there up to second order; valid at the points of box ∩ slab only.
+        """
+        n, N, Ab, C = self.n, self.N, self.Ae, self.C
+        out, ecs, jes, out_set = [], [], [], []
+        for k in range(n):
+            row = Ab[k]
+            nat = vals[k] - C[k]
+            ec = fc[k] - C[k]
+            mv = 0
+            jrow = []
+            for j in range(N):
+                nat = nat - row[j] * xs[j]
+                ec = ec - row[j] * cs[j]
+                jkj = vals[n + k * N + j] - row[j]
+                jrow.append(jkj)
+                mv = mv + jkj * (xs[j] - cs[j])
+            mv = ec + mv
+            ecs.append(ec)
+            jes.append(jrow)
+            ek = mv if mv.is_finite() else nat
+            if nat.is_finite() and mv.is_finite():
+                try:
+                    ek = mv.intersection(nat)
+                except ValueError:  # pragma: no cover - both enclose the true range
+                    pass
+            out.append(ek)
+            if cut is None:
+                continue
+            if ek.is_finite() and ec.is_finite():
+                m, r = [], []
+                for g in jrow:
+                    gu, gd = round_up(g), round_down(g)
+                    mj = float(g.mid())
+                    m.append(mj)
+                    r.append(math.nextafter(max(gu - mj, mj - gd, 0.0), math.inf))
+                if not (any(m) or any(r)):      # e_k is affine with the PALM's slope
+                    up = dn = 0.0
+                else:
+                    up = self.lin_sup(m, r, cut)
+                    dn = self.lin_sup([-v for v in m], r, cut)
+                if math.isfinite(up) and math.isfinite(dn):
+                    a = math.nextafter(round_down(ec) - dn, -math.inf)
+                    b = math.nextafter(round_up(ec) + up, math.inf)
+                    try:
+                        ek = ek.intersection(ball(a, max(a, b)))
+                    except ValueError:  # pragma: no cover - both enclose e on box ∩ slab
+                        pass
+            out_set.append(ek)
+        return out, ecs, jes, (out if cut is None else out_set)
+
+    def _norm_up(self, vec):
+        s = 0
+        for v in vec:
+            s = s + v.abs_upper() ** 2
+        return s.sqrt()
+
+    def _norm_low(self, xs):
+        s = 0
+        for v in xs:
+            s = s + v.abs_lower() ** 2
+        return s.sqrt()
+
+    def _hull_ratio(self, lo, hi, vals=None):
+        """sup over hull(box u {0}) of ||J(z) - Abar||_2 (Frobenius / sqrt(norm1 norminf))."""
+        n, N = self.n, self.N
+        if vals is None:
+            hl, hh = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+            vals = self.enc.fj([ball(a, b) for a, b in zip(hl, hh)])
+        ent = [[(vals[n + k * N + j] - self.Ab[k][j]).abs_upper() for j in range(N)]
+               for k in range(n)]
+        fro = 0
+        for row in ent:
+            for v in row:
+                fro = fro + v ** 2
+        fro = fro.sqrt()
+        n1 = max((sum(ent[k][j] for k in range(n)) for j in range(N)), key=round_up)
+        ninf = max((sum(row) for row in ent), key=round_up)
+        alt = (n1 * ninf).sqrt()
+        return min(round_up(fro), round_up(alt))
+
+    # ---- hooks of the coordinate frame (slab coordinates override them, see _FrameObjective)
+    def root(self) -> tuple[np.ndarray, np.ndarray]:
+        """The branch-and-bound root box, in the objective's coordinates."""
+        return self.region.lo.copy(), self.region.hi.copy()
+
+    def to_x(self, y: np.ndarray) -> np.ndarray:
+        """xbar of a point in the objective's coordinates."""
+        return y
+
+    def _tapes(self, xs, cs):
+        return self.enc.fj(xs), self.enc.f(cs)
+
+    def _xbox(self, xs, clip: bool = True):
+        """Balls of xbar over the box; ``clip``: over its part in box ∩ slab only."""
+        return xs
+
+    def _xpoint(self, cs):
+        """xbar at a point (balls)."""
+        return cs
+
+    def _grad_sq(self, xs, X):
+        """Half the gradient of ||xbar||^2 over the box."""
+        return X
+
+    def upper(self, lo: np.ndarray, hi: np.ndarray) -> float:
+        """An upper bound of the objective on the box [lo, hi] (-inf when outside the slab).
+
+        The minimum of the natural bound (||e||round_up and ||xbar||_low decoupled) and a mean-value
+        form of the objective itself (||e||^2, ||e||^2/||xbar||^2 or ||e|| - a||xbar|| - b),
+        whose overestimation shrinks quadratically with the box.
+        """
+        self.boxes += 1
+        self.influence = None
+        xs = [ball(a, b) for a, b in zip(lo, hi)]
+        s = 0
+        for t, x in zip(self.theta, xs):
+            s = s + t * x
+        if s < self.sig[0] or s > self.sig[1]:
+            return -math.inf
+        # a box that only meets the slab (mixed theta): ||xbar|| is bounded below on box ∩
+        # slab, and the mean-value forms that divide by ||xbar|| expand around a point of box ∩
+        # slab, so that the segments they integrate along stay in box ∩ slab
+        cut = self.mixed and not (s >= self.sig_in[0] and s <= self.sig_in[1])
+        dlow = dmv = 0.0        # lower bounds of ||xbar||: on box ∩ slab; on the MV segments
+        c = (lo + hi) / 2
+        inside = not cut        # is c (certainly) in box ∩ slab?
+        if cut:
+            # expand around a point of box ∩ slab: the segments the mean-value forms integrate
+            # along then stay in box ∩ slab (convex), where e's sharper enclosure holds
+            c2, ok = self.centre(lo, hi)
+            if ok:
+                c, inside = c2, True
+        X = self._xbox(xs)
+        if self.kind != "abs" and (cut or self.frame):
+            dlow = self.dist_low(lo, hi, X)
+            if inside:
+                dmv = dlow
+        cs = [arb(float(v)) for v in c]
+        vals, fc = self._tapes(xs, cs)
+        self._frame = self.cut_frame(lo, hi, c) if cut else None
+        e_box, ec, je, e_set = self._e(xs, vals, cs, fc, self._frame)
+        # gradients are enclosed along the segments [c, x]: on box ∩ slab when c is in it
+        e = e_set if inside else e_box
+        n, N = self.n, self.N
+        eup = self._norm_up(e_set)
+        dx = [x - y for x, y in zip(xs, cs)]
+        ds = []                 # d_j = sum_k (J - Abar)_kj e_k: half the gradient of ||e||^2
+        for j in range(N):
+            d = 0
+            for k in range(n):
+                d = d + je[k][j] * e[k]
+            ds.append(d)
+        if self.kind == "abs" or cut:
+            qc = sum((v * v for v in ec), arb(0))
+            mv = self._mv(qc, [2 * d for d in ds], dx, c, lo, hi, cut)
+            best = round_up(eup)
+            if mv.is_finite():
+                best = min(best, round_up(mv.nonnegative_part().sqrt()))
+            if self.kind == "abs":
+                return best
+            # a box that only meets the slab: sup ||e|| over box ∩ slab (mean-value form on
+            # box ∩ slab) for the natural bounds below, instead of ||e|| over the whole box
+            eup = arb(best) if math.isfinite(best) else eup
+        r = self._norm_low(X)
+        if dlow > round_down(r):
+            r = arb(dlow)
+        cx = self._xpoint(cs)
+        gS = self._grad_sq(xs, X)
+        Xg = X if inside else self._xbox(xs, clip=False)    # xbar along the segments
+        if self.kind == "pair":
+            best = round_up(eup - self.a * r - self.b)
+            ebox = sum((ipow(v, 2) for v in e), arb(0)).sqrt()
+            rbox = sum((ipow(v, 2) for v in Xg), arb(0)).sqrt()
+            if dmv > 0:
+                rbox = raise_floor(rbox, arb(dmv))
+            if ebox > 0 and rbox > 0:
+                hc = (sum((v * v for v in ec), arb(0)).sqrt()
+                      - self.a * sum((v * v for v in cx), arb(0)).sqrt() - self.b)
+                grads = [ds[j] / ebox - self.a * gS[j] / rbox for j in range(N)]
+                mv = self._mv(hc, grads, dx, c, lo, hi, cut)
+                if mv.is_finite():
+                    best = min(best, round_up(mv))
+            return best
+        best = round_up(eup / r) if round_down(r) > 0 else math.inf
+        if math.isfinite(best):
+            S = sum((ipow(v, 2) for v in Xg), arb(0))
+            if dmv > 0:
+                S = raise_floor(S, arb(dmv) * arb(dmv))
+            E2 = sum((ipow(v, 2) for v in e), arb(0))
+            Sc = sum((v * v for v in cx), arb(0))
+            base = sum((v * v for v in ec), arb(0)) / Sc
+            # S * S of a wide ball can dip below 0 (then the form is lost): the sharp square
+            # is used for mixed theta (axis-aligned slabs keep their historical floats)
+            S2 = ipow(S, 2) if self.mixed else S * S
+            grads = [2 * ds[j] / S - 2 * E2 * gS[j] / S2 for j in range(N)]
+            mv = self._mv(base, grads, dx, c, lo, hi, cut)
+            if mv.is_finite():
+                best = min(best, round_up(mv.nonnegative_part().sqrt()))
+            t = self.probe
+            if t is not None and best > t:
+                # is ratio <= t on box ∩ slab? the mean-value form of ||e||^2 - t^2 ||x||^2
+                # (no division); if it is <= 0, t is an upper bound of the box
+                t2 = arb(t) * arb(t)
+                hb = sum((v * v for v in ec), arb(0)) - t2 * Sc
+                hg = [2 * ds[j] - 2 * t2 * gS[j] for j in range(N)]
+                infl = self.influence
+                h = self._mv(hb, hg, dx, c, lo, hi, cut)
+                if h.is_finite() and round_up(h) <= 0:
+                    best = t
+                elif infl is not None:
+                    self.influence = infl
+        if self.origin:
+            if self.frame:
+                xl = np.array([round_down(v) for v in X])
+                xh = np.array([round_up(v) for v in X])
+                x0 = all(a <= 0 for a in xl) and all(b >= 0 for b in xh)
+            else:
+                xl, xh = lo, hi
+                x0 = all(a <= 0 for a in lo) and all(b >= 0 for b in hi)
+            # mixed theta: a box farther from 0 than its diameter gains nothing from the hull
+            # of box u {0} (it is only a cheaper bound), so it is skipped there
+            if not (self.mixed and math.isfinite(best) and not x0
+                    and sum(max(a, -b, 0.0) ** 2 for a, b in zip(xl, xh))
+                    > sum((b - a) ** 2 for a, b in zip(xl, xh))):
+                best = min(best, self._hull_ratio(
+                    xl, xh, vals if x0 and not self.frame else None))
+        return best
+
+    def value(self, x: np.ndarray) -> float:
+        e = self.palm.error(self.slab, x)
+        ne = float(np.linalg.norm(e))
+        if self.kind == "abs":
+            return ne
+        nx = float(np.linalg.norm(x))
+        if self.kind == "pair":
+            return ne - self.af * nx - self.bf
+        return ne / nx if nx > 0 else 0.0
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        """Float values at many points (K, N)."""
+        e = np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
+        if self.kind == "abs":
+            return e
+        r = np.linalg.norm(xs, axis=1)
+        if self.kind == "pair":
+            return e - self.af * r - self.bf
+        return np.divide(e, r, out=np.zeros_like(e), where=r > 0)
+
+    def exact_lower(self, x: np.ndarray) -> float:
+        """A certified lower bound of the objective at the point x (ball arithmetic)."""
+        if not self.region.inside(x):
+            return -math.inf
+        xs = [arb(float(v)) for v in x]
+        fx = self.enc.f(xs)
+        e = []
+        for k in range(self.n):
+            v = fx[k] - self.C[k]
+            for j in range(self.N):
+                v = v - self.Ab[k][j] * xs[j]
+            e.append(v)
+        s = 0
+        for v in e:
+            s = s + v.abs_lower() ** 2
+        ne = s.sqrt()
+        if self.kind == "abs":
+            return round_down(ne)
+        s2 = 0
+        for v in xs:
+            s2 = s2 + v ** 2
+        nx = s2.sqrt()
+        if self.kind == "pair":
+            return round_down(ne - self.a * nx - self.b)
+        if round_down(nx) <= 0:
+            return 0.0
+        return round_down(ne / nx)
+
+
+class _FrameObjective(Objective):
+    """The objective in slab coordinates (:class:`SlabFrame`), for a theta with several non-zero
+    entries: the branch and bound runs over y, the slab is a side of the y-box and the box
+    bound on xbar_k the one cut. Values and lower bounds stay in xbar (``to_x``).
+    """
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region, kind: str,
+                 a: float = 0.0, b: float = 0.0):
+        super().__init__(palm, enc, region, kind, a, b)
+        fr = enc.frame(self.thf)
+        self.fr, self.frame = fr, True
+        self.xthf, self.xtheta, self.xsig = self.thf, self.theta, self.sig
+        n, N, k = self.n, self.N, fr.k
+        self.Ae = [[sum((self.Ab[r][i] * fr.T[i][j] for i in range(N)), arb(0))
+                    for j in range(N)] for r in range(n)]
+        p = fr.th[k] * arb(float(region.lo[k]))
+        q = fr.th[k] * arb(float(region.hi[k]))
+        # the cut's interval rounded outward (a superset of box ∩ slab: pruning and the sups)
+        # and inward (points and boxes certainly in box ∩ slab)
+        self.sig = (min(round_down(p), round_down(q)), max(round_up(p), round_up(q)))
+        self.sig_in = (max(round_up(p) if p < q else round_up(q), self.sig[0]),
+                       min(round_down(q) if p < q else round_down(p), self.sig[1]))
+        self.thf = fr.cut
+        self.thl = [float(t) for t in fr.cut]
+        self.theta = [arb(float(t)) for t in fr.cut]
+        self.mixed = True
+        self._xk = ball(float(region.lo[k]), float(region.hi[k]))
+
+    def root(self) -> tuple[np.ndarray, np.ndarray]:
+        reg, k = self.region, self.fr.k
+        lo, hi = reg.lo.copy(), reg.hi.copy()
+        s = 0
+        for t, a, b in zip(self.xtheta, reg.lo, reg.hi):
+            s = s + t * ball(float(a), float(b))
+        lo[k] = max(self.xsig[0], round_down(s))
+        hi[k] = min(self.xsig[1], round_up(s))
+        # a coordinate the slab does not involve and e does not depend on: every sup (of
+        # ||e||, ||e||/||xbar||, ||e|| - a ||xbar|| - b with a >= 0) is attained where
+        # |xbar_j| is smallest, so the root fixes it there (one dimension less)
+        for j in inert_coordinates(self.palm, self.slab):
+            lo[j] = hi[j] = min(max(0.0, lo[j]), hi[j])
+        box = shrink_box(self.theta, self.thf, self.sig, lo, hi)
+        return box if box is not None else (lo, hi)
+
+    def to_x(self, y: np.ndarray) -> np.ndarray:
+        return self.fr.to_x(y)
+
+    def _tapes(self, xs, cs):
+        return self.fr.fj(xs), self.fr.f(cs)
+
+    def _xbox(self, xs, clip: bool = True):
+        X = self.fr.xbox(xs)
+        if clip:    # on box ∩ cut, xbar_k is within the region's side: its ball is clipped
+            k = self.fr.k
+            try:
+                X[k] = X[k].intersection(self._xk)
+            except ValueError:
+                pass
+        return X
+
+    def _xpoint(self, cs):
+        return self.fr.xbox(cs)
+
+    def _grad_sq(self, xs, X):
+        M = self.fr.M
+        return [sum((M[j][m] * xs[m] for m in range(self.N)), arb(0)) for j in range(self.N)]
+
+    def dist_low(self, lo: np.ndarray, hi: np.ndarray, X=None) -> float:
+        """||xbar|| on the y-box ∩ cut: xbar lies in the xbar-box of X and theta^T xbar in the
+        box's side [lo_k, hi_k]."""
+        if X is None:
+            X = self._xbox([ball(a, b) for a, b in zip(lo, hi)])
+        xl = np.array([round_down(v) for v in X])
+        xh = np.array([round_up(v) for v in X])
+        k = self.fr.k
+        return dist_low_bound(xl, xh, self.xthf, self.xtheta, (float(lo[k]), float(hi[k])))
+
+
+
+def make_objective(palm: Palm, enc: Enclosure, region: Region, kind: str, a: float = 0.0,
+               b: float = 0.0) -> Objective:
+    """The objective of one sup: in slab coordinates for a theta with several non-zero entries,
+    else in xbar."""
+    if int(np.count_nonzero(np.asarray(region.slab.theta, dtype=float))) > 1:
+        return _FrameObjective(palm, enc, region, kind, a, b)
+    return Objective(palm, enc, region, kind, a, b)

@@ -1,0 +1,316 @@
+"""The bounds stage: :func:`compute_bounds`."""
+
+from __future__ import annotations
+
+import math
+import time
+from itertools import product
+
+import numpy as np
+from flint import arb
+
+from ..errors import InputError
+from ..executor import Executor, make_executor
+from ..model import Palm
+from ..progress import SILENT, Progress
+from .cache import BoundsCache, cached_map, default_cache, floats_of, palm_content, sup_identity
+from .enclosure import Enclosure
+from .geometry import Region, slab_region
+from .local import Maximiser
+from .records import (
+    CHEAP_TOLERANCE,
+    MAX_SPLITS,
+    MODES,
+    SAMPLED_POINTS,
+    SPLITS,
+    TINY_BOX,
+    Bounds,
+    Bracket,
+    EpsValue,
+    SlabBounds,
+)
+from .tasks import PairTask, Problem, SupTask, run_pair, run_sup
+from .tradeoff import PairPoints, certify_pair, trace_curve, tradeoff_weight
+
+
+def _sampled(palm: Palm, region: Region) -> tuple[float, float]:
+    """The paper's eq. ``norm11``/``re``: max ratio and max ||e|| over a grid of vertex points
+    (and, for a slab cut by several coordinates, the vertices of box ∩ slab)."""
+    axes = [np.linspace(a, b, SAMPLED_POINTS) if b > a else np.array([a])
+            for a, b in zip(region.lo, region.hi)]
+    grid = np.array(list(product(*axes)), dtype=float)
+    # a slab cut by several coordinates: its own vertices too (the grid may barely meet it)
+    grid = np.vstack([grid, region.slab_points()])
+    s = grid @ region.slab.theta
+    grid = grid[(s >= region.slab.lower) & (s <= region.slab.upper)]
+    e = np.linalg.norm(palm.error(region.slab, grid), axis=1)
+    nx = np.linalg.norm(grid, axis=1)
+    keep = nx > 0
+    ratio = float(np.max(e[keep] / nx[keep])) if np.any(keep) else 0.0
+    return ratio, float(np.max(e))
+
+
+
+# =============================================================================== the stage
+
+def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.01,
+                   progress: Progress = SILENT, workers: int | None = None,
+                   executor: Executor | None = None, cache: BoundsCache | None = None,
+                   ) -> Bounds:
+    """Bracket every sup of eq. ``erro1`` and choose (eps_f0, eps_f, eps_g) per the spec's mode.
+
+    Parameters
+    ----------
+    palm
+        The PALM (eq. ``pls``) whose approximation errors are bounded.
+    mode
+        "certified" (design with certified upper bounds, outward rounded), "sampled" (the paper's
+        vertex sampling, eq. ``norm11``/``re``, half/half split; not a bound) or "explicit"
+        (``spec.design.eps``). Defaults to ``palm.spec.design.bounds``.
+    tolerance
+        Target relative gap (upper - lower) / upper of every bracket. In "sampled" and
+        "explicit" modes the brackets only inform the report and use
+        ``max(tolerance, CHEAP_TOLERANCE)``; ``Bounds.tolerance`` records the one used.
+    progress
+        Progress reporter.
+    workers
+        Processes for the per-sup brackets (each (slab, sup) is independent); default all
+        cores (``os.cpu_count()``), 1 runs in this process. The results do not depend on it:
+        the same floats, in the same order.
+    executor
+        An :class:`~ismpc_gen.executor.Executor` to run the brackets on instead (e.g. another
+        engine); it is not closed here. Overrides ``workers``.
+    cache
+        A :class:`BoundsCache` of the per-slab sup results (keyed by content, see there), so
+        that a refined partition computes its new slabs only; default :func:`default_cache`
+        (process-wide, in memory; with the environment variable ``ISMPC_GEN_CACHE_DIR`` set,
+        also on disk in that directory, one JSON file per sup; unset by default). Each sup's
+        random starts are seeded from the same content, so the results (floats, argmaxes,
+        counts, ``Bracket.seconds`` included: a hit keeps the time it first took) are those
+        of a run with an empty cache. ``BoundsCache(max_entries=0)`` caches nothing.
+
+    Returns
+    -------
+    Bounds
+        Per-slab brackets of sup ||e||/||xbar|| and sup ||e||, the per-slab pairs, the global
+        eps values with their brackets, and points on the (eps_f, eps_g) trade-off curve.
+
+    Raises
+    ------
+    InputError
+        Unknown mode or split, missing explicit values, f(0) != 0, an unsupported function,
+        or (certified mode) a sup that is unbounded or could not be bounded.
+    """
+    t0 = time.perf_counter()
+    opts = palm.spec.design
+    mode = opts.bounds if mode is None else mode
+    if mode not in MODES:
+        raise InputError(f"unknown bounds mode {mode!r}", field="design.bounds",
+                         hint="Use one of " + ", ".join(MODES))
+    split = getattr(opts, "eps_split", "tradeoff")
+    searching = split == "search"
+    if searching:   # synthesis searches the per-slab pairs; the per-slab cutting-plane pairs
+        split = "tradeoff"  # are one of its candidates (no global pair: the paper's split)
+    if split not in SPLITS:
+        raise InputError(f"unknown eps split {split!r}", field="design.eps_split",
+                         hint="Use 'tradeoff' or 'paper'")
+    if mode == "explicit":
+        if opts.eps is None or len(opts.eps) != 3:
+            raise InputError("explicit bounds need eps = [eps_f0, eps_f, eps_g]",
+                             field="design.eps", hint="Or use bounds = \"certified\"")
+        if any(not (math.isfinite(v) and v >= 0) for v in opts.eps):
+            raise InputError(f"eps values must be finite and >= 0, got {list(opts.eps)}",
+                             field="design.eps")
+    if not 0 < tolerance < 1:
+        raise InputError(f"tolerance must be in (0, 1), got {tolerance}", field="tolerance")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise InputError(f"workers must be an integer >= 1, got {workers!r}", field="workers")
+
+    if mode != "certified":     # brackets only inform the report: keep them cheap
+        tolerance = max(tolerance, CHEAP_TOLERANCE)
+    enc = Enclosure(palm)
+    f0 = enc.f([arb(0)] * palm.N)
+    if not all(v.contains(0) for v in f0):
+        raise InputError("f(0) != 0: the origin is not an equilibrium, so eps_f0 "
+                         "(sup ||e_0||/||xbar||) is unbounded", field="dynamics",
+                         hint="Shift the coordinates so that f(0, 0) = 0 (Assumption 2.1)")
+    mx = Maximiser(palm)
+    regions = {s.index: slab_region(palm, s) for s in palm.slabs}
+    others = [s.index for s in palm.slabs if not s.contains_origin]
+    njobs = len(palm.slabs) + len(others) + (
+        1 if mode == "certified" and split == "tradeoff" and others else 0)
+    ratio: dict[int, Bracket] = {}
+    absb: dict[int, Bracket] = {}
+    singular: dict[tuple[int, str], tuple[float, ...]] = {}
+    pts = PairPoints({j: [] for j in others})
+    problem = Problem.of(palm)
+    cache = default_cache() if cache is None else cache
+    content = palm_content(palm)
+    tasks, keys, kinds = [], [], []
+    for s in palm.slabs:
+        for kind in ("ratio",) if s.contains_origin else ("ratio", "abs"):
+            key, seed = sup_identity(content, s, kind, tolerance, mode)
+            tasks.append(SupTask(problem, regions[s.index], kind, tolerance, seed))
+            keys.append(key)
+            kinds.append(kind)
+
+    def executor_for(count: int) -> Executor:
+        # a pool is shared by every call (see executor.make_executor) and stays up
+        return executor if executor is not None else make_executor(
+            workers, items=count, preload=("ismpc_gen.bounds", "casadi"))
+
+    results, _, reused = cached_map(executor_for, run_sup, tasks, keys, kinds, cache)
+    pair_evals = 0
+    with progress.task(f"bounds: slab 1/{len(palm.slabs)}", total=njobs) as task:
+        for s in palm.slabs:
+            j = s.index
+            task.update(f"bounds: slab {j + 1}/{len(palm.slabs)}")
+            reg = regions[j]
+            br, cand, sg = next(results)
+            ratio[j] = br
+            if sg is not None:
+                singular[(j, "ratio")] = sg
+            task.advance()
+            if not s.contains_origin:
+                ba, cand2, sg = next(results)
+                absb[j] = ba
+                if sg is not None:
+                    singular[(j, "abs")] = sg
+                for x in cand + cand2:
+                    if reg.inside(x):
+                        pts.add(j, palm, s, x)
+                task.advance()
+            for what, b_ in (("||e||/||xbar||", br), ("||e||", absb.get(j))):
+                if b_ is not None and not b_.converged:
+                    progress.log(f"bounds: slab {j}: the bracket of sup {what} stopped at "
+                                 f"a {100 * b_.gap:.2f}% gap (asked {100 * tolerance:g}%) "
+                                 f"after {MAX_SPLITS} bisections; its upper bound is still "
+                                 "valid. Consider more slabs, or a smaller region")
+            progress.log(f"bounds: slab {j}: ratio [{br.lower:.6g}, {br.upper:.6g}]"
+                         + (f", abs [{absb[j].lower:.6g}, {absb[j].upper:.6g}]"
+                            if j in absb else ""))
+        if mode == "certified":
+            _check_finite(palm, ratio, absb, singular)
+        bounds_evals = sum(b_.evaluations for b_ in list(ratio.values())
+                           + list(absb.values()))
+        o = palm.origin_slab
+        rmax_lo = max((ratio[j].lower for j in others), default=0.0)
+        rmax_up = max((ratio[j].upper for j in others), default=0.0)
+        amax_lo = max((absb[j].lower for j in others), default=0.0)
+        amax_up = max((absb[j].upper for j in others), default=0.0)
+        weight = tradeoff_weight(opts, rmax_up, amax_up)
+        tradeoff: tuple[tuple[float, float], ...] = ()
+        per_slab: dict[int, tuple[float, float]] = {}
+        paper_f = EpsValue(_half_up(rmax_up), rmax_lo / 2, _half_up(rmax_up), "certified")
+        paper_g = EpsValue(_half_up(amax_up), amax_lo / 2, _half_up(amax_up), "certified")
+        paper_slabs = {j: (_half_up(ratio[j].upper), _half_up(absb[j].upper)) for j in others}
+
+        if mode == "certified":
+            eps_f0 = EpsValue(ratio[o].upper, ratio[o].lower, ratio[o].upper, "certified")
+            eps_f, eps_g, per_slab = paper_f, paper_g, paper_slabs
+            if not others:
+                eps_f = EpsValue(0.0, 0.0, 0.0, "certified")
+                eps_g = EpsValue(0.0, 0.0, 0.0, "certified")
+            elif split == "tradeoff":
+                task.update("bounds: trade-off curve")
+                pair = (paper_f.value, paper_f.value, paper_g.value, 0) if searching else \
+                    certify_pair(palm, enc, regions, mx, pts, others, weight, rmax_up,
+                                  amax_up, tolerance)
+                if pair is None:
+                    progress.log("bounds: the trade-off pair could not be certified within the "
+                                 "budget; using the paper's split of the certified sups")
+                    split = "paper"
+                elif not searching and \
+                        weight * pair[0] + pair[2] > weight * paper_f.value + paper_g.value:
+                    progress.log("bounds: the paper's split beats the certified trade-off "
+                                 "pair (its margin); using the split")
+                    split = "paper"
+                else:
+                    a, b_lo, bc, _ = pair
+                    if searching:     # the global pair is the paper's split of the sups
+                        eps_f, eps_g = paper_f, paper_g
+                    else:
+                        eps_f = EpsValue(a, a, a, "certified")
+                        eps_g = EpsValue(bc, b_lo, bc, "certified")
+                    tradeoff = trace_curve(pts, others, weight, rmax_up, amax_up)
+                    per_slab = {j: (a, bc) for j in others}
+                    if getattr(opts, "per_slab_eps", False):
+                        # each slab's own pair reads and extends that slab's cuts only: the
+                        # slabs are independent work items, run like the brackets
+                        ptasks = [PairTask(problem, regions[j], tuple(pts.xs[j]),
+                                            tradeoff_weight(opts, ratio[j].upper, absb[j].upper),
+                                            ratio[j].upper, absb[j].upper, tolerance)
+                                  for j in others]
+                        # keyed by the slab, its known points and the LP's weight and maxima
+                        pkeys = [sup_identity(content, palm.slabs[j], "pair", tolerance, mode,
+                                               [float(t.weight), float(t.amax), float(t.bmax),
+                                                [floats_of(x) for _, _, x in t.points]])[0]
+                                 for j, t in zip(others, ptasks)]
+                        pres, _, preused = cached_map(executor_for, run_pair, ptasks, pkeys,
+                                                       ["pair"] * len(ptasks), cache)
+                        reused += preused
+                        for j, res in zip(others, pres):
+                            pj = res[0]
+                            if pj is not None:
+                                per_slab[j] = (pj[0], pj[2])
+                                pair_evals += pj[3]
+                task.advance()
+        else:
+            method = mode
+            if mode == "sampled":
+                samp = {j: _sampled(palm, regions[j]) for j in sorted(regions)}
+                f0v = samp[o][0]
+                fv = max((samp[j][0] for j in others), default=0.0) / 2
+                gv = max((samp[j][1] for j in others), default=0.0) / 2
+                per_slab = {j: (samp[j][0] / 2, samp[j][1] / 2) for j in others}
+            else:
+                f0v, fv, gv = (float(v) for v in opts.eps)
+                per_slab = {j: (fv, gv) for j in others}
+            eps_f0 = EpsValue(f0v, ratio[o].lower, ratio[o].upper, method)
+            eps_f = EpsValue(fv, rmax_lo / 2, _half_up(rmax_up), method)
+            eps_g = EpsValue(gv, amax_lo / 2, _half_up(amax_up), method)
+
+    slabs = []
+    for s in palm.slabs:
+        j = s.index
+        if s.contains_origin:
+            slabs.append(SlabBounds(j, ratio[j], None, eps_f0.value, 0.0))
+        else:
+            pf, pg = per_slab[j]
+            slabs.append(SlabBounds(j, ratio[j], absb[j], pf, pg))
+    if searching and split == "tradeoff":
+        split = "search"     # per-slab cutting-plane pairs, the paper's split as global pair
+    return Bounds(palm, mode, tuple(slabs), eps_f0, eps_f, eps_g, tradeoff,
+                  time.perf_counter() - t0, split, float(weight), float(tolerance),
+                  bounds_evals + mx.evaluations + pair_evals,
+                  getattr(executor, "workers", None) if executor is not None else workers,
+                  reused)
+
+
+def _check_finite(palm: Palm, ratio: dict, absb: dict, singular: dict) -> None:
+    """Certified mode: an infinite upper bound is an error, naming where it stays infinite."""
+    for j in sorted(ratio):
+        for kind, what, br in (("ratio", "||e||/||xbar||", ratio[j]),
+                               ("abs", "||e||", absb.get(j))):
+            if br is None or math.isfinite(br.upper):
+                continue
+            x = singular.get((j, kind))
+            if x is not None:
+                at = ", ".join(f"{n}={v:.8g}" for n, v in zip(palm.names, x))
+                raise InputError(
+                    f"the sup of {what} on slab {j} is unbounded (lower bound {br.lower:.3g}): "
+                    f"the interval enclosure is still infinite on a box {TINY_BOX:g} of the "
+                    f"slab's size around xbar = ({at}), which meets the slab: f is not C1 on "
+                    "the closed box there",
+                    field="region", hint="Consider a smaller region, away from the "
+                    "singularity")
+            raise InputError(
+                f"the sup of {what} on slab {j} could not be bounded: the interval enclosure "
+                f"is still infinite after {MAX_SPLITS} bisections (lower bound "
+                f"{br.lower:.3g})", field="region",
+                hint="Consider more slabs or a smaller region")
+
+
+def _half_up(v: float) -> float:
+    """v / 2 (exact in binary floating point, so no rounding is needed)."""
+    return v / 2
