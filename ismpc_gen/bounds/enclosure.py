@@ -13,6 +13,7 @@ from flint import arb
 
 from ..errors import InputError
 from ..model import Palm
+from ..walker import SympyWalker
 
 
 def round_up(x) -> float:
@@ -145,73 +146,93 @@ _UNARY: dict = {
 }
 
 
-class ArbTape:
+class ArbTape(SympyWalker):
     """A SymPy expression DAG flattened into ball-arithmetic operations (tree walk, no strings).
 
-    Identical subexpressions (as SymPy sees them) are evaluated once.
+    Identical subexpressions (as SymPy sees them) are evaluated once. Calling the tape on a
+    list of balls (one per symbol) evaluates the operations in order.
+
+    Parameters
+    ----------
+    exprs
+        The expressions (the tape's outputs).
+    symbols
+        The inputs, in order.
     """
 
     def __init__(self, exprs: Sequence[sp.Expr], symbols: Sequence[sp.Symbol]):
+        super().__init__({s: i for i, s in enumerate(symbols)})
         self.nin = len(symbols)
         self.ops: list[tuple] = []
         self.consts: list = []
-        self._memo: dict = {s: i for i, s in enumerate(symbols)}
-        self.outputs = [self._node(sp.sympify(e)) for e in exprs]
+        self.outputs = [self.walk(sp.sympify(e)) for e in exprs]
 
     def _slot(self, op: tuple, key) -> int:
         idx = self.nin + len(self.ops)
         self.ops.append(op)
-        self._memo[key] = idx
+        self.memo[key] = idx
         return idx
 
     def _const(self, value, key) -> int:
         return self._slot(("c", value), key)
 
-    def _node(self, e: sp.Expr) -> int:
-        if e in self._memo:
-            return self._memo[e]
-        if e.is_Symbol:
-            raise InputError(f"symbol {e} is not a state or input", field="dynamics")
-        if e.is_Integer:
-            return self._const(arb(int(e)), e)
-        if e.is_Rational:
-            return self._const(arb(int(e.p)) / arb(int(e.q)), e)
-        if e.is_Float:
-            v = float(e)
-            return self._const(arb.union(arb(v), arb(str(e))), e)
-        if e is sp.pi:
-            return self._const(arb.pi(), e)
-        if e is sp.E:
-            return self._const(arb(1).exp(), e)
-        if e.is_Add or e.is_Mul:
-            args = [self._node(a) for a in sorted(e.args, key=sp.default_sort_key)]
-            acc = args[0]
-            kind = "+" if e.is_Add else "*"
-            for k, a in enumerate(args[1:]):
-                key = e if k == len(args) - 2 else ("partial", e, k)
-                acc = self._slot((kind, acc, a), key)
-            return acc
-        if e.is_Pow:
-            base, ex = e.args
-            b = self._node(base)
-            if ex.is_Integer:
-                return self._slot(("ipow", b, int(ex)), e)
-            if ex == sp.Rational(1, 2):
-                return self._slot(("f", _monotone("sqrt"), b), e)
-            if ex == sp.Rational(-1, 2):
-                s = self._slot(("f", _monotone("sqrt"), b), ("sqrt", e))
-                return self._slot(("inv", s), e)
-            if ex.is_Rational:      # x**(p/q): monotone on x >= 0, evaluated at the ends
-                r = self._slot(("rpow", b, abs(ex)), ("rpow", e))
-                return self._slot(("inv", r), e) if ex < 0 else self._memo.setdefault(e, r)
-            return self._slot(("pow", b, self._node(ex)), e)
-        fn = _UNARY.get(type(e))
-        if fn is None or len(e.args) != 1:
-            raise InputError(f"function {type(e).__name__} is not supported by the interval "
-                             "evaluator", field="dynamics",
-                             hint="Use sin, cos, tan, exp, log, sqrt, tanh, sinh, cosh, atan, "
-                                  "asin, acos or powers")
-        return self._slot(("f", fn, self._node(e.args[0])), e)
+    def unsupported(self, e):
+        raise InputError(f"function {type(e).__name__} is not supported by the interval "
+                         "evaluator", field="dynamics",
+                         hint="Use sin, cos, tan, exp, log, sqrt, tanh, sinh, cosh, atan, "
+                              "asin, acos or powers")
+
+    def Symbol(self, e):
+        raise InputError(f"symbol {e} is not a state or input", field="dynamics")
+
+    def Integer(self, e):
+        return self._const(arb(int(e)), e)
+
+    def Rational(self, e):
+        return self._const(arb(int(e.p)) / arb(int(e.q)), e)
+
+    def Float(self, e):
+        v = float(e)
+        return self._const(arb.union(arb(v), arb(str(e))), e)
+
+    def Pi(self, e):
+        return self._const(arb.pi(), e)
+
+    def Exp1(self, e):
+        return self._const(arb(1).exp(), e)
+
+    def _fold(self, e, kind: str) -> int:
+        """A sum or product, its arguments in SymPy's canonical order, one operation each."""
+        args = [self.walk(a) for a in sorted(e.args, key=sp.default_sort_key)]
+        acc = args[0]
+        for k, a in enumerate(args[1:]):
+            key = e if k == len(args) - 2 else ("partial", e, k)
+            acc = self._slot((kind, acc, a), key)
+        return acc
+
+    def Add(self, e):
+        return self._fold(e, "+")
+
+    def Mul(self, e):
+        return self._fold(e, "*")
+
+    def Pow(self, e):
+        base, ex = e.args
+        b = self.walk(base)
+        if ex.is_Integer:
+            return self._slot(("ipow", b, int(ex)), e)
+        if ex == sp.Rational(1, 2):
+            return self._slot(("f", _monotone("sqrt"), b), e)
+        if ex == sp.Rational(-1, 2):
+            s = self._slot(("f", _monotone("sqrt"), b), ("sqrt", e))
+            return self._slot(("inv", s), e)
+        if ex.is_Rational:      # x**(p/q): monotone on x >= 0, evaluated at the ends
+            r = self._slot(("rpow", b, abs(ex)), ("rpow", e))
+            return self._slot(("inv", r), e) if ex < 0 else self.memo.setdefault(e, r)
+        return self._slot(("pow", b, self.walk(ex)), e)
+
+    def function(self, e, name):
+        return self._slot(("f", _UNARY[type(e)], self.walk(e.args[0])), e)
 
     def __call__(self, xs: Sequence) -> list:
         s = list(xs)

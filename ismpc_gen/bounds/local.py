@@ -11,49 +11,76 @@ import sympy as sp
 
 from ..errors import InputError
 from ..model import Palm, Slab
+from ..walker import SympyWalker
 from .geometry import Region
 from .objectives import Objective
 from .records import IPOPT_STARTS, RANDOM_STARTS, SCREEN_POINTS
 
 
-def to_casadi(e: sp.Expr, symmap: dict, memo: dict):
-    """SymPy -> CasADi SX by walking the expression tree (no strings, no lambdify)."""
-    import casadi as ca
+class CasadiConverter(SympyWalker):
+    """SymPy -> CasADi SX by walking the expression tree (no strings, no lambdify).
 
-    if e in memo:
-        return memo[e]
-    if e.is_Symbol:
-        out = symmap[e]
-    elif e.is_Number or e in (sp.pi, sp.E):
-        out = ca.SX(float(e))
-    elif e.is_Add:
+    Parameters
+    ----------
+    symmap
+        SymPy symbol -> CasADi expression.
+    memo
+        Translated nodes, shared by the expressions of one model (identical subexpressions are
+        built once).
+    """
+
+    def __init__(self, symmap: dict, memo: dict):
+        super().__init__(memo)
+        self.symmap = symmap
+
+    def unsupported(self, e):
+        raise InputError(f"function {type(e).__name__} is not supported by the CasADi "
+                         "converter", field="dynamics")
+
+    def Symbol(self, e):
+        return self.symmap[e]
+
+    def Number(self, e):
+        import casadi as ca
+
+        return ca.SX(float(e))
+
+    def Add(self, e):
+        import casadi as ca
+
         out = ca.SX(0)
         for a in e.args:
-            out = out + to_casadi(a, symmap, memo)
-    elif e.is_Mul:
+            out = out + self.walk(a)
+        return out
+
+    def Mul(self, e):
+        import casadi as ca
+
         out = ca.SX(1)
         for a in e.args:
-            out = out * to_casadi(a, symmap, memo)
-    elif e.is_Pow:
-        base = to_casadi(e.args[0], symmap, memo)
+            out = out * self.walk(a)
+        return out
+
+    def Pow(self, e):
+        import casadi as ca
+
+        base = self.walk(e.args[0])
         ex = e.args[1]
         if ex == sp.Rational(1, 2):
-            out = ca.sqrt(base)
-        elif ex.is_Integer:
-            out = ca.constpow(base, int(ex))
-        else:
-            out = base ** to_casadi(ex, symmap, memo)
-    else:
-        table = {sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp,
-                 sp.log: ca.log, sp.tanh: ca.tanh, sp.sinh: ca.sinh, sp.cosh: ca.cosh,
-                 sp.atan: ca.atan, sp.asin: ca.asin, sp.acos: ca.acos}
-        fn = table.get(type(e))
-        if fn is None:
-            raise InputError(f"function {type(e).__name__} is not supported by the CasADi "
-                             "converter", field="dynamics")
-        out = fn(to_casadi(e.args[0], symmap, memo))
-    memo[e] = out
-    return out
+            return ca.sqrt(base)
+        if ex.is_Integer:
+            return ca.constpow(base, int(ex))
+        return base ** self.walk(ex)
+
+    def function(self, e, name):
+        import casadi as ca
+
+        return getattr(ca, name)(self.walk(e.args[0]))
+
+
+def to_casadi(e: sp.Expr, symmap: dict, memo: dict):
+    """SymPy -> CasADi SX (:class:`CasadiConverter`; ``memo`` is shared between calls)."""
+    return CasadiConverter(symmap, memo).walk(e)
 
 
 class Maximiser:
