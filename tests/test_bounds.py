@@ -175,7 +175,7 @@ def test_casadi_lower_bound_not_below_dense_sampling(name, chua, pendulum):
         ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 21))
         kinds = [("ratio", ratio)] + ([] if s.contains_origin else [("abs", ab)])
         for kind, dense in kinds:
-            obj = bnd.Objective(palm, enc, reg, kind)
+            obj = bnd.make_objective(palm, enc, reg, kind)
             lo, x, _ = bnd.casadi_lower(obj, mx, bnd.start_points(palm, reg, 7, obj))
             assert lo >= dense * (1 - 1e-9), (s.index, kind, lo, dense)
             assert reg.inside(x)
@@ -692,7 +692,7 @@ def test_work_items_pickle_without_solver_objects(mixed):
     pickle.dumps(out)                         # and the result travels back
 
 
-class _InfObjective(bnd.Objective):
+class _InfObjective(bnd.ErrorNorm):
     """An objective whose enclosure is infinite on every box of width above ``finite_below``
     (relative), and the float value elsewhere."""
 
@@ -709,7 +709,7 @@ class _InfObjective(bnd.Objective):
 def test_an_infinite_upper_bound_is_never_converged(chua):
     palm = chord_palm(chua, slabs=3)
     reg = bnd.slab_region(palm, palm.slabs[0])
-    obj = _InfObjective(palm, bnd.Enclosure(palm), reg, "abs")
+    obj = _InfObjective(palm, bnd.Enclosure(palm), reg)
     res = bnd.branch_and_bound(obj, 0.5, 1.0, reg.lo.copy())
     assert not res.converged and math.isinf(res.upper)
     assert res.singular is not None and reg.inside(res.singular)      # a point, in the slab
@@ -722,7 +722,7 @@ def test_an_infinite_root_bound_is_refined_not_accepted(chua):
     """Infinite on big boxes only: the branch and bound must split on to a finite bound."""
     palm = chord_palm(chua, slabs=3)
     reg = bnd.slab_region(palm, palm.slabs[0])
-    obj = _InfObjective(palm, bnd.Enclosure(palm), reg, "abs")
+    obj = _InfObjective(palm, bnd.Enclosure(palm), reg)
     obj.finite_below = 0.3
     res = bnd.branch_and_bound(obj, 0.9, 1.0, reg.lo.copy())
     assert math.isfinite(res.upper) and res.converged and res.singular is None

@@ -84,7 +84,7 @@ def _grid_rows(points: int) -> list[dict]:
         palm = palms.get(name) or palms.setdefault(name, build_palm(load_spec(name)))
         enc, mx = bnd.Enclosure(palm), bnd.Maximiser(palm)
         reg = bnd.slab_region(palm, palm.slabs[j])
-        obj = bnd.Objective(palm, enc, reg, kind)
+        obj = bnd.make_objective(palm, enc, reg, kind)
         t0 = time.perf_counter()
         value, _, _ = bnd.casadi_lower(obj, mx, bnd.start_points(palm, reg, bnd.SEED, obj))
         t_ca = time.perf_counter() - t0

@@ -101,7 +101,15 @@ from .geometry import (
     slab_region,
 )
 from .local import Maximiser, casadi_lower, start_points, to_casadi
-from .objectives import Objective, make_objective
+from .objectives import (
+    OBJECTIVES,
+    ErrorNorm,
+    ErrorRatio,
+    Objective,
+    PairExcess,
+    SlabCoordinates,
+    make_objective,
+)
 from .records import (
     ASPECT,
     CHEAP_TOLERANCE,
@@ -130,10 +138,11 @@ __all__ = ["Bracket", "Bounds", "BoundsCache", "EpsValue", "SlabBounds", "bounds
            "compute_bounds", "default_cache", "slab_to_dict"] + [
     # internals, public for the tests and the benchmarks
     "ASPECT", "ArbTape", "BnbResult", "CACHE_ENV", "CACHE_VERSION", "CHEAP_TOLERANCE",
-    "Enclosure", "IPOPT_STARTS", "MAX_SPLITS", "MODES", "Maximiser", "Objective",
-    "PAIR_SPLITS", "PairPoints", "PairTask", "Problem", "RANDOM_STARTS", "Region",
-    "SAMPLED_POINTS", "SCREEN_POINTS", "SEED", "SPLITS", "SlabFrame", "SupTask", "TINY_BOX",
-    "ball", "bracket", "branch_and_bound", "casadi_lower", "certify_pair", "dist_low_bound",
-    "hyper_point", "inert_coordinates", "lp_pair", "make_objective", "palm_content",
-    "round_down", "round_up", "run_pair", "run_sup", "shrink_box", "slab_region",
-    "start_points", "sup_identity", "to_casadi", "trace_curve", "tradeoff_weight"]
+    "Enclosure", "ErrorNorm", "ErrorRatio", "IPOPT_STARTS", "MAX_SPLITS", "MODES", "Maximiser",
+    "OBJECTIVES", "Objective", "PAIR_SPLITS", "PairExcess", "PairPoints", "PairTask",
+    "Problem", "RANDOM_STARTS", "Region", "SAMPLED_POINTS", "SCREEN_POINTS", "SEED", "SPLITS",
+    "SlabCoordinates", "SlabFrame", "SupTask", "TINY_BOX", "ball", "bracket",
+    "branch_and_bound", "casadi_lower", "certify_pair", "dist_low_bound", "hyper_point",
+    "inert_coordinates", "lp_pair", "make_objective", "palm_content", "round_down", "round_up",
+    "run_pair", "run_sup", "shrink_box", "slab_region", "start_points", "sup_identity",
+    "to_casadi", "trace_curve", "tradeoff_weight"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .local import Maximiser, casadi_lower, start_points
-from .objectives import Objective
+from .objectives import ErrorRatio, Objective
 from .records import ASPECT, MAX_SPLITS, TINY_BOX, Bracket
 
 
@@ -59,14 +59,14 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
     For a mixed theta, where each node carries the influence of its coordinates (gradient
     enclosure times width), the coordinate of largest influence is bisected instead (2 bound
     evaluations per split rather than 2N), and the ratio sups also test each node against the
-    level ``best * (1 + tol / 2)`` (``Objective.probe``).
+    level ``best * (1 + tol / 2)`` (``ErrorRatio.probe``).
     """
     reg = obj.region
     lo0, hi0 = obj.root()
     scale = np.where(hi0 > lo0, hi0 - lo0, 1.0)
     # mixed theta, ratio: boxes are also tested against the level best * (1 + tol / 2), which
-    # settles the many boxes near a flat maximum (see Objective.upper)
-    probing = obj.mixed and obj.kind == "ratio" and target is None
+    # settles the many boxes near a flat maximum (see ErrorRatio._ratio_mv)
+    probing = obj.mixed and isinstance(obj, ErrorRatio) and target is None
     if probing and lower > 0:
         obj.probe = lower * (1 + 0.5 * tol)
     u0 = obj.upper(lo0, hi0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from flint import arb
@@ -13,26 +14,72 @@ from .enclosure import Enclosure, ball, ipow, raise_floor, round_down, round_up
 from .geometry import Region, dist_low_bound, hyper_point, inert_coordinates, shrink_box
 
 
+@dataclass(eq=False)
+class BoxTerms:
+    """What every enclosure of a sup on one branch-and-bound box starts from (ball arithmetic).
+
+    ``xs`` the box as balls; ``cut`` whether the box only meets the slab (mixed theta);
+    ``c``/``cs`` the centre of the mean-value forms (floats/balls), ``inside`` whether it is
+    certainly in box ∩ slab; ``X`` xbar over the box; ``dlow``/``dmv`` lower bounds of ||xbar||
+    on box ∩ slab and on the mean-value segments; ``vals`` f and its Jacobian on the box;
+    ``ec`` e at the centre; ``e`` e along the segments; ``eup`` an upper bound of ||e|| on
+    box ∩ slab; ``dx`` the box minus the centre; ``ds`` half the gradient of ||e||^2.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    xs: list
+    cut: bool
+    c: np.ndarray
+    inside: bool
+    X: list
+    dlow: float
+    dmv: float
+    cs: list
+    vals: list
+    ec: list
+    e: list
+    eup: object
+    dx: list
+    ds: list
+
+
 class Objective:
-    """One sup to bracket on one slab: ``kind`` in ratio, abs, pair.
+    """One sup to bracket on one slab, over xbar: the common part of the three sups.
+
+    A subclass per sup, named after its function of xbar: :class:`ErrorRatio`
+    (``||e|| / ||xbar||``), :class:`ErrorNorm` (``||e||``) and :class:`PairExcess`
+    (``||e|| - a ||xbar|| - b``); :class:`SlabCoordinates` runs them in slab coordinates (a
+    theta with several non-zero entries, see :func:`make_objective`). ``kind`` names the sup
+    for the IPOPT maximiser and the cache ("ratio", "abs", "pair").
 
     ``upper(lo, hi)`` encloses the sup over a box from above; ``value(x)`` is the float value at
     a point; ``exact_lower(x)`` is a certified lower bound of the value at a point.
+
+    Parameters
+    ----------
+    palm
+        The PALM.
+    enc
+        Its enclosures of f and the Jacobian (shared by every slab).
+    region
+        The slab and the bounding box of slab ∩ box.
     """
 
-    def __init__(self, palm: Palm, enc: Enclosure, region: Region, kind: str,
-                 a: float = 0.0, b: float = 0.0):
-        self.palm, self.enc, self.region, self.kind = palm, enc, region, kind
+    kind = ""
+    uses_norm = True          # does the sup involve ||xbar|| (lower bounds of it are needed)?
+    af = bf = 0.0             # (a, b) of ||e|| - a ||xbar|| - b, floats (PairExcess)
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region):
+        self.palm, self.enc, self.region = palm, enc, region
         slab = region.slab
         self.slab = slab
         self.n, self.N = palm.n, palm.N
         self.Ab = [[arb(float(v)) for v in row] for row in slab.Abar]
         self.Ae = self.Ab           # [A B] in the objective's coordinates
-        self.frame = False          # slab coordinates (see _FrameObjective)
+        self.frame = False          # slab coordinates (see SlabCoordinates)
         self.C = [arb(float(v)) for v in slab.C]
-        self.a, self.b = arb(float(a)), arb(float(b))
-        self.af, self.bf = float(a), float(b)
-        self.origin = slab.contains_origin and kind == "ratio"
+        self.origin = False         # ErrorRatio on the origin slab: the hull bound applies
         self.theta = [arb(float(t)) for t in slab.theta]
         self.thf = np.asarray(slab.theta, dtype=float)
         self.thl = [float(t) for t in self.thf]
@@ -48,8 +95,11 @@ class Objective:
         # absolute tolerance: rounding-level values (e.g. a PALM that is exact on the slab)
         big = np.maximum(np.abs(region.lo), np.abs(region.hi))
         amat = float(np.linalg.norm(slab.Abar)) + 1.0
-        self.atol = 1e-10 * (amat if kind == "ratio"
-                             else amat * float(np.linalg.norm(big)) + float(np.linalg.norm(slab.C)))
+        self.atol = 1e-10 * self._atol_scale(amat, big)
+
+    def _atol_scale(self, amat: float, big: np.ndarray) -> float:
+        """The magnitude of the objective's values (for the absolute tolerance)."""
+        return amat * float(np.linalg.norm(big)) + float(np.linalg.norm(self.slab.C))
 
     # ---- geometry of box ∩ slab (mixed theta only)
     def _in_slab(self, x: np.ndarray) -> bool:
@@ -262,7 +312,7 @@ class Objective:
         alt = (n1 * ninf).sqrt()
         return min(round_up(fro), round_up(alt))
 
-    # ---- hooks of the coordinate frame (slab coordinates override them, see _FrameObjective)
+    # ---- hooks of the coordinate frame (slab coordinates override them, see SlabCoordinates)
     def root(self) -> tuple[np.ndarray, np.ndarray]:
         """The branch-and-bound root box, in the objective's coordinates."""
         return self.region.lo.copy(), self.region.hi.copy()
@@ -289,18 +339,28 @@ class Objective:
     def upper(self, lo: np.ndarray, hi: np.ndarray) -> float:
         """An upper bound of the objective on the box [lo, hi] (-inf when outside the slab).
 
-        The minimum of the natural bound (||e||round_up and ||xbar||_low decoupled) and a mean-value
+        The minimum of the natural bound (||e||_up and ||xbar||_low decoupled) and a mean-value
         form of the objective itself (||e||^2, ||e||^2/||xbar||^2 or ||e|| - a||xbar|| - b),
         whose overestimation shrinks quadratically with the box.
         """
         self.boxes += 1
         self.influence = None
+        bx = self.box_terms(lo, hi)
+        if bx is None:
+            return -math.inf
+        return self._upper(bx)
+
+    def _upper(self, bx: BoxTerms) -> float:
+        raise NotImplementedError
+
+    def box_terms(self, lo: np.ndarray, hi: np.ndarray) -> BoxTerms | None:
+        """The :class:`BoxTerms` of the box [lo, hi], or None when it misses the slab."""
         xs = [ball(a, b) for a, b in zip(lo, hi)]
         s = 0
         for t, x in zip(self.theta, xs):
             s = s + t * x
         if s < self.sig[0] or s > self.sig[1]:
-            return -math.inf
+            return None
         # a box that only meets the slab (mixed theta): ||xbar|| is bounded below on box ∩
         # slab, and the mean-value forms that divide by ||xbar|| expand around a point of box ∩
         # slab, so that the segments they integrate along stay in box ∩ slab
@@ -315,7 +375,7 @@ class Objective:
             if ok:
                 c, inside = c2, True
         X = self._xbox(xs)
-        if self.kind != "abs" and (cut or self.frame):
+        if self.uses_norm and (cut or self.frame):
             dlow = self.dist_low(lo, hi, X)
             if inside:
                 dmv = dlow
@@ -334,101 +394,43 @@ class Objective:
             for k in range(n):
                 d = d + je[k][j] * e[k]
             ds.append(d)
-        if self.kind == "abs" or cut:
-            qc = sum((v * v for v in ec), arb(0))
-            mv = self._mv(qc, [2 * d for d in ds], dx, c, lo, hi, cut)
-            best = round_up(eup)
-            if mv.is_finite():
-                best = min(best, round_up(mv.nonnegative_part().sqrt()))
-            if self.kind == "abs":
-                return best
-            # a box that only meets the slab: sup ||e|| over box ∩ slab (mean-value form on
-            # box ∩ slab) for the natural bounds below, instead of ||e|| over the whole box
-            eup = arb(best) if math.isfinite(best) else eup
-        r = self._norm_low(X)
-        if dlow > round_down(r):
-            r = arb(dlow)
-        cx = self._xpoint(cs)
-        gS = self._grad_sq(xs, X)
-        Xg = X if inside else self._xbox(xs, clip=False)    # xbar along the segments
-        if self.kind == "pair":
-            best = round_up(eup - self.a * r - self.b)
-            ebox = sum((ipow(v, 2) for v in e), arb(0)).sqrt()
-            rbox = sum((ipow(v, 2) for v in Xg), arb(0)).sqrt()
-            if dmv > 0:
-                rbox = raise_floor(rbox, arb(dmv))
-            if ebox > 0 and rbox > 0:
-                hc = (sum((v * v for v in ec), arb(0)).sqrt()
-                      - self.a * sum((v * v for v in cx), arb(0)).sqrt() - self.b)
-                grads = [ds[j] / ebox - self.a * gS[j] / rbox for j in range(N)]
-                mv = self._mv(hc, grads, dx, c, lo, hi, cut)
-                if mv.is_finite():
-                    best = min(best, round_up(mv))
-            return best
-        best = round_up(eup / r) if round_down(r) > 0 else math.inf
-        if math.isfinite(best):
-            S = sum((ipow(v, 2) for v in Xg), arb(0))
-            if dmv > 0:
-                S = raise_floor(S, arb(dmv) * arb(dmv))
-            E2 = sum((ipow(v, 2) for v in e), arb(0))
-            Sc = sum((v * v for v in cx), arb(0))
-            base = sum((v * v for v in ec), arb(0)) / Sc
-            # S * S of a wide ball can dip below 0 (then the form is lost): the sharp square
-            # is used for mixed theta (axis-aligned slabs keep their historical floats)
-            S2 = ipow(S, 2) if self.mixed else S * S
-            grads = [2 * ds[j] / S - 2 * E2 * gS[j] / S2 for j in range(N)]
-            mv = self._mv(base, grads, dx, c, lo, hi, cut)
-            if mv.is_finite():
-                best = min(best, round_up(mv.nonnegative_part().sqrt()))
-            t = self.probe
-            if t is not None and best > t:
-                # is ratio <= t on box ∩ slab? the mean-value form of ||e||^2 - t^2 ||x||^2
-                # (no division); if it is <= 0, t is an upper bound of the box
-                t2 = arb(t) * arb(t)
-                hb = sum((v * v for v in ec), arb(0)) - t2 * Sc
-                hg = [2 * ds[j] - 2 * t2 * gS[j] for j in range(N)]
-                infl = self.influence
-                h = self._mv(hb, hg, dx, c, lo, hi, cut)
-                if h.is_finite() and round_up(h) <= 0:
-                    best = t
-                elif infl is not None:
-                    self.influence = infl
-        if self.origin:
-            if self.frame:
-                xl = np.array([round_down(v) for v in X])
-                xh = np.array([round_up(v) for v in X])
-                x0 = all(a <= 0 for a in xl) and all(b >= 0 for b in xh)
-            else:
-                xl, xh = lo, hi
-                x0 = all(a <= 0 for a in lo) and all(b >= 0 for b in hi)
-            # mixed theta: a box farther from 0 than its diameter gains nothing from the hull
-            # of box u {0} (it is only a cheaper bound), so it is skipped there
-            if not (self.mixed and math.isfinite(best) and not x0
-                    and sum(max(a, -b, 0.0) ** 2 for a, b in zip(xl, xh))
-                    > sum((b - a) ** 2 for a, b in zip(xl, xh))):
-                best = min(best, self._hull_ratio(
-                    xl, xh, vals if x0 and not self.frame else None))
+        return BoxTerms(lo, hi, xs, cut, c, inside, X, dlow, dmv, cs, vals, ec, e, eup, dx, ds)
+
+    def _norm_mv(self, bx: BoxTerms) -> float:
+        """sup ||e|| on box ∩ slab: ||e||_up and the mean-value form of ||e||^2 (on box ∩ slab
+        for a box that only meets the slab)."""
+        qc = sum((v * v for v in bx.ec), arb(0))
+        mv = self._mv(qc, [2 * d for d in bx.ds], bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
+        best = round_up(bx.eup)
+        if mv.is_finite():
+            best = min(best, round_up(mv.nonnegative_part().sqrt()))
         return best
 
+    def _norm_terms(self, bx: BoxTerms) -> tuple:
+        """For the sups that involve ||xbar||: ``(eup, r, cx, gS, Xg)`` with ``eup`` an upper
+        bound of ||e|| on box ∩ slab, ``r`` a lower bound of ||xbar|| there, ``cx`` xbar at the
+        centre, ``gS`` half the gradient of ||xbar||^2 and ``Xg`` xbar along the segments."""
+        eup = bx.eup
+        if bx.cut:
+            # a box that only meets the slab: sup ||e|| over box ∩ slab (mean-value form on
+            # box ∩ slab) for the natural bounds, instead of ||e|| over the whole box
+            best = self._norm_mv(bx)
+            eup = arb(best) if math.isfinite(best) else eup
+        r = self._norm_low(bx.X)
+        if bx.dlow > round_down(r):
+            r = arb(bx.dlow)
+        cx = self._xpoint(bx.cs)
+        gS = self._grad_sq(bx.xs, bx.X)
+        Xg = bx.X if bx.inside else self._xbox(bx.xs, clip=False)    # xbar along the segments
+        return eup, r, cx, gS, Xg
+
     def value(self, x: np.ndarray) -> float:
-        e = self.palm.error(self.slab, x)
-        ne = float(np.linalg.norm(e))
-        if self.kind == "abs":
-            return ne
-        nx = float(np.linalg.norm(x))
-        if self.kind == "pair":
-            return ne - self.af * nx - self.bf
-        return ne / nx if nx > 0 else 0.0
+        """The float value at the point x."""
+        raise NotImplementedError
 
     def values(self, xs: np.ndarray) -> np.ndarray:
         """Float values at many points (K, N)."""
-        e = np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
-        if self.kind == "abs":
-            return e
-        r = np.linalg.norm(xs, axis=1)
-        if self.kind == "pair":
-            return e - self.af * r - self.bf
-        return np.divide(e, r, out=np.zeros_like(e), where=r > 0)
+        raise NotImplementedError
 
     def exact_lower(self, x: np.ndarray) -> float:
         """A certified lower bound of the objective at the point x (ball arithmetic)."""
@@ -445,29 +447,191 @@ class Objective:
         s = 0
         for v in e:
             s = s + v.abs_lower() ** 2
-        ne = s.sqrt()
-        if self.kind == "abs":
-            return round_down(ne)
+        return self._exact_lower(xs, s.sqrt())
+
+    def _exact_lower(self, xs: list, ne) -> float:
+        """The certified lower bound at a point from ``ne``, a ball below ||e|| there."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _exact_norm(xs: list):
+        """||xbar|| at a point (a ball)."""
         s2 = 0
         for v in xs:
             s2 = s2 + v ** 2
-        nx = s2.sqrt()
-        if self.kind == "pair":
-            return round_down(ne - self.a * nx - self.b)
+        return s2.sqrt()
+
+
+class ErrorNorm(Objective):
+    """``sup ||e(xbar)||`` on the slab (the absolute error, eq. ``erro1``)."""
+
+    kind = "abs"
+    uses_norm = False
+
+    def _upper(self, bx: BoxTerms) -> float:
+        return self._norm_mv(bx)
+
+    def value(self, x: np.ndarray) -> float:
+        return float(np.linalg.norm(self.palm.error(self.slab, x)))
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
+
+    def _exact_lower(self, xs: list, ne) -> float:
+        return round_down(ne)
+
+
+class ErrorRatio(Objective):
+    """``sup ||e(xbar)|| / ||xbar||`` on the slab (eps_f0 on the origin slab, where the bound
+    over hull(box u {0}) of ``||J - [A_0 B_0]||_2`` handles the singularity at 0)."""
+
+    kind = "ratio"
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region):
+        super().__init__(palm, enc, region)
+        self.origin = region.slab.contains_origin
+
+    def _atol_scale(self, amat: float, big: np.ndarray) -> float:
+        return amat
+
+    def _upper(self, bx: BoxTerms) -> float:
+        eup, r, cx, gS, Xg = self._norm_terms(bx)
+        best = round_up(eup / r) if round_down(r) > 0 else math.inf
+        if math.isfinite(best):
+            best = self._ratio_mv(bx, best, cx, gS, Xg)
+        if self.origin:
+            best = self._origin_hull(bx, best)
+        return best
+
+    def _ratio_mv(self, bx: BoxTerms, best: float, cx, gS, Xg) -> float:
+        """``best`` lowered by the mean-value form of ||e||^2/||xbar||^2 and, with a ``probe``
+        level t, by the test ||e||^2 - t^2 ||xbar||^2 <= 0 on the box."""
+        e, ds, N = bx.e, bx.ds, self.N
+        S = sum((ipow(v, 2) for v in Xg), arb(0))
+        if bx.dmv > 0:
+            S = raise_floor(S, arb(bx.dmv) * arb(bx.dmv))
+        E2 = sum((ipow(v, 2) for v in e), arb(0))
+        Sc = sum((v * v for v in cx), arb(0))
+        base = sum((v * v for v in bx.ec), arb(0)) / Sc
+        # S * S of a wide ball can dip below 0 (then the form is lost): the sharp square
+        # is used for mixed theta (axis-aligned slabs keep their historical floats)
+        S2 = ipow(S, 2) if self.mixed else S * S
+        grads = [2 * ds[j] / S - 2 * E2 * gS[j] / S2 for j in range(N)]
+        mv = self._mv(base, grads, bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
+        if mv.is_finite():
+            best = min(best, round_up(mv.nonnegative_part().sqrt()))
+        t = self.probe
+        if t is not None and best > t:
+            # is ratio <= t on box ∩ slab? the mean-value form of ||e||^2 - t^2 ||x||^2
+            # (no division); if it is <= 0, t is an upper bound of the box
+            t2 = arb(t) * arb(t)
+            hb = sum((v * v for v in bx.ec), arb(0)) - t2 * Sc
+            hg = [2 * ds[j] - 2 * t2 * gS[j] for j in range(N)]
+            infl = self.influence
+            h = self._mv(hb, hg, bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
+            if h.is_finite() and round_up(h) <= 0:
+                best = t
+            elif infl is not None:
+                self.influence = infl
+        return best
+
+    def _origin_hull(self, bx: BoxTerms, best: float) -> float:
+        """The origin slab: ``best`` lowered by sup over hull(box u {0}) of ||J - [A_0 B_0]||_2."""
+        lo, hi = bx.lo, bx.hi
+        if self.frame:
+            xl = np.array([round_down(v) for v in bx.X])
+            xh = np.array([round_up(v) for v in bx.X])
+            x0 = all(a <= 0 for a in xl) and all(b >= 0 for b in xh)
+        else:
+            xl, xh = lo, hi
+            x0 = all(a <= 0 for a in lo) and all(b >= 0 for b in hi)
+        # mixed theta: a box farther from 0 than its diameter gains nothing from the hull
+        # of box u {0} (it is only a cheaper bound), so it is skipped there
+        if not (self.mixed and math.isfinite(best) and not x0
+                and sum(max(a, -b, 0.0) ** 2 for a, b in zip(xl, xh))
+                > sum((b - a) ** 2 for a, b in zip(xl, xh))):
+            best = min(best, self._hull_ratio(
+                xl, xh, bx.vals if x0 and not self.frame else None))
+        return best
+
+    def value(self, x: np.ndarray) -> float:
+        ne = float(np.linalg.norm(self.palm.error(self.slab, x)))
+        nx = float(np.linalg.norm(x))
+        return ne / nx if nx > 0 else 0.0
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        e = np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
+        r = np.linalg.norm(xs, axis=1)
+        return np.divide(e, r, out=np.zeros_like(e), where=r > 0)
+
+    def _exact_lower(self, xs: list, ne) -> float:
+        nx = self._exact_norm(xs)
         if round_down(nx) <= 0:
             return 0.0
         return round_down(ne / nx)
 
 
-class _FrameObjective(Objective):
-    """The objective in slab coordinates (:class:`SlabFrame`), for a theta with several non-zero
-    entries: the branch and bound runs over y, the slab is a side of the y-box and the box
-    bound on xbar_k the one cut. Values and lower bounds stay in xbar (``to_x``).
+class PairExcess(Objective):
+    """``sup ||e(xbar)|| - a ||xbar|| - b`` on the slab: (a, b) is a valid (eps_f, eps_g) pair
+    there when it is <= 0 (the certification of the trade-off pair).
+
+    Parameters
+    ----------
+    palm, enc, region
+        As for :class:`Objective`.
+    a, b
+        The pair.
     """
 
-    def __init__(self, palm: Palm, enc: Enclosure, region: Region, kind: str,
-                 a: float = 0.0, b: float = 0.0):
-        super().__init__(palm, enc, region, kind, a, b)
+    kind = "pair"
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region, a: float = 0.0,
+                 b: float = 0.0):
+        super().__init__(palm, enc, region)
+        self.a, self.b = arb(float(a)), arb(float(b))
+        self.af, self.bf = float(a), float(b)
+
+    def _upper(self, bx: BoxTerms) -> float:
+        eup, r, cx, gS, Xg = self._norm_terms(bx)
+        e, N = bx.e, self.N
+        best = round_up(eup - self.a * r - self.b)
+        ebox = sum((ipow(v, 2) for v in e), arb(0)).sqrt()
+        rbox = sum((ipow(v, 2) for v in Xg), arb(0)).sqrt()
+        if bx.dmv > 0:
+            rbox = raise_floor(rbox, arb(bx.dmv))
+        if ebox > 0 and rbox > 0:
+            hc = (sum((v * v for v in bx.ec), arb(0)).sqrt()
+                  - self.a * sum((v * v for v in cx), arb(0)).sqrt() - self.b)
+            grads = [bx.ds[j] / ebox - self.a * gS[j] / rbox for j in range(N)]
+            mv = self._mv(hc, grads, bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
+            if mv.is_finite():
+                best = min(best, round_up(mv))
+        return best
+
+    def value(self, x: np.ndarray) -> float:
+        ne = float(np.linalg.norm(self.palm.error(self.slab, x)))
+        nx = float(np.linalg.norm(x))
+        return ne - self.af * nx - self.bf
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        e = np.linalg.norm(self.palm.error(self.slab, xs), axis=1)
+        r = np.linalg.norm(xs, axis=1)
+        return e - self.af * r - self.bf
+
+    def _exact_lower(self, xs: list, ne) -> float:
+        nx = self._exact_norm(xs)
+        return round_down(ne - self.a * nx - self.b)
+
+
+class SlabCoordinates(Objective):
+    """A sup in slab coordinates (:class:`SlabFrame`), for a theta with several non-zero
+    entries: the branch and bound runs over y, the slab is a side of the y-box and the box
+    bound on xbar_k the one cut. Values and lower bounds stay in xbar (``to_x``). Combined
+    with a sup class (``SlabErrorRatio`` = ``SlabCoordinates`` + ``ErrorRatio``, ...).
+    """
+
+    def __init__(self, palm: Palm, enc: Enclosure, region: Region, *pair: float):
+        super().__init__(palm, enc, region, *pair)
         fr = enc.frame(self.thf)
         self.fr, self.frame = fr, True
         self.xthf, self.xtheta, self.xsig = self.thf, self.theta, self.sig
@@ -538,10 +702,30 @@ class _FrameObjective(Objective):
 
 
 
+class SlabErrorRatio(SlabCoordinates, ErrorRatio):
+    """:class:`ErrorRatio` in slab coordinates."""
+
+
+class SlabErrorNorm(SlabCoordinates, ErrorNorm):
+    """:class:`ErrorNorm` in slab coordinates."""
+
+
+class SlabPairExcess(SlabCoordinates, PairExcess):
+    """:class:`PairExcess` in slab coordinates."""
+
+
+#: kind -> (the class over xbar, the class in slab coordinates)
+OBJECTIVES: dict[str, tuple[type, type]] = {
+    "ratio": (ErrorRatio, SlabErrorRatio),
+    "abs": (ErrorNorm, SlabErrorNorm),
+    "pair": (PairExcess, SlabPairExcess),
+}
+
+
 def make_objective(palm: Palm, enc: Enclosure, region: Region, kind: str, a: float = 0.0,
-               b: float = 0.0) -> Objective:
-    """The objective of one sup: in slab coordinates for a theta with several non-zero entries,
-    else in xbar."""
-    if int(np.count_nonzero(np.asarray(region.slab.theta, dtype=float))) > 1:
-        return _FrameObjective(palm, enc, region, kind, a, b)
-    return Objective(palm, enc, region, kind, a, b)
+                   b: float = 0.0) -> Objective:
+    """The objective of one sup (``kind`` "ratio", "abs" or "pair", the latter with its pair
+    (a, b)): in slab coordinates for a theta with several non-zero entries, else in xbar."""
+    mixed = int(np.count_nonzero(np.asarray(region.slab.theta, dtype=float))) > 1
+    cls = OBJECTIVES[kind][1 if mixed else 0]
+    return cls(palm, enc, region, a, b) if kind == "pair" else cls(palm, enc, region)
