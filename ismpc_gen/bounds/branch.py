@@ -38,6 +38,53 @@ def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
     return u, lo, hi, obj.influence
 
 
+def _bisect(obj: Objective, lo: np.ndarray, hi: np.ndarray, j: int) -> tuple:
+    """The two children of the box bisected along coordinate j (see :func:`_child`)."""
+    m = 0.5 * (lo[j] + hi[j])
+    h1 = hi.copy()
+    h1[j] = m
+    l2 = lo.copy()
+    l2[j] = m
+    return _child(obj, lo, h1), _child(obj, l2, hi)
+
+
+def _split_node(obj: Objective, lo: np.ndarray, hi: np.ndarray, infl: np.ndarray | None,
+                scale: np.ndarray, U: float, thresh: float) -> tuple | None:
+    """The two children of the node [lo, hi] (bound U) to keep, or None when no coordinate can
+    be split: the bisection rules of :func:`branch_and_bound` (``thresh`` the level to beat:
+    the target, or the best value so far)."""
+    choice = None
+    rel = (hi - lo) / scale
+    smear = None
+    if infl is not None and np.all(np.isfinite(infl)) and infl.max() > 0:
+        # mixed theta: bisect the coordinate of largest influence (the "smear" rule: the
+        # spread of the mean-value form it causes; a coordinate the objective does not see
+        # is never cut), 2 evaluations instead of 2N
+        ok = (hi > lo) & (rel > 1e-12)
+        if np.any(ok):
+            smear = int(np.argmax(np.where(ok, infl, -1.0)))
+    for j in range(len(lo)):
+        if smear is not None:
+            if j != smear:
+                continue
+        elif hi[j] <= lo[j] or rel[j] <= 1e-12 or rel[j] * ASPECT < rel.max():
+            continue
+        c1, c2 = _bisect(obj, lo, hi, j)
+        u1, u2 = c1[0], c2[0]
+        key = (max(u1, u2), u1 + u2 if math.isfinite(u1 + u2) else math.inf,
+               -(hi[j] - lo[j]) / scale[j])
+        if choice is None or key < choice[0]:
+            choice = (key, (c1, c2))
+    if choice is None:      # a box too small to split
+        return None
+    if smear is None and U - choice[0][0] < 0.05 * (U - thresh):
+        # myopic choice barely helps (e.g. the bound needs several cuts along one
+        # coordinate before it moves): bisect the widest coordinate, relative to the slab
+        j = int(np.argmax((hi - lo) / scale))
+        choice = (None, _bisect(obj, lo, hi, j))
+    return choice[1]
+
+
 def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarray | None,
                       *, target: float | None = None, budget: int = MAX_SPLITS) -> BnbResult:
     """Best-first interval branch and bound of sup obj over the slab box.
@@ -106,49 +153,13 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
                 best, best_x = v, c
         if probing and best > 0:
             obj.probe = best * (1 + 0.5 * tol)
-        choice = None
-        rel = (hi - lo) / scale
-        smear = None
-        if infl is not None and np.all(np.isfinite(infl)) and infl.max() > 0:
-            # mixed theta: bisect the coordinate of largest influence (the "smear" rule: the
-            # spread of the mean-value form it causes; a coordinate the objective does not see
-            # is never cut), 2 evaluations instead of 2N
-            ok = (hi > lo) & (rel > 1e-12)
-            if np.any(ok):
-                smear = int(np.argmax(np.where(ok, infl, -1.0)))
-        for j in range(len(lo)):
-            if smear is not None:
-                if j != smear:
-                    continue
-            elif hi[j] <= lo[j] or rel[j] <= 1e-12 or rel[j] * ASPECT < rel.max():
-                continue
-            m = 0.5 * (lo[j] + hi[j])
-            h1 = hi.copy()
-            h1[j] = m
-            l2 = lo.copy()
-            l2[j] = m
-            c1, c2 = _child(obj, lo, h1), _child(obj, l2, hi)
-            u1, u2 = c1[0], c2[0]
-            key = (max(u1, u2), u1 + u2 if math.isfinite(u1 + u2) else math.inf,
-                   -(hi[j] - lo[j]) / scale[j])
-            if choice is None or key < choice[0]:
-                choice = (key, (c1, c2))
-        if choice is None:      # a box too small to split: keep its bound
+        children = _split_node(obj, lo, hi, infl, scale, U,
+                               target if target is not None else best)
+        if children is None:    # a box too small to split: keep its bound
             pruned = max(pruned, U)
             continue
         thresh = target if target is not None else best
-        if smear is None and U - choice[0][0] < 0.05 * (U - thresh):
-            # myopic choice barely helps (e.g. the bound needs several cuts along one
-            # coordinate before it moves): bisect the widest coordinate, relative to the slab
-            j = int(np.argmax((hi - lo) / scale))
-            m = 0.5 * (lo[j] + hi[j])
-            h1 = hi.copy()
-            h1[j] = m
-            l2 = lo.copy()
-            l2[j] = m
-            choice = (None, (_child(obj, lo, h1), _child(obj, l2, hi)))
-        thresh = target if target is not None else best
-        for u, bl, bh, inf_ in choice[1]:
+        for u, bl, bh, inf_ in children:
             if u == -math.inf:
                 continue
             if u <= thresh:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from itertools import product
 
 import numpy as np
@@ -103,6 +104,53 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
     """
     t0 = time.perf_counter()
     opts = palm.spec.design
+    mode, split, searching = _check_arguments(opts, mode, tolerance, workers)
+    if mode != "certified":     # brackets only inform the report: keep them cheap
+        tolerance = max(tolerance, CHEAP_TOLERANCE)
+    enc = Enclosure(palm)
+    _check_origin(palm, enc)
+    run = _Run(palm, opts, mode, tolerance, progress, enc, Maximiser(palm),
+               {s.index: slab_region(palm, s) for s in palm.slabs},
+               [s.index for s in palm.slabs if not s.contains_origin], Problem.of(palm),
+               palm_content(palm), default_cache() if cache is None else cache, executor,
+               workers)
+    others = run.others
+    njobs = len(palm.slabs) + len(others) + (
+        1 if mode == "certified" and split == "tradeoff" and others else 0)
+    results, reused = _sup_results(run)
+    pair_evals = 0
+    with progress.task(f"bounds: slab 1/{len(palm.slabs)}", total=njobs) as task:
+        ratio, absb, singular, pts = _collect(run, results, task)
+        if mode == "certified":
+            _check_finite(palm, ratio, absb, singular)
+        bounds_evals = sum(b_.evaluations for b_ in list(ratio.values())
+                           + list(absb.values()))
+        rmax_lo = max((ratio[j].lower for j in others), default=0.0)
+        rmax_up = max((ratio[j].upper for j in others), default=0.0)
+        amax_lo = max((absb[j].lower for j in others), default=0.0)
+        amax_up = max((absb[j].upper for j in others), default=0.0)
+        weight = tradeoff_weight(opts, rmax_up, amax_up)
+        maxima = (rmax_lo, rmax_up, amax_lo, amax_up)
+        if mode == "certified":
+            (eps_f0, eps_f, eps_g, per_slab, tradeoff, split, more, pair_evals) = _certified(
+                run, ratio, absb, pts, weight, maxima, split, searching, task)
+            reused += more
+        else:
+            tradeoff = ()
+            eps_f0, eps_f, eps_g, per_slab = _estimated(run, ratio, maxima)
+    slabs = _slab_bounds(palm, ratio, absb, eps_f0, per_slab)
+    if searching and split == "tradeoff":
+        split = "search"     # per-slab cutting-plane pairs, the paper's split as global pair
+    return Bounds(palm, mode, tuple(slabs), eps_f0, eps_f, eps_g, tradeoff,
+                  time.perf_counter() - t0, split, float(weight), float(tolerance),
+                  bounds_evals + run.mx.evaluations + pair_evals,
+                  getattr(executor, "workers", None) if executor is not None else workers,
+                  reused)
+
+
+def _check_arguments(opts, mode: str | None, tolerance: float, workers) -> tuple[str, str, bool]:
+    """The mode and split :func:`compute_bounds` runs with, and whether synthesis searches the
+    per-slab pairs (``eps_split = "search"``); raises on invalid arguments."""
     mode = opts.bounds if mode is None else mode
     if mode not in MODES:
         raise InputError(f"unknown bounds mode {mode!r}", field="design.bounds",
@@ -125,151 +173,98 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         raise InputError(f"tolerance must be in (0, 1), got {tolerance}", field="tolerance")
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InputError(f"workers must be an integer >= 1, got {workers!r}", field="workers")
+    return mode, split, searching
 
-    if mode != "certified":     # brackets only inform the report: keep them cheap
-        tolerance = max(tolerance, CHEAP_TOLERANCE)
-    enc = Enclosure(palm)
+
+@dataclass
+class _Run:
+    """What the steps of one :func:`compute_bounds` call share."""
+
+    palm: Palm
+    opts: object
+    mode: str
+    tolerance: float
+    progress: Progress
+    enc: Enclosure
+    mx: Maximiser
+    regions: dict
+    others: list                # the slabs without the origin
+    problem: Problem
+    content: list               # palm_content(palm): the cache keys' common part
+    cache: BoundsCache
+    executor: Executor | None
+    workers: int | None
+
+    def executor_for(self, count: int) -> Executor:
+        # a pool is shared by every call (see executor.make_executor) and stays up
+        return self.executor if self.executor is not None else make_executor(
+            self.workers, items=count, preload=("ismpc_gen.bounds", "casadi"))
+
+
+def _sup_results(run: _Run) -> tuple:
+    """The brackets of every (slab, sup), in slab order (ratio, then abs): ``(lazy results,
+    number served from the cache)``."""
+    tasks, keys, kinds = [], [], []
+    for s in run.palm.slabs:
+        for kind in ("ratio",) if s.contains_origin else ("ratio", "abs"):
+            key, seed = sup_identity(run.content, s, kind, run.tolerance, run.mode)
+            tasks.append(SupTask(run.problem, run.regions[s.index], kind, run.tolerance, seed))
+            keys.append(key)
+            kinds.append(kind)
+    results, _, reused = cached_map(run.executor_for, run_sup, tasks, keys, kinds, run.cache)
+    return results, reused
+
+
+def _collect(run: _Run, results, task) -> tuple[dict, dict, dict, PairPoints]:
+    """Read the brackets slab by slab (logging them): ``(ratio, abs, singular points, the
+    known points of the non-origin slabs)``."""
+    palm, progress = run.palm, run.progress
+    ratio: dict[int, Bracket] = {}
+    absb: dict[int, Bracket] = {}
+    singular: dict[tuple[int, str], tuple[float, ...]] = {}
+    pts = PairPoints({j: [] for j in run.others})
+    for s in palm.slabs:
+        j = s.index
+        task.update(f"bounds: slab {j + 1}/{len(palm.slabs)}")
+        reg = run.regions[j]
+        br, cand, sg = next(results)
+        ratio[j] = br
+        if sg is not None:
+            singular[(j, "ratio")] = sg
+        task.advance()
+        if not s.contains_origin:
+            ba, cand2, sg = next(results)
+            absb[j] = ba
+            if sg is not None:
+                singular[(j, "abs")] = sg
+            for x in cand + cand2:
+                if reg.inside(x):
+                    pts.add(j, palm, s, x)
+            task.advance()
+        for what, b_ in (("||e||/||xbar||", br), ("||e||", absb.get(j))):
+            if b_ is not None and not b_.converged:
+                progress.log(f"bounds: slab {j}: the bracket of sup {what} stopped at "
+                             f"a {100 * b_.gap:.2f}% gap (asked {100 * run.tolerance:g}%) "
+                             f"after {MAX_SPLITS} bisections; its upper bound is still "
+                             "valid. Consider more slabs, or a smaller region")
+        progress.log(f"bounds: slab {j}: ratio [{br.lower:.6g}, {br.upper:.6g}]"
+                     + (f", abs [{absb[j].lower:.6g}, {absb[j].upper:.6g}]"
+                        if j in absb else ""))
+    return ratio, absb, singular, pts
+
+
+def _check_origin(palm: Palm, enc: Enclosure) -> None:
+    """Assumption 2.1: f(0) = 0 (else eps_f0 is unbounded)."""
     f0 = enc.f([arb(0)] * palm.N)
     if not all(v.contains(0) for v in f0):
         raise InputError("f(0) != 0: the origin is not an equilibrium, so eps_f0 "
                          "(sup ||e_0||/||xbar||) is unbounded", field="dynamics",
                          hint="Shift the coordinates so that f(0, 0) = 0 (Assumption 2.1)")
-    mx = Maximiser(palm)
-    regions = {s.index: slab_region(palm, s) for s in palm.slabs}
-    others = [s.index for s in palm.slabs if not s.contains_origin]
-    njobs = len(palm.slabs) + len(others) + (
-        1 if mode == "certified" and split == "tradeoff" and others else 0)
-    ratio: dict[int, Bracket] = {}
-    absb: dict[int, Bracket] = {}
-    singular: dict[tuple[int, str], tuple[float, ...]] = {}
-    pts = PairPoints({j: [] for j in others})
-    problem = Problem.of(palm)
-    cache = default_cache() if cache is None else cache
-    content = palm_content(palm)
-    tasks, keys, kinds = [], [], []
-    for s in palm.slabs:
-        for kind in ("ratio",) if s.contains_origin else ("ratio", "abs"):
-            key, seed = sup_identity(content, s, kind, tolerance, mode)
-            tasks.append(SupTask(problem, regions[s.index], kind, tolerance, seed))
-            keys.append(key)
-            kinds.append(kind)
 
-    def executor_for(count: int) -> Executor:
-        # a pool is shared by every call (see executor.make_executor) and stays up
-        return executor if executor is not None else make_executor(
-            workers, items=count, preload=("ismpc_gen.bounds", "casadi"))
 
-    results, _, reused = cached_map(executor_for, run_sup, tasks, keys, kinds, cache)
-    pair_evals = 0
-    with progress.task(f"bounds: slab 1/{len(palm.slabs)}", total=njobs) as task:
-        for s in palm.slabs:
-            j = s.index
-            task.update(f"bounds: slab {j + 1}/{len(palm.slabs)}")
-            reg = regions[j]
-            br, cand, sg = next(results)
-            ratio[j] = br
-            if sg is not None:
-                singular[(j, "ratio")] = sg
-            task.advance()
-            if not s.contains_origin:
-                ba, cand2, sg = next(results)
-                absb[j] = ba
-                if sg is not None:
-                    singular[(j, "abs")] = sg
-                for x in cand + cand2:
-                    if reg.inside(x):
-                        pts.add(j, palm, s, x)
-                task.advance()
-            for what, b_ in (("||e||/||xbar||", br), ("||e||", absb.get(j))):
-                if b_ is not None and not b_.converged:
-                    progress.log(f"bounds: slab {j}: the bracket of sup {what} stopped at "
-                                 f"a {100 * b_.gap:.2f}% gap (asked {100 * tolerance:g}%) "
-                                 f"after {MAX_SPLITS} bisections; its upper bound is still "
-                                 "valid. Consider more slabs, or a smaller region")
-            progress.log(f"bounds: slab {j}: ratio [{br.lower:.6g}, {br.upper:.6g}]"
-                         + (f", abs [{absb[j].lower:.6g}, {absb[j].upper:.6g}]"
-                            if j in absb else ""))
-        if mode == "certified":
-            _check_finite(palm, ratio, absb, singular)
-        bounds_evals = sum(b_.evaluations for b_ in list(ratio.values())
-                           + list(absb.values()))
-        o = palm.origin_slab
-        rmax_lo = max((ratio[j].lower for j in others), default=0.0)
-        rmax_up = max((ratio[j].upper for j in others), default=0.0)
-        amax_lo = max((absb[j].lower for j in others), default=0.0)
-        amax_up = max((absb[j].upper for j in others), default=0.0)
-        weight = tradeoff_weight(opts, rmax_up, amax_up)
-        tradeoff: tuple[tuple[float, float], ...] = ()
-        per_slab: dict[int, tuple[float, float]] = {}
-        paper_f = EpsValue(_half_up(rmax_up), rmax_lo / 2, _half_up(rmax_up), "certified")
-        paper_g = EpsValue(_half_up(amax_up), amax_lo / 2, _half_up(amax_up), "certified")
-        paper_slabs = {j: (_half_up(ratio[j].upper), _half_up(absb[j].upper)) for j in others}
-
-        if mode == "certified":
-            eps_f0 = EpsValue(ratio[o].upper, ratio[o].lower, ratio[o].upper, "certified")
-            eps_f, eps_g, per_slab = paper_f, paper_g, paper_slabs
-            if not others:
-                eps_f = EpsValue(0.0, 0.0, 0.0, "certified")
-                eps_g = EpsValue(0.0, 0.0, 0.0, "certified")
-            elif split == "tradeoff":
-                task.update("bounds: trade-off curve")
-                pair = (paper_f.value, paper_f.value, paper_g.value, 0) if searching else \
-                    certify_pair(palm, enc, regions, mx, pts, others, weight, rmax_up,
-                                  amax_up, tolerance)
-                if pair is None:
-                    progress.log("bounds: the trade-off pair could not be certified within the "
-                                 "budget; using the paper's split of the certified sups")
-                    split = "paper"
-                elif not searching and \
-                        weight * pair[0] + pair[2] > weight * paper_f.value + paper_g.value:
-                    progress.log("bounds: the paper's split beats the certified trade-off "
-                                 "pair (its margin); using the split")
-                    split = "paper"
-                else:
-                    a, b_lo, bc, _ = pair
-                    if searching:     # the global pair is the paper's split of the sups
-                        eps_f, eps_g = paper_f, paper_g
-                    else:
-                        eps_f = EpsValue(a, a, a, "certified")
-                        eps_g = EpsValue(bc, b_lo, bc, "certified")
-                    tradeoff = trace_curve(pts, others, weight, rmax_up, amax_up)
-                    per_slab = {j: (a, bc) for j in others}
-                    if getattr(opts, "per_slab_eps", False):
-                        # each slab's own pair reads and extends that slab's cuts only: the
-                        # slabs are independent work items, run like the brackets
-                        ptasks = [PairTask(problem, regions[j], tuple(pts.xs[j]),
-                                            tradeoff_weight(opts, ratio[j].upper, absb[j].upper),
-                                            ratio[j].upper, absb[j].upper, tolerance)
-                                  for j in others]
-                        # keyed by the slab, its known points and the LP's weight and maxima
-                        pkeys = [sup_identity(content, palm.slabs[j], "pair", tolerance, mode,
-                                               [float(t.weight), float(t.amax), float(t.bmax),
-                                                [floats_of(x) for _, _, x in t.points]])[0]
-                                 for j, t in zip(others, ptasks)]
-                        pres, _, preused = cached_map(executor_for, run_pair, ptasks, pkeys,
-                                                       ["pair"] * len(ptasks), cache)
-                        reused += preused
-                        for j, res in zip(others, pres):
-                            pj = res[0]
-                            if pj is not None:
-                                per_slab[j] = (pj[0], pj[2])
-                                pair_evals += pj[3]
-                task.advance()
-        else:
-            method = mode
-            if mode == "sampled":
-                samp = {j: _sampled(palm, regions[j]) for j in sorted(regions)}
-                f0v = samp[o][0]
-                fv = max((samp[j][0] for j in others), default=0.0) / 2
-                gv = max((samp[j][1] for j in others), default=0.0) / 2
-                per_slab = {j: (samp[j][0] / 2, samp[j][1] / 2) for j in others}
-            else:
-                f0v, fv, gv = (float(v) for v in opts.eps)
-                per_slab = {j: (fv, gv) for j in others}
-            eps_f0 = EpsValue(f0v, ratio[o].lower, ratio[o].upper, method)
-            eps_f = EpsValue(fv, rmax_lo / 2, _half_up(rmax_up), method)
-            eps_g = EpsValue(gv, amax_lo / 2, _half_up(amax_up), method)
-
+def _slab_bounds(palm: Palm, ratio: dict, absb: dict, eps_f0: EpsValue,
+                 per_slab: dict) -> list[SlabBounds]:
+    """The per-slab records, in slab order."""
     slabs = []
     for s in palm.slabs:
         j = s.index
@@ -278,13 +273,116 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         else:
             pf, pg = per_slab[j]
             slabs.append(SlabBounds(j, ratio[j], absb[j], pf, pg))
-    if searching and split == "tradeoff":
-        split = "search"     # per-slab cutting-plane pairs, the paper's split as global pair
-    return Bounds(palm, mode, tuple(slabs), eps_f0, eps_f, eps_g, tradeoff,
-                  time.perf_counter() - t0, split, float(weight), float(tolerance),
-                  bounds_evals + mx.evaluations + pair_evals,
-                  getattr(executor, "workers", None) if executor is not None else workers,
-                  reused)
+    return slabs
+
+
+def _certified(run: _Run, ratio: dict, absb: dict, pts: PairPoints, weight: float,
+               maxima: tuple, split: str, searching: bool, task) -> tuple:
+    """Certified mode: eps_f0 from the origin slab's bracket; (eps_f, eps_g) the paper's split
+    of the certified sups, or the certified trade-off pair (``split = "tradeoff"``).
+
+    Returns ``(eps_f0, eps_f, eps_g, per_slab, tradeoff, split, reused, pair evaluations)``.
+    """
+    o, others = run.palm.origin_slab, run.others
+    rmax_lo, rmax_up, amax_lo, amax_up = maxima
+    eps_f0 = EpsValue(ratio[o].upper, ratio[o].lower, ratio[o].upper, "certified")
+    paper = (EpsValue(_half_up(rmax_up), rmax_lo / 2, _half_up(rmax_up), "certified"),
+             EpsValue(_half_up(amax_up), amax_lo / 2, _half_up(amax_up), "certified"),
+             {j: (_half_up(ratio[j].upper), _half_up(absb[j].upper)) for j in others})
+    if not others:
+        return (eps_f0, EpsValue(0.0, 0.0, 0.0, "certified"),
+                EpsValue(0.0, 0.0, 0.0, "certified"), paper[2], (), split, 0, 0)
+    if split != "tradeoff":
+        return (eps_f0,) + paper + ((), split, 0, 0)
+    task.update("bounds: trade-off curve")
+    out = _tradeoff(run, ratio, absb, pts, weight, (rmax_up, amax_up), paper, searching)
+    task.advance()
+    return (eps_f0,) + out
+
+
+def _tradeoff(run: _Run, ratio: dict, absb: dict, pts: PairPoints, weight: float,
+              maxima: tuple[float, float], paper: tuple, searching: bool) -> tuple:
+    """Certified mode, ``eps_split = "tradeoff"``: the certified trade-off pair (or the paper's
+    split when it cannot be certified or is no better), the curve and the per-slab pairs.
+
+    Returns ``(eps_f, eps_g, per_slab, tradeoff, split, reused, pair evaluations)``.
+    """
+    progress, others = run.progress, run.others
+    rmax_up, amax_up = maxima
+    paper_f, paper_g, per_slab = paper
+    pair = (paper_f.value, paper_f.value, paper_g.value, 0) if searching else \
+        certify_pair(run.palm, run.enc, run.regions, run.mx, pts, others, weight, rmax_up,
+                     amax_up, run.tolerance)
+    if pair is None:
+        progress.log("bounds: the trade-off pair could not be certified within the "
+                     "budget; using the paper's split of the certified sups")
+        return paper_f, paper_g, per_slab, (), "paper", 0, 0
+    if not searching and weight * pair[0] + pair[2] > weight * paper_f.value + paper_g.value:
+        progress.log("bounds: the paper's split beats the certified trade-off "
+                     "pair (its margin); using the split")
+        return paper_f, paper_g, per_slab, (), "paper", 0, 0
+    a, b_lo, bc, _ = pair
+    if searching:     # the global pair is the paper's split of the sups
+        eps_f, eps_g = paper_f, paper_g
+    else:
+        eps_f = EpsValue(a, a, a, "certified")
+        eps_g = EpsValue(bc, b_lo, bc, "certified")
+    tradeoff = trace_curve(pts, others, weight, rmax_up, amax_up)
+    per_slab = {j: (a, bc) for j in others}
+    reused = pair_evals = 0
+    if getattr(run.opts, "per_slab_eps", False):
+        reused, pair_evals = _per_slab_pairs(run, ratio, absb, pts, per_slab)
+    return eps_f, eps_g, per_slab, tradeoff, "tradeoff", reused, pair_evals
+
+
+def _per_slab_pairs(run: _Run, ratio: dict, absb: dict, pts: PairPoints,
+                    per_slab: dict) -> tuple[int, int]:
+    """Each slab's own certified pair, into ``per_slab`` where it certifies: ``(number served
+    from the cache, CasADi evaluations)``.
+
+    Each slab's own pair reads and extends that slab's cuts only: the slabs are independent
+    work items, run like the brackets.
+    """
+    others, opts = run.others, run.opts
+    ptasks = [PairTask(run.problem, run.regions[j], tuple(pts.xs[j]),
+                       tradeoff_weight(opts, ratio[j].upper, absb[j].upper),
+                       ratio[j].upper, absb[j].upper, run.tolerance)
+              for j in others]
+    # keyed by the slab, its known points and the LP's weight and maxima
+    pkeys = [sup_identity(run.content, run.palm.slabs[j], "pair", run.tolerance, run.mode,
+                          [float(t.weight), float(t.amax), float(t.bmax),
+                           [floats_of(x) for _, _, x in t.points]])[0]
+             for j, t in zip(others, ptasks)]
+    pres, _, preused = cached_map(run.executor_for, run_pair, ptasks, pkeys,
+                                  ["pair"] * len(ptasks), run.cache)
+    pair_evals = 0
+    for j, res in zip(others, pres):
+        pj = res[0]
+        if pj is not None:
+            per_slab[j] = (pj[0], pj[2])
+            pair_evals += pj[3]
+    return preused, pair_evals
+
+
+def _estimated(run: _Run, ratio: dict, maxima: tuple) -> tuple:
+    """"sampled" and "explicit" modes: ``(eps_f0, eps_f, eps_g, per_slab)`` with the brackets
+    (``maxima``: the lower and upper ends of max ratio and max ||e|| over the other slabs)."""
+    palm, opts, mode, others, regions = run.palm, run.opts, run.mode, run.others, run.regions
+    rmax_lo, rmax_up, amax_lo, amax_up = maxima
+    o = palm.origin_slab
+    if mode == "sampled":
+        samp = {j: _sampled(palm, regions[j]) for j in sorted(regions)}
+        f0v = samp[o][0]
+        fv = max((samp[j][0] for j in others), default=0.0) / 2
+        gv = max((samp[j][1] for j in others), default=0.0) / 2
+        per_slab = {j: (samp[j][0] / 2, samp[j][1] / 2) for j in others}
+    else:
+        f0v, fv, gv = (float(v) for v in opts.eps)
+        per_slab = {j: (fv, gv) for j in others}
+    eps_f0 = EpsValue(f0v, ratio[o].lower, ratio[o].upper, mode)
+    eps_f = EpsValue(fv, rmax_lo / 2, _half_up(rmax_up), mode)
+    eps_g = EpsValue(gv, amax_lo / 2, _half_up(amax_up), mode)
+    return eps_f0, eps_f, eps_g, per_slab
 
 
 def _check_finite(palm: Palm, ratio: dict, absb: dict, singular: dict) -> None:
