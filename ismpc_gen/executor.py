@@ -1,9 +1,11 @@
-"""Where independent work items run: in this process, or on a local process pool.
+"""Where independent work items run: in this process, a local process pool, or a Dask cluster.
 
 The interface is one method, ``map(fn, items)``: apply ``fn`` to every item and return the
 results **in the order of the items**, whatever order they finish in. Callers rely on that
 order (and on ``fn`` being a pure function of its item) for results that do not depend on the
-executor: a parallel run gives the same floats as a serial one.
+executor: a parallel or remote run gives the same floats as a serial one. Every parallel stage
+goes through it: the per-sup brackets of the bounds stage (:func:`ismpc_gen.bounds.compute_bounds`)
+and the Monte Carlo (:func:`ismpc_gen.montecarlo.run`).
 
 Contract for ``fn`` and the items, so that any engine can run them:
 
@@ -11,27 +13,54 @@ Contract for ``fn`` and the items, so that any engine can run them:
 - every item and every result is picklable with the standard :mod:`pickle` (plain Python,
   NumPy arrays, frozen dataclasses; no open solvers, no C extension handles: those are built
   inside ``fn``, typically cached per process);
-- ``fn`` does not rely on state shared with the caller or with other items.
+- ``fn`` does not rely on state shared with the caller or with other items (randomness is
+  seeded from the item's content, never per worker).
 
-Another engine plugs in by implementing the same ``map``; for example, with Dask::
+Engines
+-------
+:class:`SerialExecutor`
+    This process, one item after the other (``workers = 1``).
+:class:`LocalExecutor`
+    A ``concurrent.futures.ProcessPoolExecutor`` with the ``forkserver`` start method (where
+    available): the parent may hold threads (BLAS, CasADi), which make a plain ``fork`` unsafe,
+    and a ``spawn`` re-imports every module per worker. As with any ``multiprocessing`` start
+    method other than ``fork``, a script that calls into a pool must guard its entry point with
+    ``if __name__ == "__main__":``.
+:class:`DaskExecutor`
+    A ``dask.distributed`` cluster, by scheduler address (``ismpc-gen design --scheduler
+    tcp://HOST:8786``) or an existing ``Client``; the optional extra ``pip install
+    "ismpc-gen[dask]"``, imported only when used. Every worker needs the same ``ismpc-gen``
+    (and dependency versions) as the caller: checked on connection.
 
-    class DaskExecutor:
-        def __init__(self, client):
-            self.client = client
+Adding an engine
+----------------
+Implement two methods (no base class needed: :class:`Executor` is a structural protocol):
+
+``map(fn, items) -> Iterator``
+    ``fn(item)`` for every item, yielded **in item order**; an exception raised by ``fn`` is
+    re-raised when its result is reached. Ship ``fn`` and the items with :mod:`pickle` (or
+    cloudpickle), run them anywhere, return the results in order.
+``close() -> None``
+    Release what the engine started (processes, connections); idempotent.
+
+Optionally a ``workers`` attribute (parallel slots; reported, and used to size Monte Carlo
+chunks). For example::
+
+    class ThreadExecutor:                     # the smallest engine: a thread pool
+        workers = 4
+
+        def __init__(self):
+            self._pool = concurrent.futures.ThreadPoolExecutor(self.workers)
 
         def map(self, fn, items):
-            return self.client.gather(self.client.map(fn, list(items), pure=False))
+            return self._pool.map(fn, list(items))
 
         def close(self):
-            pass
+            self._pool.shutdown()
 
-and is passed as ``compute_bounds(palm, executor=DaskExecutor(client))``.
-
-:class:`LocalExecutor` uses a ``concurrent.futures.ProcessPoolExecutor`` with the
-``forkserver`` start method (where available): the parent may hold threads (BLAS, CasADi), which
-make a plain ``fork`` unsafe, and a ``spawn`` re-imports every module per worker. As with any
-``multiprocessing`` start method other than ``fork``, a script that calls into a pool must guard
-its entry point with ``if __name__ == "__main__":``.
+Pass it explicitly (``compute_bounds(palm, executor=ex)``, ``montecarlo.run(d, executor=ex)``)
+or install it for a whole block with :func:`using`, which every :func:`make_executor` call in
+the block (the design search's re-runs of the bounds stage included) then returns.
 
 :func:`make_executor` (what ``compute_bounds(workers=N)`` uses) hands out one
 :func:`shared_executor` per worker count: the pool is started on first use and kept until the
@@ -42,12 +71,44 @@ the start-up of its processes once.
 from __future__ import annotations
 
 import atexit
+import collections
+import contextlib
+import contextvars
 import multiprocessing
 import os
 import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Protocol, runtime_checkable
+
+from .errors import InputError, ToolchainError
+
+
+class MissingExtraError(ToolchainError, ImportError):
+    """An optional dependency is not installed; the message names the ``pip install`` line."""
+
+
+def require_extra(module: str, extra: str, what: str):
+    """Import ``module`` or raise :class:`MissingExtraError` naming ``ismpc-gen[extra]``.
+
+    Parameters
+    ----------
+    module : str
+        The module to import, e.g. ``"dask.distributed"``.
+    extra : str
+        The optional extra of ismpc-gen that installs it, e.g. ``"dask"``.
+    what : str
+        What needs it, for the message (e.g. ``"--scheduler"``).
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtraError(
+            f"{what} needs the optional package {module.split('.')[0]!r}, which is not "
+            f"installed ({exc})",
+            hint=f'Install it with: pip install "ismpc-gen[{extra}]"') from exc
 
 
 @runtime_checkable
@@ -160,11 +221,178 @@ def _close_shared() -> None:
     _SHARED.clear()
 
 
+# ----------------------------------------------------------------------------- Dask
+
+def _worker_version() -> str:
+    """Run on each Dask worker: the ismpc-gen version it imports."""
+    from . import __version__
+
+    return __version__
+
+
+class DaskExecutor:
+    """Items on a ``dask.distributed`` cluster (optional extra ``pip install "ismpc-gen[dask]"``).
+
+    Parameters
+    ----------
+    address : str, optional
+        The scheduler's address, e.g. ``"tcp://10.0.0.5:8786"`` (what ``dask scheduler``
+        prints). The client connects on first use and is closed by :meth:`close`.
+    client : distributed.Client, optional
+        An existing client instead (e.g. of a ``LocalCluster``); it is not closed here.
+    timeout : float
+        Seconds to wait for the scheduler when connecting.
+
+    Notes
+    -----
+    ``fn`` and the items travel by (cloud)pickle; ``fn`` is pickled by reference, so every
+    worker must import the same ``ismpc_gen`` (checked on connection: a worker without it, or
+    with another version, is an error naming the fix). Items are submitted with
+    ``pure=False`` (no deduplication by content) and results are yielded in item order; each
+    result is released on the cluster once it has been yielded.
+    """
+
+    def __init__(self, address: str | None = None, *, client: Any = None,
+                 timeout: float = 30.0):
+        if (address is None) == (client is None):
+            raise ValueError("give exactly one of address (a scheduler) or client")
+        self.address = address if address is not None else getattr(client, "scheduler",
+                                                                    None)
+        self.timeout = float(timeout)
+        self._client = client
+        self._owns = client is None
+        self._checked = False
+
+    @property
+    def client(self) -> Any:
+        """The ``distributed.Client`` (connected, and its workers checked, on first access)."""
+        if self._client is None:
+            distributed = require_extra("dask.distributed", "dask", "the Dask executor "
+                                        "(--scheduler)")
+            try:
+                self._client = distributed.Client(self.address, timeout=self.timeout,
+                                                  set_as_default=False)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise InputError(
+                    f"cannot reach a Dask scheduler at {self.address!r} ({exc})",
+                    field="--scheduler",
+                    hint="Start one with `dask scheduler` and workers with `dask worker "
+                         "ADDRESS`, then pass the address it prints (tcp://HOST:8786)") from exc
+        if not self._checked:
+            self._check_workers()
+        return self._client
+
+    def _check_workers(self) -> None:
+        from . import __version__
+
+        try:
+            found = self._client.run(_worker_version)
+        except Exception as exc:  # noqa: BLE001 - a worker that cannot unpickle the check
+            raise ToolchainError(
+                f"the Dask workers at {self.address!r} cannot run ismpc-gen code "
+                f"({type(exc).__name__}: {exc})",
+                hint=f'Install the same version on every worker: pip install '
+                     f'"ismpc-gen[dask]=={__version__}"') from exc
+        other = {w: v for w, v in found.items() if v != __version__}
+        if other:
+            raise ToolchainError(
+                f"Dask workers run another ismpc-gen than this one ({__version__}): "
+                + ", ".join(f"{w}: {v}" for w, v in sorted(other.items())),
+                hint=f'Install ismpc-gen=={__version__} on every worker')
+        self._checked = True
+
+    def connect(self) -> DaskExecutor:
+        """Connect now (and check the workers) rather than on the first :meth:`map`."""
+        self.client  # noqa: B018 - the property connects
+        return self
+
+    @property
+    def workers(self) -> int:
+        """Parallel slots of the cluster (threads over all workers; at least 1)."""
+        info = self.client.scheduler_info()
+        return max(1, sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()))
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        items = list(items)
+        if not items:
+            return iter(())
+        futures = collections.deque(self.client.map(fn, items, pure=False))
+        return self._results(futures)
+
+    @staticmethod
+    def _results(futures: collections.deque) -> Iterator[Any]:
+        try:
+            while futures:
+                fut = futures.popleft()
+                yield fut.result()
+                fut.release()
+        finally:                          # abandoned early (an error, a break): free the rest
+            for fut in futures:
+                fut.cancel()
+
+    def close(self) -> None:
+        if self._client is not None and self._owns:
+            self._client.close()
+            self._client = None
+            self._checked = False
+
+    def __enter__(self) -> DaskExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- selection
+
+_ENGINE: contextvars.ContextVar = contextvars.ContextVar("ismpc_gen_engine", default=None)
+
+
+@contextlib.contextmanager
+def using(executor: Executor | None) -> Iterator[Executor | None]:
+    """Within the block, :func:`make_executor` returns ``executor`` (None: the default rule).
+
+    So every stage that asks for an executor by worker count (the bounds stage, the design
+    search's re-runs of it, the Monte Carlo) runs on that engine without it being passed down.
+    The executor is not closed here.
+    """
+    token = _ENGINE.set(executor)
+    try:
+        yield executor
+    finally:
+        _ENGINE.reset(token)
+
+
+def current() -> Executor | None:
+    """The executor installed by the innermost :func:`using` block, if any."""
+    return _ENGINE.get()
+
+
+@contextlib.contextmanager
+def engine(workers: int | None = None, scheduler: str | None = None
+           ) -> Iterator[Executor | None]:
+    """What the CLI's ``--workers N`` / ``--scheduler ADDRESS`` select, for a ``with`` block.
+
+    With a scheduler address, a :class:`DaskExecutor` is installed by :func:`using` (it takes
+    precedence over ``workers``) and closed at the end of the block; otherwise nothing is
+    installed and ``workers`` applies as usual.
+    """
+    if not scheduler:
+        yield None
+        return
+    with DaskExecutor(scheduler) as ex, using(ex):
+        yield ex.connect()                # connect (and check the workers) now: fail early
+
+
 def make_executor(workers: int | None = None, *, items: int | None = None,
-                  preload: Sequence[str] = ()) -> SerialExecutor | LocalExecutor:
-    """A :class:`SerialExecutor` for one worker (or at most one item), else the
+                  preload: Sequence[str] = ()) -> Executor:
+    """The engine installed by :func:`using`, if any (whatever ``workers`` says); else a
+    :class:`SerialExecutor` for one worker (or at most one item), else the
     :func:`shared_executor` of ``workers`` processes (not to be closed by the caller).
     ``workers`` None: all cores."""
+    installed = _ENGINE.get()
+    if installed is not None:
+        return installed
     w = default_workers() if workers is None else int(workers)
     if w < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -173,5 +401,6 @@ def make_executor(workers: int | None = None, *, items: int | None = None,
     return shared_executor(w, preload=preload)
 
 
-__all__ = ["Executor", "LocalExecutor", "SerialExecutor", "default_workers", "make_executor",
-           "shared_executor"]
+__all__ = ["DaskExecutor", "Executor", "LocalExecutor", "MissingExtraError", "SerialExecutor",
+           "current", "default_workers", "engine", "make_executor", "require_extra",
+           "shared_executor", "using"]

@@ -3,8 +3,10 @@
 Starts are drawn with a fixed seed: half uniformly inside the certified set of initial states
 ``{xbar : xbar^T P xbar <= level}`` (design.json ``certificate.invariant_set``, the extension of
 Remark 3.1; these starts carry their ``u(0)`` component), half uniformly over X with the paper's
-``u(0) = 0``. Each start is simulated by :func:`ismpc_gen.simulate.simulate`, in parallel over a
-:class:`concurrent.futures.ProcessPoolExecutor` whose workers receive the design as its JSON bytes.
+``u(0) = 0``. Each start is simulated by :func:`ismpc_gen.simulate.simulate`, in parallel on an
+:mod:`ismpc_gen.executor` (a local process pool, or a Dask cluster) whose work items carry the
+design as its JSON bytes. The starts are all drawn here, before any item is sent, and a
+simulation has no randomness: the outcomes do not depend on the executor or on the chunking.
 
 Outcomes: ``converged`` (stayed in X x U and ``||x||`` settled below its tolerance by ``t_end``),
 ``stayed`` (stayed but did not settle), ``left`` (left X x U; the time and face are kept),
@@ -17,11 +19,11 @@ claim, which the Monte Carlo exists to expose.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +32,7 @@ import numpy as np
 from . import design as design_mod
 from .design import Design
 from .errors import InputError
+from .executor import Executor, make_executor
 from .progress import SILENT, Progress
 from .simulate import Plant, _r, simulate
 
@@ -228,19 +231,32 @@ def inside_certified_set(design: Design, starts: np.ndarray) -> np.ndarray:
 _WORKER: dict = {}
 
 
-def _init_worker(design_bytes: bytes, options: dict) -> None:
-    design = design_mod.from_dict(json.loads(design_bytes))
-    _WORKER.clear()
-    _WORKER.update(design=design, plant=Plant(design), options=options)
+@dataclass(frozen=True)
+class _Chunk:
+    """One work item: consecutive starts ``(index, xbar0)`` and everything to simulate them."""
+
+    design_json: bytes
+    digest: str          # sha256 of design_json: the per-process cache key
+    options: dict
+    starts: tuple[tuple[int, tuple[float, ...]], ...]
 
 
-def _run_chunk(chunk: list[tuple[int, list[float]]]) -> list[tuple]:
-    d = _WORKER["design"]
+def _worker_state(chunk: _Chunk) -> tuple[Design, Plant]:
+    """The design and plant of ``chunk``, built once per process and design."""
+    if _WORKER.get("digest") != chunk.digest:
+        design = design_mod.from_dict(json.loads(chunk.design_json))
+        _WORKER.clear()
+        _WORKER.update(digest=chunk.digest, design=design, plant=Plant(design))
+    return _WORKER["design"], _WORKER["plant"]
+
+
+def _run_chunk(chunk: _Chunk) -> list[tuple]:
+    d, plant = _worker_state(chunk)
     out = []
-    for k, xb in chunk:
+    for k, xb in chunk.starts:
         xb = np.asarray(xb, float)
         try:
-            r = simulate(d, xb[:d.n], u0=xb[d.n:], plant=_WORKER["plant"], **_WORKER["options"])
+            r = simulate(d, xb[:d.n], u0=xb[d.n:], plant=plant, **chunk.options)
         except Exception as exc:  # an integrator crash is an outcome, not a reason to stop
             out.append((k, "failed", math.nan, "", math.nan, math.nan,
                         f"{type(exc).__name__}: {exc}"))
@@ -272,7 +288,8 @@ def default_workers() -> int:
 def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | None = None,
         t_end: float = 10.0, mode: str = "continuous", sample_time: float | None = None,
         x_tol: float | None = None, s_tol: float | None = None, starts: np.ndarray | None = None,
-        method: str = "LSODA", progress: Progress = SILENT) -> MonteCarloResult:
+        method: str = "LSODA", progress: Progress = SILENT,
+        executor: Executor | None = None) -> MonteCarloResult:
     """Simulate many starts in parallel and classify each (stays in X x U? converges?).
 
     Parameters
@@ -284,6 +301,11 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         Seed of :func:`draw_starts`.
     workers : int, optional
         Processes; all available cores by default. ``1`` runs in this process.
+    executor : Executor, optional
+        An :class:`~ismpc_gen.executor.Executor` to run the simulations on instead (e.g. a
+        :class:`~ismpc_gen.executor.DaskExecutor`); it is not closed here. Overrides
+        ``workers``, as does an engine installed by :func:`ismpc_gen.executor.using`. The
+        result is the same from every executor.
     t_end, mode, sample_time, x_tol, s_tol
         Passed to :func:`ismpc_gen.simulate.simulate`.
     method : str
@@ -313,26 +335,21 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         raise InputError(f"workers must be at least 1, got {workers}", field="--workers")
     options = {"t_end": float(t_end), "mode": mode, "sample_time": sample_time,
                "x_tol": x_tol, "s_tol": s_tol, "method": method}
-    tasks = [(k, [float(v) for v in starts[k]]) for k in range(K)]
-    size = max(1, min(25, K // (workers * 8) or 1))
-    chunks = [tasks[j:j + size] for j in range(0, K, size)]
-    rows: dict[int, tuple] = {}
+    design_json = design.to_json()
+    digest = hashlib.sha256(design_json).hexdigest()
+    tasks = [(k, tuple(float(v) for v in starts[k])) for k in range(K)]
     t0 = time.perf_counter()
+    ex = executor if executor is not None else make_executor(workers, items=K)
+    slots = int(getattr(ex, "workers", None) or workers)
+    size = max(1, min(25, K // (slots * 8) or 1))
+    chunks = [_Chunk(design_json, digest, options, tuple(tasks[j:j + size]))
+              for j in range(0, K, size)]
+    rows: dict[int, tuple] = {}
     with progress.task(f"Monte Carlo {design.name}: {K} starts", total=K) as task:
-        if workers == 1:
-            _init_worker(design.to_json(), options)
-            for ch in chunks:
-                for row in _run_chunk(ch):
-                    rows[row[0]] = row
-                task.advance(len(ch))
-        else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                                     initargs=(design.to_json(), options)) as pool:
-                futs = {pool.submit(_run_chunk, ch): len(ch) for ch in chunks}
-                for fut in as_completed(futs):
-                    for row in fut.result():
-                        rows[row[0]] = row
-                    task.advance(futs[fut])
+        for ch, result in zip(chunks, ex.map(_run_chunk, chunks)):   # in chunk order
+            for row in result:
+                rows[row[0]] = row
+            task.advance(len(ch.starts))
     seconds = time.perf_counter() - t0
     ordered = [rows[k] for k in range(K)]
     return MonteCarloResult(
@@ -345,7 +362,7 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         sliding_time=np.array([r[5] for r in ordered], float),
         messages=tuple(r[6] for r in ordered),
         has_certified_set=bool((design.data.get("certificate") or {}).get("invariant_set")),
-        workers=workers, seconds=seconds,
+        workers=slots, seconds=seconds,
     )
 
 
