@@ -13,6 +13,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InfeasibleError, InputError, IsmpcError
+from .executor import engine
 from .progress import Progress, default
 
 
@@ -164,8 +165,9 @@ def cmd_bounds(args, progress: Progress) -> int:
     palm = _palm(args.spec)
     from .bounds import bounds_to_dict, compute_bounds
 
-    b = compute_bounds(palm, mode=args.mode, tolerance=args.tolerance, progress=progress,
-                       workers=args.workers)
+    with engine(args.workers, args.scheduler):
+        b = compute_bounds(palm, mode=args.mode, tolerance=args.tolerance, progress=progress,
+                           workers=args.workers)
     if args.json:
         print(json.dumps(bounds_to_dict(b), sort_keys=True, indent=1))
         return 0
@@ -200,9 +202,10 @@ def cmd_design(args, progress: Progress) -> int:
     from .output import write_tree
 
     try:
-        design, syn = _design_from_spec(args.spec, progress, args.refine, args.budget,
-                                        workers=args.workers,
-                                        region_search=args.region_search)
+        with engine(args.workers, args.scheduler):
+            design, syn = _design_from_spec(args.spec, progress, args.refine, args.budget,
+                                            workers=args.workers,
+                                            region_search=args.region_search)
     except InfeasibleError as exc:
         _err(f"infeasible: {exc}")
         if exc.table:
@@ -449,8 +452,10 @@ def cmd_montecarlo(args, progress: Progress) -> int:
     from . import montecarlo
 
     design = _load_design(args.design)
-    res = montecarlo.run(design, samples=args.samples, seed=args.seed, workers=args.workers,
-                         t_end=args.t_end, mode=args.mode, progress=progress)
+    with engine(args.workers, args.scheduler):
+        res = montecarlo.run(design, samples=args.samples, seed=args.seed,
+                             workers=args.workers, t_end=args.t_end, mode=args.mode,
+                             progress=progress)
     if args.output:
         montecarlo.write_outputs(res, design, Path(args.output))
     for line in res.lines():
@@ -484,6 +489,10 @@ def cmd_examples(args, progress: Progress) -> int:
 
 # ----------------------------------------------------------------------------- parser
 
+SCHEDULER_HELP = ("run the parallel work on the Dask cluster of this scheduler, e.g. "
+                  "tcp://HOST:8786 (overrides --workers; needs pip install \"ismpc-gen[dask]\")")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ismpc-gen", description="Certified integral sliding-mode parallel "
                 "controllers from nonlinear plant models, emitted as C99 and pure Python.")
@@ -509,6 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-report", action="store_true", help="skip report.md and plots")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the bounds stage (default: all cores; 1: no pool)")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS", help=SCHEDULER_HELP)
     s.set_defaults(func=cmd_design)
 
     s = sub.add_parser("bounds", parents=[common], help="certified approximation-error brackets")
@@ -517,6 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tolerance", type=float, default=0.01, help="relative gap (default 0.01)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the per-sup brackets (default: all cores; 1: no pool)")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS", help=SCHEDULER_HELP)
     s.set_defaults(func=cmd_bounds)
 
     s = sub.add_parser("certify", parents=[common],
@@ -563,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", type=int, default=1000)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None)
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS", help=SCHEDULER_HELP)
     s.add_argument("--t-end", type=float, default=10.0)
     s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
     s.add_argument("-o", "--output", default=None)

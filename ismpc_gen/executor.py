@@ -253,7 +253,7 @@ class DaskExecutor:
     """
 
     def __init__(self, address: str | None = None, *, client: Any = None,
-                 timeout: float = 30.0):
+                 timeout: float = 10.0):
         if (address is None) == (client is None):
             raise ValueError("give exactly one of address (a scheduler) or client")
         self.address = address if address is not None else getattr(client, "scheduler",

@@ -105,3 +105,121 @@ def test_a_custom_engine_plugs_in():
     got = compute_bounds(palm, mode="certified", executor=Pickling())
     assert Pickling.calls >= 1                # the brackets (and the per-slab pairs)
     assert bounds_to_dict(got) == bounds_to_dict(ref)
+
+
+# ------------------------------------------------------------------ real work, every engine
+
+def _engine_bounds(executor):
+    """The bounds stage of SPEC on ``executor`` (None: serial), computed afresh (no cache)."""
+    from ismpc_gen.bounds import BoundsCache, bounds_to_dict, compute_bounds
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import parse_spec
+
+    palm = build_palm(parse_spec(SPEC, origin="test"))
+    kw = {"workers": 1} if executor is None else {"executor": executor}
+    return bounds_to_dict(compute_bounds(palm, mode="certified",
+                                         cache=BoundsCache(max_entries=0), **kw))
+
+
+def _engine_montecarlo(executor):
+    """A small Monte Carlo of the committed pendulum design on ``executor`` (None: serial)."""
+    from test_simulate import pendulum
+
+    from ismpc_gen import montecarlo as mc
+
+    kw = {"workers": 1} if executor is None else {"executor": executor}
+    res = mc.run(pendulum(), samples=10, seed=3, t_end=4.0, **kw)
+    return (mc.summary_bytes(res), res.outcomes, res.starts.tobytes(),
+            res.converged_time.tobytes(), res.left_time.tobytes(), res.sliding_time.tobytes())
+
+
+@pytest.fixture(scope="module")
+def serial_results():
+    return _engine_bounds(None), _engine_montecarlo(None)
+
+
+def test_local_pool_gives_the_serial_results(serial_results):
+    with exm.LocalExecutor(2) as ex:
+        assert _engine_bounds(ex) == serial_results[0]
+        assert _engine_montecarlo(ex) == serial_results[1]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A real two-process ``dask.distributed`` cluster on loopback."""
+    distributed = pytest.importorskip(
+        "dask.distributed", reason='dask is not installed (pip install "ismpc-gen[dask]")')
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)
+    try:
+        yield cluster
+    finally:
+        cluster.close()
+
+
+def test_dask_cluster_gives_the_serial_results(serial_results, dask_cluster):
+    with exm.DaskExecutor(dask_cluster.scheduler_address) as ex:
+        assert ex.workers == 2
+        out = list(ex.map(_square_slowly, range(6)))
+        assert [r for r, _ in out] == [x * x for x in range(6)]        # item order
+        assert os.getpid() not in {pid for _, pid in out}              # ran on the workers
+        assert len({pid for _, pid in out}) == 2
+        assert _engine_bounds(ex) == serial_results[0]
+        assert _engine_montecarlo(ex) == serial_results[1]
+        it = ex.map(_fails, range(6))
+        assert [next(it) for _ in range(3)] == [0, 1, 2]
+        with pytest.raises(ValueError, match="item 3"):                # the worker's error
+            next(it)
+
+
+def test_an_installed_engine_is_what_make_executor_returns(serial_results, dask_cluster):
+    """``using``/``engine`` (what ``--scheduler`` does) route every stage to the cluster,
+    however it asks for workers, and only inside the block."""
+    with exm.engine(2, dask_cluster.scheduler_address) as ex:
+        assert isinstance(ex, exm.DaskExecutor) and exm.current() is ex
+        assert exm.make_executor(1) is ex and exm.make_executor(2, items=1) is ex
+        from test_simulate import pendulum
+
+        from ismpc_gen import montecarlo as mc
+
+        res = mc.run(pendulum(), samples=10, seed=3, t_end=4.0, workers=1)
+        assert mc.summary_bytes(res) == serial_results[1][0] and res.workers == 2
+    assert exm.current() is None and ex._client is None              # closed at the end
+    assert isinstance(exm.make_executor(1), exm.SerialExecutor)
+
+
+def test_missing_dask_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)         # import fails
+    with pytest.raises(exm.MissingExtraError, match=r'pip install "ismpc-gen\[dask\]"'):
+        exm.DaskExecutor("tcp://127.0.0.1:8786").connect()
+    with pytest.raises(ImportError):                                   # also an ImportError
+        exm.DaskExecutor("tcp://127.0.0.1:8786").connect()
+
+
+def test_engine_without_scheduler_installs_nothing():
+    with exm.engine(3, None) as ex:
+        assert ex is None and exm.current() is None
+    with pytest.raises(ValueError, match="exactly one"):
+        exm.DaskExecutor()
+
+
+def test_cli_scheduler_option(tmp_path, dask_cluster):
+    """``ismpc-gen montecarlo --scheduler`` writes the same montecarlo.json as ``--workers 1``;
+    an unreachable scheduler is a clean input error naming the option."""
+    from pathlib import Path
+
+    from ismpc_gen.cli import main
+    from ismpc_gen.errors import InputError
+
+    design = str(Path(__file__).resolve().parents[1] / "generated" / "pendulum" / "design.json")
+    args = ["montecarlo", design, "--samples", "6", "--t-end", "3", "-q"]
+    assert main(args + ["--workers", "1", "-o", str(tmp_path / "serial")]) == 0
+    assert main(args + ["--scheduler", dask_cluster.scheduler_address,
+                        "-o", str(tmp_path / "dask")]) == 0
+    assert (tmp_path / "dask" / "montecarlo.json").read_bytes() == \
+        (tmp_path / "serial" / "montecarlo.json").read_bytes()
+    with pytest.raises(InputError, match=r"--scheduler: cannot reach a Dask scheduler.*dask "
+                       r"scheduler"):
+        exm.DaskExecutor("tcp://127.0.0.1:9", timeout=1).connect()
