@@ -250,14 +250,18 @@ class DaskExecutor:
     with another version, is an error naming the fix). Items are submitted with
     ``pure=False`` (no deduplication by content) and results are yielded in item order; each
     result is released on the cluster once it has been yielded.
+
+    Passed explicitly (``compute_bounds(palm, executor=ex)``) it runs that call; to run the
+    design search's own re-runs of the bounds stage on it too, install it for the block with
+    :func:`using` (what ``--scheduler`` does, via :func:`engine`).
     """
 
     def __init__(self, address: str | None = None, *, client: Any = None,
                  timeout: float = 10.0):
         if (address is None) == (client is None):
             raise ValueError("give exactly one of address (a scheduler) or client")
-        self.address = address if address is not None else getattr(client, "scheduler",
-                                                                    None)
+        self.address = address if address is not None else getattr(
+            getattr(client, "scheduler", None), "address", None)
         self.timeout = float(timeout)
         self._client = client
         self._owns = client is None

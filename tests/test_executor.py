@@ -172,6 +172,17 @@ def test_dask_cluster_gives_the_serial_results(serial_results, dask_cluster):
             next(it)
 
 
+def test_dask_executor_on_a_given_client_leaves_it_open(dask_cluster):
+    from dask.distributed import Client
+
+    with Client(dask_cluster, set_as_default=False) as client:
+        ex = exm.DaskExecutor(client=client)
+        assert ex.address == dask_cluster.scheduler_address
+        assert [r for r, _ in ex.map(_square_slowly, [4, 1, 2])] == [16, 1, 4]
+        ex.close()
+        assert client.status == "running"                              # not ours to close
+
+
 def test_an_installed_engine_is_what_make_executor_returns(serial_results, dask_cluster):
     """``using``/``engine`` (what ``--scheduler`` does) route every stage to the cluster,
     however it asks for workers, and only inside the block."""
