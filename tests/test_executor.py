@@ -149,12 +149,24 @@ def dask_cluster():
     """A real two-process ``dask.distributed`` cluster on loopback."""
     distributed = pytest.importorskip(
         "dask.distributed", reason='dask is not installed (pip install "ismpc-gen[dask]")')
+    # Its nannies set OMP/MKL/OPENBLAS_NUM_THREADS=1, PYTHONHASHSEED... in *this* process's
+    # environment before spawning workers; restored at once, or every later subprocess (and
+    # a forkserver started later) would run single-threaded BLAS and differ in the last bits.
+    saved = dict(os.environ)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=None)
+    _restore_environ(saved)
     try:
         yield cluster
     finally:
         cluster.close()
+        _restore_environ(saved)
+
+
+def _restore_environ(saved: dict) -> None:
+    for key in set(os.environ) - set(saved):
+        del os.environ[key]
+    os.environ.update(saved)
 
 
 def test_dask_cluster_gives_the_serial_results(serial_results, dask_cluster):
