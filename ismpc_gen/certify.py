@@ -81,6 +81,7 @@ and certified brackets were computed from it (re-run ``ismpc-gen bounds`` for th
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -127,9 +128,15 @@ class Block:
 
 
 def max_eig(M: np.ndarray) -> float:
-    """Largest eigenvalue of the symmetric part of ``M``."""
+    """Largest eigenvalue of the symmetric part of ``M`` (inf when ``M`` is not finite: such a
+    block never passes)."""
     M = np.asarray(M, dtype=float)
-    return float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1])
+    if not np.all(np.isfinite(M)):
+        return math.inf
+    try:
+        return float(np.linalg.eigvalsh(0.5 * (M + M.T))[-1])
+    except np.linalg.LinAlgError:
+        return math.inf
 
 
 def check_blocks(blocks: Sequence[Block], margin: float) -> tuple[LmiCheck, ...]:

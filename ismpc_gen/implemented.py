@@ -310,8 +310,9 @@ def _s_bound(k: LoopData, dt: float) -> tuple[float, float] | str:
                 for m in (_motion(k, r, dt, sigma) for r in k.slabs))
         if d >= k.gamma:
             return f"the sampling error of s ({d:.3g}) reaches gamma ({k.gamma:g})"
-        jump = dt * (k.gamma + 2.0 * k.a_max + d)
-        s_new = max(k.delta * (k.a_max + d) / (k.gamma - d), jump) + jump
+        # overshoot of s - dt g s/(|s| + delta) past 0, at most (sqrt(dt g) - sqrt(delta))^2
+        over = max(0.0, math.sqrt(dt * (k.gamma + k.a_max)) - math.sqrt(k.delta)) ** 2
+        s_new = max(k.delta * (k.a_max + d) / (k.gamma - d), over + dt * (k.a_max + d))
         s_bar = min(s_bar, s_new)
         sigma = min(sigma, s_bar / (s_bar + k.delta))
     return s_bar, sigma
