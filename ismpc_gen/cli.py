@@ -484,6 +484,13 @@ def cmd_examples(args, progress: Progress) -> int:
 
 # ----------------------------------------------------------------------------- parser
 
+def _target_names() -> tuple[str, ...]:
+    """``verify --target`` choices: every registered backend's targets."""
+    from .backends import registry
+
+    return registry.target_names()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ismpc-gen", description="Certified integral sliding-mode parallel "
                 "controllers from nonlinear plant models, emitted as C99 and pure Python.")
@@ -540,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")
     s.add_argument("dir")
-    s.add_argument("--target", choices=("host", "cortex-m4"), default="host")
+    s.add_argument("--target", choices=_target_names(), default="host")
     s.set_defaults(func=cmd_verify)
 
     s = sub.add_parser("simulate", parents=[common], help="closed-loop simulation")

@@ -13,10 +13,20 @@ import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from .backends import registry
 from .errors import InputError
 
-#: Sub-directories whose content the renderer owns: stale files there are removed on re-render.
-MANAGED_DIRS = ("c", "python", "vectors", "plots")
+#: Folders the report writes (beside the rendered ones).
+REPORT_DIRS = ("plots",)
+
+
+def managed_dirs() -> tuple[str, ...]:
+    """Every backend's output folders, the renderer's ``vectors/`` and the report's ``plots/``."""
+    return registry.output_dirs() + REPORT_DIRS
+
+
+#: Sub-directories whose content the tool owns: stale files there are removed on re-render.
+MANAGED_DIRS = registry.LiveTuple(managed_dirs)
 
 
 def write_tree(outdir: Path, files: Mapping[str, bytes], *,

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import difflib
 import hashlib
-import importlib.resources
 import json
 import math
 import re
@@ -27,8 +26,15 @@ import numpy as np
 
 from . import design as design_mod
 from . import reference
+from .backends import registry
+from .backends.base import Backend, Printer, RenderJob, symbol_prefix, template_root
+from .backends.c.printer import CPrinter, double_literal, float_literal
 from .design import Design
 from .errors import InputError
+
+__all__ = ["render", "check", "vectors", "vectors_json", "load_vectors", "decode",
+           "rendered_precision", "double_literal", "float_literal", "CPrinter", "PRECISIONS",
+           "TOLERANCE", "TEMPLATE_DIR"]
 
 PRECISIONS = ("double", "single")
 VECTOR_SCHEMA = "ismpc-gen/vectors/1"
@@ -39,18 +45,8 @@ VECTOR_MIN_STEPS = 1000
 
 # ----------------------------------------------------------------------------- templates
 
-def _template_dir() -> Path:
-    """Installed wheel: ``ismpc_gen/templates``; source checkout: ``<repo>/templates``."""
-    try:
-        packaged = importlib.resources.files("ismpc_gen") / "templates"
-        if packaged.is_dir():
-            return Path(str(packaged))
-    except (ModuleNotFoundError, TypeError):  # pragma: no cover - odd loaders
-        pass
-    return Path(__file__).resolve().parent.parent / "templates"
-
-
-TEMPLATE_DIR: Path = _template_dir()
+#: The top-level ``templates/`` folder (:func:`ismpc_gen.backends.base.template_root`).
+TEMPLATE_DIR: Path = template_root()
 
 
 def _environment() -> jinja2.Environment:
@@ -62,65 +58,6 @@ def _environment() -> jinja2.Environment:
         keep_trailing_newline=True,
         autoescape=False,
     )
-
-
-# ----------------------------------------------------------------------------- literals
-
-def double_literal(value: float) -> str:
-    """A C/Python double literal with 17 significant digits that parses back to ``value``.
-
-    Always carries a decimal point or an exponent, so C reads it as a double.
-    """
-    v = float(value)
-    if not math.isfinite(v):
-        raise InputError(f"cannot print the non-finite constant {v!r} as a literal",
-                         field="design.json")
-    text = f"{v:.17g}"
-    if not any(ch in text for ch in ".eE"):
-        text += ".0"
-    return text
-
-
-def float_literal(value: float) -> str:
-    """A C float literal (``f`` suffix, 9 significant digits) of ``numpy.float32(value)``."""
-    v = float(value)
-    f = np.float32(v) if math.isfinite(v) and abs(v) <= float(np.finfo(np.float32).max) \
-        else np.float32(np.inf)
-    if not math.isfinite(float(f)):
-        raise InputError(f"the constant {v!r} does not fit in single precision",
-                         field="design.json",
-                         hint="Consider --precision double")
-    text = f"{float(f):.9g}"
-    if not any(ch in text for ch in ".eE"):
-        text += ".0"
-    return text + "f"
-
-
-@dataclass(frozen=True)
-class CPrinter:
-    """Literals and math functions of one C precision."""
-
-    precision: str
-
-    @property
-    def real(self) -> str:
-        return "double" if self.precision == "double" else "float"
-
-    @property
-    def suffix(self) -> str:
-        return "" if self.precision == "double" else "f"
-
-    def lit(self, value: float) -> str:
-        return double_literal(value) if self.precision == "double" else float_literal(value)
-
-    def vec_lit(self, value: float, nan: str, inf: str) -> str:
-        """Like :meth:`lit`, but NaN/Inf become the given macro names (vectors only)."""
-        v = float(value)
-        if math.isnan(v):
-            return nan
-        if math.isinf(v):
-            return inf if v > 0 else f"(-{inf})"
-        return self.lit(v)
 
 
 # ----------------------------------------------------------------------------- vectors
@@ -387,15 +324,15 @@ def _preamble(template: str, sha: str, precision: str | None) -> list[str]:
     return lines
 
 
-def _rows(p: CPrinter, mat) -> list[list[str]]:
+def _rows(p: Printer, mat) -> list[list[str]]:
     return [[p.lit(v) for v in row] for row in np.atleast_2d(mat)]
 
 
-def _constants_context(design: Design, c: reference.Constants, p: CPrinter) -> dict:
-    """What both backends print: dimensions, names and every constant as a literal."""
+def _constants_context(design: Design, c: reference.Constants, p: Printer) -> dict:
+    """What every backend prints: dimensions, names and every constant as a literal."""
     L = c.slab_count
     return {
-        "prefix": f"{design.name}_ismpc",
+        "prefix": symbol_prefix(design.name),
         "name": design.name,
         "n": c.n, "m": c.m, "N": c.N, "slab_count": L,
         "sample_time": p.lit(c.sample_time),
@@ -456,48 +393,6 @@ def _coverage(design: Design) -> list[str]:
     return textwrap.wrap(text, 88)
 
 
-def _c_context(design: Design, c: reference.Constants, precision: str) -> dict:
-    p = CPrinter(precision)
-    ctx = _constants_context(design, c, p)
-    ctx.update({
-        "PREFIX": ctx["prefix"].upper(),
-        "real": p.real,
-        "precision": precision,
-        "sqrt": "sqrt" + p.suffix,
-        "fabs": "fabs" + p.suffix,
-        "zero": p.lit(0.0),
-        "one": p.lit(1.0),
-        "origin_slab": c.origin_slab,
-        "tolerance": p.lit(TOLERANCE[precision]),
-    })
-    return ctx
-
-
-def _py_context(design: Design, c: reference.Constants) -> dict:
-    # Python floats print like C doubles: 17 significant digits
-    return _constants_context(design, c, CPrinter("double"))
-
-
-def _vec_context(vec: dict, p: CPrinter, prefix: str) -> dict:
-    P = prefix.upper()
-    nan, inf = f"{P}_VEC_NAN", f"{P}_VEC_INF"
-
-    def lits(values):
-        return [p.vec_lit(_dec(v), nan, inf) for v in values]
-
-    segs, steps = [], []
-    for seg in vec["segments"]:
-        if p.precision not in seg["precisions"]:
-            continue
-        segs.append({"label": seg["label"], "x0": lits(seg["x0"]), "u0": lits(seg["u0"]),
-                     "init_status": seg["init_status"], "start": len(steps),
-                     "count": len(seg["steps"])})
-        for st in seg["steps"]:
-            steps.append({"x": lits(st["x"]), "dt": lits([st["dt"]])[0], "u": lits(st["u"]),
-                          "s": lits(st["s"]), "status": st["status"], "region": st["region"]})
-    return {"segments": segs, "steps": steps, "vec_nan": nan, "vec_inf": inf}
-
-
 # ----------------------------------------------------------------------------- render
 
 def _render(env: jinja2.Environment, template: str, ctx: dict) -> bytes:
@@ -518,10 +413,27 @@ def render(design: Design, *, precision: str = "double") -> dict[str, bytes]:
     Returns
     -------
     dict[str, bytes]
-        ``design.json``, ``c/<name>_ismpc.h``, ``c/<name>_ismpc.c``, ``c/<name>_ismpc_test.c``,
-        ``c/CMakeLists.txt``, ``python/<name>_ismpc.py``, ``vectors/vectors.json`` and
-        ``vectors/<name>_ismpc_vectors.h``; sorted by path.
+        ``design.json``, ``vectors/vectors.json`` and the files of every registered backend
+        (:mod:`ismpc_gen.backends.registry`): ``c/<name>_ismpc.h``, ``c/<name>_ismpc.c``,
+        ``c/<name>_ismpc_test.c``, ``c/CMakeLists.txt``, ``vectors/<name>_ismpc_vectors.h``,
+        ``python/<name>_ismpc.py``; sorted by path.
     """
+    _check_renderable(design, precision)
+    design_bytes = design.to_json()
+    sha = hashlib.sha256(design_bytes).hexdigest()
+    c = reference.constants(design)
+    env = _environment()
+    vec = vectors(design)
+    job = RenderJob(design, c, precision, vec, dict(TOLERANCE))
+    files: dict[str, bytes] = {"design.json": design_bytes,
+                               "vectors/vectors.json": vectors_json(vec)}
+    for backend in registry.backends():
+        files.update(_render_backend(env, backend, job, sha))
+    return dict(sorted(files.items()))
+
+
+def _check_renderable(design: Design, precision: str) -> None:
+    """Raise :class:`InputError` for an unknown precision or a name that cannot prefix C."""
     if precision not in PRECISIONS:
         raise InputError(f"precision {precision!r} is not one of {', '.join(PRECISIONS)}",
                          field="--precision")
@@ -530,35 +442,25 @@ def render(design: Design, *, precision: str = "double") -> dict[str, bytes]:
                          "cannot prefix the generated symbols", field="design.json",
                          hint="Consider renaming the spec's [system] name to letters, digits "
                          "and underscores")
-    design_bytes = design.to_json()
-    sha = hashlib.sha256(design_bytes).hexdigest()
-    c = reference.constants(design)
-    env = _environment()
-    prefix = f"{design.name}_ismpc"
-    cctx = _c_context(design, c, precision)
-    vec = vectors(design)
-    files: dict[str, bytes] = {"design.json": design_bytes,
-                               "vectors/vectors.json": vectors_json(vec)}
-    for template, out, ctx in (
-        ("c/ismpc.h.j2", f"c/{prefix}.h", cctx),
-        ("c/ismpc.c.j2", f"c/{prefix}.c", cctx),
-        ("c/ismpc_test.c.j2", f"c/{prefix}_test.c", cctx),
-        ("c/CMakeLists.txt.j2", "c/CMakeLists.txt", cctx),
-        ("c/vectors.h.j2", f"vectors/{prefix}_vectors.h",
-         {**cctx, **_vec_context(vec, CPrinter(precision), prefix)}),
-        ("python/ismpc.py.j2", f"python/{prefix}.py", _py_context(design, c)),
-    ):
-        prec = None if template.startswith("python/") else precision
-        if template.endswith("CMakeLists.txt.j2"):
-            prec = None
-        ctx = {**ctx, "preamble": _preamble(template, sha, prec)}
-        files[out] = _render(env, template, ctx)
-    return dict(sorted(files.items()))
+
+
+def _render_backend(env: jinja2.Environment, backend: Backend, job: RenderJob,
+                    sha: str) -> dict[str, bytes]:
+    """The files of one backend: each template with its context and preamble."""
+    common = _constants_context(job.design, job.constants, backend.printer(job.precision))
+    contexts = backend.contexts(job, common)
+    out: dict[str, bytes] = {}
+    for f in backend.files:
+        template = f"{backend.template_folder}/{f.template}"
+        prec = job.precision if f.states_precision else None
+        ctx = {**contexts[f.context], "preamble": _preamble(template, sha, prec)}
+        out[f.path(job.design.name)] = _render(env, template, ctx)
+    return out
 
 
 def rendered_precision(directory: Path, name: str) -> str:
     """The precision a rendered directory was made with (read from its header's preamble)."""
-    header = Path(directory) / "c" / f"{name}_ismpc.h"
+    header = Path(directory) / "c" / f"{symbol_prefix(name)}.h"
     try:
         text = header.read_text(encoding="ascii", errors="replace")
     except OSError:

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import montecarlo as mc_mod
 from . import simulate as sim_mod
+from .backends import registry
 from .design import Design
 from .progress import SILENT, Progress
 
@@ -32,7 +33,7 @@ PAPER_STARTS: dict[str, list[tuple[str, dict, float]]] = {
                  ("paper-88deg", {"x1": math.radians(88.0)}, 5.0)],
     "chua": [("paper-4-0-1", {"x1": 4.0, "x2": 0.0, "x3": 1.0}, 30.0)],
 }
-CODE_SUFFIXES = (".c", ".h", ".py")
+CODE_SUFFIXES = registry.LiveTuple(registry.code_suffixes)
 
 
 def _g(v, digits: int = 6) -> str:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.resources
-import keyword
 import math
 import re
 from dataclasses import dataclass, replace
@@ -23,6 +22,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from . import expr as _expr
+from .backends import registry
 from .errors import SpecError
 
 
@@ -101,18 +101,10 @@ CORPUS = ("attitude_tanh", "ball_beam", "boost", "cartpole_reduced", "cstr", "dc
 #: Every built-in example name: the paper's first, then the corpus.
 EXAMPLES = PAPER_EXAMPLES + CORPUS
 
-C_KEYWORDS = frozenset("""
-auto break case char const continue default do double else enum extern float for goto if inline
-int long register restrict return short signed sizeof static struct switch typedef union unsigned
-void volatile while _Bool _Complex _Imaginary bool true false NULL main
-alignas alignof and and_eq asm bitand bitor catch class compl constexpr const_cast decltype delete
-dynamic_cast explicit export friend mutable namespace new noexcept not not_eq nullptr operator or
-or_eq private protected public reinterpret_cast static_assert static_cast template this
-thread_local throw try typeid typename using virtual wchar_t xor xor_eq
-""".split())
-PY_KEYWORDS = frozenset(keyword.kwlist) | frozenset(getattr(keyword, "softkwlist", []))
-#: Identifiers the generated Python module defines at top level.
-GENERATED_NAMES = frozenset({"math", "Controller"})
+#: Words no spec name may take, and identifiers the generated code defines: from every
+#: registered backend (:mod:`ismpc_gen.backends.registry`).
+RESERVED_WORDS = registry.LiveTuple(lambda: tuple(sorted(registry.keywords())))
+GENERATED_NAMES = registry.LiveTuple(lambda: tuple(sorted(registry.generated_names())))
 
 _TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design"}
 _PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
@@ -217,8 +209,8 @@ class _Validator:
             raise SpecError(f"names must be strings, got {name!r}", field=field)
         if not name.isidentifier() or not name.isascii():
             raise SpecError(f"{name!r} is not a valid identifier", field=field)
-        if name in C_KEYWORDS or name in PY_KEYWORDS:
-            raise SpecError(f"{name!r} is a C or Python keyword", field=field,
+        if name in RESERVED_WORDS:
+            raise SpecError(f"{name!r} is a {registry.languages()} keyword", field=field,
                             hint="Consider another name")
         if name in _expr.RESERVED or name in _expr.NON_SMOOTH:
             raise SpecError(f"{name!r} is a reserved function or constant name", field=field)
@@ -240,8 +232,8 @@ class _Validator:
         if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", name):
             raise SpecError(f"{name!r} must be a lowercase identifier ([a-z][a-z0-9_]*, at most "
                             "32 characters): it becomes the C/Python prefix", field="name")
-        if name in C_KEYWORDS or name in PY_KEYWORDS:
-            raise SpecError(f"{name!r} is a C or Python keyword", field="name")
+        if name in RESERVED_WORDS:
+            raise SpecError(f"{name!r} is a {registry.languages()} keyword", field="name")
         states = self.name_list("states")
         inputs = self.name_list("inputs")
         seen: dict[str, str] = {}

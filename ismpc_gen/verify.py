@@ -40,7 +40,6 @@ on the integral surface of eq. ``resurf``); the test vectors come from that refe
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -51,6 +50,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from .backends import registry
+from .backends.base import Check, RunOptions, Target, symbol_prefix, template_root
 from .design import Design
 from .design import load as load_design
 from .errors import InputError, IsmpcError, ToolchainError
@@ -77,22 +78,15 @@ FASTMATH = ("-O2", "-ffast-math")
 FASTMATH_TOLERANCE = {"double": 1e-9, "single": 1e-3}
 #: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
 FUZZ_STEPS = 100_000
-TARGETS = ("host", "cortex-m4")
+#: Verification targets of every registered backend (``--target``), in registry order.
+TARGETS = registry.LiveTuple(registry.target_names)
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
-HOST_CHECKS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake", "fastmath")
+HOST_CHECKS = registry.target("host").groups
 
 #: tool -> Debian package that provides it (for the ToolchainError hint).
-APT_PACKAGES = {
-    "gcc": "gcc", "g++": "g++", "clang": "clang", "clang++": "clang", "nm": "binutils",
-    "valgrind": "valgrind", "cmake": "cmake",
-    "arm-none-eabi-gcc": "gcc-arm-none-eabi", "arm-none-eabi-size": "binutils-arm-none-eabi",
-    "arm-none-eabi-objdump": "binutils-arm-none-eabi",
-    "arm-none-eabi-nm": "binutils-arm-none-eabi",
-    "qemu-system-arm": "qemu-system-arm", "newlib (rdimon.specs)": "libnewlib-arm-none-eabi",
-}
-HOST_TOOLS = ("gcc", "g++", "clang", "clang++", "nm", "valgrind")
-M4_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump",
-            "arm-none-eabi-nm", "qemu-system-arm")
+APT_PACKAGES = {tool: pkg for t in registry.targets() for tool, pkg in t.packages.items()}
+HOST_TOOLS = registry.target("host").tools
+M4_TOOLS = registry.target("cortex-m4").tools
 
 
 # ----------------------------------------------------------------------------- records
@@ -207,12 +201,11 @@ class VerifyReport:
 # ----------------------------------------------------------------------------- helpers
 
 def templates_dir() -> Path:
-    """The ``templates/`` folder: beside the package in a wheel, at the repo top level in a
-    checkout."""
-    here = Path(__file__).resolve().parent
-    for cand in (here / "templates", here.parent / "templates"):
-        if (cand / "verify").is_dir():
-            return cand
+    """The ``templates/`` folder (:func:`ismpc_gen.backends.base.template_root`), checked to
+    hold the verification harness."""
+    root = template_root()
+    if (root / "verify").is_dir():
+        return root
     raise ToolchainError("cannot find the verification templates (templates/verify)",
                          hint="Consider reinstalling ismpc-gen")
 
@@ -229,19 +222,20 @@ def require_tool(tool: str, target: str = "host") -> str:
 
 def check_toolchain(target: str) -> None:
     """Raise :class:`ToolchainError` for the first tool ``target`` needs and lacks."""
-    if target not in TARGETS:
-        raise InputError(f"unknown target {target!r}, expected one of {', '.join(TARGETS)}",
-                         field="--target")
-    tools = HOST_TOOLS if target == "host" else M4_TOOLS
-    for tool in tools:
+    tgt = _target(target)
+    for tool in tgt.tools:
         require_tool(tool, target)
-    if target == "cortex-m4":
-        spec = _run(["arm-none-eabi-gcc", *M4_FLAGS, "-print-file-name=rdimon.specs"],
-                    timeout=30).stdout.strip()
-        if not spec or not Path(spec).is_file():
-            raise ToolchainError("arm-none-eabi newlib with semihosting (rdimon.specs) is not "
-                                 "installed", field="verify",
-                                 hint="Consider `apt-get install libnewlib-arm-none-eabi`")
+    if tgt.extra_toolchain is not None:
+        tgt.extra_toolchain()
+
+
+def _target(name: str) -> Target:
+    """The registered target ``name``, or :class:`InputError` listing the known ones."""
+    try:
+        return registry.target(name)
+    except KeyError:
+        raise InputError(f"unknown target {name!r}, expected one of {', '.join(TARGETS)}",
+                         field="--target") from None
 
 
 @dataclass(frozen=True)
@@ -319,6 +313,23 @@ class _Steps:
         self.rows.append(VerifyStep(name, False, f"not run: {reason}", 0.0))
         self.task.advance()
 
+    def check(self, check: Check, state) -> None:
+        """Run one :class:`~ismpc_gen.backends.base.Check` on ``state`` (or record why not)."""
+        name = check.title(state)
+        if check.group and not self.want(check.group):
+            return
+        if check.requires is not None and not check.requires(state):
+            if check.skip_reason is not None:
+                self.skip(name, check.skip_reason)
+            return
+        if check.run is None:
+            return
+        ok = self.run(name, lambda: check.run(state))
+        if not ok and check.if_failed is not None:
+            failed_name, reason = check.if_failed
+            self.skip(failed_name.format(this=getattr(state, "this", ""),
+                                         other=getattr(state, "other_precision", "")), reason)
+
 
 @dataclass(frozen=True)
 class Rendering:
@@ -330,7 +341,7 @@ class Rendering:
 
     @property
     def prefix(self) -> str:
-        return f"{self.name}_ismpc"
+        return symbol_prefix(self.name)
 
     @property
     def macro(self) -> str:
@@ -673,452 +684,6 @@ def _harness_macros(r: Rendering) -> list[str]:
     return [f'-DFUZZ_HEADER="{r.prefix}.h"', f"-DFUZZ_P={r.prefix}_", f"-DFUZZ_U={r.macro}_"]
 
 
-# ----------------------------------------------------------------------------- host
-
-def _host_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
-                fuzz_steps: int, seed: int) -> None:
-    tdir = templates_dir() / "verify"
-    objs: dict[str, Path] = {}
-
-    # 1. the library, strict C99 and C++, four compilers
-    for cc in ("gcc", "clang"):
-        def lib_c(cc=cc):
-            # some warnings (maybe-uninitialized, array-bounds) only appear when optimising
-            for opt in OPT_LEVELS:
-                out = work / f"lib.{cc}{opt}.o"
-                res = _compile(cc, [*STRICT_C, opt], [committed.source], out, link=False,
-                               includes=committed.includes)
-                if res.returncode != 0:
-                    return False, _failure(res, f"{cc} {opt} {' '.join(STRICT_C)}")
-            objs[cc] = work / f"lib.{cc}-O2.o"
-            return True, (f"{committed.source.name}: no warnings at {'/'.join(OPT_LEVELS)} "
-                          f"under {' '.join(STRICT_C)}")
-        steps.run(f"{cc} C99 strict", lib_c, "compile")
-    for cxx in ("g++", "clang++"):
-        def lib_cxx(cxx=cxx):
-            out = work / f"lib.{cxx}.o"
-            res = _compile(cxx, [*STRICT_CXX, "-O2"], [committed.source], out, link=False,
-                           includes=committed.includes)
-            if res.returncode != 0:
-                return False, _failure(res, f"{cxx} -x c++ (strict)")
-            objs[cxx] = out
-            if "gcc" not in objs:
-                return True, "library compiles as C++ (C++ link not checked: gcc build failed)"
-            exe = work / f"cxx_consumer.{cxx}"
-            res = _run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", *_harness_macros(
-                committed), *committed.includes, str(tdir / "cxx_consumer.cpp"),
-                str(objs["gcc"]), "-o", str(exe), "-lm"], cwd=work)
-            if res.returncode != 0:
-                return False, _failure(res, "C++ consumer linked against the C library "
-                                            "(is the header wrapped in extern \"C\"?)")
-            res = _run([str(exe)], cwd=work, timeout=60)
-            if res.returncode != 0:
-                return False, _failure(res, "C++ consumer")
-            return True, "library compiles as C++; a C++ caller links against the C object"
-        steps.run(f"{cxx} C++ strict", lib_cxx, "compile")
-
-    # 2. vectors: committed double rendering with both compilers, then a single rendering
-    exes: dict[str, Path] = {}
-
-    def vectors(r: Rendering, cc: str, tag: str):
-        exe = work / f"test.{tag}.{cc}"
-        res = _compile(cc, [*STRICT_C, "-O2", "-g"], [r.source, r.test_program], exe,
-                       link=True, includes=r.includes, libs=["-lm"])
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} build of {r.test_program.name} (strict flags)")
-        res = _run([str(exe)], cwd=work, timeout=300)
-        exes[f"{tag}.{cc}"] = exe
-        if res.returncode != 0:
-            return False, _failure(res, f"{r.test_program.name} ({r.precision}) reported "
-                                        "mismatches")
-        return True, _tail(res.stdout, 2) or "exit status 0"
-
-    for cc in ("gcc", "clang"):
-        steps.run(f"vectors {committed.precision} ({cc})",
-                  lambda cc=cc: vectors(committed, cc, committed.precision), "vectors")
-
-    # the other precision, rendered from design.json into the work directory
-    other_precision = "single" if committed.precision == "double" else "double"
-    other: list[Rendering] = []
-
-    def render_other():
-        other.append(render_into(design, work / other_precision, other_precision))
-        return True, (f"render.render(design, precision={other_precision!r}) into a scratch "
-                      "directory")
-
-    if not (steps.want("vectors") or steps.want("sanitize") or steps.want("fastmath")):
-        pass
-    elif steps.run(f"render {other_precision}", render_other):
-        for cc in ("gcc", "clang"):
-            steps.run(f"vectors {other_precision} ({cc})",
-                      lambda cc=cc: vectors(other[0], cc, other_precision), "vectors")
-    else:
-        steps.skip(f"vectors {other_precision}", "the rendering failed")
-
-    # 3. sanitizers: the fuzz driver and the test program under ASan + UBSan
-    san_env = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
-               "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
-
-    def fuzz(r: Rendering, cc: str):
-        fdir = work / f"fuzz.{r.precision}.{cc}"
-        fdir.mkdir(exist_ok=True)
-        flags = header_flags(r.header, r.macro)
-        (fdir / "fuzz_config.h").write_text(fuzz_config(
-            design, flags, steps=fuzz_steps, seed=seed, single=r.precision == "single"),
-            encoding="utf-8")
-        exe = fdir / "fuzz"
-        res = _run([cc, "-std=c99", "-Wall", "-Wextra", *SANITIZE, *_harness_macros(r),
-                    "-I", str(fdir), *r.includes, str(tdir / "fuzz_driver.c"), str(r.source),
-                    "-o", str(exe), "-lm"], cwd=fdir)
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} sanitizer build of the fuzz driver")
-        res = _run([str(exe)], cwd=fdir, timeout=600, env=san_env)
-        if res.returncode != 0:
-            return False, _failure(res, "fuzz run", head=True)
-        exe_t = fdir / "test"
-        res2 = _compile(cc, ["-std=c99", *SANITIZE], [r.source, r.test_program], exe_t,
-                        link=True, includes=r.includes, libs=["-lm"])
-        if res2.returncode != 0:
-            return False, _failure(res2, f"{cc} sanitizer build of the test program")
-        res2 = _run([str(exe_t)], cwd=fdir, timeout=600, env=san_env)
-        if res2.returncode != 0:
-            return False, _failure(res2, "test program under ASan+UBSan")
-        return True, (_tail(res.stdout, 1) + "; test program clean under ASan+UBSan")
-
-    for cc in ("clang", "gcc"):
-        steps.run(f"asan+ubsan fuzz {committed.precision} ({cc})",
-                  lambda cc=cc: fuzz(committed, cc), "sanitize")
-    if other:
-        steps.run(f"asan+ubsan fuzz {other_precision} (clang)", lambda: fuzz(other[0], "clang"),
-                  "sanitize")
-
-    # 4. the library under -ffast-math, in the IEEE-compiled test program and fuzz driver
-    def fastmath(r: Rendering, cc: str):
-        fdir = work / f"fastmath.{r.precision}.{cc}"
-        fdir.mkdir(exist_ok=True)
-        tol = FASTMATH_TOLERANCE[r.precision]
-        loose = loosened(r, fdir / "tree", tol)
-        lib = fdir / f"{r.prefix}.o"
-        res = _compile(cc, [*STRICT_C, *FASTMATH], [loose.source], lib, link=False,
-                       includes=loose.includes)
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} {' '.join(FASTMATH)} (strict) on "
-                                        f"{r.source.name}")
-        # linking with -ffast-math adds gcc's crtfastmath.o (flush-to-zero), as firmware would
-        link = ["-ffast-math", "-lm"]
-        exe = fdir / "test"
-        res = _compile(cc, ["-std=c99", "-O2"], [loose.test_program, lib], exe, link=True,
-                       includes=loose.includes, libs=link)
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} build of {r.test_program.name} against the "
-                                        "fast-math library")
-        vec = _run([str(exe)], cwd=fdir, timeout=300)
-        (fdir / "fuzz_config.h").write_text(fuzz_config(
-            design, header_flags(r.header, r.macro), steps=fuzz_steps, seed=seed,
-            single=r.precision == "single"), encoding="utf-8")
-        fexe = fdir / "fuzz"
-        res = _run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", *_harness_macros(r), "-I",
-                    str(fdir), *loose.includes, str(tdir / "fuzz_driver.c"), str(lib),
-                    "-o", str(fexe), *link], cwd=fdir)
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} build of the fuzz driver against the fast-math "
-                                        "library")
-        fz = _run([str(fexe)], cwd=fdir, timeout=600)
-        ok = vec.returncode == 0 and fz.returncode == 0
-        parts = [f"library {' '.join(FASTMATH)}: no warnings under the strict flags"]
-        parts.append(_tail(vec.stdout, 1) if vec.returncode == 0 else _failure(
-            vec, f"{r.test_program.name} against the fast-math library (tolerance {tol:g}, "
-                 "statuses and regions exact)"))
-        parts.append(_tail(fz.stdout, 1) if fz.returncode == 0 else _failure(
-            fz, "fuzz driver against the fast-math library", head=True))
-        return ok, "\n".join(parts)
-
-    for cc in ("gcc", "clang"):
-        steps.run(f"fast-math {committed.precision} ({cc})",
-                  lambda cc=cc: fastmath(committed, cc), "fastmath")
-    if other:
-        for cc in ("gcc", "clang"):
-            steps.run(f"fast-math {other_precision} ({cc})",
-                      lambda cc=cc: fastmath(other[0], cc), "fastmath")
-
-    # 5. valgrind memcheck on the test program (gcc -O2 -g build)
-    def memcheck():
-        exe = exes.get(f"{committed.precision}.gcc")
-        if exe is None:
-            exe = work / "test.memcheck"
-            res = _compile("gcc", ["-std=c99", "-O2", "-g"], [committed.source,
-                           committed.test_program], exe, link=True,
-                           includes=committed.includes, libs=["-lm"])
-            if res.returncode != 0:
-                return False, _failure(res, "gcc build of the test program for valgrind")
-        res = _run(["valgrind", "--tool=memcheck", "--error-exitcode=99", "--leak-check=full",
-                    "--errors-for-leak-kinds=definite,indirect", "--track-origins=yes", "-q",
-                    str(exe)], cwd=work, timeout=900)
-        if res.returncode != 0:
-            return False, _failure(res, "valgrind memcheck")
-        return True, "0 errors, no leaks"
-    steps.run("valgrind memcheck", memcheck, "memcheck")
-
-    # 6. nm: every exported symbol carries the prefix (C and C++ objects)
-    def nm_check():
-        bad: list[str] = []
-        shown = []
-        for tag in ("gcc", "clang", "g++", "clang++"):
-            obj = objs.get(tag)
-            if obj is None:
-                continue
-            syms = exported_symbols(obj)
-            foreign = foreign_symbols(syms, committed.prefix)
-            bad += [f"{tag}: {s}" for s in foreign]
-            shown.append(f"{tag} {len(syms)}")
-        if not shown:
-            return False, "not run: no library object was built"
-        header = header_names(committed.header.read_text(encoding="utf-8", errors="replace"))
-        bad += [f"header: {h}" for h in header
-                if not (h.startswith(committed.prefix + "_")
-                        or h.startswith(committed.macro + "_"))]
-        shown.append(f"header {len(header)}")
-        if bad:
-            return False, (f"names without the prefix {committed.prefix}_ "
-                           f"(or {committed.macro}_):\n" + "\n".join(bad))
-        return True, (f"every exported symbol and header name starts with "
-                      f"{committed.prefix}_/{committed.macro}_ ({', '.join(shown)} names)")
-    steps.run("nm prefix", nm_check, "nm")
-
-    # 7. CMake: add_subdirectory(c) builds the static library with the caller's flags only
-    if shutil.which("cmake") and (committed.root / "c" / "CMakeLists.txt").is_file():
-        steps.run("cmake add_subdirectory", lambda: _cmake_check(committed, work / "cmake"),
-                  "cmake")
-
-
-def _cmake_check(r: Rendering, work: Path) -> tuple[bool, str]:
-    src = work / "src"
-    src.mkdir(parents=True, exist_ok=True)
-    shutil.copy(r.test_program, src / "test.c")
-    caller = "-O1 -DCALLER_FLAG_SENTINEL=1"
-    (src / "CMakeLists.txt").write_text(
-        "cmake_minimum_required(VERSION 3.13)\n"
-        "project(ismpc_verify_consumer C)\n"
-        f"add_subdirectory(\"{(r.root / 'c').as_posix()}\" ismpc)\n"
-        "add_executable(consumer test.c)\n"
-        f"target_include_directories(consumer PRIVATE \"{(r.root / 'vectors').as_posix()}\")\n"
-        f"target_link_libraries(consumer PRIVATE {r.prefix})\n", encoding="utf-8")
-    build = work / "build"
-    res = _run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_BUILD_TYPE=",
-                f"-DCMAKE_C_FLAGS={caller}", "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"],
-               cwd=work, timeout=300)
-    if res.returncode != 0:
-        return False, _failure(res, "cmake configure")
-    res = _run(["cmake", "--build", str(build)], cwd=work, timeout=300)
-    if res.returncode != 0:
-        return False, _failure(res, "cmake build")
-    if not (build / "ismpc" / f"lib{r.prefix}.a").is_file():
-        return False, f"no static library lib{r.prefix}.a from target {r.prefix}"
-    res = _run([str(build / "consumer")], cwd=work, timeout=300)
-    if res.returncode != 0:
-        return False, _failure(res, "test program built through CMake")
-    added: list[str] = []
-    try:
-        cmds = json.loads((build / "compile_commands.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        cmds = []
-    for c in cmds:
-        if Path(c.get("file", "")).name != r.source.name:
-            continue
-        words = c.get("command", "").split()
-        if "-DCALLER_FLAG_SENTINEL=1" not in words:
-            return False, "the library target does not see the caller's CMAKE_C_FLAGS"
-        added = sorted({w for w in words if re.match(r"^-(O|W|f|m|g)", w)} - {"-O1"})
-    if added:
-        return False, ("the library's CMakeLists.txt adds compiler flags of its own: "
-                       + " ".join(added))
-    return True, f"static library {r.prefix} builds with the caller's flags only; " \
-                 "test program passes"
-
-
-# ----------------------------------------------------------------------------- cortex-m4
-
-def _cmake_firmware_check(r: Rendering, work: Path, timeout: float) -> tuple[bool, str]:
-    """A firmware project cross-built by CMake (arm-none-eabi, ``CMAKE_SYSTEM_NAME=Generic``)
-    that ``add_subdirectory``-s ``c/``, links the test program against the library target
-    with only its own startup file, linker script and flags, and runs it under qemu."""
-    fw = templates_dir() / "firmware"
-    src = work / "src"
-    src.mkdir(parents=True, exist_ok=True)
-    (src / "CMakeLists.txt").write_text(
-        "cmake_minimum_required(VERSION 3.13)\n"
-        "project(ismpc_firmware C)\n"
-        f"add_subdirectory(\"{(r.root / 'c').as_posix()}\" ismpc)\n"
-        f"add_executable(firmware.elf \"{(fw / 'startup_mps2_an386.c').as_posix()}\"\n"
-        f"  \"{r.test_program.as_posix()}\")\n"
-        f"target_include_directories(firmware.elf PRIVATE \"{(r.root / 'vectors').as_posix()}\")\n"
-        f"target_link_libraries(firmware.elf PRIVATE {r.prefix})\n"
-        "target_link_options(firmware.elf PRIVATE --specs=nano.specs --specs=rdimon.specs\n"
-        f"  -nostartfiles -u _printf_float -T \"{(fw / 'mps2_an386.ld').as_posix()}\")\n",
-        encoding="utf-8")
-    build = work / "build"
-    res = _run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_SYSTEM_NAME=Generic",
-                "-DCMAKE_SYSTEM_PROCESSOR=arm", "-DCMAKE_C_COMPILER=arm-none-eabi-gcc",
-                "-DCMAKE_TRY_COMPILE_TARGET_TYPE=STATIC_LIBRARY", "-DCMAKE_BUILD_TYPE=",
-                f"-DCMAKE_C_FLAGS={' '.join(M4_FLAGS)} -O2"], cwd=work, timeout=300)
-    if res.returncode != 0:
-        return False, _failure(res, "cmake configure (arm-none-eabi, Generic)")
-    res = _run(["cmake", "--build", str(build)], cwd=work, timeout=300)
-    if res.returncode != 0:
-        hint = ""
-        if "undefined reference to `sqrt" in res.stdout + res.stderr:
-            hint = (" (libm is not linked: find_library(m) finds nothing in a cross build; "
-                    "consider target_link_libraries(<lib> PUBLIC m) on non-MSVC toolchains)")
-        return False, _failure(res, f"cmake build of a firmware image{hint}")
-    res = _run(["qemu-system-arm", "-M", "mps2-an386", "-semihosting", "-nographic",
-                "-monitor", "none", "-serial", "none", "-kernel", str(build / "firmware.elf")],
-               cwd=work, timeout=timeout)
-    if res.returncode != 0:
-        return False, _failure(res, "firmware image built through CMake, under qemu")
-    return True, (f"add_subdirectory(c) in a cross CMake build links and runs under qemu: "
-                  f"{_tail(res.stdout, 1)}")
-
-
-def _m4_steps(design: Design, committed: Rendering, work: Path, steps: _Steps,
-              timeout: float) -> dict:
-    fw = templates_dir() / "firmware"
-    figures: dict = {}
-    single: list[Rendering] = []
-
-    def render_single():
-        single.append(render_into(design, work / "single", "single"))
-        return True, "render.render(design, precision='single') into a scratch directory"
-
-    double: list[Rendering] = []
-
-    def render_double():
-        double.append(render_into(design, work / "double", "double"))
-        return True, "render.render(design, precision='double') into a scratch directory"
-
-    def build_and_run(r: Rendering, tag: str, with_figures: bool,
-                      extra: Sequence[str] = ()):
-        bdir = work / f"m4.{tag}"
-        bdir.mkdir(exist_ok=True)
-        cc = "arm-none-eabi-gcc"
-        lib = bdir / f"{r.prefix}.o"
-        lib_flags = [*M4_FLAGS, *STRICT_C, "-O2", *extra, "-ffunction-sections",
-                     "-fdata-sections"]
-        if with_figures:
-            lib_flags += ["-fstack-usage", "-fcallgraph-info=su"]
-        res = _compile(cc, lib_flags, [r.source], lib, link=False, includes=r.includes)
-        if res.returncode != 0:
-            return False, _failure(res, f"{cc} {' '.join([*M4_FLAGS, *extra])} (strict) on "
-                                        f"{r.source.name}")
-        elf = bdir / "test.elf"
-        keep: list[str] = []
-        if with_figures:   # link every public function, so the image's stack covers them all
-            syms = _run(["arm-none-eabi-nm", "-g", "--defined-only", "-P", str(lib)], timeout=60)
-            nm_rows = [ln.split() for ln in syms.stdout.splitlines()]
-            exported = sorted(w[0] for w in nm_rows if len(w) >= 2 and w[1] in "TtWw")
-            figures["m4_symbols"] = exported
-            figures["m4_foreign"] = foreign_symbols(
-                exported_symbols(lib, "arm-none-eabi-nm"), r.prefix)
-            keep = [f"-Wl,--undefined={name}" for name in exported]
-        res = _run([cc, *M4_FLAGS, "-std=c99", "-O2", "-ffunction-sections", "-fdata-sections",
-                    *r.includes, "--specs=nano.specs", "--specs=rdimon.specs", "-nostartfiles",
-                    "-u", "_printf_float", *keep, "-T", str(fw / "mps2_an386.ld"),
-                    "-Wl,--gc-sections", str(fw / "startup_mps2_an386.c"),
-                    str(r.test_program), str(lib), "-lm", "-o", str(elf)], cwd=bdir)
-        if res.returncode != 0:
-            return False, _failure(res, "link of the test image (newlib nano + rdimon)")
-        if with_figures:
-            figures["lib"] = size_of(lib)
-            figures["elf"] = size_of(elf)
-            su = bdir / f"{r.prefix}.su"
-            ci = bdir / f"{r.prefix}.ci"
-            if su.is_file():
-                frames = parse_stack_usage(su.read_text(encoding="utf-8", errors="replace"))
-                calls = parse_call_graph(ci.read_text(encoding="utf-8", errors="replace")
-                                         ) if ci.is_file() else {}
-                public = [f for f in frames if f.startswith(r.prefix + "_")]
-                uses = worst_stack(frames, calls, public)
-                dis = _run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)],
-                           timeout=120)
-                if dis.returncode == 0:
-                    funcs = parse_disassembly(dis.stdout)
-                    # functions the test program does not call are not linked (gc-sections)
-                    uses = tuple(
-                        replace(u, image_worst=w, image_chain=c, bounded=u.bounded and b)
-                        if u.function in funcs else u
-                        for u in uses for (w, c, b) in [image_stack(funcs, u.function)])
-                    figures["frames_disasm"] = {f: funcs[f][0] for f in public if f in funcs}
-                figures["frames_su"] = {f: frames[f][0] for f in public}
-                figures["stack"] = uses
-        res = _run(["qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-semihosting",
-                    "-nographic", "-monitor", "none", "-serial", "none", "-kernel", str(elf)],
-                   cwd=bdir, timeout=timeout)
-        if res.timed_out:
-            return False, f"qemu: no exit within {timeout:g} s\n{_tail(res.stdout, 4)}"
-        if res.returncode != 0:
-            note = " (fault handler)" if res.returncode == 126 else ""
-            return False, _failure(res, f"test image under qemu mps2-an386{note}")
-        return True, _tail(res.stdout, 2) or "semihosting exit status 0"
-
-    # the single rendering is the target's; the committed one is used for its precision
-    if committed.precision == "single":
-        single.append(committed)
-        steps.run("render double", render_double)
-    else:
-        double.append(committed)
-        steps.run("render single", render_single)
-    if single:
-        steps.run("cortex-m4 vectors single (qemu)",
-                  lambda: build_and_run(single[0], "single", True))
-    else:
-        steps.skip("cortex-m4 vectors single (qemu)", "the single-precision rendering failed")
-    if double:
-        steps.run("cortex-m4 vectors double (qemu, soft double)",
-                  lambda: build_and_run(double[0], "double", False))
-    else:
-        steps.skip("cortex-m4 vectors double (qemu, soft double)",
-                   "the double-precision rendering failed")
-    if single:
-        def fastmath_single():
-            loose = loosened(single[0], work / "m4.fastmath.tree", FASTMATH_TOLERANCE["single"])
-            return build_and_run(loose, "fastmath", False, ("-ffast-math",))
-        steps.run("cortex-m4 fast-math single (qemu)", fastmath_single)
-    else:
-        steps.skip("cortex-m4 fast-math single (qemu)", "the single-precision rendering failed")
-    if single and shutil.which("cmake") and (single[0].root / "c" / "CMakeLists.txt").is_file():
-        steps.run("cortex-m4 cmake add_subdirectory", lambda: _cmake_firmware_check(
-            single[0], work / "cmake-m4", timeout))
-    if "m4_foreign" in figures:
-        bad = figures["m4_foreign"]
-        steps.run("cortex-m4 nm prefix", lambda: (
-            not bad, f"exported symbols without the prefix {single[0].prefix}_: "
-                     f"{', '.join(bad)}" if bad else
-            f"every exported symbol starts with {single[0].prefix}_ "
-            f"({len(figures['m4_symbols'])} symbols)"))
-    if "lib" in figures:
-        t, d, b = figures["lib"]
-        stack = figures.get("stack", ())
-        worst = max(stack, key=lambda s: s.worst) if stack else None
-        detail = f".text {t} B, .data {d} B, .bss {b} B (library object)"
-        if worst is not None:
-            detail += f"; worst stack {worst.worst} B in {' -> '.join(worst.chain)}"
-            if worst.image_worst is not None:
-                detail += (f", {worst.image_worst} B with libc/libm "
-                           f"({' -> '.join(worst.image_chain)})")
-        bounded = bool(stack) and all(s.bounded for s in stack)
-        su, dis = figures.get("frames_su", {}), figures.get("frames_disasm")
-        odd = sorted(f for f, b in su.items() if f in (dis or {}) and dis[f] != b)
-        if odd:
-            bounded = False
-            detail += ("; -fstack-usage and the disassembly disagree on a frame: "
-                       + ", ".join(f"{f} {su[f]} vs {dis[f]} B" for f in odd))
-        if not stack:
-            detail += "; no -fstack-usage data for the public functions"
-        elif not bounded:
-            detail += "; a frame is dynamic or recursive: the worst stack is not bounded"
-        steps.run("cortex-m4 size and stack", lambda: (bounded, detail))
-    return figures
-
-
 # ----------------------------------------------------------------------------- entry point
 
 def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT,
@@ -1162,34 +727,35 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     """
     directory = Path(directory)
     check_toolchain(target)
-    enabled = None
-    if checks is not None and target == "host":
-        unknown = sorted(set(checks) - set(HOST_CHECKS))
-        if unknown:
-            raise InputError(f"unknown check {unknown[0]!r}, expected some of "
-                             f"{', '.join(HOST_CHECKS)}", field="checks")
-        enabled = frozenset(checks) | ({"compile"} if "nm" in checks else frozenset())
+    tgt = _target(target)
+    enabled = _enabled_groups(tgt, checks)
     design = load_design(directory)
     committed = _rendering(directory.resolve(), design, "double")
     committed = replace(committed, precision=header_precision(committed))
-    total = 19 if target == "host" else 7
-    with progress.task(f"verify {design.name} ({target})", total=total) as task:
+    plan = tuple(tgt.checks())
+    options = RunOptions(fuzz_steps, seed, qemu_timeout, enabled)
+    with progress.task(f"verify {design.name} ({target})", total=len(plan)) as task:
         steps = _Steps(task, enabled)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
             work = Path(workdir) if workdir is not None else Path(tmp)
             work.mkdir(parents=True, exist_ok=True)
-            work = work.resolve()
-            if target == "host":
-                _host_steps(design, committed, work, steps, fuzz_steps, seed)
-                return VerifyReport(design.name, target, str(directory), tuple(steps.rows),
-                                    fuzz_steps=fuzz_steps)
-            figures = _m4_steps(design, committed, work, steps, qemu_timeout)
-    lib = figures.get("lib", (None, None, None))
-    elf = figures.get("elf", (None, None, None))
+            state = tgt.state(design, committed, work.resolve(), options)
+            for check in plan:
+                steps.check(check, state)
     return VerifyReport(design.name, target, str(directory), tuple(steps.rows),
-                        text=lib[0], data=lib[1], bss=lib[2],
-                        elf_text=elf[0], elf_data=elf[1], elf_bss=elf[2],
-                        stack=tuple(figures.get("stack", ())))
+                        **state.report_fields())
+
+
+def _enabled_groups(tgt: Target, checks: Sequence[str] | None) -> frozenset[str] | None:
+    """The selected check groups with the ones they imply (None: every group)."""
+    if checks is None or not tgt.groups:
+        return None
+    unknown = sorted(set(checks) - set(tgt.groups))
+    if unknown:
+        raise InputError(f"unknown check {unknown[0]!r}, expected some of "
+                         f"{', '.join(tgt.groups)}", field="checks")
+    implied = {g for c in checks for g in tgt.implied.get(c, ())}
+    return frozenset(checks) | frozenset(implied)
 
 
 __all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain",

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import reference
+from ..backends.base import symbol_prefix
 from ..design import Design
 from ..verify import templates_dir
 from . import committed_designs, row, write_files
@@ -142,7 +143,7 @@ def build_harnesses(design: Design, root: Path, cc: str = "gcc") -> dict[str, Pa
 
     gen = root / "gen"
     write_files(render.render(design, precision="double"), gen)
-    prefix = f"{design.name}_ismpc"
+    prefix = symbol_prefix(design.name)
     (root / "bench_config.h").write_text(bench_config(design), encoding="utf-8")
     harness = templates_dir() / "verify" / "bench_step.c"
     exe_gen = root / f"bench_ismpc.{cc}"
@@ -173,7 +174,7 @@ def m4_instructions(design: Design, root: Path, *, precision: str, casadi: bool,
     root.mkdir(parents=True, exist_ok=True)
     (root / "bench_config.h").write_text(bench_config(design), encoding="utf-8")
     harness = templates_dir() / "verify" / "bench_step.c"
-    prefix = f"{design.name}_ismpc"
+    prefix = symbol_prefix(design.name)
     if casadi:
         src = generate_casadi(design, root, "float" if precision == "single" else "double")
         extra = ["-DBENCH_CASADI=1", "-I", str(root)]
@@ -223,7 +224,7 @@ def callgrind_per_step(exe: Path, function: str, steps: int, workdir: Path) -> f
 
 def python_us_per_step(gen: Path, design: Design, steps: int, repeats: int) -> float:
     """Minimum us/step of the generated pure-Python ``Controller.step``."""
-    prefix = f"{design.name}_ismpc"
+    prefix = symbol_prefix(design.name)
     spec = importlib.util.spec_from_file_location(f"_bench_{prefix}",
                                                   gen / "python" / f"{prefix}.py")
     mod = importlib.util.module_from_spec(spec)
@@ -288,7 +289,8 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
                              round(t_gen / t_cas, 3), "ratio", "below 1: generated is faster"))
             if cc == "gcc":
                 cg_steps = 2_000 if quick else 20_000
-                for tag, fn in (("ismpc", f"{name}_ismpc_step"), ("casadi", "casadi_step")):
+                step_fn = f"{symbol_prefix(name)}_step"
+                for tag, fn in (("ismpc", step_fn), ("casadi", "casadi_step")):
                     ir = callgrind_per_step(exes[tag], fn, cg_steps, root / cc)
                     label = "generated C step" if tag == "ismpc" else "CasADi-generated C step"
                     rows.append(row(f"{name}: {label} instructions (gcc -O2)",
@@ -335,12 +337,13 @@ def bench_design(design: Design, *, quick: bool = False) -> list[dict]:
                 rows.append(row(f"{name}: Cortex-M4 generated vs CasADi, sum of u ({prec})",
                                  abs(sum_gen - sum_cas) / max(1.0, abs(sum_gen)), "rel. diff",
                                  f"same inputs through both on the target; sum {sum_gen:.6g}"))
-            step_use = [s for s in rep.stack if s.function == f"{name}_ismpc_step"]
-            rows.append(row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, library)",
+            step_fn = f"{symbol_prefix(name)}_step"
+            step_use = [s for s in rep.stack if s.function == step_fn]
+            rows.append(row(f"{name}: Cortex-M4 worst stack ({step_fn}, library)",
                              step_use[0].worst if step_use else None, "bytes",
                              "-fstack-usage along -fcallgraph-info"
                              + ("" if rep.ok else "; verify FAILED")))
-            rows.append(row(f"{name}: Cortex-M4 worst stack ({name}_ismpc_step, with libm)",
+            rows.append(row(f"{name}: Cortex-M4 worst stack ({step_fn}, with libm)",
                              step_use[0].image_worst if step_use else None, "bytes",
                              "linked image disassembly: " + (" -> ".join(
                                  step_use[0].image_chain) if step_use else "")))

@@ -19,6 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .. import render
+from ..backends import registry
+from ..backends.base import symbol_prefix
 from ..design import Design
 from . import committed_designs, row, write_files
 
@@ -26,6 +28,11 @@ CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wconversion",
           "-Wdouble-promotion")
 
 
+
+
+def _backend_folders() -> tuple[str, ...]:
+    """``c/``, ``python/``...: the folder named after each registered backend."""
+    return tuple(f"{b.name}/" for b in registry.backends())
 
 
 def _rel(got: float, want: float) -> float:
@@ -39,8 +46,9 @@ def _rel(got: float, want: float) -> float:
 def python_agreement(root: Path, name: str, vec: dict) -> tuple[float, int]:
     """Worst relative difference (u and s) of the generated Python against the vectors, and
     the number of status/region mismatches."""
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}_ismpc",
-                                                  root / "python" / f"{name}_ismpc.py")
+    prefix = symbol_prefix(name)
+    spec = importlib.util.spec_from_file_location(f"_bench_{prefix}",
+                                                  root / "python" / f"{prefix}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     worst, bad = 0.0, 0
@@ -58,9 +66,9 @@ def python_agreement(root: Path, name: str, vec: dict) -> tuple[float, int]:
 
 def c_agreement(root: Path, name: str) -> tuple[float, str]:
     """Worst relative error printed by the generated C test program (gcc)."""
-    exe = root / "t"
-    subprocess.run(["gcc", *CFLAGS, "-o", str(exe), str(root / "c" / f"{name}_ismpc.c"),
-                    str(root / "c" / f"{name}_ismpc_test.c"), "-lm"], check=True,
+    exe, prefix = root / "t", symbol_prefix(name)
+    subprocess.run(["gcc", *CFLAGS, "-o", str(exe), str(root / "c" / f"{prefix}.c"),
+                    str(root / "c" / f"{prefix}_test.c"), "-lm"], check=True,
                    capture_output=True)
     out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120).stdout
     m = re.search(r"worst relative error (\S+) \(tolerance \S+\): (\w+)", out)
@@ -82,7 +90,7 @@ def run(quick: bool = False, designs: Sequence[Design] | None = None) -> list[di
                              f"{len(files)} files"))
             if precision == "double":
                 for rel in sorted(files):
-                    if rel.startswith(("c/", "python/")) and not rel.endswith("_test.c"):
+                    if rel.startswith(_backend_folders()) and not rel.endswith("_test.c"):
                         rows.append(row(f"{d.name} {rel}", len(files[rel]), "bytes"))
             with tempfile.TemporaryDirectory() as tmp:
                 root = write_files(files, Path(tmp))
