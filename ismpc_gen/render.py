@@ -152,131 +152,201 @@ def vectors(design: Design) -> dict:
     switching slope), so the comparison between precisions stays meaningful. At least
     ``VECTOR_MIN_STEPS`` steps in all.
     """
-    c = reference.constants(design)
-    rng = np.random.default_rng(20240611)
-    lo, hi = np.array(c.lower), np.array(c.upper)
-    n, m = c.n, c.m
-    xlo, xhi, ulo, uhi = lo[:n], hi[:n], lo[n:], hi[n:]
-    dt_fast = min(float(c.sample_time), _round_down(0.2 / max(_stiffness(c), 1e-300)))
-    dt_real = float(c.sample_time)
-    # at the real sample time a stiff loop may amplify rounding by up to (1 + dt rate) a step:
-    # keep those segments short enough that single precision stays comparable (<= 1e3 growth)
-    growth = math.log1p(dt_real * _stiffness(c))
-    real_steps = int(max(3, min(30, math.floor(math.log(1e3) / growth)))) if growth > 0 else 30
-    bps = np.array(c.breakpoints)
-    rec = _Recorder(c, [])
-    mid_x = (xlo + xhi) / 2
-    gap = 1e-4 * float(bps[-1] - bps[0])
+    g = _VectorGen.of(design)
+    for family in (_slab_segments, _sweep_segments, _breakpoint_segments, _box_segments,
+                   _huge_segments, _bad_input_segments, _sample_time_segments):
+        family(g)
+    c = g.c
+    return {
+        "schema": VECTOR_SCHEMA,
+        "name": c.name,
+        "design_sha256": design.sha256,
+        "n": c.n, "m": c.m,
+        "tolerance": dict(TOLERANCE),
+        "dt_fast": g.dt_fast,
+        "flags": {name: bit for name, bit in reference.FLAG_NAMES},
+        "segments": g.rec.segments,
+    }
 
-    def away(sigma):
+
+@dataclass
+class _VectorGen:
+    """The box, step sizes, generator and recorder the vector segments share."""
+
+    c: reference.Constants
+    rng: np.random.Generator
+    rec: _Recorder
+    dt_fast: float
+    dt_real: float
+    real_steps: int
+
+    @classmethod
+    def of(cls, design: Design) -> _VectorGen:
+        c = reference.constants(design)
+        dt_fast = min(float(c.sample_time), _round_down(0.2 / max(_stiffness(c), 1e-300)))
+        dt_real = float(c.sample_time)
+        # at the real sample time a stiff loop may amplify rounding by up to (1 + dt rate) a
+        # step: keep those segments short enough that single precision stays comparable
+        # (<= 1e3 growth)
+        growth = math.log1p(dt_real * _stiffness(c))
+        real_steps = int(max(3, min(30, math.floor(math.log(1e3) / growth)))) \
+            if growth > 0 else 30
+        return cls(c, np.random.default_rng(20240611), _Recorder(c, []), dt_fast, dt_real,
+                   real_steps)
+
+    @property
+    def n(self) -> int:
+        return self.c.n
+
+    @property
+    def m(self) -> int:
+        return self.c.m
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array(self.c.lower)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array(self.c.upper)
+
+    @property
+    def bps(self) -> np.ndarray:
+        return np.array(self.c.breakpoints)
+
+    def away(self, sigma: float) -> float:
         """Keep a sweep point 1e-4 of the range off every breakpoint, so that the slab does not
         depend on rounding (the breakpoint segments test the boundaries exactly)."""
+        bps = self.bps
+        gap = 1e-4 * float(bps[-1] - bps[0])
         for bp in bps:
             if abs(sigma - bp) < gap:
                 return float(bp + (gap if sigma >= bp else -gap))
         return float(sigma)
 
-    def inner(frac=0.5):
-        return mid_x + frac * (rng.random(n) - 0.5) * (xhi - xlo)
+    def inner(self, frac: float = 0.5) -> np.ndarray:
+        xlo, xhi = self.lo[:self.n], self.hi[:self.n]
+        return (xlo + xhi) / 2 + frac * (self.rng.random(self.n) - 0.5) * (xhi - xlo)
 
-    def uinner(frac=0.3):
-        return (ulo + uhi) / 2 + frac * (rng.random(m) - 0.5) * (uhi - ulo)
+    def uinner(self, frac: float = 0.3) -> np.ndarray:
+        ulo, uhi = self.lo[self.n:], self.hi[self.n:]
+        return (ulo + uhi) / 2 + frac * (self.rng.random(self.m) - 0.5) * (uhi - ulo)
 
-    # 1. every slab: random points with sigma inside the slab
+    def on_sigma(self, base, sigmas) -> list:
+        """Steps that move ``base`` onto each ``sigma`` given the controller's current u."""
+        return [(lambda ctl, ss=ss, bb=base: _x_at_sigma(self.c, bb, ctl.u, float(ss)))
+                for ss in sigmas]
+
+
+def _slab_segments(g: _VectorGen) -> None:
+    """1. every slab: random points with sigma inside the slab."""
+    c, bps, m = g.c, g.bps, g.m
     for i in range(c.slab_count):
         a, b = bps[i], bps[i + 1]
-        x0 = _x_at_sigma(c, inner(0.3), np.zeros(m), float((a + b) / 2))
-        sig = a + (b - a) * (0.05 + 0.9 * rng.random(24))
-        bases = [inner(0.3) for _ in range(24)]
+        x0 = _x_at_sigma(c, g.inner(0.3), np.zeros(m), float((a + b) / 2))
+        sig = a + (b - a) * (0.05 + 0.9 * g.rng.random(24))
+        bases = [g.inner(0.3) for _ in range(24)]
         xs = [(lambda ctl, bb=bb, ss=ss: _x_at_sigma(c, bb, ctl.u, float(ss)))
               for bb, ss in zip(bases, sig)]
-        rec.segment(f"slab {i}", x0, uinner(0.1), dt_fast, xs)
+        g.rec.segment(f"slab {i}", x0, g.uinner(0.1), g.dt_fast, xs)
 
-    # 2. sweeps across all breakpoints, both directions, and a slow one at the sample time
-    for label, dt, frm, to, count in (("sweep up", dt_fast, bps[0], bps[-1], 40),
-                                      ("sweep down", dt_fast, bps[-1], bps[0], 40),
-                                      ("sweep up, sample time", dt_real, bps[0], bps[-1],
-                                       real_steps)):
-        base = inner(0.2)
-        sig = [away(v) for v in np.linspace(frm, to, count)]
-        xs = [(lambda ctl, ss=ss, bb=base: _x_at_sigma(c, bb, ctl.u, float(ss))) for ss in sig]
-        rec.segment(label, _x_at_sigma(c, base, np.zeros(m), float(sig[0])), np.zeros(m), dt, xs)
 
-    # 3. on and around every breakpoint (including the outer ones)
-    for k, bp in enumerate(bps):
+def _sweep_segments(g: _VectorGen) -> None:
+    """2. sweeps across all breakpoints, both directions, and a slow one at the sample time."""
+    bps, m = g.bps, g.m
+    for label, dt, frm, to, count in (("sweep up", g.dt_fast, bps[0], bps[-1], 40),
+                                      ("sweep down", g.dt_fast, bps[-1], bps[0], 40),
+                                      ("sweep up, sample time", g.dt_real, bps[0], bps[-1],
+                                       g.real_steps)):
+        base = g.inner(0.2)
+        sig = [g.away(v) for v in np.linspace(frm, to, count)]
+        g.rec.segment(label, _x_at_sigma(g.c, base, np.zeros(m), float(sig[0])), np.zeros(m),
+                      dt, g.on_sigma(base, sig))
+
+
+def _breakpoint_segments(g: _VectorGen) -> None:
+    """3. on and around every breakpoint (including the outer ones)."""
+    m = g.m
+    for k, bp in enumerate(g.bps):
         d = 1e-6 * max(1.0, abs(float(bp)))
-        base = inner(0.2)
-        xs = [(lambda ctl, ss=ss, bb=base: _x_at_sigma(c, bb, ctl.u, float(ss)))
-              for ss in (bp - d, bp, bp + d, bp, bp - 10 * d, bp + 10 * d)]
-        rec.segment(f"breakpoint {k}", _x_at_sigma(c, base, np.zeros(m), float(bp)),
-                    np.zeros(m), dt_fast, xs)
+        base = g.inner(0.2)
+        xs = g.on_sigma(base, (bp - d, bp, bp + d, bp, bp - 10 * d, bp + 10 * d))
+        g.rec.segment(f"breakpoint {k}", _x_at_sigma(g.c, base, np.zeros(m), float(bp)),
+                      np.zeros(m), g.dt_fast, xs)
 
-    # 4. outside the box on every side of every state, and huge values
+
+def _box_segments(g: _VectorGen) -> None:
+    """4. outside the box on every side of every state and input."""
+    n, m = g.n, g.m
+    xlo, xhi, ulo, uhi = g.lo[:n], g.hi[:n], g.lo[n:], g.hi[n:]
     for j in range(n):
         for side, edge in (("below", xlo[j]), ("above", xhi[j])):
             width = xhi[j] - xlo[j]
             xs = []
             for f in (0.0, 0.01, 0.2, 1.0, 0.01, 0.0, -0.01):
-                x = inner(0.2)
+                x = g.inner(0.2)
                 x[j] = edge - f * width if side == "below" else edge + f * width
                 xs.append(x)
-            rec.segment(f"x{j} {side} the box", inner(0.2), np.zeros(m), dt_fast, xs)
+            g.rec.segment(f"x{j} {side} the box", g.inner(0.2), np.zeros(m), g.dt_fast, xs)
     for j in range(m):
         for sign in (-1.0, 1.0):
-            u0 = uinner(0.0)
+            u0 = g.uinner(0.0)
             u0[j] = (uhi[j] if sign > 0 else ulo[j]) + sign * 0.05 * (uhi[j] - ulo[j])
-            rec.segment(f"u{j} {'above' if sign > 0 else 'below'} the box", inner(0.2), u0,
-                        dt_fast, [inner(0.2) for _ in range(6)])
-    # huge values cancel catastrophically in s = S (xb - xb0) - I; in float that is far above
-    # any relative tolerance, so these run in double only (out-of-box states are tested above)
+            g.rec.segment(f"u{j} {'above' if sign > 0 else 'below'} the box", g.inner(0.2), u0,
+                          g.dt_fast, [g.inner(0.2) for _ in range(6)])
+
+
+def _huge_segments(g: _VectorGen) -> None:
+    """4b. huge values: they cancel catastrophically in s = S (xb - xb0) - I; in float that is
+    far above any relative tolerance, so these run in double only (out-of-box states are
+    tested above)."""
     for label, mags in (("huge values", (1e6, -1e8, 1e10)),
                         ("overflow", (1e30, 1e150, -1e200, 1e300, 1.7e308))):
         huge = []
         for mag in mags:
-            for j in range(n):
-                x = inner(0.2)
+            for j in range(g.n):
+                x = g.inner(0.2)
                 x[j] = mag
-                huge += [x, inner(0.2)]
-        rec.segment(label, inner(0.2), np.zeros(m), dt_fast, huge, precisions=("double",))
+                huge += [x, g.inner(0.2)]
+        g.rec.segment(label, g.inner(0.2), np.zeros(g.m), g.dt_fast, huge,
+                      precisions=("double",))
 
-    # 5. non-finite inputs and bad dt, interleaved with good steps (the state must be kept)
+
+def _bad_input_segments(g: _VectorGen) -> None:
+    """5. non-finite inputs and bad dt, interleaved with good steps (the state must be kept),
+    a non-finite and an out-of-box init."""
+    m, dt_fast = g.m, g.dt_fast
     bad = []
-    for j in range(n):
+    for j in range(g.n):
         for v in (math.nan, math.inf, -math.inf):
-            x = inner(0.2)
+            x = g.inner(0.2)
             x[j] = v
-            bad += [inner(0.2), x]
-    rec.segment("non-finite x", inner(0.2), np.zeros(m), dt_fast, bad + [inner(0.2)])
+            bad += [g.inner(0.2), x]
+    g.rec.segment("non-finite x", g.inner(0.2), np.zeros(m), dt_fast, bad + [g.inner(0.2)])
     dts = [dt_fast, 0.0, dt_fast, -dt_fast, dt_fast, math.nan, dt_fast, math.inf, dt_fast]
-    rec.segment("bad dt", inner(0.2), np.zeros(m), dt_fast,
-                [inner(0.2) for _ in dts], dts)
-    nan_x0 = inner(0.2)
+    g.rec.segment("bad dt", g.inner(0.2), np.zeros(m), dt_fast,
+                  [g.inner(0.2) for _ in dts], dts)
+    nan_x0 = g.inner(0.2)
     nan_x0[0] = math.nan
-    rec.segment("non-finite init", nan_x0, np.zeros(m), dt_fast, [inner(0.2) for _ in range(5)])
-    out_x0 = inner(0.2)
+    g.rec.segment("non-finite init", nan_x0, np.zeros(m), dt_fast,
+                  [g.inner(0.2) for _ in range(5)])
+    out_x0 = g.inner(0.2)
+    xlo, xhi = g.lo[:g.n], g.hi[:g.n]
     out_x0[0] = xhi[0] + 0.1 * (xhi[0] - xlo[0])
-    rec.segment("init outside the box", out_x0, np.zeros(m), dt_fast,
-                [inner(0.2) for _ in range(5)])
+    g.rec.segment("init outside the box", out_x0, np.zeros(m), dt_fast,
+                  [g.inner(0.2) for _ in range(5)])
 
-    # 6. short runs at the sample time, then random segments up to the step budget
+
+def _sample_time_segments(g: _VectorGen) -> None:
+    """6. short runs at the sample time, then random segments up to the step budget."""
     for r in range(6):
-        rec.segment(f"sample time {r}", inner(0.4), uinner(0.05), dt_real,
-                    [inner(0.4) for _ in range(min(10, real_steps))])
+        g.rec.segment(f"sample time {r}", g.inner(0.4), g.uinner(0.05), g.dt_real,
+                      [g.inner(0.4) for _ in range(min(10, g.real_steps))])
     r = 0
-    while rec.steps < VECTOR_MIN_STEPS + 200:
-        rec.segment(f"random {r}", inner(0.8), uinner(0.2), dt_fast,
-                    [inner(0.8) for _ in range(20)])
+    while g.rec.steps < VECTOR_MIN_STEPS + 200:
+        g.rec.segment(f"random {r}", g.inner(0.8), g.uinner(0.2), g.dt_fast,
+                      [g.inner(0.8) for _ in range(20)])
         r += 1
-    return {
-        "schema": VECTOR_SCHEMA,
-        "name": c.name,
-        "design_sha256": design.sha256,
-        "n": n, "m": m,
-        "tolerance": dict(TOLERANCE),
-        "dt_fast": dt_fast,
-        "flags": {name: bit for name, bit in reference.FLAG_NAMES},
-        "segments": rec.segments,
-    }
 
 
 def vectors_json(vec: dict) -> bytes:

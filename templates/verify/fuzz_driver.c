@@ -17,9 +17,12 @@
  *   - u stays finite after a finite init (overflow is flagged and the state kept);
  *   - region() is -1 outside the box, a valid slab strictly inside it, never anything else.
  * Exit status 0 when every check held, 1 otherwise (the first violations are printed).
- * The driver tests finiteness on the bit pattern (finite_bits), never with isfinite(): verify
- * also links it against a library compiled with -ffast-math, and the oracle must stay honest
- * even if the driver itself is built that way. */
+ * The oracle is independent of the library's own finiteness test (an exponent mask): every
+ * input's class (finite or not) is known by construction, from the branch that drew it (a
+ * random bit pattern is built from a chosen class: an all-ones exponent or not), and an output
+ * is finite when its magnitude, as an unsigned integer, is at most that of R_MAX. Neither uses
+ * isfinite(), so the oracle stays honest even in a -ffast-math build; an IEEE build also
+ * cross-checks every drawn class with fpclassify(). */
 #include <float.h>
 #include <math.h>
 #include <stdint.h>
@@ -103,69 +106,121 @@ static void check(int cond, const char *what, long step)
     }
 }
 
-static real random_bits(void)
-{
+/* A drawn value and its class, known from how it was drawn (the oracle's ground truth). */
+typedef struct {
     real v;
+    int finite;
+} drawn;
+
+static drawn finite_value(real v)
+{
+    drawn d;
+    d.v = v;
+    d.finite = 1;
+    return d;
+}
+
+static drawn nonfinite_value(real v)
+{
+    drawn d;
+    d.v = v;
+    d.finite = 0;
+    return d;
+}
+
+/* A random bit pattern of a class chosen first (1 in 32 is NaN or +-Inf): the sign and the
+ * fraction are random, the exponent is all ones for the non-finite class and any other value
+ * for the finite one. */
+static drawn random_bits(void)
+{
     uint64_t b = next_u64();
-    memcpy(&v, &b, sizeof v);
-    return v;
+    int nonfinite = (b >> 59) == 0u;
+    real v;
+#if FUZZ_SINGLE
+    uint32_t exponent = nonfinite ? 0xFFu : (uint32_t)((b >> 32) % 0xFFu);
+    uint32_t bits = ((uint32_t)b & 0x807FFFFFu) | (exponent << 23);
+#else
+    uint64_t exponent = nonfinite ? 0x7FFu : (b >> 40) % 0x7FFu;
+    uint64_t bits = (b & 0x800FFFFFFFFFFFFFull) | (exponent << 52);
+#endif
+    memcpy(&v, &bits, sizeof v);
+    return nonfinite ? nonfinite_value(v) : finite_value(v);
 }
 
 /* One component: mostly inside [lo, hi], sometimes an edge case. */
-static real component(double lo, double hi)
+static drawn component(double lo, double hi)
 {
     double w = hi - lo;
     switch (next_u64() % 20u) {
-    case 0: return (real)NAN;
-    case 1: return (real)INFINITY;
-    case 2: return -(real)INFINITY;
-    case 3: return (next_u64() & 1u) ? R_MAX : -R_MAX;
-    case 4: return (real)((next_u64() & 1u) ? 1e30 : -1e30);
-    case 5: return (next_u64() & 1u) ? R_TRUE_MIN : -R_MIN / (real)2;
-    case 6: return (next_u64() & 1u) ? (real)0 : -(real)0;
+    case 0: return nonfinite_value((real)NAN);
+    case 1: return nonfinite_value((real)INFINITY);
+    case 2: return nonfinite_value(-(real)INFINITY);
+    case 3: return finite_value((next_u64() & 1u) ? R_MAX : -R_MAX);
+    case 4: return finite_value((real)((next_u64() & 1u) ? 1e30 : -1e30));
+    case 5: return finite_value((next_u64() & 1u) ? R_TRUE_MIN : -R_MIN / (real)2);
+    case 6: return finite_value((next_u64() & 1u) ? (real)0 : -(real)0);
     case 7: return random_bits();
-    case 8: case 9: return (real)(lo - w * 2.0 * uniform());   /* below the box */
-    case 10: case 11: return (real)(hi + w * 2.0 * uniform()); /* above the box */
-    default: return (real)(lo + w * uniform());
+    case 8: case 9: return finite_value((real)(lo - w * 2.0 * uniform()));   /* below the box */
+    case 10: case 11: return finite_value((real)(hi + w * 2.0 * uniform())); /* above the box */
+    default: return finite_value((real)(lo + w * uniform()));
     }
 }
 
-static real random_dt(void)
+static drawn random_dt(void)
 {
     if (next_u64() % 8u != 0u) {
-        return (real)FUZZ_SAMPLE_TIME;
+        return finite_value((real)FUZZ_SAMPLE_TIME);
     }
     switch (next_u64() % 8u) {
-    case 0: return (real)0;
-    case 1: return -(real)FUZZ_SAMPLE_TIME;
-    case 2: return (real)NAN;
-    case 3: return (real)INFINITY;
-    case 4: return (real)1e30;
-    case 5: return R_TRUE_MIN;
-    case 6: return (real)(10.0 * uniform());
+    case 0: return finite_value((real)0);
+    case 1: return finite_value(-(real)FUZZ_SAMPLE_TIME);
+    case 2: return nonfinite_value((real)NAN);
+    case 3: return nonfinite_value((real)INFINITY);
+    case 4: return finite_value((real)1e30);
+    case 5: return finite_value(R_TRUE_MIN);
+    case 6: return finite_value((real)(10.0 * uniform()));
     default: return random_bits();
     }
 }
 
-/* IEEE 754 binary32/binary64: NaN and +-Inf are exactly the all-ones exponents. */
-static int finite_bits(real v)
+/* The oracle's check of the drawing itself: in an IEEE build, fpclassify() must agree with
+ * every class known by construction (a -ffast-math build may fold fpclassify, so it is not
+ * asked there). */
+static int class_agrees(drawn d)
 {
+#ifdef __FAST_MATH__
+    (void)d;
+    return 1;
+#else
+    int c = fpclassify(d.v);
+    return d.finite == (c != FP_NAN && c != FP_INFINITE);
+#endif
+}
+
+/* An output value is finite when its magnitude bits (sign cleared), read as an unsigned
+ * integer, do not exceed those of R_MAX: IEEE 754 orders non-negative values like their bit
+ * patterns, and NaN and +-Inf lie above the largest finite value. */
+static int finite_output(real v)
+{
+    real rmax = R_MAX;
     if (sizeof v == sizeof(uint64_t)) {
-        uint64_t b = 0u;
+        uint64_t b = 0u, m = 0u;
         memcpy(&b, &v, sizeof v);
-        return ((b >> 52) & 0x7FFu) != 0x7FFu;
+        memcpy(&m, &rmax, sizeof rmax);
+        return (b & 0x7FFFFFFFFFFFFFFFull) <= m;
     } else {
-        uint32_t b = 0u;
+        uint32_t b = 0u, m = 0u;
         memcpy(&b, &v, sizeof b);
-        return ((b >> 23) & 0xFFu) != 0xFFu;
+        memcpy(&m, &rmax, sizeof m);
+        return (b & 0x7FFFFFFFu) <= m;
     }
 }
 
-static int all_finite(const real *v, int n)
+static int all_finite_outputs(const real *v, int n)
 {
     int k;
     for (k = 0; k < n; ++k) {
-        if (!finite_bits(v[k])) {
+        if (!finite_output(v[k])) {
             return 0;
         }
     }
@@ -199,8 +254,10 @@ static void check_region(long step)
     real xb[NB];
     int k, r, inside = 1, outside = 0;
     for (k = 0; k < NB; ++k) {
-        xb[k] = component(FUZZ_LO[k], FUZZ_HI[k]);
-        if (!finite_bits(xb[k])) {
+        drawn d = component(FUZZ_LO[k], FUZZ_HI[k]);
+        check(class_agrees(d), "the driver drew a value of the wrong class", step);
+        xb[k] = d.v;
+        if (!d.finite) {
             inside = 0;
             outside = 1;
             continue;
@@ -230,17 +287,22 @@ int main(void)
     for (episode = 0; call < FUZZ_STEPS; ++episode) {
         state_t st;
         real x0[NX], u0[NU], prev_u[NU];
-        int finite_start;
+        int finite_start = 1;
         long len = 1 + (long)(next_u64() % 200u);
         for (k = 0; k < NX; ++k) {
-            x0[k] = (episode % 8 == 7) ? component(FUZZ_LO[k], FUZZ_HI[k])
-                                       : (real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform());
+            drawn d = (episode % 8 == 7) ? component(FUZZ_LO[k], FUZZ_HI[k])
+                : finite_value((real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform()));
+            check(class_agrees(d), "the driver drew a value of the wrong class", call);
+            x0[k] = d.v;
+            finite_start = finite_start && d.finite;
         }
         for (k = 0; k < NU; ++k) {
-            u0[k] = (episode % 8 == 6) ? component(FUZZ_LO[NX + k], FUZZ_HI[NX + k])
-                                       : (real)(FUZZ_LO[NX + k] + (FUZZ_HI[NX + k] - FUZZ_LO[NX + k]) * uniform() * 0.1);
+            drawn d = (episode % 8 == 6) ? component(FUZZ_LO[NX + k], FUZZ_HI[NX + k])
+                : finite_value((real)(FUZZ_LO[NX + k] + (FUZZ_HI[NX + k] - FUZZ_LO[NX + k]) * uniform() * 0.1));
+            check(class_agrees(d), "the driver drew a value of the wrong class", call);
+            u0[k] = d.v;
+            finite_start = finite_start && d.finite;
         }
-        finite_start = all_finite(x0, NX) && all_finite(u0, NU);
         k = FN(init)(&st, x0, u0);
         check((k & ~FUZZ_FLAG_MASK) == 0, "init() returned an undocumented status", call);
         if (!finite_start) {
@@ -249,18 +311,22 @@ int main(void)
         memcpy(prev_u, u0, sizeof prev_u);
         for (; len > 0 && call < FUZZ_STEPS; --len, ++call) {
             real x[NX], u[NU], s[NU];
-            real dt = random_dt();
+            drawn ddt = random_dt();
+            real dt = ddt.v;
             state_t before = st;
-            int status, bad_x, bad_dt;
+            int status, bad_x = 0, bad_dt;
+            check(class_agrees(ddt), "the driver drew a value of the wrong class", call);
             for (k = 0; k < NX; ++k) {
-                x[k] = (next_u64() % 8u == 0u) ? component(FUZZ_LO[k], FUZZ_HI[k])
-                                               : (real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform());
+                drawn d = (next_u64() % 8u == 0u) ? component(FUZZ_LO[k], FUZZ_HI[k])
+                    : finite_value((real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform()));
+                check(class_agrees(d), "the driver drew a value of the wrong class", call);
+                x[k] = d.v;
+                bad_x = bad_x || !d.finite;
             }
-            bad_x = !all_finite(x, NX);
 #if FUZZ_BAD_DT
-            bad_dt = !(finite_bits(dt) && dt > (real)0);
+            bad_dt = !(ddt.finite && dt > (real)0);
 #else
-            bad_dt = !finite_bits(dt);
+            bad_dt = !ddt.finite;
 #endif
             FN(surface)(&st, x, s);
             status = FN(step)(&st, x, dt, u);
@@ -285,7 +351,7 @@ int main(void)
                 check(same_behaviour(&before, &st), "a rejected step changed the state", call);
             }
             if (finite_start) {
-                check(all_finite(u, NU), "u is not finite after a finite init", call);
+                check(all_finite_outputs(u, NU), "u is not finite after a finite init", call);
             }
             memcpy(prev_u, u, sizeof prev_u);
             if (call % 4 == 0) {
