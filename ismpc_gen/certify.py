@@ -1,8 +1,10 @@
 """Independent, numpy-only re-check of every LMI of a design (Lemma 1, Theorem 2, invariant set).
 
-Nothing here imports cvxpy, the synthesis stage or the design stage: a certificate is re-checked
-from plain arrays, either handed over by :mod:`ismpc_gen.synthesis` right after a solve (it never
-trusts a solver status) or read back from a ``design.json`` tree by :func:`check_tree`.
+Nothing here imports cvxpy, the bounds or the synthesis stage: a certificate is re-checked from
+plain arrays, either handed over by :mod:`ismpc_gen.synthesis` right after a solve (it never
+trusts a solver status) or read back from a ``design.json`` tree by :func:`check_tree`, which
+treats the tree as untrusted and walks it with :func:`ismpc_gen.design.lookup` (the record's one
+accessor; :mod:`ismpc_gen.design` imports no stage at module level).
 
 Coordinates
 -----------
@@ -85,6 +87,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from .design import lookup, lookup_or
+from .options import BOUNDS_MODES, CERTIFIED, EXPLICIT
 
 __all__ = [
     "LmiCheck",
@@ -304,23 +309,6 @@ def invariant_blocks(h: np.ndarray, lower: np.ndarray, upper: np.ndarray, P: np.
 
 # ----------------------------------------------------------------------------- design.json
 
-def _get(tree: dict, path: str):
-    node = tree
-    for part in path.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise KeyError(path)
-        node = node[part]
-    return node
-
-
-def _opt(tree: dict, path: str, default):
-    try:
-        v = _get(tree, path)
-    except KeyError:
-        return default
-    return default if v is None else v
-
-
 MARGIN_FLOOR = 1e-9      # strict LMIs are checked as max_eig <= -margin: margin must be > 0
 RTOL = 1e-9              # relative tolerance of the record checks (rounding of stored floats)
 
@@ -361,8 +349,8 @@ def _partition_checks(data: dict, raw: list, lower: np.ndarray,
                       upper: np.ndarray) -> list[LmiCheck]:
     """The partition the controller runs on (``partition.theta``, ``partition.breakpoints``)
     is the one the LMIs certify: eq. ``par3`` for every slab's (Q_i, f_i)."""
-    theta = np.asarray(_get(data, "partition.theta"), float)
-    bps = np.asarray(_get(data, "partition.breakpoints"), float).ravel()
+    theta = np.asarray(lookup(data, "partition.theta"), float)
+    bps = np.asarray(lookup(data, "partition.breakpoints"), float).ravel()
     L = len(raw)
     out = []
     # the partition covers the box along theta (the bounds were computed slab by slab)
@@ -458,7 +446,7 @@ def _bracket(entry, key: str) -> float | None:
     return float(b["lower"])
 
 
-def _radii(theta: np.ndarray, lo: float, hi: float, lower: np.ndarray,
+def slab_radii(theta: np.ndarray, lo: float, hi: float, lower: np.ndarray,
            upper: np.ndarray) -> tuple[float, float]:
     """(lower bound of min ||xbar||, upper bound of max ||xbar||) on {lo <= theta^T xbar <= hi}
     intersected with the box."""
@@ -474,7 +462,7 @@ def _radii(theta: np.ndarray, lo: float, hi: float, lower: np.ndarray,
     return rmin, rmax
 
 
-def _covered(entry: dict, a: float, b: float, rmin: float, rmax: float) -> bool:
+def brackets_cover(entry: dict, a: float, b: float, rmin: float, rmax: float) -> bool:
     """Do the slab's certified sups alone prove ``||e|| <= a ||xbar|| + b`` on the slab?
 
     ``||e|| <= min(R ||xbar||, A)`` with R, A the upper ends of ``error_ratio``/``error_abs``;
@@ -505,120 +493,165 @@ def _eps_checks(data: dict, raw: list, eps: list, lower: np.ndarray,
     the plant: a failure in mode "certified", a warning (ok stays True) for explicit or
     sampled eps, which the user chose.
     """
-    mode = str(_get(data, "bounds.mode"))
-    ev = {k: _get(data, f"bounds.{k}") for k in ("eps_f0", "eps_f", "eps_g")}
-    methods = {str(v.get("method")) for v in ev.values()}
-    per_slab = bool(_opt(data, "provenance.options.per_slab_eps", False))
-    out = []
-    ok = mode in ("certified", "sampled", "explicit") and methods == {mode}
-    detail = f"bounds.mode {mode!r}, eps methods {sorted(methods)}"
-    if ok and mode == "explicit":
-        given = _opt(data, "provenance.options.eps", None)
-        values = [float(ev[k]["value"]) for k in ("eps_f0", "eps_f", "eps_g")]
-        if given is not None and _rel_gap(values, given) > RTOL:
-            ok = False
-            detail += f"; eps values {values} differ from options.eps {list(given)}"
-    out.append(_row("bounds.record", None, 0.0 if ok else 1.0, ok, detail))
-    certified = mode == "certified"
-    theta = np.asarray(_get(data, "partition.theta"), float)
+    mode = str(lookup(data, "bounds.mode"))
+    ev = {k: lookup(data, f"bounds.{k}") for k in EPS_KEYS}
+    out = [_bounds_record_row(data, mode, ev)]
     L = len(raw)
     if len(eps) != L:
         out.append(_row("theorem2.eps", None, float("inf"), False,
                         f"{len(eps)} eps pairs for {L} slabs"))
         return out
-    val = {k: float(v["value"]) for k, v in ev.items()}
-    up = {k: (None if v.get("upper") is None else float(v["upper"])) for k, v in ev.items()}
+    ctx = _EpsContext(
+        certified=mode == CERTIFIED,
+        per_slab=bool(lookup_or(data, "provenance.options.per_slab_eps", False)),
+        theta=np.asarray(lookup(data, "partition.theta"), float), lower=lower, upper=upper,
+        value={k: float(v["value"]) for k, v in ev.items()},
+        upper_end={k: (None if v.get("upper") is None else float(v["upper"]))
+                   for k, v in ev.items()})
     for i, s in enumerate(raw):
-        a, b = (float(v) for v in eps[i])
-        origin = bool(s["contains_origin"])
-        stored = s.get("eps") or {}
-        short, why = -np.inf, []
-        if not (np.isfinite(a) and np.isfinite(b) and a >= 0 and b >= 0):
-            short, why = np.inf, [f"eps ({a:.4g}, {b:.4g}) must be finite and >= 0"]
-        g = _rel_gap([a, b], [float(stored.get("f", np.nan)), float(stored.get("g", np.nan))])
-        if not g <= RTOL:
-            short = max(short, g if np.isfinite(g) else np.inf)
-            why.append(f"eps used ({a:.6g}, {b:.6g}) differ from slabs[{i}].eps "
-                       f"({stored.get('f')}, {stored.get('g')})")
-        need: list[tuple[str, float, float]] = []     # (what, required, used)
-        if not per_slab:
-            if origin:
-                need.append(("bounds.eps_f0.value", val["eps_f0"], a))
-            else:
-                need += [("bounds.eps_f.value", val["eps_f"], a),
-                         ("bounds.eps_g.value", val["eps_g"], b)]
-        warning = None
-        if certified:
-            if origin:
-                er = s.get("error_ratio") or {}
-                for what, v in (("bounds.eps_f0.upper", up["eps_f0"]),
-                                (f"slabs[{i}].error_ratio.upper", er.get("upper"))):
-                    if v is None:
-                        short, why = np.inf, why + [f"{what} is missing (certified mode)"]
-                    else:
-                        need.append((what, float(v), a))
-            elif not per_slab:
-                for key, used in (("eps_f", a), ("eps_g", b)):
-                    if up[key] is None:
-                        short, why = np.inf, why + [f"bounds.{key}.upper is missing"]
-                    else:
-                        need.append((f"bounds.{key}.upper", up[key], used))
-            elif not _covered(s, a, b, *_radii(theta, float(s["lower"]), float(s["upper"]),
-                                                lower, upper)):
-                warning = ("per-slab pair not covered by the stored brackets: this check "
-                           "re-reads only the attained lower bounds; `ismpc-gen certify` "
-                           "proves the pair from system.dynamics")
-        for what, req, used in need:
-            sh = _short(req, used)
-            if sh > RTOL:
-                why.append(f"eps {used:.6g} below {what} = {req:.6g}")
-            short = max(short, sh)
-        out.append(_row("theorem2.eps", i, 0.0 if short == -np.inf else short, short <= RTOL,
-                        "; ".join(why) or f"eps ({a:.6g}, {b:.6g}) as recorded in bounds",
-                        warning))
+        out.append(_slab_eps_row(ctx, i, s, eps[i]))
     # necessary conditions from the attained lower bounds
     f0_lower = ev["eps_f0"].get("lower")
     for i, s in enumerate(raw):
-        a, b = (float(v) for v in eps[i])
-        lo, hi = float(s["lower"]), float(s["upper"])
-        rl = _bracket(s, "error_ratio")
-        conds: list[tuple[str, float, float]] = []
-        if s["contains_origin"]:
-            lows = [v for v in (rl, f0_lower) if v is not None]
-            if lows:
-                conds.append(("sup ||e_0||/||xbar||", max(float(v) for v in lows), a))
-        else:
-            rmin, rmax = _radii(theta, lo, hi, lower, upper)
-            al = _bracket(s, "error_abs")
-            if rl is not None and rmin > 0:
-                conds.append(("sup ||e||/||xbar|| (vs eps_f + eps_g/r_min)", rl, a + b / rmin))
-            if al is not None:
-                conds.append(("sup ||e|| (vs eps_f r_max + eps_g)", al, a * rmax + b))
-        short, why = -np.inf, []
-        for what, req, have in conds:
-            sh = _short(req, have)
-            short = max(short, sh)
-            if sh > RTOL:
-                why.append(f"{what}: attained {req:.4g} > {have:.4g}")
-        bad = short > RTOL
-        msg = "; ".join(why)
-        if bad and not certified:
-            msg = (f"{mode} eps do not bound the PALM error on slab {i} ({msg}): the certificate "
-                   "does not cover the plant")
-        out.append(_row("bounds.attained", i, short if conds else 0.0, not (bad and certified),
-                        msg or "eps not below the attained lower bounds",
-                        msg if bad and not certified else None))
+        out.append(_attained_row(ctx, mode, i, s, eps[i], f0_lower))
     return out
+
+
+#: The global eps of the bounds stage, in the order (eps_f0, eps_f, eps_g).
+EPS_KEYS = ("eps_f0", "eps_f", "eps_g")
+
+
+@dataclass(frozen=True, eq=False)
+class _EpsContext:
+    """What every slab's eps check reads: the mode, the options, the partition and box, and
+    the global eps (their values and certified upper ends)."""
+
+    certified: bool
+    per_slab: bool
+    theta: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    value: dict
+    upper_end: dict
+
+
+def _bounds_record_row(data: dict, mode: str, ev: dict) -> LmiCheck:
+    """``bounds.record``: a known mode, every eps obtained by it, explicit eps as given."""
+    methods = {str(v.get("method")) for v in ev.values()}
+    ok = mode in BOUNDS_MODES and methods == {mode}
+    detail = f"bounds.mode {mode!r}, eps methods {sorted(methods)}"
+    if ok and mode == EXPLICIT:
+        given = lookup_or(data, "provenance.options.eps", None)
+        values = [float(ev[k]["value"]) for k in EPS_KEYS]
+        if given is not None and _rel_gap(values, given) > RTOL:
+            ok = False
+            detail += f"; eps values {values} differ from options.eps {list(given)}"
+    return _row("bounds.record", None, 0.0 if ok else 1.0, ok, detail)
+
+
+def _slab_eps_row(ctx: _EpsContext, i: int, s: dict, pair) -> LmiCheck:
+    """``theorem2.eps`` of slab i: see :func:`_eps_checks`."""
+    a, b = (float(v) for v in pair)
+    origin = bool(s["contains_origin"])
+    stored = s.get("eps") or {}
+    short, why = -np.inf, []
+    if not (np.isfinite(a) and np.isfinite(b) and a >= 0 and b >= 0):
+        short, why = np.inf, [f"eps ({a:.4g}, {b:.4g}) must be finite and >= 0"]
+    g = _rel_gap([a, b], [float(stored.get("f", np.nan)), float(stored.get("g", np.nan))])
+    if not g <= RTOL:
+        short = max(short, g if np.isfinite(g) else np.inf)
+        why.append(f"eps used ({a:.6g}, {b:.6g}) differ from slabs[{i}].eps "
+                   f"({stored.get('f')}, {stored.get('g')})")
+    need: list[tuple[str, float, float]] = []     # (what, required, used)
+    if not ctx.per_slab:
+        if origin:
+            need.append(("bounds.eps_f0.value", ctx.value["eps_f0"], a))
+        else:
+            need += [("bounds.eps_f.value", ctx.value["eps_f"], a),
+                     ("bounds.eps_g.value", ctx.value["eps_g"], b)]
+    warning = None
+    if ctx.certified:
+        short, warning = _certified_needs(ctx, i, s, a, b, origin, need, why, short)
+    for what, req, used in need:
+        sh = _short(req, used)
+        if sh > RTOL:
+            why.append(f"eps {used:.6g} below {what} = {req:.6g}")
+        short = max(short, sh)
+    return _row("theorem2.eps", i, 0.0 if short == -np.inf else short, short <= RTOL,
+                "; ".join(why) or f"eps ({a:.6g}, {b:.6g}) as recorded in bounds", warning)
+
+
+def _certified_needs(ctx: _EpsContext, i: int, s: dict, a: float, b: float, origin: bool,
+                     need: list, why: list, short: float) -> tuple[float, str | None]:
+    """Mode "certified": add to ``need`` the certified upper ends slab i's pair must reach
+    (``why`` gets what is missing). Returns the updated shortfall and the warning, if any."""
+    up = ctx.upper_end
+    if origin:
+        er = s.get("error_ratio") or {}
+        for what, v in (("bounds.eps_f0.upper", up["eps_f0"]),
+                        (f"slabs[{i}].error_ratio.upper", er.get("upper"))):
+            if v is None:
+                short = np.inf
+                why.append(f"{what} is missing (certified mode)")
+            else:
+                need.append((what, float(v), a))
+    elif not ctx.per_slab:
+        for key, used in (("eps_f", a), ("eps_g", b)):
+            if up[key] is None:
+                short = np.inf
+                why.append(f"bounds.{key}.upper is missing")
+            else:
+                need.append((f"bounds.{key}.upper", up[key], used))
+    elif not brackets_cover(s, a, b, *slab_radii(ctx.theta, float(s["lower"]),
+                                                 float(s["upper"]), ctx.lower, ctx.upper)):
+        return short, ("per-slab pair not covered by the stored brackets: this check "
+                       "re-reads only the attained lower bounds; `ismpc-gen certify` "
+                       "proves the pair from system.dynamics")
+    return short, None
+
+
+def _attained_row(ctx: _EpsContext, mode: str, i: int, s: dict, pair,
+                  f0_lower) -> LmiCheck:
+    """``bounds.attained`` of slab i: the pair is not below the attained lower bounds."""
+    a, b = (float(v) for v in pair)
+    lo, hi = float(s["lower"]), float(s["upper"])
+    rl = _bracket(s, "error_ratio")
+    conds: list[tuple[str, float, float]] = []
+    if s["contains_origin"]:
+        lows = [v for v in (rl, f0_lower) if v is not None]
+        if lows:
+            conds.append(("sup ||e_0||/||xbar||", max(float(v) for v in lows), a))
+    else:
+        rmin, rmax = slab_radii(ctx.theta, lo, hi, ctx.lower, ctx.upper)
+        al = _bracket(s, "error_abs")
+        if rl is not None and rmin > 0:
+            conds.append(("sup ||e||/||xbar|| (vs eps_f + eps_g/r_min)", rl, a + b / rmin))
+        if al is not None:
+            conds.append(("sup ||e|| (vs eps_f r_max + eps_g)", al, a * rmax + b))
+    short, why = -np.inf, []
+    for what, req, have in conds:
+        sh = _short(req, have)
+        short = max(short, sh)
+        if sh > RTOL:
+            why.append(f"{what}: attained {req:.4g} > {have:.4g}")
+    bad = short > RTOL
+    msg = "; ".join(why)
+    if bad and not ctx.certified:
+        msg = (f"{mode} eps do not bound the PALM error on slab {i} ({msg}): the certificate "
+               "does not cover the plant")
+    return _row("bounds.attained", i, short if conds else 0.0, not (bad and ctx.certified),
+                msg or "eps not below the attained lower bounds",
+                msg if bad and not ctx.certified else None)
 
 
 def _theorem1_checks(data: dict, S: np.ndarray, n: int, rows, eps: list,
                      L: int) -> list[LmiCheck]:
     """Theorem 1 (eqs. ``cont``, ``errd``): gamma, delta > 0, alpha_i >= eps_g,i ||S_x E||_2,
     upsilon_coeff_i >= eps_f,i ||S_x E||_2."""
-    gamma = float(_get(data, "gains.gamma"))
-    delta = float(_get(data, "gains.delta"))
-    alpha = [float(v) for v in _get(data, "gains.alpha")]
-    ups = [float(v) for v in _get(data, "gains.upsilon_coeff")]
+    gamma = float(lookup(data, "gains.gamma"))
+    delta = float(lookup(data, "gains.delta"))
+    alpha = [float(v) for v in lookup(data, "gains.alpha")]
+    ups = [float(v) for v in lookup(data, "gains.upsilon_coeff")]
     out = [_row("theorem1.gamma", None, gamma, bool(np.isfinite(gamma) and gamma > 0),
                 f"gamma {gamma:.3g} must be > 0 (eq. cont)"),
            _row("theorem1.delta", None, delta, bool(np.isfinite(delta) and delta > 0),
@@ -706,10 +739,10 @@ def _guarded(fn, data: dict) -> tuple[LmiCheck, ...]:
 
 
 def _slab_dicts(data: dict) -> tuple[int, list, list[dict]]:
-    n = len(_get(data, "system.states"))
-    K = _get(data, "gains.K")
-    D = _get(data, "gains.D")
-    raw = _get(data, "slabs")
+    n = len(lookup(data, "system.states"))
+    K = lookup(data, "gains.K")
+    D = lookup(data, "gains.D")
+    raw = lookup(data, "slabs")
     slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
               "contains_origin": bool(s["contains_origin"]), "K": K[i], "D": D[i]}
              for i, s in enumerate(raw)]
@@ -717,18 +750,19 @@ def _slab_dicts(data: dict) -> tuple[int, list, list[dict]]:
 
 
 def _decay(data: dict) -> float:
-    l1 = _get(data, "certificate.lemma1")
-    return float(_opt(l1, "decay_rate", _opt(data, "provenance.options.decay_rate", 0.0)))
+    l1 = lookup(data, "certificate.lemma1")
+    fallback = lookup_or(data, "provenance.options.decay_rate", 0.0)
+    return float(lookup_or(l1, "decay_rate", fallback))
 
 
 def _lmi_rows(data: dict) -> list[LmiCheck]:
     """Lemma 1 (of the stored gains), Theorem 2 and the invariant-set blocks."""
     n, raw, slabs = _slab_dicts(data)
-    h = np.asarray(_get(data, "certificate.scaling"), float)
-    margin = float(_get(data, "certificate.margin"))
-    S = np.asarray(_get(data, "gains.S"), float)
-    l1 = _get(data, "certificate.lemma1")
-    t2 = _get(data, "certificate.theorem2")
+    h = np.asarray(lookup(data, "certificate.scaling"), float)
+    margin = float(lookup(data, "certificate.margin"))
+    S = np.asarray(lookup(data, "gains.S"), float)
+    l1 = lookup(data, "certificate.lemma1")
+    t2 = lookup(data, "certificate.theorem2")
     W = np.asarray(l1["W"], float)
     # Lemma 1 of the stored gains: H_i := K_i W (K_i = H_i W^-1, eq. lemmaf)
     HK = [np.asarray(s["K"], float) @ W for s in slabs]
@@ -741,14 +775,14 @@ def _lmi_rows(data: dict) -> list[LmiCheck]:
         Klz = Kl / h[n:, None] * h[None, :]
         gap = float(np.max(np.abs(Kz - Klz)) / max(1.0, float(np.max(np.abs(Klz)))))
         checks.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
-    form = str(_opt(t2, "form", "paper"))
-    _, rows = _rows_check(_opt(t2, "rows", None), n, slabs)
+    form = str(lookup_or(t2, "form", "paper"))
+    _, rows = _rows_check(lookup_or(t2, "rows", None), n, slabs)
     checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
                                            list(t2["eps"]), form=form, rows=rows), margin)
-    inv = _opt(data, "certificate.invariant_set", None)
+    inv = lookup_or(data, "certificate.invariant_set", None)
     if inv is not None:
-        lower = np.asarray(_get(data, "region.lower"), float)
-        upper = np.asarray(_get(data, "region.upper"), float)
+        lower = np.asarray(lookup(data, "region.lower"), float)
+        upper = np.asarray(lookup(data, "region.upper"), float)
         checks += check_blocks(invariant_blocks(h, lower, upper, inv["P"], inv["level"]),
                                margin)
         gap = float(np.max(np.abs(np.asarray(inv["P"], float) - np.asarray(t2["P"], float))
@@ -760,13 +794,13 @@ def _lmi_rows(data: dict) -> list[LmiCheck]:
 def _record_rows(data: dict) -> list[LmiCheck]:
     """The numbers that decide the LMIs, against the records they must agree with."""
     n, raw, slabs = _slab_dicts(data)
-    margin = float(_get(data, "certificate.margin"))
-    S = np.asarray(_get(data, "gains.S"), float)
-    t2 = _get(data, "certificate.theorem2")
+    margin = float(lookup(data, "certificate.margin"))
+    S = np.asarray(lookup(data, "gains.S"), float)
+    t2 = lookup(data, "certificate.theorem2")
     eps = list(t2["eps"])
-    lower = np.asarray(_get(data, "region.lower"), float)
-    upper = np.asarray(_get(data, "region.upper"), float)
-    rows_row, rows = _rows_check(_opt(t2, "rows", None), n, slabs)
+    lower = np.asarray(lookup(data, "region.lower"), float)
+    upper = np.asarray(lookup(data, "region.upper"), float)
+    rows_row, rows = _rows_check(lookup_or(t2, "rows", None), n, slabs)
     checks = _scalar_checks(margin, _decay(data))
     checks.append(rows_row)
     checks += _origin_offset_checks(slabs)

@@ -197,6 +197,7 @@ def cmd_bounds(args, progress: Progress) -> int:
 
 
 def cmd_design(args, progress: Progress) -> int:
+    from . import verdict as verdict_mod
     from .output import write_tree
 
     try:
@@ -236,13 +237,13 @@ def cmd_design(args, progress: Progress) -> int:
                       + ", ".join(f"{v} in [{a:.4g}, {b:.4g}]" for v, a, b in
                                   zip(design.states + design.inputs,
                                       syn.bounds.palm.lower, syn.bounds.palm.upper)))
-        ver = design.data["certificate"]["verdict"]
-        con.print(f"[bold]{design.name}: {ver['value']}[/], {syn.sdp_count} SDPs, "
+        ver = design.certificate.verdict
+        con.print(f"[bold]{design.name}: {ver.value}[/], {syn.sdp_count} SDPs, "
                   f"{len(design.slabs)} slabs, {syn.seconds:.1f} s -> {outdir}/ "
                   f"({len(written)} files)")
-        if ver["value"] != "certified for the plant":
-            ratio = ver.get("attained_ratio")
-            con.print(f"[bold yellow]warning[/]: {ver['reason']}" + (
+        if ver.value != verdict_mod.PLANT:
+            ratio = ver.attained_ratio
+            con.print(f"[bold yellow]warning[/]: {ver.reason}" + (
                 f"; the attained error reaches {ratio:.3g}x what the eps allow"
                 if ratio is not None and ratio > 1 else ""))
         if syn.eps_scale is not None:
@@ -252,10 +253,10 @@ def cmd_design(args, progress: Progress) -> int:
             from .report import EXACT_FORM_NOTE
 
             con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
-        inv = design.data["certificate"].get("invariant_set")
-        if inv:
+        inv = design.invariant_set
+        if inv is not None and inv.max_abs is not None:
             axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
-                             zip(design.states + design.inputs, inv["max_abs"]))
+                             zip(design.states + design.inputs, inv.max_abs))
             con.print(f"certified set of initial states (along each axis): {axes}")
     return 0
 
@@ -358,7 +359,8 @@ def cmd_certify(args, progress: Progress) -> int:
         proof = tuple(certify.prove(d.data, progress=progress))
         t_proof = time.perf_counter() - t1
     v = verdict_mod.decide(d.data, checks, proof)
-    stored = ((d.data.get("certificate") or {}).get("verdict") or {}).get("value")
+    cert = d.certificate
+    stored = None if cert is None or cert.verdict is None else cert.verdict.value
     if stored is not None and verdict_mod.VALUES.index(stored) < verdict_mod.VALUES.index(
             v.value):
         v = verdict_mod.Verdict(verdict_mod.NOT_CERTIFIED,
@@ -369,7 +371,7 @@ def cmd_certify(args, progress: Progress) -> int:
     warned = sorted({c.warning for c in rows if getattr(c, "warning", None)
                      and not (c.label == "theorem2.eps" and c.slab in proved)})
     bad = [c for c in rows if not c.ok]
-    form = ((d.data.get("certificate") or {}).get("theorem2") or {}).get("form")
+    form = None if cert is None else cert.form
     if args.json:
         print(json.dumps({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
                           "proved": v.proved, "checks": [
@@ -403,11 +405,16 @@ def cmd_certify(args, progress: Progress) -> int:
     if args.verbose:
         _print_table(con, f"{d.name}: every check (LMI rows: largest eigenvalue <= -margin; "
                      f"record rows: shortfall <= 0; margin "
-                     f"{d.data['certificate']['margin']:.1e})",
+                     f"{_margin(cert):.1e})",
                      ["label", "slab", "value", "", "note"], _lmi_rows(rows))
     elif bad or warned:
         con.print("  (`--verbose` prints every check)")
     return v.exit_code
+
+
+def _margin(cert) -> float:
+    """The stored certificate margin (nan when the record has none)."""
+    return float("nan") if cert is None or cert.margin is None else cert.margin
 
 
 def cmd_verify(args, progress: Progress) -> int:

@@ -4,6 +4,17 @@
 simulation: keys sorted, floats printed by ``repr`` (shortest round-trip), no timestamps. Every
 matrix is in physical (unscaled) coordinates; the solver's scaling is stored separately in
 ``certificate.scaling``.
+
+Readers use the typed record (:class:`Design` and its frozen sub-records :class:`Certificate`,
+:class:`BoundsInfo`, :class:`Provenance`), never the raw tree. :func:`from_dict` validates what
+rendering and simulation rely on (schema, shapes, finiteness) and raises
+:class:`~ismpc_gen.errors.DesignFileError` otherwise; the certificate, bounds and provenance
+views are read leniently (an absent or unreadable part is ``None`` or empty), because judging
+them is :mod:`ismpc_gen.certify`'s business: it re-checks ``Design.data`` as untrusted input,
+walking it with :func:`lookup` / :func:`lookup_or`, the one accessor of the tree.
+
+This module imports neither the bounds nor the synthesis stage at module level (only
+:func:`from_synthesis` does, lazily), so the independent checker can use it.
 """
 
 from __future__ import annotations
@@ -11,18 +22,71 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from . import __version__
-from . import verdict as verdict_mod
-from .bounds import bounds_to_dict
 from .errors import DesignFileError
 
 SCHEMA = "ismpc-gen/design/1"
+
+
+# ----------------------------------------------------------------------------- tree accessor
+
+class MissingKey(KeyError):
+    """A dotted path that is absent from a design tree; ``args[0]`` is the path."""
+
+
+def lookup(tree: Any, path: str) -> Any:
+    """The node at dotted ``path`` (``"certificate.theorem2.P"``) of a design tree.
+
+    Raises
+    ------
+    MissingKey
+        When a part of the path is absent or a node on the way is not an object.
+    """
+    node: Any = tree
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise MissingKey(path)
+        node = node[part]
+    return node
+
+
+def lookup_or(tree: Any, path: str, default: Any = None) -> Any:
+    """Like :func:`lookup`, but ``default`` when the path is absent or its value is null."""
+    try:
+        v = lookup(tree, path)
+    except MissingKey:
+        return default
+    return default if v is None else v
+
+
+# ----------------------------------------------------------------------------- typed records
+
+@dataclass(frozen=True)
+class Bracket:
+    """``[lower, upper]`` of a sup: attained lower end, certified upper end (either may be
+    absent)."""
+
+    lower: float | None = None
+    upper: float | None = None
+
+
+@dataclass(frozen=True)
+class EpsBound:
+    """One global eps of the bounds stage (``bounds.eps_f0`` ...): the value used, its bracket
+    and how it was obtained (``method``: the bounds mode)."""
+
+    value: float | None = None
+    lower: float | None = None
+    upper: float | None = None
+    method: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +106,98 @@ class DesignSlab:
     D: np.ndarray                # (m,)
     alpha: float
     upsilon_coeff: float
+    error_ratio: Bracket | None = None   # sup ||e_i|| / ||xbar|| on the slab
+    error_abs: Bracket | None = None     # sup ||e_i|| on the slab
+    eps: tuple[float | None, float | None] | None = None   # (eps_f, eps_g) Theorem 2 used
+
+
+@dataclass(frozen=True)
+class BoundsInfo:
+    """``bounds``: the eps mode (``"certified"``, ``"sampled"``, ``"explicit"``) and the three
+    global eps. Every field is None when the record does not hold it."""
+
+    mode: str | None = None
+    eps_f0: EpsBound | None = None
+    eps_f: EpsBound | None = None
+    eps_g: EpsBound | None = None
+
+    def eps(self, key: str) -> EpsBound | None:
+        """The global eps named ``key`` (``"eps_f0"``, ``"eps_f"`` or ``"eps_g"``)."""
+        return {"eps_f0": self.eps_f0, "eps_f": self.eps_f, "eps_g": self.eps_g}[key]
+
+
+@dataclass(frozen=True)
+class StoredVerdict:
+    """``certificate.verdict`` as the design stage recorded it (see :mod:`ismpc_gen.verdict`)."""
+
+    value: str
+    reason: str = ""
+    attained_ratio: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class InvariantSet:
+    """The certified set of initial states ``{xbar : xbar^T P xbar <= level}``."""
+
+    P: np.ndarray                                # (N, N)
+    level: float
+    max_abs: tuple[float, ...] | None = None     # certified half-widths along each axis
+
+
+@dataclass(frozen=True)
+class StoredCheck:
+    """One stored ``max_eig`` row of the certificate: ``part`` is ``"lemma1"``,
+    ``"theorem2"`` or ``"invariant_set"``."""
+
+    part: str
+    label: str | None
+    slab: int | None
+    value: float
+
+
+@dataclass(frozen=True, eq=False)
+class Certificate:
+    """``certificate``: the stored verdict, Theorem 2's form, the margin, the stored LMI
+    values and the certified set. Not trusted: :mod:`ismpc_gen.certify` re-checks the tree."""
+
+    verdict: StoredVerdict | None = None
+    form: str | None = None                      # Theorem 2 form: "paper" | "exact"
+    margin: float | None = None
+    invariant_set: InvariantSet | None = None
+    checks: tuple[StoredCheck, ...] = ()
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One row of the design search (``provenance.attempts``)."""
+
+    slabs: Any = None
+    lemma1: Any = None
+    eps: Any = None
+    result: Any = None
+    max_eig: float | None = None
+    eps_scale: float | None = None
+    half_widths: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class SearchInfo:
+    """``provenance.search``: what the design search chose."""
+
+    lemma1: Any = None
+    eps: Any = None
+    eps_scale: float | None = None
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """``provenance``: the design options as stored, the search and its attempts."""
+
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    search: SearchInfo | None = None
+    attempts: tuple[Attempt, ...] = ()
+    solver: str | None = None
+    sdp_count: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,7 +218,11 @@ class Design:
     gamma: float
     delta: float
     sample_time: float
-    data: dict                                # the whole JSON tree
+    data: dict                                # the whole JSON tree (certify's input)
+    spec_sha256: str = ""
+    bounds: BoundsInfo = BoundsInfo()
+    certificate: Certificate | None = None    # None: the record carries no certificate
+    provenance: Provenance = Provenance()
 
     @property
     def n(self) -> int:
@@ -79,6 +239,11 @@ class Design:
     @property
     def origin_slab(self) -> int:
         return next(s.index for s in self.slabs if s.contains_origin)
+
+    @property
+    def invariant_set(self) -> InvariantSet | None:
+        """The certified set of initial states, or None when the design has none."""
+        return None if self.certificate is None else self.certificate.invariant_set
 
     def to_json(self) -> bytes:
         return dumps(self.data)
@@ -135,6 +300,9 @@ def _checks(checks) -> list:
 
 def from_synthesis(syn) -> Design:
     """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`."""
+    from . import verdict as verdict_mod
+    from .bounds import bounds_to_dict
+
     bounds = syn.bounds
     palm = bounds.palm
     spec = palm.spec
@@ -204,12 +372,11 @@ def from_synthesis(syn) -> Design:
 # ----------------------------------------------------------------------------- loading
 
 def _get(tree: dict, path: str):
-    node: Any = tree
-    for part in path.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise DesignFileError(f"missing key {path!r}", field="design.json")
-        node = node[part]
-    return node
+    """:func:`lookup`, a missing key reported as a :class:`DesignFileError`."""
+    try:
+        return lookup(tree, path)
+    except MissingKey:
+        raise DesignFileError(f"missing key {path!r}", field="design.json") from None
 
 
 def _array(tree: dict, path: str, shape: tuple[int, ...], value=None) -> np.ndarray:
@@ -231,6 +398,130 @@ def _num(tree: dict, path: str, value=None) -> float:
     if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
         raise DesignFileError(f"{path} must be a finite number, got {raw!r}", field="design.json")
     return float(raw)
+
+
+# ----------------------------------------------------------------------------- lenient views
+
+def _number_or_none(v: Any) -> float | None:
+    """``float(v)`` for a JSON number, else None (a view, not a validation)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v)
+
+
+def _node(tree: Any, path: str) -> dict:
+    """The object at ``path``, or ``{}`` when it is absent, null or not an object."""
+    v = lookup_or(tree, path, {})
+    return v if isinstance(v, dict) else {}
+
+
+def _bracket_view(raw: Any) -> Bracket | None:
+    if not isinstance(raw, dict) or not raw:
+        return None
+    return Bracket(lower=_number_or_none(raw.get("lower")),
+                   upper=_number_or_none(raw.get("upper")))
+
+
+def _eps_bound_view(raw: Any) -> EpsBound | None:
+    if not isinstance(raw, dict):
+        return None
+    method = raw.get("method")
+    return EpsBound(value=_number_or_none(raw.get("value")),
+                    lower=_number_or_none(raw.get("lower")),
+                    upper=_number_or_none(raw.get("upper")),
+                    method=None if method is None else str(method))
+
+
+def _slab_eps_view(raw: Any) -> tuple[float | None, float | None] | None:
+    if not isinstance(raw, dict):
+        return None
+    return _number_or_none(raw.get("f")), _number_or_none(raw.get("g"))
+
+
+def bounds_view(data: dict) -> BoundsInfo:
+    """The ``bounds`` part of a design tree as a :class:`BoundsInfo` (lenient)."""
+    b = _node(data, "bounds")
+    mode = b.get("mode")
+    return BoundsInfo(mode=None if mode is None else str(mode),
+                      eps_f0=_eps_bound_view(b.get("eps_f0")),
+                      eps_f=_eps_bound_view(b.get("eps_f")),
+                      eps_g=_eps_bound_view(b.get("eps_g")))
+
+
+def _verdict_view(raw: Any) -> StoredVerdict | None:
+    if not isinstance(raw, dict) or not raw:
+        return None
+    value = raw.get("value")
+    return StoredVerdict(value=value, reason=str(raw.get("reason", "")),
+                         attained_ratio=_number_or_none(raw.get("attained_ratio")))
+
+
+def _invariant_view(raw: Any) -> InvariantSet | None:
+    if not isinstance(raw, dict) or not raw:
+        return None
+    try:
+        P = np.array(raw["P"], dtype=float)
+        level = float(raw["level"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    max_abs = raw.get("max_abs")
+    try:
+        half = None if max_abs is None else tuple(float(v) for v in max_abs)
+    except (TypeError, ValueError):
+        half = None
+    return InvariantSet(P=P, level=level, max_abs=half)
+
+
+def _stored_checks(cert: dict) -> tuple[StoredCheck, ...]:
+    out = []
+    for part in ("lemma1", "theorem2", "invariant_set"):
+        node = cert.get(part)
+        rows = node.get("max_eig") if isinstance(node, dict) else None
+        for c in rows or ():
+            if not isinstance(c, dict) or _number_or_none(c.get("value")) is None:
+                continue
+            out.append(StoredCheck(part=part, label=c.get("label"), slab=c.get("slab"),
+                                   value=float(c["value"])))
+    return tuple(out)
+
+
+def certificate_view(data: dict) -> Certificate | None:
+    """The ``certificate`` part of a design tree (lenient); None when there is none."""
+    cert = lookup_or(data, "certificate", None)
+    if not isinstance(cert, dict) or not cert:
+        return None
+    form = lookup_or(cert, "theorem2.form", None)
+    return Certificate(verdict=_verdict_view(cert.get("verdict")),
+                       form=None if form is None else str(form),
+                       margin=_number_or_none(cert.get("margin")),
+                       invariant_set=_invariant_view(cert.get("invariant_set")),
+                       checks=_stored_checks(cert))
+
+
+def _attempt_view(raw: dict) -> Attempt:
+    hw = raw.get("half_widths")
+    return Attempt(slabs=raw.get("slabs"), lemma1=raw.get("lemma1"), eps=raw.get("eps"),
+                   result=raw.get("result"), max_eig=_number_or_none(raw.get("max_eig")),
+                   eps_scale=_number_or_none(raw.get("eps_scale")),
+                   half_widths=None if not isinstance(hw, list)
+                   else tuple(float(v) for v in hw))
+
+
+def provenance_view(data: dict) -> Provenance:
+    """The ``provenance`` part of a design tree (lenient)."""
+    prov = _node(data, "provenance")
+    opts = prov.get("options")
+    srch = prov.get("search")
+    sdp = prov.get("sdp_count")
+    return Provenance(
+        options=MappingProxyType(dict(opts) if isinstance(opts, dict) else {}),
+        search=None if not isinstance(srch, dict) or not srch else SearchInfo(
+            lemma1=srch.get("lemma1"), eps=srch.get("eps"),
+            eps_scale=_number_or_none(srch.get("eps_scale"))),
+        attempts=tuple(_attempt_view(a) for a in prov.get("attempts") or ()
+                       if isinstance(a, dict)),
+        solver=None if prov.get("solver") is None else str(prov["solver"]),
+        sdp_count=sdp if isinstance(sdp, int) and not isinstance(sdp, bool) else None)
 
 
 def from_dict(data: dict) -> Design:
@@ -280,6 +571,9 @@ def from_dict(data: dict) -> Design:
                 D=_array(data, f"gains.D[{i}]", (m,), D[i]),
                 alpha=_num(data, f"gains.alpha[{i}]", alpha[i]),
                 upsilon_coeff=_num(data, f"gains.upsilon_coeff[{i}]", ups[i]),
+                error_ratio=_bracket_view(s.get("error_ratio")),
+                error_abs=_bracket_view(s.get("error_abs")),
+                eps=_slab_eps_view(s.get("eps")),
             ))
         except DesignFileError as exc:
             raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None
@@ -310,6 +604,9 @@ def from_dict(data: dict) -> Design:
         lower=lower, upper=upper,
         theta=_array(data, "partition.theta", (N,)), breakpoints=bps,
         slabs=tuple(slabs), S=S, gamma=gamma, delta=delta, sample_time=sample_time, data=data,
+        spec_sha256=str(lookup_or(data, "system.spec_sha256", "")),
+        bounds=bounds_view(data), certificate=certificate_view(data),
+        provenance=provenance_view(data),
     )
 
 

@@ -193,12 +193,12 @@ def draw_starts(design: Design, samples: int, seed: int = 0
         raise InputError(f"samples must be at least 1, got {samples}", field="--samples")
     rng = np.random.default_rng(seed)
     n, N = design.n, design.N
-    inv = (design.data.get("certificate") or {}).get("invariant_set")
-    k_cert = samples // 2 if inv else 0
+    inv = design.invariant_set
+    k_cert = samples // 2 if inv is not None else 0
     rows, source = [], []
     if k_cert:
-        P = np.array(inv["P"], float)
-        level = float(inv["level"])
+        P = np.array(inv.P, float)
+        level = inv.level
         L = np.linalg.cholesky((P + P.T) / 2)
         y = rng.standard_normal((k_cert, N))
         y /= np.linalg.norm(y, axis=1, keepdims=True)
@@ -215,12 +215,12 @@ def draw_starts(design: Design, samples: int, seed: int = 0
 
 def inside_certified_set(design: Design, starts: np.ndarray) -> np.ndarray:
     """``xbar^T P xbar <= level`` per row (all False without a certified set)."""
-    inv = (design.data.get("certificate") or {}).get("invariant_set")
+    inv = design.invariant_set
     starts = np.atleast_2d(np.asarray(starts, float))
-    if not inv:
+    if inv is None:
         return np.zeros(len(starts), bool)
-    P = np.array(inv["P"], float)
-    return np.einsum("ki,ij,kj->k", starts, P, starts) <= float(inv["level"])
+    P = np.array(inv.P, float)
+    return np.einsum("ki,ij,kj->k", starts, P, starts) <= inv.level
 
 
 # ----------------------------------------------------------------------------- workers
@@ -344,7 +344,7 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         converged_time=np.array([r[4] for r in ordered], float),
         sliding_time=np.array([r[5] for r in ordered], float),
         messages=tuple(r[6] for r in ordered),
-        has_certified_set=bool((design.data.get("certificate") or {}).get("invariant_set")),
+        has_certified_set=design.invariant_set is not None,
         workers=workers, seconds=seconds,
     )
 

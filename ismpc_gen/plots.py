@@ -42,10 +42,10 @@ def _save(fig, path) -> Path:
 
 def certified_set(design):
     """``(P, level)`` of the certified set, or None when the design has none."""
-    inv = (design.data.get("certificate") or {}).get("invariant_set")
-    if not inv:
+    inv = design.invariant_set
+    if inv is None:
         return None
-    return np.array(inv["P"], dtype=float), float(inv["level"])
+    return np.array(inv.P, dtype=float), inv.level
 
 
 def ellipse_slice(P, level, plane, point):

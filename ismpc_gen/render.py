@@ -424,33 +424,34 @@ def _verdict(design: Design) -> str:
     """The verdict design.json records (older records: derived from the eps mode)."""
     from . import verdict
 
-    v = ((design.data.get("certificate") or {}).get("verdict") or {}).get("value")
+    cert = design.certificate
+    v = None if cert is None or cert.verdict is None else cert.verdict.value
     if v:
         return v
-    if not design.data.get("certificate"):
+    if cert is None:
         return verdict.NOT_CERTIFIED      # an uncertified record (e.g. a test fixture)
-    return verdict.at_design(str((design.data.get("bounds") or {}).get("mode"))).value
+    return verdict.at_design(str(design.bounds.mode)).value
 
 
 def _coverage(design: Design) -> list[str]:
     """What the certificate covers, as comment lines (which eps, which loop, which region)."""
     import textwrap
 
-    cert = design.data.get("certificate") or {}
-    mode = str((design.data.get("bounds") or {}).get("mode"))
-    if not cert:
+    cert = design.certificate
+    mode = str(design.bounds.mode)
+    if cert is None:
         return ["This record carries no certificate: nothing is certified."]
     eps = {"certified": "eps proved by interval arithmetic (true bounds of the PALM error)",
            "explicit": "the spec's explicit eps (NOT proved bounds of the plant's error)",
            "sampled": "sampled eps (the paper's vertex sampling; NOT bounds)"}.get(mode, mode)
-    form = (cert.get("theorem2") or {}).get("form", "paper")
-    inv = cert.get("invariant_set")
+    form = "paper" if cert.form is None else cert.form
+    inv = cert.invariant_set
     names = list(design.states) + list(design.inputs)
     text = f"Eps: {eps}. Loop: the ideal sliding motion (s = 0, eq. eqslm) of Theorem 2 " \
            f"(form {form}); the smoothed sign, the sampling at SAMPLE_TIME and rounding are " \
            "not covered by the proof."
-    if inv:
-        hw = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, inv["max_abs"]))
+    if inv is not None and inv.max_abs is not None:
+        hw = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, inv.max_abs))
         text += (" Region: starts with xbar^T P xbar <= level inside X x U; certified "
                  f"half-widths along each axis: {hw}.")
     return textwrap.wrap(text, 88)

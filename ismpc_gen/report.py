@@ -23,7 +23,7 @@ import numpy as np
 
 from . import montecarlo as mc_mod
 from . import simulate as sim_mod
-from .design import Design
+from .design import Bracket, Certificate, Design, EpsBound, SearchInfo
 from .progress import SILENT, Progress
 
 #: The starts the paper simulates, per built-in example: (label, x0, t_end).
@@ -35,7 +35,7 @@ PAPER_STARTS: dict[str, list[tuple[str, dict, float]]] = {
 CODE_SUFFIXES = (".c", ".h", ".py")
 
 
-def _g(v, digits: int = 6) -> str:
+def fnum(v, digits: int = 6) -> str:
     """A number for the report: ``digits`` significant digits, no negative zero."""
     if v is None:
         return "-"
@@ -46,12 +46,12 @@ def _g(v, digits: int = 6) -> str:
     return "0" if s in ("-0", "0") else s
 
 
-def _mat(a) -> str:
+def fmat(a) -> str:
     """A matrix or vector as ``[a, b; c, d]``."""
     arr = np.atleast_1d(np.asarray(a, float))
     if arr.ndim == 1:
-        return "[" + ", ".join(_g(v) for v in arr) + "]"
-    return "[" + "; ".join(", ".join(_g(v) for v in row) for row in arr) + "]"
+        return "[" + ", ".join(fnum(v) for v in arr) + "]"
+    return "[" + "; ".join(", ".join(fnum(v) for v in row) for row in arr) + "]"
 
 
 def _cell(text) -> str:
@@ -73,11 +73,11 @@ def largest_certified(design: Design) -> dict | None:
     certified angle of the pendulum with ``x2 = u = 0``). ``any``: ``sqrt(level (P^-1)_kk)``
     (the extent of the set along axis k, the other coordinates free).
     """
-    inv = (design.data.get("certificate") or {}).get("invariant_set")
-    if not inv:
+    inv = design.invariant_set
+    if inv is None:
         return None
-    P = np.array(inv["P"], float)
-    level = float(inv["level"])
+    P = np.array(inv.P, float)
+    level = inv.level
     return {"alone": np.sqrt(level / np.diag(P)),
             "any": np.sqrt(level * np.diag(np.linalg.inv(P)))}
 
@@ -189,22 +189,21 @@ def write_report(design: Design, outdir: str | Path, *,
 # ----------------------------------------------------------------------------- sections
 
 def _spec_section(d: Design) -> list[str]:
-    sysd = d.data.get("system", {})
     names = d.states + d.inputs
     lines = ["## Plant", "",
              f"States {', '.join(d.states)}; inputs {', '.join(d.inputs)}; "
-             f"spec sha256 `{str(sysd.get('spec_sha256', ''))[:16]}`.", ""]
+             f"spec sha256 `{d.spec_sha256[:16]}`.", ""]
     if d.parameters:
         lines += _table(["parameter", "expression"], [[k, f"`{e}`"] for k, e in d.parameters])
     lines += _table(["state", "derivative (eq. `nonl`)"],
                     [[s, f"`{e}`"] for s, e in zip(d.states, d.dynamics)])
     lines += ["Region X x U:", ""]
     lines += _table(["variable", "lower", "upper"],
-                    [[v, _g(lo), _g(hi)] for v, lo, hi in zip(names, d.lower, d.upper)])
-    theta = " + ".join(f"{_g(t)} {v}" for t, v in zip(d.theta, names) if t != 0) or "0"
+                    [[v, fnum(lo), fnum(hi)] for v, lo, hi in zip(names, d.lower, d.upper)])
+    theta = " + ".join(f"{fnum(t)} {v}" for t, v in zip(d.theta, names) if t != 0) or "0"
     lines += [f"Partition: {len(d.slabs)} slabs on theta^T xbar = {theta}, breakpoints "
-              f"{_mat(d.breakpoints)}.", ""]
-    opts = (d.data.get("provenance") or {}).get("options") or {}
+              f"{fmat(d.breakpoints)}.", ""]
+    opts = d.provenance.options
     if opts:
         lines += ["Design options: " + ", ".join(f"{k} = {json.dumps(opts[k], sort_keys=True)}"
                                                  for k in sorted(opts)) + ".", ""]
@@ -218,33 +217,34 @@ def _palm_section(d: Design) -> list[str]:
     rows = []
     for s in d.slabs:
         rows.append([str(s.index) + (" (origin)" if s.contains_origin else ""),
-                     f"[{_g(s.lower)}, {_g(s.upper)}]", _mat(s.operating_point), _mat(s.A),
-                     _mat(s.B), _mat(s.C)])
+                     f"[{fnum(s.lower)}, {fnum(s.upper)}]", fmat(s.operating_point), fmat(s.A),
+                     fmat(s.B), fmat(s.C)])
     lines += _table(["slab", "theta^T xbar in", "xbar*", "A_i", "B_i", "C_i"], rows)
     return lines
 
 
-def _bracket(b) -> str:
-    if not b:
+def _bracket(b: Bracket | None) -> str:
+    if b is None:
         return "-"
-    return f"[{_g(b.get('lower'))}, {_g(b.get('upper'))}]"
+    return f"[{fnum(b.lower)}, {fnum(b.upper)}]"
 
 
 def _bounds_section(d: Design) -> list[str]:
-    b = d.data.get("bounds") or {}
-    lines = [f"## Approximation-error bounds (eq. `erro1`), mode `{b.get('mode', '-')}`", ""]
+    b = d.bounds
+    mode = "-" if b.mode is None else b.mode
+    lines = [f"## Approximation-error bounds (eq. `erro1`), mode `{mode}`", ""]
     rows = []
     for key in ("eps_f0", "eps_f", "eps_g"):
-        e = b.get(key) or {}
-        rows.append([key, _g(e.get("value")), _g(e.get("lower")), _g(e.get("upper")),
-                     str(e.get("method", "-"))])
+        e = b.eps(key) or EpsBound()
+        rows.append([key, fnum(e.value), fnum(e.lower), fnum(e.upper),
+                     "-" if e.method is None else e.method])
     lines += _table(["eps", "value used", "lower (attained)", "upper (certified)", "method"],
                     rows)
     rows = []
-    for raw in d.data.get("slabs", []):
-        eps = raw.get("eps") or {}
-        rows.append([str(raw.get("index")), _bracket(raw.get("error_ratio")),
-                     _bracket(raw.get("error_abs")), _g(eps.get("f")), _g(eps.get("g"))])
+    for s in d.slabs:
+        ef, eg = s.eps or (None, None)
+        rows.append([str(s.index), _bracket(s.error_ratio), _bracket(s.error_abs), fnum(ef),
+                     fnum(eg)])
     lines += ["Per slab: brackets [lower, upper] of sup ||e_i||/||xbar|| and sup ||e_i||, and the "
               "pair (eps_f, eps_g) Theorem 2 used.", ""]
     lines += _table(["slab", "sup ||e||/||xbar||", "sup ||e||", "eps_f", "eps_g"], rows)
@@ -259,13 +259,13 @@ def _gains_section(d: Design) -> list[str]:
         G = s.K[:, n:]
         lam = np.linalg.eigvals(G)
         fast = float(np.max(np.abs(lam)))
-        rows.append([str(s.index), _mat(s.K), _mat(s.D), _g(s.alpha), _g(s.upsilon_coeff),
-                     _mat(np.sort(lam.real)), _g(2.0 / fast) if fast > 0 else "-"])
+        rows.append([str(s.index), fmat(s.K), fmat(s.D), fnum(s.alpha), fnum(s.upsilon_coeff),
+                     fmat(np.sort(lam.real)), fnum(2.0 / fast) if fast > 0 else "-"])
     lines += _table(["slab", "Kbar_i = [F_i, G_i]", "D_i", "alpha_i", "upsilon coeff",
                      "eig(G_i)", "max stable dt (2/|G_i|)"], rows)
-    lines += [f"Sliding surface (Theorem 2, eq. `lmi2`): Sbar = [S_x, S_u] = {_mat(d.S)}; "
-              f"gamma = {_g(d.gamma)}, delta = {_g(d.delta)}, sample_time = "
-              f"{_g(d.sample_time)} s.", ""]
+    lines += [f"Sliding surface (Theorem 2, eq. `lmi2`): Sbar = [S_x, S_u] = {fmat(d.S)}; "
+              f"gamma = {fnum(d.gamma)}, delta = {fnum(d.delta)}, sample_time = "
+              f"{fnum(d.sample_time)} s.", ""]
     return lines
 
 
@@ -276,11 +276,11 @@ EXACT_FORM_NOTE = ("sliding_form = 'exact': S = [0, S_u] has no switching action
 
 def _verdict_section(d: Design) -> list[str]:
     """The verdict design.json records, first (the same words as certify and the headers)."""
-    v = ((d.data.get("certificate") or {}).get("verdict") or {})
-    if not v:
+    v = None if d.certificate is None else d.certificate.verdict
+    if v is None:
         return ["**Verdict: not certified** (design.json records no verdict).", ""]
-    out = [f"**Verdict: {v.get('value')}.** {str(v.get('reason', '')).rstrip('.')}."]
-    ratio = v.get("attained_ratio")
+    out = [f"**Verdict: {v.value}.** {v.reason.rstrip('.')}."]
+    ratio = v.attained_ratio
     if ratio is not None and ratio > 1:
         out[0] += f" The attained error reaches {ratio:.3g}x what the eps allow."
     out[0] += (" `ismpc-gen certify` re-proves the eps from `system.dynamics`; the certificate "
@@ -291,28 +291,26 @@ def _verdict_section(d: Design) -> list[str]:
 
 def _search_section(d: Design) -> list[str]:
     """The design search's attempts (README, "Design search"): one row each."""
-    prov = d.data.get("provenance") or {}
-    rows = [a for a in prov.get("attempts") or [] if isinstance(a, dict)]
-    form = ((d.data.get("certificate") or {}).get("theorem2") or {}).get("form")
-    lines = []
-    if form == "exact":
-        lines += [f"**Note.** {EXACT_FORM_NOTE}.", ""]
+    rows = d.provenance.attempts
+    if d.certificate is not None and d.certificate.form == "exact":
+        lines = [f"**Note.** {EXACT_FORM_NOTE}.", ""]
+    else:
+        lines = []
     if not rows:
         return lines
-    srch = prov.get("search") or {}
+    srch = d.provenance.search or SearchInfo()
     lines += ["## Design search", "",
-              f"Chosen: Lemma 1 `{srch.get('lemma1')}`, eps point `{srch.get('eps')}`; Theorem 2 "
-              f"holds up to k = {_g(srch.get('eps_scale'), 4)} times the eps used (the largest "
+              f"Chosen: Lemma 1 `{srch.lemma1}`, eps point `{srch.eps}`; Theorem 2 "
+              f"holds up to k = {fnum(srch.eps_scale, 4)} times the eps used (the largest "
               "k tried is 16). `max eig` is Theorem 2's phase-1 largest eigenvalue (negative: "
               "feasible). Times are in timings.md.", ""]
     tab = []
     for a in rows:
-        hw = a.get("half_widths")
-        tab.append([str(a.get("slabs")), str(a.get("lemma1")), str(a.get("eps")),
-                    str(a.get("result")),
-                    "-" if a.get("max_eig") is None else _g(a["max_eig"], 3),
-                    "-" if a.get("eps_scale") is None else _g(a["eps_scale"], 3),
-                    "-" if hw is None else ", ".join(_g(v, 3) for v in hw)])
+        hw = a.half_widths
+        tab.append([str(a.slabs), str(a.lemma1), str(a.eps), str(a.result),
+                    "-" if a.max_eig is None else fnum(a.max_eig, 3),
+                    "-" if a.eps_scale is None else fnum(a.eps_scale, 3),
+                    "-" if hw is None else ", ".join(fnum(v, 3) for v in hw)])
     lines += _table(["slabs", "Lemma 1", "eps", "result", "max eig", "eps margin k",
                      "certified half-widths"], tab)
     return lines
@@ -321,53 +319,50 @@ def _search_section(d: Design) -> list[str]:
 def _certificate_section(d: Design) -> list[str]:
     from . import certify
 
-    cert = d.data.get("certificate") or {}
-    margin = float(cert.get("margin", 0.0))
+    cert = d.certificate or Certificate()
+    margin = 0.0 if cert.margin is None else cert.margin
     lines = ["## Certificate (largest eigenvalue of every LMI)", "",
              "`stored` is the value design.json records; `re-checked` is recomputed here with "
              "numpy eigenvalues (:func:`ismpc_gen.certify.check_tree`), which decides the "
-             f"status (strict LMIs need <= -margin = {_g(-margin)}, non-strict ones <= 0).", ""]
+             f"status (strict LMIs need <= -margin = {fnum(-margin)}, non-strict ones <= 0).", ""]
     try:
         rechecked = {(c.label, c.slab): c for c in certify.check_tree(d.data)}
     except Exception as exc:  # noqa: BLE001 - the report shows the failure instead
         rechecked = {}
         lines += [f"Re-check failed: {type(exc).__name__}: {exc}.", ""]
     rows, seen = [], set()
-    for part in ("lemma1", "theorem2", "invariant_set"):
-        node = cert.get(part) or {}
-        for c in node.get("max_eig", []) or []:
-            key = (c.get("label"), c.get("slab"))
-            seen.add(key)
-            v = float(c["value"])
-            rc = rechecked.get(key)
-            ok = rc.ok if rc is not None else v <= -margin
-            rows.append([part, str(key[0]), "-" if key[1] is None else str(key[1]), _g(v, 4),
-                         "-" if rc is None else _g(rc.max_eig, 4), "ok" if ok else "VIOLATED"])
+    for c in cert.checks:
+        key = (c.label, c.slab)
+        seen.add(key)
+        rc = rechecked.get(key)
+        ok = rc.ok if rc is not None else c.value <= -margin
+        rows.append([c.part, str(key[0]), "-" if key[1] is None else str(key[1]), fnum(c.value, 4),
+                     "-" if rc is None else fnum(rc.max_eig, 4), "ok" if ok else "VIOLATED"])
     for key in sorted(set(rechecked) - seen, key=lambda k: (k[0], -1 if k[1] is None else k[1])):
         rc = rechecked[key]
         rows.append(["re-check", str(key[0]), "-" if key[1] is None else str(key[1]), "-",
-                     _g(rc.max_eig, 4), "ok" if rc.ok else "VIOLATED"])
+                     fnum(rc.max_eig, 4), "ok" if rc.ok else "VIOLATED"])
     lines += _table(["block", "LMI", "slab", "stored max eig", "re-checked", ""], rows) \
         if rows else ["No certificate checks are stored in design.json.", ""]
-    inv = cert.get("invariant_set")
+    inv = cert.invariant_set
     lines += ["### Certified set of initial states", ""]
-    if not inv:
+    if inv is None:
         lines += ["None: this design certifies no set of initial states (the sliding motion "
                   "holds only \"in potential\", Remark 3.1).", ""]
         return lines
     lc = largest_certified(d)
     names = d.states + d.inputs
-    lines += [f"{{xbar : xbar^T P xbar <= {_g(inv['level'])}}} with P = {_mat(inv['P'])}.", ""]
+    lines += [f"{{xbar : xbar^T P xbar <= {fnum(inv.level)}}} with P = {fmat(inv.P)}.", ""]
     lines += ["It is certified for the ideal sliding motion (s = 0, eq. `eqslm`) of the PALM with "
               "the eps above; the real loop's smoothed sign keeps s small but not zero, which "
               "the Monte Carlo below measures.", ""]
-    if d.data["bounds"].get("mode") == "explicit":
+    if d.bounds.mode == "explicit":
         lines += ["**Conditional on explicit eps:** the eps used are the spec's explicit values. "
                   "Where they are below the certified sup of the true error (table above), the "
                   "set is certified for that uncertainty level only, not for this plant.", ""]
     # An angle-like x1 (its range within [-pi, pi]) is also given in degrees.
     angle = bool(-math.pi <= d.lower[0] and d.upper[0] <= math.pi)
-    rows = [[v, _g(a) + (f" ({_g(math.degrees(a))} deg)" if k == 0 and angle else ""), _g(b)]
+    rows = [[v, fnum(a) + (f" ({fnum(math.degrees(a))} deg)" if k == 0 and angle else ""), fnum(b)]
             for k, (v, a, b) in enumerate(zip(names, lc["alone"], lc["any"]))]
     lines += _table(["axis", "largest |start| alone (others 0)",
                      "extent of the set (others free)"], rows)
@@ -383,11 +378,11 @@ def _sim_section(d: Design, runs: Mapping[str, sim_mod.SimResult], out: Path) ->
     summaries = {}
     for label, r in runs.items():
         summaries[label] = r.summary()
-        rows.append([label, r.mode, _mat(r.x0), _g(r.t_end),
+        rows.append([label, r.mode, fmat(r.x0), fnum(r.t_end),
                      "-" if r.left_region is None else
-                     f"{_g(r.left_region['time'])} s ({r.left_region['bound']})",
-                     _g(r.sliding_time), _g(r.converged_time), _g(r.max_abs_u),
-                     _g(r.max_abs_s), str(len(r.switches)), _mat(r.final_state)])
+                     f"{fnum(r.left_region['time'])} s ({r.left_region['bound']})",
+                     fnum(r.sliding_time), fnum(r.converged_time), fnum(r.max_abs_u),
+                     fnum(r.max_abs_s), str(len(r.switches)), fmat(r.final_state)])
     lines += ["Tolerances: sliding reached when ||s|| stays below s_tol, converged when ||x|| "
               "stays below x_tol, from that time to the end of the run; a run that leaves "
               "X x U stops there (never clipped).", ""]
@@ -396,8 +391,8 @@ def _sim_section(d: Design, runs: Mapping[str, sim_mod.SimResult], out: Path) ->
     for label, r in runs.items():
         tol = r.tolerances
         lines += [f"### {label}", "",
-                  f"{r.message or r.status}; s_tol = {_g(tol.get('s'))}, "
-                  f"x_tol = {_g(tol.get('x'))}.", ""]
+                  f"{r.message or r.status}; s_tol = {fnum(tol.get('s'))}, "
+                  f"x_tol = {fnum(tol.get('x'))}.", ""]
         for w in r.warnings:
             lines += [f"- warning: {w}"]
         if r.warnings:
@@ -426,7 +421,7 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
     # keep the scatter with the other figures
     (out / "montecarlo.png").replace(out / "plots" / "montecarlo.png")
     fr = mc.fractions()
-    lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {_g(mc.t_end)} s: "
+    lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {fnum(mc.t_end)} s: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
               "uniformly over X with u(0) = 0.", ""]
     def pct(x):
@@ -441,14 +436,14 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
         lines += [f"**{len(fails)} start(s) inside the certified set left X x U or failed: the "
                   "certificate does not hold on the nonlinear plant (a soundness bug).**", ""]
         lines += _table(["index", "start [x0; u0]", "outcome", "left at", "message"],
-                        [[str(f["index"]), _mat(f["start"]), f["outcome"],
-                          _g(f["left_time"]), f["message"]] for f in fails])
+                        [[str(f["index"]), fmat(f["start"]), f["outcome"],
+                          fnum(f["left_time"]), f["message"]] for f in fails])
     slow = mc.slow_inside()
     if slow:
         lines += [f"{len(slow)} start(s) inside the certified set stayed in X x U but had not "
-                  f"converged by t_end = {_g(mc.t_end)} s:", ""]
+                  f"converged by t_end = {fnum(mc.t_end)} s:", ""]
         lines += _table(["index", "start [x0; u0]", "outcome"],
-                        [[str(f["index"]), _mat(f["start"]), f["outcome"]] for f in slow])
+                        [[str(f["index"]), fmat(f["start"]), f["outcome"]] for f in slow])
     if mc.has_certified_set and not fails and not slow:
         lines += ["Every start inside the certified set stayed in X x U and converged.", ""]
     lines += ["![Monte Carlo starts by outcome](plots/montecarlo.png)", "",

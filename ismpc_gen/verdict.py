@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .design import lookup, lookup_or
+
 PLANT = "certified for the plant"
 GIVEN_EPS = "certified for the given eps only"
 NOT_CERTIFIED = "not certified"
@@ -52,24 +54,25 @@ def attained_ratio(data: dict) -> float | None:
     attained sups against eps_f + eps_g / r_min and eps_f r_max + eps_g. A ratio above 1 means
     the eps do not bound the plant's error.
     """
-    from .certify import _radii
+    from .certify import slab_radii
 
     try:
-        theta = np.asarray(data["partition"]["theta"], float)
-        lower = np.asarray(data["region"]["lower"], float)
-        upper = np.asarray(data["region"]["upper"], float)
-        eps = data["certificate"]["theorem2"]["eps"]
+        theta = np.asarray(lookup(data, "partition.theta"), float)
+        lower = np.asarray(lookup(data, "region.lower"), float)
+        upper = np.asarray(lookup(data, "region.upper"), float)
+        eps = lookup(data, "certificate.theorem2.eps")
         worst = None
-        for i, s in enumerate(data["slabs"]):
+        for i, s in enumerate(lookup(data, "slabs")):
             a, b = (float(v) for v in eps[i])
-            rl = (s.get("error_ratio") or {}).get("lower")
-            al = (s.get("error_abs") or {}).get("lower")
+            rl = lookup_or(s, "error_ratio.lower")
+            al = lookup_or(s, "error_abs.lower")
             cands = []
-            if s["contains_origin"]:
+            if lookup(s, "contains_origin"):
                 if rl is not None and a > 0:
                     cands.append(float(rl) / a)
             else:
-                rmin, rmax = _radii(theta, float(s["lower"]), float(s["upper"]), lower, upper)
+                rmin, rmax = slab_radii(theta, float(lookup(s, "lower")),
+                                        float(lookup(s, "upper")), lower, upper)
                 if rl is not None and rmin > 0 and a + b / rmin > 0:
                     cands.append(float(rl) / (a + b / rmin))
                 if al is not None and a * rmax + b > 0:
@@ -85,7 +88,7 @@ def decide(data: dict, checks, proof=None) -> Verdict:
     """The verdict of a design tree from ``certify.check_tree`` rows and, optionally, the
     ``certify.prove`` rows (None: the interval proof was skipped, and the reason says so)."""
     bad = [c for c in checks if not c.ok]
-    mode = str((data.get("bounds") or {}).get("mode"))
+    mode = str(lookup_or(data, "bounds.mode"))
     ratio = attained_ratio(data)
     if bad:
         c = bad[0]

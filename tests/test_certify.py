@@ -148,9 +148,12 @@ def test_certify_does_not_import_later_stages():
     mods = {n.module for n in ast.walk(ast.parse(src)) if isinstance(n, ast.ImportFrom)}
     mods |= {a.name for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Import)
              for a in n.names}
-    assert not mods & {"cvxpy", "synthesis", "design", ".synthesis", ".design"}
-    # prove: the independent interval prover (sympy + flint, no solver, no CasADi)
-    assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "numpy", "prove"}
+    assert not mods & {"cvxpy", "casadi", "synthesis", "bounds", ".synthesis", ".bounds"}
+    # prove: the independent interval prover (sympy + flint, no solver, no CasADi); design: the
+    # record's tree accessor (it imports no stage at module level, tests/test_architecture.py);
+    # options: the option table (modes)
+    assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "numpy", "prove",
+                               "design", "options"}
 
 
 # ----------------------------------------------------------------------------- record checks
@@ -399,7 +402,7 @@ def test_norm_bounds_of_a_slab_enclose_sampled_points():
     for theta in (np.array([1.0, 0.0, 0.0]), np.array([0.0, -2.0, 0.0]),
                   np.array([1.0, 1.0, 0.5])):
         for lo, hi in ((1.0, 2.5), (-3.0, -0.5), (-1.0, 1.0)):
-            rmin, rmax = certify._radii(theta, lo, hi, lower, upper)
+            rmin, rmax = certify.slab_radii(theta, lo, hi, lower, upper)
             x = rng.uniform(lower, upper, size=(20000, 3))
             s = x @ theta
             x = x[(s >= lo) & (s <= hi)]
@@ -412,9 +415,10 @@ def test_brackets_alone_cover_the_papers_split_and_nothing_below_it():
     proved by the brackets; 0.9 of it fails at the kink r = A / R."""
     s = committed("chua")["slabs"][0]
     R, A = s["error_ratio"]["upper"], s["error_abs"]["upper"]
-    rmin, rmax = certify._radii(np.array([1.0, 0, 0, 0]), s["lower"], s["upper"],
+    rmin, rmax = certify.slab_radii(np.array([1.0, 0, 0, 0]), s["lower"], s["upper"],
                                 np.full(4, -5.0), np.array([5.0, 5.0, 5.0, 50.0]))
     assert rmin == pytest.approx(-s["upper"]) and rmin <= A / R <= rmax
-    assert certify._covered(s, R / 2, A / 2, rmin, rmax)
-    assert certify._covered(s, 0.0, A, rmin, rmax) and certify._covered(s, R, 0.0, rmin, rmax)
-    assert not certify._covered(s, 0.45 * R, 0.45 * A, rmin, rmax)
+    assert certify.brackets_cover(s, R / 2, A / 2, rmin, rmax)
+    assert certify.brackets_cover(s, 0.0, A, rmin, rmax)
+    assert certify.brackets_cover(s, R, 0.0, rmin, rmax)
+    assert not certify.brackets_cover(s, 0.45 * R, 0.45 * A, rmin, rmax)

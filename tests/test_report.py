@@ -42,9 +42,9 @@ def test_report_content_links_and_determinism(tmp_path):
         assert not link.startswith("/") and (tmp_path / "a" / link).is_file(), link
     # PALM, gains and S come from the design.
     for s in d.slabs:
-        assert report._mat(s.A) in text and report._mat(s.B) in text
-        assert report._mat(s.K) in text
-    assert report._mat(d.S) in text
+        assert report.fmat(s.A) in text and report.fmat(s.B) in text
+        assert report.fmat(s.K) in text
+    assert report.fmat(d.S) in text
     assert "[0, 1; 19.6, 0]" in text and "[0; -0.333333]" in text
     # The certificate table has a row per stored check, and the numpy re-check rejects the
     # fixture's hand-made certificate (it is not one).
@@ -58,7 +58,7 @@ def test_report_content_links_and_determinism(tmp_path):
     assert f"({deg:.6g} deg)" in text
     # Events of the runs, Monte Carlo fractions, code sizes, extra sections.
     r88 = runs["paper-88deg"]
-    assert f"{report._g(r88.left_region['time'])} s (x1 upper)" in text
+    assert f"{report.fnum(r88.left_region['time'])} s (x1 upper)" in text
     assert "| inside |" in text and "Every start inside the certified set" in text
     assert "| c/pendulum.c | 14 | 2 |" in text and "design.json |" not in text
     assert "## Notes" in text and "hello" in text

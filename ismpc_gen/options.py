@@ -1,0 +1,149 @@
+"""The ``[design]`` options in one table: default, allowed values, meaning, paper or extension.
+
+Every stage reads options from here: :mod:`ismpc_gen.spec` (validation and the defaults of
+:class:`~ismpc_gen.spec.DesignOptions`), :mod:`ismpc_gen.synthesis` (the option names it
+checks), :mod:`ismpc_gen.cli` (choices and help text) and :mod:`ismpc_gen.certify` (the bounds
+modes). This module imports nothing of the package, so any stage may use it.
+
+``kind`` says how a spec value is validated:
+
+- ``"number"``: a finite number, further restricted by ``check`` (``"positive"``,
+  ``"nonnegative"`` or ``"unit"``, i.e. in (0, 1]);
+- ``"choice"``: one of ``choices``;
+- ``"bool"``: true or false;
+- ``"count"``: a whole number from 0 to :data:`MAX_COUNT`;
+- ``"bounds"``: one of :data:`BOUNDS_WORDS` or a table ``{ eps_f0, eps_f, eps_g }`` (mode
+  ``"explicit"``, which also sets ``eps``);
+- ``"offsets"``, ``"variable"``: checked against the plant (per-slab offsets; a state or
+  input name);
+- ``"derived"``: not a spec key (``eps`` comes from ``bounds``; ``given`` lists the keys the
+  spec set).
+
+The bounds-stage module (:mod:`ismpc_gen.bounds`) still spells its own mode and split names; they
+are the ``choices`` of ``bounds`` and ``eps_split`` here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+PAPER = "paper"
+EXTENSION = "extension"
+MAX_COUNT = 10
+
+
+@dataclass(frozen=True)
+class Option:
+    """One ``[design]`` option: its name, default, validation, meaning and origin."""
+
+    name: str
+    default: Any
+    kind: str
+    meaning: str
+    origin: str = EXTENSION               # PAPER: a feature of the paper; EXTENSION: ours
+    choices: tuple[str, ...] = ()         # allowed values ("choice", "bounds")
+    check: str = ""                       # number restriction: positive | nonnegative | unit
+
+    @property
+    def spec_key(self) -> bool:
+        """Whether a spec may set it in ``[design]``."""
+        return self.kind != "derived"
+
+
+#: Every option, in :class:`~ismpc_gen.spec.DesignOptions` field order.
+OPTIONS: tuple[Option, ...] = (
+    Option("gamma", 1.0, "number", "gain of the unit-vector term of the law (eq. cont)",
+           PAPER, check="positive"),
+    Option("delta", 0.02, "number", "smoothing of the sign: s/(||s|| + delta) (eq. cont)",
+           PAPER, check="positive"),
+    Option("sample_time", 0.001, "number", "sample time of the generated controller, s",
+           PAPER, check="positive"),
+    Option("bounds", "certified", "bounds",
+           "eps source: interval-certified, the paper's vertex sampling, or explicit values",
+           EXTENSION, choices=("certified", "sampled", "explicit")),
+    Option("eps", None, "derived", "(eps_f0, eps_f, eps_g) when bounds is explicit"),
+    Option("offsets", None, "offsets", "per-slab input offsets D_i (length m each)"),
+    Option("eps_split", "search", "choice",
+           "how (eps_f, eps_g) is chosen: searched, trade-off, or the paper's half split "
+           "(eq. norm11)", EXTENSION, choices=("search", "tradeoff", "paper")),
+    Option("eps_weight", None, "number", "R in 'minimise eps_f R + eps_g' (tradeoff)",
+           check="positive"),
+    Option("per_slab_eps", True, "bool", "per-slab eps pairs in Theorem 2 (sound)"),
+    Option("gain_bound", None, "number", "bound on ||K_i|| in scaled coordinates",
+           check="positive"),
+    Option("decay_rate", 0.0, "number", "Lemma 1 decay rate (searched unless given)",
+           check="nonnegative"),
+    Option("margin", 1e-6, "number", "strict LMIs are solved and checked as <= -margin I",
+           check="positive"),
+    Option("input_speed", None, "number", "minimum input-loop speed (Lemma 1 -> Theorem 2)",
+           check="positive"),
+    Option("refine_limit", 3, "count", "Algorithm 2 step 4: most (adaptive) slab refinements",
+           PAPER),
+    Option("invariant_set", True, "bool",
+           "certify a set of initial states (Remark 3.1 made explicit)"),
+    Option("sliding_form", "paper", "choice",
+           "Theorem 2 as printed (eq. lmi2) or the exact sliding-motion form",
+           PAPER, choices=("paper", "exact")),
+    Option("uncertain_rows", "auto", "choice",
+           "error channel: only rows of f with PALM error, or all rows (the paper)",
+           choices=("auto", "all")),
+    Option("coupling", "auto", "choice", "Lemma 1 -> Theorem 2 speed coupling on failure",
+           choices=("auto", "none")),
+    Option("speed_limit", None, "number", "closed-loop eigenvalues within this radius",
+           check="positive"),
+    Option("alternations", 0, "count", "K-step/P-step alternations (opt-in)"),
+    Option("search", True, "bool", "the design search (README, 'Design search')"),
+    Option("condition_bound", None, "number", "Lemma 1: c I <= W_z <= I (searched if unset)",
+           check="unit"),
+    Option("budget", 0.0, "number", "seconds the search may go on to enlarge the set",
+           check="nonnegative"),
+    Option("region", "given", "choice", "the spec's box, or search its largest scaling",
+           choices=("given", "search")),
+    Option("region_objective", "", "variable", "region search: maximise the set along it"),
+    Option("given", (), "derived", "the [design] keys the spec set explicitly"),
+)
+
+BY_NAME: dict[str, Option] = {o.name: o for o in OPTIONS}
+
+#: The bounds modes, in the order certified, sampled, explicit.
+BOUNDS_MODES: tuple[str, ...] = BY_NAME["bounds"].choices
+#: The bounds modes by name.
+CERTIFIED, SAMPLED, EXPLICIT = BOUNDS_MODES
+#: The modes a spec may name as a word (explicit is given as a table of values).
+BOUNDS_WORDS: tuple[str, ...] = BOUNDS_MODES[:2]
+
+
+def default(name: str) -> Any:
+    """The default of option ``name``."""
+    return BY_NAME[name].default
+
+
+def choices(name: str) -> tuple[str, ...]:
+    """The allowed values of option ``name`` (empty for a non-choice option)."""
+    return BY_NAME[name].choices
+
+
+def names(kind: str) -> tuple[str, ...]:
+    """The options of one ``kind``, in table order."""
+    return tuple(o.name for o in OPTIONS if o.kind == kind)
+
+
+def spec_keys() -> frozenset[str]:
+    """Every key a spec's ``[design]`` table may hold."""
+    return frozenset(o.name for o in OPTIONS if o.spec_key)
+
+
+def table_rows() -> list[tuple[str, str, str, str, str]]:
+    """``(name, default, allowed, origin, meaning)`` per spec key, for documentation."""
+    rows = []
+    for o in OPTIONS:
+        if not o.spec_key:
+            continue
+        allowed = " | ".join(o.choices) if o.choices else {
+            "positive": "> 0", "nonnegative": ">= 0", "unit": "(0, 1]"}.get(
+            o.check, {"bool": "true | false", "count": f"0..{MAX_COUNT}",
+                      "number": "number", "offsets": "per slab", "variable": "a variable"
+                      }.get(o.kind, ""))
+        rows.append((o.name, repr(o.default), allowed, o.origin, o.meaning))
+    return rows
