@@ -37,16 +37,20 @@ class DesignFileError(InputError):
 class InfeasibleError(IsmpcError):
     """An LMI problem has no certified solution.
 
-    ``table`` is a list of ``(label, slab, max_eig)`` rows for the per-LMI report.
+    ``table`` is a list of ``(label, slab, max_eig)`` rows for the per-LMI report;
+    ``attempts`` the design search's lines; ``fastest`` the largest closed-loop eigenvalue
+    modulus of the gains when Lemma 1 held and Theorem 2 failed (the synthesis stage sets it
+    to couple the two; None otherwise).
     """
 
     exit_code = 3
 
     def __init__(self, message: str, *, table=None, field: str | None = None,
-                 hint: str | None = None, attempts=None):
+                 hint: str | None = None, attempts=None, fastest: float | None = None):
         super().__init__(message, field=field, hint=hint)
         self.table = list(table or [])
         self.attempts = list(attempts or [])
+        self.fastest: float | None = fastest
 
 
 class ToolchainError(IsmpcError):

@@ -23,39 +23,41 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from . import expr as _expr
+from . import options as _opt
 from .errors import SpecError
 
 
 @dataclass(frozen=True)
 class DesignOptions:
-    """The ``[design]`` table. Synthesis-specific knobs have documented defaults."""
+    """The ``[design]`` table. Defaults, allowed values and meanings are
+    :data:`ismpc_gen.options.OPTIONS` (one table, read here and by every stage)."""
 
-    gamma: float = 1.0
-    delta: float = 0.02
-    sample_time: float = 0.001
-    bounds: str = "certified"                       # "certified" | "sampled" | "explicit"
-    eps: tuple[float, float, float] | None = None    # (eps_f0, eps_f, eps_g) when explicit
-    offsets: tuple[tuple[float, ...], ...] | None = None   # per slab, length m each
-    eps_split: str = "search"                       # "search" | "tradeoff" | "paper" (eq. norm11)
-    eps_weight: float | None = None                 # R in "minimise eps_f R + eps_g" (tradeoff)
-    per_slab_eps: bool = True                       # extension (sound): per-slab eps in Thm 2
-    gain_bound: float | None = None                 # bound on ||K_i|| in scaled coordinates
-    decay_rate: float = 0.0                         # Lemma 1 decay rate (searched unless given)
-    margin: float = 1e-6                            # strict LMIs as <= -margin * I
-    input_speed: float | None = None                # minimum input-loop speed (Lemma 1 -> Thm 2)
-    refine_limit: int = 3                           # Algorithm 2 step 4: max (adaptive) refinements
-    invariant_set: bool = True                      # certified set of initial states
-    sliding_form: str = "paper"                     # Theorem 2: "paper" (eq. lmi2) | "exact"
-    uncertain_rows: str = "auto"                    # "auto" (rows of f with error only) | "all"
-    coupling: str = "auto"                          # Lemma 1 -> Theorem 2: "auto" | "none"
-    speed_limit: float | None = None                # closed-loop eigenvalues within this radius
-    alternations: int = 0                           # K-step/P-step alternations (opt-in)
-    search: bool = True                             # the design search (README, "Design search")
-    condition_bound: float | None = None            # Lemma 1: c I <= W_z <= I (searched if unset)
-    budget: float = 0.0                             # seconds the search may go on (larger set)
-    region: str = "given"                           # "given" | "search" (ismpc_gen.region)
-    region_objective: str = ""                      # region search: maximise the set along it
-    given: tuple[str, ...] = ()                     # the [design] keys the spec set explicitly
+    gamma: float = _opt.default("gamma")
+    delta: float = _opt.default("delta")
+    sample_time: float = _opt.default("sample_time")
+    bounds: str = _opt.default("bounds")                         # one of options.BOUNDS_MODES
+    eps: tuple[float, float, float] | None = _opt.default("eps")  # (eps_f0, eps_f, eps_g)
+    offsets: tuple[tuple[float, ...], ...] | None = _opt.default("offsets")   # per slab
+    eps_split: str = _opt.default("eps_split")
+    eps_weight: float | None = _opt.default("eps_weight")
+    per_slab_eps: bool = _opt.default("per_slab_eps")
+    gain_bound: float | None = _opt.default("gain_bound")
+    decay_rate: float = _opt.default("decay_rate")
+    margin: float = _opt.default("margin")
+    input_speed: float | None = _opt.default("input_speed")
+    refine_limit: int = _opt.default("refine_limit")
+    invariant_set: bool = _opt.default("invariant_set")
+    sliding_form: str = _opt.default("sliding_form")
+    uncertain_rows: str = _opt.default("uncertain_rows")
+    coupling: str = _opt.default("coupling")
+    speed_limit: float | None = _opt.default("speed_limit")
+    alternations: int = _opt.default("alternations")
+    search: bool = _opt.default("search")
+    condition_bound: float | None = _opt.default("condition_bound")
+    budget: float = _opt.default("budget")
+    region: str = _opt.default("region")
+    region_objective: str = _opt.default("region_objective")
+    given: tuple[str, ...] = _opt.default("given")   # the [design] keys the spec set explicitly
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,16 +118,10 @@ GENERATED_NAMES = frozenset({"math", "Controller"})
 
 _TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design"}
 _PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
-_DESIGN_NUMBERS = {"gamma", "delta", "sample_time", "gain_bound", "decay_rate", "margin",
-                   "input_speed", "speed_limit", "eps_weight", "condition_bound", "budget"}
+_DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
-_DESIGN_CHOICES = {"eps_split": ("search", "tradeoff", "paper"),
-                   "sliding_form": ("paper", "exact"),
-                   "uncertain_rows": ("auto", "all"), "coupling": ("auto", "none"),
-                   "region": ("given", "search")}
-_DESIGN_KEYS = _DESIGN_NUMBERS | set(_DESIGN_CHOICES) | {
-    "bounds", "offsets", "per_slab_eps", "refine_limit", "invariant_set", "alternations",
-    "search", "region_objective"}
+_DESIGN_CHOICES = {k: _opt.choices(k) for k in _opt.names("choice")}
+_DESIGN_KEYS = set(_opt.spec_keys())
 
 
 def example_path(name: str) -> Path | None:
@@ -478,20 +474,20 @@ class _Validator:
             v = des[key]
             if not _is_number(v) or not math.isfinite(v):
                 raise SpecError(f"must be a finite number, got {v!r}", field=f"design.{key}")
-            if key in ("gamma", "delta", "sample_time", "gain_bound", "margin", "input_speed",
-                       "speed_limit", "eps_weight"):
-                if not v > 0:
-                    raise SpecError(f"must be positive, got {v!r}", field=f"design.{key}")
-            if key in ("decay_rate", "budget") and v < 0:
+            check = _opt.BY_NAME[key].check
+            if check == "positive" and not v > 0:
+                raise SpecError(f"must be positive, got {v!r}", field=f"design.{key}")
+            if check == "nonnegative" and v < 0:
                 raise SpecError(f"must be >= 0, got {v!r}", field=f"design.{key}")
-            if key == "condition_bound" and not 0 < v <= 1:
-                raise SpecError(f"must be in (0, 1], got {v!r}", field="design.condition_bound")
+            if check == "unit" and not 0 < v <= 1:
+                raise SpecError(f"must be in (0, 1], got {v!r}", field=f"design.{key}")
             kw[key] = float(v)
         if "bounds" in des:
             b = des["bounds"]
             if isinstance(b, str):
-                if b not in ("certified", "sampled"):
-                    raise SpecError(f"must be \"certified\", \"sampled\" or a table "
+                if b not in _opt.BOUNDS_WORDS:
+                    words = ", ".join(f'"{w}"' for w in _opt.BOUNDS_WORDS)
+                    raise SpecError(f"must be {words} or a table "
                                     f"{{ eps_f0, eps_f, eps_g }}, got {b!r}", field="design.bounds")
                 kw["bounds"] = b
             elif isinstance(b, dict):
@@ -509,7 +505,7 @@ class _Validator:
                         raise SpecError(f"must be a finite number >= 0, got {v!r}",
                                         field=f"design.bounds.{key}")
                     vals.append(float(v))
-                kw["bounds"] = "explicit"
+                kw["bounds"] = _opt.EXPLICIT
                 kw["eps"] = tuple(vals)
             else:
                 raise SpecError("must be a string or a table", field="design.bounds")
@@ -519,16 +515,17 @@ class _Validator:
                     choices = " or ".join(f'"{a}"' for a in allowed)
                     raise SpecError(f"must be {choices}, got {des[key]!r}", field=f"design.{key}")
                 kw[key] = des[key]
-        for key in ("per_slab_eps", "invariant_set", "search"):
+        for key in _opt.names("bool"):
             if key in des:
                 if not isinstance(des[key], bool):
                     raise SpecError("must be true or false", field=f"design.{key}")
                 kw[key] = des[key]
-        for key in ("refine_limit", "alternations"):
+        for key in _opt.names("count"):
             if key in des:
                 r = des[key]
-                if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= 10:
-                    raise SpecError(f"must be a whole number from 0 to 10, got {r!r}",
+                if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= _opt.MAX_COUNT:
+                    raise SpecError(f"must be a whole number from 0 to {_opt.MAX_COUNT}, "
+                                    f"got {r!r}",
                                     field=f"design.{key}")
                 kw[key] = r
         if "offsets" in des:

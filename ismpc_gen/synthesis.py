@@ -63,6 +63,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import certify
+from . import options as _opt
 from .bounds import Bounds
 from .certify import LmiCheck
 from .errors import InfeasibleError, InputError
@@ -145,11 +146,14 @@ class Synthesis:
 
 # ----------------------------------------------------------------------------- options
 
-_FORMS = ("paper", "exact")
+_FORMS = _opt.choices("sliding_form")
 
 
 @dataclass(frozen=True)
 class _Opts:
+    """The options synthesis reads, taken from :class:`~ismpc_gen.spec.DesignOptions` (whose
+    defaults and allowed values are :data:`ismpc_gen.options.OPTIONS`)."""
+
     margin: float
     decay_rate: float
     gain_bound: float | None
@@ -164,43 +168,39 @@ class _Opts:
     offsets: tuple[tuple[float, ...], ...] | None
     gamma: float
     delta: float
-    condition_bound: float | None = None
-    search: bool = False
-    budget: float = 0.0
-    eps_split: str = "paper"
-    given: tuple[str, ...] = ()
+    condition_bound: float | None
+    search: bool
+    budget: float
+    eps_split: str
+    given: tuple[str, ...]
 
 
 def _options(opts) -> _Opts:
-    g = getattr
-    form = str(g(opts, "sliding_form", "paper"))
+    """Check the options synthesis relies on and gather them (``opts``: DesignOptions)."""
+    form = str(opts.sliding_form)
     if form not in _FORMS:
         raise InputError(f"unknown sliding_form {form!r}, expected one of {_FORMS}",
                          field="design.sliding_form")
-    rows_mode = str(g(opts, "uncertain_rows", "all"))
-    if rows_mode not in ("all", "auto"):
+    rows_mode = str(opts.uncertain_rows)
+    if rows_mode not in _opt.choices("uncertain_rows"):
         raise InputError(f"unknown uncertain_rows {rows_mode!r}, expected 'all' or 'auto'",
                          field="design.uncertain_rows")
-    coupling = str(g(opts, "coupling", "auto"))
-    if coupling not in ("auto", "none"):
+    coupling = str(opts.coupling)
+    if coupling not in _opt.choices("coupling"):
         raise InputError(f"unknown coupling {coupling!r}, expected 'auto' or 'none'",
                          field="design.coupling")
-    margin = float(g(opts, "margin", 1e-6))
+    margin = float(opts.margin)
     if not margin > 0:
         raise InputError(f"margin must be positive, got {margin!r}", field="design.margin")
-    return _Opts(margin=margin, decay_rate=float(g(opts, "decay_rate", 0.0) or 0.0),
-                 gain_bound=g(opts, "gain_bound", None), input_speed=g(opts, "input_speed", None),
-                 speed_limit=g(opts, "speed_limit", None),
-                 per_slab_eps=bool(g(opts, "per_slab_eps", False)),
-                 invariant_set=bool(g(opts, "invariant_set", True)), form=form,
-                 rows_mode=rows_mode, coupling=coupling,
-                 alternations=int(g(opts, "alternations", 0)),
-                 offsets=g(opts, "offsets", None), gamma=float(g(opts, "gamma", 1.0)),
-                 delta=float(g(opts, "delta", 0.02)),
-                 condition_bound=g(opts, "condition_bound", None),
-                 search=bool(g(opts, "search", False)), budget=float(g(opts, "budget", 0.0)),
-                 eps_split=str(g(opts, "eps_split", "paper")),
-                 given=tuple(g(opts, "given", ())))
+    return _Opts(margin=margin, decay_rate=float(opts.decay_rate or 0.0),
+                 gain_bound=opts.gain_bound, input_speed=opts.input_speed,
+                 speed_limit=opts.speed_limit, per_slab_eps=bool(opts.per_slab_eps),
+                 invariant_set=bool(opts.invariant_set), form=form, rows_mode=rows_mode,
+                 coupling=coupling, alternations=int(opts.alternations), offsets=opts.offsets,
+                 gamma=float(opts.gamma), delta=float(opts.delta),
+                 condition_bound=opts.condition_bound, search=bool(opts.search),
+                 budget=float(opts.budget), eps_split=str(opts.eps_split),
+                 given=tuple(opts.given))
 
 
 # ----------------------------------------------------------------------------- context
@@ -692,8 +692,8 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
             f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
             f"with eps_f0={bounds.eps_f0.value:.4g}, eps_f={bounds.eps_f.value:.4g}, "
             f"eps_g={bounds.eps_g.value:.4g} ({bounds.mode})",
-            table=table, hint=_hint(table, o, bounds.mode), attempts=log)
-        exc.fastest = euler_dt(_phys_K(ctx, Kz), palm)[0]
+            table=table, hint=_hint(table, o, bounds.mode), attempts=log,
+            fastest=euler_dt(_phys_K(ctx, Kz), palm)[0])
         raise exc
     log.append(f"{label}: designed")
     return res
@@ -762,7 +762,7 @@ def _coupled(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
     try:
         return _attempt(bounds, o, solver, progress, log)
     except InfeasibleError as exc:
-        fastest = getattr(exc, "fastest", None)
+        fastest = exc.fastest
         if not auto or not fastest:   # no coupling asked for, or Lemma 1 itself failed
             raise
         first = exc
