@@ -1,0 +1,190 @@
+"""The import graph of ``ismpc_gen``: which stage may import which.
+
+Imports are read with :mod:`ast` from every module under ``ismpc_gen/`` (a module may be a file
+``ismpc_gen/x.py`` or a package ``ismpc_gen/x/`` with submodules: both are the component
+``x``), function-level (lazy) imports included. The pipeline is
+
+    spec -> model -> bounds -> synthesis -> design -> simulate -> render -> verify
+
+and no stage imports a later one. ``backends`` (code-generation back ends) counts as
+``render``. Beside the pipeline: the independent checker (``certify``, ``prove``, ``verdict``)
+imports no solver and neither the bounds nor the synthesis stage, not even through
+module-level imports of the modules it uses; the code side (``render``, ``verify``) reads the
+design record only; nothing imports ``cli``; cvxpy is the synthesis stage's and CasADi the
+bounds stage's and the simulator's (and the benchmark harness's).
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+PKG = ROOT / "ismpc_gen"
+
+PIPELINE = ("spec", "model", "bounds", "synthesis", "design", "simulate", "render", "verify")
+ALIASES = {"backends": "render"}            # a component that ranks as another stage
+CHECKER = ("certify", "prove", "verdict")
+SOLVERS = {"cvxpy", "casadi"}
+CODE_SIDE = ("render", "backends", "verify")
+CODE_SIDE_FORBIDDEN = {"synthesis", "bounds", "model", "region", "cvxpy", "casadi"}
+#: Where each external heavy dependency may be imported (component names).
+ALLOWED_USERS = {"cvxpy": {"synthesis", "region"}, "casadi": {"bounds", "simulate", "bench"}}
+
+
+def _component(module: str) -> str:
+    """``ismpc_gen.bounds.core`` -> ``bounds``; ``cvxpy.atoms`` -> ``cvxpy``."""
+    parts = module.split(".")
+    if parts[0] == "ismpc_gen":
+        return parts[1] if len(parts) > 1 else "ismpc_gen"
+    return parts[0]
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> list[tuple[str, bool]]:
+    """``(absolute module, at module level)`` for every import statement of a file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    top = set()
+    for stmt in tree.body:                       # module level: not inside a def or class
+        stack = [stmt]
+        while stack:
+            node = stack.pop()
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                continue
+            top.add(id(node))
+            stack.extend(ast.iter_child_nodes(node))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            mods = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                stem = ".".join(base + ([node.module] if node.module else []))
+                mods = [stem] if node.module else [f"{stem}.{a.name}" for a in node.names]
+            else:
+                mods = [node.module]
+        else:
+            continue
+        out += [(m, id(node) in top) for m in mods]
+    return out
+
+
+def _graph() -> dict[str, list[tuple[str, str, bool]]]:
+    """component -> [(imported component, importing file, module level)]."""
+    graph: dict[str, list[tuple[str, str, bool]]] = {}
+    for path in sorted(PKG.rglob("*.py")):
+        comp = _component(_module_name(path))
+        rel = str(path.relative_to(ROOT))
+        for mod, level in _imports(path):
+            graph.setdefault(comp, []).append((_component(mod), rel, level))
+    return graph
+
+
+GRAPH = _graph()
+
+
+def _edges(comp: str, *, module_level_only: bool = False) -> set[str]:
+    return {dep for dep, _, top in GRAPH.get(comp, []) if top or not module_level_only} - {comp}
+
+
+def _where(comp: str, dep: str) -> list[str]:
+    return sorted({f for d, f, _ in GRAPH.get(comp, []) if d == dep})
+
+
+def _closure(comp: str) -> set[str]:
+    """Every component reached from ``comp`` by module-level imports (what ``import`` loads)."""
+    seen, todo = set(), [comp]
+    while todo:
+        c = todo.pop()
+        for dep in _edges(c, module_level_only=True):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return seen
+
+
+def _rank(comp: str) -> int | None:
+    comp = ALIASES.get(comp, comp)
+    return PIPELINE.index(comp) if comp in PIPELINE else None
+
+
+def test_the_graph_is_read():
+    assert {"spec", "model", "bounds", "synthesis", "design", "certify", "render"} <= set(GRAPH)
+    assert "design" in _edges("render") and "bounds" in _edges("synthesis")
+
+
+@pytest.mark.parametrize("comp", CHECKER)
+def test_the_checker_imports_no_solver_and_no_earlier_stage(comp):
+    bad = _edges(comp) & ({"synthesis", "bounds", "region"} | SOLVERS)
+    assert not bad, {d: _where(comp, d) for d in bad}
+    reached = _closure(comp) & ({"synthesis", "bounds", "region", "model"} | SOLVERS)
+    assert not reached, f"importing {comp} loads {sorted(reached)}"
+
+
+def test_importing_the_checker_loads_no_stage_at_run_time():
+    code = ("import sys; import ismpc_gen.certify, ismpc_gen.verdict, ismpc_gen.prove; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('cvxpy', 'casadi') or "
+            "m.startswith(('ismpc_gen.synthesis', 'ismpc_gen.bounds', 'ismpc_gen.model', "
+            "'ismpc_gen.region'))]; print(' '.join(bad))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""}, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
+
+
+@pytest.mark.parametrize("comp", CODE_SIDE)
+def test_the_code_side_reads_the_design_record_only(comp):
+    bad = _edges(comp) & CODE_SIDE_FORBIDDEN
+    assert not bad, {d: _where(comp, d) for d in bad}
+
+
+def test_nothing_imports_the_cli():
+    users = sorted(c for c in GRAPH if c != "cli" and "cli" in _edges(c))
+    assert not users, {c: _where(c, "cli") for c in users}
+
+
+def test_bounds_does_not_import_synthesis():
+    assert not _edges("bounds") & {"synthesis", "region"}, _where("bounds", "synthesis")
+
+
+def test_no_stage_imports_a_later_stage():
+    bad = {}
+    for comp in GRAPH:
+        r = _rank(comp)
+        if r is None:
+            continue
+        later = {d for d in _edges(comp) if _rank(d) is not None and _rank(d) > r}
+        if later:
+            bad[comp] = {d: _where(comp, d) for d in later}
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("lib", sorted(ALLOWED_USERS))
+def test_solver_libraries_stay_in_their_stages(lib):
+    users = {c for c in GRAPH if lib in _edges(c)}
+    assert users <= ALLOWED_USERS[lib], {c: _where(c, lib) for c in users - ALLOWED_USERS[lib]}
+
+
+def test_design_record_imports_no_stage_at_module_level():
+    """certify walks the tree with design.lookup: design must stay light to import."""
+    assert not _edges("design", module_level_only=True) & ({"bounds", "synthesis", "verdict"}
+                                                           | SOLVERS)
+
+
+def test_options_is_a_leaf():
+    assert not {d for d in _edges("options") if d in GRAPH}
