@@ -230,91 +230,15 @@ class _Validator:
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="spec",
                             hint=f"Known keys: {', '.join(sorted(_TOP_KEYS))}")
-        name = d.get("name")
-        if name is None:
-            raise SpecError("missing", field="name")
-        if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", name):
-            raise SpecError(f"{name!r} must be a lowercase identifier ([a-z][a-z0-9_]*, at most "
-                            "32 characters): it becomes the C/Python prefix", field="name")
-        if name in C_KEYWORDS or name in PY_KEYWORDS:
-            raise SpecError(f"{name!r} is a C or Python keyword", field="name")
+        name = self.system_name()
         states = self.name_list("states")
         inputs = self.name_list("inputs")
-        seen: dict[str, str] = {}
-        upper: dict[str, str] = {}
-        for field, names in (("states", states), ("inputs", inputs)):
-            for k, nm in enumerate(names):
-                if nm in seen:
-                    raise SpecError(f"duplicate name {nm!r} (also in {seen[nm]})",
-                                    field=f"{field}[{k}]")
-                if nm.upper() in upper:
-                    raise SpecError(f"{nm!r} and {upper[nm.upper()]!r} give the same generated "
-                                    f"C macro {name.upper()}_ISMPC_IDX_{nm.upper()}",
-                                    field=f"{field}[{k}]")
-                seen[nm] = field
-                upper[nm.upper()] = nm
+        seen = self.distinct_names(name, states, inputs)
         symbols = tuple(sp.Symbol(s, real=True) for s in states + inputs)
         symmap = dict(zip(states + inputs, symbols))
-
-        # parameters, in order, each may use earlier ones
-        params = self.table("parameters", required=False)
-        pvals: dict[str, sp.Expr] = {}
-        pexprs: list[tuple[str, str]] = []
-        pfloats: list[tuple[str, float]] = []
-        for pname, pval in params.items():
-            field = f"parameters.{pname}"
-            self.check_name(pname, field)
-            if pname in seen:
-                raise SpecError(f"duplicate name {pname!r} (also in {seen[pname]})", field=field)
-            if isinstance(pval, (dict, list)):
-                raise SpecError("must be a number or an expression string", field=field)
-            e = _expr.parse(pval, pvals, field=field)
-            v = self.number(pval, field, pvals)
-            seen[pname] = "parameters"
-            pvals[pname] = e
-            pexprs.append((pname, pval if isinstance(pval, str) else repr(pval)))
-            pfloats.append((pname, v))
-
-        # dynamics
-        dyn = self.table("dynamics")
-        for key in dyn:
-            if key not in states:
-                raise SpecError(f"{key!r} is not a state", field=f"dynamics.{key}",
-                                hint="There must be one entry per state")
-        names = {**pvals, **symmap}
-        dynamics, dyn_text = [], []
-        for s in states:
-            field = f"dynamics.{s}"
-            if s not in dyn:
-                raise SpecError("missing (one expression per state)", field=field)
-            val = dyn[s]
-            if isinstance(val, (dict, list)):
-                raise SpecError("must be an expression string", field=field)
-            dynamics.append(_expr.parse(val, names, field=field))
-            dyn_text.append(val if isinstance(val, str) else repr(val))
-
-        # region
-        reg = self.table("region")
-        for key in reg:
-            if key not in symmap:
-                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}")
-        lower, upper = [], []
-        for v in states + inputs:
-            field = f"region.{v}"
-            if v not in reg:
-                raise SpecError("missing bound [lower, upper]", field=field)
-            b = reg[v]
-            if not isinstance(b, list) or len(b) != 2:
-                raise SpecError(f"must be [lower, upper], got {b!r}", field=field)
-            lo = self.number(b[0], field + "[0]", pvals)
-            hi = self.number(b[1], field + "[1]", pvals)
-            if not lo < hi:
-                raise SpecError(f"lower {lo:.6g} >= upper {hi:.6g}", field=field)
-            if not lo < 0 < hi:
-                raise SpecError(f"[{lo:.6g}, {hi:.6g}] does not contain 0 in its interior",
-                                field=field, hint="The origin must lie inside X x U")
-            lower.append(lo)
-            upper.append(hi)
+        pvals, pexprs, pfloats = self.parameters(seen)
+        dynamics, dyn_text = self.dynamics(states, {**pvals, **symmap})
+        lower, upper = self.region(states + inputs, symmap, pvals)
         lo_a, hi_a = np.array(lower), np.array(upper)
 
         _check_dynamics(dynamics, symbols, lo_a, hi_a, states)
@@ -334,6 +258,103 @@ class _Validator:
             design=design, source=self.text, source_sha256=digest, origin=self.origin,
         )
 
+    def system_name(self) -> str:
+        """``name``: a lowercase identifier, not a keyword (it becomes the code's prefix)."""
+        name = self.d.get("name")
+        if name is None:
+            raise SpecError("missing", field="name")
+        if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", name):
+            raise SpecError(f"{name!r} must be a lowercase identifier ([a-z][a-z0-9_]*, at most "
+                            "32 characters): it becomes the C/Python prefix", field="name")
+        if name in C_KEYWORDS or name in PY_KEYWORDS:
+            raise SpecError(f"{name!r} is a C or Python keyword", field="name")
+        return name
+
+    @staticmethod
+    def distinct_names(name: str, states, inputs) -> dict[str, str]:
+        """State and input names are distinct, also as upper-case C macros. Returns name ->
+        the key that declared it."""
+        seen: dict[str, str] = {}
+        upper: dict[str, str] = {}
+        for field, names in (("states", states), ("inputs", inputs)):
+            for k, nm in enumerate(names):
+                if nm in seen:
+                    raise SpecError(f"duplicate name {nm!r} (also in {seen[nm]})",
+                                    field=f"{field}[{k}]")
+                if nm.upper() in upper:
+                    raise SpecError(f"{nm!r} and {upper[nm.upper()]!r} give the same generated "
+                                    f"C macro {name.upper()}_ISMPC_IDX_{nm.upper()}",
+                                    field=f"{field}[{k}]")
+                seen[nm] = field
+                upper[nm.upper()] = nm
+        return seen
+
+    def parameters(self, seen: dict[str, str]):
+        """``[parameters]`` in order, each may use earlier ones: (SymPy values, expression
+        texts, float values). ``seen`` gains the parameter names."""
+        params = self.table("parameters", required=False)
+        pvals: dict[str, sp.Expr] = {}
+        pexprs: list[tuple[str, str]] = []
+        pfloats: list[tuple[str, float]] = []
+        for pname, pval in params.items():
+            field = f"parameters.{pname}"
+            self.check_name(pname, field)
+            if pname in seen:
+                raise SpecError(f"duplicate name {pname!r} (also in {seen[pname]})", field=field)
+            if isinstance(pval, (dict, list)):
+                raise SpecError("must be a number or an expression string", field=field)
+            e = _expr.parse(pval, pvals, field=field)
+            v = self.number(pval, field, pvals)
+            seen[pname] = "parameters"
+            pvals[pname] = e
+            pexprs.append((pname, pval if isinstance(pval, str) else repr(pval)))
+            pfloats.append((pname, v))
+        return pvals, pexprs, pfloats
+
+    def dynamics(self, states, names: dict) -> tuple[list, list[str]]:
+        """``[dynamics]``: one expression per state (SymPy, and the text as written)."""
+        dyn = self.table("dynamics")
+        for key in dyn:
+            if key not in states:
+                raise SpecError(f"{key!r} is not a state", field=f"dynamics.{key}",
+                                hint="There must be one entry per state")
+        dynamics, dyn_text = [], []
+        for s in states:
+            field = f"dynamics.{s}"
+            if s not in dyn:
+                raise SpecError("missing (one expression per state)", field=field)
+            val = dyn[s]
+            if isinstance(val, (dict, list)):
+                raise SpecError("must be an expression string", field=field)
+            dynamics.append(_expr.parse(val, names, field=field))
+            dyn_text.append(val if isinstance(val, str) else repr(val))
+        return dynamics, dyn_text
+
+    def region(self, variables, symmap, pvals) -> tuple[list[float], list[float]]:
+        """``[region]``: a bound [lower, upper] per state and input, holding 0 inside."""
+        reg = self.table("region")
+        for key in reg:
+            if key not in symmap:
+                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}")
+        lower, upper = [], []
+        for v in variables:
+            field = f"region.{v}"
+            if v not in reg:
+                raise SpecError("missing bound [lower, upper]", field=field)
+            b = reg[v]
+            if not isinstance(b, list) or len(b) != 2:
+                raise SpecError(f"must be [lower, upper], got {b!r}", field=field)
+            lo = self.number(b[0], field + "[0]", pvals)
+            hi = self.number(b[1], field + "[1]", pvals)
+            if not lo < hi:
+                raise SpecError(f"lower {lo:.6g} >= upper {hi:.6g}", field=field)
+            if not lo < 0 < hi:
+                raise SpecError(f"[{lo:.6g}, {hi:.6g}] does not contain 0 in its interior",
+                                field=field, hint="The origin must lie inside X x U")
+            lower.append(lo)
+            upper.append(hi)
+        return lower, upper
+
     def name_list(self, key: str) -> tuple[str, ...]:
         v = self.d.get(key)
         if v is None:
@@ -346,11 +367,32 @@ class _Validator:
 
     # ------------------------------------------------------------------ partition
     def partition(self, variables, symmap, pvals, lo, hi):
+        """``[partition]``: (theta, breakpoints, operating points), from ``slabs = N`` (uniform)
+        or from explicit breakpoints and operating points."""
         part = self.table("partition")
         extra = sorted(set(part) - _PARTITION_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="partition",
                             hint=f"Known keys: {', '.join(sorted(_PARTITION_KEYS))}")
+        theta = self.theta(part, variables, symmap, pvals)
+        smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
+        smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
+        tol = 1e-9 * max(1.0, abs(smin), abs(smax))
+
+        has_bp = "breakpoints" in part or "operating_points" in part
+        if "slabs" in part and has_bp:
+            raise SpecError("give either slabs or breakpoints/operating_points, not both",
+                            field="partition.slabs")
+        if "slabs" in part:
+            bps, ops = _uniform_slabs(part["slabs"], theta, smin, smax, tol, lo, hi)
+        else:
+            bps = self.breakpoints(part, pvals, smin, smax, tol)
+            ops = self.operating_points(part, variables, symmap, pvals, theta, bps, lo, hi, tol)
+        return (tuple(map(float, theta)), tuple(map(float, bps)),
+                tuple(tuple(map(float, o)) for o in ops))
+
+    def theta(self, part: dict, variables, symmap, pvals) -> np.ndarray:
+        """``partition.theta``: the coefficients over xbar, not all zero."""
         th = part.get("theta")
         if not isinstance(th, dict) or not th:
             raise SpecError("must be a table of coefficients, e.g. { x1 = 1 }",
@@ -362,47 +404,11 @@ class _Validator:
             theta[variables.index(key)] = self.number(val, f"partition.theta.{key}", pvals)
         if not np.any(theta != 0):
             raise SpecError("theta is all zero", field="partition.theta")
-        smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
-        smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
-        tol = 1e-9 * max(1.0, abs(smin), abs(smax))
+        return theta
 
-        has_bp = "breakpoints" in part or "operating_points" in part
-        if "slabs" in part and has_bp:
-            raise SpecError("give either slabs or breakpoints/operating_points, not both",
-                            field="partition.slabs")
-        if "slabs" in part:
-            L = part["slabs"]
-            if not isinstance(L, int) or isinstance(L, bool) or not 1 <= L <= 1000:
-                raise SpecError(f"must be a whole number from 1 to 1000, got {L!r}",
-                                field="partition.slabs")
-            ks = np.arange(L + 1, dtype=float)
-            if abs(smin + smax) <= tol:     # symmetric box: exactly antisymmetric breakpoints
-                bps = smax * ((2.0 * ks - L) / L)
-            else:
-                bps = smin + (smax - smin) * (ks / L)
-            bps[0], bps[-1] = smin, smax
-            if np.any(np.abs(bps[1:-1]) <= tol):
-                raise SpecError(f"with {L} uniform slabs the origin lies on a slab boundary",
-                                field="partition.slabs", hint="Consider an odd number of slabs")
-            # operating point: the point of the slab's centre plane closest to the origin in the
-            # norm scaled by the box half-widths (on the theta axis when theta is one coordinate)
-            w = theta * (0.5 * (hi - lo)) ** 2
-            tt = float(theta @ w)
-            ops = []
-            for k in range(L):
-                a, b = bps[k], bps[k + 1]
-                if a < 0 < b:
-                    ops.append(np.zeros(len(variables)))
-                else:
-                    op = w * (0.5 * (a + b)) / tt
-                    if np.any(op < lo - tol) or np.any(op > hi + tol):
-                        raise SpecError(f"the centre of slab {k} lies outside the box",
-                                        field="partition.slabs",
-                                        hint="Give breakpoints and operating_points explicitly")
-                    ops.append(op)
-            return (tuple(map(float, theta)), tuple(map(float, bps)),
-                    tuple(tuple(map(float, o)) for o in ops))
-
+    def breakpoints(self, part: dict, pvals, smin: float, smax: float,
+                    tol: float) -> np.ndarray:
+        """``partition.breakpoints``: increasing, covering [smin, smax], none at the origin."""
         raw_bp = part.get("breakpoints")
         if not isinstance(raw_bp, list) or len(raw_bp) < 2:
             raise SpecError("must be a list of at least 2 numbers (or give slabs = N)",
@@ -422,6 +428,12 @@ class _Validator:
                 raise SpecError("the origin lies on a slab boundary",
                                 field=f"partition.breakpoints[{k}]",
                                 hint="Move the breakpoint so one slab holds the origin inside")
+        return bps
+
+    def operating_points(self, part: dict, variables, symmap, pvals, theta, bps, lo, hi,
+                         tol: float) -> list[np.ndarray]:
+        """``partition.operating_points``: one point per slab, in the box and in its slab (the
+        origin for the slab that holds it)."""
         L = len(bps) - 1
         raw_op = part.get("operating_points")
         if not isinstance(raw_op, list):
@@ -440,27 +452,9 @@ class _Validator:
                 if key not in symmap:
                     raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}")
                 pt[variables.index(key)] = self.number(val, f"{field}.{key}", pvals)
-            for j, v in enumerate(variables):
-                if not lo[j] - tol <= pt[j] <= hi[j] + tol:
-                    raise SpecError(f"{v} = {pt[j]:.6g} lies outside the box "
-                                    f"[{lo[j]:.6g}, {hi[j]:.6g}]", field=field)
-            sig = float(theta @ pt)
-            a, b = bps[k], bps[k + 1]
-            if not a - tol <= sig <= b + tol:
-                if np.count_nonzero(theta) == 1:
-                    j = int(np.flatnonzero(theta)[0])
-                    what = f"{variables[j]} = {pt[j]:.4g}"
-                    lo_s, hi_s = sorted((a / theta[j], b / theta[j]))
-                    raise SpecError(f"{what} lies outside its slab [{lo_s:.4g}, {hi_s:.4g}]",
-                                    field=field)
-                raise SpecError(f"theta^T xbar = {sig:.4g} lies outside its slab "
-                                f"[{a:.4g}, {b:.4g}]", field=field)
-            if a < 0 < b and np.any(pt != 0):
-                raise SpecError("the slab that holds the origin must have the origin as its "
-                                "operating point (C_0 = 0)", field=field)
+            _check_operating_point(pt, k, field, variables, theta, bps, lo, hi, tol)
             ops.append(pt)
-        return (tuple(map(float, theta)), tuple(map(float, bps)),
-                tuple(tuple(map(float, o)) for o in ops))
+        return ops
 
     # ------------------------------------------------------------------ design
     def design_options(self) -> DesignOptions:
@@ -565,6 +559,63 @@ class _Validator:
                 raise SpecError("the origin slab's offset must be 0 (D_0 = 0)", field=f)
             out.append(tuple(float(x) for x in vec))
         return tuple(out)
+
+
+def _uniform_slabs(L, theta, smin: float, smax: float, tol: float, lo, hi):
+    """``partition.slabs = L``: L equal slabs over [smin, smax] (exactly antisymmetric on a
+    symmetric box) and their operating points."""
+    if not isinstance(L, int) or isinstance(L, bool) or not 1 <= L <= 1000:
+        raise SpecError(f"must be a whole number from 1 to 1000, got {L!r}",
+                        field="partition.slabs")
+    ks = np.arange(L + 1, dtype=float)
+    if abs(smin + smax) <= tol:     # symmetric box: exactly antisymmetric breakpoints
+        bps = smax * ((2.0 * ks - L) / L)
+    else:
+        bps = smin + (smax - smin) * (ks / L)
+    bps[0], bps[-1] = smin, smax
+    if np.any(np.abs(bps[1:-1]) <= tol):
+        raise SpecError(f"with {L} uniform slabs the origin lies on a slab boundary",
+                        field="partition.slabs", hint="Consider an odd number of slabs")
+    # operating point: the point of the slab's centre plane closest to the origin in the
+    # norm scaled by the box half-widths (on the theta axis when theta is one coordinate)
+    w = theta * (0.5 * (hi - lo)) ** 2
+    tt = float(theta @ w)
+    ops = []
+    for k in range(L):
+        a, b = bps[k], bps[k + 1]
+        if a < 0 < b:
+            ops.append(np.zeros(len(theta)))
+        else:
+            op = w * (0.5 * (a + b)) / tt
+            if np.any(op < lo - tol) or np.any(op > hi + tol):
+                raise SpecError(f"the centre of slab {k} lies outside the box",
+                                field="partition.slabs",
+                                hint="Give breakpoints and operating_points explicitly")
+            ops.append(op)
+    return bps, ops
+
+
+def _check_operating_point(pt, k: int, field: str, variables, theta, bps, lo, hi,
+                           tol: float) -> None:
+    """Slab k's operating point lies in the box and in its slab; the origin slab's is 0."""
+    for j, v in enumerate(variables):
+        if not lo[j] - tol <= pt[j] <= hi[j] + tol:
+            raise SpecError(f"{v} = {pt[j]:.6g} lies outside the box "
+                            f"[{lo[j]:.6g}, {hi[j]:.6g}]", field=field)
+    sig = float(theta @ pt)
+    a, b = bps[k], bps[k + 1]
+    if not a - tol <= sig <= b + tol:
+        if np.count_nonzero(theta) == 1:
+            j = int(np.flatnonzero(theta)[0])
+            what = f"{variables[j]} = {pt[j]:.4g}"
+            lo_s, hi_s = sorted((a / theta[j], b / theta[j]))
+            raise SpecError(f"{what} lies outside its slab [{lo_s:.4g}, {hi_s:.4g}]",
+                            field=field)
+        raise SpecError(f"theta^T xbar = {sig:.4g} lies outside its slab "
+                        f"[{a:.4g}, {b:.4g}]", field=field)
+    if a < 0 < b and np.any(pt != 0):
+        raise SpecError("the slab that holds the origin must have the origin as its "
+                        "operating point (C_0 = 0)", field=field)
 
 
 # ============================================================================ model checks
