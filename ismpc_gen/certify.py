@@ -89,7 +89,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .design import lookup, lookup_or
-from .options import BOUNDS_MODES, CERTIFIED, EXPLICIT
+from .options import BOUNDS_MODES, CERTIFIED, EXACT_FORM, EXPLICIT, PAPER_FORM
 
 __all__ = [
     "LmiCheck",
@@ -209,7 +209,7 @@ def _selector(n: int, rows: Sequence[int] | None) -> np.ndarray:
 
 def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray, S: np.ndarray,
                     eta0: float, eta: Sequence[Sequence[float] | None],
-                    eps: Sequence[Sequence[float]], *, form: str = "paper",
+                    eps: Sequence[Sequence[float]], *, form: str = PAPER_FORM,
                     rows: Sequence[int] | None = None) -> list[Block]:
     """Scaled Theorem 2 blocks (eq. ``lmi2``, or the ``exact`` extension) from physical data.
 
@@ -227,13 +227,13 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
     Pz = _sym(np.asarray(P, float) * np.outer(h, h))
     S = np.asarray(S, float)
     blocks = [Block("theorem2.P", None, -Pz)]
-    if form == "paper":
+    if form == PAPER_FORM:
         # S must be R2^T P; in scaled terms T_u S T = R2^T P_z, compared relative to ||P_z||.
         gap = np.max(np.abs(h[n:, None] * S * h[None, :] - Pz[n:, :]))
         gap /= max(float(np.max(np.abs(Pz))), 1e-300)
         blocks.append(Block("theorem2.surface", None, np.array([[gap - 1e-9]]), strict=False))
         Pi_z = None
-    elif form == "exact":
+    elif form == EXACT_FORM:
         Su, Sx = S[:, n:], S[:, :n]
         L = np.linalg.solve(Su, Sx)
         Lz = (L / h[n:, None]) * hx[None, :]
@@ -247,7 +247,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
         Acl = R1 @ Abar_z + R2 @ Kz
         Lam = Pz @ Acl + Acl.T @ Pz
         ef, eg = float(eps[i][0]), float(eps[i][1])
-        if form == "paper":
+        if form == PAPER_FORM:
             X = Pz @ R1 @ E
             Pee = E.T @ R1.T @ Pz @ R1 @ E
         else:
@@ -256,7 +256,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
         if s["contains_origin"]:
             e0 = float(eta0)
             parts = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
-            if form == "paper":
+            if form == PAPER_FORM:
                 PR2 = Pz @ R2
                 parts = [parts[0] + [PR2], parts[1] + [np.zeros((r, m))],
                          [PR2.T, np.zeros((m, r)), -R2.T @ Pz @ R2]]
@@ -276,7 +276,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
             [X.T, z_rr, Pee - e2 * Ur2, z_r1],
             [col.T, z_r1.T, z_r1.T, corner],
         ]
-        if form == "paper":
+        if form == PAPER_FORM:
             PR2 = Pz @ R2
             rows_[0].append(PR2)
             rows_[1].append(np.zeros((r, m)))
@@ -775,7 +775,7 @@ def _lmi_rows(data: dict) -> list[LmiCheck]:
         Klz = Kl / h[n:, None] * h[None, :]
         gap = float(np.max(np.abs(Kz - Klz)) / max(1.0, float(np.max(np.abs(Klz)))))
         checks.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
-    form = str(lookup_or(t2, "form", "paper"))
+    form = str(lookup_or(t2, "form", PAPER_FORM))
     _, rows = _rows_check(lookup_or(t2, "rows", None), n, slabs)
     checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
                                            list(t2["eps"]), form=form, rows=rows), margin)

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from . import options as opt_table
 from .errors import InfeasibleError, InputError, IsmpcError
 from .progress import Progress, default
 
@@ -63,7 +64,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     from .synthesis import synthesize
 
     palm = _palm(spec_src, refine, budget)
-    if region_search or palm.spec.design.region == "search":
+    if region_search or palm.spec.design.region == opt_table.REGION_SEARCH:
         from .region import search_region
 
         syn, _ = search_region(palm.spec, progress=progress)
@@ -249,7 +250,7 @@ def cmd_design(args, progress: Progress) -> int:
         if syn.eps_scale is not None:
             con.print(f"search: Lemma 1 {syn.lemma1_label}; eps {syn.eps_label}; Theorem 2 "
                       f"holds up to {syn.eps_scale:.3g} x the eps used")
-        if syn.theorem2.form == "exact":
+        if syn.theorem2.form == opt_table.EXACT_FORM:
             from .report import EXACT_FORM_NOTE
 
             con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
@@ -395,7 +396,7 @@ def cmd_certify(args, progress: Progress) -> int:
         con.print(f"  [red]FAIL[/] {_why(c)}")
     for w in warned:
         con.print(f"  [yellow]warning[/]: {w}")
-    if form == "exact":
+    if form == opt_table.EXACT_FORM:
         from .report import EXACT_FORM_NOTE
 
         con.print(f"  note: {EXACT_FORM_NOTE}")
@@ -506,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", help="output directory (default generated/<name>)")
     s.add_argument("--refine", type=int, default=None, metavar="N",
                    help="split slabs up to N times when an LMI is infeasible (Algorithm 2; "
-                        "default design.refine_limit = 3)")
+                        f"default design.refine_limit = {opt_table.default('refine_limit')})")
     s.add_argument("--budget", type=float, default=None, metavar="SECONDS",
                    help="let the design search go on this long to enlarge the certified set")
     s.add_argument("--region-search", action="store_true",
@@ -520,7 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bounds", parents=[common], help="certified approximation-error brackets")
     s.add_argument("spec")
-    s.add_argument("--mode", choices=("certified", "sampled", "explicit"), default=None)
+    s.add_argument("--mode", choices=opt_table.BOUNDS_MODES, default=None,
+                   help="eps mode (default: the spec's design.bounds)")
     s.add_argument("--tolerance", type=float, default=0.01, help="relative gap (default 0.01)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the per-sup brackets (default: all cores; 1: no pool)")

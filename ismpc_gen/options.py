@@ -28,9 +28,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-PAPER = "paper"
-EXTENSION = "extension"
+PAPER = "paper"                  # origin: a feature of the paper
+EXTENSION = "extension"          # origin: this tool's extension
 MAX_COUNT = 10
+
+# Named values of the choice options (each is also in its option's ``choices`` below).
+CERTIFIED, SAMPLED, EXPLICIT = "certified", "sampled", "explicit"      # bounds modes
+PAPER_FORM, EXACT_FORM = "paper", "exact"                              # sliding_form
+REGION_GIVEN, REGION_SEARCH = "given", "search"                        # region
+SPLIT_SEARCH, SPLIT_TRADEOFF, SPLIT_PAPER = "search", "tradeoff", "paper"   # eps_split
+ROWS_AUTO, ROWS_ALL = "auto", "all"                                    # uncertain_rows
+COUPLING_AUTO, COUPLING_NONE = "auto", "none"                          # coupling
 
 
 @dataclass(frozen=True)
@@ -59,14 +67,14 @@ OPTIONS: tuple[Option, ...] = (
            PAPER, check="positive"),
     Option("sample_time", 0.001, "number", "sample time of the generated controller, s",
            PAPER, check="positive"),
-    Option("bounds", "certified", "bounds",
+    Option("bounds", CERTIFIED, "bounds",
            "eps source: interval-certified, the paper's vertex sampling, or explicit values",
-           EXTENSION, choices=("certified", "sampled", "explicit")),
+           EXTENSION, choices=(CERTIFIED, SAMPLED, EXPLICIT)),
     Option("eps", None, "derived", "(eps_f0, eps_f, eps_g) when bounds is explicit"),
     Option("offsets", None, "offsets", "per-slab input offsets D_i (length m each)"),
-    Option("eps_split", "search", "choice",
+    Option("eps_split", SPLIT_SEARCH, "choice",
            "how (eps_f, eps_g) is chosen: searched, trade-off, or the paper's half split "
-           "(eq. norm11)", EXTENSION, choices=("search", "tradeoff", "paper")),
+           "(eq. norm11)", EXTENSION, choices=(SPLIT_SEARCH, SPLIT_TRADEOFF, SPLIT_PAPER)),
     Option("eps_weight", None, "number", "R in 'minimise eps_f R + eps_g' (tradeoff)",
            check="positive"),
     Option("per_slab_eps", True, "bool", "per-slab eps pairs in Theorem 2 (sound)"),
@@ -82,14 +90,15 @@ OPTIONS: tuple[Option, ...] = (
            PAPER),
     Option("invariant_set", True, "bool",
            "certify a set of initial states (Remark 3.1 made explicit)"),
-    Option("sliding_form", "paper", "choice",
+    Option("sliding_form", PAPER_FORM, "choice",
            "Theorem 2 as printed (eq. lmi2) or the exact sliding-motion form",
-           PAPER, choices=("paper", "exact")),
-    Option("uncertain_rows", "auto", "choice",
+           PAPER, choices=(PAPER_FORM, EXACT_FORM)),
+    Option("uncertain_rows", ROWS_AUTO, "choice",
            "error channel: only rows of f with PALM error, or all rows (the paper)",
-           choices=("auto", "all")),
-    Option("coupling", "auto", "choice", "Lemma 1 -> Theorem 2 speed coupling on failure",
-           choices=("auto", "none")),
+           choices=(ROWS_AUTO, ROWS_ALL)),
+    Option("coupling", COUPLING_AUTO, "choice",
+           "Lemma 1 -> Theorem 2 speed coupling on failure",
+           choices=(COUPLING_AUTO, COUPLING_NONE)),
     Option("speed_limit", None, "number", "closed-loop eigenvalues within this radius",
            check="positive"),
     Option("alternations", 0, "count", "K-step/P-step alternations (opt-in)"),
@@ -98,8 +107,8 @@ OPTIONS: tuple[Option, ...] = (
            check="unit"),
     Option("budget", 0.0, "number", "seconds the search may go on to enlarge the set",
            check="nonnegative"),
-    Option("region", "given", "choice", "the spec's box, or search its largest scaling",
-           choices=("given", "search")),
+    Option("region", REGION_GIVEN, "choice", "the spec's box, or search its largest scaling",
+           choices=(REGION_GIVEN, REGION_SEARCH)),
     Option("region_objective", "", "variable", "region search: maximise the set along it"),
     Option("given", (), "derived", "the [design] keys the spec set explicitly"),
 )
@@ -108,8 +117,6 @@ BY_NAME: dict[str, Option] = {o.name: o for o in OPTIONS}
 
 #: The bounds modes, in the order certified, sampled, explicit.
 BOUNDS_MODES: tuple[str, ...] = BY_NAME["bounds"].choices
-#: The bounds modes by name.
-CERTIFIED, SAMPLED, EXPLICIT = BOUNDS_MODES
 #: The modes a spec may name as a word (explicit is given as a table of values).
 BOUNDS_WORDS: tuple[str, ...] = BOUNDS_MODES[:2]
 

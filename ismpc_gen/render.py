@@ -437,14 +437,16 @@ def _coverage(design: Design) -> list[str]:
     """What the certificate covers, as comment lines (which eps, which loop, which region)."""
     import textwrap
 
+    from . import options as opt
+
     cert = design.certificate
     mode = str(design.bounds.mode)
     if cert is None:
         return ["This record carries no certificate: nothing is certified."]
-    eps = {"certified": "eps proved by interval arithmetic (true bounds of the PALM error)",
-           "explicit": "the spec's explicit eps (NOT proved bounds of the plant's error)",
-           "sampled": "sampled eps (the paper's vertex sampling; NOT bounds)"}.get(mode, mode)
-    form = "paper" if cert.form is None else cert.form
+    eps = {opt.CERTIFIED: "eps proved by interval arithmetic (true bounds of the PALM error)",
+           opt.EXPLICIT: "the spec's explicit eps (NOT proved bounds of the plant's error)",
+           opt.SAMPLED: "sampled eps (the paper's vertex sampling; NOT bounds)"}.get(mode, mode)
+    form = opt.PAPER_FORM if cert.form is None else cert.form
     inv = cert.invariant_set
     names = list(design.states) + list(design.inputs)
     text = f"Eps: {eps}. Loop: the ideal sliding motion (s = 0, eq. eqslm) of Theorem 2 " \

@@ -24,6 +24,7 @@ import numpy as np
 from . import montecarlo as mc_mod
 from . import simulate as sim_mod
 from .design import Bracket, Certificate, Design, EpsBound, SearchInfo
+from .options import EXACT_FORM, EXPLICIT
 from .progress import SILENT, Progress
 
 #: The starts the paper simulates, per built-in example: (label, x0, t_end).
@@ -292,7 +293,7 @@ def _verdict_section(d: Design) -> list[str]:
 def _search_section(d: Design) -> list[str]:
     """The design search's attempts (README, "Design search"): one row each."""
     rows = d.provenance.attempts
-    if d.certificate is not None and d.certificate.form == "exact":
+    if d.certificate is not None and d.certificate.form == EXACT_FORM:
         lines = [f"**Note.** {EXACT_FORM_NOTE}.", ""]
     else:
         lines = []
@@ -356,7 +357,7 @@ def _certificate_section(d: Design) -> list[str]:
     lines += ["It is certified for the ideal sliding motion (s = 0, eq. `eqslm`) of the PALM with "
               "the eps above; the real loop's smoothed sign keeps s small but not zero, which "
               "the Monte Carlo below measures.", ""]
-    if d.bounds.mode == "explicit":
+    if d.bounds.mode == EXPLICIT:
         lines += ["**Conditional on explicit eps:** the eps used are the spec's explicit values. "
                   "Where they are below the certified sup of the true error (table above), the "
                   "set is certified for that uncertainty level only, not for this plant.", ""]

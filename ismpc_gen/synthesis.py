@@ -101,7 +101,7 @@ class Theorem2Certificate:
     eta: tuple[tuple[float, float, float] | None, ...]   # per slab (eta1, eta2, eta3); None origin
     eps: tuple[tuple[float, float], ...]                 # per slab (eps_f, eps_g) used
     checks: tuple[LmiCheck, ...]
-    form: str = "paper"                                  # "paper" | "exact" (extension)
+    form: str = _opt.PAPER_FORM                          # "paper" | "exact" (extension)
     rows: tuple[int, ...] | None = None                  # uncertain rows of f (None = all)
 
 
@@ -230,7 +230,7 @@ def _uncertain_rows(palm, mode: str) -> tuple[int, ...] | None:
     A row whose Jacobian is constant is affine; with f(0) = 0 it is linear, every slab's A_i,
     B_i rows equal that Jacobian row and C_i's row is 0, so e_i's row vanishes identically.
     """
-    if mode == "all":
+    if mode == _opt.ROWS_ALL:
         return None
     rows = []
     for k in range(palm.n):
@@ -456,13 +456,13 @@ def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str):
         Lam = PA + PA.T
         ef, eg = float(eps[i][0]), float(eps[i][1])
         X = P @ ctx.R1 @ E
-        Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == "paper" else np.zeros((r, r))
+        Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == _opt.PAPER_FORM else np.zeros((r, r))
         PR2 = P @ ctx.R2
         if i == ctx.origin:
             e0 = cp.Variable(nonneg=True)
             etas.append(e0)
             rows = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
-            if form == "paper":
+            if form == _opt.PAPER_FORM:
                 rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
                         [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2)]]
             out.append(cp.bmat(rows))
@@ -480,7 +480,7 @@ def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str):
                 [X.T, Pee - e1 * Ur2, zr, z1],
                 [X.T, zr, Pee - e2 * Ur2, z1],
                 [col.T, z1.T, z1.T, corner]]
-        if form == "paper":
+        if form == _opt.PAPER_FORM:
             rows[0].append(PR2)
             rows[1].append(np.zeros((r, m)))
             rows[2].append(np.zeros((r, m)))
@@ -758,7 +758,7 @@ def _coupled(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
     (slower input loops were measured to help Theorem 2 for Chua, and they relax the sample
     time); every try is one line of ``attempts``.
     """
-    auto = o.coupling == "auto" and o.speed_limit is None and o.input_speed is None
+    auto = o.coupling == _opt.COUPLING_AUTO and o.speed_limit is None and o.input_speed is None
     try:
         return _attempt(bounds, o, solver, progress, log)
     except InfeasibleError as exc:
@@ -788,7 +788,7 @@ def _phys_P(ctx: _Ctx, Pz):
 
 def _surface(ctx: _Ctx, Pz, o: _Opts) -> np.ndarray:
     """S = R2^T P (paper) or [0, I_m] (exact extension, L = 0), physical."""
-    if o.form == "paper":
+    if o.form == _opt.PAPER_FORM:
         return _phys_P(ctx, Pz)[ctx.n:, :].copy()
     return np.hstack([np.zeros((ctx.m, ctx.n)), np.eye(ctx.m)])
 
@@ -849,19 +849,19 @@ def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
     return syn, tuple(l1) + tuple(t2) + tuple(ichecks)
 
 
-def _hint(table, o: _Opts, mode: str = "certified") -> str:
+def _hint(table, o: _Opts, mode: str = _opt.CERTIFIED) -> str:
     worst = max(table, key=lambda r: r[2]) if table else ("?", None, 0.0)
     where = f"{worst[0]} on slab {worst[1]}" if worst[1] is not None else worst[0]
-    if mode == "explicit":   # more slabs cannot shrink eps the spec fixes
+    if mode == _opt.EXPLICIT:   # more slabs cannot shrink eps the spec fixes
         tips = ["Consider smaller explicit eps", "a smaller region"]
     else:
         tips = ["Consider --refine (more slabs)", "a smaller region"]
     if worst[0].startswith("theorem2"):
-        if o.form == "paper":
+        if o.form == _opt.PAPER_FORM:
             tips.append("design.sliding_form = 'exact' (extension)")
         if not o.per_slab_eps:
             tips.append("design.per_slab_eps = true (extension)")
-        if o.rows_mode == "all":
+        if o.rows_mode == _opt.ROWS_ALL:
             tips.append("design.uncertain_rows = 'auto' (extension)")
     return f"Worst: {where} (max eigenvalue {worst[2]:.3g}). " + ", ".join(tips)
 
@@ -980,7 +980,7 @@ def _lemma1_options(o: _Opts) -> list[_Opts]:
 def _slab_sups(bounds: Bounds, j: int) -> tuple[float, float]:
     """(R_j, A_j): the sups of ||e||/||xbar|| and ||e|| the eps of slab j must cover."""
     sb = bounds.slabs[j]
-    if bounds.mode == "certified":
+    if bounds.mode == _opt.CERTIFIED:
         return float(sb.error_ratio.upper), float(sb.error_abs.upper)
     return 2.0 * float(sb.eps_f), 2.0 * float(sb.eps_g)   # sampled: the paper's halves, doubled
 
@@ -990,15 +990,15 @@ def _eps_candidates(bounds: Bounds, o: _Opts) -> list[tuple[str, tuple]]:
 
     Every point is valid: ||e_j|| <= min(R_j ||xbar||, A_j) <= t R_j ||xbar|| + (1 - t) A_j.
     """
-    name = "the spec's explicit eps" if bounds.mode == "explicit" else \
+    name = "the spec's explicit eps" if bounds.mode == _opt.EXPLICIT else \
         f"{bounds.split} split ({bounds.mode})"
     fixed = [(name, _eps_per_slab(bounds, o))]
-    if bounds.mode == "explicit" or not o.per_slab_eps or o.eps_split == "tradeoff":
+    if bounds.mode == _opt.EXPLICIT or not o.per_slab_eps or o.eps_split == _opt.SPLIT_TRADEOFF:
         return fixed
-    ts = (0.5,) if o.eps_split == "paper" or not o.search else EPS_POINTS
+    ts = (0.5,) if o.eps_split == _opt.SPLIT_PAPER or not o.search else EPS_POINTS
     out = []
-    if o.search and o.eps_split == "search" and bounds.split == "search" \
-            and bounds.mode == "certified":
+    if o.search and o.eps_split == _opt.SPLIT_SEARCH and bounds.split == _opt.SPLIT_SEARCH \
+            and bounds.mode == _opt.CERTIFIED:
         out.append(("cutting-plane pairs", _eps_per_slab(bounds, o)))
     for t in ts:
         eps = []
@@ -1245,7 +1245,7 @@ def _closest_k(bounds: Bounds, best: _Best, solver: _Solver) -> float:
 def _refinement_futile(bounds: Bounds, o: _Opts, best: _Best, solver: _Solver,
                        prev_k: float | None) -> str:
     """Why more slabs cannot help, measured ("" when refining is worth a try)."""
-    if bounds.mode == "explicit":
+    if bounds.mode == _opt.EXPLICIT:
         return "the eps are explicit: more slabs cannot shrink them"
     k = _closest_k(bounds, best, solver)
     if prev_k is not None and k <= prev_k:
@@ -1344,7 +1344,7 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
     dom = _dominant(bounds, j, best.eps)
     off = _off_theta(palm)
     tips: list[tuple[float, str]] = []
-    if bounds.mode == "explicit":   # more slabs cannot shrink eps the spec fixes
+    if bounds.mode == _opt.EXPLICIT:   # more slabs cannot shrink eps the spec fixes
         tips.append((1.0, f"Consider smaller explicit eps: Theorem 2 tolerates {100 * k:.3g}% "
                           "of them"))
     elif k >= 0.3:
@@ -1358,7 +1358,7 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
                      f"{'it' if len(off) == 1 else 'them'}, so more slabs cannot shrink that "
                      f"error; or a theta that includes {'it' if len(off) == 1 else 'them'}"))
     tips.append((0.5 if k < 0.3 else 0.1, "a smaller region (the eps shrink with the box)"))
-    if o.form == "paper" and "sliding_form" not in o.given:
+    if o.form == _opt.PAPER_FORM and "sliding_form" not in o.given:
         tips.append((0.01, "design.sliding_form = 'exact' (extension: S_x = 0, no switching "
                            "action -- a robust PWA dynamic feedback, not ISMPC)"))
     tips.sort(key=lambda t: -t[0])

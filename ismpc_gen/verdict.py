@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .design import lookup, lookup_or
+from .options import CERTIFIED
 
 PLANT = "certified for the plant"
 GIVEN_EPS = "certified for the given eps only"
@@ -102,10 +103,10 @@ def decide(data: dict, checks, proof=None) -> Verdict:
         where = "" if c.slab is None else f" (slab {c.slab})"
         return Verdict(NOT_CERTIFIED, f"{c.label}{where}: the record does not match "
                                       f"system.dynamics: {c.detail}", ratio, False)
-    if mode != "certified" and proof is not None and not pbad:
+    if mode != CERTIFIED and proof is not None and not pbad:
         return Verdict(PLANT, f"every LMI holds, and the {mode} eps they use were proved "
                               "from system.dynamics by interval arithmetic", ratio, True)
-    if mode != "certified":
+    if mode != CERTIFIED:
         if pbad:   # the proof's attained ratio (its value is the ratio minus 1)
             att = [c.max_eig + 1.0 for c in pbad if "attained" in (c.detail or "")
                    and c.max_eig is not None and c.max_eig == c.max_eig]
@@ -132,7 +133,7 @@ def decide(data: dict, checks, proof=None) -> Verdict:
 
 def at_design(mode: str) -> Verdict:
     """The verdict the design stage records (its own bounds proved certified eps)."""
-    if mode == "certified":
+    if mode == CERTIFIED:
         return Verdict(PLANT, "every LMI holds on eps proved by interval branch and bound "
                               "(bounds stage); `ismpc-gen certify` proves them again from "
                               "system.dynamics")

@@ -188,3 +188,95 @@ def test_design_record_imports_no_stage_at_module_level():
 
 def test_options_is_a_leaf():
     assert not {d for d in _edges("options") if d in GRAPH}
+
+
+# ----------------------------------------------------------------------------- one option table
+
+def test_design_options_are_the_option_table():
+    import dataclasses
+
+    from ismpc_gen import options, spec
+
+    fields = dataclasses.fields(spec.DesignOptions)
+    assert [f.name for f in fields] == [o.name for o in options.OPTIONS]
+    assert all(f.default == options.default(f.name) for f in fields)
+    assert all(o.origin in (options.PAPER, options.EXTENSION) and o.meaning
+               for o in options.OPTIONS)
+    assert options.BOUNDS_MODES == (options.CERTIFIED, options.SAMPLED, options.EXPLICIT)
+
+
+@pytest.mark.parametrize("name", ["eps_split", "sliding_form", "uncertain_rows", "coupling",
+                                  "region"])
+def test_spec_accepts_exactly_the_table_choices(name):
+    from ismpc_gen import options
+    from ismpc_gen.errors import SpecError
+    from ismpc_gen.spec import parse_spec
+
+    base = (ROOT / "ismpc_gen" / "examples" / "pendulum.toml").read_text()
+    base = base.split("[design]")[0]
+    for value in options.choices(name):
+        s = parse_spec(base + f'\n[design]\n{name} = "{value}"\n')
+        assert getattr(s.design, name) == value
+    with pytest.raises(SpecError, match=f"design.{name}"):
+        parse_spec(base + f'\n[design]\n{name} = "bogus"\n')
+
+
+def test_cli_bounds_modes_are_the_table():
+    from ismpc_gen import cli, options
+
+    p = cli.build_parser()
+    sub = next(a for a in p._actions if a.dest == "command").choices["bounds"]
+    mode = next(a for a in sub._actions if a.dest == "mode")
+    assert tuple(mode.choices) == options.BOUNDS_MODES
+
+
+# ----------------------------------------------------------------------------- typed record
+
+def test_typed_design_record_views():
+    import json
+
+    from ismpc_gen import design
+
+    d = design.load(ROOT / "generated" / "pendulum")
+    assert d.bounds.mode == d.data["bounds"]["mode"]
+    assert d.bounds.eps("eps_f").upper == d.data["bounds"]["eps_f"]["upper"]
+    cert = d.certificate
+    assert cert.verdict.value == d.data["certificate"]["verdict"]["value"]
+    assert cert.form == "paper" and cert.margin == d.data["certificate"]["margin"]
+    assert d.invariant_set is cert.invariant_set and d.invariant_set.level > 0
+    assert len(d.invariant_set.max_abs) == d.N
+    assert {c.part for c in cert.checks} == {"lemma1", "theorem2", "invariant_set"}
+    assert d.provenance.options["bounds"] == "certified" and d.provenance.attempts
+    assert d.slabs[0].error_ratio.upper is not None and d.slabs[0].eps is not None
+    # the views are lenient: a record without certificate or provenance still loads
+    tree = json.loads((ROOT / "generated" / "pendulum" / "design.json").read_text())
+    del tree["certificate"], tree["provenance"]
+    tree["bounds"] = {"mode": "explicit"}
+    bare = design.from_dict(tree)
+    assert bare.certificate is None and bare.invariant_set is None
+    assert bare.provenance.attempts == () and bare.bounds.eps_f is None
+
+
+def test_one_tree_accessor():
+    from ismpc_gen import design
+
+    tree = {"a": {"b": None, "c": 1}}
+    assert design.lookup(tree, "a.c") == 1
+    assert design.lookup_or(tree, "a.b", 5) == 5 and design.lookup_or(tree, "x.y", 6) == 6
+    with pytest.raises(KeyError, match="a.c.d"):
+        design.lookup(tree, "a.c.d")
+
+
+# ----------------------------------------------------------------------------- function size
+
+OWNED = ("design", "certify", "montecarlo", "plots", "report", "cli", "spec", "synthesis",
+         "simulate", "errors", "verdict", "options")
+
+
+@pytest.mark.parametrize("name", OWNED)
+def test_no_function_longer_than_100_lines(name):
+    tree = ast.parse((PKG / f"{name}.py").read_text(encoding="utf-8"))
+    long = {n.name: n.end_lineno - n.lineno + 1 for n in ast.walk(tree)
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and n.end_lineno - n.lineno + 1 > 100}
+    assert not long, long
