@@ -202,7 +202,13 @@ class Provenance:
 
 @dataclass(frozen=True, eq=False)
 class Design:
-    """Typed view of design.json. ``data`` is the full JSON tree (certificate, provenance...)."""
+    """Typed view of design.json.
+
+    Readers use the attributes (the certificate, bounds and provenance as the frozen records
+    :class:`Certificate`, :class:`BoundsInfo`, :class:`Provenance`). ``data`` is the full JSON
+    tree: it is what is written back (:meth:`to_json`) and what :mod:`ismpc_gen.certify`
+    re-checks as untrusted input; nothing else reads it.
+    """
 
     name: str
     states: tuple[str, ...]

@@ -289,10 +289,12 @@ def test_prove_depends_on_no_solver_and_no_later_stage():
             f"prove.prove_design(json.load(open({str(ROOT / 'generated/chua/design.json')!r})))\n"
             "bad = [m for m in sys.modules if m.split('.')[0] in ('casadi', 'cvxpy', 'piqp',"
             " 'clarabel', 'scs') or m in ('ismpc_gen.bounds', 'ismpc_gen.synthesis',"
-            " 'ismpc_gen.model', 'ismpc_gen.design')]\n"
+            " 'ismpc_gen.model', 'ismpc_gen.region')]\n"
             "print(bad)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
+    # (certify walks the tree with ismpc_gen.design.lookup, so the record module is loaded; it
+    # imports no stage at module level: tests/test_architecture.py)
     assert out.stdout.strip() == "[]"
 
 
