@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from . import options as opt_table
 from .errors import InfeasibleError, InputError, IsmpcError
 from .executor import engine
 from .progress import Progress, default
@@ -64,7 +65,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     from .synthesis import synthesize
 
     palm = _palm(spec_src, refine, budget)
-    if region_search or palm.spec.design.region == "search":
+    if region_search or palm.spec.design.region == opt_table.REGION_SEARCH:
         from .region import search_region
 
         syn, _ = search_region(palm.spec, progress=progress)
@@ -199,6 +200,7 @@ def cmd_bounds(args, progress: Progress) -> int:
 
 
 def cmd_design(args, progress: Progress) -> int:
+    from . import verdict as verdict_mod
     from .output import write_tree
 
     try:
@@ -239,26 +241,26 @@ def cmd_design(args, progress: Progress) -> int:
                       + ", ".join(f"{v} in [{a:.4g}, {b:.4g}]" for v, a, b in
                                   zip(design.states + design.inputs,
                                       syn.bounds.palm.lower, syn.bounds.palm.upper)))
-        ver = design.data["certificate"]["verdict"]
-        con.print(f"[bold]{design.name}: {ver['value']}[/], {syn.sdp_count} SDPs, "
+        ver = design.certificate.verdict
+        con.print(f"[bold]{design.name}: {ver.value}[/], {syn.sdp_count} SDPs, "
                   f"{len(design.slabs)} slabs, {syn.seconds:.1f} s -> {outdir}/ "
                   f"({len(written)} files)")
-        if ver["value"] != "certified for the plant":
-            ratio = ver.get("attained_ratio")
-            con.print(f"[bold yellow]warning[/]: {ver['reason']}" + (
+        if ver.value != verdict_mod.PLANT:
+            ratio = ver.attained_ratio
+            con.print(f"[bold yellow]warning[/]: {ver.reason}" + (
                 f"; the attained error reaches {ratio:.3g}x what the eps allow"
                 if ratio is not None and ratio > 1 else ""))
         if syn.eps_scale is not None:
             con.print(f"search: Lemma 1 {syn.lemma1_label}; eps {syn.eps_label}; Theorem 2 "
                       f"holds up to {syn.eps_scale:.3g} x the eps used")
-        if syn.theorem2.form == "exact":
+        if syn.theorem2.form == opt_table.EXACT_FORM:
             from .report import EXACT_FORM_NOTE
 
             con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
-        inv = design.data["certificate"].get("invariant_set")
-        if inv:
+        inv = design.invariant_set
+        if inv is not None and inv.max_abs is not None:
             axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
-                             zip(design.states + design.inputs, inv["max_abs"]))
+                             zip(design.states + design.inputs, inv.max_abs))
             con.print(f"certified set of initial states (along each axis): {axes}")
     return 0
 
@@ -361,7 +363,8 @@ def cmd_certify(args, progress: Progress) -> int:
         proof = tuple(certify.prove(d.data, progress=progress))
         t_proof = time.perf_counter() - t1
     v = verdict_mod.decide(d.data, checks, proof)
-    stored = ((d.data.get("certificate") or {}).get("verdict") or {}).get("value")
+    cert = d.certificate
+    stored = None if cert is None or cert.verdict is None else cert.verdict.value
     if stored is not None and verdict_mod.VALUES.index(stored) < verdict_mod.VALUES.index(
             v.value):
         v = verdict_mod.Verdict(verdict_mod.NOT_CERTIFIED,
@@ -372,7 +375,7 @@ def cmd_certify(args, progress: Progress) -> int:
     warned = sorted({c.warning for c in rows if getattr(c, "warning", None)
                      and not (c.label == "theorem2.eps" and c.slab in proved)})
     bad = [c for c in rows if not c.ok]
-    form = ((d.data.get("certificate") or {}).get("theorem2") or {}).get("form")
+    form = None if cert is None else cert.form
     if args.json:
         print(json.dumps({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
                           "proved": v.proved, "checks": [
@@ -396,7 +399,7 @@ def cmd_certify(args, progress: Progress) -> int:
         con.print(f"  [red]FAIL[/] {_why(c)}")
     for w in warned:
         con.print(f"  [yellow]warning[/]: {w}")
-    if form == "exact":
+    if form == opt_table.EXACT_FORM:
         from .report import EXACT_FORM_NOTE
 
         con.print(f"  note: {EXACT_FORM_NOTE}")
@@ -408,11 +411,16 @@ def cmd_certify(args, progress: Progress) -> int:
     if args.verbose:
         _print_table(con, f"{d.name}: every check (LMI rows: largest eigenvalue <= -margin; "
                      f"record rows: shortfall <= 0; margin "
-                     f"{d.data['certificate']['margin']:.1e})",
+                     f"{_margin(cert):.1e})",
                      ["label", "slab", "value", "", "note"], _lmi_rows(rows))
     elif bad or warned:
         con.print("  (`--verbose` prints every check)")
     return v.exit_code
+
+
+def _margin(cert) -> float:
+    """The stored certificate margin (nan when the record has none)."""
+    return float("nan") if cert is None or cert.margin is None else cert.margin
 
 
 def cmd_verify(args, progress: Progress) -> int:
@@ -517,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", help="output directory (default generated/<name>)")
     s.add_argument("--refine", type=int, default=None, metavar="N",
                    help="split slabs up to N times when an LMI is infeasible (Algorithm 2; "
-                        "default design.refine_limit = 3)")
+                        f"default design.refine_limit = {opt_table.default('refine_limit')})")
     s.add_argument("--budget", type=float, default=None, metavar="SECONDS",
                    help="let the design search go on this long to enlarge the certified set")
     s.add_argument("--region-search", action="store_true",
@@ -532,7 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bounds", parents=[common], help="certified approximation-error brackets")
     s.add_argument("spec")
-    s.add_argument("--mode", choices=("certified", "sampled", "explicit"), default=None)
+    s.add_argument("--mode", choices=opt_table.BOUNDS_MODES, default=None,
+                   help="eps mode (default: the spec's design.bounds)")
     s.add_argument("--tolerance", type=float, default=0.01, help="relative gap (default 0.01)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the per-sup brackets (default: all cores; 1: no pool)")

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .design import lookup, lookup_or
+from .options import CERTIFIED
+
 PLANT = "certified for the plant"
 GIVEN_EPS = "certified for the given eps only"
 NOT_CERTIFIED = "not certified"
@@ -52,24 +55,25 @@ def attained_ratio(data: dict) -> float | None:
     attained sups against eps_f + eps_g / r_min and eps_f r_max + eps_g. A ratio above 1 means
     the eps do not bound the plant's error.
     """
-    from .certify import _radii
+    from .certify import slab_radii
 
     try:
-        theta = np.asarray(data["partition"]["theta"], float)
-        lower = np.asarray(data["region"]["lower"], float)
-        upper = np.asarray(data["region"]["upper"], float)
-        eps = data["certificate"]["theorem2"]["eps"]
+        theta = np.asarray(lookup(data, "partition.theta"), float)
+        lower = np.asarray(lookup(data, "region.lower"), float)
+        upper = np.asarray(lookup(data, "region.upper"), float)
+        eps = lookup(data, "certificate.theorem2.eps")
         worst = None
-        for i, s in enumerate(data["slabs"]):
+        for i, s in enumerate(lookup(data, "slabs")):
             a, b = (float(v) for v in eps[i])
-            rl = (s.get("error_ratio") or {}).get("lower")
-            al = (s.get("error_abs") or {}).get("lower")
+            rl = lookup_or(s, "error_ratio.lower")
+            al = lookup_or(s, "error_abs.lower")
             cands = []
-            if s["contains_origin"]:
+            if lookup(s, "contains_origin"):
                 if rl is not None and a > 0:
                     cands.append(float(rl) / a)
             else:
-                rmin, rmax = _radii(theta, float(s["lower"]), float(s["upper"]), lower, upper)
+                rmin, rmax = slab_radii(theta, float(lookup(s, "lower")),
+                                        float(lookup(s, "upper")), lower, upper)
                 if rl is not None and rmin > 0 and a + b / rmin > 0:
                     cands.append(float(rl) / (a + b / rmin))
                 if al is not None and a * rmax + b > 0:
@@ -85,7 +89,7 @@ def decide(data: dict, checks, proof=None) -> Verdict:
     """The verdict of a design tree from ``certify.check_tree`` rows and, optionally, the
     ``certify.prove`` rows (None: the interval proof was skipped, and the reason says so)."""
     bad = [c for c in checks if not c.ok]
-    mode = str((data.get("bounds") or {}).get("mode"))
+    mode = str(lookup_or(data, "bounds.mode"))
     ratio = attained_ratio(data)
     if bad:
         c = bad[0]
@@ -99,10 +103,10 @@ def decide(data: dict, checks, proof=None) -> Verdict:
         where = "" if c.slab is None else f" (slab {c.slab})"
         return Verdict(NOT_CERTIFIED, f"{c.label}{where}: the record does not match "
                                       f"system.dynamics: {c.detail}", ratio, False)
-    if mode != "certified" and proof is not None and not pbad:
+    if mode != CERTIFIED and proof is not None and not pbad:
         return Verdict(PLANT, f"every LMI holds, and the {mode} eps they use were proved "
                               "from system.dynamics by interval arithmetic", ratio, True)
-    if mode != "certified":
+    if mode != CERTIFIED:
         if pbad:   # the proof's attained ratio (its value is the ratio minus 1)
             att = [c.max_eig + 1.0 for c in pbad if "attained" in (c.detail or "")
                    and c.max_eig is not None and c.max_eig == c.max_eig]
@@ -129,7 +133,7 @@ def decide(data: dict, checks, proof=None) -> Verdict:
 
 def at_design(mode: str) -> Verdict:
     """The verdict the design stage records (its own bounds proved certified eps)."""
-    if mode == "certified":
+    if mode == CERTIFIED:
         return Verdict(PLANT, "every LMI holds on eps proved by interval branch and bound "
                               "(bounds stage); `ismpc-gen certify` proves them again from "
                               "system.dynamics")
