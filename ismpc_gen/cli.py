@@ -519,7 +519,14 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     common.add_argument("--json", action="store_true", help="machine-readable output on stdout")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _design_commands(sub, common)
+    _code_commands(sub, common)
+    _run_commands(sub, common)
+    return p
 
+
+def _design_commands(sub, common) -> None:
+    """``design``, ``bounds``, ``certify``."""
     s = sub.add_parser("design", parents=[common], help="bounds + synthesis + render + report")
     s.add_argument("spec", help="TOML spec or built-in example (pendulum, chua)")
     s.add_argument("-o", "--output", help="output directory (default generated/<name>)")
@@ -556,6 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--verbose", "-v", action="store_true", help="print every check")
     s.set_defaults(func=cmd_certify)
 
+
+def _code_commands(sub, common) -> None:
+    """``render``, ``check``, ``verify``."""
     s = sub.add_parser("render", parents=[common], help="render C and Python from design.json")
     s.add_argument("design")
     s.add_argument("-o", "--output", required=True)
@@ -572,6 +582,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--target", choices=_target_names(), default="host")
     s.set_defaults(func=cmd_verify)
 
+
+def _run_commands(sub, common) -> None:
+    """``simulate``, ``montecarlo``, ``report``, ``bench``, ``examples``."""
     s = sub.add_parser("simulate", parents=[common], help="closed-loop simulation")
     s.add_argument("design", help="design.json, its directory, or a spec")
     s.add_argument("--x0", required=True, help='e.g. "x1=82deg,x2=0"')
@@ -612,7 +625,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("examples", parents=[common], help="list built-in examples")
     s.set_defaults(func=cmd_examples)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -306,6 +306,7 @@ def _checks(checks) -> list:
 
 def from_synthesis(syn) -> Design:
     """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`."""
+    from . import implemented
     from . import verdict as verdict_mod
     from .bounds import bounds_to_dict
 

@@ -6,12 +6,14 @@ Imports are read with :mod:`ast` from every module under ``ismpc_gen/`` (a modul
 
     spec -> model -> bounds -> synthesis -> design -> simulate -> render -> verify
 
-and no stage imports a later one. ``backends`` (code-generation back ends) counts as
-``render``. Beside the pipeline: the independent checker (``certify``, ``prove``, ``verdict``)
-imports no solver and neither the bounds nor the synthesis stage, not even through
-module-level imports of the modules it uses; the code side (``render``, ``verify``) reads the
-design record only; nothing imports ``cli``; cvxpy is the synthesis stage's and CasADi the
-bounds stage's and the simulator's (and the benchmark harness's).
+and no stage imports a later one. ``backends`` (the code-generation plug-ins: the registry
+read by spec, render, output, report, verify and the CLI) is outside the ranking: its
+module-level imports stay inside ``backends``, so reading the registry loads no stage; its
+verify steps reach ``verify`` only lazily. Beside the pipeline: the independent checker
+(``certify``, ``prove``, ``verdict``) imports no solver and neither the bounds nor the
+synthesis stage, not even through module-level imports of the modules it uses; the code side
+(``render``, ``verify``) reads the design record only; nothing imports ``cli``; cvxpy is the
+synthesis stage's and CasADi the bounds stage's and the simulator's (and the benchmark harness's).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ ROOT = Path(__file__).parent.parent
 PKG = ROOT / "ismpc_gen"
 
 PIPELINE = ("spec", "model", "bounds", "synthesis", "design", "simulate", "render", "verify")
-ALIASES = {"backends": "render"}            # a component that ranks as another stage
+ALIASES: dict[str, str] = {}              # a component that ranks as another stage
 CHECKER = ("certify", "prove", "verdict")
 SOLVERS = {"cvxpy", "casadi"}
 CODE_SIDE = ("render", "backends", "verify")
@@ -280,3 +282,14 @@ def test_no_function_longer_than_100_lines(name):
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
             and n.end_lineno - n.lineno + 1 > 100}
     assert not long, long
+
+
+def test_the_backend_registry_loads_no_stage():
+    """Reading the registry (spec does, for its keyword lists) loads no stage: a fresh
+    interpreter imports ``ismpc_gen.backends.registry`` and lists what came with it."""
+    code = ("import sys, ismpc_gen.backends.registry as r; r.keywords(); r.target_names(); "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('ismpc_gen.'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True).stdout.split()
+    stages = {m.split(".")[1] for m in out} - {"backends"}
+    assert not stages & (set(PIPELINE) | set(CHECKER) | {"cli", "region", "montecarlo"}), out

@@ -152,8 +152,8 @@ def test_certify_does_not_import_later_stages():
     # prove: the independent interval prover (sympy + flint, no solver, no CasADi); design: the
     # record's tree accessor (it imports no stage at module level, tests/test_architecture.py);
     # options: the option table (modes)
-    assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "numpy", "prove",
-                               "design", "options"}
+    assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "math", "numpy",
+                               "prove", "design", "options"}
 
 
 # ----------------------------------------------------------------------------- record checks
