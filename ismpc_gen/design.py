@@ -155,6 +155,33 @@ class StoredCheck:
     value: float
 
 
+@dataclass(frozen=True)
+class LoopLevel:
+    """One level of ``certificate.implemented`` (at the spec's sample time, or dt -> 0)."""
+
+    holds: bool = False
+    sample_time: float | None = None
+    level: float | None = None
+    half_widths: tuple[float, ...] | None = None
+    ultimate_level: float | None = None
+    s_max: float | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class ImplementedLoop:
+    """``certificate.implemented``: the loop the generated code closes
+    (:mod:`ismpc_gen.implemented`). Not trusted: ``certify`` re-derives it."""
+
+    holds: bool = False                          # at the spec's sample time
+    loop: str = ""
+    rounding: str = ""
+    reason: str = ""
+    sampled: LoopLevel | None = None
+    continuous: LoopLevel | None = None
+    max_sample_time: float | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class Certificate:
     """``certificate``: the stored verdict, Theorem 2's form, the margin, the stored LMI
@@ -165,6 +192,7 @@ class Certificate:
     margin: float | None = None
     invariant_set: InvariantSet | None = None
     checks: tuple[StoredCheck, ...] = ()
+    implemented: ImplementedLoop | None = None
 
 
 @dataclass(frozen=True)
@@ -481,6 +509,35 @@ def _invariant_view(raw: Any) -> InvariantSet | None:
     return InvariantSet(P=P, level=level, max_abs=half)
 
 
+def _floats(raw: Any) -> tuple[float, ...] | None:
+    try:
+        return None if raw is None else tuple(float(v) for v in raw)
+    except (TypeError, ValueError):
+        return None
+
+
+def _loop_level_view(raw: Any) -> LoopLevel | None:
+    if not isinstance(raw, dict) or not raw:
+        return None
+    return LoopLevel(holds=bool(raw.get("holds")),
+                     sample_time=_number_or_none(raw.get("sample_time")),
+                     level=_number_or_none(raw.get("level")),
+                     half_widths=_floats(raw.get("half_widths")),
+                     ultimate_level=_number_or_none(raw.get("ultimate_level")),
+                     s_max=_number_or_none(raw.get("s_max")), reason=str(raw.get("reason", "")))
+
+
+def _implemented_view(raw: Any) -> ImplementedLoop | None:
+    if not isinstance(raw, dict) or not raw:
+        return None
+    return ImplementedLoop(holds=bool(raw.get("holds")), loop=str(raw.get("loop", "")),
+                           rounding=str(raw.get("rounding", "")),
+                           reason=str(raw.get("reason", "")),
+                           sampled=_loop_level_view(raw.get("sampled")),
+                           continuous=_loop_level_view(raw.get("continuous")),
+                           max_sample_time=_number_or_none(raw.get("max_sample_time")))
+
+
 def _stored_checks(cert: dict) -> tuple[StoredCheck, ...]:
     out = []
     for part in ("lemma1", "theorem2", "invariant_set"):
@@ -504,7 +561,8 @@ def certificate_view(data: dict) -> Certificate | None:
                        form=None if form is None else str(form),
                        margin=_number_or_none(cert.get("margin")),
                        invariant_set=_invariant_view(cert.get("invariant_set")),
-                       checks=_stored_checks(cert))
+                       checks=_stored_checks(cert),
+                       implemented=_implemented_view(cert.get("implemented")))
 
 
 def _attempt_view(raw: dict) -> Attempt:

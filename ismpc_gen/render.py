@@ -457,13 +457,34 @@ def _coverage(design: Design) -> list[str]:
     inv = cert.invariant_set
     names = list(design.states) + list(design.inputs)
     text = f"Eps: {eps}. Loop: the ideal sliding motion (s = 0, eq. eqslm) of Theorem 2 " \
-           f"(form {form}); the smoothed sign, the sampling at SAMPLE_TIME and rounding are " \
-           "not covered by the proof."
+           f"(form {form})."
     if inv is not None and inv.max_abs is not None:
         hw = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, inv.max_abs))
         text += (" Region: starts with xbar^T P xbar <= level inside X x U; certified "
                  f"half-widths along each axis: {hw}.")
+    text += " " + implemented_text(design)
     return textwrap.wrap(text, 88)
+
+
+def implemented_text(design: Design) -> str:
+    """One sentence on the loop the generated code closes (``certificate.implemented``)."""
+    imp = None if design.certificate is None else design.certificate.implemented
+    if imp is None:
+        return ("The implemented loop (smoothed sign, Euler steps at SAMPLE_TIME, zero-order "
+                "hold, rounding) is not covered.")
+    dt = design.sample_time
+    top = imp.max_sample_time or 0.0
+    cont = imp.continuous
+    if imp.holds and imp.sampled is not None:
+        head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): certified at "
+                f"SAMPLE_TIME = {dt:g} s for xbar^T P xbar <= {imp.sampled.level:.6g}")
+    else:
+        head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): NOT certified "
+                f"at SAMPLE_TIME = {dt:g} s")
+        if cont is not None and cont.holds:
+            head += f" (only for sample times <= {top:.3g} s)" if top > 0 else \
+                " (only in the continuous-time limit)"
+    return head + "; rounding is not covered."
 
 
 # ----------------------------------------------------------------------------- render

@@ -286,8 +286,10 @@ def _verdict_section(d: Design) -> list[str]:
     if ratio is not None and ratio > 1:
         out[0] += f" The attained error reaches {ratio:.3g}x what the eps allow."
     out[0] += (" `ismpc-gen certify` re-proves the eps from `system.dynamics`; the certificate "
-               "covers the ideal sliding motion (s = 0) inside the certified set below, not the "
-               "smoothed, sampled, rounded loop.")
+               "covers the ideal sliding motion (s = 0) inside the certified set below.")
+    from .render import implemented_text
+
+    out[0] += " " + implemented_text(d).replace("SAMPLE_TIME = ", "the sample time ")
     return out + [""]
 
 
@@ -356,8 +358,7 @@ def _certificate_section(d: Design) -> list[str]:
     names = d.states + d.inputs
     lines += [f"{{xbar : xbar^T P xbar <= {fnum(inv.level)}}} with P = {fmat(inv.P)}.", ""]
     lines += ["It is certified for the ideal sliding motion (s = 0, eq. `eqslm`) of the PALM with "
-              "the eps above; the real loop's smoothed sign keeps s small but not zero, which "
-              "the Monte Carlo below measures.", ""]
+              "the eps above; the loop the generated code closes is the next section's.", ""]
     if d.bounds.mode == EXPLICIT:
         lines += ["**Conditional on explicit eps:** the eps used are the spec's explicit values. "
                   "Where they are below the certified sup of the true error (table above), the "
@@ -368,6 +369,20 @@ def _certificate_section(d: Design) -> list[str]:
             for k, (v, a, b) in enumerate(zip(names, lc["alone"], lc["any"]))]
     lines += _table(["axis", "largest |start| alone (others 0)",
                      "extent of the set (others free)"], rows)
+    return lines + _implemented_section(d)
+
+
+def _implemented_section(d: Design) -> list[str]:
+    """``certificate.implemented`` (:mod:`ismpc_gen.implemented`), as ``certify`` prints it."""
+    from . import implemented
+
+    lines = ["### The implemented loop", "",
+             "The loop the generated step closes: the smoothed sign, u integrated by forward "
+             "Euler, the plant input held between samples. Proof: a bound on ||s|| from "
+             "Theorem 1's reaching condition, then a shell of V = xbar^T P xbar around the "
+             "perturbed sliding motion (ismpc_gen/implemented.py); `ismpc-gen certify` "
+             "re-derives it.", ""]
+    lines += ["```", *implemented.summary(d.data), "```", ""]
     return lines
 
 

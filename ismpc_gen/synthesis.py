@@ -1221,6 +1221,7 @@ def _search_partition(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progr
             F = float(euler_dt(_phys_K(ctx, Kz), palm)[0])
             tries = [(replace(v, speed_limit=_round_speed(F / 4)), None), (v, l1),
                      (replace(v, speed_limit=_round_speed(F / 16)), None)]
+        first = len(rows)
         slow_failed = False
         for vv, l1 in tries:
             if found and (deadline is None or time.perf_counter() > deadline):
@@ -1232,7 +1233,33 @@ def _search_partition(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progr
                 found.append(syn)
             elif vv.speed_limit is not None and rows[-1].result.startswith("Lemma 1"):
                 slow_failed = True
+        if found or fixed_speed or not _eps_insensitive(rows[first:]):
+            continue
+        for speed in (F / 4, F):            # a fast input loop (FACTS: Theorem 2's R2 term)
+            syn = _try_variant(bounds, ctx, replace(v, input_speed=_round_speed(speed)), cands,
+                               solver, progress, rows, best, None)
+            if syn is not None:
+                found.append(syn)
+                break
     return found
+
+
+def _eps_insensitive(rows: list[Attempt]) -> bool:
+    """Theorem 2 failed on every eps point by nearly the same eigenvalue: the eps are not what
+    stops it (it fails as eps -> 0), so the nominal loop must change, not the eps.
+
+    Theorem 2's ``2 P R2 (R2^T P R2)^-1 R2^T P`` term needs a fast input loop (the
+    ``u -> udot`` gain must dominate ``P_uu^-1``); the search then tries ``input_speed`` F/4
+    and F (F the free Lemma 1 design's fastest closed-loop eigenvalue).
+    """
+    groups: dict[str, list[float]] = {}
+    for r in rows:
+        if r.result.startswith("Theorem 2") and r.max_eig is not None:
+            groups.setdefault(r.lemma1, []).append(float(r.max_eig))
+    if not groups:
+        return False
+    return all(len(e) >= 2 and min(e) > 0.0 and max(e) - min(e) <= 0.25 * min(e)
+               for e in groups.values())
 
 
 def _round_speed(r: float) -> float:
