@@ -257,6 +257,11 @@ class Design:
     bounds: BoundsInfo = BoundsInfo()
     certificate: Certificate | None = None    # None: the record carries no certificate
     provenance: Provenance = Provenance()
+    units: tuple[tuple[str, str], ...] = ()   # system.units: (variable, unit) in xbar order
+
+    def unit(self, name: str) -> str:
+        """The unit of a state or input ("" when the spec gives none)."""
+        return dict(self.units).get(name, "")
 
     @property
     def n(self) -> int:
@@ -355,6 +360,7 @@ def from_synthesis(syn) -> Design:
             "spec_sha256": spec.source_sha256,
             "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
             "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
+            **({"units": dict(spec.units)} if spec.units else {}),
         },
         "region": tree["region"],
         "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
@@ -673,8 +679,15 @@ def from_dict(data: dict) -> Design:
         slabs=tuple(slabs), S=S, gamma=gamma, delta=delta, sample_time=sample_time, data=data,
         spec_sha256=str(lookup_or(data, "system.spec_sha256", "")),
         bounds=bounds_view(data), certificate=certificate_view(data),
-        provenance=provenance_view(data),
+        provenance=provenance_view(data), units=_units_view(data, states + inputs),
     )
+
+
+def _units_view(data: dict, names) -> tuple[tuple[str, str], ...]:
+    raw = lookup_or(data, "system.units", None)
+    if not isinstance(raw, dict):
+        return ()
+    return tuple((n, str(raw[n])) for n in names if n in raw)
 
 
 def load(path: str | Path) -> Design:

@@ -90,7 +90,13 @@ def _ellipse(E, level, k=241):
 def _plane(design):
     """Indices over xbar and labels of the phase plane: (x1, x2), or (x1, u1) when n = 1."""
     names = design.states + design.inputs
-    return (0, 1), (names[0], names[1])
+    return (0, 1), (_label(design, names[0]), _label(design, names[1]))
+
+
+def _label(design, name: str) -> str:
+    """An axis label: the variable and its ``[units]`` entry, if the spec gives one."""
+    unit = design.unit(name) if hasattr(design, "unit") else ""
+    return f"{name} [{unit}]" if unit else name
 
 
 def _decorate_plane(ax, design, point, *, label_sets=True):
@@ -175,7 +181,7 @@ def plot_states(result, design, path) -> Path:
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
     for k, name in enumerate(design.states):
-        _draw(ax, result, result.t, result.x[:, k], lw=1.2, label=name)
+        _draw(ax, result, result.t, result.x[:, k], lw=1.2, label=_label(design, name))
     return _finish_time_plot(fig, ax, result, "x", "states", path)
 
 
@@ -185,7 +191,8 @@ def plot_input(result, design, path) -> Path:
     ax = fig.add_subplot(1, 1, 1)
     n = design.n
     for k, name in enumerate(design.inputs):
-        _draw(ax, result, result.t, result.u[:, k], held=True, lw=1.2, label=name)
+        _draw(ax, result, result.t, result.u[:, k], held=True, lw=1.2,
+              label=_label(design, name))
         for lim in (design.lower[n + k], design.upper[n + k]):
             ax.axhline(lim, color="k", lw=0.6, ls="--")
     return _finish_time_plot(fig, ax, result, "u", "input (dashed: bounds of U)", path)

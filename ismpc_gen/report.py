@@ -363,10 +363,11 @@ def _certificate_section(d: Design) -> list[str]:
         lines += ["**Conditional on explicit eps:** the eps used are the spec's explicit values. "
                   "Where they are below the certified sup of the true error (table above), the "
                   "set is certified for that uncertainty level only, not for this plant.", ""]
-    # An angle-like x1 (its range within [-pi, pi]) is also given in degrees.
-    angle = bool(-math.pi <= d.lower[0] and d.upper[0] <= math.pi)
-    rows = [[v, fnum(a) + (f" ({fnum(math.degrees(a))} deg)" if k == 0 and angle else ""), fnum(b)]
-            for k, (v, a, b) in enumerate(zip(names, lc["alone"], lc["any"]))]
+    # a variable in rad (its [units] entry) is also given in degrees; nothing else is
+    rows = [[v + (f" [{d.unit(v)}]" if d.unit(v) else ""),
+             fnum(a) + (f" ({fnum(math.degrees(a))} deg)" if d.unit(v) == "rad" else ""),
+             fnum(b)]
+            for v, a, b in zip(names, lc["alone"], lc["any"])]
     lines += _table(["axis", "largest |start| alone (others 0)",
                      "extent of the set (others free)"], rows)
     return lines + _implemented_section(d)

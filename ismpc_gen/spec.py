@@ -6,6 +6,7 @@ Validation happens here, before any numeric work; every failure is a one-line
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import importlib.resources
 import math
@@ -83,6 +84,7 @@ class Spec:
     source: str                                     # the TOML text (or the example's text)
     source_sha256: str
     origin: str                                     # file path or "builtin:NAME"
+    units: tuple[tuple[str, str], ...] = ()         # [units]: (variable, unit), xbar order
 
     @property
     def variables(self) -> tuple[str, ...]:
@@ -110,7 +112,10 @@ EXAMPLES = PAPER_EXAMPLES + CORPUS
 RESERVED_WORDS = registry.LiveTuple(lambda: tuple(sorted(registry.keywords())))
 GENERATED_NAMES = registry.LiveTuple(lambda: tuple(sorted(registry.generated_names())))
 
-_TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design"}
+_TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design",
+             "units"}
+#: A unit string: printable ASCII, short, safe inside a C comment and a Markdown table.
+_UNIT = re.compile(r"[A-Za-z0-9 ./^()%+-]{1,16}")
 _PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
 _DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
@@ -250,7 +255,28 @@ class _Validator:
             dynamics_text=tuple(dyn_text), symbols=symbols, lower=tuple(lower),
             upper=tuple(upper), theta=theta, breakpoints=bps, operating_points=ops,
             design=design, source=self.text, source_sha256=digest, origin=self.origin,
+            units=self.units(states + inputs),
         )
+
+    def units(self, names) -> tuple[tuple[str, str], ...]:
+        """Optional ``[units]``: a unit string per state or input (header comments, report
+        tables, plot axes; angles are shown in degrees only for variables in ``rad``)."""
+        raw = self.d.get("units")
+        if raw is None:
+            return ()
+        if not isinstance(raw, dict):
+            raise SpecError("must be a table of variable = \"unit\"", field="units",
+                            hint='e.g. [units] x1 = "rad", u = "N m"')
+        for key, unit in raw.items():
+            if key not in names:
+                close = difflib.get_close_matches(str(key), names, n=1)
+                raise SpecError(f"unknown variable {key!r}", field=f"units.{key}",
+                                hint=(f"Did you mean {close[0]!r}? " if close else "")
+                                + f"Known: {', '.join(names)}")
+            if not isinstance(unit, str) or not _UNIT.fullmatch(unit):
+                raise SpecError(f"{unit!r} is not a unit string (1-16 characters of letters, "
+                                "digits, spaces and . / ^ ( ) % + -)", field=f"units.{key}")
+        return tuple((n, raw[n]) for n in names if n in raw)
 
     def system_name(self) -> str:
         """``name``: a lowercase identifier, not a keyword (it becomes the code's prefix)."""

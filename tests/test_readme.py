@@ -42,3 +42,14 @@ def test_apt_line_names_every_tool_the_checks_use():
 
 def test_readme_does_not_point_outside_the_clone():
     assert "../shared" not in README and "FACTS.md" not in README
+
+
+def test_every_design_key_is_documented_with_its_default():
+    """The README's `[design]` table names every spec key of the options table."""
+    from ismpc_gen import options
+
+    table = README[README.index("### Every `[design]` key"):README.index("### Design search")]
+    documented = set(re.findall(r"^\| `([a-z_]+)`(?:, `([a-z_]+)`)?", table, flags=re.M))
+    names = {n for pair in documented for n in pair if n}
+    missing = {o.name for o in options.OPTIONS if o.spec_key} - names
+    assert not missing, f"README's [design] table lacks {sorted(missing)}"
