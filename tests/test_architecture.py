@@ -271,17 +271,21 @@ def test_one_tree_accessor():
 
 # ----------------------------------------------------------------------------- function size
 
-OWNED = ("design", "certify", "montecarlo", "plots", "report", "cli", "spec", "synthesis",
-         "simulate", "errors", "verdict", "options")
+MODULES = sorted(str(p.relative_to(PKG)) for p in PKG.rglob("*.py"))
 
 
-@pytest.mark.parametrize("name", OWNED)
+@pytest.mark.parametrize("name", MODULES)
 def test_no_function_longer_than_100_lines(name):
-    tree = ast.parse((PKG / f"{name}.py").read_text(encoding="utf-8"))
+    """The size rule: no function in ismpc_gen/ is longer than 100 lines (docstring included)."""
+    tree = ast.parse((PKG / name).read_text(encoding="utf-8"))
     long = {n.name: n.end_lineno - n.lineno + 1 for n in ast.walk(tree)
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
             and n.end_lineno - n.lineno + 1 > 100}
     assert not long, long
+
+
+def test_the_size_rule_sees_every_module():
+    assert len(MODULES) > 40 and "bounds/stage.py" in MODULES and "backends/c/host.py" in MODULES
 
 
 def test_the_backend_registry_loads_no_stage():
