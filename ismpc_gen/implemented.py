@@ -471,7 +471,9 @@ def summary(data: dict) -> list[str]:
                 "certificate); only the ideal sliding motion s = 0 is"]
     names = list(data["system"]["states"]) + list(data["system"]["inputs"])
     dt = float(data["gains"]["sample_time"])
-    lines = [f"implemented loop ({imp['loop']}):"]
+    mode = str((data.get("bounds") or {}).get("mode"))
+    cond = "" if mode == "certified" else f", for the stored {mode} eps only"
+    lines = [f"implemented loop ({imp['loop']}{cond}):"]
     samp, cont = imp.get("sampled") or {}, imp.get("continuous") or {}
     if imp.get("holds"):
         lines.append(f"  certified at the spec's sample time {dt:g} s: starts with "
