@@ -1,10 +1,42 @@
 """Exceptions. Each carries the field (or LMI) it is about and, where useful, a suggestion.
 
-Exit codes used by the CLI: 0 success, 1 ``check`` found differences, 2 bad input
-(:class:`InputError` and subclasses), 3 infeasible design (:class:`InfeasibleError`).
+Exit codes of the command line (:data:`EXIT_CODES`; a script may rely on them):
+
+====  ==========================================================================================
+code  meaning
+====  ==========================================================================================
+0     success (``certify``: certified for the plant)
+1     a check failed: ``check`` found differences, ``verify`` a failing step, ``montecarlo`` a
+      start of the certified set that left X x U or did not converge, ``simulate`` a trajectory
+      that left X x U (or an integrator failure)
+2     bad input: a spec, a design.json, a bounds file or an argument (:class:`InputError` and
+      subclasses), an output path that cannot be written, a missing tool
+      (:class:`ToolchainError`); ``certify``: not certified
+3     infeasible design: no certified solution of the LMIs (:class:`InfeasibleError`)
+4     ``certify``: certified for the given eps only (the eps are not proved for the plant)
+70    internal error: a bug of the tool (please report it with the ``--debug`` traceback)
+130   interrupted (Ctrl-C); nothing was written
+====  ==========================================================================================
+
+No traceback is printed unless ``--debug`` (which keeps the exit code).
 """
 
 from __future__ import annotations
+
+#: Exit code -> meaning (the table above), for the documentation and ``ismpc-gen -h``.
+EXIT_CODES: dict[int, str] = {
+    0: "success (certify: certified for the plant)",
+    1: "a check failed (check: differences; verify: a failing step; montecarlo: unsound; "
+       "simulate: left X x U)",
+    2: "bad input (spec, design.json, bounds file, argument, output path; certify: not "
+       "certified)",
+    3: "infeasible design (no certified LMI solution)",
+    4: "certify: certified for the given eps only",
+    70: "internal error (a bug: rerun with --debug and report the traceback)",
+    130: "interrupted; nothing was written",
+}
+EXIT_OK, EXIT_FAILED_CHECK, EXIT_BAD_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
+EXIT_INTERNAL, EXIT_INTERRUPTED = 70, 130
 
 
 class IsmpcError(Exception):
@@ -57,3 +89,30 @@ class ToolchainError(IsmpcError):
     """A compiler, emulator or other external tool is missing or failed."""
 
     exit_code = 2
+
+
+def did_you_mean(word: object, choices, *, known: str = "Known") -> str:
+    """A hint for an unknown ``word``: ``"Did you mean 'x'? Known: a, b, c"``.
+
+    Parameters
+    ----------
+    word
+        What the user wrote.
+    choices
+        The valid words (any iterable of str).
+    known
+        The label of the list of valid words (``"Known keys"``, ``"Valid names"``...).
+
+    Returns
+    -------
+    str
+        The closest valid words (:func:`difflib.get_close_matches`), if any, then all of them.
+    """
+    import difflib
+
+    valid = sorted({str(c) for c in choices})
+    close = difflib.get_close_matches(str(word), valid, n=3, cutoff=0.6)
+    lead = ""
+    if close:
+        lead = "Did you mean " + " or ".join(repr(c) for c in close) + "? "
+    return f"{lead}{known}: {', '.join(valid)}"

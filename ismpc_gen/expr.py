@@ -17,7 +17,7 @@ from collections.abc import Mapping
 
 import sympy as sp
 
-from .errors import SpecError
+from .errors import SpecError, did_you_mean
 
 #: Smooth functions a spec may call, with their arity.
 FUNCTIONS: dict[str, tuple[object, int]] = {
@@ -85,8 +85,23 @@ class _Builder:
         self.text = text
         self.depth = 0
 
-    def fail(self, what: str) -> SpecError:
-        return SpecError(f"{what} in {self.text!r}", field=self.field)
+    def fail(self, what: str, hint: str | None = None) -> SpecError:
+        return SpecError(f"{what} in {self.text!r}", field=self.field, hint=hint)
+
+    def names_hint(self, word: str) -> str:
+        """The valid names, grouped (states and inputs, parameters, functions, constants), with
+        the closest ones first."""
+        import difflib
+
+        variables = [k for k, v in self.names.items() if isinstance(v, sp.Symbol) and str(v) == k]
+        params = [k for k in self.names if k not in variables]
+        every = list(self.names) + list(FUNCTIONS) + list(CONSTANTS)
+        close = difflib.get_close_matches(word, every, n=3, cutoff=0.6)
+        parts = [f"states and inputs: {', '.join(variables) or '(none)'}",
+                 f"parameters: {', '.join(params) or '(none)'}",
+                 f"functions: {', '.join(FUNCTIONS)}", f"constants: {', '.join(CONSTANTS)}"]
+        lead = "Did you mean " + " or ".join(map(repr, close)) + "? " if close else ""
+        return lead + "Valid names: " + "; ".join(parts)
 
     def build(self, node: ast.AST) -> sp.Expr:
         self.depth += 1
@@ -130,7 +145,7 @@ class _Builder:
                 return CONSTANTS[node.id]
             if node.id in FUNCTIONS:
                 raise self.fail(f"function {node.id!r} used without a call")
-            raise self.fail(f"unknown name {node.id!r}")
+            raise self.fail(f"unknown name {node.id!r}", hint=self.names_hint(node.id))
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
             a, b = self.build(node.left), self.build(node.right)
             op = _BINOPS[type(node.op)]
@@ -161,7 +176,8 @@ class _Builder:
             if fname in NON_SMOOTH:
                 raise self.fail(f"{fname} is not smooth (f must be C1 on the box)")
             if fname not in FUNCTIONS:
-                raise self.fail(f"unknown function {fname!r}")
+                raise self.fail(f"unknown function {fname!r}",
+                                hint=did_you_mean(fname, FUNCTIONS, known="Functions"))
             if node.keywords:
                 raise self.fail(f"keyword arguments in a call of {fname}")
             fn, arity = FUNCTIONS[fname]

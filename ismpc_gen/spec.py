@@ -24,7 +24,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from . import expr as _expr
 from . import options as _opt
 from .backends import registry
-from .errors import SpecError
+from .errors import SpecError, did_you_mean
 from .walker import SympyWalker
 
 
@@ -116,6 +116,14 @@ _DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
 _DESIGN_CHOICES = {k: _opt.choices(k) for k in _opt.names("choice")}
 _DESIGN_KEYS = set(_opt.spec_keys())
+#: What a missing required section must hold (the hint of its error).
+_SECTION_HINTS = {
+    "dynamics": 'Give one expression per state, e.g. [dynamics] x1 = "x2"',
+    "region": "Give a bound [lower, upper] per state and input, e.g. [region] x1 = [-1, 1]",
+    "partition": "It needs theta (the direction the slabs cut along) and either slabs = N "
+                 "(uniform slabs) or breakpoints and operating_points; e.g. the lines "
+                 "`theta = { x1 = 1 }` and `slabs = 7` under [partition]",
+}
 
 
 def example_path(name: str) -> Path | None:
@@ -145,7 +153,11 @@ def load_spec(source: str | Path) -> Spec:
     elif (ex := example_path(src)) is not None:
         path, origin = ex, f"builtin:{src}"
     else:
-        hint = f"Consider one of the built-in examples: {', '.join(EXAMPLES)}"
+        import difflib
+
+        close = difflib.get_close_matches(src, EXAMPLES, n=3, cutoff=0.6)
+        hint = ("Did you mean " + " or ".join(map(repr, close)) + "? " if close else "") + \
+            f"Consider one of the built-in examples: {', '.join(EXAMPLES)}"
         raise SpecError(f"no such file or built-in example: {src!r}", field="spec", hint=hint)
     try:
         raw = path.read_bytes()
@@ -183,7 +195,11 @@ class _Validator:
         v = self.d.get(key)
         if v is None:
             if required:
-                raise SpecError("missing section", field=key)
+                states = self.d.get("states")
+                first = states[0] if isinstance(states, list) and states and \
+                    isinstance(states[0], str) else "x1"
+                raise SpecError("missing section", field=key,
+                                hint=_SECTION_HINTS.get(key, "Add it").replace("x1", first))
             return {}
         if not isinstance(v, dict):
             raise SpecError(f"must be a table, got {type(v).__name__}", field=key)
@@ -223,7 +239,7 @@ class _Validator:
         extra = sorted(set(d) - _TOP_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="spec",
-                            hint=f"Known keys: {', '.join(sorted(_TOP_KEYS))}")
+                            hint=did_you_mean(extra[0], _TOP_KEYS, known="Known keys"))
         name = self.system_name()
         states = self.name_list("states")
         inputs = self.name_list("inputs")
@@ -311,7 +327,8 @@ class _Validator:
         for key in dyn:
             if key not in states:
                 raise SpecError(f"{key!r} is not a state", field=f"dynamics.{key}",
-                                hint="There must be one entry per state")
+                                hint="There must be one entry per state. "
+                                + did_you_mean(key, states, known="States"))
         dynamics, dyn_text = [], []
         for s in states:
             field = f"dynamics.{s}"
@@ -329,7 +346,8 @@ class _Validator:
         reg = self.table("region")
         for key in reg:
             if key not in symmap:
-                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}")
+                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}",
+                                hint=did_you_mean(key, variables, known="States and inputs"))
         lower, upper = [], []
         for v in variables:
             field = f"region.{v}"
@@ -367,7 +385,7 @@ class _Validator:
         extra = sorted(set(part) - _PARTITION_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="partition",
-                            hint=f"Known keys: {', '.join(sorted(_PARTITION_KEYS))}")
+                            hint=did_you_mean(extra[0], _PARTITION_KEYS, known="Known keys"))
         theta = self.theta(part, variables, symmap, pvals)
         smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
         smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
@@ -394,7 +412,8 @@ class _Validator:
         theta = np.zeros(len(variables))
         for key, val in th.items():
             if key not in symmap:
-                raise SpecError(f"{key!r} is not a state or input", field=f"partition.theta.{key}")
+                raise SpecError(f"{key!r} is not a state or input", field=f"partition.theta.{key}",
+                                hint=did_you_mean(key, variables, known="States and inputs"))
             theta[variables.index(key)] = self.number(val, f"partition.theta.{key}", pvals)
         if not np.any(theta != 0):
             raise SpecError("theta is all zero", field="partition.theta")
@@ -444,7 +463,9 @@ class _Validator:
             pt = np.zeros(len(variables))
             for key, val in op.items():
                 if key not in symmap:
-                    raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}")
+                    raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}",
+                                    hint=did_you_mean(key, variables,
+                                                      known="States and inputs"))
                 pt[variables.index(key)] = self.number(val, f"{field}.{key}", pvals)
             _check_operating_point(pt, k, field, variables, theta, bps, lo, hi, tol)
             ops.append(pt)
@@ -456,7 +477,7 @@ class _Validator:
         extra = sorted(set(des) - _DESIGN_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="design",
-                            hint=f"Known keys: {', '.join(sorted(_DESIGN_KEYS))}")
+                            hint=did_you_mean(extra[0], _DESIGN_KEYS, known="Known keys"))
         kw: dict = {}
         for key in sorted(_DESIGN_NUMBERS & set(des)):
             v = des[key]
@@ -483,7 +504,8 @@ class _Validator:
                 for key in b:
                     if key not in keys:
                         raise SpecError(f"unknown key {key!r} (expected eps_f0, eps_f, eps_g)",
-                                        field="design.bounds")
+                                        field="design.bounds",
+                                        hint=did_you_mean(key, keys, known="Known keys"))
                 vals = []
                 for key in keys:
                     if key not in b:
