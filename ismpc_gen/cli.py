@@ -1,7 +1,21 @@
 """Command line: argument parsing, exit codes and progress. No mathematics lives here.
 
-Exit codes: 0 success; 1 ``check`` found differences; 2 bad input (spec, design.json,
-arguments); 3 infeasible design; 130 interrupted. No traceback unless ``--debug``.
+Exit codes (the table is :data:`ismpc_gen.errors.EXIT_CODES`, also printed by ``-h``):
+
+- 0 success (``certify``: certified for the plant);
+- 1 a check failed: ``check`` found differences, ``verify`` a failing step, ``montecarlo`` an
+  unsound start, ``simulate`` a trajectory that left X x U (or an integrator failure);
+- 2 bad input: spec, design.json, bounds file, argument, an output path that cannot be written
+  (checked before any work), a missing tool; ``certify``: not certified;
+- 3 infeasible design;
+- 4 ``certify``: certified for the given eps only;
+- 70 internal error (a bug; ``--debug`` prints the traceback and still exits 70);
+- 130 interrupted.
+
+No traceback unless ``--debug``; ``--debug`` keeps the exit code.
+
+A design may be given as its directory or as the design.json in it, to every command that
+reads one (render, check, verify, simulate, montecarlo, report, certify).
 """
 
 from __future__ import annotations
@@ -13,7 +27,7 @@ from pathlib import Path
 
 from . import __version__
 from . import options as opt_table
-from .errors import InfeasibleError, InputError, IsmpcError
+from .errors import EXIT_CODES, InfeasibleError, InputError, IsmpcError
 from .executor import engine
 from .progress import Progress, default
 
@@ -35,6 +49,42 @@ def _console(stderr: bool = False):
 
 def _err(msg: str) -> None:
     print(f"ismpc-gen: {msg}", file=sys.stderr)
+
+
+def _check_output(path: str | None, *, field: str = "-o", kind: str = "directory") -> None:
+    """Fail at once (exit 2, naming the path) when ``path`` cannot be written.
+
+    ``kind`` is ``"directory"`` (the path is, or will be created as, a directory) or ``"file"``.
+    The nearest existing ancestor must be a directory in which a scratch directory can be
+    created (it is removed again); nothing else is created.
+    """
+    import tempfile
+
+    if path is None:
+        return
+    p = Path(path)
+    if kind == "directory" and p.exists() and not p.is_dir():
+        raise InputError(f"{p} exists and is not a directory", field=field,
+                         hint="Give a directory (it is created if missing)")
+    if kind == "file" and p.is_dir():
+        raise InputError(f"{p} is a directory", field=field, hint="Give a file name")
+    anc = p.absolute().parent if kind == "file" else p.absolute()
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise InputError(f"cannot write {p}: {anc} is a file, not a directory", field=field,
+                         hint="Consider another path")
+    try:
+        Path(tempfile.mkdtemp(prefix=".ismpc-gen-probe-", dir=anc)).rmdir()
+    except OSError as exc:
+        raise InputError(f"cannot write {p}: {anc} is not writable ({exc.strerror})",
+                         field=field, hint="Consider another path") from None
+
+
+def _design_dir(path: str) -> Path:
+    """The directory of a design given as its directory or as its design.json."""
+    p = Path(path)
+    return p.parent if p.suffix == ".json" or p.is_file() else p
 
 
 # ----------------------------------------------------------------------------- pipeline helpers
@@ -59,20 +109,47 @@ def _palm(spec_src: str, refine: int | None = None, budget: float | None = None)
 
 def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = None,
                       budget: float | None = None, workers: int | None = None,
-                      region_search: bool = False):
+                      region_search: bool = False, bounds_file: str | None = None):
+    """``(design, synthesis, notes)``: the notes say where the bounds came from and warn of
+    eps too large to use."""
     from . import design as design_mod
-    from .bounds import compute_bounds
+    from .bounds import bounds_from_file, compute_bounds, scale_warnings
     from .synthesis import synthesize
 
     palm = _palm(spec_src, refine, budget)
     if region_search or palm.spec.design.region == opt_table.REGION_SEARCH:
+        if bounds_file is not None:
+            raise InputError("cannot be combined with the region search (it bounds every "
+                             "scaled box anew)", field="--bounds",
+                             hint="Drop --bounds or --region-search")
         from .region import search_region
 
         syn, _ = search_region(palm.spec, progress=progress)
-        return design_mod.from_synthesis(syn), syn
-    bounds = compute_bounds(palm, progress=progress, workers=workers)
+        return design_mod.from_synthesis(syn), syn, []
+    if bounds_file is not None:
+        bounds = bounds_from_file(bounds_file, palm)
+        notes = [f"bounds: read from {bounds_file} (spec sha256 "
+                 f"{palm.spec.source_sha256[:12]}..., mode {bounds.mode}): no branch and bound"]
+    else:
+        bounds = compute_bounds(palm, progress=progress, workers=workers)
+        notes = [_bounds_note(bounds)] if bounds.reused else []
+    for w in scale_warnings(bounds):
+        _err(f"warning: eps too large: {w}")
     syn = synthesize(bounds, progress=progress)
-    return design_mod.from_synthesis(syn), syn
+    return design_mod.from_synthesis(syn), syn, notes
+
+
+def _bounds_note(bounds) -> str:
+    """Where the bounds stage's results came from (the per-slab cache)."""
+    import os
+
+    from .bounds import CACHE_ENV
+
+    where = os.environ.get(CACHE_ENV)
+    src = f"{CACHE_ENV}={where}" if where else "this process's memory"
+    return (f"bounds: {bounds.reused} of {bounds.tasks} sup/pair tasks from the cache ({src}), "
+            f"{bounds.computed} computed"
+            + (": no branch and bound" if bounds.computed == 0 else ""))
 
 
 def _load_design(path: str, *, certified: bool = True):
@@ -163,14 +240,24 @@ def _lmi_rows(checks) -> list[list[str]]:
 # ----------------------------------------------------------------------------- commands
 
 def cmd_bounds(args, progress: Progress) -> int:
-    palm = _palm(args.spec)
-    from .bounds import bounds_to_dict, compute_bounds
+    """The brackets and eps; ``--json`` writes the bounds file ``design --bounds`` reads."""
+    from dataclasses import replace
 
+    palm = _palm(args.spec)
+    from .bounds import bounds_file_dict, compute_bounds, scale_warnings
+
+    if args.mode is not None and args.mode != palm.spec.design.bounds:
+        from .model import build_palm
+
+        spec = palm.spec   # the file records the mode it was computed in
+        palm = build_palm(replace(spec, design=replace(spec.design, bounds=args.mode)))
     with engine(args.workers, args.scheduler):
         b = compute_bounds(palm, mode=args.mode, tolerance=args.tolerance, progress=progress,
                            workers=args.workers)
+    for w in scale_warnings(b):
+        _err(f"warning: eps too large: {w}")
     if args.json:
-        print(json.dumps(bounds_to_dict(b), sort_keys=True, indent=1))
+        print(json.dumps(bounds_file_dict(b), sort_keys=True, indent=1))
         return 0
     con = _console()
     rows = []
@@ -200,14 +287,18 @@ def cmd_bounds(args, progress: Progress) -> int:
 
 
 def cmd_design(args, progress: Progress) -> int:
-    from . import verdict as verdict_mod
     from .output import write_tree
 
+    _check_output(args.output)
+    if args.bounds is not None and not Path(args.bounds).is_file():
+        raise InputError(f"no such file: {args.bounds}", field="--bounds",
+                         hint="Write it with `ismpc-gen bounds SPEC --json > FILE`")
     try:
         with engine(args.workers, args.scheduler):
-            design, syn = _design_from_spec(args.spec, progress, args.refine, args.budget,
-                                            workers=args.workers,
-                                            region_search=args.region_search)
+            design, syn, notes = _design_from_spec(args.spec, progress, args.refine,
+                                                   args.budget, workers=args.workers,
+                                                   region_search=args.region_search,
+                                                   bounds_file=args.bounds)
     except InfeasibleError as exc:
         _err(f"infeasible: {exc}")
         if exc.table:
@@ -223,46 +314,54 @@ def cmd_design(args, progress: Progress) -> int:
     written = write_tree(outdir, files)
     if args.json:
         print(json.dumps({"output": str(outdir), "files": written,
-                          "sdp_count": syn.sdp_count, "design_sha256": design.sha256},
-                         sort_keys=True))
+                          "sdp_count": syn.sdp_count, "design_sha256": design.sha256,
+                          "notes": notes}, sort_keys=True))
     elif not args.quiet:
-        con = _console()
-        if syn.attempt_rows:
-            _print_table(con, "design search (every attempt)", ATTEMPT_COLUMNS,
-                         _attempt_rows(syn.attempt_rows))
-        if syn.region_rows:
-            _print_table(con, "region search (uniform scaling of the box; every probe)",
-                         ["scale", "result", "slabs", "certified half-widths", "s"],
-                         [[f"{r.scale:.4g}", r.result, str(r.slabs or "-"),
-                           "-" if r.half_widths is None else
-                           ", ".join(f"{v:.3g}" for v in r.half_widths), f"{r.seconds:.1f}"]
-                          for r in syn.region_rows])
-            con.print(f"region: the spec's box scaled by {syn.region_scale:.4g}: "
-                      + ", ".join(f"{v} in [{a:.4g}, {b:.4g}]" for v, a, b in
-                                  zip(design.states + design.inputs,
-                                      syn.bounds.palm.lower, syn.bounds.palm.upper)))
-        ver = design.certificate.verdict
-        con.print(f"[bold]{design.name}: {ver.value}[/], {syn.sdp_count} SDPs, "
-                  f"{len(design.slabs)} slabs, {syn.seconds:.1f} s -> {outdir}/ "
-                  f"({len(written)} files)")
-        if ver.value != verdict_mod.PLANT:
-            ratio = ver.attained_ratio
-            con.print(f"[bold yellow]warning[/]: {ver.reason}" + (
-                f"; the attained error reaches {ratio:.3g}x what the eps allow"
-                if ratio is not None and ratio > 1 else ""))
-        if syn.eps_scale is not None:
-            con.print(f"search: Lemma 1 {syn.lemma1_label}; eps {syn.eps_label}; Theorem 2 "
-                      f"holds up to {syn.eps_scale:.3g} x the eps used")
-        if syn.theorem2.form == opt_table.EXACT_FORM:
-            from .report import EXACT_FORM_NOTE
-
-            con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
-        inv = design.invariant_set
-        if inv is not None and inv.max_abs is not None:
-            axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
-                             zip(design.states + design.inputs, inv.max_abs))
-            con.print(f"certified set of initial states (along each axis): {axes}")
+        _print_design(_console(), design, syn, outdir, written, notes)
     return 0
+
+
+def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
+    """The human summary of ``design``: the search, the verdict, the certified set."""
+    from . import verdict as verdict_mod
+
+    if syn.attempt_rows:
+        _print_table(con, "design search (every attempt)", ATTEMPT_COLUMNS,
+                     _attempt_rows(syn.attempt_rows))
+    if syn.region_rows:
+        _print_table(con, "region search (uniform scaling of the box; every probe)",
+                     ["scale", "result", "slabs", "certified half-widths", "s"],
+                     [[f"{r.scale:.4g}", r.result, str(r.slabs or "-"),
+                       "-" if r.half_widths is None else
+                       ", ".join(f"{v:.3g}" for v in r.half_widths), f"{r.seconds:.1f}"]
+                      for r in syn.region_rows])
+        con.print(f"region: the spec's box scaled by {syn.region_scale:.4g}: "
+                  + ", ".join(f"{v} in [{a:.4g}, {b:.4g}]" for v, a, b in
+                              zip(design.states + design.inputs,
+                                  syn.bounds.palm.lower, syn.bounds.palm.upper)))
+    for note in notes:
+        con.print(note)
+    ver = design.certificate.verdict
+    con.print(f"[bold]{design.name}: {ver.value}[/], {syn.sdp_count} SDPs, "
+              f"{len(design.slabs)} slabs, {syn.seconds:.1f} s -> {outdir}/ "
+              f"({len(written)} files)")
+    if ver.value != verdict_mod.PLANT:
+        ratio = ver.attained_ratio
+        con.print(f"[bold yellow]warning[/]: {ver.reason}" + (
+            f"; the attained error reaches {ratio:.3g}x what the eps allow"
+            if ratio is not None and ratio > 1 else ""))
+    if syn.eps_scale is not None:
+        con.print(f"search: Lemma 1 {syn.lemma1_label}; eps {syn.eps_label}; Theorem 2 "
+                  f"holds up to {syn.eps_scale:.3g} x the eps used")
+    if syn.theorem2.form == opt_table.EXACT_FORM:
+        from .report import EXACT_FORM_NOTE
+
+        con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
+    inv = design.invariant_set
+    if inv is not None and inv.max_abs is not None:
+        axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
+                         zip(design.states + design.inputs, inv.max_abs))
+        con.print(f"certified set of initial states (along each axis): {axes}")
 
 
 def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:
@@ -291,9 +390,10 @@ def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:
 def cmd_report(args, progress: Progress) -> int:
     from .output import write_tree
 
+    _check_output(args.output)
     design = _load_design(args.design)
-    src = Path(args.design)
-    outdir = Path(args.output) if args.output else (src.parent if src.is_file() else src)
+    outdir = Path(args.output) if args.output else _design_dir(args.design)
+    _check_output(str(outdir))
     write_tree(outdir, _report_files(design, progress))
     if not args.quiet:
         print(f"report written to {outdir}/report.md")
@@ -303,6 +403,7 @@ def cmd_report(args, progress: Progress) -> int:
 def cmd_render(args, progress: Progress) -> int:
     from .output import write_tree
 
+    _check_output(args.output)
     design = _load_design(args.design)
     outdir = Path(args.output)
     written = write_tree(outdir, _render_files(design, args.precision))
@@ -316,7 +417,7 @@ def cmd_render(args, progress: Progress) -> int:
 def cmd_check(args, progress: Progress) -> int:
     from .render import check
 
-    dirs = [Path(d) for d in (args.dirs or ["generated"])]
+    dirs = [_design_dir(d) for d in (args.dirs or ["generated"])]
     targets = []
     for d in dirs:
         if (d / "design.json").exists():
@@ -324,7 +425,9 @@ def cmd_check(args, progress: Progress) -> int:
         elif d.is_dir():
             targets += sorted(p.parent for p in d.glob("*/design.json"))
         else:
-            raise InputError(f"{d} is not a directory", field="check")
+            raise InputError(f"{d} is not a directory", field="check",
+                             hint="Give a generated directory, its design.json, or a folder "
+                             "of generated directories")
     if not targets:
         raise InputError(f"no design.json under {', '.join(map(str, dirs))}", field="check")
     dirty = 0
@@ -426,7 +529,7 @@ def _margin(cert) -> float:
 def cmd_verify(args, progress: Progress) -> int:
     from .verify import verify
 
-    d = Path(args.dir)
+    d = _design_dir(args.dir)
     _load_design(str(d))
     rep = verify(d, target=args.target, progress=progress)
     for line in rep.lines():
@@ -435,8 +538,11 @@ def cmd_verify(args, progress: Progress) -> int:
 
 
 def cmd_simulate(args, progress: Progress) -> int:
+    """Simulate; a human summary (``--json``: the summary tree). Exit 1 when the trajectory
+    left X x U (or the integrator failed)."""
     from . import simulate as sim
 
+    _check_output(args.output)
     design = _design_or_spec(args.design, progress)
     x0 = sim.parse_assignments(args.x0, design.states, field="--x0")
     u0 = sim.parse_assignments(args.u0, design.inputs, field="--u0") if args.u0 else None
@@ -453,14 +559,20 @@ def cmd_simulate(args, progress: Progress) -> int:
             files = {str(p.relative_to(tmp)): p.read_bytes()
                      for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
         write_tree(outdir, files)
-    summary = sim.summary(res) if hasattr(sim, "summary") else res.summary()
-    print(json.dumps(summary, sort_keys=True, indent=None if args.json else 1))
-    return 0
+    if args.json:
+        print(json.dumps(res.summary(), sort_keys=True))
+    else:
+        for line in sim.summary_lines(res, design):
+            print(line)
+        if outdir is not None:
+            print(f"  summary.json and plots written to {outdir}/")
+    return 0 if res.stayed else 1
 
 
 def cmd_montecarlo(args, progress: Progress) -> int:
     from . import montecarlo
 
+    _check_output(args.output)
     design = _load_design(args.design)
     with engine(args.workers, args.scheduler):
         res = montecarlo.run(design, samples=args.samples, seed=args.seed,
@@ -483,6 +595,7 @@ def cmd_bench(args, progress: Progress) -> int:
 
         print(json.dumps(corpus_records(progress=progress), sort_keys=True, indent=1))
         return 0
+    _check_output(args.output, kind="file")
     text = run_all(quick=args.quick, only=args.only, progress=progress)
     Path(args.output).write_text(text, encoding="utf-8")
     print(text)
@@ -512,7 +625,8 @@ def _target_names() -> tuple[str, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ismpc-gen", description="Certified integral sliding-mode parallel "
-                "controllers from nonlinear plant models, emitted as C99 and pure Python.")
+                "controllers from nonlinear plant models, emitted as C99 and pure Python.",
+                epilog="exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()))
     p.add_argument("--version", action="version", version=f"ismpc-gen {__version__}")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -538,6 +652,9 @@ def _design_commands(sub, common) -> None:
     s.add_argument("--region-search", action="store_true",
                    help="find the largest uniform scaling of the box with a design certified "
                         "for the plant (design.region = \"search\")")
+    s.add_argument("--bounds", default=None, metavar="FILE",
+                   help="reuse the bounds of `ismpc-gen bounds SPEC --json > FILE` (checked: "
+                        "the spec's sha256, the mode and the bounds options must match)")
     s.add_argument("--precision", choices=("double", "single"), default="double")
     s.add_argument("--no-report", action="store_true", help="skip report.md and plots")
     s.add_argument("--workers", type=int, default=None, metavar="N",
@@ -567,7 +684,7 @@ def _design_commands(sub, common) -> None:
 def _code_commands(sub, common) -> None:
     """``render``, ``check``, ``verify``."""
     s = sub.add_parser("render", parents=[common], help="render C and Python from design.json")
-    s.add_argument("design")
+    s.add_argument("design", help="design.json or its directory")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("--precision", choices=("double", "single"), default="double")
     s.set_defaults(func=cmd_render)
@@ -578,14 +695,15 @@ def _code_commands(sub, common) -> None:
     s.set_defaults(func=cmd_check)
 
     s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")
-    s.add_argument("dir")
+    s.add_argument("dir", help="a rendered design directory or its design.json")
     s.add_argument("--target", choices=_target_names(), default="host")
     s.set_defaults(func=cmd_verify)
 
 
 def _run_commands(sub, common) -> None:
     """``simulate``, ``montecarlo``, ``report``, ``bench``, ``examples``."""
-    s = sub.add_parser("simulate", parents=[common], help="closed-loop simulation")
+    s = sub.add_parser("simulate", parents=[common],
+                       help="closed-loop simulation (exit 1 when it leaves X x U)")
     s.add_argument("design", help="design.json, its directory, or a spec")
     s.add_argument("--x0", required=True, help='e.g. "x1=82deg,x2=0"')
     s.add_argument("--u0", default=None)
@@ -601,7 +719,7 @@ def _run_commands(sub, common) -> None:
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("montecarlo", parents=[common], help="Monte Carlo over the certified set")
-    s.add_argument("design")
+    s.add_argument("design", help="design.json or its directory")
     s.add_argument("--samples", type=int, default=1000)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None)
@@ -612,7 +730,7 @@ def _run_commands(sub, common) -> None:
     s.set_defaults(func=cmd_montecarlo)
 
     s = sub.add_parser("report", parents=[common], help="write report.md and plots for a design")
-    s.add_argument("design")
+    s.add_argument("design", help="design.json or its directory")
     s.add_argument("-o", "--output", default=None)
     s.set_defaults(func=cmd_report)
 
@@ -635,7 +753,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args, progress) or 0)
     except IsmpcError as exc:
         if args.debug:
-            raise
+            import traceback
+
+            traceback.print_exc()
         _err(f"error: {exc}")
         if isinstance(exc, InfeasibleError) and exc.table:
             _print_table(_console(stderr=True), "per-LMI check",
@@ -645,9 +765,15 @@ def main(argv: list[str] | None = None) -> int:
         _err("interrupted; nothing was written")
         return 130
     except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback
-        if args.debug:
-            raise
-        _err(f"internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)")
+        if args.debug:          # the traceback, and still the exit code of an internal error
+            import traceback
+
+            traceback.print_exc()
+            _err(f"internal error: {type(exc).__name__}: {exc} (a bug: please report it "
+                 "with this traceback)")
+        else:
+            _err(f"internal error: {type(exc).__name__}: {exc} (run with --debug for a "
+                 "traceback)")
         return 70
 
 

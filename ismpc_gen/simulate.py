@@ -145,6 +145,67 @@ class SimResult:
         }
 
 
+    def __repr__(self) -> str:
+        where = "stayed in X x U" if self.left_region is None else (
+            f"left X x U at t={self.left_region['time']:.4g} ({self.left_region['bound']})")
+        fmt = (lambda v: "-" if v is None else f"{v:.4g}")
+        return (f"SimResult({self.mode}, t_end={self.t_end:g}, status={self.status!r}, "
+                f"{where},\n  sliding_time={fmt(self.sliding_time)}, "
+                f"converged_time={fmt(self.converged_time)}, points={len(self.t)}, "
+                f"max|u|={self.max_abs_u:.4g}, switches={len(self.switches)},\n"
+                f"  final_state={np.array2string(self.final_state, precision=4)})")
+
+
+def certified_level(design: Design, x0, u0=None) -> tuple[float, float] | None:
+    """``(V, level)`` of the start ``xbar0 = [x0; u0]`` in the design's certified set
+    ``{xbar : xbar^T P xbar <= level}`` (inside when ``V <= level``); None without a set."""
+    inv = design.invariant_set
+    if inv is None:
+        return None
+    xb = np.concatenate([_vector(x0, design.states, "--x0"), _vector(u0, design.inputs, "--u0")])
+    return float(xb @ np.asarray(inv.P, dtype=float) @ xb), float(inv.level)
+
+
+def summary_lines(result: SimResult, design: Design) -> list[str]:
+    """The human summary of a run: the start against the certified set, whether and where it
+    left X x U, the sliding and convergence times."""
+    res, names = result, design.states + design.inputs
+    start = ", ".join(f"{k}={v:.6g}" for k, v in zip(names, np.concatenate([res.x0, res.u0])))
+    lines = [f"{design.name}: {res.mode} simulation from {start}, t_end = {res.t_end:g} s"]
+    vl = certified_level(design, res.x0, res.u0)
+    if vl is None:
+        lines.append("  start: the design has no certified set")
+    else:
+        v, level = vl
+        lines.append(f"  start: {'inside' if v <= level else 'OUTSIDE'} the certified set "
+                     f"(V/level = {v / level:.4g}, V = xbar0^T P xbar0 = {v:.4g}, level "
+                     f"{level:.4g})")
+    if res.left_region is not None:
+        t, bound = res.left_region["time"], res.left_region["bound"]
+        k = names.index(bound.rsplit(" ", 1)[0])
+        edge = design.upper[k] if bound.endswith("upper") else design.lower[k]
+        val = np.concatenate([res.final_state, res.final_input])[k]
+        side = ">" if bound.endswith("upper") else "<"
+        when = "the start lies OUTSIDE X x U" if t == 0 else f"LEFT X x U at t = {t:.6g} s"
+        lines.append(f"  box: {when} through {bound} ({names[k]} = {val:.6g} {side} "
+                     f"{edge:.6g}); the run stopped there")
+    elif res.status == "completed":
+        lines.append("  box: stayed inside X x U for the whole run")
+    if res.status == "failed":
+        lines.append(f"  integrator failed: {res.message}")
+    tol_s, tol_x = res.tolerances.get("s"), res.tolerances.get("x")
+    lines.append(f"  sliding reached (||s|| <= {tol_s:.3g} from then on): "
+                 + ("not reached" if res.sliding_time is None else f"t = {res.sliding_time:.6g} s"))
+    lines.append(f"  converged (||x|| <= {tol_x:.3g} from then on): "
+                 + (f"not by t = {float(res.t[-1]) if len(res.t) else res.t_end:.6g} s"
+                    if res.converged_time is None else f"t = {res.converged_time:.6g} s"))
+    final = ", ".join(f"{k}={v:.4g}" for k, v in zip(design.states, res.final_state))
+    lines.append(f"  max |u| = {res.max_abs_u:.4g}, max |s| = {res.max_abs_s:.4g}, "
+                 f"{len(res.switches)} region switches; final {final}")
+    lines += [f"  warning: {w}" for w in res.warnings]
+    return lines
+
+
 def _r(v):
     """Round to 9 significant digits (stable across BLAS builds); None stays None."""
     if v is None:

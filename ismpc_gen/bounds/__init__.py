@@ -77,6 +77,8 @@ tests use):
 - :mod:`.tradeoff`: the cutting-plane trade-off curve and the certified pair;
 - :mod:`.tasks`: the picklable work items and their worker entries;
 - :mod:`.cache`: :class:`BoundsCache`;
+- :mod:`.reuse`: the ``bounds --json`` file, its checked reuse by ``design --bounds FILE``, and
+  the warning for eps too large to use (:func:`scale_warnings`);
 - :mod:`.stage`: :func:`compute_bounds`.
 
 CasADi, piqp and flint objects never leave this package.
@@ -130,12 +132,21 @@ from .records import (
     bounds_to_dict,
     slab_to_dict,
 )
+from .reuse import (
+    BOUNDS_SCHEMA,
+    EPS_SCALE_LIMIT,
+    bounds_file_dict,
+    bounds_from_file,
+    check_bounds_file,
+    scale_warnings,
+)
 from .stage import compute_bounds
 from .tasks import PairTask, Problem, SupTask, run_pair, run_sup
 from .tradeoff import PairPoints, certify_pair, lp_pair, trace_curve, tradeoff_weight
 
 __all__ = ["Bracket", "Bounds", "BoundsCache", "EpsValue", "SlabBounds", "bounds_to_dict",
-           "compute_bounds", "default_cache", "slab_to_dict"] + [
+           "compute_bounds", "default_cache", "slab_to_dict", "BOUNDS_SCHEMA", "EPS_SCALE_LIMIT",
+           "bounds_file_dict", "bounds_from_file", "check_bounds_file", "scale_warnings"] + [
     # internals, public for the tests and the benchmarks
     "ASPECT", "ArbTape", "BnbResult", "CACHE_ENV", "CACHE_VERSION", "CHEAP_TOLERANCE",
     "Enclosure", "ErrorNorm", "ErrorRatio", "IPOPT_STARTS", "MAX_SPLITS", "MODES", "Maximiser",

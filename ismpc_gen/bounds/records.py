@@ -86,6 +86,8 @@ class Bounds:
     evaluations: int = 0                 # CasADi evaluations over the whole stage
     workers: int | None = None           # the ``workers`` it ran with (None: all cores)
     reused: int = 0                      # sup and pair tasks served from the BoundsCache
+    tasks: int = 0                       # sup and pair tasks of the stage (all of them)
+    computed: int = 0                    # tasks run here (branch and bound): tasks - reused
 
 # =============================================================================== JSON
 

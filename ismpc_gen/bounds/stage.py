@@ -145,7 +145,7 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
                   time.perf_counter() - t0, split, float(weight), float(tolerance),
                   bounds_evals + run.mx.evaluations + pair_evals,
                   getattr(executor, "workers", None) if executor is not None else workers,
-                  reused)
+                  reused, run.tasks, run.computed)
 
 
 def _check_arguments(opts, mode: str | None, tolerance: float, workers) -> tuple[str, str, bool]:
@@ -194,6 +194,8 @@ class _Run:
     cache: BoundsCache
     executor: Executor | None
     workers: int | None
+    tasks: int = 0              # sup and pair tasks of the run (cacheable or not)
+    computed: int = 0           # of which computed here (not served by the cache)
 
     def executor_for(self, count: int) -> Executor:
         # a pool is shared by every call (see executor.make_executor) and stays up
@@ -212,6 +214,8 @@ def _sup_results(run: _Run) -> tuple:
             keys.append(key)
             kinds.append(kind)
     results, _, reused = cached_map(run.executor_for, run_sup, tasks, keys, kinds, run.cache)
+    run.tasks += len(tasks)
+    run.computed += len(tasks) - reused
     return results, reused
 
 
@@ -310,6 +314,9 @@ def _tradeoff(run: _Run, ratio: dict, absb: dict, pts: PairPoints, weight: float
     progress, others = run.progress, run.others
     rmax_up, amax_up = maxima
     paper_f, paper_g, per_slab = paper
+    if not searching:           # the global pair's certification is not cached
+        run.tasks += 1
+        run.computed += 1
     pair = (paper_f.value, paper_f.value, paper_g.value, 0) if searching else \
         certify_pair(run.palm, run.enc, run.regions, run.mx, pts, others, weight, rmax_up,
                      amax_up, run.tolerance)
@@ -355,6 +362,8 @@ def _per_slab_pairs(run: _Run, ratio: dict, absb: dict, pts: PairPoints,
              for j, t in zip(others, ptasks)]
     pres, _, preused = cached_map(run.executor_for, run_pair, ptasks, pkeys,
                                   ["pair"] * len(ptasks), run.cache)
+    run.tasks += len(ptasks)
+    run.computed += len(ptasks) - preused
     pair_evals = 0
     for j, res in zip(others, pres):
         pj = res[0]
