@@ -5,7 +5,30 @@ record to the next:
 
     spec -> model -> bounds -> synthesis -> design -> simulate -> render -> verify
 
-No stage imports a later one; :mod:`ismpc_gen.cli` imports them all.
+No stage imports a later one; :mod:`ismpc_gen.cli` and :mod:`ismpc_gen.api` import them all.
+
+The Python API (:mod:`ismpc_gen.api`), loaded on first use so that ``import ismpc_gen`` stays
+light::
+
+    d = ismpc_gen.design(ismpc_gen.load_spec("duffing"), delta=0.02)
+
+``ismpc_gen.design`` is the module of the design record (``ismpc_gen.design.Design``) and,
+called, runs :func:`ismpc_gen.api.design`.
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["__version__", "design", "load_design", "load_spec"]
+
+
+def __getattr__(name: str):
+    """The API's names, imported on first use."""
+    if name in ("load_spec", "load_design"):
+        from . import api
+
+        return getattr(api, name)
+    if name == "design":
+        import importlib
+
+        return importlib.import_module(f"{__name__}.design")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -254,6 +254,13 @@ class Design:
     def to_json(self) -> bytes:
         return dumps(self.data)
 
+    def __repr__(self) -> str:
+        v = None if self.certificate is None or self.certificate.verdict is None else \
+            self.certificate.verdict.value
+        return (f"<design record {self.name!r}: {v or 'no certificate'}; states "
+                f"{', '.join(self.states)}; inputs {', '.join(self.inputs)}; "
+                f"{len(self.slabs)} slabs>")
+
     @property
     def sha256(self) -> str:
         return hashlib.sha256(self.to_json()).hexdigest()
@@ -639,3 +646,21 @@ def load(path: str | Path) -> Design:
 
 def save(design: Design, path: str | Path) -> None:
     Path(path).write_bytes(design.to_json())
+
+
+# ----------------------------------------------------------------------------- call hook
+
+class _CallableModule(type(json)):
+    """This module, callable: ``ismpc_gen.design(spec, **options)`` runs the pipeline
+    (:func:`ismpc_gen.api.design`), while ``ismpc_gen.design.Design`` stays the record. The
+    API is imported at call time only, so the checker's import of this module stays light."""
+
+    def __call__(self, spec, **options):
+        from . import api
+
+        return api.design(spec, **options)
+
+
+import sys as _sys  # noqa: E402
+
+_sys.modules[__name__].__class__ = _CallableModule

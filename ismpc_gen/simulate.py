@@ -148,7 +148,9 @@ class SimResult:
     def __repr__(self) -> str:
         where = "stayed in X x U" if self.left_region is None else (
             f"left X x U at t={self.left_region['time']:.4g} ({self.left_region['bound']})")
-        fmt = (lambda v: "-" if v is None else f"{v:.4g}")
+        def fmt(v):
+            return "-" if v is None else f"{v:.4g}"
+
         return (f"SimResult({self.mode}, t_end={self.t_end:g}, status={self.status!r}, "
                 f"{where},\n  sliding_time={fmt(self.sliding_time)}, "
                 f"converged_time={fmt(self.converged_time)}, points={len(self.t)}, "

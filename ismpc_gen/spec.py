@@ -859,6 +859,52 @@ def parse_dynamics(states, inputs, parameters, dynamics):
     return symbols, exprs
 
 
+def _plain_option(v):
+    """A Python option value as TOML would give it: tuples and arrays as lists, numpy scalars
+    as Python numbers."""
+    if isinstance(v, (tuple, list, np.ndarray)):
+        return [_plain_option(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain_option(x) for k, x in v.items()}
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def with_options(spec: Spec, options) -> Spec:
+    """A copy of ``spec`` with ``[design]`` keys overridden, validated like the spec's own.
+
+    Parameters
+    ----------
+    spec
+        A validated spec (its ``source`` is re-read).
+    options
+        Mapping ``name -> value`` of :data:`ismpc_gen.options.OPTIONS` spec keys.
+
+    Raises
+    ------
+    SpecError
+        An unknown option (with the closest names) or an invalid value, naming
+        ``design.<name>``.
+
+    Notes
+    -----
+    ``source_sha256`` stays the hash of the spec text: the overrides are recorded in the
+    design's ``provenance.options`` (as for ``design --refine``).
+    """
+    if not options:
+        return spec
+    for key in options:
+        if key not in _DESIGN_KEYS:
+            raise SpecError(f"unknown option {key!r}", field=f"design.{key}",
+                            hint=did_you_mean(key, _DESIGN_KEYS, known="Options"))
+    data = tomllib.loads(spec.source)
+    table = data.get("design")
+    data["design"] = {**(table if isinstance(table, dict) else {}),
+                      **{k: _plain_option(v) for k, v in options.items()}}
+    return _Validator(data, spec.source, spec.origin).run()
+
+
 def with_partition(spec: Spec, breakpoints, operating_points) -> Spec:
     """A copy of ``spec`` with another partition along the same theta (Algorithm 2, step 4).
 

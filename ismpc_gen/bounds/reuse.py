@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model import Palm
-from .records import Bounds, Bracket, EpsValue, SlabBounds, bounds_to_dict, slab_to_dict
+from .records import Bounds, Bracket, EpsValue, SlabBounds, bounds_to_dict
 
 BOUNDS_SCHEMA = "ismpc-gen/bounds/1"
 #: The ``[design]`` options the bounds stage reads: a file is valid for a spec only if equal.

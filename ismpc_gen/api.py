@@ -1,0 +1,291 @@
+"""The Python API: the command line's everyday use, for notebooks and scripts.
+
+A facade like :mod:`ismpc_gen.cli` (it may import every stage; nothing imports it but the lazy
+exports of :mod:`ismpc_gen` and the call hook of :mod:`ismpc_gen.design`)::
+
+    import ismpc_gen
+
+    spec = ismpc_gen.load_spec("duffing")              # a file, or a built-in example name
+    d = ismpc_gen.design(spec, delta=0.02)             # options override the spec's [design]
+    d.verdict                                          # value and reason
+    d.certified_set                                    # P, level, half-widths by name
+    run = d.simulate({"x": 0.3})                       # a SimResult
+    d.render("out/duffing")                            # the C and Python, design.json
+    c = d.controller([0.3, 0.0])                       # the generated Python Controller
+    u = c.step([0.3, 0.0])
+    d.save("out/duffing")                              # design.json only
+
+``ismpc_gen.design`` is also the module of the design record (``ismpc_gen.design.Design``, the
+typed view of design.json); calling it runs :func:`design`. The object returned here is this
+module's :class:`Design`, which wraps that record (``.record``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import design as design_mod
+from .errors import InputError
+from .progress import SILENT, Progress
+from .spec import Spec, with_options
+from .spec import load_spec as _load_spec
+
+__all__ = ["CertifiedSet", "Design", "Verdict", "design", "load_design", "load_spec"]
+
+
+def load_spec(source: str | Path) -> Spec:
+    """Load and validate a spec: a TOML path or a built-in example name (``ismpc-gen
+    examples`` lists them: ``pendulum``, ``chua``, the corpus plants such as ``duffing``).
+
+    Raises
+    ------
+    SpecError
+        On the first validation failure, naming the field (with did-you-mean suggestions).
+    """
+    return _load_spec(source)
+
+
+# ----------------------------------------------------------------------------- records
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the design is certified for: ``value`` (``"certified for the plant"``, ``"certified
+    for the given eps"`` or ``"not certified"``) and why."""
+
+    value: str
+    reason: str
+    attained_ratio: float | None = None
+
+    @property
+    def certified_for_plant(self) -> bool:
+        from .verdict import PLANT
+
+        return self.value == PLANT
+
+    def __str__(self) -> str:
+        return f"{self.value}: {self.reason}"
+
+    def __repr__(self) -> str:
+        return f"Verdict({self.value!r},\n  reason={self.reason!r})"
+
+
+@dataclass(frozen=True, eq=False)
+class CertifiedSet:
+    """The certified set of initial states ``{xbar = [x; u] : xbar^T P xbar <= level}``.
+
+    ``half_widths`` are its extents along each axis, by variable name (states, then inputs).
+    """
+
+    P: np.ndarray
+    level: float
+    variables: tuple[str, ...]
+    half_widths: Mapping[str, float]
+
+    def V(self, xbar) -> float:
+        """``xbar^T P xbar`` (inside the set when ``<= level``)."""
+        xb = np.asarray(xbar, dtype=float).reshape(len(self.variables))
+        return float(xb @ self.P @ xb)
+
+    def contains(self, x, u=None) -> bool:
+        """Whether the start ``[x; u]`` (``u`` zeros by default) lies in the set."""
+        x = np.asarray(x, dtype=float).ravel()
+        u = np.zeros(len(self.variables) - len(x)) if u is None else \
+            np.asarray(u, dtype=float).ravel()
+        return self.V(np.concatenate([x, u])) <= self.level
+
+    def boundary_point(self, direction) -> np.ndarray:
+        """The point of the boundary (``V = level``) along ``direction`` from the origin."""
+        d = np.asarray(direction, dtype=float).reshape(len(self.variables))
+        q = float(d @ self.P @ d)
+        if not q > 0:
+            raise InputError("direction must be non-zero", field="direction")
+        return d * np.sqrt(self.level / q)
+
+    def __repr__(self) -> str:
+        hw = ", ".join(f"|{k}| <= {v:.4g}" for k, v in self.half_widths.items())
+        over = ", ".join(self.variables)
+        return f"CertifiedSet(xbar^T P xbar <= {self.level:.6g} over [{over}];\n  {hw})"
+
+
+# ----------------------------------------------------------------------------- the design
+
+class Design:
+    """A solved design: the record (:class:`ismpc_gen.design.Design`, ``.record``), with the
+    everyday operations. Build it with :func:`design` or :func:`load_design`."""
+
+    def __init__(self, record: design_mod.Design, *, spec: Spec | None = None,
+                 synthesis=None, notes: tuple[str, ...] = ()):
+        self.record = record
+        self.spec = spec
+        self.synthesis = synthesis
+        self.notes = tuple(notes)
+        self._rendered: Path | None = None
+        self._scratch: tempfile.TemporaryDirectory | None = None
+
+    # -- views
+    @property
+    def name(self) -> str:
+        return self.record.name
+
+    @property
+    def states(self) -> tuple[str, ...]:
+        return self.record.states
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return self.record.inputs
+
+    @property
+    def verdict(self) -> Verdict:
+        """The verdict the design stage recorded (``ismpc-gen certify`` re-checks it)."""
+        cert = self.record.certificate
+        v = None if cert is None else cert.verdict
+        if v is None:
+            from .verdict import NOT_CERTIFIED
+
+            return Verdict(NOT_CERTIFIED, "the record carries no certificate")
+        return Verdict(v.value, v.reason, v.attained_ratio)
+
+    @property
+    def certified_set(self) -> CertifiedSet | None:
+        """The certified set of initial states, or None when the design has none."""
+        inv = self.record.invariant_set
+        if inv is None:
+            return None
+        names = self.states + self.inputs
+        P = np.array(inv.P, dtype=float)
+        hw = inv.max_abs if inv.max_abs is not None else \
+            tuple(np.sqrt(inv.level * np.diag(np.linalg.inv(P))))
+        return CertifiedSet(P, float(inv.level), names, dict(zip(names, map(float, hw))))
+
+    # -- operations
+    def simulate(self, x0, *, u0=None, t_end: float = 5.0, mode: str = "continuous",
+                 **options):
+        """Simulate the closed loop from ``x0`` (array, mapping name -> value, or text
+        ``"x=0.3,v=0"``); see :func:`ismpc_gen.simulate.simulate` for ``options``.
+
+        Returns
+        -------
+        ismpc_gen.simulate.SimResult
+        """
+        from .simulate import simulate
+
+        return simulate(self.record, x0, u0=u0, t_end=t_end, mode=mode, **options)
+
+    def render(self, directory: str | Path, *, precision: str = "double") -> Path:
+        """Write the generated C and Python (and design.json, vectors/) into ``directory``
+        (replaced atomically); returns it."""
+        from .output import write_tree
+        from .render import render
+
+        out = Path(directory)
+        write_tree(out, render(self.record, precision=precision))
+        self._rendered = out
+        return out
+
+    def controller(self, x0=None, u0=None):
+        """The generated pure-Python ``Controller``, started at ``x0`` (zeros by default) and
+        ``u0``: loaded from the rendering (the last :meth:`render`, else a scratch one), not a
+        re-implementation. ``step(x, dt=None)`` returns the input as a list."""
+        from .simulate import load_generated_controller
+
+        if self._rendered is None:
+            self._scratch = tempfile.TemporaryDirectory(prefix=f"ismpc-{self.name}-")
+            self.render(self._scratch.name)
+        found = sorted((self._rendered / "python").glob("*.py"))
+        if not found:
+            raise InputError(f"{self._rendered} holds no generated Python module",
+                             field="controller", hint="Call render() again")
+        cls = load_generated_controller(found[0])
+        x0 = [0.0] * len(self.states) if x0 is None else [float(v) for v in
+                                                            np.ravel(x0)]
+        return cls(x0, None if u0 is None else [float(v) for v in np.ravel(u0)])
+
+    def save(self, directory: str | Path) -> Path:
+        """Write ``design.json`` into ``directory`` (created); returns the file's path."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / "design.json"
+        design_mod.save(self.record, path)
+        return path
+
+    def __repr__(self) -> str:
+        r = self.record
+        cs = self.certified_set
+        lines = [f"Design({self.name!r}: {self.verdict.value}; states {', '.join(r.states)}; "
+                 f"inputs {', '.join(r.inputs)}; {len(r.slabs)} slabs; sha256 {r.sha256[:12]})"]
+        if cs is not None:
+            lines.append("  certified set: " + ", ".join(
+                f"|{k}| <= {v:.4g}" for k, v in cs.half_widths.items()))
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- the pipeline
+
+def design(spec: Spec | str | Path, *, workers: int | None = None,
+           bounds_file: str | Path | None = None, progress: Progress = SILENT,
+           **options) -> Design:
+    """Run the pipeline (bounds, synthesis, design record) on ``spec``.
+
+    Parameters
+    ----------
+    spec
+        A :class:`~ismpc_gen.spec.Spec`, a TOML path or a built-in example name.
+    workers
+        Processes for the bounds stage (default all cores; 1: none).
+    bounds_file
+        Reuse the bounds of ``ismpc-gen bounds SPEC --json > FILE`` (checked against the
+        spec's sha256, mode and bounds options, as ``design --bounds``).
+    progress
+        A :class:`~ismpc_gen.progress.Progress` reporter (silent by default).
+    **options
+        ``[design]`` keys (:data:`ismpc_gen.options.OPTIONS`), overriding the spec's; validated
+        like the spec (an unknown name is an error with the closest names).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    SpecError
+        An invalid spec or option.
+    InfeasibleError
+        No certified design (``.table`` has the per-LMI rows).
+    """
+    from .bounds import bounds_from_file, compute_bounds, scale_warnings
+    from .model import build_palm
+    from .options import REGION_SEARCH
+    from .synthesis import synthesize
+
+    sp = spec if isinstance(spec, Spec) else load_spec(spec)
+    sp = with_options(sp, options)
+    if sp.design.region == REGION_SEARCH:
+        if bounds_file is not None:
+            raise InputError("cannot be combined with region = \"search\"", field="bounds_file")
+        from .region import search_region
+
+        syn, _ = search_region(sp, progress=progress)
+        return Design(design_mod.from_synthesis(syn), spec=sp, synthesis=syn)
+    palm = build_palm(sp)
+    if bounds_file is not None:
+        bounds = bounds_from_file(bounds_file, palm)
+        notes = [f"bounds: read from {bounds_file}"]
+    else:
+        bounds = compute_bounds(palm, progress=progress, workers=workers)
+        notes = [f"bounds: {bounds.reused} of {bounds.tasks} tasks from the cache, "
+                 f"{bounds.computed} computed"]
+    notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]
+    syn = synthesize(bounds, progress=progress)
+    return Design(design_mod.from_synthesis(syn), spec=sp, synthesis=syn, notes=tuple(notes))
+
+
+def load_design(path: str | Path) -> Design:
+    """A design from its design.json (or its directory); validated, not re-certified (``ismpc-gen
+    certify`` does that)."""
+    return Design(design_mod.load(path))
