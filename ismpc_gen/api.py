@@ -78,7 +78,9 @@ class Verdict:
 class CertifiedSet:
     """The certified set of initial states ``{xbar = [x; u] : xbar^T P xbar <= level}``.
 
-    ``half_widths`` are its extents along each axis, by variable name (states, then inputs).
+    ``half_widths`` are its extents along each axis, by variable name (states, then inputs):
+    ``sqrt(level / P_kk)``, where the axis of ``xbar_k`` meets the boundary (a start with only
+    that variable non-zero), as design.json's ``invariant_set.max_abs``.
     """
 
     P: np.ndarray
@@ -160,7 +162,7 @@ class Design:
         names = self.states + self.inputs
         P = np.array(inv.P, dtype=float)
         hw = inv.max_abs if inv.max_abs is not None else \
-            tuple(np.sqrt(inv.level * np.diag(np.linalg.inv(P))))
+            tuple(np.sqrt(inv.level / np.diag(P)))
         return CertifiedSet(P, float(inv.level), names, dict(zip(names, map(float, hw))))
 
     # -- operations
