@@ -160,6 +160,21 @@ def test_nothing_imports_the_cli():
     assert not users, {c: _where(c, "cli") for c in users}
 
 
+#: Who may import the API facade, lazily (inside a function) only: the package root's lazy
+#: exports and the design record module's call hook (``ismpc_gen.design(spec)``).
+API_USERS = {"ismpc_gen", "design"}
+
+
+def test_nothing_imports_the_api_but_its_lazy_hooks():
+    """``api``, like ``cli``, may import every stage; no stage imports it, and the two hooks
+    that expose it (``ismpc_gen.load_spec``, ``ismpc_gen.design(...)``) do so at call time."""
+    users = sorted(c for c in GRAPH if c != "api" and "api" in _edges(c))
+    assert set(users) <= API_USERS, {c: _where(c, "api") for c in users}
+    eager = sorted(c for c in GRAPH if c != "api" and "api" in _edges(c, module_level_only=True))
+    assert not eager, {c: _where(c, "api") for c in eager}
+    assert "cli" not in _edges("api")
+
+
 def test_bounds_does_not_import_synthesis():
     assert not _edges("bounds") & {"synthesis", "region"}, _where("bounds", "synthesis")
 
@@ -272,7 +287,7 @@ def test_one_tree_accessor():
 # ----------------------------------------------------------------------------- function size
 
 OWNED = ("design", "certify", "montecarlo", "plots", "report", "cli", "spec", "synthesis",
-         "simulate", "errors", "verdict", "options")
+         "simulate", "errors", "verdict", "options", "api", "expr")
 
 
 @pytest.mark.parametrize("name", OWNED)

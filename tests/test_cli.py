@@ -160,3 +160,135 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
     assert '#define DUFFING_ISMPC_VERDICT "certified for the plant"' in h
     py = (tmp_path / "d" / "python" / "duffing_ismpc.py").read_text()
     assert 'VERDICT = "certified for the plant"' in py
+
+
+# ----------------------------------------------------------------------------- everyday use
+
+DUFFING = ROOT / "ismpc_gen" / "examples" / "corpus" / "duffing.toml"
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    cases = [["design", "duffing", "-o", "/proc/x"],
+             ["design", "duffing", "-o", str(a_file / "sub")],
+             ["render", "generated/pendulum", "-o", str(a_file)],
+             ["simulate", "generated/pendulum", "--x0", "x1=0", "-o", "/proc/x"],
+             ["montecarlo", "generated/pendulum", "-o", str(a_file / "mc")],
+             ["report", "generated/pendulum", "-o", "/proc/x"],
+             ["bench", "-o", "/proc/x/bench.md"]]
+    for cmd in cases:
+        r = run(*cmd, "-q", timeout=60)
+        assert r.returncode == 2, (cmd, r.stderr)
+        out = cmd[cmd.index("-o") + 1]
+        assert "ismpc-gen: error: -o: " in r.stderr and out in r.stderr, (cmd, r.stderr)
+        assert "internal error" not in r.stderr
+
+
+def test_internal_error_exits_70_also_with_debug(monkeypatch, capsys):
+    from ismpc_gen import cli
+
+    def boom(args, progress):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(cli, "cmd_examples", boom)
+    assert cli.main(["examples"]) == 70
+    assert "internal error: RuntimeError: a bug" in capsys.readouterr().err
+    assert cli.main(["examples", "--debug"]) == 70
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "RuntimeError: a bug" in err
+
+
+def test_exit_codes_are_documented():
+    from ismpc_gen import cli, errors
+
+    assert set(errors.EXIT_CODES) == {0, 1, 2, 3, 4, 70, 130}
+    for code in errors.EXIT_CODES:
+        assert f"- {code} " in cli.__doc__
+    r = run("-h")
+    assert "exit codes: 0 success" in r.stdout and "70 internal error" in r.stdout
+
+
+def test_simulate_summary_and_exit_1_when_it_leaves_the_box():
+    r = run("simulate", "generated/pendulum", "--x0", "x1=0.1,x2=0", "-q")
+    assert r.returncode == 0, r.stderr
+    assert "start: inside the certified set (V/level = " in r.stdout
+    assert "stayed inside X x U" in r.stdout and "converged (||x|| <= " in r.stdout
+    r = run("simulate", "generated/pendulum/design.json", "--x0", "x1=0.7,x2=0", "-q")
+    assert r.returncode == 1, r.stderr
+    assert "start: OUTSIDE the certified set" in r.stdout
+    assert "LEFT X x U at t = " in r.stdout and "x2 lower" in r.stdout
+    r = run("simulate", "generated/pendulum", "--x0", "x1=0.7,x2=0", "--json")
+    assert r.returncode == 1
+    assert json.loads(r.stdout)["left_region"]["bound"] == "x2 lower"
+
+
+def test_design_json_accepted_where_a_directory_is(tmp_path):
+    (tmp_path / "design.json").write_bytes((ROOT / "generated/pendulum/design.json").read_bytes())
+    r = run("verify", str(tmp_path / "design.json"), "-q")
+    assert r.returncode == 2
+    assert f"render {tmp_path / 'design.json'} -o {tmp_path}`" in r.stderr
+    assert "design.json/design.json" not in r.stderr
+    r = run("check", "generated/pendulum/design.json", "-q")
+    assert r.returncode in (0, 1) and "not a directory" not in r.stderr
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("[design]\n", "[design]\nper_slab_esp = true\n"),
+     "design: unknown key 'per_slab_esp'. Did you mean 'per_slab_eps'?"),
+    (('"-c*v', '"-cc*v'), "unknown name 'cc' in '-cc*v - k*x - k3*x**3 + u'. Did you mean "
+                          "'c'? Valid names: states and inputs: x, v, u; parameters: c, k, k3"),
+    (("[partition]\ntheta = { x = 1 }\nslabs = 7\n", ""),
+     "partition: missing section. It needs theta (the direction the slabs cut along) and "
+     "either slabs = N"),
+])
+def test_did_you_mean(tmp_path, edit, message):
+    text = DUFFING.read_text()
+    assert edit[0] in text
+    (tmp_path / "s.toml").write_text(text.replace(edit[0], edit[1]))
+    r = run("bounds", str(tmp_path / "s.toml"), "-q")
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+def test_eps_too_large_is_a_warning_with_the_dominant_term(tmp_path):
+    text = DUFFING.read_text()
+    for a, b in (("x = [-2, 2]", "x = [-1e6, 1e6]"), ("v = [-4, 4]", "v = [-1e6, 1e6]"),
+                 ("u = [-20, 20]", "u = [-1e6, 1e6]")):
+        text = text.replace(a, b)
+    (tmp_path / "big.toml").write_text(text)
+    r = run("bounds", str(tmp_path / "big.toml"), "--json")
+    assert r.returncode == 0, r.stderr
+    assert "warning: eps too large: slab 3: sup ||e||/||xbar|| = 2.06e+10 (eps_f0)" in r.stderr
+    assert "the term -1.0*x**3 of dynamics.v dominates" in r.stderr
+    r = run("bounds", "duffing", "--json")
+    assert "eps too large" not in r.stderr
+
+
+def test_design_reuses_a_bounds_file_after_checking_it(tmp_path):
+    r = run("bounds", "duffing", "--json")
+    assert r.returncode == 0, r.stderr
+    tree = json.loads(r.stdout)
+    from ismpc_gen.spec import load_spec
+
+    assert tree["spec_sha256"] == load_spec("duffing").source_sha256
+    assert tree["mode"] == "certified" and tree["schema"] == "ismpc-gen/bounds/1"
+    (tmp_path / "b.json").write_text(r.stdout)
+    r = run("design", "duffing", "--bounds", str(tmp_path / "b.json"), "-o",
+            str(tmp_path / "out"), "--no-report")
+    assert r.returncode == 0, r.stderr
+    assert "bounds: read from" in r.stdout and "no branch and bound" in r.stdout
+    d = json.loads((tmp_path / "out" / "design.json").read_text())
+    assert d["bounds"]["eps_f0"] == tree["bounds"]["eps_f0"]
+    # another spec: the sha256 differs
+    (tmp_path / "other.toml").write_text(DUFFING.read_text().replace("c = 0.2", "c = 0.3"))
+    r = run("design", str(tmp_path / "other.toml"), "--bounds", str(tmp_path / "b.json"), "-q",
+            "-o", str(tmp_path / "o2"))
+    assert r.returncode == 2 and "--bounds:" in r.stderr and "sha256" in r.stderr
+    # another mode
+    r = run("bounds", "duffing", "--mode", "sampled", "--json")
+    (tmp_path / "s.json").write_text(r.stdout)
+    r = run("design", "duffing", "--bounds", str(tmp_path / "s.json"), "-q", "-o",
+            str(tmp_path / "o3"))
+    assert r.returncode == 2
+    assert "holds 'sampled' bounds, but the spec's design.bounds is 'certified'" in r.stderr
+    assert not (tmp_path / "o2").exists() and not (tmp_path / "o3").exists()
