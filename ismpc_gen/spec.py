@@ -25,7 +25,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from . import expr as _expr
 from . import options as _opt
 from .backends import registry
-from .errors import SpecError
+from .errors import SpecError, did_you_mean
 from .walker import SympyWalker
 
 
@@ -121,6 +121,14 @@ _DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
 _DESIGN_CHOICES = {k: _opt.choices(k) for k in _opt.names("choice")}
 _DESIGN_KEYS = set(_opt.spec_keys())
+#: What a missing required section must hold (the hint of its error).
+_SECTION_HINTS = {
+    "dynamics": 'Give one expression per state, e.g. [dynamics] x1 = "x2"',
+    "region": "Give a bound [lower, upper] per state and input, e.g. [region] x1 = [-1, 1]",
+    "partition": "It needs theta (the direction the slabs cut along) and either slabs = N "
+                 "(uniform slabs) or breakpoints and operating_points; e.g. the lines "
+                 "`theta = { x1 = 1 }` and `slabs = 7` under [partition]",
+}
 
 
 def example_path(name: str) -> Path | None:
@@ -150,7 +158,11 @@ def load_spec(source: str | Path) -> Spec:
     elif (ex := example_path(src)) is not None:
         path, origin = ex, f"builtin:{src}"
     else:
-        hint = f"Consider one of the built-in examples: {', '.join(EXAMPLES)}"
+        import difflib
+
+        close = difflib.get_close_matches(src, EXAMPLES, n=3, cutoff=0.6)
+        hint = ("Did you mean " + " or ".join(map(repr, close)) + "? " if close else "") + \
+            f"Consider one of the built-in examples: {', '.join(EXAMPLES)}"
         raise SpecError(f"no such file or built-in example: {src!r}", field="spec", hint=hint)
     try:
         raw = path.read_bytes()
@@ -188,7 +200,11 @@ class _Validator:
         v = self.d.get(key)
         if v is None:
             if required:
-                raise SpecError("missing section", field=key)
+                states = self.d.get("states")
+                first = states[0] if isinstance(states, list) and states and \
+                    isinstance(states[0], str) else "x1"
+                raise SpecError("missing section", field=key,
+                                hint=_SECTION_HINTS.get(key, "Add it").replace("x1", first))
             return {}
         if not isinstance(v, dict):
             raise SpecError(f"must be a table, got {type(v).__name__}", field=key)
@@ -228,7 +244,7 @@ class _Validator:
         extra = sorted(set(d) - _TOP_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="spec",
-                            hint=f"Known keys: {', '.join(sorted(_TOP_KEYS))}")
+                            hint=did_you_mean(extra[0], _TOP_KEYS, known="Known keys"))
         name = self.system_name()
         states = self.name_list("states")
         inputs = self.name_list("inputs")
@@ -337,7 +353,8 @@ class _Validator:
         for key in dyn:
             if key not in states:
                 raise SpecError(f"{key!r} is not a state", field=f"dynamics.{key}",
-                                hint="There must be one entry per state")
+                                hint="There must be one entry per state. "
+                                + did_you_mean(key, states, known="States"))
         dynamics, dyn_text = [], []
         for s in states:
             field = f"dynamics.{s}"
@@ -355,7 +372,8 @@ class _Validator:
         reg = self.table("region")
         for key in reg:
             if key not in symmap:
-                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}")
+                raise SpecError(f"{key!r} is not a state or input", field=f"region.{key}",
+                                hint=did_you_mean(key, variables, known="States and inputs"))
         lower, upper = [], []
         for v in variables:
             field = f"region.{v}"
@@ -393,7 +411,7 @@ class _Validator:
         extra = sorted(set(part) - _PARTITION_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="partition",
-                            hint=f"Known keys: {', '.join(sorted(_PARTITION_KEYS))}")
+                            hint=did_you_mean(extra[0], _PARTITION_KEYS, known="Known keys"))
         theta = self.theta(part, variables, symmap, pvals)
         smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
         smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
@@ -420,7 +438,8 @@ class _Validator:
         theta = np.zeros(len(variables))
         for key, val in th.items():
             if key not in symmap:
-                raise SpecError(f"{key!r} is not a state or input", field=f"partition.theta.{key}")
+                raise SpecError(f"{key!r} is not a state or input", field=f"partition.theta.{key}",
+                                hint=did_you_mean(key, variables, known="States and inputs"))
             theta[variables.index(key)] = self.number(val, f"partition.theta.{key}", pvals)
         if not np.any(theta != 0):
             raise SpecError("theta is all zero", field="partition.theta")
@@ -470,7 +489,9 @@ class _Validator:
             pt = np.zeros(len(variables))
             for key, val in op.items():
                 if key not in symmap:
-                    raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}")
+                    raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}",
+                                    hint=did_you_mean(key, variables,
+                                                      known="States and inputs"))
                 pt[variables.index(key)] = self.number(val, f"{field}.{key}", pvals)
             _check_operating_point(pt, k, field, variables, theta, bps, lo, hi, tol)
             ops.append(pt)
@@ -482,7 +503,7 @@ class _Validator:
         extra = sorted(set(des) - _DESIGN_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="design",
-                            hint=f"Known keys: {', '.join(sorted(_DESIGN_KEYS))}")
+                            hint=did_you_mean(extra[0], _DESIGN_KEYS, known="Known keys"))
         kw: dict = {}
         for key in sorted(_DESIGN_NUMBERS & set(des)):
             v = des[key]
@@ -509,7 +530,8 @@ class _Validator:
                 for key in b:
                     if key not in keys:
                         raise SpecError(f"unknown key {key!r} (expected eps_f0, eps_f, eps_g)",
-                                        field="design.bounds")
+                                        field="design.bounds",
+                                        hint=did_you_mean(key, keys, known="Known keys"))
                 vals = []
                 for key in keys:
                     if key not in b:
@@ -861,6 +883,52 @@ def parse_dynamics(states, inputs, parameters, dynamics):
     names = {**pvals, **dict(zip(tuple(states) + tuple(inputs), symbols))}
     exprs = tuple(_expr.parse(t, names, field=f"dynamics.{s}") for s, t in zip(states, dynamics))
     return symbols, exprs
+
+
+def _plain_option(v):
+    """A Python option value as TOML would give it: tuples and arrays as lists, numpy scalars
+    as Python numbers."""
+    if isinstance(v, (tuple, list, np.ndarray)):
+        return [_plain_option(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain_option(x) for k, x in v.items()}
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def with_options(spec: Spec, options) -> Spec:
+    """A copy of ``spec`` with ``[design]`` keys overridden, validated like the spec's own.
+
+    Parameters
+    ----------
+    spec
+        A validated spec (its ``source`` is re-read).
+    options
+        Mapping ``name -> value`` of :data:`ismpc_gen.options.OPTIONS` spec keys.
+
+    Raises
+    ------
+    SpecError
+        An unknown option (with the closest names) or an invalid value, naming
+        ``design.<name>``.
+
+    Notes
+    -----
+    ``source_sha256`` stays the hash of the spec text: the overrides are recorded in the
+    design's ``provenance.options`` (as for ``design --refine``).
+    """
+    if not options:
+        return spec
+    for key in options:
+        if key not in _DESIGN_KEYS:
+            raise SpecError(f"unknown option {key!r}", field=f"design.{key}",
+                            hint=did_you_mean(key, _DESIGN_KEYS, known="Options"))
+    data = tomllib.loads(spec.source)
+    table = data.get("design")
+    data["design"] = {**(table if isinstance(table, dict) else {}),
+                      **{k: _plain_option(v) for k, v in options.items()}}
+    return _Validator(data, spec.source, spec.origin).run()
 
 
 def with_partition(spec: Spec, breakpoints, operating_points) -> Spec:
