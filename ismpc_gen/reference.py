@@ -17,6 +17,16 @@ eq. ``surf`` written with ``Sbar``), with ``sgn(s)`` smoothed to ``s / (||s|| + 
 5. ``u <- u + dt udot``; if the new ``u`` or ``I`` is not finite, :data:`NONFINITE` is flagged
    and the state is kept.
 
+``outside`` (:func:`first_outside`): the index in ``xb = [x; u]`` of the first component outside
+the box X x U at the last ``init``/``step`` (-1 if none, and -1 when the call was rejected as
+:data:`NONFINITE`/:data:`BAD_DT`); it is >= 0 exactly when :data:`OUTSIDE_REGION` is flagged.
+
+:func:`certified_margin`: ``V / level`` with ``V = xb^T P xb`` (``P``, ``level`` of design.json
+``certificate.invariant_set``), summed as ``sum_i xb_i (sum_j P_ij xb_j)`` left to right; <= 1
+inside the certified set of initial states. A non-finite ``xb``, a design without a certified
+set, a non-finite ``V`` (overflow) or ``V / level >= MARGIN_INVALID`` give :data:`MARGIN_INVALID`
+(> 1, never NaN).
+
 Region lookup (:func:`locate`): ``sigma = theta^T xb``; the slab is the number of interior
 breakpoints ``b_1 .. b_l`` with ``b_k <= sigma``. A point on a breakpoint belongs to the slab above
 it (as :meth:`ismpc_gen.model.Palm.slab_of`); ``sigma`` below/above every breakpoint gives the
@@ -27,7 +37,7 @@ generated binary search does.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +53,10 @@ BAD_DT = 4
 """Status flag: ``dt`` is not finite or not positive; the state was kept."""
 
 FLAG_NAMES = (("OUTSIDE_REGION", OUTSIDE_REGION), ("NONFINITE", NONFINITE), ("BAD_DT", BAD_DT))
+
+MARGIN_INVALID = 1e30
+""":func:`certified_margin` for a non-finite point, no certified set or an overflowed ``V``:
+greater than 1 (so ``margin > 1`` stops a loop), representable in single precision."""
 
 
 def dot(a, b) -> float:
@@ -137,10 +151,17 @@ class Constants:
     alpha: np.ndarray          # (L,)
     upsilon_coeff: np.ndarray  # (L,)
     origin_slab: int
+    P: np.ndarray | None = None             # (N, N) certified set xbar^T P xbar <= level
+    level: float | None = None
+    half_widths: np.ndarray | None = None   # (N,) certified half-widths (max_abs)
 
     @property
     def N(self) -> int:
         return self.n + self.m
+
+    @property
+    def has_certified_set(self) -> bool:
+        return self.P is not None and self.level is not None
 
     @property
     def slab_count(self) -> int:
@@ -178,7 +199,35 @@ def constants(design: Design) -> Constants:
         alpha=_frozen([sl.alpha for sl in design.slabs]),
         upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),
         origin_slab=int(design.origin_slab),
+        **_certified_set(design),
     )
+
+
+def _certified_set(design: Design) -> dict:
+    inv = design.invariant_set
+    if inv is None:
+        return {}
+    half = None if inv.max_abs is None else _frozen(inv.max_abs)
+    return {"P": _frozen(inv.P), "level": float(inv.level), "half_widths": half}
+
+
+def first_outside(c: Constants, xbar) -> int:
+    """Index of the first component of ``xbar`` outside ``[lower, upper]`` (a NaN counts as
+    outside), -1 if none."""
+    xb = np.asarray(xbar, dtype=float)
+    out = np.flatnonzero(~((xb >= c.lower) & (xb <= c.upper)))
+    return int(out[0]) if out.size else -1
+
+
+def certified_margin(c: Constants, xbar) -> float:
+    """``V / level`` with ``V = xbar^T P xbar`` (see the module docstring), or
+    :data:`MARGIN_INVALID`."""
+    xb = np.asarray(xbar, dtype=float)
+    if not c.has_certified_set or not _all_finite(xb):
+        return MARGIN_INVALID
+    with np.errstate(all="ignore"):
+        v = dot(xb, matvec(c.P, xb)) / c.level
+    return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
 
 
 def locate(c: Constants, xbar) -> tuple[int, bool]:
@@ -260,6 +309,9 @@ class Controller:
         ``[x0; u0]``.
     region : int
         Slab used by the last step (-1 before the first step or after a non-finite input).
+    outside : int
+        Index in ``[x; u]`` of the first variable outside X x U at the last ``init``/``step``
+        (-1 if none or if the call was rejected as :data:`NONFINITE`/:data:`BAD_DT`).
     status : int
         Flags of the last call (:data:`OUTSIDE_REGION`, :data:`NONFINITE`, :data:`BAD_DT`).
     """
@@ -278,7 +330,9 @@ class Controller:
         x = np.array(x0, dtype=float).reshape(c.n)
         u = np.zeros(c.m) if u0 is None else np.array(u0, dtype=float).reshape(c.m)
         self.region = -1
+        self.outside = -1
         self.integral = np.zeros(c.m)
+        self.rounding = Rounding(np.zeros(c.m), np.zeros(c.m))
         if not _all_finite(x, u):
             self.xbar0 = np.zeros(c.N)
             self.u = np.zeros(c.m)
@@ -286,8 +340,27 @@ class Controller:
             return self.status
         self.xbar0 = np.concatenate([x, u])
         self.u = u
-        self.status = OUTSIDE_REGION if locate(c, self.xbar0)[1] else OK
+        self.outside = first_outside(c, self.xbar0)
+        self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         return self.status
+
+    def surface_scale(self, x) -> np.ndarray:
+        """The rounding scale of :meth:`surface` (:func:`surface_scale`)."""
+        c = self.constants
+        xb = np.concatenate([np.asarray(x, dtype=float).reshape(c.n), self.u])
+        return surface_scale(c, xb, self.xbar0, self.integral, self.rounding)
+
+    def margin_scale(self, x) -> float:
+        """The rounding scale of :meth:`certified_margin` (:func:`margin_scale`)."""
+        c = self.constants
+        xb = np.concatenate([np.asarray(x, dtype=float).reshape(c.n), self.u])
+        return margin_scale(c, xb, self.rounding.u_err)
+
+    def certified_margin(self, x) -> float:
+        """``V / level`` at ``xb = [x; u]`` with the current ``u`` (:func:`certified_margin`)."""
+        c = self.constants
+        return certified_margin(c, np.concatenate([np.asarray(x, dtype=float).reshape(c.n),
+                                                   self.u]))
 
     def surface(self, x) -> np.ndarray:
         """``s = S (xb - xb0) - I`` with ``xb = [x; u]`` (eq. ``resurf``)."""
@@ -306,22 +379,127 @@ class Controller:
             status |= NONFINITE
         if not (np.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
+        s_scale = self.surface_scale(x)
         if status:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
+            self.rounding = self.rounding.kept(s_scale)
             return self.u.copy()
         xb = np.concatenate([x, self.u])
-        i, outside = locate(c, xb)
-        status = OUTSIDE_REGION if outside else OK
+        i = locate(c, xb)[0]
+        self.outside = first_outside(c, xb)
+        status = OUTSIDE_REGION if self.outside >= 0 else OK
         with np.errstate(all="ignore"):      # overflow is flagged below, as in C
             s = matvec(c.S, xb - self.xbar0) - self.integral
             new_integral = self.integral + dt * surface_rate(c, i, xb)
             new_u = self.u + dt * udot(c, i, xb, s)
+            rounding = self.rounding.step(c, i, xb, self.integral, s, s_scale, dt)
         if not _all_finite(new_u, new_integral):
             status |= NONFINITE
+            self.rounding = self.rounding.kept(s_scale)
         else:
             self.u, self.integral = new_u, new_integral
+            self.rounding = rounding
         self.status, self.region = status, i
         return self.u.copy()
+
+
+# ----------------------------------------------------------------------------- rounding scales
+
+def chain_length(n: int, m: int) -> int:
+    """The longest chain of dependent floating-point operations in one step, ``N + m + 9``
+    with ``N = n + m`` (covers ``certified_margin``'s ``2 N + 2`` too, see
+    :func:`rounding_gamma`).
+
+    ``s``: ``N`` differences, products and sums, minus ``I`` (``N + 2``); ``||s|| + delta``
+    (``m + 2`` more); the gain's division (1); ``S_u^-1 s`` (``m``) is shorter; ``gain * sw``
+    (1); ``(K xb + D) - gain sw`` (2); ``dt *`` and ``u +`` (2): ``N + m + 9`` in all; the
+    numerator ``gamma + alpha + upsilon ||xb||`` (``N + 3``) and ``I + dt (M xb + c)``
+    (``N + 3``) are shorter.
+    """
+    N = n + m
+    return max(N + m + 9, 2 * N + 2)
+
+
+def rounding_gamma(n: int, m: int, unit_roundoff: float) -> float:
+    """``gamma_k = k u / (1 - k u)`` for ``k = chain_length(n, m)`` (Higham, Accuracy and
+    Stability of Numerical Algorithms, Lemma 3.1): any evaluation order of a chain of ``k``
+    roundings (reassociated, contracted into FMAs or not) has a relative error at most
+    ``gamma_k`` in each term of the chain's expanded sum."""
+    k = chain_length(n, m)
+    return k * unit_roundoff / (1.0 - k * unit_roundoff)
+
+
+@dataclass(frozen=True)
+class Rounding:
+    """A first-order running error analysis of the step, in units of ``gamma_k``
+    (:func:`rounding_gamma`): an evaluation of the step whose chains are at most
+    :func:`chain_length` roundings long, in any order, differs from the exact value of each
+    output by at most ``gamma_k`` times its scale (to first order in ``gamma_k``).
+
+    ``u_err``/``integral_err`` are the scales of the errors the state (``u``, ``I``) carries
+    from earlier steps (0 after ``init``: ``u0`` and ``I = 0`` are exact); ``s_scale`` and
+    ``u_scale`` those of the last step's outputs (see :func:`surface_scale` and
+    :meth:`step`).
+    """
+
+    u_err: np.ndarray
+    integral_err: np.ndarray
+    s_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def kept(self, s_scale) -> Rounding:
+        """A step that kept the state: the output ``u`` is the state's."""
+        return Rounding(self.u_err, self.integral_err, s_scale, self.u_err.copy())
+
+    def step(self, c: Constants, i: int, xb, integral, s, s_scale, dt: float) -> Rounding:
+        """The scales after one accepted step, at the reference's values.
+
+        ``udot_r = (K xb + D)_r - g sw_r`` with ``g = num / den``, ``num = gamma + alpha_i +
+        upsilon_i ||xb||``, ``den = ||s|| + delta``, ``sw = S_u^-1 s``:
+        ``u_scale = u_err + |u| + dt (|K| |xb| + |D| + |g sw| + g |S_u^-1| s_scale
+        + |sw| (g sum s_scale + upsilon sum u_err) / den + |K_u| u_err)`` (its own terms, the
+        error of ``s`` through ``sw`` and through ``||s||`` in ``den``, and the error of the
+        state's ``u`` through ``K_u`` and ``||xb||``), and
+        ``I_err' = I_err + |I| + dt (|M| |xb| + |c| + |M_u| u_err)``.
+        """
+        n = c.n
+        ax, ai = np.abs(xb), np.abs(integral)
+        eu, ei = self.u_err, self.integral_err
+        num = c.gamma + c.alpha[i] + c.upsilon_coeff[i] * norm(xb)
+        den = norm(s) + c.delta
+        g = num / den
+        sw = np.abs(matvec(c.Su_inv, s))
+        aK, aM = np.abs(c.K[i]), np.abs(c.M[i])
+        rate = (aK @ ax + np.abs(c.D[i]) + g * sw + g * (np.abs(c.Su_inv) @ s_scale)
+                + sw * (g * float(np.sum(s_scale)) + c.upsilon_coeff[i] * float(np.sum(eu)))
+                / den + aK[:, n:] @ eu)
+        u_scale = eu + ax[n:] + abs(dt) * rate
+        i_err = ei + ai + abs(dt) * (aM @ ax + np.abs(c.c[i]) + aM[:, n:] @ eu)
+        return Rounding(u_scale.copy(), i_err, np.asarray(s_scale), u_scale)
+
+
+def surface_scale(c: Constants, xbar, xbar0, integral, rounding: Rounding) -> np.ndarray:
+    """The rounding scale of ``s = S (xb - xb0) - I`` (units of ``gamma_k``):
+    ``|S| (|xb| + |xb0|) + |I| + |S_u| u_err + I_err`` (its terms, and the errors the state
+    carries)."""
+    aS = np.abs(c.S)
+    ax, ax0 = np.abs(np.asarray(xbar, dtype=float)), np.abs(np.asarray(xbar0, dtype=float))
+    with np.errstate(all="ignore"):
+        return (aS @ (ax + ax0) + np.abs(integral) + aS[:, c.n:] @ rounding.u_err
+                + rounding.integral_err)
+
+
+def margin_scale(c: Constants, xbar, u_err) -> float:
+    """The rounding scale of :func:`certified_margin` (units of ``gamma_k``):
+    ``(sum_i |xb_i| sum_j |P_ij| |xb_j| + 2 sum_k |(P xb)_n+k| u_err_k) / level`` (the terms
+    of ``V`` and the error the state's ``u`` carries); 0 without a certified set or when the
+    margin is :data:`MARGIN_INVALID`."""
+    if not c.has_certified_set or certified_margin(c, xbar) == MARGIN_INVALID:
+        return 0.0
+    ax = np.abs(np.asarray(xbar, dtype=float))
+    aP = np.abs(c.P)
+    v = float(ax @ (aP @ ax)) + 2.0 * float(np.abs(c.P @ xbar)[c.n:] @ np.asarray(u_err))
+    return v / c.level
 
 
 def flag_names(status: int) -> str:

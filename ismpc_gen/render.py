@@ -72,6 +72,16 @@ def _enc(v: float):
     return 0.0 if v == 0.0 else v
 
 
+def _scale(v: float) -> float:
+    """A rounding scale (:class:`ismpc_gen.reference.Rounding`) as stored: finite values as
+    they are, NaN (a NaN input, whose output is compared as NaN) as 0, an overflow as the
+    largest double (the bound is void there; statuses are still exact)."""
+    v = float(v)
+    if math.isnan(v):
+        return 0.0
+    return min(v, float(np.finfo(np.float64).max))
+
+
 def _dec(v) -> float:
     return float(v)   # float("nan"), float("inf"), float("-inf") parse as wanted
 
@@ -111,15 +121,23 @@ class _Recorder:
         ctl = reference.Controller(self.c, x0, u0)
         seg = {"label": label, "precisions": list(precisions),
                "x0": [_enc(v) for v in np.ravel(x0)],
-               "u0": [_enc(v) for v in np.ravel(u0)], "init_status": ctl.status, "steps": []}
+               "u0": [_enc(v) for v in np.ravel(u0)], "init_status": ctl.status,
+               "init_outside": ctl.outside, "steps": []}
         for k, x in enumerate(xs):
             x = x(ctl) if callable(x) else x
             step_dt = dt if dts is None else dts[k]
             s = ctl.surface(x)
+            margin = ctl.certified_margin(x)
+            margin_scale = ctl.margin_scale(x)
             u = ctl.step(x, step_dt)
             seg["steps"].append({"x": [_enc(v) for v in x], "dt": _enc(step_dt),
                                  "u": [_enc(v) for v in u], "s": [_enc(v) for v in s],
-                                 "status": ctl.status, "region": ctl.region})
+                                 "margin": _enc(margin),
+                                 "scale": {"s": [_scale(v) for v in ctl.rounding.s_scale],
+                                           "u": [_scale(v) for v in ctl.rounding.u_scale],
+                                           "margin": _scale(margin_scale)},
+                                 "status": ctl.status, "region": ctl.region,
+                                 "outside": ctl.outside})
         self.segments.append(seg)
 
     @property
@@ -163,6 +181,7 @@ def vectors(design: Design) -> dict:
         "design_sha256": design.sha256,
         "n": c.n, "m": c.m,
         "tolerance": dict(TOLERANCE),
+        "chain_length": reference.chain_length(c.n, c.m),
         "dt_fast": g.dt_fast,
         "flags": {name: bit for name, bit in reference.FLAG_NAMES},
         "segments": g.rec.segments,
@@ -424,6 +443,13 @@ def _constants_context(design: Design, c: reference.Constants, p: Printer) -> di
         "flags": [(name, bit) for name, bit in reference.FLAG_NAMES],
         "verdict": _verdict(design),
         "coverage": _coverage(design),
+        "certified_set": c.has_certified_set,
+        "P": _rows(p, c.P) if c.has_certified_set else [],
+        "level": p.lit(c.level) if c.has_certified_set else None,
+        "half_widths": [] if c.half_widths is None else
+        [(v, p.lit(w)) for v, w in zip(list(design.states) + list(design.inputs),
+                                        c.half_widths)],
+        "margin_invalid": p.lit(reference.MARGIN_INVALID),
     }
 
 

@@ -422,10 +422,15 @@ def header_precision(r: Rendering) -> str:
 
 
 def header_flags(header: Path, macro: str) -> dict[str, int]:
-    """Status flags declared in the generated header: ``{"NONFINITE": 2, ...}``."""
+    """Status flags declared in the generated header: ``{"NONFINITE": 2, ...}`` (``#define
+    <MACRO>_<FLAG> <bit> /* status flag */``, or the enum of older renderings)."""
     text = header.read_text(encoding="utf-8", errors="replace")
     pat = re.compile(rf"\b{re.escape(macro)}_([A-Z_]+)\s*=\s*(\d+)")
-    return {k: int(v) for k, v in pat.findall(text)}
+    found = {k: int(v) for k, v in pat.findall(text)}
+    pat = re.compile(rf"^#define\s+{re.escape(macro)}_([A-Z_]+)\s+(\d+)\s*/\*\s*status flag",
+                     re.M)
+    found.update({k: int(v) for k, v in pat.findall(text)})
+    return found
 
 
 def exported_symbols(obj: Path, nm: str = "nm") -> list[str]:

@@ -231,13 +231,18 @@ def test_generated_python_matches_the_reference(fixture_design, tmp_path):
     worst, count = 0.0, 0
     for seg in vec["segments"]:
         ctl = mod.Controller(render.decode(seg["x0"]), render.decode(seg["u0"]))
-        assert ctl.status == seg["init_status"]
+        assert (ctl.status, ctl.outside) == (seg["init_status"], seg["init_outside"])
         for st in seg["steps"]:
             x = render.decode(st["x"])
             s = ctl.surface(x)
+            margin = ctl.certified_margin(x)
+            assert not math.isnan(margin)
             u = ctl.step(x, render.decode([st["dt"]])[0])
-            assert isinstance(u, list) and (ctl.status, ctl.region) == (st["status"], st["region"])
-            for got, want in zip(s + u, render.decode(st["s"]) + render.decode(st["u"])):
+            assert isinstance(u, list)
+            assert (ctl.status, ctl.region, ctl.outside) == (st["status"], st["region"],
+                                                             st["outside"])
+            for got, want in zip(s + u + [margin], render.decode(st["s"]) +
+                                 render.decode(st["u"]) + render.decode([st["margin"]])):
                 worst = max(worst, rel_err(got, want))
             count += 1
     assert count >= 1000 and worst <= 1e-12, worst
@@ -268,10 +273,12 @@ def test_c_replays_the_vectors(fixture_design, precision, tmp_path):
     run = compile_and_run(root, d.name)
     assert run.returncode == 0, run.stdout[-3000:]
     m = re.search(r"(\d+) steps in \d+ segments, (\w+) precision, worst relative error (\S+) "
-                  r"\(tolerance (\S+)\): PASS", run.stdout)
+                  r"\(tolerance (\S+), rounding (\S+) x scale\), (\S+) of the allowed: PASS",
+                  run.stdout)
     assert m, run.stdout
     assert int(m[1]) >= 1000 and m[2] == precision
     assert float(m[3]) <= render.TOLERANCE[precision]
+    assert float(m[5]) == 0.0 and float(m[6]) <= 1.0   # no rounding allowance (IEEE build)
 
 
 @pytest.mark.toolchain
@@ -320,7 +327,7 @@ def test_c_exports_only_prefixed_symbols(pendulum_design, tmp_path):
                          capture_output=True, text=True).stdout
     names = sorted(line.split()[-1] for line in out.splitlines() if line.strip())
     assert names == sorted(f"pendulum_ismpc_{f}" for f in
-                           ("init", "step", "surface", "region", "get_u"))
+                           ("init", "step", "surface", "region", "get_u", "certified_margin"))
 
 
 # IEEE 754 patterns: (bits, finite, "small" = |v| <= 1 so no overflow can follow)

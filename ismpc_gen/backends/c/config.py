@@ -29,10 +29,46 @@ FILES = (
 )
 
 
+#: IEEE 754 format of each precision, as ``<float.h>`` describes it (checked by ``#if``).
+#: The last three: the integer of the same width, the exponent field's shift and mask.
+FLOAT_FORMATS = {"double": ("DBL", 53, 1024, "binary64", "uint64_t", 52, "0x7FF"),
+                 "single": ("FLT", 24, 128, "binary32", "uint32_t", 23, "0xFF")}
+
+#: MISRA C:2012 Advisory rules the generated library deviates from, with the reason; every
+#: other rule (Mandatory, Required, the other Advisory ones) must have no finding (``ismpc-gen
+#: verify`` runs ``cppcheck --addon=misra``). The counts are those of one rendering
+#: (:func:`misra_deviations`).
+MISRA_DEVIATIONS = {
+    "2.5": "the header's macros (IDX_*, HALF_WIDTH_*, SAMPLE_TIME, VERDICT...) are the "
+           "caller's interface, not used by the library itself",
+    "8.9": "the constant tables stay together at file scope, so a review diff of the gains "
+           "reads in one place (block-scope statics compile the same)",
+    "19.2": "the NaN/Inf test reads the IEEE bit pattern through a union: memcpy would break "
+            "the required 21.15, isfinite() is folded by -ffinite-math-only",
+}
+
+#: File-scope tables of ismpc.c.j2 each read by a single function (rule 8.9), without k_P.
+_SINGLE_USE_TABLES = 13
+
+
+def misra_deviations(common: dict) -> list[dict]:
+    """The Advisory deviations of one rendering: rule, count, reason (see
+    :data:`MISRA_DEVIATIONS`)."""
+    unused_macros = (2 * len(common["variables"]) if common["half_widths"]
+                     else len(common["variables"])) + 3   # + SAMPLE_TIME, VERDICT, HAS_SET
+    tables = _SINGLE_USE_TABLES + (1 if common["certified_set"] else 0)
+    counts = {"2.5": unused_macros, "8.9": tables, "19.2": 2}
+    return [{"rule": r, "count": counts[r], "reason": why} for r, why in MISRA_DEVIATIONS.items()]
+
+
 def library_context(job: RenderJob, common: dict) -> dict:
     """The C context: the common constants plus the scalar type and math functions."""
     p = CPrinter(job.precision)
+    fmt = FLOAT_FORMATS[job.precision]
     return {**common,
+            "float_macro": fmt[0], "mant_dig": fmt[1], "max_exp": fmt[2], "ieee_format": fmt[3],
+            "bits_type": fmt[4], "exp_shift": fmt[5], "exp_mask": fmt[6],
+            "misra_deviations": misra_deviations(common),
             "PREFIX": common["prefix"].upper(),
             "real": p.real,
             "precision": job.precision,
@@ -52,17 +88,27 @@ def vectors_context(vec: dict, p: CPrinter, prefix: str) -> dict:
     def lits(values):
         return [p.vec_lit(float(v), nan, inf) for v in values]
 
+    def scales(values):
+        return [p.lit(min(float(v), p.max)) for v in values]
+
     segs, steps = [], []
     for seg in vec["segments"]:
         if p.precision not in seg["precisions"]:
             continue
         segs.append({"label": seg["label"], "x0": lits(seg["x0"]), "u0": lits(seg["u0"]),
-                     "init_status": seg["init_status"], "start": len(steps),
+                     "init_status": seg["init_status"], "init_outside": seg["init_outside"],
+                     "start": len(steps),
                      "count": len(seg["steps"])})
         for st in seg["steps"]:
             steps.append({"x": lits(st["x"]), "dt": lits([st["dt"]])[0], "u": lits(st["u"]),
-                          "s": lits(st["s"]), "status": st["status"], "region": st["region"]})
-    return {"segments": segs, "steps": steps, "vec_nan": nan, "vec_inf": inf}
+                          "s": lits(st["s"]), "margin": lits([st["margin"]])[0],
+                          "s_scale": scales(st["scale"]["s"]),
+                          "u_scale": scales(st["scale"]["u"]),
+                          "margin_scale": scales([st["scale"]["margin"]])[0],
+                          "status": st["status"], "region": st["region"],
+                          "outside": st["outside"]})
+    return {"segments": segs, "steps": steps, "vec_nan": nan, "vec_inf": inf,
+            "chain_length": vec["chain_length"], "rounding": p.lit(0.0)}
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,12 @@ class CPrinter:
         """Suffix of the ``<math.h>`` functions (``sqrtf``)."""
         return "" if self.precision == "double" else "f"
 
+    @property
+    def max(self) -> float:
+        """The largest finite value of the scalar type."""
+        kind = np.float64 if self.precision == "double" else np.float32
+        return float(np.finfo(kind).max)
+
     def lit(self, value: float) -> str:
         """``value`` as a literal of this precision."""
         return double_literal(value) if self.precision == "double" else float_literal(value)
