@@ -428,7 +428,8 @@ def cmd_verify(args, progress: Progress) -> int:
 
     d = Path(args.dir)
     _load_design(str(d))
-    rep = verify(d, target=args.target, progress=progress)
+    rep = verify(d, target=args.target, progress=progress,
+                 require_all=getattr(args, "require_all", False))
     for line in rep.lines():
         print(line)
     return 0 if rep.ok else 1
@@ -580,6 +581,9 @@ def _code_commands(sub, common) -> None:
     s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")
     s.add_argument("dir")
     s.add_argument("--target", choices=_target_names(), default="host")
+    s.add_argument("--require-all", action="store_true",
+                   help="fail when a tool is missing (default: its steps are SKIPPED, naming "
+                        "the Debian package)")
     s.set_defaults(func=cmd_verify)
 
 

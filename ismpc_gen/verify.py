@@ -19,9 +19,16 @@ temporary work directory.
     ``add_subdirectory`` under the caller's flags only (when cmake exists); the library
     compiled with ``-O2 -ffast-math`` (:data:`FASTMATH`, strict warnings, gcc and clang, both
     precisions) and linked into the test program and the fuzz driver, which stay IEEE-compiled
-    so that their own NaN checks are honest: the statuses, regions and the kept state must be
-    exact, the values within :data:`FASTMATH_TOLERANCE` (fast-math reassociates and contracts,
-    and gcc's ``crtfastmath.o`` turns on flush-to-zero).
+    so that their own NaN checks are honest: the statuses, regions, outside indices and the kept
+    state must be exact, the values within a derived bound (below); MISRA C:2012 through
+    ``cppcheck --addon=misra --std=c99`` on the library (``<name>_ismpc.c`` and the header it
+    includes): a finding on any rule outside the header's Advisory deviation table (rule,
+    count) fails, so does a deviated rule found more often than declared.
+
+    A step whose tool is missing (clang, the clang sanitizer runtime, valgrind, cppcheck,
+    cmake...) is reported SKIPPED with the Debian package that brings it, and does not fail
+    the run; only gcc is needed (``require_all=True``, ``--require-all``: a missing tool is an
+    error, :class:`~ismpc_gen.errors.ToolchainError`).
 ``cortex-m4``
     the single-precision rendering built with ``arm-none-eabi-gcc`` for a Cortex-M4F
     (:data:`M4_FLAGS`, strict warnings), newlib nano + semihosting (rdimon), the
@@ -33,6 +40,21 @@ temporary work directory.
     the linked image's disassembly (libc/libm included; the two must agree on every library
     frame). The double rendering runs there too (software double on the FPv4-SP), and the
     single one once more with the library compiled with ``-ffast-math``.
+
+Fast-math tolerance (derived, not guessed). ``-ffast-math`` may evaluate each expression in any
+order, contract into FMAs and flush denormals. Each step is a set of chains of at most ``k =``
+:func:`ismpc_gen.reference.chain_length` ``(n, m) = max(N + m + 9, 2 N + 2)`` dependent
+roundings (``N = n + m``); whatever the order, a chain of ``k`` roundings of unit roundoff
+``u`` (``2^-53`` double, ``2^-24`` single) has a relative error at most ``gamma_k = k u / (1 -
+k u)`` in each term of its expanded sum (Higham, Lemma 3.1; the standard bound ``|fl(sum a_i
+b_i) - sum a_i b_i| <= gamma_n sum |a_i b_i|``). The vectors carry, per output, the scale of
+that sum (:class:`ismpc_gen.reference.Rounding`: the magnitudes of the output's terms plus
+those inherited through ``s`` and the state from earlier steps, a first-order running error
+analysis). Both the fast-math library and the reference round, so a value matches when
+``|got - want| <= TOLERANCE max(|want|, 1) + 2 gamma_k scale`` (:func:`fastmath_rounding`;
+``TOLERANCE`` the committed replay tolerance, which also covers flush-to-zero). An exact 0
+whose terms are large (a surface ``s`` that cancels) then gets the room its terms need,
+while a wrong constant, far above ``gamma_k``, still fails.
 
 The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
 on the integral surface of eq. ``resurf``); the test vectors come from that reference.
@@ -73,15 +95,29 @@ M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard
 #: Flags of the fast-math library build (common in Cortex-M firmware): ``-ffinite-math-only``
 #: lets compilers fold ``isfinite()`` away, so the generated code tests the bit pattern.
 FASTMATH = ("-O2", "-ffast-math")
-#: Relative tolerance of the vector replay against a fast-math library (the committed vectors'
-#: own tolerance is 1e-12 double / 1e-4 single; statuses and regions stay exact).
-FASTMATH_TOLERANCE = {"double": 1e-9, "single": 1e-3}
+#: Unit roundoff of each precision (IEEE 754 binary64, binary32, round to nearest).
+UNIT_ROUNDOFF = {"double": 2.0 ** -53, "single": 2.0 ** -24}
+#: Roundings counted per chain: the fast-math library's and the reference's.
+FASTMATH_ROUNDINGS = 2
+#: MISRA C:2012 through cppcheck's addon (C99); findings are ``misra-c2012-<rule>``.
+MISRA_CPPCHECK = ("--addon=misra", "--std=c99", "--enable=style", "-q",
+                  "--template={file}:{line}:{id}")
 #: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
 FUZZ_STEPS = 100_000
 #: Verification targets of every registered backend (``--target``), in registry order.
 TARGETS = registry.LiveTuple(registry.target_names)
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
 HOST_CHECKS = registry.target("host").groups
+
+
+def fastmath_rounding(precision: str, n: int, m: int) -> float:
+    """The coefficient of the vectors' rounding scale in a fast-math replay:
+    ``FASTMATH_ROUNDINGS * gamma_k`` with ``k =`` :func:`ismpc_gen.reference.chain_length`
+    (see the module docstring)."""
+    from .reference import rounding_gamma
+
+    return FASTMATH_ROUNDINGS * rounding_gamma(n, m, UNIT_ROUNDOFF[precision])
+
 
 #: tool -> Debian package that provides it (for the ToolchainError hint).
 APT_PACKAGES = {tool: pkg for t in registry.targets() for tool, pkg in t.packages.items()}
@@ -99,6 +135,11 @@ class VerifyStep:
     ok: bool
     detail: str
     seconds: float
+    skipped: bool = False      # a tool it needs is missing (``ok`` is true, nothing ran)
+
+    @property
+    def result(self) -> str:
+        return "SKIPPED" if self.skipped else ("ok" if self.ok else "FAIL")
 
 
 @dataclass(frozen=True)
@@ -139,7 +180,12 @@ class VerifyReport:
 
     @property
     def ok(self) -> bool:
-        return bool(self.steps) and all(s.ok for s in self.steps)
+        """Some step ran and every step that ran passed (SKIPPED steps do not fail)."""
+        return any(not s.skipped for s in self.steps) and all(s.ok for s in self.steps)
+
+    @property
+    def skipped(self) -> tuple[VerifyStep, ...]:
+        return tuple(s for s in self.steps if s.skipped)
 
     @property
     def stack_bytes(self) -> int | None:
@@ -155,16 +201,18 @@ class VerifyReport:
     def lines(self) -> list[str]:
         """A human-readable table: one row per step, then sizes and stack (cortex-m4)."""
         width = max([len(s.name) for s in self.steps] + [4])
+        ran = [s for s in self.steps if not s.skipped]
+        skipped = f", {len(self.skipped)} skipped" if self.skipped else ""
         out = [f"verify {self.name} --target {self.target}: "
-               f"{'PASS' if self.ok else 'FAIL'} ({sum(s.ok for s in self.steps)}/"
-               f"{len(self.steps)} steps)"]
-        out.append(f"  {'step':<{width}}  result  time     detail")
+               f"{'PASS' if self.ok else 'FAIL'} ({sum(s.ok for s in ran)}/"
+               f"{len(ran)} steps{skipped})"]
+        out.append(f"  {'step':<{width}}  result   time     detail")
         for s in self.steps:
             detail = s.detail.splitlines() or [""]
-            out.append(f"  {s.name:<{width}}  {'ok' if s.ok else 'FAIL':<6}  "
+            out.append(f"  {s.name:<{width}}  {s.result:<7}  "
                        f"{s.seconds:6.2f}s  {detail[0]}")
             for extra in detail[1:]:
-                out.append(f"  {'':<{width}}  {'':<6}  {'':7}  {extra}")
+                out.append(f"  {'':<{width}}  {'':<7}  {'':7}  {extra}")
         if self.text is not None:
             out.append(f"  library size (cortex-m4, single): .text {self.text} B, "
                        f".data {self.data} B, .bss {self.bss} B")
@@ -184,7 +232,7 @@ class VerifyReport:
         """Plain JSON-able form (sorted keys when dumped), e.g. for ``--json`` output."""
         return {
             "name": self.name, "target": self.target, "ok": self.ok,
-            "steps": [{"name": s.name, "ok": s.ok, "detail": s.detail,
+            "steps": [{"name": s.name, "ok": s.ok, "skipped": s.skipped, "detail": s.detail,
                        "seconds": round(s.seconds, 3)} for s in self.steps],
             "size": None if self.text is None else
             {"text": self.text, "data": self.data, "bss": self.bss},
@@ -220,13 +268,31 @@ def require_tool(tool: str, target: str = "host") -> str:
     return path
 
 
-def check_toolchain(target: str) -> None:
-    """Raise :class:`ToolchainError` for the first tool ``target`` needs and lacks."""
+def check_toolchain(target: str, require_all: bool = True) -> None:
+    """Raise :class:`ToolchainError` for the first tool ``target`` needs and lacks: every tool
+    (and probe) with ``require_all``, else only the target's core tools (host: gcc)."""
     tgt = _target(target)
-    for tool in tgt.tools:
-        require_tool(tool, target)
+    for tool in (tgt.tools if require_all else tgt.core_tools):
+        if tool in tgt.probes:
+            if not tgt.probes[tool]():
+                pkg = tgt.packages.get(tool, tool)
+                raise ToolchainError(f"the {tool} is not installed (needed by --target "
+                                     f"{target})", field="verify",
+                                     hint=f"Consider `apt-get install {pkg}`")
+        else:
+            require_tool(tool, target)
     if tgt.extra_toolchain is not None:
         tgt.extra_toolchain()
+
+
+def missing_tools(tgt: Target, tools: Sequence[str]) -> list[str]:
+    """The tools (or probed components) of ``tools`` that are not available."""
+    out = []
+    for tool in tools:
+        probe = tgt.probes.get(tool)
+        if (probe is not None and not probe()) or (probe is None and shutil.which(tool) is None):
+            out.append(tool)
+    return out
 
 
 def _target(name: str) -> Target:
@@ -288,10 +354,12 @@ def _failure(res: _Result, what: str, *, head: bool = False) -> str:
 class _Steps:
     """Collects :class:`VerifyStep` rows; a step is a callable returning ``(ok, detail)``."""
 
-    def __init__(self, task, enabled: frozenset[str] | None = None) -> None:
+    def __init__(self, task, enabled: frozenset[str] | None = None,
+                 target: Target | None = None) -> None:
         self.rows: list[VerifyStep] = []
         self.task = task
         self.enabled = enabled
+        self.target = target
 
     def want(self, group: str) -> bool:
         return self.enabled is None or group in self.enabled
@@ -313,6 +381,13 @@ class _Steps:
         self.rows.append(VerifyStep(name, False, f"not run: {reason}", 0.0))
         self.task.advance()
 
+    def skip_missing(self, name: str, missing: Sequence[str]) -> None:
+        """A SKIPPED row: the tools are missing (their Debian packages named)."""
+        pkgs = self.target.packages if self.target is not None else APT_PACKAGES
+        what = ", ".join(f"{m} (apt-get install {pkgs.get(m, m)})" for m in missing)
+        self.rows.append(VerifyStep(name, True, f"missing {what}", 0.0, skipped=True))
+        self.task.advance()
+
     def check(self, check: Check, state) -> None:
         """Run one :class:`~ismpc_gen.backends.base.Check` on ``state`` (or record why not)."""
         name = check.title(state)
@@ -324,6 +399,15 @@ class _Steps:
             return
         if check.run is None:
             return
+        if self.target is not None:
+            missing = missing_tools(self.target, check.tools)
+            if missing:
+                self.skip_missing(name, missing)
+                if check.if_failed is not None:
+                    self.skip_missing(check.if_failed[0].format(
+                        this=getattr(state, "this", ""),
+                        other=getattr(state, "other_precision", "")), missing)
+                return
         ok = self.run(name, lambda: check.run(state))
         if not ok and check.if_failed is not None:
             failed_name, reason = check.if_failed
@@ -392,11 +476,13 @@ def render_into(design: Design, root: Path, precision: str) -> Rendering:
     return _rendering(root, design, precision)
 
 
-def loosened(r: Rendering, root: Path, tolerance: float) -> Rendering:
+def loosened(r: Rendering, root: Path, tolerance: float | None = None, *,
+             rounding: float | None = None) -> Rendering:
     """Copy ``r``'s ``c/`` and ``vectors/`` into ``root`` with the vectors' relative tolerance
-    (``<PREFIX>_VEC_TOLERANCE``) set to ``tolerance``; for replays that may differ from the
-    reference in the last bits (fast-math). Everything else is byte for byte the same;
-    ``root == r.root`` edits the header in place."""
+    (``<PREFIX>_VEC_TOLERANCE``) set to ``tolerance`` and/or the coefficient of their rounding
+    scales (``<PREFIX>_VEC_ROUNDING``) set to ``rounding`` (:func:`fastmath_rounding`); for
+    replays that may differ from the reference in the last bits (fast-math). Everything else
+    is byte for byte the same; ``root == r.root`` edits the header in place."""
     if Path(root).resolve() != Path(r.root).resolve():
         for sub in ("c", "vectors"):
             if (root / sub).exists():
@@ -404,12 +490,15 @@ def loosened(r: Rendering, root: Path, tolerance: float) -> Rendering:
             shutil.copytree(r.root / sub, root / sub)
     vec = root / "vectors" / f"{r.prefix}_vectors.h"
     text = vec.read_text(encoding="utf-8")
-    lit = repr(float(tolerance)) + ("f" if r.precision == "single" else "")
-    text, count = re.subn(rf"^(#define {re.escape(r.macro)}_VEC_TOLERANCE )\S+",
-                          lambda m: m[1] + lit, text, count=1, flags=re.M)
-    if count != 1:
-        raise InputError(f"{vec.name} defines no {r.macro}_VEC_TOLERANCE", field="verify",
-                         hint="Consider re-rendering the design with `ismpc-gen render`")
+    for macro, value in (("VEC_TOLERANCE", tolerance), ("VEC_ROUNDING", rounding)):
+        if value is None:
+            continue
+        lit = repr(float(value)) + ("f" if r.precision == "single" else "")
+        text, count = re.subn(rf"^(#define {re.escape(r.macro)}_{macro} )\S+",
+                              lambda m, lit=lit: m[1] + lit, text, count=1, flags=re.M)
+        if count != 1:
+            raise InputError(f"{vec.name} defines no {r.macro}_{macro}", field="verify",
+                             hint="Consider re-rendering the design with `ismpc-gen render`")
     vec.write_text(text, encoding="utf-8")
     return Rendering(root, r.name, r.precision)
 
@@ -431,6 +520,46 @@ def header_flags(header: Path, macro: str) -> dict[str, int]:
                      re.M)
     found.update({k: int(v) for k, v in pat.findall(text)})
     return found
+
+
+_DEVIATION_ROW = re.compile(r"^\s*\*\s+(\d+\.\d+)\s+Advisory\s+(\d+)\s", re.M)
+
+
+def misra_deviations(header_text: str) -> dict[str, int]:
+    """The Advisory deviation table of a generated header: ``{rule: count}``."""
+    return {rule: int(count) for rule, count in _DEVIATION_ROW.findall(header_text)}
+
+
+def misra_findings(output: str) -> dict[str, list[str]]:
+    """``cppcheck --addon=misra`` output (:data:`MISRA_CPPCHECK` template) -> ``{rule:
+    ["file:line", ...]}``."""
+    found: dict[str, list[str]] = {}
+    for line in output.splitlines():
+        m = re.match(r"^(.*):(\d+):misra-c2012-(\d+\.\d+)\s*$", line.strip())
+        if m:
+            found.setdefault(m[3], []).append(f"{Path(m[1]).name}:{m[2]}")
+    return found
+
+
+def misra_verdict(found: dict[str, list[str]], declared: dict[str, int]) -> tuple[bool, str]:
+    """Compare the findings with the declared deviations: any rule outside the table, or a
+    deviated rule found more often than declared, fails; no finding at all while some are
+    declared means cppcheck did not analyse the file (e.g. an ``#error`` branch), and fails."""
+    bad = [f"rule {rule} (not a listed deviation): {', '.join(where[:6])}"
+           + (f" (+{len(where) - 6})" if len(where) > 6 else "")
+           for rule, where in sorted(found.items()) if rule not in declared]
+    bad += [f"rule {rule}: {len(found[rule])} findings, {declared[rule]} declared: "
+            f"{', '.join(found[rule][:6])}"
+            for rule in sorted(declared) if len(found.get(rule, ())) > declared[rule]]
+    if not found and any(declared.values()):
+        bad.append("no finding at all, while the header declares deviations: cppcheck did "
+                   "not analyse the file")
+    table = ", ".join(f"{rule} x{len(found.get(rule, ()))}/{declared[rule]}"
+                      for rule in sorted(declared, key=lambda r: tuple(map(int, r.split(".")))))
+    if bad:
+        return False, "MISRA C:2012 findings outside the deviations:\n" + "\n".join(bad)
+    return True, (f"0 findings outside the Advisory deviations ({table} "
+                  "found/declared); no Mandatory or Required finding")
 
 
 def exported_symbols(obj: Path, nm: str = "nm") -> list[str]:
@@ -693,7 +822,8 @@ def _harness_macros(r: Rendering) -> list[str]:
 
 def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT,
            fuzz_steps: int = FUZZ_STEPS, seed: int = 20240, qemu_timeout: float = 120.0,
-           checks: Sequence[str] | None = None, workdir: Path | None = None) -> VerifyReport:
+           checks: Sequence[str] | None = None, workdir: Path | None = None,
+           require_all: bool = False) -> VerifyReport:
     """Verify a rendered design directory on ``target`` (``"host"`` or ``"cortex-m4"``).
 
     Parameters
@@ -717,6 +847,10 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
         ``compile``.
     workdir : Path, optional
         Keep the builds there (for inspection) instead of a temporary directory.
+    require_all : bool
+        Every tool of the target must exist (a missing one raises ToolchainError). Default:
+        only the core tools (host: gcc); a step whose tool is missing is SKIPPED, naming the
+        Debian package.
 
     Returns
     -------
@@ -726,12 +860,13 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     Raises
     ------
     ToolchainError
-        A tool the target needs is missing (names the tool and its apt package).
+        A core tool of the target is missing, or any tool with ``require_all`` (names the
+        tool and its apt package).
     InputError
         ``directory`` is not a rendered design.
     """
     directory = Path(directory)
-    check_toolchain(target)
+    check_toolchain(target, require_all)
     tgt = _target(target)
     enabled = _enabled_groups(tgt, checks)
     design = load_design(directory)
@@ -740,7 +875,7 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     plan = tuple(tgt.checks())
     options = RunOptions(fuzz_steps, seed, qemu_timeout, enabled)
     with progress.task(f"verify {design.name} ({target})", total=len(plan)) as task:
-        steps = _Steps(task, enabled)
+        steps = _Steps(task, enabled, tgt)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
             work = Path(workdir) if workdir is not None else Path(tmp)
             work.mkdir(parents=True, exist_ok=True)
@@ -768,4 +903,6 @@ __all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain"
            "header_names", "parse_stack_usage", "parse_call_graph", "worst_stack",
            "parse_disassembly", "image_stack", "size_of", "render_into", "fuzz_config",
            "templates_dir", "loosened", "STRICT_C", "STRICT_CXX", "OPT_LEVELS", "M4_FLAGS",
-           "FASTMATH", "FASTMATH_TOLERANCE", "HOST_CHECKS", "TARGETS"]
+           "FASTMATH", "FASTMATH_ROUNDINGS", "UNIT_ROUNDOFF", "fastmath_rounding",
+           "missing_tools", "misra_deviations", "misra_findings", "misra_verdict",
+           "MISRA_CPPCHECK", "HOST_CHECKS", "TARGETS"]

@@ -153,6 +153,12 @@ class Target:
         Group -> groups it needs (``nm`` reads the objects ``compile`` builds).
     extra_toolchain : callable, optional
         A further toolchain probe (raises ToolchainError), after ``tools``.
+    core : tuple of str, optional
+        The tools without which nothing runs (default: all of ``tools``); the others make
+        their checks SKIPPED when missing (unless ``verify(require_all=True)``).
+    probes : mapping
+        Name -> ``probe() -> bool`` for components that are not programs on PATH (the clang
+        sanitizer runtime); such a name may appear in ``tools`` and in a check's tools.
     """
 
     name: str
@@ -163,6 +169,13 @@ class Target:
     groups: tuple[str, ...] = ()
     implied: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     extra_toolchain: Callable[[], None] | None = None
+    core: tuple[str, ...] | None = None
+    probes: Mapping[str, Callable[[], bool]] = field(default_factory=dict)
+
+    @property
+    def core_tools(self) -> tuple[str, ...]:
+        """The tools a run needs whatever ``require_all`` says."""
+        return self.tools if self.core is None else self.core
 
 
 @dataclass(frozen=True)

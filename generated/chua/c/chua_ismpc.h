@@ -27,6 +27,15 @@
  * -ffast-math: NaN/Inf are detected on the bit pattern, not with isfinite(), so the flags and
  * the kept state hold in a fast-math build too; only the values may differ from the reference
  * in the last bits (reassociation, FMA contraction, flush-to-zero).
+ *
+ * MISRA C:2012 (cppcheck --addon=misra --std=c99): this header and chua_ismpc.c have no
+ * finding on a Mandatory or Required rule; the Advisory deviations are
+ *   rule  category  count  reason
+ *   2.5   Advisory     11  the header's macros (IDX_*, HALF_WIDTH_*, SAMPLE_TIME, VERDICT...) are the caller's interface, not used by the library itself
+ *   8.9   Advisory     14  the constant tables stay together at file scope, so a review diff of the gains reads in one place (block-scope statics compile the same)
+ *   19.2  Advisory      2  the NaN/Inf test reads the IEEE bit pattern through a union: memcpy would break the required 21.15, isfinite() is folded by -ffinite-math-only
+ * The generated test program (chua_ismpc_test.c) is not held to these rules (printf,
+ * early exits, the vectors' tables).
  */
 #ifndef CHUA_ISMPC_H
 #define CHUA_ISMPC_H
@@ -47,6 +56,19 @@ extern "C" {
 #define CHUA_ISMPC_IDX_U 3
 #define CHUA_ISMPC_SAMPLE_TIME 0.0001          /* from the spec */
 #define CHUA_ISMPC_VERDICT "certified for the plant"
+/* The certified set of initial states {xbar : xbar^T P xbar <= CERTIFIED_LEVEL} (1: the
+ * design has one; 0: CERTIFIED_LEVEL and HALF_WIDTH_* are not defined and
+ * chua_ismpc_certified_margin() always returns MARGIN_INVALID). */
+#define CHUA_ISMPC_HAS_CERTIFIED_SET 1
+#define CHUA_ISMPC_CERTIFIED_LEVEL 1.0000019993733378
+/* certified half-width along each variable: |xbar_k| <= HALF_WIDTH_<k> on the certified set */
+#define CHUA_ISMPC_HALF_WIDTH_X1 4.5591624867819514
+#define CHUA_ISMPC_HALF_WIDTH_X2 1.5806205491197998
+#define CHUA_ISMPC_HALF_WIDTH_X3 4.6498758342475126
+#define CHUA_ISMPC_HALF_WIDTH_U 34.286947747055535
+/* What chua_ismpc_certified_margin() returns for a NaN/Inf x or u, without a certified set,
+ * or when V/level would be at least this large (an overflow included): > 1, never NaN. */
+#define CHUA_ISMPC_MARGIN_INVALID 1e+30
 
 typedef double chua_ismpc_real;                /* double precision */
 
@@ -56,15 +78,16 @@ typedef struct {
     chua_ismpc_real integral[CHUA_ISMPC_NU];     /* I, the integral term of eq. resurf */
     chua_ismpc_real u[CHUA_ISMPC_NU];            /* the current input */
     int region;                                 /* slab of the last step, -1 if none */
+    int outside;    /* index in [x; u] of the first variable outside X x U at the last
+                       init/step; -1 if none or if the call was rejected (NONFINITE/BAD_DT) */
     int status;                                 /* flags of the last call */
 } chua_ismpc_state;
 
-enum {
-    CHUA_ISMPC_OK = 0,
-    CHUA_ISMPC_OUTSIDE_REGION = 1,
-    CHUA_ISMPC_NONFINITE = 2,
-    CHUA_ISMPC_BAD_DT = 4
-};
+/* status flags (OR-ed); OK is none */
+#define CHUA_ISMPC_OK 0                       /* status flag */
+#define CHUA_ISMPC_OUTSIDE_REGION 1        /* status flag */
+#define CHUA_ISMPC_NONFINITE 2             /* status flag */
+#define CHUA_ISMPC_BAD_DT 4                /* status flag */
 
 /* xbar0 = [x0; u0], I = 0, u = u0 (u0 may be NULL: zeros). Returns the status: NONFINITE
  * (and the zero state) for a NaN/Inf argument, OUTSIDE_REGION if [x0; u0] is outside the box. */
@@ -84,6 +107,12 @@ int chua_ismpc_region(const chua_ismpc_real xbar[CHUA_ISMPC_NX + CHUA_ISMPC_NU])
 
 /* Copies the current input u (the value the last step wrote). */
 void chua_ismpc_get_u(const chua_ismpc_state *st, chua_ismpc_real u[CHUA_ISMPC_NU]);
+
+/* V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current input u (st->u):
+ * <= 1 means xbar is inside the certified set of initial states. MARGIN_INVALID (> 1) for a
+ * NaN/Inf in x or u, when the design has no certified set (HAS_CERTIFIED_SET 0), or when V
+ * overflows; never NaN, so `margin > 1` is a stop condition. */
+chua_ismpc_real chua_ismpc_certified_margin(const chua_ismpc_state *st, const chua_ismpc_real x[CHUA_ISMPC_NX]);
 
 #ifdef __cplusplus
 }

@@ -5,8 +5,10 @@
  *
  * Replays ../vectors/chua_ismpc_vectors.h against the library; prints a summary and exits
  * non-zero on any mismatch. Needs only printf (host, or a target with semihosting).
- * A value matches when |got - want| <= tolerance * max(|want|, 1), NaN matches NaN, and an
- * infinity matches the same infinity; statuses and regions must be equal.
+ * A value matches when |got - want| <= TOLERANCE * max(|want|, 1) + ROUNDING * scale (the
+ * vectors' rounding scale; ROUNDING is 0 unless the library is built with -ffast-math), NaN
+ * matches NaN, and an infinity matches the same infinity; statuses, regions and outside
+ * indices must be equal. Not held to the library's MISRA rules (printf, the vectors' tables).
  */
 #include <math.h>
 #include <stdio.h>
@@ -16,12 +18,14 @@
 
 typedef chua_ismpc_real real_t;
 
-static real_t worst_error = 0.0;
+static real_t worst_error = 0.0;   /* |got - want| / max(|want|, 1) */
+static real_t worst_used = 0.0;    /* |got - want| / allowed */
 
-static int close_enough(real_t got, real_t want)
+static int close_enough(real_t got, real_t want, real_t rounding_scale)
 {
     real_t scale;
     real_t err;
+    real_t allowed;
     if (isnan(want) || isnan(got)) {
         return isnan(want) && isnan(got);
     }
@@ -32,11 +36,15 @@ static int close_enough(real_t got, real_t want)
     if (scale < 1.0) {
         scale = 1.0;
     }
-    err = fabs(got - want) / scale;
-    if (err > worst_error) {
-        worst_error = err;
+    err = fabs(got - want);
+    allowed = CHUA_ISMPC_VEC_TOLERANCE * scale + CHUA_ISMPC_VEC_ROUNDING * rounding_scale;
+    if (err / scale > worst_error) {
+        worst_error = err / scale;
     }
-    return err <= CHUA_ISMPC_VEC_TOLERANCE;
+    if (err / allowed > worst_used) {
+        worst_used = err / allowed;
+    }
+    return err <= allowed;
 }
 
 static int report(int seg, int step, const char *what, int k, real_t got, real_t want)
@@ -51,6 +59,7 @@ int main(void)
     chua_ismpc_state st;
     real_t u[CHUA_ISMPC_NU];
     real_t s[CHUA_ISMPC_NU];
+    real_t margin;
     long failures = 0;
     int seg;
     for (seg = 0; seg < CHUA_ISMPC_VEC_NSEG; ++seg) {
@@ -61,13 +70,22 @@ int main(void)
                    chua_ismpc_vec_label[seg], status, chua_ismpc_vec_init_status[seg]);
             ++failures;
         }
+        if (st.outside != chua_ismpc_vec_init_outside[seg]) {
+            printf("chua_ismpc_test: segment %d (%s): init outside %d, expected %d\n", seg,
+                   chua_ismpc_vec_label[seg], st.outside, chua_ismpc_vec_init_outside[seg]);
+            ++failures;
+        }
         for (step = chua_ismpc_vec_start[seg]; step < chua_ismpc_vec_start[seg + 1]; ++step) {
             int k;
             chua_ismpc_surface(&st, chua_ismpc_vec_x[step], s);
             for (k = 0; k < CHUA_ISMPC_NU; ++k) {
-                if (!close_enough(s[k], chua_ismpc_vec_s[step][k])) {
+                if (!close_enough(s[k], chua_ismpc_vec_s[step][k], chua_ismpc_vec_s_scale[step][k])) {
                     failures += report(seg, step, "s", k, s[k], chua_ismpc_vec_s[step][k]);
                 }
+            }
+            margin = chua_ismpc_certified_margin(&st, chua_ismpc_vec_x[step]);
+            if (!close_enough(margin, chua_ismpc_vec_margin[step], chua_ismpc_vec_margin_scale[step])) {
+                failures += report(seg, step, "margin", 0, margin, chua_ismpc_vec_margin[step]);
             }
             status = chua_ismpc_step(&st, chua_ismpc_vec_x[step], chua_ismpc_vec_dt[step], u);
             if (status != chua_ismpc_vec_status[step] || st.status != status) {
@@ -80,15 +98,21 @@ int main(void)
                        seg, chua_ismpc_vec_label[seg], step, st.region, chua_ismpc_vec_region[step]);
                 ++failures;
             }
+            if (st.outside != chua_ismpc_vec_outside[step]) {
+                printf("chua_ismpc_test: segment %d (%s) step %d: outside %d, expected %d\n",
+                       seg, chua_ismpc_vec_label[seg], step, st.outside, chua_ismpc_vec_outside[step]);
+                ++failures;
+            }
             for (k = 0; k < CHUA_ISMPC_NU; ++k) {
-                if (!close_enough(u[k], chua_ismpc_vec_u[step][k])) {
+                if (!close_enough(u[k], chua_ismpc_vec_u[step][k], chua_ismpc_vec_u_scale[step][k])) {
                     failures += report(seg, step, "u", k, u[k], chua_ismpc_vec_u[step][k]);
                 }
             }
         }
     }
-    printf("chua_ismpc_test: %d steps in %d segments, double precision, worst relative error %.3g (tolerance %.3g): %s\n",
+    printf("chua_ismpc_test: %d steps in %d segments, double precision, worst relative error %.3g (tolerance %.3g, rounding %.3g x scale), %.3g of the allowed: %s\n",
            CHUA_ISMPC_VEC_NSTEPS, CHUA_ISMPC_VEC_NSEG, (double)worst_error,
-           (double)CHUA_ISMPC_VEC_TOLERANCE, failures == 0 ? "PASS" : "FAIL");
+           (double)CHUA_ISMPC_VEC_TOLERANCE, (double)CHUA_ISMPC_VEC_ROUNDING,
+           (double)worst_used, failures == 0 ? "PASS" : "FAIL");
     return failures == 0 ? 0 : 1;
 }

@@ -10,7 +10,8 @@ same status flags as the generated C::
     from chua_ismpc import Controller
     c = Controller(x0, u0=None)
     u = c.step(x, dt=None)      # a list; dt defaults to SAMPLE_TIME
-    c.surface(x), c.region, c.status, c.u
+    c.surface(x), c.region, c.status, c.u, c.outside
+    c.certified_margin(x)       # V / CERTIFIED_LEVEL at [x; u]: <= 1 inside the certified set
 
 Verdict: certified for the plant.
     Eps: eps proved by interval arithmetic (true bounds of the PALM error). Loop: the ideal
@@ -35,6 +36,19 @@ INDEX = {
     "x3": 2,
     "u": 3,
 }
+#: Whether the design has a certified set of initial states {xbar : xbar^T P xbar <= level}.
+HAS_CERTIFIED_SET = True
+CERTIFIED_LEVEL = 1.0000019993733378
+#: Certified half-width along each variable (|xbar_k| <= HALF_WIDTH[name] on the set).
+HALF_WIDTH = {
+    "x1": 4.5591624867819514,
+    "x2": 1.5806205491197998,
+    "x3": 4.6498758342475126,
+    "u": 34.286947747055535,
+}
+#: certified_margin() for a NaN/Inf x or u, without a certified set, or for V/level at least
+#: this large (an overflow included): > 1, never NaN.
+MARGIN_INVALID = 1e+30
 
 OK = 0
 OUTSIDE_REGION = 1
@@ -181,6 +195,12 @@ C = (
 )
 GAIN0 = (1.0007255566295026, 1.0006046201806678, 1.0004836830996489, 1.0003627447427488, 1.0002418030187996, 1.0001208442532292, 1.0, 1.0001208442535323, 1.0002418030187996, 1.0003627447442809, 1.0004836830991981, 1.0006046201806316, 1.0007255566328395,)
 UPSILON = (7.8022759997710428e-05, 7.8022757107086544e-05, 7.8022757157793297e-05, 7.8022757012598514e-05, 7.8022757084531195e-05, 7.8022757073637158e-05, 7.8640704550415275e-05, 7.8022756811332048e-05, 7.8022757084602224e-05, 7.8022756444234622e-05, 7.8022757325326426e-05, 7.802275711752863e-05, 7.8022759208757567e-05,)
+P = (
+    (0.048109487134995695, 0.036006961437477739, 0.01583499505188855, -0.0012369461488851907,),
+    (0.036006961437477739, 0.40026316099600351, 0.031303711499102403, -0.0021136696949988483,),
+    (0.01583499505188855, 0.031303711499102403, 0.046250683604761721, -0.00061178641709671829,),
+    (-0.0012369461488851907, -0.0021136696949988483, -0.00061178641709671829, 0.00085063493938934459,),
+)
 
 
 def _all_finite(values):
@@ -190,11 +210,15 @@ def _all_finite(values):
     return True
 
 
-def _inside_box(xbar):
+def _first_outside(xbar):
     for k in range(NXBAR):
         if not (LOWER[k] <= xbar[k] <= UPPER[k]):
-            return False
-    return True
+            return k
+    return -1
+
+
+def _inside_box(xbar):
+    return _first_outside(xbar) < 0
 
 
 def _locate(sigma):
@@ -243,13 +267,13 @@ class Controller:
             raise ValueError(f"x0 and u0 must have {NX} and {NU} entries")
         self.integral = [0.0] * NU
         self.region = -1
+        self.outside = -1
         if not _all_finite(xbar0):
             xbar0 = [0.0] * NXBAR
             self.status = NONFINITE
-        elif not _inside_box(xbar0):
-            self.status = OUTSIDE_REGION
         else:
-            self.status = OK
+            self.outside = _first_outside(xbar0)
+            self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         self.xbar0 = xbar0
         self.u = xbar0[NX:]
         return self.status
@@ -267,6 +291,24 @@ class Controller:
         """The sliding variable s = S ([x; u] - xbar0) - I at the current u (eq. resurf)."""
         return self._surface_at([float(v) for v in x] + list(self.u))
 
+    def certified_margin(self, x):
+        """V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current u: <= 1
+        inside the certified set; MARGIN_INVALID for a NaN/Inf, without a certified set, or
+        when V overflows (never NaN)."""
+        xbar = [float(v) for v in x] + list(self.u)
+        if len(xbar) != NXBAR:
+            raise ValueError(f"x must have {NX} entries")
+        if not _all_finite(xbar):
+            return MARGIN_INVALID
+        v = 0.0
+        for i in range(NXBAR):
+            row = 0.0
+            for j in range(NXBAR):
+                row += P[i][j] * xbar[j]
+            v += xbar[i] * row
+        v = v / CERTIFIED_LEVEL
+        return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
+
     def step(self, x, dt=None):
         """One sample of the law; returns the new u as a list (the last u on a flag)."""
         x = [float(v) for v in x]
@@ -279,11 +321,12 @@ class Controller:
         if not (math.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
         if status != OK:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
             return list(self.u)
         xbar = x + list(self.u)
         slab = _locate(_sigma(xbar))
-        if not _inside_box(xbar):
+        self.outside = _first_outside(xbar)
+        if self.outside >= 0:
             status |= OUTSIDE_REGION
         s = self._surface_at(xbar)
         gain = (GAIN0[slab] + UPSILON[slab] * _norm(xbar)) / (_norm(s) + DELTA)

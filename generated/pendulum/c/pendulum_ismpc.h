@@ -27,6 +27,15 @@
  * -ffast-math: NaN/Inf are detected on the bit pattern, not with isfinite(), so the flags and
  * the kept state hold in a fast-math build too; only the values may differ from the reference
  * in the last bits (reassociation, FMA contraction, flush-to-zero).
+ *
+ * MISRA C:2012 (cppcheck --addon=misra --std=c99): this header and pendulum_ismpc.c have no
+ * finding on a Mandatory or Required rule; the Advisory deviations are
+ *   rule  category  count  reason
+ *   2.5   Advisory      9  the header's macros (IDX_*, HALF_WIDTH_*, SAMPLE_TIME, VERDICT...) are the caller's interface, not used by the library itself
+ *   8.9   Advisory     14  the constant tables stay together at file scope, so a review diff of the gains reads in one place (block-scope statics compile the same)
+ *   19.2  Advisory      2  the NaN/Inf test reads the IEEE bit pattern through a union: memcpy would break the required 21.15, isfinite() is folded by -ffinite-math-only
+ * The generated test program (pendulum_ismpc_test.c) is not held to these rules (printf,
+ * early exits, the vectors' tables).
  */
 #ifndef PENDULUM_ISMPC_H
 #define PENDULUM_ISMPC_H
@@ -46,6 +55,18 @@ extern "C" {
 #define PENDULUM_ISMPC_IDX_U 2
 #define PENDULUM_ISMPC_SAMPLE_TIME 0.001          /* from the spec */
 #define PENDULUM_ISMPC_VERDICT "certified for the plant"
+/* The certified set of initial states {xbar : xbar^T P xbar <= CERTIFIED_LEVEL} (1: the
+ * design has one; 0: CERTIFIED_LEVEL and HALF_WIDTH_* are not defined and
+ * pendulum_ismpc_certified_margin() always returns MARGIN_INVALID). */
+#define PENDULUM_ISMPC_HAS_CERTIFIED_SET 1
+#define PENDULUM_ISMPC_CERTIFIED_LEVEL 1.0000020007099844
+/* certified half-width along each variable: |xbar_k| <= HALF_WIDTH_<k> on the certified set */
+#define PENDULUM_ISMPC_HALF_WIDTH_X1 0.33216308682478218
+#define PENDULUM_ISMPC_HALF_WIDTH_X2 1.2311703319962055
+#define PENDULUM_ISMPC_HALF_WIDTH_U 54.608610981286276
+/* What pendulum_ismpc_certified_margin() returns for a NaN/Inf x or u, without a certified set,
+ * or when V/level would be at least this large (an overflow included): > 1, never NaN. */
+#define PENDULUM_ISMPC_MARGIN_INVALID 1e+30
 
 typedef double pendulum_ismpc_real;                /* double precision */
 
@@ -55,15 +76,16 @@ typedef struct {
     pendulum_ismpc_real integral[PENDULUM_ISMPC_NU];     /* I, the integral term of eq. resurf */
     pendulum_ismpc_real u[PENDULUM_ISMPC_NU];            /* the current input */
     int region;                                 /* slab of the last step, -1 if none */
+    int outside;    /* index in [x; u] of the first variable outside X x U at the last
+                       init/step; -1 if none or if the call was rejected (NONFINITE/BAD_DT) */
     int status;                                 /* flags of the last call */
 } pendulum_ismpc_state;
 
-enum {
-    PENDULUM_ISMPC_OK = 0,
-    PENDULUM_ISMPC_OUTSIDE_REGION = 1,
-    PENDULUM_ISMPC_NONFINITE = 2,
-    PENDULUM_ISMPC_BAD_DT = 4
-};
+/* status flags (OR-ed); OK is none */
+#define PENDULUM_ISMPC_OK 0                       /* status flag */
+#define PENDULUM_ISMPC_OUTSIDE_REGION 1        /* status flag */
+#define PENDULUM_ISMPC_NONFINITE 2             /* status flag */
+#define PENDULUM_ISMPC_BAD_DT 4                /* status flag */
 
 /* xbar0 = [x0; u0], I = 0, u = u0 (u0 may be NULL: zeros). Returns the status: NONFINITE
  * (and the zero state) for a NaN/Inf argument, OUTSIDE_REGION if [x0; u0] is outside the box. */
@@ -83,6 +105,12 @@ int pendulum_ismpc_region(const pendulum_ismpc_real xbar[PENDULUM_ISMPC_NX + PEN
 
 /* Copies the current input u (the value the last step wrote). */
 void pendulum_ismpc_get_u(const pendulum_ismpc_state *st, pendulum_ismpc_real u[PENDULUM_ISMPC_NU]);
+
+/* V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current input u (st->u):
+ * <= 1 means xbar is inside the certified set of initial states. MARGIN_INVALID (> 1) for a
+ * NaN/Inf in x or u, when the design has no certified set (HAS_CERTIFIED_SET 0), or when V
+ * overflows; never NaN, so `margin > 1` is a stop condition. */
+pendulum_ismpc_real pendulum_ismpc_certified_margin(const pendulum_ismpc_state *st, const pendulum_ismpc_real x[PENDULUM_ISMPC_NX]);
 
 #ifdef __cplusplus
 }

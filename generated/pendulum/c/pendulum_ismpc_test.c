@@ -5,8 +5,10 @@
  *
  * Replays ../vectors/pendulum_ismpc_vectors.h against the library; prints a summary and exits
  * non-zero on any mismatch. Needs only printf (host, or a target with semihosting).
- * A value matches when |got - want| <= tolerance * max(|want|, 1), NaN matches NaN, and an
- * infinity matches the same infinity; statuses and regions must be equal.
+ * A value matches when |got - want| <= TOLERANCE * max(|want|, 1) + ROUNDING * scale (the
+ * vectors' rounding scale; ROUNDING is 0 unless the library is built with -ffast-math), NaN
+ * matches NaN, and an infinity matches the same infinity; statuses, regions and outside
+ * indices must be equal. Not held to the library's MISRA rules (printf, the vectors' tables).
  */
 #include <math.h>
 #include <stdio.h>
@@ -16,12 +18,14 @@
 
 typedef pendulum_ismpc_real real_t;
 
-static real_t worst_error = 0.0;
+static real_t worst_error = 0.0;   /* |got - want| / max(|want|, 1) */
+static real_t worst_used = 0.0;    /* |got - want| / allowed */
 
-static int close_enough(real_t got, real_t want)
+static int close_enough(real_t got, real_t want, real_t rounding_scale)
 {
     real_t scale;
     real_t err;
+    real_t allowed;
     if (isnan(want) || isnan(got)) {
         return isnan(want) && isnan(got);
     }
@@ -32,11 +36,15 @@ static int close_enough(real_t got, real_t want)
     if (scale < 1.0) {
         scale = 1.0;
     }
-    err = fabs(got - want) / scale;
-    if (err > worst_error) {
-        worst_error = err;
+    err = fabs(got - want);
+    allowed = PENDULUM_ISMPC_VEC_TOLERANCE * scale + PENDULUM_ISMPC_VEC_ROUNDING * rounding_scale;
+    if (err / scale > worst_error) {
+        worst_error = err / scale;
     }
-    return err <= PENDULUM_ISMPC_VEC_TOLERANCE;
+    if (err / allowed > worst_used) {
+        worst_used = err / allowed;
+    }
+    return err <= allowed;
 }
 
 static int report(int seg, int step, const char *what, int k, real_t got, real_t want)
@@ -51,6 +59,7 @@ int main(void)
     pendulum_ismpc_state st;
     real_t u[PENDULUM_ISMPC_NU];
     real_t s[PENDULUM_ISMPC_NU];
+    real_t margin;
     long failures = 0;
     int seg;
     for (seg = 0; seg < PENDULUM_ISMPC_VEC_NSEG; ++seg) {
@@ -61,13 +70,22 @@ int main(void)
                    pendulum_ismpc_vec_label[seg], status, pendulum_ismpc_vec_init_status[seg]);
             ++failures;
         }
+        if (st.outside != pendulum_ismpc_vec_init_outside[seg]) {
+            printf("pendulum_ismpc_test: segment %d (%s): init outside %d, expected %d\n", seg,
+                   pendulum_ismpc_vec_label[seg], st.outside, pendulum_ismpc_vec_init_outside[seg]);
+            ++failures;
+        }
         for (step = pendulum_ismpc_vec_start[seg]; step < pendulum_ismpc_vec_start[seg + 1]; ++step) {
             int k;
             pendulum_ismpc_surface(&st, pendulum_ismpc_vec_x[step], s);
             for (k = 0; k < PENDULUM_ISMPC_NU; ++k) {
-                if (!close_enough(s[k], pendulum_ismpc_vec_s[step][k])) {
+                if (!close_enough(s[k], pendulum_ismpc_vec_s[step][k], pendulum_ismpc_vec_s_scale[step][k])) {
                     failures += report(seg, step, "s", k, s[k], pendulum_ismpc_vec_s[step][k]);
                 }
+            }
+            margin = pendulum_ismpc_certified_margin(&st, pendulum_ismpc_vec_x[step]);
+            if (!close_enough(margin, pendulum_ismpc_vec_margin[step], pendulum_ismpc_vec_margin_scale[step])) {
+                failures += report(seg, step, "margin", 0, margin, pendulum_ismpc_vec_margin[step]);
             }
             status = pendulum_ismpc_step(&st, pendulum_ismpc_vec_x[step], pendulum_ismpc_vec_dt[step], u);
             if (status != pendulum_ismpc_vec_status[step] || st.status != status) {
@@ -80,15 +98,21 @@ int main(void)
                        seg, pendulum_ismpc_vec_label[seg], step, st.region, pendulum_ismpc_vec_region[step]);
                 ++failures;
             }
+            if (st.outside != pendulum_ismpc_vec_outside[step]) {
+                printf("pendulum_ismpc_test: segment %d (%s) step %d: outside %d, expected %d\n",
+                       seg, pendulum_ismpc_vec_label[seg], step, st.outside, pendulum_ismpc_vec_outside[step]);
+                ++failures;
+            }
             for (k = 0; k < PENDULUM_ISMPC_NU; ++k) {
-                if (!close_enough(u[k], pendulum_ismpc_vec_u[step][k])) {
+                if (!close_enough(u[k], pendulum_ismpc_vec_u[step][k], pendulum_ismpc_vec_u_scale[step][k])) {
                     failures += report(seg, step, "u", k, u[k], pendulum_ismpc_vec_u[step][k]);
                 }
             }
         }
     }
-    printf("pendulum_ismpc_test: %d steps in %d segments, double precision, worst relative error %.3g (tolerance %.3g): %s\n",
+    printf("pendulum_ismpc_test: %d steps in %d segments, double precision, worst relative error %.3g (tolerance %.3g, rounding %.3g x scale), %.3g of the allowed: %s\n",
            PENDULUM_ISMPC_VEC_NSTEPS, PENDULUM_ISMPC_VEC_NSEG, (double)worst_error,
-           (double)PENDULUM_ISMPC_VEC_TOLERANCE, failures == 0 ? "PASS" : "FAIL");
+           (double)PENDULUM_ISMPC_VEC_TOLERANCE, (double)PENDULUM_ISMPC_VEC_ROUNDING,
+           (double)worst_used, failures == 0 ? "PASS" : "FAIL");
     return failures == 0 ? 0 : 1;
 }

@@ -10,7 +10,8 @@ same status flags as the generated C::
     from pendulum_ismpc import Controller
     c = Controller(x0, u0=None)
     u = c.step(x, dt=None)      # a list; dt defaults to SAMPLE_TIME
-    c.surface(x), c.region, c.status, c.u
+    c.surface(x), c.region, c.status, c.u, c.outside
+    c.certified_margin(x)       # V / CERTIFIED_LEVEL at [x; u]: <= 1 inside the certified set
 
 Verdict: certified for the plant.
     Eps: eps proved by interval arithmetic (true bounds of the PALM error). Loop: the ideal
@@ -34,6 +35,18 @@ INDEX = {
     "x2": 1,
     "u": 2,
 }
+#: Whether the design has a certified set of initial states {xbar : xbar^T P xbar <= level}.
+HAS_CERTIFIED_SET = True
+CERTIFIED_LEVEL = 1.0000020007099844
+#: Certified half-width along each variable (|xbar_k| <= HALF_WIDTH[name] on the set).
+HALF_WIDTH = {
+    "x1": 0.33216308682478218,
+    "x2": 1.2311703319962055,
+    "u": 54.608610981286276,
+}
+#: certified_margin() for a NaN/Inf x or u, without a certified set, or for V/level at least
+#: this large (an overflow included): > 1, never NaN.
+MARGIN_INVALID = 1e+30
 
 OK = 0
 OUTSIDE_REGION = 1
@@ -216,6 +229,11 @@ C = (
 )
 GAIN0 = (1.0018314759475087, 1.0018181845670782, 1.0017915862923346, 1.0016812631556908, 1.0014998008399401, 1.0012497914810583, 1.0009388396251795, 1.000575133581739, 1.0, 1.000575133571072, 1.0009388396452856, 1.0012497914402003, 1.0014998008248581, 1.0016812631223699, 1.0017915863011724, 1.0018323587937172, 1.0018314759515037,)
 UPSILON = (6.3839882288586764e-05, 6.4143289212801832e-05, 5.9459327353354792e-05, 5.4258642564493375e-05, 4.7237959486880784e-05, 3.8372413032103044e-05, 2.7818220974795381e-05, 1.6754499053128452e-05, 0.00012800533741006895, 1.6754501604326593e-05, 2.7818218440037075e-05, 3.8372418145396791e-05, 4.7237961358210786e-05, 5.4258646653307989e-05, 5.9459326285424827e-05, 6.3005135929309581e-05, 6.3839881873448259e-05,)
+P = (
+    (9.0635457924535316, 1.3918631467424452, -0.03096752401955848,),
+    (1.3918631467424452, 0.65972749726175894, -0.0053496805980413004,),
+    (-0.03096752401955848, -0.0053496805980413004, 0.00033533478717044418,),
+)
 
 
 def _all_finite(values):
@@ -225,11 +243,15 @@ def _all_finite(values):
     return True
 
 
-def _inside_box(xbar):
+def _first_outside(xbar):
     for k in range(NXBAR):
         if not (LOWER[k] <= xbar[k] <= UPPER[k]):
-            return False
-    return True
+            return k
+    return -1
+
+
+def _inside_box(xbar):
+    return _first_outside(xbar) < 0
 
 
 def _locate(sigma):
@@ -278,13 +300,13 @@ class Controller:
             raise ValueError(f"x0 and u0 must have {NX} and {NU} entries")
         self.integral = [0.0] * NU
         self.region = -1
+        self.outside = -1
         if not _all_finite(xbar0):
             xbar0 = [0.0] * NXBAR
             self.status = NONFINITE
-        elif not _inside_box(xbar0):
-            self.status = OUTSIDE_REGION
         else:
-            self.status = OK
+            self.outside = _first_outside(xbar0)
+            self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         self.xbar0 = xbar0
         self.u = xbar0[NX:]
         return self.status
@@ -302,6 +324,24 @@ class Controller:
         """The sliding variable s = S ([x; u] - xbar0) - I at the current u (eq. resurf)."""
         return self._surface_at([float(v) for v in x] + list(self.u))
 
+    def certified_margin(self, x):
+        """V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current u: <= 1
+        inside the certified set; MARGIN_INVALID for a NaN/Inf, without a certified set, or
+        when V overflows (never NaN)."""
+        xbar = [float(v) for v in x] + list(self.u)
+        if len(xbar) != NXBAR:
+            raise ValueError(f"x must have {NX} entries")
+        if not _all_finite(xbar):
+            return MARGIN_INVALID
+        v = 0.0
+        for i in range(NXBAR):
+            row = 0.0
+            for j in range(NXBAR):
+                row += P[i][j] * xbar[j]
+            v += xbar[i] * row
+        v = v / CERTIFIED_LEVEL
+        return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
+
     def step(self, x, dt=None):
         """One sample of the law; returns the new u as a list (the last u on a flag)."""
         x = [float(v) for v in x]
@@ -314,11 +354,12 @@ class Controller:
         if not (math.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
         if status != OK:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
             return list(self.u)
         xbar = x + list(self.u)
         slab = _locate(_sigma(xbar))
-        if not _inside_box(xbar):
+        self.outside = _first_outside(xbar)
+        if self.outside >= 0:
             status |= OUTSIDE_REGION
         s = self._surface_at(xbar)
         gain = (GAIN0[slab] + UPSILON[slab] * _norm(xbar)) / (_norm(s) + DELTA)

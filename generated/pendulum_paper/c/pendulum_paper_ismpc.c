@@ -5,12 +5,16 @@
  *
  * The step of ismpc_gen.reference (Theorem 1 eq. cont, switching gains eq. errd, integral
  * surface eq. resurf). Every constant below was computed at render time in double precision.
+ *
+ * MISRA C:2012 (cppcheck --addon=misra --std=c99, checked by `ismpc-gen verify`): no finding
+ * outside the advisory deviations listed in pendulum_paper_ismpc.h.
  */
 #include "pendulum_paper_ismpc.h"
 
+#include <float.h>
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
-#include <string.h>
 
 typedef pendulum_paper_ismpc_real real_t;
 
@@ -93,49 +97,66 @@ static const real_t k_c[NSLABS][NU] = {
 /* per slab: gamma + alpha_i, and upsilon_i / ||xbar|| (eq. errd) */
 static const real_t k_gain0[NSLABS] = { 1.0005242702868891, 1.0005242702868891, 1.0, 1.0005242702868891, 1.0005242702868891 };
 static const real_t k_upsilon[NSLABS] = { 1.4979151053976112e-05, 1.4979151053976112e-05, 2.9958302107952224e-05, 1.4979151053976112e-05, 1.4979151053976112e-05 };
+/* certified set of initial states {xbar : xbar^T P xbar <= level} (design.json
+ * certificate.invariant_set) */
+static const real_t k_P[NXBAR][NXBAR] = {
+    { 5.7884481072332266, 1.4906216340559499, -0.005878368663580164 },
+    { 1.4906216340559499, 0.49499383257387841, -0.0014979151053976113 },
+    { -0.005878368663580164, -0.0014979151053976113, 1.7083083615003402e-05 }
+};
 
-/* NaN/Inf are detected on the bit pattern (IEEE 754 binary32/binary64: the exponent field
- * is all ones exactly for NaN and +-Inf), not with isfinite(): under -ffast-math
- * (-ffinite-math-only) compilers fold isfinite() to true and x != x to false. The width is
- * set by sizeof, so the code is the same in both precisions; neither memcpy reads or writes
- * past an object (the untaken one included); optimising compilers make them register moves. */
-typedef char real_is_binary32_or_binary64[(sizeof(real_t) == 4 || sizeof(real_t) == 8) ? 1 : -1];
+/* NaN/Inf are detected on the bit pattern (IEEE 754 binary64: the exponent field is
+ * all ones exactly for NaN and +-Inf), not with isfinite(): under -ffast-math
+ * (-ffinite-math-only) compilers fold isfinite() to true and x != x to false. The pattern is
+ * read through a union (defined behaviour in C99; a MISRA advisory deviation listed in the
+ * header): a memcpy between a double and an integer breaks a required MISRA rule. The
+ * <float.h> test stops the build where double is not IEEE 754 binary64. */
+#if defined(DBL_MANT_DIG) && defined(DBL_MAX_EXP)
+#if (DBL_MANT_DIG != 53) || (DBL_MAX_EXP != 1024)
+#error "double is not IEEE 754 binary64: the NaN/Inf test below reads its bit pattern"
+#endif
+#endif
+
+typedef union {
+    real_t value;
+    uint64_t bits;
+} real_bits_t;
 
 static int finite_real(real_t v)
 {
-    if (sizeof v == sizeof(uint64_t)) {
-        uint64_t bits = 0u;
-        memcpy(&bits, &v, sizeof v);
-        return ((bits >> 52) & 0x7FFu) != 0x7FFu;
-    } else {
-        uint32_t bits = 0u;
-        memcpy(&bits, &v, sizeof bits);
-        return ((bits >> 23) & 0xFFu) != 0xFFu;
-    }
+    real_bits_t pun;
+    pun.value = v;
+    return (((pun.bits >> 52u) & 0x7FFu) != 0x7FFu) ? 1 : 0;
 }
 
+/* Every element is tested (no early exit): a single exit point and a time that does not
+ * depend on the data. */
 static int all_finite(const real_t *v, int count)
 {
+    int ok = 1;
     int k;
     for (k = 0; k < count; ++k) {
-        if (!finite_real(v[k])) {
-            return 0;
+        if (finite_real(v[k]) == 0) {
+            ok = 0;
         }
     }
-    return 1;
+    return ok;
 }
 
-/* Callers reject NaN/Inf first (all_finite): under -ffast-math a comparison with NaN may be
- * compiled either way, so these comparisons only ever see finite values. */
-static int inside_box(const real_t xbar[NXBAR])
+/* Index of the first component of xbar outside the box X x U, -1 if none (scanned from the
+ * end, so the last hit is the first index). Callers reject NaN/Inf first (all_finite): under
+ * -ffast-math a comparison with NaN may be compiled either way, so these comparisons only
+ * ever see finite values. */
+static int first_outside(const real_t xbar[NXBAR])
 {
+    int first = -1;
     int k;
-    for (k = 0; k < NXBAR; ++k) {
-        if (!(xbar[k] >= k_lower[k] && xbar[k] <= k_upper[k])) {
-            return 0;
+    for (k = NXBAR - 1; k >= 0; --k) {
+        if (!((xbar[k] >= k_lower[k]) && (xbar[k] <= k_upper[k]))) {
+            first = k;
         }
     }
-    return 1;
+    return first;
 }
 
 /* Number of interior breakpoints b_1..b_l with b_k <= sigma: a binary search that only
@@ -146,8 +167,8 @@ static int locate(real_t sigma)
 {
     int lo = 0;
     int hi = NSLABS;
-    while (hi - lo > 1) {
-        int mid = lo + (hi - lo) / 2;
+    while ((hi - lo) > 1) {
+        int mid = lo + ((hi - lo) / 2);
         if (sigma >= k_breakpoints[mid]) {
             lo = mid;
         } else {
@@ -194,25 +215,30 @@ int pendulum_paper_ismpc_init(pendulum_paper_ismpc_state *st, const real_t x0[NX
 {
     int k;
     int status = PENDULUM_PAPER_ISMPC_OK;
+    int outside = -1;
     for (k = 0; k < NX; ++k) {
         st->xbar0[k] = x0[k];
     }
     for (k = 0; k < NU; ++k) {
-        st->xbar0[NX + k] = (u0 != 0) ? u0[k] : 0.0;
+        st->xbar0[NX + k] = (u0 != NULL) ? u0[k] : 0.0;
         st->integral[k] = 0.0;
     }
-    if (!all_finite(st->xbar0, NXBAR)) {
+    if (all_finite(st->xbar0, NXBAR) == 0) {
         for (k = 0; k < NXBAR; ++k) {
             st->xbar0[k] = 0.0;
         }
         status = PENDULUM_PAPER_ISMPC_NONFINITE;
-    } else if (!inside_box(st->xbar0)) {
-        status = PENDULUM_PAPER_ISMPC_OUTSIDE_REGION;
+    } else {
+        outside = first_outside(st->xbar0);
+        if (outside >= 0) {
+            status = PENDULUM_PAPER_ISMPC_OUTSIDE_REGION;
+        }
     }
     for (k = 0; k < NU; ++k) {
         st->u[k] = st->xbar0[NX + k];
     }
     st->region = -1;
+    st->outside = outside;
     st->status = status;
     return status;
 }
@@ -229,14 +255,15 @@ int pendulum_paper_ismpc_step(pendulum_paper_ismpc_state *st, const real_t x[NX]
     int r;
     int k;
 
-    if (!all_finite(x, NX)) {
+    if (all_finite(x, NX) == 0) {
         status |= PENDULUM_PAPER_ISMPC_NONFINITE;
     }
-    if (!(finite_real(dt) && dt > 0.0)) {
+    if (!((finite_real(dt) != 0) && (dt > 0.0))) {
         status |= PENDULUM_PAPER_ISMPC_BAD_DT;
     }
     if (status != PENDULUM_PAPER_ISMPC_OK) {
         st->region = -1;
+        st->outside = -1;
     } else {
         for (k = 0; k < NX; ++k) {
             xbar[k] = x[k];
@@ -246,13 +273,15 @@ int pendulum_paper_ismpc_step(pendulum_paper_ismpc_state *st, const real_t x[NX]
         }
         /* 1. slab of theta^T xbar (nearest slab outside the box) */
         slab = locate(sigma_of(xbar));
-        if (!inside_box(xbar)) {
+        st->outside = first_outside(xbar);
+        if (st->outside >= 0) {
             status |= PENDULUM_PAPER_ISMPC_OUTSIDE_REGION;
         }
         /* 2. s = S (xbar - xbar0) - I */
         surface_at(st, xbar, s);
         /* 3.-5. udot (eq. cont), I += dt (M_i xbar + c_i), u += dt udot */
-        gain = (k_gain0[slab] + k_upsilon[slab] * norm2(xbar, NXBAR)) / (norm2(s, NU) + k_delta);
+        gain = (k_gain0[slab] + (k_upsilon[slab] * norm2(xbar, NXBAR)))
+               / (norm2(s, NU) + k_delta);
         for (r = 0; r < NU; ++r) {
             real_t kx = 0.0;
             real_t mx = 0.0;
@@ -264,10 +293,10 @@ int pendulum_paper_ismpc_step(pendulum_paper_ismpc_state *st, const real_t x[NX]
             for (k = 0; k < NU; ++k) {
                 sw += k_Su_inv[r][k] * s[k];
             }
-            integral[r] = st->integral[r] + dt * (mx + k_c[slab][r]);
-            unew[r] = st->u[r] + dt * ((kx + k_D[slab][r]) - gain * sw);
+            integral[r] = st->integral[r] + (dt * (mx + k_c[slab][r]));
+            unew[r] = st->u[r] + (dt * ((kx + k_D[slab][r]) - (gain * sw)));
         }
-        if (!all_finite(unew, NU) || !all_finite(integral, NU)) {
+        if ((all_finite(unew, NU) == 0) || (all_finite(integral, NU) == 0)) {
             status |= PENDULUM_PAPER_ISMPC_NONFINITE;
         } else {
             for (r = 0; r < NU; ++r) {
@@ -299,10 +328,11 @@ void pendulum_paper_ismpc_surface(const pendulum_paper_ismpc_state *st, const re
 
 int pendulum_paper_ismpc_region(const real_t xbar[NXBAR])
 {
-    if (!all_finite(xbar, NXBAR) || !inside_box(xbar)) {
-        return -1;
+    int slab = -1;
+    if ((all_finite(xbar, NXBAR) != 0) && (first_outside(xbar) < 0)) {
+        slab = locate(sigma_of(xbar));
     }
-    return locate(sigma_of(xbar));
+    return slab;
 }
 
 void pendulum_paper_ismpc_get_u(const pendulum_paper_ismpc_state *st, real_t u[NU])
@@ -311,4 +341,35 @@ void pendulum_paper_ismpc_get_u(const pendulum_paper_ismpc_state *st, real_t u[N
     for (k = 0; k < NU; ++k) {
         u[k] = st->u[k];
     }
+}
+
+real_t pendulum_paper_ismpc_certified_margin(const pendulum_paper_ismpc_state *st, const real_t x[NX])
+{
+    real_t margin = PENDULUM_PAPER_ISMPC_MARGIN_INVALID;
+    real_t xbar[NXBAR];
+    int i;
+    int j;
+    for (i = 0; i < NX; ++i) {
+        xbar[i] = x[i];
+    }
+    for (i = 0; i < NU; ++i) {
+        xbar[NX + i] = st->u[i];
+    }
+    if (all_finite(xbar, NXBAR) != 0) {
+        real_t v = 0.0;
+        for (i = 0; i < NXBAR; ++i) {
+            real_t row = 0.0;
+            for (j = 0; j < NXBAR; ++j) {
+                row += k_P[i][j] * xbar[j];
+            }
+            v += xbar[i] * row;
+        }
+        v = v / PENDULUM_PAPER_ISMPC_CERTIFIED_LEVEL;
+        /* an overflowed V (Inf, or NaN from Inf - Inf) and V/level >= MARGIN_INVALID give
+         * MARGIN_INVALID: never NaN, so `margin > 1` stops a loop */
+        if ((finite_real(v) != 0) && (v < PENDULUM_PAPER_ISMPC_MARGIN_INVALID)) {
+            margin = v;
+        }
+    }
+    return margin;
 }

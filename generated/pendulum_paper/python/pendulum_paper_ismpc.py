@@ -10,7 +10,8 @@ same status flags as the generated C::
     from pendulum_paper_ismpc import Controller
     c = Controller(x0, u0=None)
     u = c.step(x, dt=None)      # a list; dt defaults to SAMPLE_TIME
-    c.surface(x), c.region, c.status, c.u
+    c.surface(x), c.region, c.status, c.u, c.outside
+    c.certified_margin(x)       # V / CERTIFIED_LEVEL at [x; u]: <= 1 inside the certified set
 
 Verdict: certified for the given eps only.
     Eps: the spec's explicit eps (NOT proved bounds of the plant's error). Loop: the ideal
@@ -34,6 +35,18 @@ INDEX = {
     "x2": 1,
     "u": 2,
 }
+#: Whether the design has a certified set of initial states {xbar : xbar^T P xbar <= level}.
+HAS_CERTIFIED_SET = True
+CERTIFIED_LEVEL = 1.0000020052013103
+#: Certified half-width along each variable (|xbar_k| <= HALF_WIDTH[name] on the set).
+HALF_WIDTH = {
+    "x1": 0.41564194008216371,
+    "x2": 1.4213483887060419,
+    "u": 241.94536247987955,
+}
+#: certified_margin() for a NaN/Inf x or u, without a certified set, or for V/level at least
+#: this large (an overflow included): > 1, never NaN.
+MARGIN_INVALID = 1e+30
 
 OK = 0
 OUTSIDE_REGION = 1
@@ -108,6 +121,11 @@ C = (
 )
 GAIN0 = (1.0005242702868891, 1.0005242702868891, 1.0, 1.0005242702868891, 1.0005242702868891,)
 UPSILON = (1.4979151053976112e-05, 1.4979151053976112e-05, 2.9958302107952224e-05, 1.4979151053976112e-05, 1.4979151053976112e-05,)
+P = (
+    (5.7884481072332266, 1.4906216340559499, -0.005878368663580164,),
+    (1.4906216340559499, 0.49499383257387841, -0.0014979151053976113,),
+    (-0.005878368663580164, -0.0014979151053976113, 1.7083083615003402e-05,),
+)
 
 
 def _all_finite(values):
@@ -117,11 +135,15 @@ def _all_finite(values):
     return True
 
 
-def _inside_box(xbar):
+def _first_outside(xbar):
     for k in range(NXBAR):
         if not (LOWER[k] <= xbar[k] <= UPPER[k]):
-            return False
-    return True
+            return k
+    return -1
+
+
+def _inside_box(xbar):
+    return _first_outside(xbar) < 0
 
 
 def _locate(sigma):
@@ -170,13 +192,13 @@ class Controller:
             raise ValueError(f"x0 and u0 must have {NX} and {NU} entries")
         self.integral = [0.0] * NU
         self.region = -1
+        self.outside = -1
         if not _all_finite(xbar0):
             xbar0 = [0.0] * NXBAR
             self.status = NONFINITE
-        elif not _inside_box(xbar0):
-            self.status = OUTSIDE_REGION
         else:
-            self.status = OK
+            self.outside = _first_outside(xbar0)
+            self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         self.xbar0 = xbar0
         self.u = xbar0[NX:]
         return self.status
@@ -194,6 +216,24 @@ class Controller:
         """The sliding variable s = S ([x; u] - xbar0) - I at the current u (eq. resurf)."""
         return self._surface_at([float(v) for v in x] + list(self.u))
 
+    def certified_margin(self, x):
+        """V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current u: <= 1
+        inside the certified set; MARGIN_INVALID for a NaN/Inf, without a certified set, or
+        when V overflows (never NaN)."""
+        xbar = [float(v) for v in x] + list(self.u)
+        if len(xbar) != NXBAR:
+            raise ValueError(f"x must have {NX} entries")
+        if not _all_finite(xbar):
+            return MARGIN_INVALID
+        v = 0.0
+        for i in range(NXBAR):
+            row = 0.0
+            for j in range(NXBAR):
+                row += P[i][j] * xbar[j]
+            v += xbar[i] * row
+        v = v / CERTIFIED_LEVEL
+        return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
+
     def step(self, x, dt=None):
         """One sample of the law; returns the new u as a list (the last u on a flag)."""
         x = [float(v) for v in x]
@@ -206,11 +246,12 @@ class Controller:
         if not (math.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
         if status != OK:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
             return list(self.u)
         xbar = x + list(self.u)
         slab = _locate(_sigma(xbar))
-        if not _inside_box(xbar):
+        self.outside = _first_outside(xbar)
+        if self.outside >= 0:
             status |= OUTSIDE_REGION
         s = self._surface_at(xbar)
         gain = (GAIN0[slab] + UPSILON[slab] * _norm(xbar)) / (_norm(s) + DELTA)

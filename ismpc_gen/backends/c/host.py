@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ... import verify as v
 from ..base import Check, RunOptions
+from .targets import SANITIZER_RUNTIME
 
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
            "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
@@ -166,8 +167,8 @@ def fastmath(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     r = st.other[0] if other else st.committed
     fdir = st.work / f"fastmath.{r.precision}.{cc}"
     fdir.mkdir(exist_ok=True)
-    tol = v.FASTMATH_TOLERANCE[r.precision]
-    loose = v.loosened(r, fdir / "tree", tol)
+    rounding = v.fastmath_rounding(r.precision, st.design.n, st.design.m)
+    loose = v.loosened(r, fdir / "tree", rounding=rounding)
     lib = fdir / f"{r.prefix}.o"
     res = v._compile(cc, [*v.STRICT_C, *v.FASTMATH], [loose.source], lib, link=False,
                      includes=loose.includes)
@@ -195,8 +196,8 @@ def fastmath(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     ok = vec.returncode == 0 and fz.returncode == 0
     parts = [f"library {' '.join(v.FASTMATH)}: no warnings under the strict flags"]
     parts.append(v._tail(vec.stdout, 1) if vec.returncode == 0 else v._failure(
-        vec, f"{r.test_program.name} against the fast-math library (tolerance {tol:g}, "
-             "statuses and regions exact)"))
+        vec, f"{r.test_program.name} against the fast-math library (rounding "
+             f"{rounding:.3g} x scale = 2 gamma_k, statuses and regions exact)"))
     parts.append(v._tail(fz.stdout, 1) if fz.returncode == 0 else v._failure(
         fz, "fuzz driver against the fast-math library", head=True))
     return ok, "\n".join(parts)
@@ -247,10 +248,26 @@ def nm_prefix(st: HostState) -> tuple[bool, str]:
                   f"{r.prefix}_/{r.macro}_ ({', '.join(shown)} names)")
 
 
+# ----------------------------------------------------------------------------- misra
+
+def misra(st: HostState) -> tuple[bool, str]:
+    """MISRA C:2012 (cppcheck's addon) on the library: nothing outside the header's
+    Advisory deviation table."""
+    r = st.committed
+    res = v._run(["cppcheck", *v.MISRA_CPPCHECK, "-I", str(r.root / "c"), str(r.source)],
+                 cwd=st.work, timeout=600)
+    if res.returncode != 0:
+        return False, v._failure(res, "cppcheck --addon=misra")
+    declared = v.misra_deviations(r.header.read_text(encoding="utf-8", errors="replace"))
+    ok, detail = v.misra_verdict(v.misra_findings(res.stdout + res.stderr), declared)
+    return ok, f"{r.source.name} + {r.header.name}: {detail}"
+
+
 # ----------------------------------------------------------------------------- cmake
 
 def has_cmake(st: HostState) -> bool:
-    return bool(shutil.which("cmake")) and (st.committed.root / "c" / "CMakeLists.txt").is_file()
+    """The rendering has a ``c/CMakeLists.txt`` (a missing cmake makes the check SKIPPED)."""
+    return (st.committed.root / "c" / "CMakeLists.txt").is_file()
 
 
 def _cmake_build_consumer(r: v.Rendering, work: Path) -> tuple[Path | None, str]:
@@ -332,11 +349,11 @@ CHECKS: tuple[Check, ...] = (
     Check("vectors {other} (clang)", partial(replay, cc="clang", other=True), "vectors",
           ("clang",), requires=has_other),
     Check("asan+ubsan fuzz {this} (clang)", partial(fuzz, cc="clang", other=False),
-          "sanitize", ("clang",)),
+          "sanitize", ("clang", SANITIZER_RUNTIME)),
     Check("asan+ubsan fuzz {this} (gcc)", partial(fuzz, cc="gcc", other=False), "sanitize",
           ("gcc",)),
     Check("asan+ubsan fuzz {other} (clang)", partial(fuzz, cc="clang", other=True),
-          "sanitize", ("clang",), requires=has_other),
+          "sanitize", ("clang", SANITIZER_RUNTIME), requires=has_other),
     Check("fast-math {this} (gcc)", partial(fastmath, cc="gcc", other=False), "fastmath",
           ("gcc",)),
     Check("fast-math {this} (clang)", partial(fastmath, cc="clang", other=False), "fastmath",
@@ -347,6 +364,7 @@ CHECKS: tuple[Check, ...] = (
           ("clang",), requires=has_other),
     Check("valgrind memcheck", memcheck, "memcheck", ("valgrind", "gcc")),
     Check("nm prefix", nm_prefix, "nm", ("nm",)),
+    Check("misra c:2012 (cppcheck)", misra, "misra", ("cppcheck",)),
     Check("cmake add_subdirectory", cmake_subdirectory, "cmake", ("cmake",),
           requires=has_cmake),
 )

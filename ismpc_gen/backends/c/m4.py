@@ -180,7 +180,7 @@ def vectors_double(st: M4State) -> tuple[bool, str]:
 
 def fastmath_single(st: M4State) -> tuple[bool, str]:
     loose = v.loosened(st.single[0], st.work / "m4.fastmath.tree",
-                       v.FASTMATH_TOLERANCE["single"])
+                       rounding=v.fastmath_rounding("single", st.design.n, st.design.m))
     return build_and_run(st, loose, "fastmath", False, ("-ffast-math",))
 
 

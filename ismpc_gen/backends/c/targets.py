@@ -6,22 +6,52 @@ they are imported when a target runs, so reading the registry stays cheap.
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
 from ..base import RunOptions, Target
 
-HOST_TOOLS = ("gcc", "g++", "clang", "clang++", "nm", "valgrind")
+#: The clang sanitizer runtime (ASan + UBSan), a component, not a program: probed by a link.
+SANITIZER_RUNTIME = "clang sanitizer runtime"
+HOST_TOOLS = ("gcc", "g++", "clang", "clang++", "nm", "valgrind", "cppcheck", SANITIZER_RUNTIME)
+#: Without these nothing runs; every other host tool only makes its checks SKIPPED.
+HOST_CORE = ("gcc",)
 M4_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump",
             "arm-none-eabi-nm", "qemu-system-arm")
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
-HOST_GROUPS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake", "fastmath")
+HOST_GROUPS = ("compile", "vectors", "sanitize", "memcheck", "nm", "cmake", "fastmath",
+               "misra")
 
 HOST_PACKAGES = {"gcc": "gcc", "g++": "g++", "clang": "clang", "clang++": "clang",
-                 "nm": "binutils", "valgrind": "valgrind", "cmake": "cmake"}
+                 "nm": "binutils", "valgrind": "valgrind", "cmake": "cmake",
+                 "cppcheck": "cppcheck", SANITIZER_RUNTIME: "libclang-rt-dev"}
 M4_PACKAGES = {"arm-none-eabi-gcc": "gcc-arm-none-eabi",
                "arm-none-eabi-size": "binutils-arm-none-eabi",
                "arm-none-eabi-objdump": "binutils-arm-none-eabi",
                "arm-none-eabi-nm": "binutils-arm-none-eabi",
                "qemu-system-arm": "qemu-system-arm",
                "newlib (rdimon.specs)": "libnewlib-arm-none-eabi"}
+
+
+@cache
+def has_clang_sanitizers() -> bool:
+    """Whether clang links a program with ``-fsanitize=address,undefined`` (the runtime is a
+    separate Debian package, ``libclang-rt-dev``)."""
+    clang = shutil.which("clang")
+    if clang is None:
+        return False
+    with tempfile.TemporaryDirectory(prefix="ismpc-probe-") as tmp:
+        src = Path(tmp) / "probe.c"
+        src.write_text("int main(void) { return 0; }\n", encoding="ascii")
+        try:
+            res = subprocess.run([clang, "-fsanitize=address,undefined", str(src), "-o",
+                                  str(Path(tmp) / "probe")], capture_output=True, timeout=120)
+        except (OSError, subprocess.TimeoutExpired):
+            return False
+        return res.returncode == 0
 
 
 def _host_checks():
@@ -50,6 +80,7 @@ def _m4_newlib() -> None:
 
 
 HOST = Target("host", HOST_TOOLS, HOST_PACKAGES, _host_checks, _host_state, HOST_GROUPS,
-              {"nm": ("compile",)})
+              {"nm": ("compile",)}, core=HOST_CORE,
+              probes={SANITIZER_RUNTIME: has_clang_sanitizers})
 CORTEX_M4 = Target("cortex-m4", M4_TOOLS, M4_PACKAGES, _m4_checks, _m4_state,
                    extra_toolchain=_m4_newlib)
