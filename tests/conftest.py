@@ -68,12 +68,12 @@ def _gains(slab_models, lower, upper, n, m, r):
 
 
 def _tree(name, states, inputs, params, dyn_text, lower, upper, theta, bps, ops, models,
-          origin, *, r, gamma, delta, dt, eps):
+          origin, *, r, gamma, delta, dt, eps, S=None):
     n, m = len(states), len(inputs)
     Ks, Acls, T, Ti = _gains(models, lower, upper, n, m, r)
     Ps = sla.solve_continuous_lyapunov(Acls[origin].T, -np.eye(n + m))
     P = Ti @ Ps @ Ti
-    S = P[n:, :] / np.linalg.norm(P[n:, :])
+    S = P[n:, :] / np.linalg.norm(P[n:, :]) if S is None else np.asarray(S, dtype=float)
     sx = float(np.linalg.norm(S[:, :n], 2))
     slabs, K, D, alpha, ups = [], [], [], [], []
     for i, ((A, B, C), op) in enumerate(zip(models, ops)):
@@ -145,6 +145,26 @@ def build_mimo():
     models = _linearise(("x1", "x2"), ("u1", "u2"), num, ops)
     return _tree("duo", ("x1", "x2"), ("u1", "u2"), params, dyn, lower, upper, theta, bps, ops,
                  models, 1, r=1e-1, gamma=2.0, delta=0.05, dt=0.002, eps=(0.4, 0.3, 0.2))
+
+
+@cache
+def build_exact_zero():
+    """A three-state plant, 3 slabs on a mixed direction of x, and the surface S = [0, 0, 0,
+    4096] (S_x = 0, S_u a power of two): then M_i = S_u K_i and c_i = S_u D_i exactly, so from
+    u0 = 0 the reference's s = S_u (u - u0) - I is exactly 0 at every step while its terms are
+    not (large in the huge-value segments). A reassociating (-ffast-math) build gets s of the
+    order of the rounding of S_u u: the case an absolute tolerance fails."""
+    params = [("a", "0.1")]
+    dyn = ["-x1 + x2 + u", "x1 - x2 - x3 + a*x1**3", "x2"]
+    num = ["-x1 + x2 + u", "x1 - x2 - x3 + 0.1*x1**3", "x2"]
+    lower, upper = [-2.0, -2.0, -2.0, -20.0], [2.0, 2.0, 2.0, 20.0]
+    theta = [1.0, 0.5, 0.0, 0.0]
+    bps = [-3.0, -1.0, 1.0, 3.0]
+    ops = [[-4 / 3, -4 / 3, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [4 / 3, 4 / 3, 0.0, 0.0]]
+    models = _linearise(("x1", "x2", "x3"), ("u",), num, ops)
+    return _tree("zero", ("x1", "x2", "x3"), ("u",), params, dyn, lower, upper, theta, bps, ops,
+                 models, 1, r=1e-2, gamma=1.0, delta=0.02, dt=0.001, eps=(0.3, 0.2, 0.2),
+                 S=[[0.0, 0.0, 0.0, 4096.0]])
 
 
 FIXTURES = {"pendulum": build_pendulum, "chua": build_chua, "duo": build_mimo}

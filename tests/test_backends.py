@@ -85,7 +85,7 @@ def test_every_check_is_an_object_with_known_tools():
         assert checks and all(isinstance(c, Check) for c in checks)
         for c in checks:
             assert set(c.tools) <= set(verify.APT_PACKAGES), (target.name, c.name)
-    assert len(registry.target("host").checks()) == 19
+    assert len(registry.target("host").checks()) == 20
     assert len(registry.target("cortex-m4").checks()) == 7
 
 

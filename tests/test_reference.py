@@ -208,3 +208,70 @@ def test_ordered_linear_algebra_matches_numpy():
     assert reference.norm([1e200, 1e200]) == math.inf          # overflows like the C code
     with pytest.raises(np.linalg.LinAlgError, match="S_u is singular"):
         reference.inverse([[1.0, 2.0], [2.0, 4.0]])
+
+
+# ----------------------------------------------------------------------------- issue 12
+
+def _chua():
+    from pathlib import Path
+
+    from ismpc_gen import design as design_mod
+    return design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua"
+                           / "design.json")
+
+
+def test_certified_margin_is_the_quadratic_form_over_level():
+    d = _chua()
+    inv = d.invariant_set
+    ctl = Controller(d, [0.1, 0.0, 0.2], [0.5])
+    xb = np.array([0.1, 0.0, 0.2, 0.5])
+    want = float(xb @ inv.P @ xb) / inv.level
+    assert ctl.certified_margin([0.1, 0.0, 0.2]) == pytest.approx(want, rel=1e-13)
+    assert ctl.certified_margin([0.0, 0.0, 0.0]) < 1.0
+    # the half-width along x1 is inside the set's projection: beyond it the margin exceeds 1
+    far = [2.0 * inv.max_abs[0], 0.0, 0.0]
+    assert ctl.certified_margin(far) > 1.0
+    for bad in ([math.nan, 0.0, 0.0], [math.inf, 0.0, 0.0], [1e200, -1e200, 1e200]):
+        m = ctl.certified_margin(bad)
+        assert m == reference.MARGIN_INVALID and m > 1.0
+
+
+def test_no_certified_set_gives_the_invalid_margin(pendulum_design):
+    ctl = Controller(pendulum_design, [0.0, 0.0])
+    assert not ctl.constants.has_certified_set
+    assert ctl.certified_margin([0.0, 0.0]) == reference.MARGIN_INVALID
+
+
+def test_outside_is_the_first_index_and_follows_the_flag(pendulum_design):
+    c = reference.constants(pendulum_design)
+    ctl = Controller(c, [0.0, 0.0])
+    assert ctl.outside == -1
+    x = [c.upper[0] + 1.0, c.upper[1] + 1.0]
+    ctl.step(x)
+    assert ctl.outside == 0 and ctl.status & OUTSIDE_REGION
+    ctl.step([0.0, c.lower[1] - 1.0])
+    assert ctl.outside == 1 and ctl.status & OUTSIDE_REGION
+    ctl.step([math.nan, c.lower[1] - 1.0])
+    assert ctl.outside == -1 and ctl.status == NONFINITE          # rejected call
+    ctl.step([0.0, 0.0], dt=-1.0)
+    assert ctl.outside == -1 and ctl.status == BAD_DT
+    ctl.init([0.0, 0.0], [c.upper[2] + 1.0])
+    assert ctl.outside == 2 and ctl.status == OUTSIDE_REGION
+
+
+def test_rounding_scale_bounds_a_reordered_evaluation(fixture_design):
+    """Every output of a step evaluated in reverse summation order stays within
+    2 gamma_k * scale of the reference (the derived fast-math bound, checked in Python)."""
+    c = reference.constants(fixture_design)
+    gamma = 2 * reference.rounding_gamma(c.n, c.m, 2.0 ** -53)
+    ctl = Controller(c, (c.lower[:c.n] + c.upper[:c.n]) / 4)
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = c.lower[:c.n] + rng.random(c.n) * (c.upper[:c.n] - c.lower[:c.n])
+        s_ref = ctl.surface(x)
+        xb = np.concatenate([x, ctl.u])
+        rev = np.array([sum(float(a) * float(b) for a, b in
+                            reversed(list(zip(row, xb - ctl.xbar0)))) for row in c.S])
+        s_rev = rev - ctl.integral
+        ctl.step(x, 1e-4)
+        assert np.all(np.abs(s_rev - s_ref) <= gamma * ctl.rounding.s_scale + 1e-300)

@@ -584,3 +584,29 @@ def test_check_keeps_the_committed_precision(pendulum_design, tmp_path):
 def test_template_dir_is_found():
     assert (render.TEMPLATE_DIR / "c" / "ismpc.c.j2").is_file()
     assert (render.TEMPLATE_DIR / "python" / "ismpc.py.j2").is_file()
+
+
+def test_generated_python_certified_set_constants(tmp_path, pendulum_design):
+    from ismpc_gen import design as design_mod
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua"
+                        / "design.json")
+    files = render.render(d)
+    mod = load_python(write(files, tmp_path / "chua"), "chua")
+    inv = d.invariant_set
+    assert mod.HAS_CERTIFIED_SET and mod.CERTIFIED_LEVEL == inv.level
+    assert list(mod.HALF_WIDTH.values()) == list(inv.max_abs)
+    ref = reference.Controller(d, [0.3, 0.1, -0.2])
+    ctl = mod.Controller([0.3, 0.1, -0.2])
+    for x in ([0.3, 0.1, -0.2], [4.0, 1.0, 4.0], [math.nan, 0.0, 0.0]):
+        assert ctl.certified_margin(x) == ref.certified_margin(x)
+    h = files["c/chua_ismpc.h"].decode()
+    assert f"#define CHUA_ISMPC_CERTIFIED_LEVEL {render.double_literal(inv.level)}" in h
+    for name, w in zip(("X1", "X2", "X3", "U"), inv.max_abs):
+        assert f"#define CHUA_ISMPC_HALF_WIDTH_{name} {render.double_literal(w)}" in h
+    assert "#define CHUA_ISMPC_HAS_CERTIFIED_SET 1" in h and "int outside;" in h
+    nos = render.render(pendulum_design)
+    assert "#define PENDULUM_ISMPC_HAS_CERTIFIED_SET 0" in nos["c/pendulum_ismpc.h"].decode()
+    assert "#define PENDULUM_ISMPC_CERTIFIED_LEVEL" not in nos["c/pendulum_ismpc.h"].decode()
+    pmod = load_python(write(nos, tmp_path / "p"), "pendulum")
+    assert pmod.Controller([0.0, 0.0]).certified_margin([0.0, 0.0]) == pmod.MARGIN_INVALID

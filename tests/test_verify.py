@@ -458,7 +458,8 @@ def test_host_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_desig
     for name in names:
         detail = step(rep, name).detail
         assert "-ffast-math: no warnings" in detail
-        assert re.search(r"worst relative error \S+ \(tolerance (1e-09|0.001)\): PASS", detail)
+        assert re.search(r"worst relative error \S+ \(tolerance (1e-12|0.0001), rounding "
+                         r"\S+ x scale\), \S+ of the allowed: PASS", detail), detail
         assert re.search(r"fuzz: 20000 step calls .*, 0 violations$", detail, flags=re.M)
 
     inject_isfinite(root / "c" / "pendulum_ismpc.c")
@@ -519,7 +520,9 @@ def test_cortex_m4_verification_passes(tmp_path, pendulum_design):
         "\n".join(rep.lines())
     assert step(rep, "cortex-m4 vectors single (qemu)").ok
     assert step(rep, "cortex-m4 vectors double (qemu, soft double)").ok
-    assert "(tolerance 0.001): PASS" in step(rep, "cortex-m4 fast-math single (qemu)").detail
+    rounding = verify.fastmath_rounding("single", pendulum_design.n, pendulum_design.m)
+    assert (f"(tolerance 0.0001, rounding {rounding:.3g} x scale)"
+            in step(rep, "cortex-m4 fast-math single (qemu)").detail)
     assert rep.text is not None and rep.text > 0
     assert rep.elf_text > rep.text                 # the image holds libc too
     fns = {s.function: s for s in rep.stack}
@@ -597,3 +600,155 @@ def test_cortex_m4_hang_times_out(tmp_path, pendulum_design):
     hung = step(rep, "cortex-m4 vectors double (qemu, soft double)")
     assert not hung.ok and "no exit within 3 s" in hung.detail
     assert step(rep, "cortex-m4 vectors single (qemu)").ok
+
+
+# ----------------------------------------------------------------------------- issue 12
+
+def _reassociate_kx(source: Path) -> None:
+    """Sum K_i xbar in reverse order (a reordering -ffast-math may choose), M_i xbar forwards."""
+    text = source.read_text(encoding="utf-8")
+    old = ("            for (k = 0; k < NXBAR; ++k) {\n"
+           "                kx += k_K[slab][r][k] * xbar[k];\n"
+           "                mx += k_M[slab][r][k] * xbar[k];\n"
+           "            }\n")
+    new = ("            for (k = 0; k < NXBAR; ++k) {\n"
+           "                kx += k_K[slab][r][NXBAR - 1 - k] * xbar[NXBAR - 1 - k];\n"
+           "                mx += k_M[slab][r][k] * xbar[k];\n"
+           "            }\n")
+    assert old in text
+    source.write_text(text.replace(old, new), encoding="utf-8")
+
+
+def _replay(r: verify.Rendering, exe: Path) -> subprocess.CompletedProcess:
+    subprocess.run([shutil.which("gcc"), "-std=c99", "-O2", *r.includes, str(r.source),
+                    str(r.test_program), "-o", str(exe), "-lm"], check=True, capture_output=True)
+    return subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.toolchain
+def test_fastmath_tolerance_is_derived_from_the_rounding_scale(tmp_path):
+    """S_x = 0: the reference's s is exactly 0 on the u0 = 0 segments while its terms are not.
+    A reassociated library (K xbar summed in reverse) gets s of the order of the rounding of u:
+    the old absolute tolerance (1e-9 relative to max(|want|, 1)) fails, the derived
+    2 gamma_k * scale passes, and a wrong constant still fails."""
+    import conftest
+
+    from ismpc_gen import reference, render
+
+    need("gcc")
+    d = conftest.build_exact_zero()
+    vec = render.vectors(d)
+    zeros = [st for seg in vec["segments"] for st in seg["steps"] if st["s"] == [0.0]]
+    assert len(zeros) > 100 and max(st["scale"]["s"][0] for st in zeros) > 1e9
+    root = render_to(d, tmp_path / "zero")
+    r = verify.Rendering(root, "zero", "double")
+    _reassociate_kx(r.source)
+    rounding = verify.fastmath_rounding("double", d.n, d.m)
+    k = reference.chain_length(d.n, d.m)
+    assert rounding == pytest.approx(2 * k * 2.0 ** -53 / (1 - k * 2.0 ** -53))
+
+    old = verify.loosened(r, tmp_path / "old", 1e-9)
+    run = _replay(old, tmp_path / "old.exe")
+    assert run.returncode == 1 and re.search(r"step \d+: s\[0\] = \S+, expected 0\n", run.stdout)
+
+    new = verify.loosened(r, tmp_path / "new", rounding=rounding)
+    run = _replay(new, tmp_path / "new.exe")
+    assert run.returncode == 0, run.stdout[-2000:]
+    assert re.search(r"rounding 3\.\d+e-15 x scale\), \S+ of the allowed: PASS", run.stdout)
+
+    text = new.source.read_text(encoding="utf-8")
+    head, tail = text.split("static const real_t k_K[NSLABS][NU][NXBAR] = {\n")
+    first = re.search(r"-?\d+\.\d+(?:e[-+]?\d+)?", tail)[0]
+    assert float(first) != 0.0
+    tail = tail.replace(first, repr(float(first) * (1 + 1e-6)), 1)   # one gain, 1e-6 off
+    new.source.write_text(head + "static const real_t k_K[NSLABS][NU][NXBAR] = {\n" + tail)
+    run = _replay(new, tmp_path / "bad.exe")
+    assert run.returncode == 1 and "FAIL" in run.stdout
+
+
+@pytest.mark.toolchain
+def test_fastmath_step_passes_on_the_exact_zero_design(tmp_path):
+    import conftest
+
+    need("gcc")
+    root = render_to(conftest.build_exact_zero(), tmp_path / "zero")
+    rep = verify.verify(root, target="host", checks=["fastmath"], fuzz_steps=5_000)
+    assert rep.ok, "\n".join(rep.lines())
+    ran = [s for s in rep.steps if not s.skipped and s.name.startswith("fast-math")]
+    assert ran and all("2 gamma_k" not in s.detail for s in ran)
+
+
+@pytest.mark.toolchain
+def test_misra_step_has_no_finding_outside_the_deviations(tmp_path, pendulum_design):
+    need("gcc", "cppcheck")
+    from ismpc_gen import design as design_mod
+
+    for d in (pendulum_design, design_mod.load(ROOT / "generated" / "chua" / "design.json")):
+        root = render_to(d, tmp_path / d.name)
+        rep = verify.verify(root, target="host", checks=["misra"])
+        (row,) = rep.steps
+        assert row.ok and not row.skipped, row.detail
+        assert "0 findings outside the Advisory deviations" in row.detail
+        header = (root / "c" / f"{d.name}_ismpc.h").read_text()
+        assert set(verify.misra_deviations(header)) == {"2.5", "8.9", "19.2"}
+    # a Required finding (rule 17.7: an unused return value) fails the step
+    src = root / "c" / "chua_ismpc.c"
+    src.write_text(src.read_text().replace("    return margin;\n}",
+                                           "    finite_real(margin);\n    return margin;\n}"))
+    (row,) = verify.verify(root, target="host", checks=["misra"]).steps
+    assert not row.ok and "rule 17.7 (not a listed deviation)" in row.detail, row.detail
+
+
+def test_misra_verdict_needs_a_finding_and_the_declared_counts():
+    declared = {"8.9": 2, "2.5": 1}
+    ok, _ = verify.misra_verdict({"8.9": ["a.c:1", "a.c:2"], "2.5": ["a.h:3"]}, declared)
+    assert ok
+    assert not verify.misra_verdict({"8.9": ["a.c:1"] * 3, "2.5": []}, declared)[0]
+    assert not verify.misra_verdict({"8.9": ["a.c:1"], "15.5": ["a.c:9"]}, declared)[0]
+    ok, detail = verify.misra_verdict({}, declared)          # cppcheck bailed out
+    assert not ok and "did not analyse" in detail
+    out = "x/a.c:12:misra-c2012-17.7\nx/a.c:3:variableScope\nx/a.h:4:misra-c2012-2.5\n"
+    assert verify.misra_findings(out) == {"17.7": ["a.c:12"], "2.5": ["a.h:4"]}
+
+
+def _path_without(tmp_path: Path, *drop: str) -> str:
+    """A PATH of symlinks to every program on PATH but those starting with ``drop``."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for entry in os.environ["PATH"].split(os.pathsep):
+        if not os.path.isdir(entry):
+            continue
+        for name in os.listdir(entry):
+            full = os.path.join(entry, name)
+            if name.startswith(drop) or (bin_dir / name).exists() or not os.access(full, os.X_OK):
+                continue
+            (bin_dir / name).symlink_to(full)
+    return str(bin_dir)
+
+
+@pytest.mark.toolchain
+def test_verify_without_clang_skips_and_passes(tmp_path):
+    """gcc alone: the clang, valgrind and cppcheck steps are SKIPPED naming their Debian
+    packages, the exit status is 0; --require-all makes the missing clang an error."""
+    need("gcc", "g++", "nm")
+    root = tmp_path / "chua"
+    for sub in ("c", "vectors"):
+        shutil.copytree(ROOT / "generated" / "chua" / sub, root / sub)
+    shutil.copy(ROOT / "generated" / "chua" / "design.json", root / "design.json")
+    env = {**os.environ, "PATH": _path_without(tmp_path, "clang", "valgrind", "cppcheck"),
+           "PYTHONPATH": str(ROOT)}
+    cmd = [shutil.which("python") or "python", "-m", "ismpc_gen.cli", "verify", str(root),
+           "--target", "host"]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert re.search(r"clang C99 strict\s+SKIPPED .*apt-get install clang\)", run.stdout)
+    assert re.search(r"asan\+ubsan fuzz double \(clang\)\s+SKIPPED .*libclang-rt-dev",
+                     run.stdout)
+    assert re.search(r"valgrind memcheck\s+SKIPPED .*apt-get install valgrind", run.stdout)
+    assert re.search(r"misra c:2012 \(cppcheck\)\s+SKIPPED .*apt-get install cppcheck",
+                     run.stdout)
+    assert re.search(r"vectors double \(gcc\)\s+ok", run.stdout)
+    assert re.search(r"PASS \(\d+/\d+ steps, \d+ skipped\)", run.stdout)
+    strict = subprocess.run(cmd + ["--require-all"], capture_output=True, text=True, env=env,
+                            timeout=900)
+    assert strict.returncode != 0 and "`clang` is not installed" in strict.stderr
