@@ -531,7 +531,8 @@ def cmd_verify(args, progress: Progress) -> int:
 
     d = _design_dir(args.dir)
     _load_design(str(d))
-    rep = verify(d, target=args.target, progress=progress)
+    rep = verify(d, target=args.target, progress=progress,
+                 require_all=getattr(args, "require_all", False))
     for line in rep.lines():
         print(line)
     return 0 if rep.ok else 1
@@ -697,6 +698,9 @@ def _code_commands(sub, common) -> None:
     s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")
     s.add_argument("dir", help="a rendered design directory or its design.json")
     s.add_argument("--target", choices=_target_names(), default="host")
+    s.add_argument("--require-all", action="store_true",
+                   help="fail when a tool is missing (default: its steps are SKIPPED, naming "
+                        "the Debian package)")
     s.set_defaults(func=cmd_verify)
 
 

@@ -231,13 +231,18 @@ def test_generated_python_matches_the_reference(fixture_design, tmp_path):
     worst, count = 0.0, 0
     for seg in vec["segments"]:
         ctl = mod.Controller(render.decode(seg["x0"]), render.decode(seg["u0"]))
-        assert ctl.status == seg["init_status"]
+        assert (ctl.status, ctl.outside) == (seg["init_status"], seg["init_outside"])
         for st in seg["steps"]:
             x = render.decode(st["x"])
             s = ctl.surface(x)
+            margin = ctl.certified_margin(x)
+            assert not math.isnan(margin)
             u = ctl.step(x, render.decode([st["dt"]])[0])
-            assert isinstance(u, list) and (ctl.status, ctl.region) == (st["status"], st["region"])
-            for got, want in zip(s + u, render.decode(st["s"]) + render.decode(st["u"])):
+            assert isinstance(u, list)
+            assert (ctl.status, ctl.region, ctl.outside) == (st["status"], st["region"],
+                                                             st["outside"])
+            for got, want in zip(s + u + [margin], render.decode(st["s"]) +
+                                 render.decode(st["u"]) + render.decode([st["margin"]])):
                 worst = max(worst, rel_err(got, want))
             count += 1
     assert count >= 1000 and worst <= 1e-12, worst
@@ -268,10 +273,12 @@ def test_c_replays_the_vectors(fixture_design, precision, tmp_path):
     run = compile_and_run(root, d.name)
     assert run.returncode == 0, run.stdout[-3000:]
     m = re.search(r"(\d+) steps in \d+ segments, (\w+) precision, worst relative error (\S+) "
-                  r"\(tolerance (\S+)\): PASS", run.stdout)
+                  r"\(tolerance (\S+), rounding (\S+) x scale\), (\S+) of the allowed: PASS",
+                  run.stdout)
     assert m, run.stdout
     assert int(m[1]) >= 1000 and m[2] == precision
     assert float(m[3]) <= render.TOLERANCE[precision]
+    assert float(m[5]) == 0.0 and float(m[6]) <= 1.0   # no rounding allowance (IEEE build)
 
 
 @pytest.mark.toolchain
@@ -320,7 +327,7 @@ def test_c_exports_only_prefixed_symbols(pendulum_design, tmp_path):
                          capture_output=True, text=True).stdout
     names = sorted(line.split()[-1] for line in out.splitlines() if line.strip())
     assert names == sorted(f"pendulum_ismpc_{f}" for f in
-                           ("init", "step", "surface", "region", "get_u"))
+                           ("init", "step", "surface", "region", "get_u", "certified_margin"))
 
 
 # IEEE 754 patterns: (bits, finite, "small" = |v| <= 1 so no overflow can follow)
@@ -577,3 +584,29 @@ def test_check_keeps_the_committed_precision(pendulum_design, tmp_path):
 def test_template_dir_is_found():
     assert (render.TEMPLATE_DIR / "c" / "ismpc.c.j2").is_file()
     assert (render.TEMPLATE_DIR / "python" / "ismpc.py.j2").is_file()
+
+
+def test_generated_python_certified_set_constants(tmp_path, pendulum_design):
+    from ismpc_gen import design as design_mod
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua"
+                        / "design.json")
+    files = render.render(d)
+    mod = load_python(write(files, tmp_path / "chua"), "chua")
+    inv = d.invariant_set
+    assert mod.HAS_CERTIFIED_SET and mod.CERTIFIED_LEVEL == inv.level
+    assert list(mod.HALF_WIDTH.values()) == list(inv.max_abs)
+    ref = reference.Controller(d, [0.3, 0.1, -0.2])
+    ctl = mod.Controller([0.3, 0.1, -0.2])
+    for x in ([0.3, 0.1, -0.2], [4.0, 1.0, 4.0], [math.nan, 0.0, 0.0]):
+        assert ctl.certified_margin(x) == ref.certified_margin(x)
+    h = files["c/chua_ismpc.h"].decode()
+    assert f"#define CHUA_ISMPC_CERTIFIED_LEVEL {render.double_literal(inv.level)}" in h
+    for name, w in zip(("X1", "X2", "X3", "U"), inv.max_abs):
+        assert f"#define CHUA_ISMPC_HALF_WIDTH_{name} {render.double_literal(w)}" in h
+    assert "#define CHUA_ISMPC_HAS_CERTIFIED_SET 1" in h and "int outside;" in h
+    nos = render.render(pendulum_design)
+    assert "#define PENDULUM_ISMPC_HAS_CERTIFIED_SET 0" in nos["c/pendulum_ismpc.h"].decode()
+    assert "#define PENDULUM_ISMPC_CERTIFIED_LEVEL" not in nos["c/pendulum_ismpc.h"].decode()
+    pmod = load_python(write(nos, tmp_path / "p"), "pendulum")
+    assert pmod.Controller([0.0, 0.0]).certified_margin([0.0, 0.0]) == pmod.MARGIN_INVALID

@@ -10,7 +10,8 @@ same status flags as the generated C::
     from chua_ismpc import Controller
     c = Controller(x0, u0=None)
     u = c.step(x, dt=None)      # a list; dt defaults to SAMPLE_TIME
-    c.surface(x), c.region, c.status, c.u
+    c.surface(x), c.region, c.status, c.u, c.outside
+    c.certified_margin(x)       # V / CERTIFIED_LEVEL at [x; u]: <= 1 inside the certified set
 
 Verdict: certified for the plant.
     Eps: eps proved by interval arithmetic (true bounds of the PALM error). Loop: the ideal
@@ -36,6 +37,19 @@ INDEX = {
     "x3": 2,
     "u": 3,
 }
+#: Whether the design has a certified set of initial states {xbar : xbar^T P xbar <= level}.
+HAS_CERTIFIED_SET = True
+CERTIFIED_LEVEL = 1.000002002354152
+#: Certified half-width along each variable (|xbar_k| <= HALF_WIDTH[name] on the set).
+HALF_WIDTH = {
+    "x1": 4.6082513846344737,
+    "x2": 1.3841733415482931,
+    "x3": 4.6948782385010928,
+    "u": 34.151729214271882,
+}
+#: certified_margin() for a NaN/Inf x or u, without a certified set, or for V/level at least
+#: this large (an overflow included): > 1, never NaN.
+MARGIN_INVALID = 1e+30
 
 OK = 0
 OUTSIDE_REGION = 1
@@ -182,6 +196,12 @@ C = (
 )
 GAIN0 = (1.0007470756631267, 1.0006225524019012, 1.0004980284897418, 1.0003735032638603, 1.0002489745710677, 1.0001244283312223, 1.0, 1.0001244283315343, 1.0002489745710677, 1.0003735032654379, 1.0004980284892777, 1.0006225524018639, 1.0007470756665624,)
 UPSILON = (8.0336810104299721e-05, 8.033680712794381e-05, 8.0336807180154461e-05, 8.0336807030653403e-05, 8.0336807104719495e-05, 8.0336807093502353e-05, 8.0973082061188857e-05, 8.0336806823417631e-05, 8.0336807104792638e-05, 8.0336806445432593e-05, 8.0336807352656393e-05, 8.0336807138695599e-05, 8.0336809291947569e-05,)
+P = (
+    (0.047089984241494187, 0.043764845921086565, 0.013213612447857912, -0.0012736323077413626,),
+    (0.043764845921086565, 0.52193919115771115, 0.040539311994668197, -0.0027837363969850002,),
+    (0.013213612447857912, 0.040539311994668197, 0.04536826833245354, -0.00048152915360753215,),
+    (-0.0012736323077413626, -0.0027837363969850002, -0.00048152915360753215, 0.00085738419396226974,),
+)
 
 
 def _all_finite(values):
@@ -191,11 +211,15 @@ def _all_finite(values):
     return True
 
 
-def _inside_box(xbar):
+def _first_outside(xbar):
     for k in range(NXBAR):
         if not (LOWER[k] <= xbar[k] <= UPPER[k]):
-            return False
-    return True
+            return k
+    return -1
+
+
+def _inside_box(xbar):
+    return _first_outside(xbar) < 0
 
 
 def _locate(sigma):
@@ -244,13 +268,13 @@ class Controller:
             raise ValueError(f"x0 and u0 must have {NX} and {NU} entries")
         self.integral = [0.0] * NU
         self.region = -1
+        self.outside = -1
         if not _all_finite(xbar0):
             xbar0 = [0.0] * NXBAR
             self.status = NONFINITE
-        elif not _inside_box(xbar0):
-            self.status = OUTSIDE_REGION
         else:
-            self.status = OK
+            self.outside = _first_outside(xbar0)
+            self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         self.xbar0 = xbar0
         self.u = xbar0[NX:]
         return self.status
@@ -268,6 +292,24 @@ class Controller:
         """The sliding variable s = S ([x; u] - xbar0) - I at the current u (eq. resurf)."""
         return self._surface_at([float(v) for v in x] + list(self.u))
 
+    def certified_margin(self, x):
+        """V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current u: <= 1
+        inside the certified set; MARGIN_INVALID for a NaN/Inf, without a certified set, or
+        when V overflows (never NaN)."""
+        xbar = [float(v) for v in x] + list(self.u)
+        if len(xbar) != NXBAR:
+            raise ValueError(f"x must have {NX} entries")
+        if not _all_finite(xbar):
+            return MARGIN_INVALID
+        v = 0.0
+        for i in range(NXBAR):
+            row = 0.0
+            for j in range(NXBAR):
+                row += P[i][j] * xbar[j]
+            v += xbar[i] * row
+        v = v / CERTIFIED_LEVEL
+        return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
+
     def step(self, x, dt=None):
         """One sample of the law; returns the new u as a list (the last u on a flag)."""
         x = [float(v) for v in x]
@@ -280,11 +322,12 @@ class Controller:
         if not (math.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
         if status != OK:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
             return list(self.u)
         xbar = x + list(self.u)
         slab = _locate(_sigma(xbar))
-        if not _inside_box(xbar):
+        self.outside = _first_outside(xbar)
+        if self.outside >= 0:
             status |= OUTSIDE_REGION
         s = self._surface_at(xbar)
         gain = (GAIN0[slab] + UPSILON[slab] * _norm(xbar)) / (_norm(s) + DELTA)

@@ -2,7 +2,7 @@
 # with the template python/ismpc.py.j2. Do not edit: re-render instead.
 """Integral sliding-mode parallel controller (ISMPC) "pendulum", standard library only.
 
-States x1, x2; inputs u; 17 slabs of
+States x1 [rad], x2 [rad/s]; inputs u [N]; 17 slabs of
 theta^T xbar with xbar = [x; u]. The step of ismpc_gen.reference (Theorem 1 eq. ``cont``,
 switching gains eq. ``errd``, integral surface eq. ``resurf``), in double precision, with the
 same status flags as the generated C::
@@ -10,7 +10,8 @@ same status flags as the generated C::
     from pendulum_ismpc import Controller
     c = Controller(x0, u0=None)
     u = c.step(x, dt=None)      # a list; dt defaults to SAMPLE_TIME
-    c.surface(x), c.region, c.status, c.u
+    c.surface(x), c.region, c.status, c.u, c.outside
+    c.certified_margin(x)       # V / CERTIFIED_LEVEL at [x; u]: <= 1 inside the certified set
 
 Verdict: certified for the plant.
     Eps: eps proved by interval arithmetic (true bounds of the PALM error). Loop: the ideal
@@ -35,6 +36,18 @@ INDEX = {
     "x2": 1,
     "u": 2,
 }
+#: Whether the design has a certified set of initial states {xbar : xbar^T P xbar <= level}.
+HAS_CERTIFIED_SET = True
+CERTIFIED_LEVEL = 1.0000020113114991
+#: Certified half-width along each variable (|xbar_k| <= HALF_WIDTH[name] on the set).
+HALF_WIDTH = {
+    "x1": 0.24259621427203515,
+    "x2": 1.0548959332686214,
+    "u": 43.156635689339488,
+}
+#: certified_margin() for a NaN/Inf x or u, without a certified set, or for V/level at least
+#: this large (an overflow included): > 1, never NaN.
+MARGIN_INVALID = 1e+30
 
 OK = 0
 OUTSIDE_REGION = 1
@@ -217,6 +230,11 @@ C = (
 )
 GAIN0 = (1.0037357852080906, 1.003708673881581, 1.0036544195838475, 1.0034293860296017, 1.0030592450862112, 1.0025492841085284, 1.0019150146029958, 1.0011731388174983, 1.0, 1.0011731387957401, 1.0019150146440079, 1.0025492840251873, 1.0030592450554476, 1.0034293859616346, 1.0036544196018748, 1.0037375860091393, 1.0037357852162396,)
 UPSILON = (0.00013021852034931968, 0.00013083739994806994, 0.00012128320653723894, 0.00011067501846215189, 9.635445693486876e-05, 7.827080295489098e-05, 5.6742704469802595e-05, 3.4175283501149481e-05, 0.00026110113359865332, 3.4175288705000672e-05, 5.6742699299484855e-05, 7.8270813384821649e-05, 9.6354460751946964e-05, 0.00011067502680238326, 0.00012128320435891005, 0.00012851583181238468, 0.00013021851950253363,)
+P = (
+    (16.991543619132045, 2.7742439625553703, -0.063097746198854845,),
+    (2.7742439625553703, 0.89863149866866421, -0.010912104891881108,),
+    (-0.063097746198854845, -0.010912104891881108, 0.00053691521414488857,),
+)
 
 
 def _all_finite(values):
@@ -226,11 +244,15 @@ def _all_finite(values):
     return True
 
 
-def _inside_box(xbar):
+def _first_outside(xbar):
     for k in range(NXBAR):
         if not (LOWER[k] <= xbar[k] <= UPPER[k]):
-            return False
-    return True
+            return k
+    return -1
+
+
+def _inside_box(xbar):
+    return _first_outside(xbar) < 0
 
 
 def _locate(sigma):
@@ -279,13 +301,13 @@ class Controller:
             raise ValueError(f"x0 and u0 must have {NX} and {NU} entries")
         self.integral = [0.0] * NU
         self.region = -1
+        self.outside = -1
         if not _all_finite(xbar0):
             xbar0 = [0.0] * NXBAR
             self.status = NONFINITE
-        elif not _inside_box(xbar0):
-            self.status = OUTSIDE_REGION
         else:
-            self.status = OK
+            self.outside = _first_outside(xbar0)
+            self.status = OUTSIDE_REGION if self.outside >= 0 else OK
         self.xbar0 = xbar0
         self.u = xbar0[NX:]
         return self.status
@@ -303,6 +325,24 @@ class Controller:
         """The sliding variable s = S ([x; u] - xbar0) - I at the current u (eq. resurf)."""
         return self._surface_at([float(v) for v in x] + list(self.u))
 
+    def certified_margin(self, x):
+        """V / CERTIFIED_LEVEL with V = xbar^T P xbar, xbar = [x; u] at the current u: <= 1
+        inside the certified set; MARGIN_INVALID for a NaN/Inf, without a certified set, or
+        when V overflows (never NaN)."""
+        xbar = [float(v) for v in x] + list(self.u)
+        if len(xbar) != NXBAR:
+            raise ValueError(f"x must have {NX} entries")
+        if not _all_finite(xbar):
+            return MARGIN_INVALID
+        v = 0.0
+        for i in range(NXBAR):
+            row = 0.0
+            for j in range(NXBAR):
+                row += P[i][j] * xbar[j]
+            v += xbar[i] * row
+        v = v / CERTIFIED_LEVEL
+        return v if math.isfinite(v) and v < MARGIN_INVALID else MARGIN_INVALID
+
     def step(self, x, dt=None):
         """One sample of the law; returns the new u as a list (the last u on a flag)."""
         x = [float(v) for v in x]
@@ -315,11 +355,12 @@ class Controller:
         if not (math.isfinite(dt) and dt > 0.0):
             status |= BAD_DT
         if status != OK:
-            self.status, self.region = status, -1
+            self.status, self.region, self.outside = status, -1, -1
             return list(self.u)
         xbar = x + list(self.u)
         slab = _locate(_sigma(xbar))
-        if not _inside_box(xbar):
+        self.outside = _first_outside(xbar)
+        if self.outside >= 0:
             status |= OUTSIDE_REGION
         s = self._surface_at(xbar)
         gain = (GAIN0[slab] + UPSILON[slab] * _norm(xbar)) / (_norm(s) + DELTA)
