@@ -76,7 +76,7 @@ int main(void)
     margin = chua_ismpc_certified_margin(&st, x);
     max_margin = margin;
     printf("chua on Cortex-M4F: %s, dt = %g s, %ld steps\n", CHUA_ISMPC_VERDICT, (double)dt, steps);
-    printf("start x = [%g, %g, %g], certified margin %.4f\n", (double)x[0], (double)x[1],
+    printf("start x = [%g, %g, %g], certified margin %.6f\n", (double)x[0], (double)x[1],
            (double)x[2], (double)margin);
     if (status != CHUA_ISMPC_OK || margin > 1.0f) {
         printf("stop: the start is not inside the certified set (status %d)\n", status);
