@@ -1179,9 +1179,14 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     status, Pz, eta0, eta, _ = _theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="final")
     if Pz is not None:
-        Pz, eta0, eta = _with_decay(ctx, Kz, cz, eps, v, solver, (Pz, eta0, eta))
         syn, checks = _assemble(bounds, ctx, v, eps, Kz, Dz, Wz, lam, Pz, eta0, eta)
         if all(c.ok for c in checks):
+            # spend part of the slack on a sliding-motion decay; keep it only if it re-checks
+            dPz, de0, deta = _with_decay(ctx, Kz, cz, eps, v, solver, (Pz, eta0, eta))
+            if dPz is not Pz:
+                dsyn, dchecks = _assemble(bounds, ctx, v, eps, Kz, Dz, Wz, lam, dPz, de0, deta)
+                if all(c.ok for c in dchecks):
+                    syn, checks = dsyn, dchecks
             kmax = _eps_scale(ctx, palm, Kz, Dz, eps, v, solver, 1.0, 16.0)
             hw = None if syn.invariant_set is None else tuple(syn.invariant_set.max_abs)
             row(name, "designed", tp, eps_scale=kmax, half_widths=hw, t0=t0)
