@@ -16,7 +16,9 @@ from ismpc_gen import simulate as sim
 
 
 def _inputs():
-    d = pendulum()
+    data = copy.deepcopy(pendulum().data)
+    data["system"]["units"] = {"x1": "rad", "x2": "rad/s", "u": "N"}   # degrees for rad only
+    d = design_mod.from_dict(data)
     runs = {"inside": sim.simulate(d, certified_x1(d), t_end=4.0),
             "paper-88deg": sim.simulate(d, "x1=88deg")}
     res = mc.run(d, samples=6, seed=2, workers=1, t_end=4.0)
