@@ -229,6 +229,17 @@ class Design:
 
 # ----------------------------------------------------------------------------- the pipeline
 
+def _script_safe_workers() -> int | None:
+    """None (all cores) unless ``__main__`` is a script file, whose unguarded top level the
+    pool's workers would run again: then 1 (serial)."""
+    import sys
+
+    main = sys.modules.get("__main__")
+    if getattr(main, "__file__", None) and getattr(main, "__spec__", None) is None:
+        return 1
+    return None
+
+
 def design(spec: Spec | str | Path, *, workers: int | None = None,
            bounds_file: str | Path | None = None, progress: Progress = SILENT,
            **options) -> Design:
@@ -239,7 +250,11 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
     spec
         A :class:`~ismpc_gen.spec.Spec`, a TOML path or a built-in example name.
     workers
-        Processes for the bounds stage (default all cores; 1: none).
+        Processes for the bounds stage. Default: all cores from a notebook or an interactive
+        session; 1 (serial, the same results) from a plain script, because a process pool's
+        workers re-import a script's ``__main__`` and a script without an
+        ``if __name__ == "__main__":`` guard would run again in each of them. Pass a number
+        (from a guarded script) to use a pool anyway.
     bounds_file
         Reuse the bounds of ``ismpc-gen bounds SPEC --json > FILE`` (checked against the
         spec's sha256, mode and bounds options, as ``design --bounds``).
@@ -279,7 +294,8 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
         bounds = bounds_from_file(bounds_file, palm)
         notes = [f"bounds: read from {bounds_file}"]
     else:
-        bounds = compute_bounds(palm, progress=progress, workers=workers)
+        bounds = compute_bounds(palm, progress=progress,
+                                workers=_script_safe_workers() if workers is None else workers)
         notes = [f"bounds: {bounds.reused} of {bounds.tasks} tasks from the cache, "
                  f"{bounds.computed} computed"]
     notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]

@@ -160,3 +160,14 @@ def test_design_from_a_bounds_file(duffing, tmp_path, monkeypatch):
     assert again.record.sha256 == duffing.record.sha256
     with pytest.raises(ismpc_gen.errors.InputError, match="design.eps_split"):
         ismpc_gen.design("duffing", eps_split="paper", bounds_file=path)
+
+
+def test_an_unguarded_script_designs(tmp_path):
+    """A plain script without ``if __name__ == "__main__":`` (what a user pastes from the README)
+    must not be re-run by the bounds pool's workers: the API goes serial for scripts."""
+    script = tmp_path / "snippet.py"
+    script.write_text('import ismpc_gen\nd = ismpc_gen.design("duffing")\nprint(d.verdict.value)\n')
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "certified for the plant"
