@@ -362,6 +362,9 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
         axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
                          zip(design.states + design.inputs, inv.max_abs))
         con.print(f"certified set of initial states (along each axis): {axes}")
+    from .render import implemented_text
+
+    con.print(implemented_text(design).replace("SAMPLE_TIME = ", "the sample time "))
 
 
 def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:

@@ -160,6 +160,14 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
     assert '#define DUFFING_ISMPC_VERDICT "certified for the plant"' in h
     py = (tmp_path / "d" / "python" / "duffing_ismpc.py").read_text()
     assert 'VERDICT = "certified for the plant"' in py
+    # which loop is certified: the stored implemented-loop record, in stdout and the header
+    import json
+
+    imp = json.loads((tmp_path / "d" / "design.json").read_text())["certificate"]["implemented"]
+    said = "certified at" if imp["holds"] else "NOT certified at"
+    assert f"Implemented loop (smoothed sign, Euler steps, zero-order hold): {said}" in r.stdout
+    flat = " ".join(h.replace(" * ", " ").split())       # the header comment, unwrapped
+    assert "Implemented loop" in flat and "rounding is not covered" in flat
 
 
 # ----------------------------------------------------------------------------- everyday use
