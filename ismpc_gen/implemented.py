@@ -16,31 +16,33 @@ certificate is printed).
 
 The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xbar_z = T^-1 xbar``)
 -------------------------------------------------------------------------------------------------
-1. **Decrease of the sliding motion, with a number.** Let ``mu_i = -lambda_max`` of slab ``i``'s
-   Theorem 2 block (eq. ``lmi2``). The proof of Theorem 2 bounds ``Vdot`` of the sliding motion
-   (eq. ``eqslm``) by ``[xbar_z; 1]^T N_i [xbar_z; 1]`` with ``N_i`` the Schur complement of the
-   block; ``block + mu_i I <= 0`` makes ``N_i + mu_i I <= 0`` (the eliminated diagonal blocks only
-   grow less negative), so on slab ``i`` inside the box
-   ``Vdot_slide(xbar) <= -mu_i (||xbar_z||^2 + b_i)``, ``b_i = 0`` on the origin slab, else 1.
+1. **Decrease of the sliding motion, with a number.** The proof of Theorem 2 bounds ``Vdot`` of
+   the sliding motion (eq. ``eqslm``) on slab ``i`` by ``[xbar_z; 1]^T N_i [xbar_z; 1]``
+   (``xbar_z^T N_i xbar_z`` on the origin slab), ``N_i`` the Schur complement of the block's
+   auxiliary rows. ``mu_i`` (:func:`decay_rate`) is the largest number with
+   ``N_i + mu_i diag(P_z, 0) <= 0``, so ``Vdot_slide(xbar) <= -mu_i V(xbar)`` on the slab inside
+   the box (checked against the plant's sliding motion in ``tests/test_implemented.py``).
 2. **A bound on s** (Theorem 1's reaching argument with the smoothed sign). With
    ``a(xbar) = alpha_i + upsilon_i ||xbar|| >= ||S_x e_i(xbar)||`` and ``a_max`` its sup over the
    certified set, ``d||s||/dt <= (a delta - gamma ||s||) / (||s|| + delta)``; from ``s(0) = 0``,
-   ``||s|| <= s_max = delta a_max / gamma``. Sampled at ``dt``: ``s_{k+1} = s_k - dt (gamma + a_k)
-   s_k/(||s_k|| + delta) + dt w_k`` with ``||w_k|| <= a_k + d``, ``d = ||S_x|| dt (L_x f_max +
-   L_u nu_max)``, so ``||s_k|| <= max(delta (a_max + d)/(gamma - d), dt (gamma + 2 a_max + d))``
-   (needs ``d < gamma``), plus ``dt (gamma + 2 a_max + d)`` between samples.
+   ``||s|| <= s_max = delta a_max / gamma``. Sampled at ``dt``: ``s_{k+1} = s_k - dt (gamma +
+   a_k) s_k/(||s_k|| + delta) + dt w_k`` with ``||w_k|| <= a_k + d``, ``d = ||S_x|| sup ||f(x(t),
+   u_k+1) - f(x_k, u_k)||`` (the rectangle rule of the integral term), so
+   ``||s|| <= max(delta (a_max + d)/(gamma - d), (sqrt(dt (gamma + a_max)) - sqrt(delta))_+^2 +
+   dt (a_max + d))`` at and between samples (needs ``d < gamma``; the second term is the
+   overshoot past 0 when ``dt (gamma + a) > delta``). ``_s_bound`` iterates it with the bound
+   ``||s||/(||s|| + delta)`` of the switching term.
 3. **The state.** ``z = xbar - R2 S_u^-1 s`` obeys ``zdot = F_i(xbar_k) + q(t)`` exactly, where
    ``F_i`` is the sliding-motion field of slab ``i`` and ``q = (R1 - R2 S_u^-1 S_x)
-   (f(x(t), u_{k+1}) - f(x_k, u_k))`` (zero in continuous time). Along it, with
-   ``W = V(z)`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand)::
-
-       Wdot <= -mu_i (tau^2 + b_i) + 2 s_t (G_i tau + g_i) + kappa,   tau = ||xbar_k,z||,
-
-   ``G_i = ||S_u^-T M_i T||``, ``g_i = ||S_u^-T c_i||``, ``s_t`` the bound of step 2 and
-   ``kappa = 2 dt v_max ||P|| F_max + 2 sqrt(c) ||P^1/2|| ||R1 - R2 S_u^-1 S_x|| d_f``. So
-   ``Wdot < 0`` once ``tau > tau*`` (the largest root over the slabs). In ``V`` terms, with
-   ``rho = ||P^1/2 R2 S_u^-1|| s_t`` and the drift ``dt v_max ||P^1/2||`` within a sample:
-   ``c_ult = (tau* sqrt(lambda_max(P_z)) + drift + rho)^2`` and ``c_impl = (sqrt(c) - rho)^2``.
+   (f(x(t), u_{k+1}) - f(x_k, u_k))`` (zero in continuous time). With ``W = V(z)``,
+   ``v = sqrt(V(xbar_k))`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand), every
+   term is bounded linearly in ``v`` on the slab (:class:`SlabRates`, :class:`_Motion`, in the
+   P-metric), which gives ``Wdot <= -qa v^2 + qb v + qc``: ``qa = mu_i - 2 dt w1 p1`` (the decay
+   less the motion within a sample), ``qb``, ``qc`` the s-term ``2 s_t (G_i v + g_i)``, the motion
+   term and ``2 sqrt(c) ||P^1/2 (R1 - R2 S_u^-1 S_x)|| ||q||``. So ``Wdot < 0`` once ``v > v*``
+   (the largest root over the slabs). With ``rho = ||P^1/2 R2 S_u^-1|| s_t`` and the motion
+   within a sample: ``c_ult = (v* (1 + dt w1) + dt w0 + rho)^2`` and ``c_impl = (sqrt(c) -
+   rho)^2``.
 4. **Conclusion.** If ``c_ult < c_impl``, every start with ``V(xbar(0)) <= c_impl`` (and the step's
    ``init``, so ``s(0) = 0``) keeps ``W <= c_impl``, hence ``V(xbar(t)) <= c`` and ``xbar(t)``
    in X x U for all t (between samples too), and ``z`` enters ``{W <= c_ult}``: practical, not

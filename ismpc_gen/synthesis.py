@@ -545,7 +545,7 @@ DECAY_STEPS = 7
 
 
 def _sliding_decay_ok(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, a: float):
-    status, Pz, e0, et, _ = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="final", decay=a)
+    _, Pz, e0, et, _ = _theorem2_solve(ctx, Kz, cz, eps, o, solver, mode="final", decay=a)
     return None if Pz is None else (Pz, e0, et)
 
 
@@ -555,7 +555,7 @@ def _with_decay(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, found):
     Theorem 2 alone proves ``Vdot < 0`` of the ideal sliding motion with no rate; the loop the
     generated code closes (smoothed sign, Euler steps) is a perturbation of it and needs one
     (:mod:`ismpc_gen.implemented`). The largest ``a`` with ``Lambda_i + 2 a P`` feasible is
-    bracketed by doubling from the slowest closed-loop eigenvalue, then bisected
+    bracketed by growing ``a`` fourfold from 1e-3 until it fails, then bisected
     (``DECAY_STEPS``); half of it is kept, so the trace objective (the certified set) keeps room.
     With ``design.sliding_decay = 0`` (or any explicit value) that value is used as given.
     Returns ``(P_z, eta0, eta)``: the original solution when no positive rate is feasible.

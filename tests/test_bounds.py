@@ -13,6 +13,7 @@ import sympy as sp
 from flint import arb
 
 from ismpc_gen import bounds as bnd
+from ismpc_gen.bench.bounds import THETA_SPEC as MIXED_SPEC  # the mixed-theta plant
 from ismpc_gen.bounds import bounds_to_dict, compute_bounds
 from ismpc_gen.errors import InputError
 from ismpc_gen.model import build_palm
@@ -514,23 +515,6 @@ bounds = "certified"
 
 # ----------------------------------------------------------------------------- any theta
 
-MIXED_SPEC = """
-name = "mixed"
-states = ["x1", "x2"]
-inputs = ["u"]
-[dynamics]
-x1 = "x2"
-x2 = "-x1 - x2 + 0.5*sin(x1 + x2) + u"
-[region]
-x1 = [-1, 1]
-x2 = [-1, 1]
-u = [-2, 2]
-[partition]
-theta = THETA
-slabs = 5
-[design]
-bounds = "certified"
-"""
 
 THREE_SPEC = """
 name = "three"

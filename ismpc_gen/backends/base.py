@@ -229,3 +229,16 @@ class Backend:
     def output_dirs(self) -> tuple[str, ...]:
         """Top-level output folders this backend writes (sorted)."""
         return tuple(sorted({f.output.split("/", 1)[0] for f in self.files if "/" in f.output}))
+
+
+class PrecisionPair:
+    """For a target's shared state with a ``committed`` rendering: ``this`` is its precision,
+    ``other_precision`` the other one (the checks render and build both)."""
+
+    @property
+    def this(self) -> str:
+        return self.committed.precision
+
+    @property
+    def other_precision(self) -> str:
+        return "single" if self.this == "double" else "double"

@@ -14,7 +14,7 @@ from functools import partial
 from pathlib import Path
 
 from ... import verify as v
-from ..base import Check, RunOptions
+from ..base import Check, PrecisionPair, RunOptions
 from .targets import SANITIZER_RUNTIME
 
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
@@ -22,7 +22,7 @@ SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
 
 
 @dataclass
-class HostState:
+class HostState(PrecisionPair):
     """What the host checks share: the committed rendering, the other precision's rendering
     (once rendered), and the objects and programs built so far."""
 
@@ -33,14 +33,6 @@ class HostState:
     objs: dict[str, Path] = field(default_factory=dict)
     exes: dict[str, Path] = field(default_factory=dict)
     other: list[v.Rendering] = field(default_factory=list)
-
-    @property
-    def this(self) -> str:
-        return self.committed.precision
-
-    @property
-    def other_precision(self) -> str:
-        return "single" if self.this == "double" else "double"
 
     @property
     def tdir(self) -> Path:

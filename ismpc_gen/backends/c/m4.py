@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ... import verify as v
 from ...errors import ToolchainError
-from ..base import Check, RunOptions
+from ..base import Check, PrecisionPair, RunOptions
 
 CC = "arm-none-eabi-gcc"
 QEMU = ("qemu-system-arm", "-M", "mps2-an386")
@@ -31,7 +31,7 @@ def require_newlib() -> None:
 
 
 @dataclass
-class M4State:
+class M4State(PrecisionPair):
     """The single and double renderings (one is the committed one) and the figures the
     single-precision build measured."""
 
@@ -46,14 +46,6 @@ class M4State:
     def __post_init__(self) -> None:
         (self.single if self.committed.precision == "single" else self.double).append(
             self.committed)
-
-    @property
-    def this(self) -> str:
-        return self.committed.precision
-
-    @property
-    def other_precision(self) -> str:
-        return "single" if self.this == "double" else "double"
 
     @property
     def fw(self) -> Path:
