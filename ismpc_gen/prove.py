@@ -871,13 +871,36 @@ def palm_checks(rp: RecordPalm) -> list[LmiCheck]:
     return out
 
 
-def _zero_rows(rp: RecordPalm, i: int) -> list[int]:
-    """Rows outside ``theorem2.rows`` whose error e_i is not identically 0 (exactly)."""
+#: An excluded row's residual counts as the rounding of the stored coefficients (not as model
+#: error) when every coefficient is within this relative size of the coefficient it rounds.
+ROUNDING_RESIDUAL = 1e-12
+
+
+def _affine_residual(ek: sp.Expr, symbols, Abar_row, C_k) -> tuple[float, float] | None:
+    """``(delta, beta)`` with ``|e_k| <= delta ||xbar|| + beta`` when the residual is affine with
+    coefficients at the level of the stored floats' rounding; None otherwise."""
+    if not ek.is_polynomial(*symbols) or sp.Poly(ek, *symbols).total_degree() > 1:
+        return None
+    coeffs = [sp.Rational(ek.coeff(x)) for x in symbols]
+    beta = abs(sp.Rational(ek.subs({x: 0 for x in symbols})))
+    refs = [abs(float(v)) for v in Abar_row] + [abs(float(C_k))]
+    for c, ref in zip(coeffs + [beta], refs):
+        if abs(float(c)) > ROUNDING_RESIDUAL * max(1.0, ref):
+            return None
+    delta = math.sqrt(float(sum(c * c for c in coeffs))) * (1.0 + 1e-12)
+    return delta, float(beta) * (1.0 + 1e-12)
+
+
+def _zero_rows(rp: RecordPalm, i: int) -> tuple[list[int], tuple[float, float]]:
+    """Rows outside ``theorem2.rows`` whose error e_i is not identically 0 (exactly), and the
+    summed ``(delta, beta)`` of those whose residual is only the rounding of the stored A/B/C
+    (an affine ``1/5`` stored as the double ``0.2``): :func:`_rounding_covered` decides those."""
     if rp.rows is None:
-        return []
+        return [], (0.0, 0.0)
     s = rp.stored[i]
     Abar = np.hstack([s["A"], s["B"]])
     bad = []
+    delta = beta = 0.0
     for k in sorted(set(range(rp.n)) - set(rp.rows)):
         ek = rp.f[k] - sum((_rat(Abar[k, j]) * rp.symbols[j] for j in range(rp.N)),
                            sp.Integer(0)) - _rat(s["C"][k])
@@ -891,15 +914,45 @@ def _zero_rows(rp: RecordPalm, i: int) -> list[int]:
                 continue
         except (ValueError, TypeError, ZeroDivisionError):
             pass
-        bad.append(k)
-    return bad
+        rounding = _affine_residual(ek, rp.symbols, Abar[k], s["C"][k])
+        if rounding is None:
+            bad.append(k)
+        else:
+            delta, beta = math.hypot(delta, rounding[0]), beta + rounding[1]
+    return bad, (delta, beta)
+
+
+def _rounding_covered(data: dict, rp: RecordPalm, delta: float, beta: float) -> str | None:
+    """Whether the LMI margin and gamma absorb a rounding residual ``|e| <= delta ||xbar|| +
+    beta`` in the rows left out of the error channel; None if so, else why not.
+
+    Theorem 2's blocks hold with ``block <= -margin I`` (scaled), so the sliding motion has
+    ``Vdot <= -margin (||xbar_z||^2 + 1)`` (the Schur complement keeps the margin); the residual
+    adds at most ``2 ||T P R1|| (delta ||T|| + beta) (||xbar_z||^2 + 1)``. In Theorem 1 it adds
+    ``||S_x|| (delta r + beta)`` to ``sdot``, which gamma must dominate (r = max ||xbar||).
+    """
+    cert = data["certificate"]
+    h = np.asarray(cert["scaling"], float)
+    P = np.asarray(cert["theorem2"]["P"], float)
+    S = np.asarray(data["gains"]["S"], float)
+    margin, gamma = float(cert["margin"]), float(data["gains"]["gamma"])
+    n = rp.n
+    T = np.diag(h)
+    lmi = 2.0 * float(np.linalg.norm(T @ P[:, :n], 2)) * (delta * float(np.max(h)) + beta)
+    r = float(np.linalg.norm(np.maximum(np.abs(rp.lower), np.abs(rp.upper))))
+    reach = float(np.linalg.norm(S[:, :n], 2)) * (delta * r + beta)
+    if lmi < margin and reach < gamma:
+        return None
+    return (f"the residual adds {lmi:.3g} to the LMIs (margin {margin:.3g}) and {reach:.3g} to "
+            f"sdot (gamma {gamma:g})")
 
 
 def _fmt(p) -> str:
     return "(" + ", ".join(f"{v:.6g}" for v in p) + ")"
 
 
-def _eps_row(rp: RecordPalm, i: int, res: BoundResult, bad_rows: list[int]) -> LmiCheck:
+def _eps_row(rp: RecordPalm, i: int, res: BoundResult, bad_rows: list[int],
+             rounding: str = "") -> LmiCheck:
     a, b = rp.eps[i]
     s = rp.stored[i]
     names = [str(x) for x in rp.symbols]
@@ -921,13 +974,14 @@ def _eps_row(rp: RecordPalm, i: int, res: BoundResult, bad_rows: list[int]) -> L
     if bad_rows:
         return LmiCheck("proof.eps", i, math.inf, False, None,
                         f"rows {bad_rows} are outside theorem2.rows {list(rp.rows or ())} but "
-                        f"e_{i} does not vanish there identically")
+                        f"e_{i} does not vanish there identically{rounding}")
     if res.proved:
         slack = res.slack if math.isfinite(res.slack) else 0.0
         detail = (f"proved {where} on slab {i} from system.dynamics ({method}; the enclosure "
                   f"stays {100 * -slack:.3g} % below the bound)")
         if att:
             detail += f"; {att}"
+        detail += rounding
         return LmiCheck("proof.eps", i, float(min(slack, 0.0)), True, None, detail)
     mode = "" if rp.mode == "certified" else f" ({rp.mode} eps, not bounds)"
     if res.status == "disproved" or res.attained > 1.0:
@@ -994,5 +1048,17 @@ def prove_design(data: dict, *, progress=None, budget: int = DEFAULT_BUDGET,
             bar.update(f"interval proof of the eps: slab {i} {res.status}")
             bar.advance()
     for i, res in enumerate(results):
-        rows.append(_eps_row(rp, i, res, _zero_rows(rp, i)))
+        bad, (delta, beta) = _zero_rows(rp, i)
+        note = ""
+        if delta > 0.0 or beta > 0.0:
+            why = _rounding_covered(data, rp, delta, beta)
+            if why is None and beta > 0.0 and rp.stored[i]["contains_origin"]:
+                why = "an offset on the origin slab, whose block has no constant term"
+            if why is None:
+                note = (f"; the rows left out of the error channel are exact up to the rounding "
+                        f"of the stored coefficients (|e| <= {delta:.3g} ||xbar|| + {beta:.3g}), "
+                        "which the LMI margin and gamma absorb")
+            else:
+                bad, note = bad or sorted(set(range(rp.n)) - set(rp.rows or ())), f" ({why})"
+        rows.append(_eps_row(rp, i, res, bad, note))
     return tuple(rows)

@@ -311,3 +311,26 @@ def test_oblique_slab_is_contracted_and_proved():
             [1.0, 1.0], (p, q))
     assert prove.prove_bound(*args, 0.0, sup * (1 + 1e-3)).proved
     assert not prove.prove_bound(*args, 0.0, sup * (1 - 1e-3)).proved
+
+
+def test_a_rounding_residual_in_an_exact_row_is_absorbed_by_the_margin():
+    """An affine row stored in floats (1/5 as 0.2) leaves a residual of ~1e-17: it counts as
+    rounding only when it is affine and that small, and only if the LMI margin absorbs it."""
+    import json as _json
+    from pathlib import Path
+
+    import sympy as _sp
+
+    from ismpc_gen import prove as pv
+
+    x1, x2 = _sp.symbols("x1 x2", real=True)
+    tiny = _sp.Rational(1, 5) - _sp.Rational(0.2)
+    got = pv._affine_residual(tiny * x1 - tiny * x2, (x1, x2), [0.2, -0.2], 0.0)
+    assert got is not None and 1e-17 < got[0] < 1e-16 and got[1] == 0.0
+    assert pv._affine_residual(_sp.Rational(1, 1000) * x1, (x1, x2), [0.2, -0.2], 0.0) is None
+    assert pv._affine_residual(tiny * x1 ** 2, (x1, x2), [0.2, -0.2], 0.0) is None
+    data = _json.loads((Path(__file__).parent.parent / "generated" / "chua" / "design.json")
+                       .read_text())
+    rp = pv.palm_from_record(data)
+    assert pv._rounding_covered(data, rp, got[0], 0.0) is None
+    assert "margin" in pv._rounding_covered(data, rp, 1.0, 0.0)
