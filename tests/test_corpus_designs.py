@@ -8,6 +8,8 @@ starts on the edge of the certified set, which must stay in X x U.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,7 +17,10 @@ from ismpc_gen import certify, design, simulate, verdict
 
 #: Four plants of different kinds: a hardening spring, a state-dependent input gain, a
 #: one-state tank, and Van der Pol. Measured: each designs in well under a minute.
-PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol")
+PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol",
+          # a user's plant (not in the corpus): its exact row x2' = (x1 - x2)/5 is stored with
+          # the double 0.2, which certify's re-proof once refused
+          str(Path(__file__).parent / "specs" / "heater.toml"))
 
 
 @pytest.mark.slow
