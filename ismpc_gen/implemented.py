@@ -32,25 +32,42 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
    dt (a_max + d))`` at and between samples (needs ``d < gamma``; the second term is the
    overshoot past 0 when ``dt (gamma + a) > delta``). ``_s_bound`` iterates it with the bound
    ``||s||/(||s|| + delta)`` of the switching term.
-3. **The state.** ``z = xbar - R2 S_u^-1 s`` obeys ``zdot = F_i(xbar_k) + q(t)`` exactly, where
-   ``F_i`` is the sliding-motion field of slab ``i`` and ``q = (R1 - R2 S_u^-1 S_x)
-   (f(x(t), u_{k+1}) - f(x_k, u_k))`` (zero in continuous time). With ``W = V(z)``,
-   ``v = sqrt(V(xbar_k))`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand), every
-   term is bounded linearly in ``v`` on the slab (:class:`SlabRates`, :class:`_Motion`, in the
-   P-metric), which gives ``Wdot <= -qa v^2 + qb v + qc``: ``qa = mu_i - 2 dt w1 p1`` (the decay
-   less the motion within a sample), ``qb``, ``qc`` the s-term ``2 s_t (G_i v + g_i)``, the motion
-   term and ``2 sqrt(c) ||P^1/2 (R1 - R2 S_u^-1 S_x)|| ||q||``. So ``Wdot < 0`` once ``v > v*``
-   (the largest root over the slabs). With ``rho = ||P^1/2 R2 S_u^-1|| s_t`` and the motion
-   within a sample: ``c_ult = (v* (1 + dt w1) + dt w0 + rho)^2`` and ``c_impl = (sqrt(c) -
-   rho)^2``.
+3. **The state, continuous time (``dt = 0``).** ``z = xbar - R2 S_u^-1 s`` obeys
+   ``zdot = F_i(xbar)``, ``F_i`` the sliding-motion field of slab ``i``. With ``W = V(z)``,
+   ``v = sqrt(V(xbar))`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand):
+   ``Wdot <= -mu_i v^2 + 2 s_t (G_i v + g_i)`` (:class:`SlabRates`), so ``Wdot < 0`` once
+   ``v > v*``; ``c_ult = (v* + rho)^2``, ``c_impl = (sqrt(c) - rho)^2`` with
+   ``rho = ||P^1/2 R2 S_u^-1|| s_t``.
+3'. **The state, sampled at dt > 0** (:func:`sampled_bounds`). The step's integral is the
+   rectangle rule, so exactly ``z_{k+1} = z_k + Pi (x_{k+1} - x_k) + dt R2 S_u^-1 S (Abar_cl,i
+   xbar_k + Cbar_i)`` (``Pi = R1 - R2 S_u^-1 S_x``). Variation of constants on slab ``i``'s PALM
+   over the held input gives ``z_{k+1} = Psi_i(xbar_k) - R2 S_u^-1 s_k + eps_k`` with
+   ``Psi_i(xbar) = Phi_i xbar + phi_i + Pi Gamma_i e_i(xbar)``: the one-sample linear map
+   ``Phi_i`` (``e^{A_i dt}``, ``Gamma_i = int_0^dt e^{A_i t} dt``, the Euler update of u) is
+   exact, and ``eps_k`` holds only what is not: the change of the PALM error within the sample
+   (``||e_i(x(t), u_k+1) - e_i(xbar_k)|| <= Le_x ||x(t) - x_k|| + Le_u ||u_k+1 - u_k||``, the
+   sups of ``||df/dx - A_i||`` and ``||df/du - B_i||`` near the slab) and the switching term
+   through the held input, ``||eps_k||_P <= dt^2 (eps1 v + eps0)``.
+   - ``V(Psi_i(xbar)) <= (1 - dt mu_d,i) V(xbar)`` on the slab for every admissible ``e_i``:
+     the S-procedure of the slab's Theorem 2 block with its stored multipliers times ``dt``
+     (:func:`discrete_decay`, eigenvalues only).
+   - ``W_{k+1} - W_k = V(Psi) - V(xbar_k) - 2 s_k^T S_u^-T R2^T P (Psi - xbar_k) + 2 (Psi -
+     R2 S_u^-1 s_k)^T P eps_k + V(eps_k)`` exactly, so ``(W_{k+1} - W_k)/dt <= -qa v^2 + qb v +
+     qc`` (:class:`SampledRate`); when ``v <= v*``, ``sqrt(W_{k+1}) <= edge``.
+   - Between samples ``||xbar(t) - xbar_k||_P <= dt (w1 v + w0)`` (:class:`_Motion`), so
+     ``v <= vmax = (sqrt(c) - dt w0)/(1 + dt w1)`` keeps ``xbar(t)`` in ``{V <= c}``.
+   ``c_ult = max edge^2`` and ``c_impl = (vmax - rho)^2``. ``tests/test_implemented.py`` checks
+   the one-sample inequality on the true plant with the generated step.
 4. **Conclusion.** If ``c_ult < c_impl``, every start with ``V(xbar(0)) <= c_impl`` (and the step's
    ``init``, so ``s(0) = 0``) keeps ``W <= c_impl``, hence ``V(xbar(t)) <= c`` and ``xbar(t)``
    in X x U for all t (between samples too), and ``z`` enters ``{W <= c_ult}``: practical, not
    asymptotic, stability (the boundary layer of the smoothed sign).
 
-``f_max``, ``L_x = sup ||df/dx||``, ``L_u = sup ||df/du||`` are enclosed over the box in
-outward-rounded arb arithmetic (:mod:`ismpc_gen.prove`'s tape, a grid of sub-boxes); every other
-number is a norm of stored matrices. :func:`checks` recomputes everything from the record (the
+Every sup of ``f`` and its Jacobian (``f_max``, ``|f_j|``, ``L_x = sup ||df/dx||``,
+``L_u = sup ||df/du||``, ``Le_x``, ``Le_u``) is needed only on ``{V <= c}`` (the states between
+samples stay there, and it is convex), so it is enclosed on a grid of that set's bounding box in
+outward-rounded arb arithmetic (:mod:`ismpc_gen.prove`'s tape); every other number is a norm or
+an eigenvalue of stored matrices. :func:`checks` recomputes everything from the record (the
 dynamics text, the matrices, the LMI blocks) and compares it with what the record claims.
 """
 
@@ -61,6 +78,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from . import certify, prove
 from .certify import LmiCheck
@@ -73,36 +91,74 @@ ROUNDING = "single-precision (and double) rounding of the step is not covered"
 GRID_BOXES = 4096
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Enclosure:
-    """Upper bounds over the box X x U: ``sup ||f||``, ``sup ||df/dx||_F``, ``sup ||df/du||_F``."""
+    """Upper bounds over the box X x U: ``sup ||f||``, ``sup ||df/dx||_F``, ``sup ||df/du||_F``.
+
+    Per grid box it keeps the box (``lo``, ``hi``, shape ``(boxes, N)``) and outward float
+    bounds of every Jacobian entry (``jlo``, ``jhi``, shape ``(boxes, n, N)``), from which
+    :meth:`error_lipschitz` bounds the Jacobian of one slab's PALM error near that slab.
+    """
 
     f_max: float
     L_x: float
     L_u: float
     boxes: int
+    f_abs: np.ndarray | None = None      # per row of f, sup |f_j|
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
+    jlo: np.ndarray | None = None
+    jhi: np.ndarray | None = None
+
+    def error_lipschitz(self, n: int, A: np.ndarray, B: np.ndarray, Q: np.ndarray, f: float,
+                        pad: float) -> tuple[float, float]:
+        """``(sup ||df/dx - A||_F, sup ||df/du - B||_F)`` over the grid boxes that meet the slab
+        widened to ``|Q xbar + f| <= 1 + pad``: outward in floats."""
+        Q = np.asarray(Q, float).reshape(-1)
+        lo_s = self.lo @ np.where(Q > 0, Q, 0.0) + self.hi @ np.where(Q < 0, Q, 0.0) + f
+        hi_s = self.hi @ np.where(Q > 0, Q, 0.0) + self.lo @ np.where(Q < 0, Q, 0.0) + f
+        pad = 1.0 + pad
+        slack = 1e-12 * (1.0 + np.abs(lo_s) + np.abs(hi_s))
+        near = (hi_s + slack >= -pad) & (lo_s - slack <= pad)
+        ref = np.hstack([np.asarray(A, float).reshape(n, n), np.asarray(B, float).reshape(n, -1)])
+        dev = np.maximum(np.abs(self.jlo[near] - ref), np.abs(self.jhi[near] - ref))
+        dev = dev * (1.0 + 1e-15) + 1e-300               # the float subtraction, outward
+        up = 1.0 + 1e-14
+        lx = float(np.max(np.sqrt(np.sum(dev[:, :, :n] ** 2, axis=(1, 2))), initial=0.0)) * up
+        lu = float(np.max(np.sqrt(np.sum(dev[:, :, n:] ** 2, axis=(1, 2))), initial=0.0)) * up
+        return lx, lu
 
 
-def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES) -> Enclosure:
-    """Enclose ``||f||`` and the Jacobian blocks' Frobenius norms on a grid of the box."""
+def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES, lower=None, upper=None) -> Enclosure:
+    """Enclose ``f`` and its Jacobian on a grid of ``[lower, upper]`` (default: the box X x U),
+    kept per grid box."""
     n, N = rp.n, rp.N
+    lower = rp.lower if lower is None else lower
+    upper = rp.upper if upper is None else upper
     per = max(1, int(math.floor(boxes ** (1.0 / N) + 1e-9)))
     exprs = list(rp.f) + [e for row in rp.jacobian for e in row]
     tape = prove._Tape(exprs, rp.symbols)
-    edges = [np.linspace(rp.lower[k], rp.upper[k], per + 1) for k in range(N)]
+    edges = [np.linspace(lower[k], upper[k], per + 1) for k in range(N)]
     f_max = lx = lu = 0.0
-    count = 0
+    f_abs = np.zeros(n)
+    los, his, jlos, jhis = [], [], [], []
     for idx in itertools.product(range(per), repeat=N):
-        xs = [prove._ball(float(edges[k][j]), float(edges[k][j + 1])) for k, j in enumerate(idx)]
-        vals = tape(xs)
+        bl = [float(edges[k][j]) for k, j in enumerate(idx)]
+        bh = [float(edges[k][j + 1]) for k, j in enumerate(idx)]
+        vals = tape([prove._ball(a, b) for a, b in zip(bl, bh)])
         fv, jv = vals[:n], vals[n:]
         jx = [jv[r * N + c] for r in range(n) for c in range(n)]
         ju = [jv[r * N + c] for r in range(n) for c in range(n, N)]
         f_max = max(f_max, prove._hi(prove._norm_up(fv)))
+        f_abs = np.maximum(f_abs, [prove._hi(prove._mag(v)) for v in fv])
         lx = max(lx, prove._hi(prove._norm_up(jx)))
         lu = max(lu, prove._hi(prove._norm_up(ju)))
-        count += 1
-    return Enclosure(f_max, lx, lu, count)
+        los.append(bl)
+        his.append(bh)
+        jlos.append([prove._lo(v) for v in jv])
+        jhis.append([prove._hi(v) for v in jv])
+    return Enclosure(f_max, lx, lu, len(los), f_abs, np.asarray(los), np.asarray(his),
+                     np.asarray(jlos).reshape(-1, n, N), np.asarray(jhis).reshape(-1, n, N))
 
 
 def _norm(M) -> float:
@@ -160,6 +216,41 @@ class SlabRates:
 
 
 @dataclass(frozen=True, eq=False)
+class _SlabModel:
+    """One slab's stored PALM, gains, partition row and Theorem 2 multipliers (physical)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    Q: np.ndarray
+    f: float
+    origin: bool
+    ef: float
+    eg: float
+    eta: tuple[float, ...]        # (eta0,) on the origin slab, else (eta1, eta2, eta3)
+
+
+@dataclass(frozen=True, eq=False)
+class _Sampled:
+    """What the sampled-data argument needs beyond :class:`LoopData`'s norms."""
+
+    h: np.ndarray
+    Pz: np.ndarray
+    Pi: np.ndarray            # R1 - R2 S_u^-1 S_x
+    E: np.ndarray             # the uncertain rows' selector (n, r)
+    Ph: np.ndarray
+    Pih: np.ndarray
+    S: np.ndarray
+    Su_inv: np.ndarray
+    R2P: np.ndarray           # R2^T P (= S in the paper form)
+    p_inv: float
+    models: tuple[_SlabModel, ...]
+    enc: Enclosure
+
+
+@dataclass(frozen=True, eq=False)
 class LoopData:
     """The numbers the argument uses, all from the record (see the module docstring)."""
 
@@ -176,9 +267,9 @@ class LoopData:
     L_x: float
     L_u: float
     Sx_norm: float
-    pi_norm: float           # ||P^1/2 (R1 - R2 S_u^-1 S_x)||
     e_norm: float            # ||P^1/2 R2 S_u^-1||
     r1_norm: float           # ||P^1/2 R1||
+    sampled: "_Sampled | None" = None    # the matrices of the sampled-data argument (dt > 0)
 
     @property
     def mu(self) -> tuple[float, ...]:
@@ -195,7 +286,6 @@ def _sqrt_p(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
     """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed)."""
     rp = prove.palm_from_record(data)
-    enc = enc or enclose(rp)
     n, N = rp.n, rp.N
     cert = data["certificate"]
     t2 = cert["theorem2"]
@@ -205,6 +295,9 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
     h = np.asarray(cert["scaling"], float)
     P = np.asarray(t2["P"], float)
     c = float(inv["level"])
+    if enc is None:          # every bound is needed only on {V <= c}: its bounding box
+        reach = np.array(_half_widths(P, c)) * (1.0 + 1e-9)
+        enc = enclose(rp, lower=np.maximum(rp.lower, -reach), upper=np.minimum(rp.upper, reach))
     gains = data["gains"]
     S = np.asarray(gains["S"], float)
     Sx, Su = S[:, :n], S[:, n:]
@@ -250,12 +343,23 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
             k1=_norm(K @ Pih), k0=float(np.linalg.norm(D)),
             p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * ef * p_inv,
             p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * eg))
+    models = tuple(_SlabModel(
+        A=np.asarray(s["A"], float).reshape(n, n), B=np.asarray(s["B"], float).reshape(n, N - n),
+        C=np.asarray(s["C"], float).reshape(n), K=np.asarray(s["K"], float).reshape(N - n, N),
+        D=np.asarray(s["D"], float).reshape(N - n), Q=np.asarray(s["Q"], float).reshape(-1),
+        f=float(s["f"]), origin=s["contains_origin"], ef=float(t2["eps"][i][0]),
+        eg=0.0 if s["contains_origin"] else float(t2["eps"][i][1]),
+        eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
+                                                                     t2["eta"][i]))
+        for i, s in enumerate(slabs))
+    sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
+                       R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
     return LoopData(
         paper_form=str(t2.get("form", "paper")) == "paper", c=c, P=P,
         P_max=float(np.max(np.linalg.eigvalsh(P))), gamma=gamma, delta=delta,
         slabs=tuple(rates), a_max=float(a_max), Su_inv=_norm(Su_inv), f_max=enc.f_max,
-        L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx), pi_norm=_norm(Ph @ Pi),
-        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1))
+        L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx),
+        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1), sampled=sampled)
 
 
 @dataclass(frozen=True)
@@ -284,6 +388,8 @@ class _Motion:
     w0: float
     x1: float
     x0: float
+    fx1: float          # ||xdot(t)|| <= fx1 v + fx0 within the sample
+    fx0: float
 
 
 def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float) -> _Motion:
@@ -296,7 +402,7 @@ def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float) -> _Motion:
     # xbar' = F_i(xbar_k) + R1 (f(x(t), u_k+1) - f(xbar_k)) + R2 S_u^-1 (S_x e_i - (gamma + a) sgn)
     w1 = r.p1 + k.r1_norm * dt * x1
     w0 = r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_max + (k.gamma + k.a_max) * sigma)
-    return _Motion(w1, w0, x1, x0)
+    return _Motion(w1, w0, x1, x0, fx1, fx0)
 
 
 def _s_bound(k: LoopData, dt: float) -> tuple[float, float] | str:
@@ -321,32 +427,206 @@ def _s_bound(k: LoopData, dt: float) -> tuple[float, float] | str:
 
 
 def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
-    """The certificate of the loop sampled at ``dt`` (``dt = 0``: continuous Euler limit)."""
+    """The certificate of the loop sampled at ``dt`` (``dt = 0``: continuous Euler limit).
+
+    ``dt = 0`` uses the continuous-time argument (step 3); ``dt > 0`` the sampled-data one
+    (step 3'), which keeps the one-sample linear map of every slab exact.
+    """
     if min(k.mu) <= 0.0:
         return _fail(dt, "Theorem 2 has no decrease margin on some slab")
     if k.gamma <= 0.0 or k.delta <= 0.0:
         return _fail(dt, "gamma and delta must be positive")
+    if dt == 0.0 or k.sampled is None:
+        return _continuous_level(k, dt)
+    return _sampled_level(k, dt)
+
+
+def _zoh(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A dt}, int_0^dt e^{A t} dt)`` from one block exponential."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = A
+    M[:n, n:] = np.eye(n)
+    X = expm(M * dt)
+    return X[:n, :n], X[:n, n:]
+
+
+@dataclass(frozen=True, eq=False)
+class _Step:
+    """Slab ``i`` over one sample: ``z_{k+1} = Phi xbar_k + phi + PiG e(xbar_k) - R2 S_u^-1 s_k
+    + eps_k`` (``PiG = Pi Gamma``, ``PiGB = Pi Gamma B``; ``nA = ||A_i||``)."""
+
+    Phi: np.ndarray
+    phi: np.ndarray
+    PiG: np.ndarray
+    PiGB: np.ndarray
+    nA: float
+
+
+def _step(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
+    n, N = m.A.shape[0], sd.Pz.shape[0]
+    eA, Gam = _zoh(m.A, dt)
+    R1T, R2T = np.eye(N)[:n], np.eye(N)[n:]
+    Mx = np.hstack([eA, np.zeros((n, N - n))]) + Gam @ m.B @ (R2T + dt * m.K)
+    phx = Gam @ (m.B @ (dt * m.D) + m.C)
+    Acl = R1T.T @ np.hstack([m.A, m.B]) + R2T.T @ m.K
+    corr = R2T.T @ sd.Su_inv @ sd.S                    # R2 S_u^-1 S: the integral term
+    Phi = np.eye(N) + sd.Pi @ (Mx - R1T) + dt * corr @ Acl
+    phi = sd.Pi @ phx + dt * corr @ np.concatenate([m.C, m.D])
+    return _Step(Phi, phi, sd.Pi @ Gam, sd.Pi @ Gam @ m.B, _norm(m.A))
+
+
+def discrete_decay(sd: _Sampled, m: _SlabModel, st: _Step, dt: float) -> float:
+    """The largest ``nu`` with ``V(Phi xbar + phi + PiG e) <= (1 - nu dt) V(xbar)`` on the slab.
+
+    The S-procedure of the slab's Theorem 2 block with its stored multipliers times ``dt``
+    (the same constraints: ``||e_1|| <= eps_f ||xbar||``, ``||e_2|| <= eps_g``, the slab), on
+    ``[xbar_z; e_1; e_2; 1]`` (``[xbar_z; e]`` on the origin slab); 0 if none.
+    """
+    h = sd.h
+    n, N = m.A.shape[0], h.size
+    E = sd.E
+    r = E.shape[1]
+    T, Ti = np.diag(h), np.diag(1.0 / h)
+    Pz = 0.5 * (sd.Pz + sd.Pz.T)
+    T2 = np.diag(h ** 2)
+    Ur2 = np.diag((E.T @ h[:n]) ** 2)
+    Lx = Ti @ st.Phi @ T
+    Le = Ti @ st.PiG @ np.diag(h[:n]) @ E
+    if m.origin:
+        if float(np.linalg.norm(st.phi)) > 0.0:
+            return 0.0
+        L = np.hstack([Lx, Le])
+        D = L.T @ Pz @ L
+        D[:N, :N] -= Pz
+        (e0,) = m.eta
+        D[:N, :N] += dt * e0 * m.ef ** 2 * T2
+        D[N:, N:] -= dt * e0 * Ur2
+        return decay_rate(D / dt, Pz, True, r)
+    L = np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)])
+    D = L.T @ Pz @ L
+    D[:N, :N] -= Pz
+    e1, e2, e3 = m.eta
+    q = (m.Q.reshape(1, -1) @ T).reshape(-1)
+    one = N + 2 * r
+    D[:N, :N] += dt * (e1 * m.ef ** 2 * T2 - e3 * np.outer(q, q))
+    D[N:N + r, N:N + r] -= dt * e1 * Ur2
+    D[N + r:one, N + r:one] -= dt * e2 * Ur2
+    D[:N, one] -= dt * e3 * q * m.f
+    D[one, :N] -= dt * e3 * q * m.f
+    D[one, one] += dt * (e2 * m.eg ** 2 - e3 * (m.f ** 2 - 1.0))
+    return decay_rate(D / dt, Pz, False, r)
+
+
+@dataclass(frozen=True)
+class SampledRate:
+    """Slab ``i`` at one sample time: ``(W_{k+1} - W_k) / dt <= -qa v^2 + qb v + qc`` for
+    ``x_bar_k`` on the slab with ``v = sqrt(V(xbar_k)) <= vmax`` and ``||s_k|| <= s_bar``
+    (``mu_d`` the sampled decay of the linear part, :func:`discrete_decay`); ``edge`` bounds
+    ``sqrt(W_{k+1})`` when ``v <= vstar``."""
+
+    mu_d: float
+    qa: float
+    qb: float
+    qc: float
+    vstar: float
+    edge: float
+
+
+@dataclass(frozen=True)
+class SampledBounds:
+    """Step 3' at one sample time: the s bound, the room and every slab's rate."""
+
+    s_bar: float
+    sigma: float
+    rho: float
+    vmax: float          # sqrt(V(xbar_k)) <= vmax keeps xbar(t) in {V <= c} between samples
+    rates: tuple[SampledRate, ...]
+
+
+def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
+    """The numbers of the sampled-data argument at ``dt > 0`` (a reason string if it fails)."""
     got = _s_bound(k, dt)
     if isinstance(got, str):
-        return _fail(dt, got)
+        return got
     s_bar, sigma = got
+    sd = k.sampled
+    n = sd.E.shape[0]
     rho = k.e_norm * s_bar
     vc = math.sqrt(k.c)
-    edge = 0.0
-    for r in k.slabs:
-        m = _motion(k, r, dt, sigma)
-        # Wdot <= -qa v^2 + qb v + qc on the slab (module docstring, step 3)
-        qa = r.mu - 2.0 * dt * m.w1 * r.p1
-        qb = (2.0 * s_bar * r.G + 2.0 * dt * (m.w1 * r.p0 + m.w0 * r.p1)
-              + 2.0 * vc * k.pi_norm * dt * m.x1)
-        qc = 2.0 * s_bar * r.g + 2.0 * dt * m.w0 * r.p0 + 2.0 * vc * k.pi_norm * dt * m.x0
+    omega = (k.gamma + k.a_max) * k.Su_inv * sigma        # ||S_u^-1 (gamma + a) sgn(s)||
+    motions = [_motion(k, r, dt, sigma) for r in k.slabs]
+    nu_max = max(r.k1 * vc + r.k0 + omega for r in k.slabs)       # ||u_k+1 - u_k|| / dt
+    vmax = min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions)
+    if vmax <= rho:
+        return "the motion within one sample leaves no room in the ideal-loop set"
+    ph_pi = _norm(sd.Ph @ sd.Pi)
+    Su_T = sd.Su_inv.T @ sd.R2P
+    rates = []
+    for r, m, mo in zip(k.slabs, sd.models, motions):
+        st = _step(sd, m, dt)
+        mu_d = discrete_decay(sd, m, st, dt)
+        if mu_d <= 0.0:
+            return (f"the sampled loop loses the decrease of V at this sample time "
+                    f"(continuous rate {r.mu:.3g})")
+        # theta^T xbar moves by at most pad (in slab units) within the sample
+        pad = dt * (float(np.abs(m.Q[:n]) @ sd.enc.f_abs)
+                    + float(np.linalg.norm(m.Q[n:])) * nu_max)
+        Lex, Leu = sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, pad)
+        grow = math.exp(st.nA * dt)
+        # ||eps_k||_P <= dt^2 (eps1 v + eps0): the PALM error's change within the sample and
+        # the switching term's effect through the held input
+        eps1 = ph_pi * grow * (0.5 * Lex * mo.fx1 + Leu * r.k1)
+        eps0 = (ph_pi * grow * (0.5 * Lex * mo.fx0 + Leu * (r.k0 + omega))
+                + _norm(sd.Ph @ st.PiGB) / dt * omega)
+        PiGE = st.PiG @ sd.E
+        dI = st.Phi - np.eye(st.Phi.shape[0])
+        # ||Psi - xbar||_P <= dt (psi1 v + psi0); ||S_u^-T R2^T P (Psi - xbar)|| <= dt (G v + g)
+        psi1 = (_norm(sd.Ph @ dI @ sd.Pih) + _norm(sd.Ph @ PiGE) * m.ef * sd.p_inv) / dt
+        psi0 = (float(np.linalg.norm(sd.Ph @ st.phi)) + _norm(sd.Ph @ PiGE) * m.eg) / dt
+        G = (_norm(Su_T @ dI @ sd.Pih) + _norm(Su_T @ PiGE) * m.ef * sd.p_inv) / dt
+        g = (float(np.linalg.norm(Su_T @ st.phi)) + _norm(Su_T @ PiGE) * m.eg) / dt
+        a1, b1 = 1.0 + dt * psi1, dt * psi0 + rho
+        A2, B2 = 2.0 * a1 + dt * dt * eps1, 2.0 * b1 + dt * dt * eps0
+        qa = mu_d - dt * A2 * eps1
+        qb = 2.0 * s_bar * G + dt * (A2 * eps0 + B2 * eps1)
+        qc = 2.0 * s_bar * g + dt * B2 * eps0
         if qa <= 0.0:
-            return _fail(dt, f"the sampling error outgrows the decrease of V "
-                             f"(rate {r.mu:.3g}) at this sample time")
+            return (f"the within-sample error outgrows the sampled decrease of V "
+                    f"(rate {mu_d:.3g}) at this sample time")
         vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
-        edge = max(edge, vstar * (1.0 + dt * m.w1) + dt * m.w0)
+        rates.append(SampledRate(mu_d, qa, qb, qc, vstar,
+                                 a1 * vstar + b1 + dt * dt * (eps1 * vstar + eps0)))
+    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates))
+
+
+def _sampled_level(k: LoopData, dt: float) -> LoopLevel:
+    """The sampled-data argument (module docstring, step 3')."""
+    b = sampled_bounds(k, dt)
+    if isinstance(b, str):
+        return _fail(dt, b)
+    ultimate = max(r.edge for r in b.rates) ** 2
+    room = b.vmax - b.rho
+    level = room * room
+    if level <= ultimate:
+        why = (f"the perturbation is too large: the ultimate level {ultimate:.3g} is not below "
+               f"the implemented-loop level {level:.3g}")
+        return LoopLevel(dt, b.s_bar, b.rho, 0.0, ultimate, False, why)
+    return LoopLevel(dt, b.s_bar, b.rho, level, ultimate, True, "")
+
+
+def _continuous_level(k: LoopData, dt: float) -> LoopLevel:
+    """The continuous-time argument (module docstring, step 3): the Euler limit ``dt = 0``."""
+    got = _s_bound(k, 0.0)
+    if isinstance(got, str):
+        return _fail(dt, got)
+    s_bar, _ = got
+    rho = k.e_norm * s_bar
+    # Wdot <= -mu v^2 + 2 s_bar (G v + g) on the slab: negative once v > vstar
+    edge = max((s_bar * r.G + math.sqrt((s_bar * r.G) ** 2 + 2.0 * r.mu * s_bar * r.g)) / r.mu
+               for r in k.slabs)
     ultimate = (edge + rho) ** 2
-    room = vc - rho
+    room = math.sqrt(k.c) - rho
     level = room * room if room > 0.0 else 0.0
     if level <= ultimate:
         why = (f"the perturbation is too large: the ultimate level {ultimate:.3g} is not below "
@@ -356,7 +636,9 @@ def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
 
 
 def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
-    """The largest ``dt`` (to a relative 1e-6) at which :func:`at_sample_time` holds; 0 if none."""
+    """The largest ``dt`` at which :func:`at_sample_time` holds, found by doubling from ``start``
+    and bisecting to a relative 1e-6 (it holds at the returned ``dt``; monotonicity in ``dt`` is
+    not proved, so it is the largest *found*); 0 if it fails even as ``dt -> 0``."""
     if not at_sample_time(k, 0.0).holds:
         return 0.0
     lo, hi = 0.0, max(float(start), 1e-12)
@@ -416,9 +698,17 @@ def certificate(data: dict) -> dict:
         "continuous": _level_record(k.P, cont),
         "sampled": _level_record(k.P, samp),
         "max_sample_time": max_sample_time(k, dt),
-        "constants": {"a_max": k.a_max, "decay": list(k.mu), "f_max": k.f_max,
-                      "L_x": k.L_x, "L_u": k.L_u},
+        "argument": "sampled-data (step 3'): each slab's one-sample linear map exact",
+        "constants": {"a_max": k.a_max, "decay": list(k.mu), "sampled_decay": _sampled_decay(
+                          k, dt), "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
+                      "enclosed_on": _half_widths(k.P, k.c)},
     }
+
+
+def _sampled_decay(k: LoopData, dt: float) -> list[float] | None:
+    """Per slab, ``mu_d`` at ``dt`` (None when the sampled argument stops before it)."""
+    b = sampled_bounds(k, dt) if k.sampled is not None and min(k.mu) > 0.0 else None
+    return None if b is None or isinstance(b, str) else [r.mu_d for r in b.rates]
 
 
 def _rel(a: float, b: float) -> float:

@@ -101,54 +101,159 @@ def test_decay_rate_holds_on_the_true_sliding_motion(chua):
     assert checked > 1000
 
 
-@pytest.mark.slow
-def test_sampled_loop_inside_the_certificate(chua):
-    """The generated Python controller at half the largest certified sample time, from starts
-    inside the implemented-loop set: it stays in X x U and |s| stays below s_max."""
-    d = design_mod.load(CHUA / "design.json")
-    ctrl = sim.load_generated_controller(CHUA / "python" / f"{d.name}_ismpc.py")
-    k = implemented.loop_data(chua)
-    dt = 0.5 * chua["certificate"]["implemented"]["max_sample_time"]
-    lv = implemented.at_sample_time(k, dt)
-    assert lv.holds
-    P = np.asarray(chua["certificate"]["theorem2"]["P"], float)
-    rng = np.random.default_rng(2)
-    starts = []
-    while len(starts) < 3:
-        xb = rng.uniform(d.lower, d.upper)
-        xb[d.n:] = 0.0
-        if xb @ P @ xb <= lv.level and xb @ P @ xb >= 0.5 * lv.level:
-            starts.append(xb[:d.n])
-    for x0 in starts:
-        r = sim.simulate(d, x0, t_end=0.05, mode="sampled", sample_time=dt, controller=ctrl)
-        assert r.left_region is None and r.status == "completed"
-        assert float(np.max(np.linalg.norm(r.s, axis=1))) <= lv.s_max
-        xb = np.hstack([r.x, r.u])
-        assert float(np.max(np.einsum("ij,jk,ik->i", xb, P, xb))) <= k.c
-
-
-@pytest.mark.slow
-def test_failures_begin_beyond_the_certified_sample_time(chua):
-    """Monte Carlo above the certified maximum: where the loop first leaves X x U, the
-    certificate must not claim that sample time (the ratio is its conservatism)."""
-    d = design_mod.load(CHUA / "design.json")
-    ctrl = sim.load_generated_controller(CHUA / "python" / f"{d.name}_ismpc.py")
-    top = chua["certificate"]["implemented"]["max_sample_time"]
-    P = np.asarray(chua["certificate"]["theorem2"]["P"], float)
-    level = chua["certificate"]["implemented"]["continuous"]["level"]
-    rng = np.random.default_rng(3)
-    starts = []
-    while len(starts) < 6:
+def _starts(d, P: np.ndarray, level: float, count: int, seed: int) -> list[np.ndarray]:
+    """``count`` states with ``0.5 level <= V <= level`` at ``u = 0`` (what ``init`` gives)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
         xb = rng.uniform(d.lower, d.upper)
         xb[d.n:] = 0.0
         if 0.5 * level <= xb @ P @ xb <= level:
-            starts.append(xb[:d.n])
+            out.append(xb[:d.n])
+    return out
+
+
+def _shipped(name: str):
+    root = ROOT / "generated" / name
+    data = json.loads((root / "design.json").read_text())
+    d = design_mod.load(root / "design.json")
+    ctrl = sim.load_generated_controller(root / "python" / f"{d.name}_ismpc.py")
+    return data, d, ctrl, np.asarray(data["certificate"]["theorem2"]["P"], float)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, t_end", [("chua", 0.1), ("pendulum", 1.0)])
+def test_monte_carlo_at_the_spec_sample_time(name, t_end):
+    """The issue's test: the generated Python controller under zero-order hold at the spec's
+    sample time, 100 starts inside the implemented-loop set: every one stays in X x U, with
+    |s| <= s_max and V <= c at every sample (the certificate, re-derived here, holds there)."""
+    data, d, ctrl, P = _shipped(name)
+    dt = float(data["gains"]["sample_time"])
+    lv = implemented.at_sample_time(implemented.loop_data(data), dt)
+    assert lv.holds, lv.reason
+    c = data["certificate"]["invariant_set"]["level"]
+    for x0 in _starts(d, P, lv.level, 100, seed=2):
+        r = sim.simulate(d, x0, t_end=t_end, mode="sampled", sample_time=dt, controller=ctrl)
+        assert r.left_region is None and r.status == "completed", x0
+        assert float(np.max(np.linalg.norm(r.s, axis=1))) <= lv.s_max
+        xb = np.hstack([r.x, r.u])
+        assert float(np.max(np.einsum("ij,jk,ik->i", xb, P, xb))) <= c
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, t_end, ladder", [
+    ("chua", 1.0, (1e-3, 4e-3, 1.6e-2, 6.4e-2)),
+    ("pendulum", 3.0, (4e-3, 1.6e-2, 6.4e-2, 0.256))])
+def test_failures_begin_beyond_the_certified_sample_time(name, t_end, ladder):
+    """Monte Carlo above the certified maximum: where the loop first leaves X x U, the
+    certificate must not claim that sample time (the ratio is its conservatism)."""
+    data, d, ctrl, P = _shipped(name)
+    top = data["certificate"]["implemented"]["max_sample_time"]
+    assert top >= float(data["gains"]["sample_time"])
+    starts = _starts(d, P, data["certificate"]["implemented"]["continuous"]["level"], 6, 3)
     first_fail = None
-    for dt in (1e-3, 4e-3, 1.6e-2, 6.4e-2):
-        left = sum(sim.simulate(d, x0, t_end=1.0, mode="sampled", sample_time=dt,
+    for dt in ladder:
+        left = sum(sim.simulate(d, x0, t_end=t_end, mode="sampled", sample_time=dt,
                                 controller=ctrl).left_region is not None for x0 in starts)
         if left:
             first_fail = dt
             break
-    assert first_fail is not None, "no failure up to 64 ms: the ladder is too short"
+    assert first_fail is not None, f"no failure up to {ladder[-1]} s: the ladder is too short"
     assert first_fail > top
+
+def _one_sample(data: dict, name: str, starts: int, seed: int):
+    """Step 3' checked on the true plant: from x_bar_k on a slab inside {V <= vmax^2} and any
+    ||s_k|| <= s_bar, one sample of the generated Python step and the plant under zero-order
+    hold (integrated to 1e-11) obeys (W_k+1 - W_k) / dt <= -qa v^2 + qb v + qc and
+    ||s_k+1|| <= s_bar. Returns the largest ratio of the change of W to its bound."""
+    from scipy.integrate import solve_ivp
+
+    root = ROOT / "generated" / name
+    d = design_mod.load(root / "design.json")
+    ctrl = sim.load_generated_controller(root / "python" / f"{d.name}_ismpc.py")([0.0] * d.n)
+    rp = prove.palm_from_record(data)
+    f = sp.lambdify(rp.symbols, list(rp.f), "math")
+    k = implemented.loop_data(data)
+    dt = float(data["gains"]["sample_time"])
+    b = implemented.sampled_bounds(k, dt)
+    assert not isinstance(b, str), b
+    n, N = rp.n, rp.N
+    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
+    S = np.asarray(data["gains"]["S"], float)
+    lift = np.zeros((N, N - n))
+    lift[n:] = np.linalg.inv(S[:, n:])                   # R2 S_u^-1
+    reach = np.array(implemented._half_widths(P, b.vmax ** 2))
+    rng = np.random.default_rng(seed)
+    worst, done = -np.inf, 0
+    while done < starts:
+        xb = rng.uniform(-reach, reach)
+        v2 = float(xb @ P @ xb)
+        if v2 > b.vmax ** 2:
+            continue
+        dirn = rng.normal(size=N - n)
+        s_k = dirn / np.linalg.norm(dirn) * b.s_bar * rng.uniform(0.0, 1.0) ** 0.5
+        ctrl.init(list(xb[:n]), list(xb[n:]))
+        ctrl.integral = list(-s_k)                       # s = S (xbar - xbar0) - I = s_k
+        assert np.allclose(ctrl.surface(list(xb[:n])), s_k, rtol=0, atol=1e-15)
+        u_new = np.array(ctrl.step(list(xb[:n]), dt))
+        slab = ctrl.region
+        sol = solve_ivp(lambda t, x: f(*x, *u_new), (0.0, dt), xb[:n], method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        x1 = sol.y[:, -1]
+        s1 = np.array(ctrl.surface(list(x1)))
+        z0 = xb - lift @ s_k
+        z1 = np.concatenate([x1, u_new]) - lift @ s1
+        dW = (float(z1 @ P @ z1) - float(z0 @ P @ z0)) / dt
+        r = b.rates[slab]
+        v = v2 ** 0.5
+        bound = -r.qa * v * v + r.qb * v + r.qc
+        assert dW <= bound + 1e-9 * (1.0 + abs(bound)), (slab, xb, s_k, dW, bound)
+        assert float(np.linalg.norm(s1)) <= b.s_bar * (1 + 1e-9)
+        worst = max(worst, dW / abs(bound))
+        done += 1
+    return worst
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_one_sample_obeys_the_sampled_bound(name):
+    data = json.loads((ROOT / "generated" / name / "design.json").read_text())
+    _one_sample(data, name, starts=150, seed=7)
+
+
+def test_sampled_decay_tends_to_at_least_the_continuous_one(chua):
+    """As dt -> 0 the sampled S-procedure (the exact sliding motion, Theorem 2's multipliers)
+    is implied by the paper's bound, so mu_d >= mu; at the spec's dt it is still positive."""
+    k = implemented.loop_data(chua)
+    sd = k.sampled
+    for m, r in zip(sd.models, k.slabs):
+        tiny = implemented.discrete_decay(sd, m, implemented._step(sd, m, 1e-8), 1e-8)
+        assert tiny >= r.mu * (1.0 - 1e-4)
+    dt = float(chua["gains"]["sample_time"])
+    assert min(chua["certificate"]["implemented"]["constants"]["sampled_decay"]) > 0.0
+    assert chua["certificate"]["implemented"]["constants"]["sampled_decay"] == [
+        implemented.discrete_decay(sd, m, implemented._step(sd, m, dt), dt) for m in sd.models]
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_error_lipschitz_bounds_the_jacobian(name):
+    """Le_x, Le_u (the enclosure near a slab) bound ||df/dx - A_i||, ||df/du - B_i|| at points
+    of the certified set's bounding box on the slab."""
+    data = json.loads((ROOT / "generated" / name / "design.json").read_text())
+    rp = prove.palm_from_record(data)
+    jac = sp.lambdify(rp.symbols, [list(r) for r in rp.jacobian], "numpy")
+    k = implemented.loop_data(data)
+    sd = k.sampled
+    reach = np.array(data["certificate"]["implemented"]["constants"]["enclosed_on"])
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-reach, reach, size=(4000, rp.N))
+    n = rp.n
+    hits = 0
+    for m in sd.models:
+        lex, leu = sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, 0.0)
+        on = np.abs(pts @ m.Q + m.f) <= 1.0
+        for xb in pts[on][:100]:
+            J = np.asarray(jac(*xb), float)
+            assert np.linalg.norm(J[:, :n] - m.A) <= lex
+            assert np.linalg.norm(J[:, n:] - m.B) <= leu + 1e-300
+            hits += 1
+    assert hits > 200
