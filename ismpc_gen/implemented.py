@@ -774,6 +774,10 @@ def summary(data: dict) -> list[str]:
     else:
         lines.append(f"  NOT certified at the spec's sample time {dt:g} s: "
                      f"{samp.get('reason') or imp.get('reason', '')}")
+    dec = (imp.get("constants") or {}).get("sampled_decay")
+    if dec:
+        lines.append(f"  decay of V per slab at {dt:g} s: at least {min(dec):.3g}/s (continuous "
+                     f"time: at least {min(imp['constants']['decay']):.3g}/s)")
     top = float(imp.get("max_sample_time") or 0.0)
     if top > 0.0:
         lines.append(f"  largest certified sample time {top:.3g} s ({top / dt:.3g} x the spec's)")

@@ -379,10 +379,13 @@ def _implemented_section(d: Design) -> list[str]:
 
     lines = ["### The implemented loop", "",
              "The loop the generated step closes: the smoothed sign, u integrated by forward "
-             "Euler, the plant input held between samples. Proof: a bound on ||s|| from "
-             "Theorem 1's reaching condition, then a shell of V = xbar^T P xbar around the "
-             "perturbed sliding motion (ismpc_gen/implemented.py); `ismpc-gen certify` "
-             "re-derives it.", ""]
+             "Euler, the plant input held between samples. Proof (ismpc_gen/implemented.py): "
+             "a bound on ||s|| from Theorem 1's reaching condition, then a sampled-data "
+             "Lyapunov argument on V = xbar^T P xbar in which each slab's one-sample linear "
+             "map is exact (matrix exponential of its PALM, the Euler update of u) and only "
+             "the PALM error's change within a sample, the switching term and the motion "
+             "between samples are bounded (interval enclosures on the certified set). "
+             "`ismpc-gen certify` re-derives every number.", ""]
     lines += ["```", *implemented.summary(d.data), "```", ""]
     return lines
 
