@@ -665,6 +665,12 @@ def _half_widths(P: np.ndarray, level: float) -> list[float]:
     return [float(math.sqrt(max(level, 0.0) * Pinv[j, j])) for j in range(P.shape[0])]
 
 
+def _axis_widths(P: np.ndarray, level: float) -> list[float]:
+    """Per axis, the largest |xbar_k| of ``{V <= level}`` with the other coordinates 0 (what
+    ``certificate.invariant_set.max_abs`` gives for the ideal loop)."""
+    return [float(math.sqrt(max(level, 0.0) / P[j, j])) for j in range(P.shape[0])]
+
+
 def _finite(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
@@ -675,6 +681,7 @@ def _level_record(P: np.ndarray, lv: LoopLevel) -> dict:
     return {"sample_time": lv.dt, "holds": ok, "s_max": _finite(lv.s_max),
             "rho": _finite(lv.rho), "level": lv.level,
             "half_widths": _half_widths(P, lv.level) if ok else None,
+            "axis_half_widths": _axis_widths(P, lv.level) if ok else None,
             "ultimate_level": _finite(lv.ultimate) if ok else None,
             "ultimate_half_widths": _half_widths(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
             if ok else None,
@@ -769,8 +776,10 @@ def summary(data: dict) -> list[str]:
     samp, cont = imp.get("sampled") or {}, imp.get("continuous") or {}
     if imp.get("holds"):
         lines.append(f"  certified at the spec's sample time {dt:g} s: starts with "
-                     f"V <= {samp['level']:.6g} ({_axes(names, samp['half_widths'])}) stay in "
-                     f"X x U and enter V <= {samp['ultimate_level']:.3g}")
+                     f"V <= {samp['level']:.6g} stay in X x U and enter "
+                     f"V <= {samp['ultimate_level']:.3g}; along each axis (others 0): "
+                     f"{_axes(names, samp['axis_half_widths'])}; extent (others free): "
+                     f"{_axes(names, samp['half_widths'])}")
     else:
         lines.append(f"  NOT certified at the spec's sample time {dt:g} s: "
                      f"{samp.get('reason') or imp.get('reason', '')}")
