@@ -86,14 +86,16 @@ from .certify import LmiCheck
 #: What the certificate covers, word for word in design.json, report.md and the headers.
 LOOP = ("the generated step: sgn(s) smoothed to s/(||s|| + delta), u by forward Euler, the "
         "plant input held between samples (zero-order hold), exact arithmetic")
-ROUNDING = "single-precision (and double) rounding of the step is not covered"
+ROUNDING = ("rounding is not covered: neither of the step's single- or double-precision "
+            "operations nor of its precomputed constants (M_i = S [A_i B_i; K_i], c_i, S_u^-1)")
 #: Sub-boxes of the grid on which f and its Jacobian are enclosed.
 GRID_BOXES = 4096
 
 
 @dataclass(frozen=True, eq=False)
 class Enclosure:
-    """Upper bounds over the box X x U: ``sup ||f||``, ``sup ||df/dx||_F``, ``sup ||df/du||_F``.
+    """Upper bounds over a box (X x U, or the certified set's bounding box): ``sup ||f||``,
+    ``sup ||df/dx||_F``, ``sup ||df/du||_F`` and ``sup |f_j|``.
 
     Per grid box it keeps the box (``lo``, ``hi``, shape ``(boxes, N)``) and outward float
     bounds of every Jacobian entry (``jlo``, ``jhi``, shape ``(boxes, n, N)``), from which
