@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ismpc_gen import certify, design, simulate, verdict
+from ismpc_gen import certify, design, implemented, simulate, verdict
 
 #: Four plants of different kinds: a hardening spring, a state-dependent input gain, a
 #: one-state tank, and Van der Pol. Measured: each designs in well under a minute.
@@ -50,3 +50,16 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
         assert run.left_region is None, (name, k, run.left_region)
         xbar = np.concatenate([run.final_state, run.final_input])
         assert xbar @ inv.P @ xbar < inv.level
+    # the implemented-loop certificate is re-derived; where it holds at the spec's sample
+    # time, sampled runs from its set (along each state axis) stay in X x U with V <= c
+    assert all(c.ok for c in implemented.checks(d.data))
+    imp = d.data["certificate"]["implemented"]
+    if imp["holds"]:
+        dt = float(d.data["gains"]["sample_time"])
+        for k in range(n):
+            x0 = np.zeros(n)
+            x0[k] = 0.95 * imp["sampled"]["axis_half_widths"][k]
+            run = simulate.simulate(d, x0, t_end=2.0, mode="sampled", sample_time=dt)
+            assert run.left_region is None, (name, k, run.left_region)
+            xb = np.hstack([run.x, run.u])
+            assert float(np.max(np.einsum("ij,jk,ik->i", xb, inv.P, xb))) <= inv.level

@@ -5,7 +5,10 @@ goes through bounds and the design search exactly as ``ismpc-gen design NAME`` r
 record per plant:
 
 ``{name, designed, form, eps_method, bounds_s, design_s, attempts, slabs,
-certified_half_widths, eps_margin, reason}``
+certified_half_widths, eps_margin, implemented, reason}``
+
+``implemented`` is, for a designed plant, the implemented-loop certificate at the spec's sample
+time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, level}``.
 
 ``designed`` is true only for a certified ISMPC in the paper's form (S = R2^T P) on certified
 eps; ``reason`` says why not otherwise. ``ismpc-gen bench --only corpus --json`` prints the
@@ -29,7 +32,8 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
 
     rec: dict = {"name": name, "designed": False, "form": None, "eps_method": None,
                  "bounds_s": None, "design_s": None, "attempts": 0, "slabs": None,
-                 "certified_half_widths": None, "eps_margin": None, "reason": ""}
+                 "certified_half_widths": None, "eps_margin": None, "implemented": None,
+                 "reason": ""}
     spec = load_spec(name)
     t0 = time.perf_counter()
     try:
@@ -60,9 +64,22 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
                                         zip(names, syn.invariant_set.max_abs)}
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok
+    rec["implemented"] = _implemented(syn)
     if not ok:
         rec["reason"] = f"designed, but form {syn.theorem2.form!r}, eps {syn.bounds.mode}"
     return rec
+
+
+def _implemented(syn) -> dict | None:
+    """The implemented-loop certificate of a synthesis, as the design record would hold it."""
+    from ..design import from_synthesis
+
+    imp = (from_synthesis(syn).data.get("certificate") or {}).get("implemented")
+    if not imp:
+        return None
+    return {"holds": bool(imp.get("holds")), "sample_time": syn.bounds.palm.spec.design.sample_time,
+            "max_sample_time": float(imp.get("max_sample_time") or 0.0),
+            "level": float((imp.get("sampled") or {}).get("level") or 0.0)}
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:
@@ -99,14 +116,19 @@ def short_reason(reason: str) -> str:
 def table(records: list[dict]) -> str:
     """A Markdown table of the records (for bench.md and the README)."""
     lines = ["| plant | designed | slabs | bounds s | design s | attempts | eps margin k | "
-             "certified half-widths | reason |", "|---|---|---|---|---|---|---|---|---|"]
+             "certified half-widths | implemented loop at the spec's dt | reason |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
+        imp = r.get("implemented")
+        loop = "-" if not imp else (
+            f"{'yes' if imp['holds'] else 'no'} (dt {imp['sample_time']:g} s, max "
+            f"{imp['max_sample_time']:.3g} s)")
         hw = ", ".join(f"{k} {v:.3g}" for k, v in (r["certified_half_widths"] or {}).items())
         k = "-" if r["eps_margin"] is None else f"{r['eps_margin']:.3g}"
         reason = short_reason(r["reason"]).replace("||", "‖").replace("|", "/")
         lines.append(f"| {r['name']} | {'yes' if r['designed'] else 'no'} | "
                      f"{r['slabs'] or '-'} | {r['bounds_s']} | {r['design_s'] or '-'} | "
-                     f"{r['attempts']} | {k} | {hw or '-'} | {reason} |")
+                     f"{r['attempts']} | {k} | {hw or '-'} | {loop} | {reason} |")
     n = sum(r["designed"] for r in records)
     lines.append("")
     lines.append(f"{n} of {len(records)} designed as certified ISMPC (paper form, certified "
