@@ -881,7 +881,9 @@ def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
         level = float(np.min(reach ** 2 / np.diag(Pinv))) * (1.0 - 1e-9)
         ichecks = certify.check_blocks(
             certify.invariant_blocks(h, palm.lower, palm.upper, P, level), o.margin)
-        max_abs = tuple(float(np.sqrt(level / P[k, k])) for k in range(ctx.N))
+        # a candidate whose P is not positive definite has no set (its checks fail): 0, not NaN
+        max_abs = tuple(float(np.sqrt(level / P[k, k])) if level > 0.0 and P[k, k] > 0.0
+                        else 0.0 for k in range(ctx.N))
         inv = InvariantSet(P=P, level=level, max_abs=max_abs, checks=ichecks)
     Sx = S[:, :n] @ ctx.E
     nS = float(np.linalg.norm(Sx, 2)) if Sx.size else 0.0
