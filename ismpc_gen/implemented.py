@@ -271,7 +271,7 @@ class LoopData:
     Sx_norm: float
     e_norm: float            # ||P^1/2 R2 S_u^-1||
     r1_norm: float           # ||P^1/2 R1||
-    sampled: "_Sampled | None" = None    # the matrices of the sampled-data argument (dt > 0)
+    sampled: _Sampled | None = None      # the matrices of the sampled-data argument (dt > 0)
 
     @property
     def mu(self) -> tuple[float, ...]:

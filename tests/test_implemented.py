@@ -197,7 +197,7 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
         assert np.allclose(ctrl.surface(list(xb[:n])), s_k, rtol=0, atol=1e-15)
         u_new = np.array(ctrl.step(list(xb[:n]), dt))
         slab = ctrl.region
-        sol = solve_ivp(lambda t, x: f(*x, *u_new), (0.0, dt), xb[:n], method="DOP853",
+        sol = solve_ivp(lambda t, x, u=u_new: f(*x, *u), (0.0, dt), xb[:n], method="DOP853",
                         rtol=1e-12, atol=1e-12)
         x1 = sol.y[:, -1]
         s1 = np.array(ctrl.surface(list(x1)))
