@@ -106,11 +106,11 @@ class Enclosure:
     L_x: float
     L_u: float
     boxes: int
-    f_abs: np.ndarray | None = None      # per row of f, sup |f_j|
-    lo: np.ndarray | None = None
-    hi: np.ndarray | None = None
-    jlo: np.ndarray | None = None
-    jhi: np.ndarray | None = None
+    f_abs: np.ndarray        # per row of f, sup |f_j|
+    lo: np.ndarray
+    hi: np.ndarray
+    jlo: np.ndarray
+    jhi: np.ndarray
 
     def error_lipschitz(self, n: int, A: np.ndarray, B: np.ndarray, Q: np.ndarray, f: float,
                         pad: float) -> tuple[float, float]:
@@ -271,7 +271,7 @@ class LoopData:
     Sx_norm: float
     e_norm: float            # ||P^1/2 R2 S_u^-1||
     r1_norm: float           # ||P^1/2 R1||
-    sampled: _Sampled | None = None      # the matrices of the sampled-data argument (dt > 0)
+    sampled: _Sampled        # the matrices of the sampled-data argument (dt > 0)
 
     @property
     def mu(self) -> tuple[float, ...]:
@@ -326,25 +326,6 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
     R1 = np.eye(N)[:, :n]
     R2 = np.eye(N)[:, n:]
     Pi = R1 - R2 @ Su_inv @ Sx
-    rates = []
-    for i, s in enumerate(slabs):
-        A = np.asarray(s["A"], float).reshape(n, n)
-        B = np.asarray(s["B"], float).reshape(n, N - n)
-        C = np.asarray(s["C"], float).reshape(n)
-        K = np.asarray(s["K"], float).reshape(N - n, N)
-        D = np.asarray(s["D"], float).reshape(N - n)
-        Abar = np.hstack([A, B])
-        Acl = R1 @ Abar + R2 @ K
-        Cbar = np.concatenate([C, D])
-        ef, eg = (float(v) for v in t2["eps"][i])
-        eg = 0.0 if s["contains_origin"] else eg
-        rates.append(SlabRates(
-            mu=float(mu_of[i]),
-            G=_norm(Su_inv.T @ S @ Acl @ Pih), g=float(np.linalg.norm(Su_inv.T @ S @ Cbar)),
-            f1=_norm(Abar @ Pih) + ef * p_inv, f0=float(np.linalg.norm(C)) + eg,
-            k1=_norm(K @ Pih), k0=float(np.linalg.norm(D)),
-            p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * ef * p_inv,
-            p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * eg))
     models = tuple(_SlabModel(
         A=np.asarray(s["A"], float).reshape(n, n), B=np.asarray(s["B"], float).reshape(n, N - n),
         C=np.asarray(s["C"], float).reshape(n), K=np.asarray(s["K"], float).reshape(N - n, N),
@@ -354,6 +335,18 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
         eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
                                                                      t2["eta"][i]))
         for i, s in enumerate(slabs))
+    rates = []
+    for i, m in enumerate(models):
+        Abar = np.hstack([m.A, m.B])
+        Acl = R1 @ Abar + R2 @ m.K
+        Cbar = np.concatenate([m.C, m.D])
+        rates.append(SlabRates(
+            mu=float(mu_of[i]),
+            G=_norm(Su_inv.T @ S @ Acl @ Pih), g=float(np.linalg.norm(Su_inv.T @ S @ Cbar)),
+            f1=_norm(Abar @ Pih) + m.ef * p_inv, f0=float(np.linalg.norm(m.C)) + m.eg,
+            k1=_norm(m.K @ Pih), k0=float(np.linalg.norm(m.D)),
+            p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * m.ef * p_inv,
+            p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * m.eg))
     sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
                        R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
     return LoopData(
@@ -434,13 +427,24 @@ def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
     ``dt = 0`` uses the continuous-time argument (step 3); ``dt > 0`` the sampled-data one
     (step 3'), which keeps the one-sample linear map of every slab exact.
     """
+    if dt == 0.0:
+        why = _unusable(k)
+        return _fail(dt, why) if why else _continuous_level(k, dt)
+    return _sampled_level(dt, _sampled(k, dt))
+
+
+def _unusable(k: LoopData) -> str:
+    """Why no implemented-loop argument applies at all ('' when one may)."""
     if min(k.mu) <= 0.0:
-        return _fail(dt, "Theorem 2 has no decrease margin on some slab")
+        return "Theorem 2 has no decrease margin on some slab"
     if k.gamma <= 0.0 or k.delta <= 0.0:
-        return _fail(dt, "gamma and delta must be positive")
-    if dt == 0.0 or k.sampled is None:
-        return _continuous_level(k, dt)
-    return _sampled_level(k, dt)
+        return "gamma and delta must be positive"
+    return ""
+
+
+def _sampled(k: LoopData, dt: float) -> SampledBounds | str:
+    """:func:`sampled_bounds` after the checks every argument needs."""
+    return _unusable(k) or sampled_bounds(k, dt)
 
 
 def _zoh(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -602,9 +606,8 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
     return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates))
 
 
-def _sampled_level(k: LoopData, dt: float) -> LoopLevel:
-    """The sampled-data argument (module docstring, step 3')."""
-    b = sampled_bounds(k, dt)
+def _sampled_level(dt: float, b: SampledBounds | str) -> LoopLevel:
+    """The sampled-data argument's level (module docstring, step 3') from its numbers."""
     if isinstance(b, str):
         return _fail(dt, b)
     ultimate = max(r.edge for r in b.rates) ** 2
@@ -699,7 +702,8 @@ def certificate(data: dict) -> dict:
                 "reason": f"cannot be derived from the record: {exc}"}
     dt = float(data["gains"]["sample_time"])
     cont = at_sample_time(k, 0.0)
-    samp = at_sample_time(k, dt)
+    nums = _sampled(k, dt)
+    samp = _sampled_level(dt, nums)
     return {
         "loop": LOOP, "rounding": ROUNDING, "holds": samp.holds,
         "reason": samp.reason,
@@ -708,16 +712,12 @@ def certificate(data: dict) -> dict:
         "sampled": _level_record(k.P, samp),
         "max_sample_time": max_sample_time(k, dt),
         "argument": "sampled-data (step 3'): each slab's one-sample linear map exact",
-        "constants": {"a_max": k.a_max, "decay": list(k.mu), "sampled_decay": _sampled_decay(
-                          k, dt), "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
+        "constants": {"a_max": k.a_max, "decay": list(k.mu),
+                      "sampled_decay": None if isinstance(nums, str) else [
+                          r.mu_d for r in nums.rates],
+                      "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
                       "enclosed_on": _half_widths(k.P, k.c)},
     }
-
-
-def _sampled_decay(k: LoopData, dt: float) -> list[float] | None:
-    """Per slab, ``mu_d`` at ``dt`` (None when the sampled argument stops before it)."""
-    b = sampled_bounds(k, dt) if k.sampled is not None and min(k.mu) > 0.0 else None
-    return None if b is None or isinstance(b, str) else [r.mu_d for r in b.rates]
 
 
 def _rel(a: float, b: float) -> float:
