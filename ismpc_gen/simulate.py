@@ -746,10 +746,17 @@ def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None
         lam = np.linalg.eigvals(G)
         rho = float(np.max(np.abs(1.0 + dt * lam)))
         if rho > 1.0:
+            # |1 + dt lam| < 1 iff dt < -2 Re(lam) / |lam|^2, possible only when Re(lam) < 0
+            if np.all(lam.real < 0.0):
+                hint = (f"consider sample_time < "
+                        f"{float(np.min(-2.0 * lam.real / np.abs(lam) ** 2)):.3g} s")
+            else:
+                hint = (f"G_{sl.index} has an eigenvalue with Re >= 0, so no sample time makes "
+                        "this factor contract: the input loop alone is not stable and only the "
+                        "feedback through x can stabilise the sampled loop")
             out.append(f"sample_time {dt:.3g} s: the sampled input loop of slab {sl.index} is "
                        f"unstable (max |1 + dt eig(G_{sl.index})| = {rho:.3g} > 1, "
-                       f"dt*|G| = {dt * float(np.max(np.abs(lam))):.3g}); consider "
-                       f"sample_time < {2.0 / float(np.max(np.abs(lam))):.3g} s")
+                       f"dt*|G| = {dt * float(np.max(np.abs(lam))):.3g}); {hint}")
         if max_norm_xbar is not None:
             k = (design.gamma + sl.alpha + sl.upsilon_coeff * max_norm_xbar) / design.delta
             if dt * k > 2.0:
