@@ -278,7 +278,7 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
     from .bounds import bounds_from_file, compute_bounds, scale_warnings
     from .model import build_palm
     from .options import REGION_SEARCH
-    from .synthesis import synthesize
+    from .region import synthesize_with_fallback
 
     sp = spec if isinstance(spec, Spec) else load_spec(spec)
     sp = with_options(sp, options)
@@ -299,7 +299,7 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
         notes = [f"bounds: {bounds.reused} of {bounds.tasks} tasks from the cache, "
                  f"{bounds.computed} computed"]
     notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]
-    syn = synthesize(bounds, progress=progress)
+    syn = synthesize_with_fallback(bounds, progress=progress)
     return Design(design_mod.from_synthesis(syn), spec=sp, synthesis=syn, notes=tuple(notes))
 
 

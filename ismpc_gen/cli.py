@@ -114,7 +114,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     eps too large to use."""
     from . import design as design_mod
     from .bounds import bounds_from_file, compute_bounds, scale_warnings
-    from .synthesis import synthesize
+    from .region import synthesize_with_fallback
 
     palm = _palm(spec_src, refine, budget)
     if region_search or palm.spec.design.region == opt_table.REGION_SEARCH:
@@ -135,7 +135,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
         notes = [_bounds_note(bounds)] if bounds.reused else []
     for w in scale_warnings(bounds):
         _err(f"warning: eps too large: {w}")
-    syn = synthesize(bounds, progress=progress)
+    syn = synthesize_with_fallback(bounds, progress=progress)
     return design_mod.from_synthesis(syn), syn, notes
 
 
@@ -335,6 +335,11 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
                        "-" if r.half_widths is None else
                        ", ".join(f"{v:.3g}" for v in r.half_widths), f"{r.seconds:.1f}"]
                       for r in syn.region_rows])
+        if syn.region_rows[0].scale == 1.0 and syn.region_rows[0].result != "designed":
+            con.print(f"[bold]warning: the spec's box: {syn.region_rows[0].result}; the "
+                      "design below covers only the box "
+                      f"scaled by {syn.region_scale:.4g}[/] (region fallback; "
+                      "`region = \"given\"` refuses instead)")
         con.print(f"region: the spec's box scaled by {syn.region_scale:.4g}: "
                   + ", ".join(f"{v} in [{a:.4g}, {b:.4g}]" for v, a, b in
                               zip(design.states + design.inputs,

@@ -393,7 +393,8 @@ def from_synthesis(syn) -> Design:
                          "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
                          "eps": [list(e) for e in syn.theorem2.eps],
                          "max_eig": _checks(syn.theorem2.checks)},
-            "verdict": verdict_mod.at_design(bounds.mode).record(),
+            "verdict": verdict_mod.at_design(bounds.mode, syn.region_scale
+                                             if syn.region_rows else None).record(),
             "invariant_set": None if inv is None else {
                 "P": inv.P, "level": inv.level, "max_abs": list(inv.max_abs),
                 "max_eig": _checks(inv.checks)},
@@ -405,7 +406,7 @@ def from_synthesis(syn) -> Design:
             "attempts": [a.record() for a in syn.attempt_rows] if syn.attempt_rows
             else list(syn.attempts),
             "region_search": None if not syn.region_rows else {
-                "rule": "uniform", "scale": syn.region_scale,
+                "rule": "uniform", "trigger": str(opts.region), "scale": syn.region_scale,
                 "probes": [r.record() for r in syn.region_rows]},
             "search": None if not syn.attempt_rows else {
                 "lemma1": syn.lemma1_label, "eps": syn.eps_label, "eps_scale": syn.eps_scale},

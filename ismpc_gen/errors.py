@@ -72,17 +72,20 @@ class InfeasibleError(IsmpcError):
     ``table`` is a list of ``(label, slab, max_eig)`` rows for the per-LMI report;
     ``attempts`` the design search's lines; ``fastest`` the largest closed-loop eigenvalue
     modulus of the gains when Lemma 1 held and Theorem 2 failed (the synthesis stage sets it
-    to couple the two; None otherwise).
+    to couple the two; None otherwise); ``eps_margin`` the design search's closest miss: the
+    largest k in [0, 1] with Theorem 2 feasible at k times its eps (None when not measured).
     """
 
     exit_code = 3
 
     def __init__(self, message: str, *, table=None, field: str | None = None,
-                 hint: str | None = None, attempts=None, fastest: float | None = None):
+                 hint: str | None = None, attempts=None, fastest: float | None = None,
+                 eps_margin: float | None = None):
         super().__init__(message, field=field, hint=hint)
         self.table = list(table or [])
         self.attempts = list(attempts or [])
         self.fastest: float | None = fastest
+        self.eps_margin: float | None = eps_margin
 
 
 class ToolchainError(IsmpcError):

@@ -35,7 +35,7 @@ MAX_COUNT = 10
 # Named values of the choice options (each is also in its option's ``choices`` below).
 CERTIFIED, SAMPLED, EXPLICIT = "certified", "sampled", "explicit"      # bounds modes
 PAPER_FORM, EXACT_FORM = "paper", "exact"                              # sliding_form
-REGION_GIVEN, REGION_SEARCH = "given", "search"                        # region
+REGION_GIVEN, REGION_SEARCH, REGION_FALLBACK = "given", "search", "fallback"   # region
 SPLIT_SEARCH, SPLIT_TRADEOFF, SPLIT_PAPER = "search", "tradeoff", "paper"   # eps_split
 ROWS_AUTO, ROWS_ALL = "auto", "all"                                    # uncertain_rows
 COUPLING_AUTO, COUPLING_NONE = "auto", "none"                          # coupling
@@ -107,8 +107,10 @@ OPTIONS: tuple[Option, ...] = (
            check="unit"),
     Option("budget", 0.0, "number", "seconds the search may go on to enlarge the set",
            check="nonnegative"),
-    Option("region", REGION_GIVEN, "choice", "the spec's box, or search its largest scaling",
-           choices=(REGION_GIVEN, REGION_SEARCH)),
+    Option("region", REGION_FALLBACK, "choice",
+           "the spec's box; 'fallback': a scaled box when the spec's has no design "
+           "(README, 'Region fallback'); 'search': the largest scaling",
+           choices=(REGION_FALLBACK, REGION_GIVEN, REGION_SEARCH)),
     Option("region_objective", "", "variable", "region search: maximise the set along it"),
     Option("sliding_decay", None, "number",
            "Theorem 2 with a sliding-motion decay a (Lambda_i + 2 a P): the margin the "

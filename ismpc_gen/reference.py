@@ -71,6 +71,15 @@ def dot(a, b) -> float:
     return acc
 
 
+def _sum(a) -> float:
+    """``sum_k a_k`` left to right (not numpy's pairwise sum, not Python 3.12's compensated
+    ``sum``): the same bits on every machine and version."""
+    acc = 0.0
+    for v in np.asarray(a, dtype=float).reshape(-1).tolist():
+        acc += v
+    return acc
+
+
 def matvec(A, x) -> np.ndarray:
     """``A x`` with every row summed left to right (see :func:`dot`)."""
     xs = np.asarray(x, dtype=float).tolist()
@@ -470,11 +479,11 @@ class Rounding:
         g = num / den
         sw = np.abs(matvec(c.Su_inv, s))
         aK, aM = np.abs(c.K[i]), np.abs(c.M[i])
-        rate = (aK @ ax + np.abs(c.D[i]) + g * sw + g * (np.abs(c.Su_inv) @ s_scale)
-                + sw * (g * float(np.sum(s_scale)) + c.upsilon_coeff[i] * float(np.sum(eu)))
-                / den + aK[:, n:] @ eu)
+        rate = (matvec(aK, ax) + np.abs(c.D[i]) + g * sw + g * matvec(np.abs(c.Su_inv), s_scale)
+                + sw * (g * _sum(s_scale) + c.upsilon_coeff[i] * _sum(eu))
+                / den + matvec(aK[:, n:], eu))
         u_scale = eu + ax[n:] + abs(dt) * rate
-        i_err = ei + ai + abs(dt) * (aM @ ax + np.abs(c.c[i]) + aM[:, n:] @ eu)
+        i_err = ei + ai + abs(dt) * (matvec(aM, ax) + np.abs(c.c[i]) + matvec(aM[:, n:], eu))
         return Rounding(u_scale.copy(), i_err, np.asarray(s_scale), u_scale)
 
 
@@ -485,7 +494,7 @@ def surface_scale(c: Constants, xbar, xbar0, integral, rounding: Rounding) -> np
     aS = np.abs(c.S)
     ax, ax0 = np.abs(np.asarray(xbar, dtype=float)), np.abs(np.asarray(xbar0, dtype=float))
     with np.errstate(all="ignore"):
-        return (aS @ (ax + ax0) + np.abs(integral) + aS[:, c.n:] @ rounding.u_err
+        return (matvec(aS, ax + ax0) + np.abs(integral) + matvec(aS[:, c.n:], rounding.u_err)
                 + rounding.integral_err)
 
 
@@ -498,7 +507,7 @@ def margin_scale(c: Constants, xbar, u_err) -> float:
         return 0.0
     ax = np.abs(np.asarray(xbar, dtype=float))
     aP = np.abs(c.P)
-    v = float(ax @ (aP @ ax)) + 2.0 * float(np.abs(c.P @ xbar)[c.n:] @ np.asarray(u_err))
+    v = dot(ax, matvec(aP, ax)) + 2.0 * dot(np.abs(matvec(c.P, xbar))[c.n:], u_err)
     return v / c.level
 
 

@@ -9,10 +9,25 @@ s = 1 first, then bisects (s = 1/2, then halving the bracket) until the bracket 
 or ``probes`` probes are spent. Monotonicity in s is not proved (a smaller box has smaller
 errors but other slabs), so the result is the largest *probed* s that designs; every probe is
 one row. Deterministic for a given spec.
+
+The region **fallback** (``region = "fallback"``, the default) runs only when the spec's own box
+has no certified design. The closest miss there tolerates a fraction k of its eps; the PALM
+errors shrink with the box (quadratically bounded nonlinearities: eps_f and eps_g scale with s),
+so the fallback probes the box scaled by s0 = 2^ceil(log2 k), clamped to
+[:data:`FALLBACK_FLOOR`, 1/2], then s0 / 2 when s0 fails (never below the floor). Measured on
+the corpus: every plant whose closest miss was k designed at or near 2^ceil(log2 k), and a
+search that re-probes s = 1 and bisects spent its time on failing probes. Below the floor the
+certified set is a linearisation-sized neighbourhood of the origin, so the fallback does not go
+there on its own (a smaller box in the spec, or ``region = "search"``, does). A designed scale
+is then doubled, up to 1/2, while the last design holds at :data:`GROW_MARGIN` times its eps
+or, with ``design.budget`` > 0, while time is left; of the designed probes, the one whose
+certified set has the largest volume along the states is kept.
+Deterministic for a given spec; every probe, the spec's box first, is one row.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -20,6 +35,11 @@ from .errors import InfeasibleError
 from .progress import SILENT, Progress
 
 RULE = "uniform"
+#: The smallest scale the fallback probes on its own (1/16 of every half-width).
+FALLBACK_FLOOR = 1.0 / 16.0
+#: A fallback design whose Theorem 2 holds at this many times its eps is tried at twice the
+#: scale (the errors grow at least linearly with the box), up to 1/2 (1 failed already).
+GROW_MARGIN = 2.0
 
 
 @dataclass(frozen=True)
@@ -125,3 +145,106 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
                                                    if d[1].invariant_set else -1.0, d[0]))
     return replace(best, region_rows=tuple(rows), region_scale=scale), tuple(rows)
 
+
+def fallback_scales(k: float | None) -> tuple[float, ...]:
+    """The scales the fallback probes, in order, for a closest miss with eps margin ``k``.
+
+    ``2^ceil(log2 k)`` clamped to [FALLBACK_FLOOR, 1/2], then half of it if that is not below
+    the floor; nothing when k is unknown, zero, or below FALLBACK_FLOOR / 4 (the box would have
+    to shrink far below the floor).
+    """
+    if k is None or not k > FALLBACK_FLOOR / 4.0 or not k < 1.0:
+        return ()
+    s0 = min(0.5, max(FALLBACK_FLOOR, 2.0 ** math.ceil(math.log2(k))))
+    return (s0,) if s0 / 2.0 < FALLBACK_FLOOR else (s0, s0 / 2.0)
+
+
+def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress = SILENT):
+    """A design on a uniformly scaled box after the spec's box had none (``exc``).
+
+    Parameters
+    ----------
+    spec : the spec whose box failed.
+    exc : the design search's InfeasibleError on that box (its ``eps_margin`` sets the scales).
+    seconds : time of the failed search (the first row).
+
+    Returns
+    -------
+    Synthesis
+        The design at the scale that designed, with ``region_rows`` (the spec's box first) and
+        ``region_scale``.
+
+    Raises
+    ------
+    InfeasibleError
+        ``exc`` itself, its hint extended with what the fallback probed, when no scale designs.
+    """
+    k = exc.eps_margin
+    first = Probe(1.0, "no certified design (closest miss tolerates "
+                       f"{100 * (k or 0.0):.3g}% of its eps)", None, None, seconds)
+    rows = [first]
+    scales = fallback_scales(k)
+    budget = float(getattr(spec.design, "budget", 0.0) or 0.0)
+    t_start = time.perf_counter()
+    best = None
+    designed: list = []
+    for s in scales:
+        progress.log(f"region fallback: the spec's box has no design; probing scale {s:.4g}")
+        syn, row = _probe(spec, s, progress)
+        rows.append(row)
+        progress.log("region fallback: " + row.line())
+        if syn is not None:
+            best = (s, syn)
+            designed.append(best)
+            break
+    while best is not None and best[0] < 0.5 and (
+            (best[1].eps_scale or 0.0) >= GROW_MARGIN
+            or budget > 0 and time.perf_counter() - t_start < budget):
+        s = 2.0 * best[0]
+        progress.log(f"region fallback: probing scale {s:.4g} (the design at "
+                     f"{best[0]:.4g} has eps margin {best[1].eps_scale or 0.0:.3g})")
+        syn, row = _probe(spec, s, progress)
+        rows.append(row)
+        progress.log("region fallback: " + row.line())
+        if syn is None:
+            break
+        best = (s, syn)
+        designed.append(best)
+    if best is None:
+        why = ("; the region fallback probed the box scaled by "
+               + ", ".join(f"{r.scale:g}" for r in rows[1:]) + ": no design"
+               if scales else
+               f"; the region fallback did not probe: the closest miss tolerates "
+               f"{100 * (k or 0.0):.3g}% of its eps, so the box would have to shrink below "
+               f"{FALLBACK_FLOOR:g} of its size (write a smaller box, or region = \"search\")")
+        raise InfeasibleError(exc.message, table=exc.table, hint=(exc.hint or "") + why,
+                              attempts=exc.attempts + [r.line() for r in rows[1:]],
+                              fastest=exc.fastest, eps_margin=k)
+    # the largest box does not always give the largest set: keep the designed probe whose
+    # certified set has the largest volume along the states (ties: the larger scale)
+    s, syn = max(designed, key=lambda d: (_log_volume(d[1]), d[0]))
+    return replace(syn, region_rows=tuple(rows), region_scale=s)
+
+
+def _log_volume(syn) -> float:
+    """Sum over the states of log(certified half-width); -inf without a certified set."""
+    if syn.invariant_set is None:
+        return -math.inf
+    n = len(syn.bounds.palm.spec.states)
+    return float(sum(math.log(max(a, 1e-300)) for a in syn.invariant_set.max_abs[:n]))
+
+
+def synthesize_with_fallback(bounds, *, progress: Progress = SILENT):
+    """:func:`ismpc_gen.synthesis.synthesize`, then, when it finds no design on the spec's box
+    and ``design.region`` is "fallback" with certified bounds, :func:`fallback`."""
+    from .options import CERTIFIED, REGION_FALLBACK
+    from .synthesis import synthesize
+
+    t0 = time.perf_counter()
+    try:
+        return synthesize(bounds, progress=progress)
+    except InfeasibleError as exc:
+        spec = bounds.palm.spec
+        if spec.design.region != REGION_FALLBACK or bounds.mode != CERTIFIED:
+            raise
+        return fallback(spec, exc, seconds=time.perf_counter() - t0, progress=progress)

@@ -202,6 +202,7 @@ def _spec_section(d: Design) -> list[str]:
     lines += ["Region X x U:", ""]
     lines += _table(["variable", "lower", "upper"],
                     [[v, fnum(lo), fnum(hi)] for v, lo, hi in zip(names, d.lower, d.upper)])
+    lines += _region_probes(d)
     theta = " + ".join(f"{fnum(t)} {v}" for t, v in zip(d.theta, names) if t != 0) or "0"
     lines += [f"Partition: {len(d.slabs)} slabs on theta^T xbar = {theta}, breakpoints "
               f"{fmat(d.breakpoints)}.", ""]
@@ -209,6 +210,26 @@ def _spec_section(d: Design) -> list[str]:
     if opts:
         lines += ["Design options: " + ", ".join(f"{k} = {json.dumps(opts[k], sort_keys=True)}"
                                                  for k in sorted(opts)) + ".", ""]
+    return lines
+
+
+def _region_probes(d: Design) -> list[str]:
+    """The region search's or fallback's probes, when the region is not the spec's box."""
+    from .design import lookup_or
+
+    rs = lookup_or(d.data, "provenance.region_search")
+    if not rs:
+        return []
+    how = ("the region fallback: the spec's own box has no certified design"
+           if rs.get("trigger") == "fallback" else "the region search")
+    lines = [f"**This region is the spec's box scaled by {fnum(rs['scale'])} about the origin** "
+             f"({how}; README, \"Region search\"). Every certificate below covers this region, "
+             "not the spec's box. Probes:", ""]
+    lines += _table(["scale", "result", "slabs", "certified half-widths"],
+                    [[fnum(p["scale"]), str(p["result"]), str(p.get("slabs") or "-"),
+                      "-" if p.get("half_widths") is None else
+                      ", ".join(fnum(v, 3) for v in p["half_widths"])]
+                     for p in rs.get("probes", [])])
     return lines
 
 

@@ -1454,7 +1454,7 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
            f"Lemma 1: {_l1_label(best.o)})")
     hint = (f"Binding: slab {j}, where {dom} dominates the error bound. Next steps, most "
             "promising first: " + "; ".join(f"({n + 1}) {t}" for n, (_, t) in enumerate(tips)))
-    return InfeasibleError(msg, table=table, hint=hint, attempts=attempts)
+    return InfeasibleError(msg, table=table, hint=hint, attempts=attempts, eps_margin=k)
 
 
 

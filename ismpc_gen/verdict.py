@@ -85,9 +85,28 @@ def attained_ratio(data: dict) -> float | None:
         return None
 
 
+def region_note(scale: float | None) -> str:
+    """What region a verdict covers when it is not the spec's own box ("" when it is)."""
+    if scale is None or not scale < 1.0:
+        return ""
+    return (f"; on the region in design.json, the spec's box scaled by {scale:g} about the "
+            "origin (region search or fallback), not on the spec's own box")
+
+
+def _scale(data: dict) -> float | None:
+    rs = lookup_or(data, "provenance.region_search")
+    return None if not rs else rs.get("scale")
+
+
 def decide(data: dict, checks, proof=None) -> Verdict:
     """The verdict of a design tree from ``certify.check_tree`` rows and, optionally, the
     ``certify.prove`` rows (None: the interval proof was skipped, and the reason says so)."""
+    v = _decide(data, checks, proof)
+    note = region_note(_scale(data))
+    return Verdict(v.value, v.reason + note, v.attained_ratio, v.proved) if note else v
+
+
+def _decide(data: dict, checks, proof=None) -> Verdict:
     bad = [c for c in checks if not c.ok]
     mode = str(lookup_or(data, "bounds.mode"))
     ratio = attained_ratio(data)
@@ -131,11 +150,12 @@ def decide(data: dict, checks, proof=None) -> Verdict:
                           "system.dynamics by interval arithmetic", ratio, True)
 
 
-def at_design(mode: str) -> Verdict:
-    """The verdict the design stage records (its own bounds proved certified eps)."""
+def at_design(mode: str, scale: float | None = None) -> Verdict:
+    """The verdict the design stage records (its own bounds proved certified eps); ``scale``
+    is the region search's or fallback's scale of the spec's box (None: the spec's box)."""
     if mode == CERTIFIED:
         return Verdict(PLANT, "every LMI holds on eps proved by interval branch and bound "
                               "(bounds stage); `ismpc-gen certify` proves them again from "
-                              "system.dynamics")
+                              "system.dynamics" + region_note(scale))
     return Verdict(GIVEN_EPS, f"the LMIs hold for {mode} eps, which are not bounds proved "
-                              "from the dynamics")
+                              "from the dynamics" + region_note(scale))

@@ -55,3 +55,73 @@ def test_region_search_finds_a_smaller_box_certified_for_the_plant():
     assert [p["scale"] for p in rec["probes"]] == [p.scale for p in probes]
     v = verdict.decide(d.data, certify.check_tree(d.data), certify.prove(d.data))
     assert v.value == verdict.PLANT, v.reason
+
+
+# ----------------------------------------------------------------------------- the fallback
+
+@pytest.mark.parametrize("k, scales", [
+    (0.6, (0.5, 0.25)),          # 2^ceil(log2 k) = 1 is clamped to 1/2 (1 already failed)
+    (0.203, (0.25, 0.125)),
+    (0.098, (0.125, 0.0625)),
+    (0.027, (0.0625,)),          # clamped up to the floor; half of it would be below
+    (0.01, ()),                  # below floor / 4: the box would have to shrink too far
+    (0.0, ()),
+    (None, ()),
+    (1.0, ()),                   # k = 1 is not a closest miss
+])
+def test_fallback_scales_follow_the_closest_miss(k, scales):
+    assert region.fallback_scales(k) == scales
+    assert all(region.FALLBACK_FLOOR <= s <= 0.5 for s in scales)
+
+
+def _fallback_spec(**design):
+    text = OFF_THETA.replace('region = "search"\n', "".join(
+        f"{k} = {v!r}\n".replace("'", '"') for k, v in design.items()))
+    return spec.parse_spec(text, origin="test")
+
+
+@pytest.mark.slow
+def test_fallback_designs_on_a_scaled_box_and_says_so():
+    from ismpc_gen import bounds, model, report
+    from ismpc_gen.errors import InfeasibleError
+    from ismpc_gen.synthesis import synthesize
+
+    sp = _fallback_spec()
+    assert sp.design.region == "fallback"                     # the default
+    b = bounds.compute_bounds(model.build_palm(sp), workers=1)
+    with pytest.raises(InfeasibleError) as exc:               # the spec's own box: no design
+        synthesize(b)
+    syn = region.synthesize_with_fallback(b)
+    s = syn.region_scale
+    # a scale the rule probes first, or one of its doublings (the growth), never above 1/2
+    firsts = region.fallback_scales(exc.value.eps_margin)
+    assert firsts and s <= 0.5 and any(s == t * 2 ** j for t in firsts for j in range(5))
+    rows = syn.region_rows
+    assert rows[0].scale == 1.0 and rows[0].result.startswith("no certified design")
+    assert [r.scale for r in rows if r.result == "designed"] and s < 1.0
+    np.testing.assert_allclose(syn.bounds.palm.lower, s * np.asarray(sp.lower))
+    np.testing.assert_allclose(syn.bounds.palm.upper, s * np.asarray(sp.upper))
+    d = design.from_synthesis(syn)
+    rec = d.data["provenance"]["region_search"]
+    assert rec["trigger"] == "fallback" and rec["scale"] == s
+    np.testing.assert_allclose(d.data["region"]["upper"], s * np.asarray(sp.upper))
+    # the certified set lies in the scaled box, and every LMI re-checks there
+    n = len(sp.states)
+    assert np.all(np.asarray(syn.invariant_set.max_abs[:n]) <= s * np.asarray(sp.upper[:n]))
+    v = verdict.decide(d.data, certify.check_tree(d.data), certify.prove(d.data))
+    assert v.value == verdict.PLANT and f"scaled by {s:g}" in v.reason
+    assert "not on the spec's own box" in d.data["certificate"]["verdict"]["reason"]
+    text = "\n".join(report._spec_section(d))
+    assert f"scaled by {report.fnum(s)} about the origin" in text and "region fallback" in text
+
+
+@pytest.mark.slow
+def test_region_given_refuses_instead_of_falling_back():
+    from ismpc_gen import bounds, model
+    from ismpc_gen.errors import InfeasibleError
+
+    sp = _fallback_spec(region="given")
+    b = bounds.compute_bounds(model.build_palm(sp), workers=1)
+    with pytest.raises(InfeasibleError) as exc:
+        region.synthesize_with_fallback(b)
+    assert exc.value.eps_margin is not None and "region fallback" not in (exc.value.hint or "")

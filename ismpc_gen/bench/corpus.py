@@ -4,15 +4,19 @@ Every plant of ``ismpc_gen/examples/corpus/`` (written from its physics, never t
 goes through bounds and the design search exactly as ``ismpc-gen design NAME`` runs it. One
 record per plant:
 
-``{name, designed, form, eps_method, bounds_s, design_s, attempts, slabs,
+``{name, designed, box_scale, form, eps_method, bounds_s, design_s, attempts, slabs,
 certified_half_widths, eps_margin, implemented, reason}``
 
 ``implemented`` is, for a designed plant, the implemented-loop certificate at the spec's sample
 time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, level}``.
 
 ``designed`` is true only for a certified ISMPC in the paper's form (S = R2^T P) on certified
-eps; ``reason`` says why not otherwise. ``ismpc-gen bench --only corpus --json`` prints the
-list; the table rows go to bench.md.
+eps **on the spec's own box**; ``reason`` says why not otherwise. ``box_scale`` is the scale of
+the box the design is on: 1 for the spec's box, s < 1 when the region fallback
+(:func:`ismpc_gen.region.fallback`) designed on the box scaled by s after the spec's box had no
+design (such a plant counts as not designed; its half-widths, margin and implemented loop are
+those of the scaled design), None when there is no design.
+``ismpc-gen bench --only corpus --json`` prints the list; the table rows go to bench.md.
 """
 
 from __future__ import annotations
@@ -27,11 +31,12 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     """Bounds + design search for one built-in plant with its spec's (default) options."""
     from ..bounds import compute_bounds
     from ..model import build_palm
+    from ..region import synthesize_with_fallback
     from ..spec import load_spec
-    from ..synthesis import synthesize
 
-    rec: dict = {"name": name, "designed": False, "form": None, "eps_method": None,
-                 "bounds_s": None, "design_s": None, "attempts": 0, "slabs": None,
+    rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
+                 "eps_method": None, "bounds_s": None, "design_s": None, "attempts": 0,
+                 "slabs": None,
                  "certified_half_widths": None, "eps_margin": None, "implemented": None,
                  "reason": ""}
     spec = load_spec(name)
@@ -46,7 +51,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     rec["eps_method"] = bounds.mode
     t1 = time.perf_counter()
     try:
-        syn = synthesize(bounds, progress=progress)
+        syn = synthesize_with_fallback(bounds, progress=progress)
     except InfeasibleError as exc:
         rec["design_s"] = round(time.perf_counter() - t1, 2)
         rec["attempts"] = len(exc.attempts)
@@ -62,11 +67,17 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
         names = syn.bounds.palm.spec.variables
         rec["certified_half_widths"] = {v: float(f"{a:.4g}") for v, a in
                                         zip(names, syn.invariant_set.max_abs)}
+    scale = 1.0 if syn.region_scale is None else float(syn.region_scale)
+    rec["box_scale"] = scale
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
-    rec["designed"] = ok
+    rec["designed"] = ok and scale == 1.0
     rec["implemented"] = _implemented(syn)
     if not ok:
         rec["reason"] = f"designed, but form {syn.theorem2.form!r}, eps {syn.bounds.mode}"
+    elif scale < 1.0:
+        first = syn.region_rows[0].result if syn.region_rows else ""
+        rec["reason"] = (f"the spec's box: {first}; designed by the region fallback on the box "
+                         f"scaled by {scale:g}")
     return rec
 
 
@@ -99,6 +110,11 @@ def short_reason(reason: str) -> str:
 
     if not reason:
         return ""
+    if "region fallback on the box" in reason:
+        k = re.search(r"tolerates ([0-9.e+-]+%) of its eps", reason)
+        s = re.search(r"scaled by ([0-9.e+-]+)$", reason)
+        return (f"spec's box: closest miss tolerates {k.group(1) if k else '?'} of its eps; "
+                f"fallback designed on the box x{s.group(1) if s else '?'}")
     m = re.search(r"on (\d+) slabs", reason)
     k = re.search(r"tolerates ([0-9.e+-]+%) of its eps", reason)
     b = re.search(r"Binding: (slab \d+), where (.+?) dominates", reason)
@@ -126,13 +142,20 @@ def table(records: list[dict]) -> str:
         hw = ", ".join(f"{k} {v:.3g}" for k, v in (r["certified_half_widths"] or {}).items())
         k = "-" if r["eps_margin"] is None else f"{r['eps_margin']:.3g}"
         reason = short_reason(r["reason"]).replace("||", "‖").replace("|", "/")
-        lines.append(f"| {r['name']} | {'yes' if r['designed'] else 'no'} | "
+        scale = r.get("box_scale")
+        des = "yes" if r["designed"] else (
+            f"on the box x{scale:g}" if scale is not None and scale < 1.0 else "no")
+        lines.append(f"| {r['name']} | {des} | "
                      f"{r['slabs'] or '-'} | {r['bounds_s']} | {r['design_s'] or '-'} | "
                      f"{r['attempts']} | {k} | {hw or '-'} | {loop} | {reason} |")
     n = sum(r["designed"] for r in records)
+    fb = [r for r in records if not r["designed"] and (r.get("box_scale") or 1.0) < 1.0]
     lines.append("")
     lines.append(f"{n} of {len(records)} designed as certified ISMPC (paper form, certified "
-                 "eps) with default options.")
+                 "eps) on the spec's box with default options"
+                 + (f"; {len(fb)} more only on a scaled box, by the region fallback ("
+                    + ", ".join(f"{r['name']} x{r['box_scale']:g}" for r in fb) + ")"
+                    if fb else "") + ".")
     return "\n".join(lines) + "\n"
 
 
