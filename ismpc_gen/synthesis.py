@@ -326,39 +326,97 @@ def _neg(M, margin: float):
 
 # ----------------------------------------------------------------------------- Lemma 1
 
+def _lemma1_block(ctx: _Ctx, i: int, W, Hi, li, Di, decay: float, tau_form: bool = False):
+    """Lemma 1's block of slab i (scaled, eq. ``lemmaf``); numbers give a numpy array.
+
+    ``tau_form``: W is a constant, D an expression, ``li`` is tau (primal S-procedure form).
+    """
+    import cvxpy as cp
+
+    N = ctx.N
+    AW = ctx.R1 @ ctx.Abar[i] @ W + ctx.R2 @ Hi
+    Om = AW + AW.T + 2.0 * decay * W
+    if i == ctx.origin:
+        return Om
+    numeric = isinstance(W, np.ndarray) and isinstance(Hi, np.ndarray) and \
+        isinstance(Di, np.ndarray) and not isinstance(li, cp.Expression)
+    c = np.concatenate([ctx.Cz[i], Di]).reshape(N, 1) if isinstance(Di, np.ndarray) else \
+        cp.reshape(cp.hstack([ctx.Cz[i], Di]), (N, 1), order="C")
+    f = ctx.f[i]
+    Wq = (W @ ctx.q[i]).reshape(N, 1) if isinstance(W, np.ndarray) else \
+        cp.reshape(W @ ctx.q[i], (N, 1), order="C")
+    if tau_form:
+        top = Om - li * (Wq @ Wq.T)
+        off = c - li * f * Wq
+        corner = -li * (f * f - 1.0)
+    else:
+        top = Om - li * (c @ c.T)
+        off = Wq - li * f * c
+        corner = li * (1.0 - f * f)
+    corner = np.array([[float(corner)]]) if numeric else _reshape11(corner)
+    return _bmat([[top, off], [off.T, corner]])
+
+
 def _lemma1_blocks_cp(ctx: _Ctx, W, H, lam, D, decay: float, tau_form: bool = False):
     """cvxpy Lemma 1 blocks (scaled), one per slab, in slab order (eq. ``lemmaf``).
 
     ``tau_form``: W is a constant, D an expression, lam holds tau (primal S-procedure form).
     """
+    return [_lemma1_block(ctx, i, W, H[i], lam[i], D[i], decay, tau_form)
+            for i in range(len(ctx.Abar))]
+
+
+def _affine_map(fn, n: int):
+    """``(F0, F)`` with ``vec(fn(x)) = F0 + F x`` (column-major vec) for a matrix function
+    ``fn`` that is affine in ``x`` in R^n: exact, from n + 1 evaluations. The solves compile
+    one matrix product per block instead of a tree of small cvxpy expressions (measured:
+    cvxpy's compilation was over 90 % of the design search's time)."""
+    F0 = np.asarray(fn(np.zeros(n)), float)
+    cols = []
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1.0
+        cols.append((np.asarray(fn(e), float) - F0).reshape(-1, order="F"))
+    return F0.reshape(-1, order="F"), np.column_stack(cols)
+
+
+def _sym_basis(N: int) -> list[np.ndarray]:
+    """A basis of the symmetric N x N matrices: E_kk, and E_kl + E_lk for k < l."""
+    out = []
+    for k in range(N):
+        for j in range(k, N):
+            B = np.zeros((N, N))
+            B[k, j] = B[j, k] = 1.0
+            out.append(B)
+    return out
+
+
+def _sym_of(x, basis) -> np.ndarray:
+    """The symmetric matrix with coordinates x in ``basis``."""
+    out = np.zeros_like(basis[0])
+    for c, B in zip(np.asarray(x, float).tolist(), basis):
+        if c:
+            out = out + c * B
+    return out
+
+
+def _sym_var(N: int):
+    """(coordinates variable, its symmetric N x N matrix expression, the basis)."""
     import cvxpy as cp
 
-    out = []
-    N = ctx.N
-    for i in range(len(ctx.Abar)):
-        AW = ctx.R1 @ ctx.Abar[i] @ W + ctx.R2 @ H[i]
-        Om = AW + AW.T + 2.0 * decay * W
-        if i == ctx.origin:
-            out.append(Om)
-            continue
-        c = cp.hstack([ctx.Cz[i], D[i]]) if not isinstance(D[i], np.ndarray) \
-            else np.concatenate([ctx.Cz[i], D[i]])
-        c = cp.reshape(c, (N, 1), order="C")
-        f = ctx.f[i]
-        Wq = cp.reshape(W @ ctx.q[i], (N, 1), order="C") if not isinstance(W, np.ndarray) \
-            else (W @ ctx.q[i]).reshape(N, 1)
-        if tau_form:
-            t = lam[i]
-            top = Om - t * (Wq @ Wq.T)
-            off = c - t * f * Wq
-            corner = cp.reshape(-t * (f * f - 1.0), (1, 1), order="C")
-        else:
-            li = lam[i]
-            top = Om - li * (c @ c.T)
-            off = Wq - li * f * c
-            corner = cp.reshape(li * (1.0 - f * f), (1, 1), order="C")
-        out.append(cp.bmat([[top, off], [off.T, corner]]))
-    return out
+    basis = _sym_basis(N)
+    v = cp.Variable(len(basis))
+    M = cp.reshape(np.column_stack([B.reshape(-1, order="F") for B in basis]) @ v, (N, N),
+                   order="F")
+    return v, M, basis
+
+
+def _affine_block(F0, F, x):
+    """The cvxpy matrix ``mat(F0 + F x)`` (square)."""
+    import cvxpy as cp
+
+    d = int(round(np.sqrt(F0.size)))
+    return cp.reshape(F @ x + F0, (d, d), order="F")
 
 
 def _design_constraints(ctx: _Ctx, W, H, o: _Opts):
@@ -386,10 +444,21 @@ def _lemma1_solve(ctx: _Ctx, Dz, o: _Opts, solver: _Solver, *, phase1: bool = Fa
     import cvxpy as cp
 
     N, m, L = ctx.N, ctx.m, len(ctx.Abar)
-    W = cp.Variable((N, N), symmetric=True)
-    H = [cp.Variable((m, N)) for _ in range(L)]
+    w, W, basis = _sym_var(N)
+    nW, nH = len(basis), m * N
+    hs = [cp.Variable(nH) for _ in range(L)]
+    H = [cp.reshape(h, (m, N), order="F") for h in hs]
     lam = [cp.Variable(nonneg=True) for _ in range(L)]
-    blocks = _lemma1_blocks_cp(ctx, W, H, lam, Dz, o.decay_rate)
+    blocks = []
+    for i in range(L):     # each block affine in (W, H_i, lam_i): see _affine_map
+        origin = i == ctx.origin
+        F0, F = _affine_map(
+            lambda x, i=i, origin=origin: _lemma1_block(
+                ctx, i, _sym_of(x[:nW], basis), x[nW:nW + nH].reshape((m, N), order="F"),
+                0.0 if origin else float(x[-1]), Dz[i], o.decay_rate),
+            nW + nH + (0 if origin else 1))
+        xs = [w, hs[i]] + ([] if origin else [cp.reshape(lam[i], (1,), order="C")])
+        blocks.append(_affine_block(F0, F, cp.hstack(xs)))
     ms = 10.0 * o.margin
     if phase1:
         t = cp.Variable()
@@ -407,11 +476,11 @@ def _lemma1_solve(ctx: _Ctx, Dz, o: _Opts, solver: _Solver, *, phase1: bool = Fa
         cons += [lam[i] >= ms for i in range(L) if i != ctx.origin]
         prob = cp.Problem(cp.Minimize(0), cons + _design_constraints(ctx, W, H, o))
     status = solver.solve(prob)
-    if W.value is None:
+    if w.value is None or any(h.value is None for h in hs):
         return status, None, None, None, None
-    Hv = [np.asarray(x.value, float) for x in H]
+    Hv = [np.asarray(h.value, float).reshape((m, N), order="F") for h in hs]
     lv = [None if i == ctx.origin else float(lam[i].value) for i in range(L)]
-    return status, _sym(np.asarray(W.value, float)), Hv, lv, \
+    return status, _sym(_sym_of(w.value, basis)), Hv, lv, \
         (None if t is None else float(t.value))
 
 
@@ -439,6 +508,73 @@ def _offset_step(ctx: _Ctx, Wz: np.ndarray, o: _Opts, solver: _Solver):
 
 # ----------------------------------------------------------------------------- Theorem 2
 
+def _bmat(rows):
+    """``np.block`` when every entry is a number array, ``cp.bmat`` otherwise."""
+    if all(isinstance(x, np.ndarray) for r in rows for x in r):
+        return np.block(rows)
+    import cvxpy as cp
+
+    return cp.bmat(rows)
+
+
+def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float, eta):
+    """Theorem 2's block of slab i (scaled; eq. ``lmi2`` or the exact extension).
+
+    ``P``, ``Ki`` and the multipliers ``eta`` (one for the origin slab, three otherwise) are
+    numbers or cvxpy expressions; with numbers the block is a numpy array (the affine form of
+    :func:`_theorem2_affine` evaluates it so). ``czi = [C_z; D_z]`` is the slab's affine term.
+    """
+    m = ctx.m
+    E = ctx.E
+    r = E.shape[1]
+    T2 = np.diag(ctx.h ** 2)
+    Ur2 = np.diag((E.T @ ctx.h[:ctx.n]) ** 2)
+    Acl = ctx.R1 @ ctx.Abar[i] + ctx.R2 @ Ki
+    PA = P @ Acl
+    Lam = PA + PA.T + 2.0 * decay * P if decay else PA + PA.T
+    ef, eg = float(epsi[0]), float(epsi[1])
+    X = P @ ctx.R1 @ E
+    Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == _opt.PAPER_FORM else np.zeros((r, r))
+    PR2 = P @ ctx.R2
+    paper = form == _opt.PAPER_FORM
+    if i == ctx.origin:
+        (e0,) = eta
+        rows = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
+        if paper:
+            rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
+                    [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2)]]
+        return _bmat(rows)
+    e1, e2, e3 = eta
+    N = ctx.N
+    q = ctx.q[i].reshape(N, 1)
+    f = ctx.f[i]
+    c = np.asarray(czi, float).reshape(N, 1)
+    col = P @ c - e3 * f * q
+    corner = e2 * eg * eg - e3 * (f * f - 1.0)
+    corner = np.array([[corner]]) if isinstance(corner, (int, float, np.floating)) else \
+        _reshape11(corner)
+    zr = np.zeros((r, r))
+    z1 = np.zeros((r, 1))
+    rows = [[Lam + e1 * ef * ef * T2 - e3 * (q @ q.T), X, X, col],
+            [X.T, Pee - e1 * Ur2, zr, z1],
+            [X.T, zr, Pee - e2 * Ur2, z1],
+            [col.T, z1.T, z1.T, corner]]
+    if paper:
+        rows[0].append(PR2)
+        rows[1].append(np.zeros((r, m)))
+        rows[2].append(np.zeros((r, m)))
+        rows[3].append(np.zeros((1, m)))
+        rows.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
+                     -0.5 * (ctx.R2.T @ P @ ctx.R2)])
+    return _bmat(rows)
+
+
+def _reshape11(x):
+    import cvxpy as cp
+
+    return cp.reshape(x, (1, 1), order="C")
+
+
 def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0):
     """cvxpy Theorem 2 blocks (scaled), one per slab (eq. ``lmi2`` or the exact extension).
 
@@ -449,69 +585,46 @@ def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0)
     """
     import cvxpy as cp
 
-    N, m = ctx.N, ctx.m
-    E = ctx.E
-    r = E.shape[1]
-    T2 = np.diag(ctx.h ** 2)
-    Ur2 = np.diag((E.T @ ctx.h[:ctx.n]) ** 2)
     out, etas = [], []
     for i in range(len(ctx.Abar)):
-        Acl = ctx.R1 @ ctx.Abar[i] + ctx.R2 @ K[i]
-        PA = P @ Acl
-        Lam = PA + PA.T + 2.0 * decay * P if decay else PA + PA.T
-        ef, eg = float(eps[i][0]), float(eps[i][1])
-        X = P @ ctx.R1 @ E
-        Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == _opt.PAPER_FORM else np.zeros((r, r))
-        PR2 = P @ ctx.R2
-        if i == ctx.origin:
-            e0 = cp.Variable(nonneg=True)
-            etas.append(e0)
-            rows = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
-            if form == _opt.PAPER_FORM:
-                rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
-                        [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2)]]
-            out.append(cp.bmat(rows))
-            continue
-        e1, e2, e3 = (cp.Variable(nonneg=True) for _ in range(3))
-        etas.append((e1, e2, e3))
-        q = ctx.q[i].reshape(N, 1)
-        f = ctx.f[i]
-        c = np.asarray(cz[i], float).reshape(N, 1)
-        col = P @ c - e3 * f * q
-        corner = cp.reshape(e2 * eg * eg - e3 * (f * f - 1.0), (1, 1), order="C")
-        zr = np.zeros((r, r))
-        z1 = np.zeros((r, 1))
-        rows = [[Lam + e1 * ef * ef * T2 - e3 * (q @ q.T), X, X, col],
-                [X.T, Pee - e1 * Ur2, zr, z1],
-                [X.T, zr, Pee - e2 * Ur2, z1],
-                [col.T, z1.T, z1.T, corner]]
-        if form == _opt.PAPER_FORM:
-            rows[0].append(PR2)
-            rows[1].append(np.zeros((r, m)))
-            rows[2].append(np.zeros((r, m)))
-            rows[3].append(np.zeros((1, m)))
-            rows.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
-                         -0.5 * (ctx.R2.T @ P @ ctx.R2)])
-        out.append(cp.bmat(rows))
+        eta = (cp.Variable(nonneg=True),) if i == ctx.origin else \
+            tuple(cp.Variable(nonneg=True) for _ in range(3))
+        etas.append(eta[0] if i == ctx.origin else eta)
+        out.append(_theorem2_block(ctx, i, P, K[i], cz[i], eps[i], form, decay, eta))
     return out, etas
 
 
-def _eta_values(ctx, etas):
-    eta0 = float(etas[ctx.origin].value)
-    eta = tuple(None if i == ctx.origin else tuple(float(v.value) for v in etas[i])
-                for i in range(len(etas)))
-    return eta0, eta
+def _theorem2_affine(ctx: _Ctx, Kz, cz, eps, form: str, decay: float):
+    """Theorem 2's blocks for fixed gains as affine maps (:func:`_affine_map`): per slab
+    ``(F0, F)`` with ``vec(block_i) = F0 + F [svec(P); eta_i]`` (coordinates of
+    :func:`_sym_basis`); each block is linear in (P, eta) for fixed K, so this is exact."""
+    basis = _sym_basis(ctx.N)
+    nP = len(basis)
+    out = []
+    for i in range(len(ctx.Abar)):
+        ne = 1 if i == ctx.origin else 3
+        out.append(_affine_map(
+            lambda x, i=i: _theorem2_block(ctx, i, _sym_of(x[:nP], basis), Kz[i], cz[i],
+                                           eps[i], form, decay, tuple(x[nP:].tolist())),
+            nP + ne))
+    return out
 
 
 def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: str,
                     decay: float = 0.0):
     """mode 'final': strict LMIs, box normalisation (+ invariant objective);
-    mode 'phase1': minimise the largest eigenvalue t with trace(P_z) = N."""
+    mode 'phase1': minimise the largest eigenvalue t with trace(P_z) = N.
+
+    The blocks enter through their affine form (:func:`_theorem2_affine`)."""
     import cvxpy as cp
 
     N = ctx.N
-    P = cp.Variable((N, N), symmetric=True)
-    blocks, etas = _theorem2_blocks_cp(ctx, P, Kz, cz, eps, o.form, decay)
+    p, P, basis = _sym_var(N)
+    etas, blocks = [], []
+    for i, (F0, F) in enumerate(_theorem2_affine(ctx, Kz, cz, eps, o.form, decay)):
+        e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
+        etas.append(e)
+        blocks.append(_affine_block(F0, F, cp.hstack([p, e])))
     if mode == "phase1":
         t = cp.Variable()
         cons = [P >> 0, cp.trace(P) == N] + [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
@@ -525,18 +638,18 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
             ek[k] = 1.0
             rk = ctx.reach[k] * (1.0 - 1e-6)
             cons.append(_sym(cp.bmat([[P, ek], [ek.T, np.array([[rk * rk]])]])) >> 0)
-        for e in etas:
-            for v in (e if isinstance(e, tuple) else (e,)):
-                cons.append(v >= ms)
+        cons += [e >= ms for e in etas]
         obj = cp.Minimize(sum(P[k, k] for k in range(ctx.n))) if o.invariant_set \
             else cp.Minimize(0)
         prob = cp.Problem(obj, cons)
     status = solver.solve(prob)
-    if P.value is None or any(v.value is None for e in etas
-                              for v in (e if isinstance(e, tuple) else (e,))):
+    if p.value is None or any(e.value is None for e in etas):
         return status, None, None, None, None
-    eta0, eta = _eta_values(ctx, etas)
-    return status, _sym(np.asarray(P.value, float)), eta0, eta, \
+    vals = [np.asarray(e.value, float).reshape(-1) for e in etas]
+    eta0 = float(vals[ctx.origin][0])
+    eta = tuple(None if i == ctx.origin else tuple(float(v) for v in vals[i])
+                for i in range(len(vals)))
+    return status, _sym(_sym_of(p.value, basis)), eta0, eta, \
         (None if t is None else float(t.value))
 
 
