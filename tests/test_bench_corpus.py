@@ -1,0 +1,32 @@
+"""The corpus bench's table: designs on the spec's box are counted, fallback designs are not."""
+
+from __future__ import annotations
+
+from ismpc_gen.bench import corpus
+
+
+def _rec(name, designed, scale, reason=""):
+    return {"name": name, "designed": designed, "box_scale": scale, "slabs": 7 if scale else None,
+            "bounds_s": 1.0, "design_s": 2.0, "attempts": 3,
+            "eps_margin": 1.5 if scale else None,
+            "certified_half_widths": {"x": 0.1} if scale else None, "implemented": None,
+            "reason": reason}
+
+
+def test_table_counts_only_designs_on_the_spec_box():
+    fb = ("the spec's box: no certified design (closest miss tolerates 9.77% of its eps); "
+          "designed by the region fallback on the box scaled by 0.125")
+    failed = ("Theorem 2 (eq. lmi2, form paper) has no certified solution on 7 slabs after 9 "
+              "attempts: no certified ISMPC. The closest miss tolerates 0.1% of its eps "
+              "(certified; ...). Binding: slab 3, where eps_g dominates the error bound.")
+    recs = [_rec("a", True, 1.0), _rec("b", False, 0.125, fb), _rec("c", False, None, failed)]
+    text = corpus.table(recs)
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip()
+            for line in text.splitlines() if line.startswith("| ") and "plant" not in line}
+    assert rows == {"a": "yes", "b": "on the box x0.125", "c": "no"}
+    assert text.rstrip().endswith("with default options; 1 more only on a scaled box, by the "
+                                  "region fallback (b x0.125).")
+    assert text.splitlines()[-1].startswith("1 of 3 designed")
+    assert corpus.short_reason(fb) == ("spec's box: closest miss tolerates 9.77% of its eps; "
+                                       "fallback designed on the box x0.125")
+    assert corpus.short_reason(failed).startswith("7 slabs: closest miss tolerates 0.1% of its")
