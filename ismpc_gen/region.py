@@ -186,31 +186,27 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
     scales = fallback_scales(k)
     budget = float(getattr(spec.design, "budget", 0.0) or 0.0)
     t_start = time.perf_counter()
-    best = None
     designed: list = []
-    for s in scales:
-        progress.log(f"region fallback: the spec's box has no design; probing scale {s:.4g}")
+
+    def probe(s: float, why: str) -> bool:
+        progress.log(f"region fallback: probing scale {s:.4g} ({why})")
         syn, row = _probe(spec, s, progress)
         rows.append(row)
         progress.log("region fallback: " + row.line())
         if syn is not None:
-            best = (s, syn)
-            designed.append(best)
+            designed.append((s, syn))
+        return syn is not None
+
+    for s in scales:
+        if probe(s, "the spec's box has no design"):
             break
-    while best is not None and best[0] < 0.5 and (
-            (best[1].eps_scale or 0.0) >= GROW_MARGIN
+    while designed and designed[-1][0] < 0.5 and (
+            (designed[-1][1].eps_scale or 0.0) >= GROW_MARGIN
             or budget > 0 and time.perf_counter() - t_start < budget):
-        s = 2.0 * best[0]
-        progress.log(f"region fallback: probing scale {s:.4g} (the design at "
-                     f"{best[0]:.4g} has eps margin {best[1].eps_scale or 0.0:.3g})")
-        syn, row = _probe(spec, s, progress)
-        rows.append(row)
-        progress.log("region fallback: " + row.line())
-        if syn is None:
+        s, syn = designed[-1]
+        if not probe(2.0 * s, f"the design at {s:.4g} has eps margin {syn.eps_scale or 0.0:.3g}"):
             break
-        best = (s, syn)
-        designed.append(best)
-    if best is None:
+    if not designed:
         why = ("; the region fallback probed the box scaled by "
                + ", ".join(f"{r.scale:g}" for r in rows[1:]) + ": no design"
                if scales else
