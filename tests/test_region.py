@@ -82,7 +82,7 @@ def _fallback_spec(**design):
 
 @pytest.mark.slow
 def test_fallback_designs_on_a_scaled_box_and_says_so():
-    from ismpc_gen import bounds, model, report
+    from ismpc_gen import bounds, model, render, report
     from ismpc_gen.errors import InfeasibleError
     from ismpc_gen.synthesis import synthesize
 
@@ -113,6 +113,9 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     assert "not on the spec's own box" in d.data["certificate"]["verdict"]["reason"]
     text = "\n".join(report._spec_section(d))
     assert f"scaled by {report.fnum(s)} about the origin" in text and "region fallback" in text
+    # the C header and the Python docstring say it too
+    assert f"scaled by {s:g} about the origin (the region fallback), NOT the spec's own box" in \
+        " ".join(render._coverage(d))
 
 
 @pytest.mark.slow
