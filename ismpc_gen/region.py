@@ -14,14 +14,15 @@ The region **fallback** (``region = "fallback"``, the default) runs only when th
 has no certified design. The closest miss there tolerates a fraction k of its eps; the PALM
 errors shrink with the box (quadratically bounded nonlinearities: eps_f and eps_g scale with s),
 so the fallback probes the box scaled by s0 = 2^ceil(log2 k), clamped to
-[:data:`FALLBACK_FLOOR`, 1/2], then s0 / 2 when s0 fails (never below the floor). Measured on
-the corpus: every plant whose closest miss was k designed at or near 2^ceil(log2 k), and a
-search that re-probes s = 1 and bisects spent its time on failing probes. Below the floor the
-certified set is a linearisation-sized neighbourhood of the origin, so the fallback does not go
-there on its own (a smaller box in the spec, or ``region = "search"``, does). A designed scale
-is then doubled, up to 1/2, while the last design holds at :data:`GROW_MARGIN` times its eps
-or, with ``design.budget`` > 0, while time is left; of the designed probes, the one whose
-certified set has the largest volume along the states is kept.
+[:data:`FALLBACK_FLOOR`, 1/2], then halves it while the probes fail, down to the floor.
+Measured on the corpus: most plants designed at 2^ceil(log2 k), but k does not predict the
+scale smoothly (:func:`fallback_scales`), and a search that re-probes s = 1 and bisects spent
+its time on failing probes. Below the floor the certified set is a linearisation-sized
+neighbourhood of the origin, so the fallback does not go there on its own (a smaller box in the
+spec, or ``region = "search"``, does). A designed scale is then doubled (up to 1/2, never to a
+scale already probed) while the last design holds at :data:`GROW_MARGIN` times its eps or, with
+``design.budget`` > 0, while time is left; of the designed probes, the one whose certified set
+has the largest volume along the states is kept.
 Deterministic for a given spec; every probe, the spec's box first, is one row.
 """
 
@@ -147,16 +148,22 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
 
 
 def fallback_scales(k: float | None) -> tuple[float, ...]:
-    """The scales the fallback probes, in order, for a closest miss with eps margin ``k``.
+    """The scales the fallback probes, in order, until one designs, for a closest miss with
+    eps margin ``k``.
 
-    ``2^ceil(log2 k)`` clamped to [FALLBACK_FLOOR, 1/2], then half of it if that is not below
-    the floor; nothing when k is unknown, zero, or below FALLBACK_FLOOR / 4 (the box would have
-    to shrink far below the floor).
+    ``2^ceil(log2 k)`` clamped to [FALLBACK_FLOOR, 1/2], then halved down to the floor (k does
+    not predict the scale smoothly: quadtank's k was 0.32 on 10 slabs and 0.109 on 21, and
+    it designs at 1/8); nothing when k is unknown, zero, or below FALLBACK_FLOOR / 4 (the box
+    would have to shrink far below the floor).
     """
     if k is None or not k > FALLBACK_FLOOR / 4.0 or not k < 1.0:
         return ()
-    s0 = min(0.5, max(FALLBACK_FLOOR, 2.0 ** math.ceil(math.log2(k))))
-    return (s0,) if s0 / 2.0 < FALLBACK_FLOOR else (s0, s0 / 2.0)
+    s = min(0.5, max(FALLBACK_FLOOR, 2.0 ** math.ceil(math.log2(k))))
+    out = []
+    while s >= FALLBACK_FLOOR:
+        out.append(s)
+        s /= 2.0
+    return tuple(out)
 
 
 def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress = SILENT):
@@ -200,7 +207,8 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
     for s in scales:
         if probe(s, "the spec's box has no design"):
             break
-    while designed and designed[-1][0] < 0.5 and (
+    while designed and designed[-1][0] < 0.5 and \
+            all(r.scale != 2.0 * designed[-1][0] for r in rows) and (
             (designed[-1][1].eps_scale or 0.0) >= GROW_MARGIN
             or budget > 0 and time.perf_counter() - t_start < budget):
         s, syn = designed[-1]

@@ -1410,7 +1410,8 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
         split_all = False
         if not designs:
             why = _refinement_futile(current, o, best, solver, prev_k)
-            if why.startswith("the last refinement") and not escalated:
+            escalate, why = _escalation(why, _off_theta(current.palm), escalated)
+            if escalate:
                 # the targeted split did not help: split every slab once before giving up
                 escalated = split_all = True
                 rows.append(Attempt(len(current.palm.slabs), "-", "-",
@@ -1455,6 +1456,19 @@ def _refinement_futile(bounds: Bounds, o: _Opts, best: _Best, solver: _Solver,
         return (f"Theorem 2 tolerates {100 * k:.3g}% of the eps and f is nonlinear in "
                 f"{', '.join(off)}, which theta does not split")
     return ""
+
+
+def _escalation(why: str, off: list[str], escalated: bool) -> tuple[bool, str]:
+    """After a targeted refinement that did not raise the eps margin (``why``): split every
+    slab once (True), unless that was done already or f is nonlinear in variables ``off``
+    that theta does not split -- splitting every slab cannot shrink that error (measured:
+    quadtank 0.32 -> 0.109 at twice the slabs, most of its search time in their bounds)."""
+    if not why.startswith("the last refinement"):
+        return False, why
+    if off:
+        return False, (f"{why}, and f is nonlinear in {', '.join(off)}, which theta does not "
+                       "split: splitting every slab cannot shrink that error")
+    return not escalated, why
 
 
 def _refine(bounds: Bounds, best: _Best, progress: Progress, *,

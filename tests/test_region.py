@@ -60,8 +60,8 @@ def test_region_search_finds_a_smaller_box_certified_for_the_plant():
 # ----------------------------------------------------------------------------- the fallback
 
 @pytest.mark.parametrize("k, scales", [
-    (0.6, (0.5, 0.25)),          # 2^ceil(log2 k) = 1 is clamped to 1/2 (1 already failed)
-    (0.203, (0.25, 0.125)),
+    (0.6, (0.5, 0.25, 0.125, 0.0625)),   # 2^ceil(log2 k) = 1 is clamped to 1/2, then halved
+    (0.203, (0.25, 0.125, 0.0625)),
     (0.098, (0.125, 0.0625)),
     (0.027, (0.0625,)),          # clamped up to the floor; half of it would be below
     (0.01, ()),                  # below floor / 4: the box would have to shrink too far

@@ -407,3 +407,18 @@ def test_escalated_refinement_splits_every_slab():
     assert sum(s.contains_origin for s in new.palm.slabs) == 1
     old_bps = set(np.round(b.palm.breakpoints, 12))
     assert old_bps <= set(np.round(new.palm.breakpoints, 12))   # a refinement, not a new grid
+
+
+def test_escalation_only_when_theta_splits_every_nonlinearity():
+    why = "the last refinement did not raise the eps margin (0.344 -> 0.32)"
+    assert synthesis._escalation(why, [], False) == (True, why)
+    assert synthesis._escalation(why, [], True) == (False, why)      # once only
+    esc, text = synthesis._escalation(why, ["x1", "x4"], False)
+    assert not esc and text.startswith(why) and "nonlinear in x1, x4" in text
+    assert synthesis._escalation("the eps are explicit", [], False) == \
+        (False, "the eps are explicit")
+    # the corpus plant it was measured on: quadtank's square roots in x1, x2, x4 are off theta
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import load_spec
+
+    assert synthesis._off_theta(build_palm(load_spec("quadtank"))) == ["x1", "x2", "x4"]
