@@ -335,7 +335,7 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
                        "-" if r.half_widths is None else
                        ", ".join(f"{v:.3g}" for v in r.half_widths), f"{r.seconds:.1f}"]
                       for r in syn.region_rows])
-        if syn.region_rows[0].scale == 1.0 and syn.region_rows[0].result != "designed":
+        if syn.bounds.palm.spec.design.region == opt_table.REGION_FALLBACK:
             con.print(f"[bold]warning: the spec's box: {syn.region_rows[0].result}; the "
                       "design below covers only the box "
                       f"scaled by {syn.region_scale:.4g}[/] (region fallback; "

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import __version__
 from .errors import DesignFileError
+from .options import REGION_FALLBACK
 
 SCHEMA = "ismpc-gen/design/1"
 
@@ -65,6 +66,21 @@ def lookup_or(tree: Any, path: str, default: Any = None) -> Any:
     except MissingKey:
         return default
     return default if v is None else v
+
+
+def scaled_region(tree: Any) -> tuple[float, str] | None:
+    """``(scale, how)`` when the record's box is the spec's box scaled by ``scale < 1``
+    (``provenance.region_search``; ``how`` is "the region fallback" or "the region search"),
+    None when the record's box is the spec's own."""
+    rs = lookup_or(tree, "provenance.region_search")
+    if not rs or rs.get("scale") is None or not float(rs["scale"]) < 1.0:
+        return None
+    return float(rs["scale"]), _region_how(rs.get("trigger"))
+
+
+def _region_how(trigger) -> str:
+    """How a scaled box came about, from ``design.region`` ("fallback" or "search")."""
+    return "the region fallback" if trigger == REGION_FALLBACK else "the region search"
 
 
 # ----------------------------------------------------------------------------- typed records
@@ -393,8 +409,9 @@ def from_synthesis(syn) -> Design:
                          "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
                          "eps": [list(e) for e in syn.theorem2.eps],
                          "max_eig": _checks(syn.theorem2.checks)},
-            "verdict": verdict_mod.at_design(bounds.mode, syn.region_scale
-                                             if syn.region_rows else None).record(),
+            "verdict": verdict_mod.at_design(bounds.mode, (
+                float(syn.region_scale), _region_how(opts.region))
+                if syn.region_rows and syn.region_scale < 1.0 else None).record(),
             "invariant_set": None if inv is None else {
                 "P": inv.P, "level": inv.level, "max_abs": list(inv.max_abs),
                 "max_eig": _checks(inv.checks)},

@@ -191,7 +191,7 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
                        f"{100 * (k or 0.0):.3g}% of its eps)", None, None, seconds)
     rows = [first]
     scales = fallback_scales(k)
-    budget = float(getattr(spec.design, "budget", 0.0) or 0.0)
+    budget = float(spec.design.budget)
     t_start = time.perf_counter()
     designed: list = []
 

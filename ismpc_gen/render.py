@@ -492,13 +492,12 @@ def _coverage(design: Design) -> list[str]:
     names = list(design.states) + list(design.inputs)
     text = f"Eps: {eps}. Loop: the ideal sliding motion (s = 0, eq. eqslm) of Theorem 2 " \
            f"(form {form})."
-    from .design import lookup_or
+    from .design import scaled_region
 
-    rs = lookup_or(design.data, "provenance.region_search")
-    if rs and rs.get("scale") is not None and float(rs["scale"]) < 1.0:
-        how = "the region fallback" if rs.get("trigger") == "fallback" else "the region search"
-        text += (f" Box: X x U below is the spec's box scaled by {float(rs['scale']):g} about "
-                 f"the origin ({how}), NOT the spec's own box.")
+    scaled = scaled_region(design.data)
+    if scaled is not None:
+        text += (f" Box: X x U below is the spec's box scaled by {scaled[0]:g} about the "
+                 f"origin ({scaled[1]}), NOT the spec's own box.")
     if inv is not None and inv.max_abs is not None:
         hw = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, inv.max_abs))
         text += (" Region: starts with xbar^T P xbar <= level inside X x U; certified "

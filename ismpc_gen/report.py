@@ -215,14 +215,15 @@ def _spec_section(d: Design) -> list[str]:
 
 def _region_probes(d: Design) -> list[str]:
     """The region search's or fallback's probes, when the region is not the spec's box."""
-    from .design import lookup_or
+    from .design import lookup, scaled_region
 
-    rs = lookup_or(d.data, "provenance.region_search")
-    if not rs:
+    scaled = scaled_region(d.data)
+    if scaled is None:
         return []
-    how = ("the region fallback: the spec's own box has no certified design"
-           if rs.get("trigger") == "fallback" else "the region search")
-    lines = [f"**This region is the spec's box scaled by {fnum(rs['scale'])} about the origin** "
+    rs = lookup(d.data, "provenance.region_search")
+    how = scaled[1] + (": the spec's own box has no certified design"
+                       if scaled[1] == "the region fallback" else "")
+    lines = [f"**This region is the spec's box scaled by {fnum(scaled[0])} about the origin** "
              f"({how}; README, \"Region search\"). Every certificate below covers this region, "
              "not the spec's box. Probes:", ""]
     lines += _table(["scale", "result", "slabs", "certified half-widths"],

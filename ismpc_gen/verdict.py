@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import lookup, lookup_or
+from .design import lookup, lookup_or, scaled_region
 from .options import CERTIFIED
 
 PLANT = "certified for the plant"
@@ -85,24 +85,21 @@ def attained_ratio(data: dict) -> float | None:
         return None
 
 
-def region_note(scale: float | None) -> str:
-    """What region a verdict covers when it is not the spec's own box ("" when it is)."""
-    if scale is None or not scale < 1.0:
+def region_note(scaled: tuple[float, str] | None) -> str:
+    """What region a verdict covers when it is not the spec's own box ("" when it is);
+    ``scaled`` is :func:`ismpc_gen.design.scaled_region`'s ``(scale, how)``."""
+    if scaled is None:
         return ""
+    scale, how = scaled
     return (f"; on the region in design.json, the spec's box scaled by {scale:g} about the "
-            "origin (region search or fallback), not on the spec's own box")
-
-
-def _scale(data: dict) -> float | None:
-    rs = lookup_or(data, "provenance.region_search")
-    return None if not rs else rs.get("scale")
+            f"origin ({how}), not on the spec's own box")
 
 
 def decide(data: dict, checks, proof=None) -> Verdict:
     """The verdict of a design tree from ``certify.check_tree`` rows and, optionally, the
     ``certify.prove`` rows (None: the interval proof was skipped, and the reason says so)."""
     v = _decide(data, checks, proof)
-    note = region_note(_scale(data))
+    note = region_note(scaled_region(data))
     return Verdict(v.value, v.reason + note, v.attained_ratio, v.proved) if note else v
 
 
@@ -150,12 +147,12 @@ def _decide(data: dict, checks, proof=None) -> Verdict:
                           "system.dynamics by interval arithmetic", ratio, True)
 
 
-def at_design(mode: str, scale: float | None = None) -> Verdict:
-    """The verdict the design stage records (its own bounds proved certified eps); ``scale``
-    is the region search's or fallback's scale of the spec's box (None: the spec's box)."""
+def at_design(mode: str, scaled: tuple[float, str] | None = None) -> Verdict:
+    """The verdict the design stage records (its own bounds proved certified eps); ``scaled``
+    is ``(scale, how)`` when its box is the spec's scaled (:func:`region_note`)."""
     if mode == CERTIFIED:
         return Verdict(PLANT, "every LMI holds on eps proved by interval branch and bound "
                               "(bounds stage); `ismpc-gen certify` proves them again from "
-                              "system.dynamics" + region_note(scale))
+                              "system.dynamics" + region_note(scaled))
     return Verdict(GIVEN_EPS, f"the LMIs hold for {mode} eps, which are not bounds proved "
-                              "from the dynamics" + region_note(scale))
+                              "from the dynamics" + region_note(scaled))
