@@ -101,6 +101,7 @@ __all__ = [
     "max_eig",
     "prove",
     "theorem2_blocks",
+    "young_weight",
 ]
 
 
@@ -214,15 +215,32 @@ def _selector(n: int, rows: Sequence[int] | None) -> np.ndarray:
     return np.eye(n)[:, sorted(int(r) for r in rows)]
 
 
+def young_weight(t2: dict) -> float:
+    """The Young weight a stored Theorem 2 certificate was solved with (1 when the record
+    predates the field: eq. ``lmi2`` as printed)."""
+    return float(lookup_or(t2, "young_weight", 1.0))
+
+
 def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray, S: np.ndarray,
                     eta0: float, eta: Sequence[Sequence[float] | None],
                     eps: Sequence[Sequence[float]], *, form: str = PAPER_FORM,
-                    rows: Sequence[int] | None = None) -> list[Block]:
+                    rows: Sequence[int] | None = None, young: float = 1.0) -> list[Block]:
     """Scaled Theorem 2 blocks (eq. ``lmi2``, or the ``exact`` extension) from physical data.
 
     ``slabs`` as in :func:`lemma1_blocks` plus ``K`` (m, N). ``eps[i] = (eps_f, eps_g)`` of slab
     i (the origin slab's eps_f is eps_f0). ``rows`` are the uncertain rows of f (None = all).
+
+    ``young`` is the weight mu > 0 of the Young inequality in the proof's cross-term bounds
+    (eqs. ``lemma11``, ``lemma12``): ``-2 a^T b <= mu a^T a + b^T b / mu`` with
+    ``a = M R2 (R2^T P R2)^-1 R2^T P xbar`` and ``b = M R1 w`` (w an error channel,
+    ``M^2 = P``). The printed proof takes mu = 1. For any mu the bound holds, so the LMIs prove
+    the same Vdot < 0 with ``Pi_0 = 2 mu P R2 (R2^T P R2)^-1 R2^T P`` (the R2 row's corner is
+    ``-R2^T P R2 / (2 mu)``; on the origin slab, with one channel, ``-R2^T P R2 / mu``) and
+    ``R1^T P R1 / mu`` in each error channel's diagonal. The surface is still ``S = R2^T P``.
     """
+    young = float(young)
+    if not (math.isfinite(young) and young > 0.0):
+        raise ValueError(f"the Young weight must be a positive number, got {young!r}")
     h = np.asarray(h, float)
     N = h.size
     m = N - n
@@ -256,7 +274,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
         ef, eg = float(eps[i][0]), float(eps[i][1])
         if form == PAPER_FORM:
             X = Pz @ R1 @ E
-            Pee = E.T @ R1.T @ Pz @ R1 @ E
+            Pee = E.T @ R1.T @ Pz @ R1 @ E / young
         else:
             X = Pz @ Pi_z @ E
             Pee = np.zeros((r, r))
@@ -266,7 +284,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
             if form == PAPER_FORM:
                 PR2 = Pz @ R2
                 parts = [parts[0] + [PR2], parts[1] + [np.zeros((r, m))],
-                         [PR2.T, np.zeros((m, r)), -R2.T @ Pz @ R2]]
+                         [PR2.T, np.zeros((m, r)), -R2.T @ Pz @ R2 / young]]
             blocks.append(Block("theorem2.origin", i, np.block(parts)))
             blocks.append(Block("theorem2.eta", i, np.array([[-e0]]), strict=False))
             continue
@@ -290,7 +308,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
             rows_[2].append(np.zeros((r, m)))
             rows_[3].append(np.zeros((1, m)))
             rows_.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
-                          -0.5 * R2.T @ Pz @ R2])
+                          -R2.T @ Pz @ R2 * (0.5 / young)])
         blocks.append(Block("theorem2.slab", i, np.block(rows_)))
         blocks.append(Block("theorem2.eta", i, -np.diag([e1, e2, e3]), strict=False))
     return blocks
@@ -785,7 +803,8 @@ def _lmi_rows(data: dict) -> list[LmiCheck]:
     form = str(lookup_or(t2, "form", PAPER_FORM))
     _, rows = _rows_check(lookup_or(t2, "rows", None), n, slabs)
     checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
-                                           list(t2["eps"]), form=form, rows=rows), margin)
+                                           list(t2["eps"]), form=form, rows=rows,
+                                           young=young_weight(t2)), margin)
     inv = lookup_or(data, "certificate.invariant_set", None)
     if inv is not None:
         lower = np.asarray(lookup(data, "region.lower"), float)

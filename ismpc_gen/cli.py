@@ -514,6 +514,9 @@ def cmd_certify(args, progress: Progress) -> int:
         from .report import EXACT_FORM_NOTE
 
         con.print(f"  note: {EXACT_FORM_NOTE}")
+    elif cert is not None and cert.young_weight != 1.0:
+        con.print(f"  Theorem 2 re-checked at its Young weight mu = {cert.young_weight:g} (the "
+                  "proof's cross-term bounds weighted; mu = 1 is eq. lmi2 as printed)")
     for line in implemented.summary(d.data):
         con.print(f"  {line}")
     if v.value == verdict_mod.NOT_CERTIFIED:

@@ -209,6 +209,7 @@ class Certificate:
     invariant_set: InvariantSet | None = None
     checks: tuple[StoredCheck, ...] = ()
     implemented: ImplementedLoop | None = None
+    young_weight: float = 1.0                    # Theorem 2's Young weight (1: eq. lmi2)
 
 
 @dataclass(frozen=True)
@@ -405,6 +406,7 @@ def from_synthesis(syn) -> Design:
                        "decay_rate": syn.lemma1.decay_rate},
             "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
                          "form": syn.theorem2.form,
+                         "young_weight": syn.theorem2.young,
                          "rows": None if syn.theorem2.rows is None else list(syn.theorem2.rows),
                          "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
                          "eps": [list(e) for e in syn.theorem2.eps],
@@ -593,7 +595,9 @@ def certificate_view(data: dict) -> Certificate | None:
                        margin=_number_or_none(cert.get("margin")),
                        invariant_set=_invariant_view(cert.get("invariant_set")),
                        checks=_stored_checks(cert),
-                       implemented=_implemented_view(cert.get("implemented")))
+                       implemented=_implemented_view(cert.get("implemented")),
+                       young_weight=float(_number_or_none(
+                           lookup_or(cert, "theorem2.young_weight", 1.0)) or 1.0))
 
 
 def _attempt_view(raw: dict) -> Attempt:

@@ -311,7 +311,8 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
               "contains_origin": bool(s["contains_origin"]),
               "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
     blocks = certify.theorem2_blocks(h, n, slabs, P, S, t2["eta0"], t2["eta"], list(t2["eps"]),
-                                     form=str(t2.get("form", "paper")), rows=rows)
+                                     form=str(t2.get("form", "paper")), rows=rows,
+                                     young=certify.young_weight(t2))
     Pz = P * np.outer(h, h)
     r_aux = n if rows is None else len(rows)
     mu_of = {b.slab: decay_rate(b.matrix, Pz, b.label == "theorem2.origin", r_aux)

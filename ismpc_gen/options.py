@@ -116,6 +116,9 @@ OPTIONS: tuple[Option, ...] = (
            "Theorem 2 with a sliding-motion decay a (Lambda_i + 2 a P): the margin the "
            "implemented-loop certificate needs; unset = half the largest feasible, 0 = none",
            check="nonnegative"),
+    Option("young_weight", None, "number",
+           "Theorem 2's Young weight mu in the proof's cross-term bounds (sound for any "
+           "mu > 0; 1 = eq. lmi2 as printed; searched if unset)", check="positive"),
     Option("given", (), "derived", "the [design] keys the spec set explicitly"),
 )
 

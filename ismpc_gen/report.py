@@ -287,8 +287,12 @@ def _gains_section(d: Design) -> list[str]:
                      fmat(np.sort(lam.real)), fnum(2.0 / fast) if fast > 0 else "-"])
     lines += _table(["slab", "Kbar_i = [F_i, G_i]", "D_i", "alpha_i", "upsilon coeff",
                      "eig(G_i)", "max stable dt (2/|G_i|)"], rows)
-    lines += [f"Sliding surface (Theorem 2, eq. `lmi2`): Sbar = [S_x, S_u] = {fmat(d.S)}; "
-              f"gamma = {fnum(d.gamma)}, delta = {fnum(d.delta)}, sample_time = "
+    mu = 1.0 if d.certificate is None else d.certificate.young_weight
+    weight = "" if mu == 1.0 else (
+        f" with Young weight mu = {fnum(mu)} in the proof's cross-term bounds (eqs. `lemma11`, "
+        f"`lemma12`; mu = 1 is the LMI as printed, any mu > 0 is sound; S = R2^T P either way)")
+    lines += [f"Sliding surface (Theorem 2, eq. `lmi2`{weight}): Sbar = [S_x, S_u] = "
+              f"{fmat(d.S)}; gamma = {fnum(d.gamma)}, delta = {fnum(d.delta)}, sample_time = "
               f"{fnum(d.sample_time)} s.", ""]
     return lines
 

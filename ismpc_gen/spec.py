@@ -60,6 +60,7 @@ class DesignOptions:
     region: str = _opt.default("region")
     region_objective: str = _opt.default("region_objective")
     sliding_decay: float | None = _opt.default("sliding_decay")
+    young_weight: float | None = _opt.default("young_weight")
     given: tuple[str, ...] = _opt.default("given")   # the [design] keys the spec set explicitly
 
 

@@ -103,6 +103,7 @@ class Theorem2Certificate:
     checks: tuple[LmiCheck, ...]
     form: str = _opt.PAPER_FORM                          # "paper" | "exact" (extension)
     rows: tuple[int, ...] | None = None                  # uncertain rows of f (None = all)
+    young: float = 1.0                                   # Young weight mu (1: eq. lmi2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,6 +175,12 @@ class _Opts:
     eps_split: str
     given: tuple[str, ...]
     sliding_decay: float | None
+    young: float | None = None          # Theorem 2's Young weight (None: searched, else given)
+
+
+def _young(o: _Opts) -> float:
+    """The Young weight Theorem 2 is solved with (1, eq. ``lmi2`` as printed, when unset)."""
+    return 1.0 if o.young is None else float(o.young)
 
 
 def _options(opts) -> _Opts:
@@ -203,7 +210,8 @@ def _options(opts) -> _Opts:
                  budget=float(opts.budget), eps_split=str(opts.eps_split),
                  given=tuple(opts.given),
                  sliding_decay=None if opts.sliding_decay is None
-                 else float(opts.sliding_decay))
+                 else float(opts.sliding_decay),
+                 young=None if opts.young_weight is None else float(opts.young_weight))
 
 
 # ----------------------------------------------------------------------------- context
@@ -517,12 +525,15 @@ def _bmat(rows):
     return cp.bmat(rows)
 
 
-def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float, eta):
+def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float, eta,
+                     young: float = 1.0):
     """Theorem 2's block of slab i (scaled; eq. ``lmi2`` or the exact extension).
 
     ``P``, ``Ki`` and the multipliers ``eta`` (one for the origin slab, three otherwise) are
     numbers or cvxpy expressions; with numbers the block is a numpy array (the affine form of
     :func:`_theorem2_affine` evaluates it so). ``czi = [C_z; D_z]`` is the slab's affine term.
+    ``young`` is the Young weight mu of the proof's two cross-term bounds (eqs. ``lemma11``,
+    ``lemma12``; :func:`ismpc_gen.certify.theorem2_blocks`): 1 is eq. ``lmi2`` as printed.
     """
     m = ctx.m
     E = ctx.E
@@ -534,7 +545,8 @@ def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float
     Lam = PA + PA.T + 2.0 * decay * P if decay else PA + PA.T
     ef, eg = float(epsi[0]), float(epsi[1])
     X = P @ ctx.R1 @ E
-    Pee = E.T @ ctx.R1.T @ P @ ctx.R1 @ E if form == _opt.PAPER_FORM else np.zeros((r, r))
+    Pee = (E.T @ ctx.R1.T @ P @ ctx.R1 @ E) * (1.0 / young) if form == _opt.PAPER_FORM \
+        else np.zeros((r, r))
     PR2 = P @ ctx.R2
     paper = form == _opt.PAPER_FORM
     if i == ctx.origin:
@@ -542,7 +554,7 @@ def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float
         rows = [[Lam + e0 * ef * ef * T2, X], [X.T, Pee - e0 * Ur2]]
         if paper:
             rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
-                    [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2)]]
+                    [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2) * (1.0 / young)]]
         return _bmat(rows)
     e1, e2, e3 = eta
     N = ctx.N
@@ -565,7 +577,7 @@ def _theorem2_block(ctx: _Ctx, i: int, P, Ki, czi, epsi, form: str, decay: float
         rows[2].append(np.zeros((r, m)))
         rows[3].append(np.zeros((1, m)))
         rows.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
-                     -0.5 * (ctx.R2.T @ P @ ctx.R2)])
+                     -(ctx.R2.T @ P @ ctx.R2) * (0.5 / young)])
     return _bmat(rows)
 
 
@@ -575,7 +587,8 @@ def _reshape11(x):
     return cp.reshape(x, (1, 1), order="C")
 
 
-def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0):
+def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0,
+                        young: float = 1.0):
     """cvxpy Theorem 2 blocks (scaled), one per slab (eq. ``lmi2`` or the exact extension).
 
     Either P or every K[i] is a variable; the other is constant. ``K[i]`` is the scaled gain,
@@ -590,11 +603,11 @@ def _theorem2_blocks_cp(ctx: _Ctx, P, K, cz, eps, form: str, decay: float = 0.0)
         eta = (cp.Variable(nonneg=True),) if i == ctx.origin else \
             tuple(cp.Variable(nonneg=True) for _ in range(3))
         etas.append(eta[0] if i == ctx.origin else eta)
-        out.append(_theorem2_block(ctx, i, P, K[i], cz[i], eps[i], form, decay, eta))
+        out.append(_theorem2_block(ctx, i, P, K[i], cz[i], eps[i], form, decay, eta, young))
     return out, etas
 
 
-def _theorem2_affine(ctx: _Ctx, Kz, cz, eps, form: str, decay: float):
+def _theorem2_affine(ctx: _Ctx, Kz, cz, eps, form: str, decay: float, young: float = 1.0):
     """Theorem 2's blocks for fixed gains as affine maps (:func:`_affine_map`): per slab
     ``(F0, F)`` with ``vec(block_i) = F0 + F [svec(P); eta_i]`` (coordinates of
     :func:`_sym_basis`); each block is linear in (P, eta) for fixed K, so this is exact."""
@@ -605,7 +618,8 @@ def _theorem2_affine(ctx: _Ctx, Kz, cz, eps, form: str, decay: float):
         ne = 1 if i == ctx.origin else 3
         out.append(_affine_map(
             lambda x, i=i: _theorem2_block(ctx, i, _sym_of(x[:nP], basis), Kz[i], cz[i],
-                                           eps[i], form, decay, tuple(x[nP:].tolist())),
+                                           eps[i], form, decay, tuple(x[nP:].tolist()),
+                                           young),
             nP + ne))
     return out
 
@@ -621,7 +635,8 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
     N = ctx.N
     p, P, basis = _sym_var(N)
     etas, blocks = [], []
-    for i, (F0, F) in enumerate(_theorem2_affine(ctx, Kz, cz, eps, o.form, decay)):
+    for i, (F0, F) in enumerate(_theorem2_affine(ctx, Kz, cz, eps, o.form, decay,
+                                                 _young(o))):
         e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
         etas.append(e)
         blocks.append(_affine_block(F0, F, cp.hstack([p, e])))
@@ -712,7 +727,7 @@ def _gain_step(ctx: _Ctx, Pz: np.ndarray, eps, Dz, o: _Opts, solver: _Solver):
     lam = [cp.Variable(nonneg=True) for _ in range(L)]
     t = cp.Variable()
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
-    blocks, _ = _theorem2_blocks_cp(ctx, Pz, K, cz, eps, o.form)
+    blocks, _ = _theorem2_blocks_cp(ctx, Pz, K, cz, eps, o.form, young=_young(o))
     l1 = _lemma1_blocks_cp(ctx, Wz, H, lam, Dz, o.decay_rate)
     cons = [_sym(b) << t * np.eye(b.shape[0]) for b in blocks + l1]
     cons += _design_constraints(ctx, Wz, H, o) + [t >= -1.0]
@@ -844,7 +859,7 @@ def _attempt(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
             blocks = certify.theorem2_blocks(
                 h, n, _slab_dicts(palm, _phys_K(ctx, Kz), _phys_D(ctx, Dz)),
                 _phys_P(ctx, Pp), _surface(ctx, Pp, o), e0, et, eps, form=o.form,
-                rows=ctx.rows)
+                rows=ctx.rows, young=_young(o))
             table = _table([c for c in certify.check_blocks(blocks, o.margin)
                             if c.label in ("theorem2.origin", "theorem2.slab")])
         else:
@@ -985,7 +1000,8 @@ def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
     l1 = certify.check_blocks(certify.lemma1_blocks(h, n, slabs, W, H, lam, o.decay_rate),
                               o.margin)
     t2 = certify.check_blocks(certify.theorem2_blocks(h, n, slabs, P, S, eta0, eta, eps,
-                                                      form=o.form, rows=ctx.rows), o.margin)
+                                                      form=o.form, rows=ctx.rows,
+                                                      young=_young(o)), o.margin)
     inv = None
     ichecks: tuple[LmiCheck, ...] = ()
     if o.invariant_set:
@@ -1009,7 +1025,7 @@ def _assemble(bounds, ctx: _Ctx, o: _Opts, eps, Kz, Dz, Wz, lam, Pz, eta0, eta):
         lemma1=Lemma1Certificate(W=W, H=tuple(H), lam=tuple(lam), checks=l1,
                                  decay_rate=o.decay_rate),
         theorem2=Theorem2Certificate(P=P, eta0=eta0, eta=tuple(eta), eps=tuple(eps), checks=t2,
-                                     form=o.form, rows=ctx.rows),
+                                     form=o.form, rows=ctx.rows, young=_young(o)),
         invariant_set=inv, scaling=h.copy(), margin=o.margin, sdp_count=0, solver="",
         attempts=(), max_speed=fastest, euler_dt=dt)
     return syn, tuple(l1) + tuple(t2) + tuple(ichecks)
@@ -1118,6 +1134,16 @@ LEMMA1_VARIANTS: tuple[tuple[float | None, float], ...] = (
 #: Points t of the certified (eps_f, eps_g) line per slab: (t R_j, (1 - t) A_j) with R_j, A_j
 #: the certified sups of ||e||/||xbar|| and ||e||; t = 1/2 is the paper's split (eq. norm11).
 EPS_POINTS: tuple[float, ...] = (0.5, 0.25, 0.75, 0.1, 0.9, 0.03, 0.97)
+#: Young weights mu of Theorem 2's cross-term bounds (:func:`ismpc_gen.certify.theorem2_blocks`)
+#: the search tries when the printed mu = 1 fails on every eps point: these first (in order,
+#: stopping at the first feasible), then the two weights at half and twice the best. Measured:
+#: with a fixed mu per search, Van der Pol's eps margin went 1.23 (mu = 1) -> 2.17 (mu = 8),
+#: infeasible at 16. With this scan pendulum_actuator, dc_motor and boost design on their own
+#: boxes (none did at mu = 1) at mu of 512 to 2048, and so does the paper's pendulum box. Phase
+#: 1's eigenvalue only ranks the weights (its scale depends on mu); it fell monotonically
+#: towards the feasible weight where measured. A grid up to 256 left dc_motor needing a
+#: refinement (13 slabs, 63 s) that 1024 (then 2048) did not (9 slabs, 37 s).
+YOUNG_GRID: tuple[float, ...] = (4.0, 16.0, 64.0, 256.0, 1024.0, 0.25)
 
 
 def _l1_label(o: _Opts) -> str:
@@ -1206,7 +1232,7 @@ def _theorem2_phase1(ctx: _Ctx, palm, Kz, Dz, eps, o: _Opts, solver: _Solver):
         return float("inf"), [("theorem2.slab", None, float("inf"))]
     blocks = certify.theorem2_blocks(
         ctx.h, ctx.n, _slab_dicts(palm, _phys_K(ctx, Kz), _phys_D(ctx, Dz)), _phys_P(ctx, Pp),
-        _surface(ctx, Pp, o), e0, et, eps, form=o.form, rows=ctx.rows)
+        _surface(ctx, Pp, o), e0, et, eps, form=o.form, rows=ctx.rows, young=_young(o))
     table = _table([c for c in certify.check_blocks(blocks, o.margin)
                     if c.label in ("theorem2.origin", "theorem2.slab")])
     return float(max(r[2] for r in table)), table
@@ -1289,8 +1315,12 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
             best.max_eig, best.table, best.o, best.eps = tp, table, v, eps
             best.Kz, best.Dz, best.lemma1_failed, best.fastest = Kz, Dz, False, fastest
     tp, name, eps = min(scored, key=lambda r: r[0])
+    if not tp < 0 and v.young is None and v.search and v.form == _opt.PAPER_FORM:
+        v, tp, name, eps = _young_search(ctx, palm, Kz, Dz, v, cands, scored, solver, row)
     if not tp < 0:
         return None
+    if v.young is not None and "young_weight" not in v.given:
+        name = f"{name}; mu = {v.young:g}"
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     status, Pz, eta0, eta, _ = _theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="final")
     if Pz is not None:
@@ -1308,6 +1338,46 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
             return replace(syn, eps_scale=kmax, lemma1_label=label, eps_label=name)
     row(name, f"final Theorem 2 solve failed its re-check ({status})", tp, t0=t0)
     return None
+
+
+def _young_search(ctx: _Ctx, palm, Kz, Dz, v: _Opts, cands, scored, solver: _Solver, row):
+    """Theorem 2 failed at the printed Young weight mu = 1 on every eps point: score the weights
+    of ``YOUNG_GRID`` at the best point, then half and twice the best weight; at the best
+    weight, score every eps point again. Returns ``(options with young set, max eig, eps name,
+    eps)`` of the best (point, weight), or the mu = 1 best when no weight beats it.
+
+    The closest miss (``_Best``: the refinement's target, the eps margin the error reports)
+    stays the mu = 1 one: phase 1's eigenvalue shrinks towards 0 as mu grows (the R2 row's
+    corner is ``-R2^T P R2 / (2 mu)``), so it ranks weights but does not compare misses across
+    them (measured: ranked so, cstr's and maglev's closest misses read 0 % of their eps)."""
+    tp1, name1, eps1 = min(scored, key=lambda r: r[0])
+    tried = {1.0: tp1}
+
+    def score(mu, name, eps):
+        vv = replace(v, young=mu)
+        t0 = time.perf_counter()
+        tp, _ = _theorem2_phase1(ctx, palm, Kz, Dz, eps, vv, solver)
+        row(f"{name}; mu = {mu:g}", "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible",
+            tp, t0=t0)
+        return tp
+
+    for mu in YOUNG_GRID:
+        tried[mu] = score(mu, name1, eps1)
+        if tried[mu] < 0:
+            break
+    mu = min(tried, key=lambda k: tried[k])
+    if tried[mu] >= 0:
+        for nb in (2.0 * mu, 0.5 * mu):
+            if nb not in tried:
+                tried[nb] = score(nb, name1, eps1)
+        mu = min(tried, key=lambda k: tried[k])
+    if mu == 1.0:
+        return v, tp1, name1, eps1
+    out = [(tried[mu], name1, eps1)]
+    if tried[mu] >= 0:
+        out += [(score(mu, name, eps), name, eps) for name, eps in cands if name != name1]
+    tp, name, eps = min(out, key=lambda r: r[0])
+    return replace(v, young=mu), tp, name, eps
 
 
 def _search_partition(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress,
@@ -1374,7 +1444,7 @@ def _eps_insensitive(rows: list[Attempt]) -> bool:
     """
     groups: dict[str, list[float]] = {}
     for r in rows:
-        if r.result.startswith("Theorem 2") and r.max_eig is not None:
+        if r.result.startswith("Theorem 2") and r.max_eig is not None and "; mu = " not in r.eps:
             groups.setdefault(r.lemma1, []).append(float(r.max_eig))
     if not groups:
         return False
@@ -1571,14 +1641,18 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
                      f"{'it' if len(off) == 1 else 'them'}, so more slabs cannot shrink that "
                      f"error; or a theta that includes {'it' if len(off) == 1 else 'them'}"))
     tips.append((0.5 if k < 0.3 else 0.1, "a smaller region (the eps shrink with the box)"))
+    if o.form == _opt.PAPER_FORM and "young_weight" in o.given:
+        tips.append((0.6, f"unset design.young_weight (fixed at {_young(o):g}): the search "
+                          "then scans the weight of Theorem 2's cross-term bounds"))
     if o.form == _opt.PAPER_FORM and "sliding_form" not in o.given:
         tips.append((0.01, "design.sliding_form = 'exact' (extension: S_x = 0, no switching "
                            "action -- a robust PWA dynamic feedback, not ISMPC)"))
     tips.sort(key=lambda t: -t[0])
+    weight = "" if best.o is None else f", Young weight mu = {_young(best.o):g}"
     msg = (f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
            f"after {len(rows)} attempts: no certified ISMPC. The closest miss tolerates "
            f"{100 * k:.3g}% of its eps ({bounds.mode}; largest eigenvalue {best.max_eig:.3g}, "
-           f"Lemma 1: {_l1_label(best.o)})")
+           f"Lemma 1: {_l1_label(best.o)}{weight})")
     hint = (f"Binding: slab {j}, where {dom} dominates the error bound. Next steps, most "
             "promising first: " + "; ".join(f"({n + 1}) {t}" for n, (_, t) in enumerate(tips)))
     return InfeasibleError(msg, table=table, hint=hint, attempts=attempts, eps_margin=k)

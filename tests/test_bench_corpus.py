@@ -30,3 +30,15 @@ def test_table_counts_only_designs_on_the_spec_box():
     assert corpus.short_reason(fb) == ("spec's box: closest miss tolerates 9.77% of its eps; "
                                        "fallback designed on the box x0.125")
     assert corpus.short_reason(failed).startswith("7 slabs: closest miss tolerates 0.1% of its")
+
+
+def test_table_names_a_young_weight_other_than_the_printed_one():
+    a, b = _rec("a", True, 1.0), _rec("b", True, 1.0)
+    a["young_weight"], b["young_weight"] = 1.0, 32.0
+    text = corpus.table([a, b])
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip()
+            for line in text.splitlines() if line.startswith("| ") and "plant" not in line}
+    assert rows == {"a": "yes", "b": "yes (mu = 32)"}
+    assert ("2 of 2 designed as certified ISMPC (paper form, certified eps) on the spec's box "
+            "with default options (1 of them at a Young weight mu other than the printed 1: b)"
+            ) in text

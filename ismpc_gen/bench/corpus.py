@@ -36,7 +36,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
 
     rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
                  "eps_method": None, "bounds_s": None, "design_s": None, "attempts": 0,
-                 "slabs": None,
+                 "slabs": None, "young_weight": None,
                  "certified_half_widths": None, "eps_margin": None, "implemented": None,
                  "reason": ""}
     spec = load_spec(name)
@@ -61,6 +61,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     rec["attempts"] = len(syn.attempt_rows) or len(syn.attempts)
     rec["slabs"] = len(syn.bounds.palm.slabs)
     rec["form"] = syn.theorem2.form
+    rec["young_weight"] = syn.theorem2.young
     rec["eps_method"] = syn.bounds.mode
     rec["eps_margin"] = syn.eps_scale
     if syn.invariant_set is not None:
@@ -145,14 +146,21 @@ def table(records: list[dict]) -> str:
         scale = r.get("box_scale")
         des = "yes" if r["designed"] else (
             f"on the box x{scale:g}" if scale is not None and scale < 1.0 else "no")
+        mu = r.get("young_weight")
+        if mu is not None and mu != 1.0 and des != "no":
+            des += f" (mu = {mu:g})"        # Theorem 2 at a Young weight other than the printed 1
         lines.append(f"| {r['name']} | {des} | "
                      f"{r['slabs'] or '-'} | {r['bounds_s']} | {r['design_s'] or '-'} | "
                      f"{r['attempts']} | {k} | {hw or '-'} | {loop} | {reason} |")
     n = sum(r["designed"] for r in records)
     fb = [r for r in records if not r["designed"] and (r.get("box_scale") or 1.0) < 1.0]
     lines.append("")
+    weighted = [r["name"] for r in records if r["designed"] and r.get("young_weight")
+                not in (None, 1.0)]
     lines.append(f"{n} of {len(records)} designed as certified ISMPC (paper form, certified "
                  "eps) on the spec's box with default options"
+                 + (f" ({len(weighted)} of them at a Young weight mu other than the printed 1: "
+                    + ", ".join(weighted) + ")" if weighted else "")
                  + (f"; {len(fb)} more only on a scaled box, by the region fallback ("
                     + ", ".join(f"{r['name']} x{r['box_scale']:g}" for r in fb) + ")"
                     if fb else "") + ".")
