@@ -80,18 +80,19 @@ def _sliding_field(rp: prove.RecordPalm, data: dict):
     return field
 
 
-def test_decay_rate_holds_on_the_true_sliding_motion(chua):
-    """Vdot of the plant's sliding motion <= -mu_i V at points of every slab in the box."""
-    rp = prove.palm_from_record(chua)
-    k = implemented.loop_data(chua)
-    P = np.asarray(chua["certificate"]["theorem2"]["P"], float)
-    field = _sliding_field(rp, chua)
-    theta = rp.theta
-    rng = np.random.default_rng(1)
+def assert_decay_on_the_true_sliding_motion(data: dict, seed: int = 1) -> None:
+    """Vdot of the plant's sliding motion <= -mu_i V (mu_i the decay the record's Theorem 2
+    blocks certify) at sampled points of every slab in the box."""
+    rp = prove.palm_from_record(data)
+    k = implemented.loop_data(data)
+    assert min(k.mu) > 0.0
+    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
+    field = _sliding_field(rp, data)
+    rng = np.random.default_rng(seed)
     pts = rng.uniform(rp.lower, rp.upper, size=(20000, rp.N))
-    sig = pts @ theta
+    sig = pts @ rp.theta
     checked = 0
-    for i in range(len(chua["slabs"])):
+    for i in range(len(data["slabs"])):
         lo, hi = rp.breakpoints[i], rp.breakpoints[i + 1]
         for xb in pts[(sig >= lo) & (sig <= hi)][:300]:
             V = float(xb @ P @ xb)
@@ -99,6 +100,11 @@ def test_decay_rate_holds_on_the_true_sliding_motion(chua):
             assert Vdot <= -k.mu[i] * V + 1e-9 * (1.0 + V), (i, xb, Vdot, V)
             checked += 1
     assert checked > 1000
+
+
+def test_decay_rate_holds_on_the_true_sliding_motion(chua):
+    """Vdot of the plant's sliding motion <= -mu_i V at points of every slab in the box."""
+    assert_decay_on_the_true_sliding_motion(chua)
 
 
 def _starts(d, P: np.ndarray, level: float, count: int, seed: int) -> list[np.ndarray]:

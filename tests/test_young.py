@@ -14,10 +14,10 @@ from functools import cache
 
 import numpy as np
 import pytest
-from test_implemented import _sliding_field
+from test_implemented import assert_decay_on_the_true_sliding_motion
 
 from ismpc_gen import bounds as bounds_mod
-from ismpc_gen import certify, design, implemented, model, prove, spec, synthesis
+from ismpc_gen import certify, design, model, spec, synthesis
 from ismpc_gen.errors import InfeasibleError
 
 
@@ -68,23 +68,7 @@ def test_a_record_without_the_field_is_the_printed_lmi():
 def test_the_weighted_certificate_holds_on_the_true_sliding_motion(weighted):
     """Vdot of the plant's sliding motion (S = R2^T P, the true error) <= -mu_i V, mu_i the
     decay the weighted Theorem 2 blocks certify, at points of every slab in the box."""
-    rp = prove.palm_from_record(weighted)
-    k = implemented.loop_data(weighted)
-    assert min(k.mu) > 0.0
-    P = np.asarray(weighted["certificate"]["theorem2"]["P"], float)
-    field = _sliding_field(rp, weighted)
-    rng = np.random.default_rng(3)
-    pts = rng.uniform(rp.lower, rp.upper, size=(20000, rp.N))
-    sig = pts @ rp.theta
-    checked = 0
-    for i in range(len(weighted["slabs"])):
-        lo, hi = rp.breakpoints[i], rp.breakpoints[i + 1]
-        for xb in pts[(sig >= lo) & (sig <= hi)][:300]:
-            V = float(xb @ P @ xb)
-            Vdot = float(2.0 * xb @ P @ field(i, xb))
-            assert Vdot <= -k.mu[i] * V + 1e-9 * (1.0 + V), (i, xb, Vdot, V)
-            checked += 1
-    assert checked > 1000
+    assert_decay_on_the_true_sliding_motion(weighted, seed=3)
 
 
 def test_young_bound_is_the_cross_term_inequality():
@@ -116,9 +100,9 @@ def test_search_takes_a_weight_only_when_the_printed_one_fails():
     assert syn.theorem2.form == "paper" and syn.theorem2.young != 1.0
     rows = syn.attempt_rows
     assert rows[-1].result == "designed" and f"; mu = {syn.theorem2.young:g}" in rows[-1].eps
-    # every row at the printed weight failed, on the spec's own partition (no refinement)
+    # every row at the printed weight failed, on the spec's partition and on any refinement
     assert all(r.result != "Theorem 2 feasible" for r in rows if "; mu = " not in r.eps)
-    assert {r.slabs for r in rows} == {len(b.palm.slabs)}
+    assert rows[0].slabs == len(b.palm.slabs) and "; mu = " not in rows[0].eps
     tree = design.from_synthesis(syn).data
     assert tree["certificate"]["theorem2"]["young_weight"] == syn.theorem2.young
     assert all(c.ok for c in certify.check_tree(tree))
