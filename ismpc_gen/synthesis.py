@@ -1138,8 +1138,9 @@ EPS_POINTS: tuple[float, ...] = (0.5, 0.25, 0.75, 0.1, 0.9, 0.03, 0.97)
 #: the search tries when the printed mu = 1 fails on every eps point: these first (in order,
 #: stopping at the first feasible), then the two weights at half and twice the best. Measured:
 #: with a fixed mu per search, Van der Pol's eps margin went 1.23 (mu = 1) -> 2.17 (mu = 8),
-#: infeasible at 16. With this scan pendulum_actuator, dc_motor and boost design on their own
-#: boxes (none did at mu = 1) at mu of 512 to 2048, and so does the paper's pendulum box. Phase
+#: infeasible at 16. With this scan dc_motor and pendulum_actuator design on their own boxes
+#: (neither did at mu = 1) at mu = 2048 and 16. The paper's pendulum box designed at mu = 128
+#: with a grid up to 256; with this one its scan goes 1024 -> 512, 2048 and misses it. Phase
 #: 1's eigenvalue only ranks the weights (its scale depends on mu); it fell monotonically
 #: towards the feasible weight where measured. A grid up to 256 left dc_motor needing a
 #: refinement (13 slabs, 63 s) that 1024 (then 2048) did not (9 slabs, 37 s).
