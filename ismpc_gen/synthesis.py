@@ -1321,7 +1321,7 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
     if not tp < 0:
         return None
     if v.young is not None and "young_weight" not in v.given:
-        name = f"{name}; mu = {v.young:g}"
+        name = _weighted(name, v.young)
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     status, Pz, eta0, eta, _ = _theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="final")
     if Pz is not None:
@@ -1341,6 +1341,12 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
     return None
 
 
+def _weighted(eps_name: str, mu: float) -> str:
+    """An attempt row's eps column at Young weight ``mu`` (``_eps_insensitive`` and the
+    README read the ``"; mu = "`` marker)."""
+    return f"{eps_name}; mu = {mu:g}"
+
+
 def _young_search(ctx: _Ctx, palm, Kz, Dz, v: _Opts, cands, scored, solver: _Solver, row):
     """Theorem 2 failed at the printed Young weight mu = 1 on every eps point: score the weights
     of ``YOUNG_GRID`` at the best point, then half and twice the best weight; at the best
@@ -1358,7 +1364,7 @@ def _young_search(ctx: _Ctx, palm, Kz, Dz, v: _Opts, cands, scored, solver: _Sol
         vv = replace(v, young=mu)
         t0 = time.perf_counter()
         tp, _ = _theorem2_phase1(ctx, palm, Kz, Dz, eps, vv, solver)
-        row(f"{name}; mu = {mu:g}", "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible",
+        row(_weighted(name, mu), "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible",
             tp, t0=t0)
         return tp
 
