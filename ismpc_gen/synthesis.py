@@ -1136,14 +1136,14 @@ LEMMA1_VARIANTS: tuple[tuple[float | None, float], ...] = (
 EPS_POINTS: tuple[float, ...] = (0.5, 0.25, 0.75, 0.1, 0.9, 0.03, 0.97)
 #: Young weights mu of Theorem 2's cross-term bounds (:func:`ismpc_gen.certify.theorem2_blocks`)
 #: the search tries when the printed mu = 1 fails on every eps point: these first (in order,
-#: stopping at the first feasible), then the two weights at half and twice the best. Measured:
-#: with a fixed mu per search, Van der Pol's eps margin went 1.23 (mu = 1) -> 2.17 (mu = 8),
-#: infeasible at 16. With this scan dc_motor and pendulum_actuator design on their own boxes
-#: (neither did at mu = 1) at mu = 2048 and 16. The paper's pendulum box designed at mu = 128
-#: with a grid up to 256; with this one its scan goes 1024 -> 512, 2048 and misses it. Phase
-#: 1's eigenvalue only ranks the weights (its scale depends on mu); it fell monotonically
-#: towards the feasible weight where measured. A grid up to 256 left dc_motor needing a
-#: refinement (13 slabs, 63 s) that 1024 (then 2048) did not (9 slabs, 37 s).
+#: stopping at the first feasible), then half and twice the two best (:func:`_young_search`).
+#: Measured: with a fixed mu per search, Van der Pol's eps margin went 1.23 (mu = 1) -> 2.17
+#: (mu = 8), infeasible at 16. With the scan dc_motor and pendulum_actuator design on their own
+#: boxes (neither did at mu = 1) at mu = 2048 and 16. Phase 1's eigenvalue ranks the weights
+#: only roughly: it shrinks towards 0 as mu grows, so the best alone sent the paper's pendulum
+#: box to 1024 -> 512, 2048 and missed its design; the scan there succeeds only after moving
+#: to the eps point t = 0.03 and scanning the weights again (mu = 64). A grid up to 256 left
+#: dc_motor needing a refinement (13 slabs, 63 s) that 1024 (then 2048) did not (9 slabs).
 YOUNG_GRID: tuple[float, ...] = (4.0, 16.0, 64.0, 256.0, 1024.0, 0.25)
 
 
@@ -1272,6 +1272,13 @@ class _Best:
     lemma1_failed: bool = True
     fastest: float | None = None
     k: float | None = None             # its eps margin in [0, 1] (when measured)
+    weighted: _Best | None = None      # the closest miss among the Young-weighted rows
+
+    def offer(self, tp, table, o, eps, Kz, Dz, fastest=None) -> None:
+        """Keep (tp, table, ...) when its largest eigenvalue tp is the smallest so far."""
+        if tp < self.max_eig:
+            self.max_eig, self.table, self.o, self.eps = tp, table, o, eps
+            self.Kz, self.Dz, self.lemma1_failed, self.fastest = Kz, Dz, False, fastest
 
 
 def _set_size(syn: Synthesis) -> float:
@@ -1312,12 +1319,13 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
         scored.append((tp, name, eps))
         row(name, "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible", tp, t0=t0)
         t0 = time.perf_counter()
-        if tp < best.max_eig:
-            best.max_eig, best.table, best.o, best.eps = tp, table, v, eps
-            best.Kz, best.Dz, best.lemma1_failed, best.fastest = Kz, Dz, False, fastest
+        best.offer(tp, table, v, eps, Kz, Dz, fastest)
     tp, name, eps = min(scored, key=lambda r: r[0])
     if not tp < 0 and v.young is None and v.search and v.form == _opt.PAPER_FORM:
-        v, tp, name, eps = _young_search(ctx, palm, Kz, Dz, v, cands, scored, solver, row)
+        if best.weighted is None:
+            best.weighted = _Best()
+        v, tp, name, eps = _young_search(ctx, palm, Kz, Dz, v, cands, scored, solver, row,
+                                         best.weighted)
     if not tp < 0:
         return None
     if v.young is not None and "young_weight" not in v.given:
@@ -1347,43 +1355,58 @@ def _weighted(eps_name: str, mu: float) -> str:
     return f"{eps_name}; mu = {mu:g}"
 
 
-def _young_search(ctx: _Ctx, palm, Kz, Dz, v: _Opts, cands, scored, solver: _Solver, row):
-    """Theorem 2 failed at the printed Young weight mu = 1 on every eps point: score the weights
-    of ``YOUNG_GRID`` at the best point, then half and twice the best weight; at the best
-    weight, score every eps point again. Returns ``(options with young set, max eig, eps name,
+def _young_search(ctx: _Ctx, palm, Kz, Dz, v: _Opts, cands, scored, solver: _Solver, row,
+                  best: _Best):
+    """Theorem 2 failed at the printed Young weight mu = 1 on every eps point: a coordinate
+    search over (weight, eps point). The weights of ``YOUNG_GRID`` are scored at the best eps
+    point, then half and twice the two best; at the best weight every eps point is scored
+    again; when that moves the best point, the weights are scanned once more there. Each scan
+    stops at the first feasible row. Returns ``(options with young set, max eig, eps name,
     eps)`` of the best (point, weight), or the mu = 1 best when no weight beats it.
 
-    The closest miss (``_Best``: the refinement's target, the eps margin the error reports)
-    stays the mu = 1 one: phase 1's eigenvalue shrinks towards 0 as mu grows (the R2 row's
-    corner is ``-R2^T P R2 / (2 mu)``), so it ranks weights but does not compare misses across
-    them (measured: ranked so, cstr's and maglev's closest misses read 0 % of their eps)."""
+    Every weighted row is offered to ``best`` (the weighted closest miss, ``_Best.weighted``).
+    Phase 1's eigenvalue shrinks towards 0 as mu grows (the R2 row's corner is
+    ``-R2^T P R2 / (2 mu)``), so it ranks weights only roughly: hence the neighbours of the
+    two best, and the closest misses compared by eps margin (:func:`_closest`)."""
     tp1, name1, eps1 = min(scored, key=lambda r: r[0])
-    tried = {1.0: tp1}
 
     def score(mu, name, eps):
         vv = replace(v, young=mu)
         t0 = time.perf_counter()
-        tp, _ = _theorem2_phase1(ctx, palm, Kz, Dz, eps, vv, solver)
+        tp, table = _theorem2_phase1(ctx, palm, Kz, Dz, eps, vv, solver)
+        best.offer(tp, table, vv, eps, Kz, Dz)
         row(_weighted(name, mu), "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible",
             tp, t0=t0)
         return tp
 
-    for mu in YOUNG_GRID:
-        tried[mu] = score(mu, name1, eps1)
-        if tried[mu] < 0:
-            break
-    mu = min(tried, key=lambda k: tried[k])
-    if tried[mu] >= 0:
-        for nb in (2.0 * mu, 0.5 * mu):
+    def weights(name, eps, tried):
+        """Scan the weights at one eps point; returns the best (mu, eig)."""
+        for mu in YOUNG_GRID:
+            if mu not in tried:
+                tried[mu] = score(mu, name, eps)
+                if tried[mu] < 0:
+                    return mu, tried[mu]
+        top = sorted((k for k in tried if k != 1.0), key=lambda k: tried[k])[:2]
+        for nb in (f * w for w in top for f in (2.0, 0.5)):
             if nb not in tried:
-                tried[nb] = score(nb, name1, eps1)
+                tried[nb] = score(nb, name, eps)
+                if tried[nb] < 0:
+                    return nb, tried[nb]
         mu = min(tried, key=lambda k: tried[k])
+        return mu, tried[mu]
+
+    mu, tp = weights(name1, eps1, {1.0: tp1})
     if mu == 1.0:
         return v, tp1, name1, eps1
-    out = [(tried[mu], name1, eps1)]
-    if tried[mu] >= 0:
-        out += [(score(mu, name, eps), name, eps) for name, eps in cands if name != name1]
-    tp, name, eps = min(out, key=lambda r: r[0])
+    name, eps = name1, eps1
+    if tp >= 0:
+        out = [(tp, name1, eps1)]
+        out += [(score(mu, nm, ep), nm, ep) for nm, ep in cands if nm != name1]
+        tp, name, eps = min(out, key=lambda r: r[0])
+        if tp >= 0 and name != name1:
+            mu2, tp2 = weights(name, eps, {mu: tp})
+            if tp2 < tp:
+                mu, tp = mu2, tp2
     return replace(v, young=mu), tp, name, eps
 
 
@@ -1485,7 +1508,9 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
         if best.lemma1_failed and not designs:
             break           # refinement does not help a Lemma 1 that fails everywhere
         split_all = False
+        miss = best
         if not designs:
+            miss = _closest(current, best, solver)
             why = _refinement_futile(current, o, best, solver, prev_k)
             escalate, why = _escalation(why, _off_theta(current.palm), escalated)
             if escalate:
@@ -1493,16 +1518,16 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
                 escalated = split_all = True
                 rows.append(Attempt(len(current.palm.slabs), "-", "-",
                                     f"refinement escalated to every slab: {why}",
-                                    best.max_eig, best.k))
+                                    miss.max_eig, miss.k))
                 progress.log("attempt: " + rows[-1].line())
                 why = ""
-            prev_k = best.k if prev_k is None else max(prev_k, best.k)
+            prev_k = miss.k if prev_k is None else max(prev_k, miss.k)
             if why:
                 rows.append(Attempt(len(current.palm.slabs), "-", "-",
-                                    f"refinement stopped: {why}", best.max_eig, best.k))
+                                    f"refinement stopped: {why}", miss.max_eig, miss.k))
                 progress.log("attempt: " + rows[-1].line())
                 break
-        current = _refine(current, best, progress, split_all=split_all)
+        current = _refine(current, miss, progress, split_all=split_all)
     if not designs:
         raise _infeasible(current, o, best, rows, solver, limit)
     syn = max(designs, key=_set_size)
@@ -1510,13 +1535,21 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
                    attempt_rows=tuple(rows))
 
 
-def _closest_k(bounds: Bounds, best: _Best, solver: _Solver) -> float:
-    """The closest miss's eps margin k in [0, 1] (computed once, kept in ``best``)."""
-    if best.k is None:
-        ctx = _context(bounds.palm, best.o.rows_mode)
-        best.k = _eps_scale(ctx, bounds.palm, best.Kz, best.Dz, best.eps, best.o, solver,
-                            0.0, 1.0)
-    return best.k
+def _closest(bounds: Bounds, best: _Best, solver: _Solver) -> _Best:
+    """The closest miss: of the mu = 1 one (``best``) and the Young-weighted one
+    (``best.weighted``), the one with the larger eps margin k (each computed once and kept;
+    a tie keeps mu = 1). Phase 1's eigenvalue ranks rows at one weight but not across weights
+    (it shrinks towards 0 as mu grows), so the two are compared by k: ranked by eigenvalue,
+    cstr's and maglev's closest misses read 0 % of their eps."""
+    out = []
+    for b in (best, best.weighted):
+        if b is None or b.Kz is None:
+            continue
+        if b.k is None:
+            ctx = _context(bounds.palm, b.o.rows_mode)
+            b.k = _eps_scale(ctx, bounds.palm, b.Kz, b.Dz, b.eps, b.o, solver, 0.0, 1.0)
+        out.append(b)
+    return max(out, key=lambda b: b.k)
 
 
 def _refinement_futile(bounds: Bounds, o: _Opts, best: _Best, solver: _Solver,
@@ -1524,7 +1557,7 @@ def _refinement_futile(bounds: Bounds, o: _Opts, best: _Best, solver: _Solver,
     """Why more slabs cannot help, measured ("" when refining is worth a try)."""
     if bounds.mode == _opt.EXPLICIT:
         return "the eps are explicit: more slabs cannot shrink them"
-    k = _closest_k(bounds, best, solver)
+    k = _closest(bounds, best, solver).k
     if prev_k is not None and k <= prev_k:
         return (f"the last refinement did not raise the eps margin ({prev_k:.3g} -> "
                 f"{k:.3g})")
@@ -1628,7 +1661,9 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
             hint="The PALM has no common quadratic Lyapunov function with these slabs and "
                  "offsets. Consider: a smaller region; checking that every slab's (A_i, B_i) "
                  "is stabilisable; fixed `offsets`", attempts=attempts)
-    k = _closest_k(bounds, best, solver)
+    best = _closest(bounds, best, solver)
+    k = best.k
+    table = best.table or table
     worst = max((r for r in table if r[1] is not None), key=lambda r: r[2], default=None)
     j = worst[1] if worst else None
     dom = _dominant(bounds, j, best.eps)

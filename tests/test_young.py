@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from functools import cache
 
 import numpy as np
@@ -132,3 +133,89 @@ def test_a_failed_search_scanned_the_weight_and_a_fixed_weight_is_a_next_step():
         synthesis.synthesize(_spec_bounds(OFF_THETA + "young_weight = 1\n"))
     assert not any("; mu = " in a for a in info.value.attempts)
     assert "unset design.young_weight (fixed at 1)" in info.value.hint
+
+
+def test_the_closest_miss_is_the_larger_eps_margin_of_either_weight():
+    """A failed partition keeps two closest misses, at mu = 1 and among the weighted rows; the
+    one refinement targets and the error reports is the one with the larger eps margin k, and
+    that k holds: Theorem 2's phase 1 is feasible at k times its eps, at its own weight."""
+    from test_synthesis import OFF_THETA, _spec_bounds
+
+    from ismpc_gen.progress import SILENT
+
+    b = _spec_bounds(OFF_THETA)
+    o = synthesis._options(b.palm.spec.design)
+    solver = synthesis._Solver()
+    best = synthesis._Best()
+    found = synthesis._search_partition(b, o, solver, SILENT, [], best, None)
+    assert not found and best.weighted is not None and best.weighted.Kz is not None
+    miss = synthesis._closest(b, best, solver)
+    assert synthesis._young(best.o) == 1.0 and synthesis._young(best.weighted.o) != 1.0
+    assert miss.k == max(best.k, best.weighted.k)
+    assert miss is best or miss.k > best.k                   # a tie keeps the printed weight
+    ctx = synthesis._context(b.palm, miss.o.rows_mode)
+    if miss.k > 0:
+        scaled = tuple((miss.k * a, miss.k * g) for a, g in miss.eps)
+        tp, _ = synthesis._theorem2_phase1(ctx, b.palm, miss.Kz, miss.Dz, scaled, miss.o, solver)
+        assert tp < 0
+    # and the choice is made by k, not by phase 1's eigenvalue (whose scale depends on mu)
+    lo, hi = sorted((best, best.weighted), key=lambda m: m.k)
+    for m, k in ((lo, 0.0), (hi, 0.5)):
+        m.k = k
+    assert synthesis._closest(b, best, solver) is hi
+
+
+def _landscape_search(monkeypatch, eig):
+    """Run the weight scan on a synthetic phase 1: ``eig(mu, t)`` for eps point t. Returns
+    (options, max eig, eps name, scored rows as (eps name, mu), the weighted closest miss)."""
+    o = synthesis._options(spec.parse_spec(_vdp_text(None), origin="test").design)
+    assert o.young is None and o.search
+    cands = [(f"t = {t:g}", ((t, 0.0),)) for t in synthesis.EPS_POINTS]
+
+    def phase1(ctx, palm, Kz, Dz, eps, v, solver):
+        return eig(synthesis._young(v), eps[0][0]), [("theorem2.slab", 0, 0.0)]
+
+    monkeypatch.setattr(synthesis, "_theorem2_phase1", phase1)
+    scored = [(eig(1.0, e[0][0]), n, e) for n, e in cands]
+    rows = []
+    best = synthesis._Best()
+    v, tp, name, _ = synthesis._young_search(None, None, [np.eye(1)], [np.zeros(1)], o, cands,
+                                             scored, None,
+                                             lambda n, *a, **k: rows.append(n), best)
+    return v, tp, name, rows, best
+
+
+def test_the_weight_scan_follows_a_better_eps_point_to_its_own_weight(monkeypatch):
+    """The paper's pendulum box in miniature: at mu = 1 the point t = 0.97 looks best and no
+    weight makes it feasible (its eigenvalue only falls towards a floor as mu grows, which
+    sends the scan to large weights); at the best weight t = 0.03 becomes the best point, and
+    it is feasible only near mu = 64. The scan must get there, and stop at the first
+    feasible row."""
+    def eig(mu, t):
+        if t == 0.03:
+            return 0.1 if mu == 1.0 else -0.001 + 1e-3 * (math.log2(mu) - 6.0) ** 2
+        if mu == 1.0:
+            return 0.09 if t == 0.97 else 0.095
+        return 0.07 + 0.01 / mu
+
+    v, tp, name, rows, best = _landscape_search(monkeypatch, eig)
+    assert (v.young, name) == (64.0, "t = 0.03") and tp < 0
+    assert rows[-1] == synthesis._weighted("t = 0.03", 64.0)            # stopped there
+    assert best.weighted is None and best.max_eig == tp and synthesis._young(best.o) == 64.0
+    # the first pass scanned the grid at the mu = 1 best point, t = 0.97
+    first = [r for r in rows if r.startswith("t = 0.97; ")]
+    assert len(first) >= len(synthesis.YOUNG_GRID)
+
+
+def test_the_weight_scan_stops_at_the_first_feasible_weight(monkeypatch):
+    v, tp, name, rows, _ = _landscape_search(
+        monkeypatch, lambda mu, t: -0.01 if mu == 16.0 else 0.05)
+    assert v.young == 16.0 and tp < 0 and name == "t = 0.5"
+    assert rows == [synthesis._weighted("t = 0.5", 4.0), synthesis._weighted("t = 0.5", 16.0)]
+
+
+def test_a_weight_that_never_helps_returns_the_printed_one(monkeypatch):
+    v, tp, name, rows, _ = _landscape_search(
+        monkeypatch, lambda mu, t: 0.05 if mu == 1.0 else 0.05 + abs(math.log(mu)))
+    assert v.young is None and tp == 0.05
+    assert len(rows) == len(synthesis.YOUNG_GRID) + 4        # the grid, the two best's neighbours
