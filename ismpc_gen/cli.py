@@ -212,13 +212,20 @@ def _print_table(console, title: str, columns: list[str], rows: list[list[str]])
 
 
 def _attempt_rows(attempts) -> list[list[str]]:
-    """The design search's rows: slabs, Lemma 1 variant, eps point, result, margin, time."""
+    """The design search's rows: slabs, Lemma 1 variant, eps point, result, margin, time (and
+    first the box scale, when a region fallback or search probed other boxes)."""
+    boxes = _boxes(attempts)
     out = []
     for a in attempts:
-        out.append([str(a.slabs), a.lemma1, a.eps, a.result,
-                    "-" if a.max_eig is None else f"{a.max_eig:.3g}",
-                    "-" if a.eps_scale is None else f"{a.eps_scale:.3g}", f"{a.seconds:.2f}"])
+        out.append(([f"x{a.box_scale:.4g}"] if boxes else []) + [
+            str(a.slabs), a.lemma1, a.eps, a.result,
+            "-" if a.max_eig is None else f"{a.max_eig:.3g}",
+            "-" if a.eps_scale is None else f"{a.eps_scale:.3g}", f"{a.seconds:.2f}"])
     return out
+
+
+def _boxes(attempts) -> bool:
+    return any(getattr(a, "box_scale", 1.0) != 1.0 for a in attempts)
 
 
 ATTEMPT_COLUMNS = ["slabs", "Lemma 1", "eps", "result", "Thm 2 max eig", "eps margin k", "s"]
@@ -326,7 +333,8 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
     from . import verdict as verdict_mod
 
     if syn.attempt_rows:
-        _print_table(con, "design search (every attempt)", ATTEMPT_COLUMNS,
+        _print_table(con, "design search (every attempt)",
+                     (["box"] if _boxes(syn.attempt_rows) else []) + ATTEMPT_COLUMNS,
                      _attempt_rows(syn.attempt_rows))
     if syn.region_rows:
         _print_table(con, "region search (uniform scaling of the box; every probe)",

@@ -223,6 +223,7 @@ class Attempt:
     max_eig: float | None = None
     eps_scale: float | None = None
     half_widths: tuple[float, ...] | None = None
+    box_scale: float = 1.0          # the row ran on the spec's box scaled by this
 
 
 @dataclass(frozen=True)
@@ -606,7 +607,8 @@ def _attempt_view(raw: dict) -> Attempt:
                    result=raw.get("result"), max_eig=_number_or_none(raw.get("max_eig")),
                    eps_scale=_number_or_none(raw.get("eps_scale")),
                    half_widths=None if not isinstance(hw, list)
-                   else tuple(float(v) for v in hw))
+                   else tuple(float(v) for v in hw),
+                   box_scale=_number_or_none(raw.get("box_scale")) or 1.0)
 
 
 def provenance_view(data: dict) -> Provenance:

@@ -73,17 +73,19 @@ class InfeasibleError(IsmpcError):
     ``attempts`` the design search's lines; ``fastest`` the largest closed-loop eigenvalue
     modulus of the gains when Lemma 1 held and Theorem 2 failed (the synthesis stage sets it
     to couple the two; None otherwise); ``eps_margin`` the design search's closest miss: the
-    largest k in [0, 1] with Theorem 2 feasible at k times its eps (None when not measured).
+    largest k in [0, 1] with Theorem 2 feasible at k times its eps (None when not measured);
+    ``attempt_rows`` the same attempts as records (``ismpc_gen.synthesis.Attempt``).
     """
 
     exit_code = 3
 
     def __init__(self, message: str, *, table=None, field: str | None = None,
                  hint: str | None = None, attempts=None, fastest: float | None = None,
-                 eps_margin: float | None = None):
+                 eps_margin: float | None = None, attempt_rows=None):
         super().__init__(message, field=field, hint=hint)
         self.table = list(table or [])
         self.attempts = list(attempts or [])
+        self.attempt_rows = tuple(attempt_rows or ())
         self.fastest: float | None = fastest
         self.eps_margin: float | None = eps_margin
 

@@ -75,7 +75,13 @@ def scaled_spec(spec, s: float):
     return replace(spec, lower=lo, upper=hi, breakpoints=bps, operating_points=ops, design=des)
 
 
+def _tagged(rows, s: float) -> tuple:
+    """A probe's design-search rows, each tagged with the probe's box scale s."""
+    return tuple(replace(a, box_scale=s) for a in rows)
+
+
 def _probe(spec, s: float, progress: Progress):
+    """Design on the box scaled by s: (Synthesis or None, its Probe row, its attempt rows)."""
     from .bounds import compute_bounds
     from .model import build_palm
     from .synthesis import synthesize
@@ -87,12 +93,20 @@ def _probe(spec, s: float, progress: Progress):
         syn = synthesize(b, progress=progress)
     except InfeasibleError as exc:
         return None, Probe(s, f"no certified design ({exc.message.split(':')[0]})", None, None,
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0), _tagged(exc.attempt_rows, s)
     if b.mode != "certified":
         return None, Probe(s, f"designed on {b.mode} eps (not certified for the plant)", None,
-                           len(syn.bounds.palm.slabs), time.perf_counter() - t0)
+                           len(syn.bounds.palm.slabs), time.perf_counter() - t0), \
+            _tagged(syn.attempt_rows, s)
     hw = None if syn.invariant_set is None else tuple(syn.invariant_set.max_abs)
-    return syn, Probe(s, "designed", hw, len(syn.bounds.palm.slabs), time.perf_counter() - t0)
+    return syn, Probe(s, "designed", hw, len(syn.bounds.palm.slabs), time.perf_counter() - t0), \
+        _tagged(syn.attempt_rows, s)
+
+
+def _with_rows(syn, tried: list, **kw):
+    """``syn`` carrying every probe's design-search rows (``tried``, in probe order)."""
+    return replace(syn, attempt_rows=tuple(tried), attempts=tuple(a.line() for a in tried),
+                   **kw)
 
 
 def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
@@ -113,14 +127,16 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
         When no probe designs; its ``attempts`` are the probe rows.
     """
     rows: list[Probe] = []
+    tried: list = []
     best = None
     designed: list = []
     lo, hi = 0.0, 1.0
     s = 1.0
     for _ in range(probes):
         progress.log(f"region search: probing scale {s:.4g}")
-        syn, row = _probe(spec, s, progress)
+        syn, row, att = _probe(spec, s, progress)
         rows.append(row)
+        tried += att
         progress.log("region search: " + row.line())
         if syn is not None:
             best, lo = syn, s
@@ -136,7 +152,7 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
             f"region search: no design certified for the plant on the box scaled by any of "
             f"{', '.join(f'{r.scale:g}' for r in rows)}",
             hint="Consider more slabs, a partition direction along the nonlinearity, or a "
-                 "smaller box", attempts=[r.line() for r in rows])
+                 "smaller box", attempts=[r.line() for r in rows], attempt_rows=tried)
     obj = getattr(spec.design, "region_objective", "") or ""
     scale = lo
     if obj:
@@ -144,7 +160,7 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
         k = names.index(obj)
         scale, best = max(designed, key=lambda d: (d[1].invariant_set.max_abs[k]
                                                    if d[1].invariant_set else -1.0, d[0]))
-    return replace(best, region_rows=tuple(rows), region_scale=scale), tuple(rows)
+    return _with_rows(best, tried, region_rows=tuple(rows), region_scale=scale), tuple(rows)
 
 
 def fallback_scales(k: float | None) -> tuple[float, ...]:
@@ -190,6 +206,7 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
     first = Probe(1.0, "no certified design (closest miss tolerates "
                        f"{100 * (k or 0.0):.3g}% of its eps)", None, None, seconds)
     rows = [first]
+    tried = list(exc.attempt_rows)          # every design-search row, the spec's box first
     scales = fallback_scales(k)
     budget = float(spec.design.budget)
     t_start = time.perf_counter()
@@ -197,8 +214,9 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
 
     def probe(s: float, why: str) -> bool:
         progress.log(f"region fallback: probing scale {s:.4g} ({why})")
-        syn, row = _probe(spec, s, progress)
+        syn, row, att = _probe(spec, s, progress)
         rows.append(row)
+        tried.extend(att)
         progress.log("region fallback: " + row.line())
         if syn is not None:
             designed.append((s, syn))
@@ -223,11 +241,11 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
                f"{FALLBACK_FLOOR:g} of its size (write a smaller box, or region = \"search\")")
         raise InfeasibleError(exc.message, table=exc.table, hint=(exc.hint or "") + why,
                               attempts=exc.attempts + [r.line() for r in rows[1:]],
-                              fastest=exc.fastest, eps_margin=k)
+                              fastest=exc.fastest, eps_margin=k, attempt_rows=tried)
     # the largest box does not always give the largest set: keep the designed probe whose
     # certified set has the largest volume along the states (ties: the larger scale)
     s, syn = max(designed, key=lambda d: (_log_volume(d[1]), d[0]))
-    return replace(syn, region_rows=tuple(rows), region_scale=s)
+    return _with_rows(syn, tried, region_rows=tuple(rows), region_scale=s)
 
 
 def _log_volume(syn) -> float:

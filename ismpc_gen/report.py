@@ -335,14 +335,17 @@ def _search_section(d: Design) -> list[str]:
               "k tried is 16). `max eig` is Theorem 2's phase-1 largest eigenvalue (negative: "
               "feasible). Times are in timings.md.", ""]
     tab = []
+    boxes = any(a.box_scale != 1.0 for a in rows)   # a region fallback or search: every probe
     for a in rows:
         hw = a.half_widths
-        tab.append([str(a.slabs), str(a.lemma1), str(a.eps), str(a.result),
-                    "-" if a.max_eig is None else fnum(a.max_eig, 3),
-                    "-" if a.eps_scale is None else fnum(a.eps_scale, 3),
-                    "-" if hw is None else ", ".join(fnum(v, 3) for v in hw)])
-    lines += _table(["slabs", "Lemma 1", "eps", "result", "max eig", "eps margin k",
-                     "certified half-widths"], tab)
+        tab.append(([f"x{fnum(a.box_scale, 4)}"] if boxes else []) + [
+            str(a.slabs), str(a.lemma1), str(a.eps), str(a.result),
+            "-" if a.max_eig is None else fnum(a.max_eig, 3),
+            "-" if a.eps_scale is None else fnum(a.eps_scale, 3),
+            "-" if hw is None else ", ".join(fnum(v, 3) for v in hw)])
+    lines += _table((["box"] if boxes else []) + [
+        "slabs", "Lemma 1", "eps", "result", "max eig", "eps margin k",
+        "certified half-widths"], tab)
     return lines
 
 

@@ -1107,9 +1107,12 @@ class Attempt:
     eps_scale: float | None = None
     seconds: float = 0.0
     half_widths: tuple[float, ...] | None = None   # certified set along each axis (designed)
+    box_scale: float = 1.0      # the spec's box scaled by this (a region fallback/search probe)
 
     def line(self) -> str:
         s = f"{self.slabs} slabs | Lemma 1: {self.lemma1} | eps: {self.eps} | {self.result}"
+        if self.box_scale != 1.0:
+            s = f"box x{self.box_scale:.4g} | " + s
         if self.max_eig is not None:
             s += f" | max eig {self.max_eig:.3g}"
         if self.eps_scale is not None:
@@ -1120,9 +1123,12 @@ class Attempt:
 
     def record(self) -> dict:
         """The deterministic part (no time): what design.json and report.md store."""
-        return {"slabs": self.slabs, "lemma1": self.lemma1, "eps": self.eps,
-                "result": self.result, "max_eig": self.max_eig, "eps_scale": self.eps_scale,
-                "half_widths": None if self.half_widths is None else list(self.half_widths)}
+        out = {"slabs": self.slabs, "lemma1": self.lemma1, "eps": self.eps,
+               "result": self.result, "max_eig": self.max_eig, "eps_scale": self.eps_scale,
+               "half_widths": None if self.half_widths is None else list(self.half_widths)}
+        if self.box_scale != 1.0:       # rows on the spec's own box carry no key
+            out["box_scale"] = self.box_scale
+        return out
 
 
 #: Lemma 1 variants the search tries, in order: (condition_bound, decay_rate). A bounded
@@ -1660,7 +1666,8 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
             f"{len(_lemma1_options(o))} variants", table=table,
             hint="The PALM has no common quadratic Lyapunov function with these slabs and "
                  "offsets. Consider: a smaller region; checking that every slab's (A_i, B_i) "
-                 "is stabilisable; fixed `offsets`", attempts=attempts)
+                 "is stabilisable; fixed `offsets`", attempts=attempts,
+            attempt_rows=rows)
     best = _closest(bounds, best, solver)
     k = best.k
     table = best.table or table
@@ -1697,7 +1704,8 @@ def _infeasible(bounds: Bounds, o: _Opts, best: _Best, rows: list[Attempt],
            f"Lemma 1: {_l1_label(best.o)}{weight})")
     hint = (f"Binding: slab {j}, where {dom} dominates the error bound. Next steps, most "
             "promising first: " + "; ".join(f"({n + 1}) {t}" for n, (_, t) in enumerate(tips)))
-    return InfeasibleError(msg, table=table, hint=hint, attempts=attempts, eps_margin=k)
+    return InfeasibleError(msg, table=table, hint=hint, attempts=attempts, eps_margin=k,
+                           attempt_rows=rows)
 
 
 

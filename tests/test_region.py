@@ -116,6 +116,29 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     # the C header and the Python docstring say it too
     assert f"scaled by {s:g} about the origin (the region fallback), NOT the spec's own box" in \
         " ".join(render._coverage(d))
+    # every design-search row is kept, the spec's box first: its failed rows, then each
+    # probe's, tagged with the probe's scale (design.json, report.md)
+    spec_rows = exc.value.attempt_rows
+    assert spec_rows and [a.line() for a in spec_rows] == exc.value.attempts
+    att = syn.attempt_rows
+    # (the same search as the failed one above: the same rows but for their times)
+    assert [a.record() for a in att[:len(spec_rows)]] == [a.record() for a in spec_rows]
+    assert all(a.box_scale == 1.0 for a in spec_rows)
+    assert not any(a.result == "designed" for a in spec_rows)
+    probed = [r.scale for r in rows[1:]]
+    later = att[len(spec_rows):]
+    scales = {a.box_scale for a in later}
+    assert later and scales <= set(probed) and s in scales
+    assert [a.box_scale for a in later] == sorted((a.box_scale for a in later),
+                                                  key=probed.index)   # in probe order
+    assert list(syn.attempts) == [a.line() for a in att]
+    stored = d.data["provenance"]["attempts"]
+    assert len(stored) == len(att) and "box_scale" not in stored[0]
+    assert stored[-1]["box_scale"] == att[-1].box_scale != 1.0
+    view = design.from_dict(d.data).provenance.attempts
+    assert [a.box_scale for a in view] == [a.box_scale for a in att]
+    table = "\n".join(report._search_section(d))
+    assert "| box | slabs |" in table and f"| x{report.fnum(s, 4)} |" in table and "| x1 |" in table
 
 
 @pytest.mark.slow
