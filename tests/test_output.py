@@ -61,10 +61,14 @@ def test_refuses_paths_outside(existing):
 
 def test_sigint_leaves_no_half_written_directory(existing):
     before = snapshot(existing)
+    # the child restores Python's Ctrl-C handler: started from a background job (a CI runner
+    # launched with `&`), it inherits SIGINT ignored and would never see the interrupt
     script = textwrap.dedent(f"""
+        import signal
         import time
         from pathlib import Path
         from ismpc_gen.output import write_tree
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         real = Path.write_bytes
         def slow(self, data):
             print("writing", flush=True)
