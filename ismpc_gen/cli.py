@@ -225,7 +225,8 @@ def _attempt_rows(attempts) -> list[list[str]]:
 
 
 def _boxes(attempts) -> bool:
-    return any(getattr(a, "box_scale", 1.0) != 1.0 for a in attempts)
+    """Whether some row ran off the spec's box (then the table gets a ``box`` column)."""
+    return any(a.box_scale != 1.0 for a in attempts)
 
 
 ATTEMPT_COLUMNS = ["slabs", "Lemma 1", "eps", "result", "Thm 2 max eig", "eps margin k", "s"]

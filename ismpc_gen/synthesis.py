@@ -1276,15 +1276,14 @@ class _Best:
     Kz: list | None = None
     Dz: list | None = None
     lemma1_failed: bool = True
-    fastest: float | None = None
     k: float | None = None             # its eps margin in [0, 1] (when measured)
     weighted: _Best | None = None      # the closest miss among the Young-weighted rows
 
-    def offer(self, tp, table, o, eps, Kz, Dz, fastest=None) -> None:
+    def offer(self, tp, table, o, eps, Kz, Dz) -> None:
         """Keep (tp, table, ...) when its largest eigenvalue tp is the smallest so far."""
         if tp < self.max_eig:
             self.max_eig, self.table, self.o, self.eps = tp, table, o, eps
-            self.Kz, self.Dz, self.lemma1_failed, self.fastest = Kz, Dz, False, fastest
+            self.Kz, self.Dz, self.lemma1_failed = Kz, Dz, False
 
 
 def _set_size(syn: Synthesis) -> float:
@@ -1318,14 +1317,13 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
             best.table, best.o = _lemma1_table(ctx, palm, Dz, v, solver), v
         return None
     Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(L)]
-    fastest = euler_dt(_phys_K(ctx, Kz), palm)[0]
     scored = []
     for name, eps in _scan(cands, scored):
         tp, table = _theorem2_phase1(ctx, palm, Kz, Dz, eps, v, solver)
         scored.append((tp, name, eps))
         row(name, "Theorem 2 feasible" if tp < 0 else "Theorem 2 infeasible", tp, t0=t0)
         t0 = time.perf_counter()
-        best.offer(tp, table, v, eps, Kz, Dz, fastest)
+        best.offer(tp, table, v, eps, Kz, Dz)
     tp, name, eps = min(scored, key=lambda r: r[0])
     if not tp < 0 and v.young is None and v.search and v.form == _opt.PAPER_FORM:
         if best.weighted is None:
@@ -1517,7 +1515,7 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
         miss = best
         if not designs:
             miss = _closest(current, best, solver)
-            why = _refinement_futile(current, o, best, solver, prev_k)
+            why = _refinement_futile(current, miss.k, prev_k)
             escalate, why = _escalation(why, _off_theta(current.palm), escalated)
             if escalate:
                 # the targeted split did not help: split every slab once before giving up
@@ -1558,12 +1556,11 @@ def _closest(bounds: Bounds, best: _Best, solver: _Solver) -> _Best:
     return max(out, key=lambda b: b.k)
 
 
-def _refinement_futile(bounds: Bounds, o: _Opts, best: _Best, solver: _Solver,
-                       prev_k: float | None) -> str:
-    """Why more slabs cannot help, measured ("" when refining is worth a try)."""
+def _refinement_futile(bounds: Bounds, k: float, prev_k: float | None) -> str:
+    """Why more slabs cannot help, measured from the closest miss's eps margin ``k`` ("" when
+    refining is worth a try)."""
     if bounds.mode == _opt.EXPLICIT:
         return "the eps are explicit: more slabs cannot shrink them"
-    k = _closest(bounds, best, solver).k
     if prev_k is not None and k <= prev_k:
         return (f"the last refinement did not raise the eps margin ({prev_k:.3g} -> "
                 f"{k:.3g})")
