@@ -57,6 +57,7 @@ Extensions (clearly labelled, each proved sound in :mod:`ismpc_gen.certify`):
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, replace
 
@@ -314,7 +315,10 @@ class _Solver:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    prob.solve(solver=name, **kw)
+                    # no warm start: a reused problem (:class:`_Phase1Program`) would
+                    # otherwise update the previous solver object, and the result would
+                    # depend on what was solved before (the search must repeat exactly)
+                    prob.solve(solver=name, warm_start=False, **kw)
             except (cp.error.SolverError, ArithmeticError, ValueError):
                 continue
             if prob.status in self._DONE:
@@ -517,9 +521,23 @@ def _offset_step(ctx: _Ctx, Wz: np.ndarray, o: _Opts, solver: _Solver):
 # ----------------------------------------------------------------------------- Theorem 2
 
 def _bmat(rows):
-    """``np.block`` when every entry is a number array, ``cp.bmat`` otherwise."""
-    if all(isinstance(x, np.ndarray) for r in rows for x in r):
-        return np.block(rows)
+    """The block matrix of ``rows``: filled in place when every entry is a 2-D number array
+    (the affine maps evaluate a block thousands of times per search; ``np.block`` was a
+    quarter of the search's time), ``cp.bmat`` otherwise."""
+    if all(isinstance(x, np.ndarray) and x.ndim == 2 for r in rows for x in r):
+        hs = [r[0].shape[0] for r in rows]
+        ws = [x.shape[1] for x in rows[0]]
+        out = np.empty((sum(hs), sum(ws)))
+        i = 0
+        for r, h in zip(rows, hs):
+            j = 0
+            for x, w in zip(r, ws):
+                if x.shape != (h, w):
+                    raise ValueError(f"block of shape {x.shape} where ({h}, {w}) belongs")
+                out[i:i + h, j:j + w] = x
+                j += w
+            i += h
+        return out
     import cvxpy as cp
 
     return cp.bmat(rows)
@@ -624,6 +642,68 @@ def _theorem2_affine(ctx: _Ctx, Kz, cz, eps, form: str, decay: float, young: flo
     return out
 
 
+class _Phase1Program:
+    """Theorem 2's phase 1 for fixed gains as one parametrised cvxpy problem (DPP):
+    minimise t s.t. ``sym(mat(F0_i + F_i [svec(P); eta_i])) <= t I``, ``P >= 0``,
+    ``trace(P) = N``, with ``(F0_i, F_i)`` (:func:`_theorem2_affine`) as parameters.
+
+    The search scores hundreds of (gains, eps, Young weight) triples on one partition; they
+    differ only in these numbers. cvxpy compiles the problem once and later solves only map
+    the new parameter values (measured on boost: its compilation was 60 of the search's 100 s).
+    """
+
+    def __init__(self, N: int, origin: int, shapes: tuple[tuple[int, int], ...]):
+        import cvxpy as cp
+
+        self.p, P, self.basis = _sym_var(N)
+        self.t = cp.Variable()
+        self.etas, self.params = [], []
+        cons = [P >> 0, cp.trace(P) == N]
+        for i, (size, nz) in enumerate(shapes):
+            e = cp.Variable(1 if i == origin else 3, nonneg=True)
+            F0, F = cp.Parameter(size), cp.Parameter((size, nz))
+            d = int(round(np.sqrt(size)))
+            cons.append(_sym(cp.reshape(F @ cp.hstack([self.p, e]) + F0, (d, d), order="F"))
+                        << self.t * np.eye(d))
+            self.etas.append(e)
+            self.params.append((F0, F))
+        self.prob = cp.Problem(cp.Minimize(self.t), cons)
+
+    def solve(self, maps, solver: _Solver) -> str:
+        for (F0, F), (a0, a) in zip(self.params, maps):
+            F0.value, F.value = a0, a
+        for v in self.prob.variables():     # no stale values when both solvers fail
+            v.value = None
+        return solver.solve(self.prob)
+
+
+#: How many compiled phase-1 programs a thread keeps (a partition's search reuses one).
+PHASE1_PROGRAMS = 8
+_PHASE1_LOCAL = threading.local()
+
+
+def _phase1_programs() -> dict:
+    """This thread's compiled programs by shape, least recently used first (per thread: a
+    program's parameters are set and solved in one go)."""
+    progs = getattr(_PHASE1_LOCAL, "programs", None)
+    if progs is None:
+        progs = _PHASE1_LOCAL.programs = {}
+    return progs
+
+
+def _phase1_program(N: int, origin: int, maps) -> _Phase1Program:
+    """The :class:`_Phase1Program` of this shape (compiled on first use, then reused)."""
+    progs = _phase1_programs()
+    key = (N, origin, tuple((F0.size, F.shape[1]) for F0, F in maps))
+    prog = progs.pop(key, None)
+    if prog is None:
+        prog = _Phase1Program(N, origin, key[2])
+    progs[key] = prog                       # most recently used last
+    while len(progs) > PHASE1_PROGRAMS:
+        progs.pop(next(iter(progs)))
+    return prog
+
+
 def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: str,
                     decay: float = 0.0):
     """mode 'final': strict LMIs, box normalisation (+ invariant objective);
@@ -633,19 +713,19 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
     import cvxpy as cp
 
     N = ctx.N
-    p, P, basis = _sym_var(N)
-    etas, blocks = [], []
-    for i, (F0, F) in enumerate(_theorem2_affine(ctx, Kz, cz, eps, o.form, decay,
-                                                 _young(o))):
-        e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
-        etas.append(e)
-        blocks.append(_affine_block(F0, F, cp.hstack([p, e])))
+    maps = _theorem2_affine(ctx, Kz, cz, eps, o.form, decay, _young(o))
     if mode == "phase1":
-        t = cp.Variable()
-        cons = [P >> 0, cp.trace(P) == N] + [_sym(b) << t * np.eye(b.shape[0]) for b in blocks]
-        prob = cp.Problem(cp.Minimize(t), cons)
+        prog = _phase1_program(N, ctx.origin, maps)
+        status = prog.solve(maps, solver)
+        p, etas, t, basis = prog.p, prog.etas, prog.t, prog.basis
     else:
         t = None
+        p, P, basis = _sym_var(N)
+        etas, blocks = [], []
+        for i, (F0, F) in enumerate(maps):
+            e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
+            etas.append(e)
+            blocks.append(_affine_block(F0, F, cp.hstack([p, e])))
         ms = 10.0 * o.margin
         cons = [_neg(b, ms) for b in blocks] + [_sym(P) >> ms * np.eye(N)]
         for k in range(N):
@@ -656,8 +736,7 @@ def _theorem2_solve(ctx: _Ctx, Kz, cz, eps, o: _Opts, solver: _Solver, *, mode: 
         cons += [e >= ms for e in etas]
         obj = cp.Minimize(sum(P[k, k] for k in range(ctx.n))) if o.invariant_set \
             else cp.Minimize(0)
-        prob = cp.Problem(obj, cons)
-    status = solver.solve(prob)
+        status = solver.solve(cp.Problem(obj, cons))
     if p.value is None or any(e.value is None for e in etas):
         return status, None, None, None, None
     vals = [np.asarray(e.value, float).reshape(-1) for e in etas]

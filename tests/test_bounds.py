@@ -154,16 +154,42 @@ def test_gap_at_most_one_percent(name, chua_bounds, pendulum_bounds):
             assert br.argmax is not None
 
 
+def exact_error(palm, slab, x) -> tuple[float, float]:
+    """(||e||, ||e|| / ||xbar||) at the float point x, evaluated to 50 digits (SymPy): the
+    float evaluation of e = f - A x - B u - C cancels terms far larger than e."""
+    sub = {sym: sp.Rational(float(v)) for sym, v in zip(palm.symbols, x)}
+    A, C = np.asarray(slab.Abar, float), np.asarray(slab.C, float)
+    e = [sp.N(fk.subs(sub), 50) - sp.Rational(float(C[k]))
+         - sum(sp.Rational(float(A[k, j])) * sp.Rational(float(x[j])) for j in range(palm.N))
+         for k, fk in enumerate(palm.f)]
+    ne = sp.sqrt(sum(v ** 2 for v in e))
+    nx = sp.sqrt(sum(sp.Rational(float(v)) ** 2 for v in x))
+    return float(sp.N(ne, 30)), float(sp.N(ne / nx, 30)) if nx else 0.0
+
+
+def assert_below(palm, slab, pts, values, upper, which: int):
+    """The largest sampled value is at most the certified upper bound; a float sample above it
+    by rounding is re-evaluated exactly (a bound that meets the sup at a vertex, as the
+    monotonicity test gives, is closer to it than the floats' rounding)."""
+    k = int(np.argmax(values))
+    if values[k] > upper:
+        assert exact_error(palm, slab, pts[k])[which] <= upper, (pts[k], values[k], upper)
+
+
 @pytest.mark.parametrize("name", ["chua", "pendulum"])
 def test_brackets_contain_dense_sampling(name, chua, pendulum, chua_bounds, pendulum_bounds):
     palm, b = {"chua": (chua, chua_bounds), "pendulum": (pendulum, pendulum_bounds)}[name]
     for s, sb in zip(palm.slabs, b.slabs):
-        ratio, ab = sups(palm, s, slab_points(palm, s, per_dim=9 if palm.N == 4 else 15))
-        assert ratio <= sb.error_ratio.upper
+        pts = slab_points(palm, s, per_dim=9 if palm.N == 4 else 15)
+        e = np.linalg.norm(palm.error(s, pts), axis=1)
+        r = np.linalg.norm(pts, axis=1)
+        keep = r > 0
+        ratio = float(np.max(e[keep] / r[keep]))
+        assert_below(palm, s, pts[keep], e[keep] / r[keep], sb.error_ratio.upper, 1)
         assert ratio <= sb.error_ratio.lower * (1 + 1e-9)
         if sb.error_abs is not None:
-            assert ab <= sb.error_abs.upper
-            assert ab <= sb.error_abs.lower * (1 + 1e-9)
+            assert_below(palm, s, pts, e, sb.error_abs.upper, 0)
+            assert float(np.max(e)) <= sb.error_abs.lower * (1 + 1e-9)
 
 
 @pytest.mark.parametrize("name", ["chua", "pendulum"])
@@ -477,6 +503,30 @@ def test_exact_palm_gives_rounding_level_eps(chua):
             if br is not None:
                 assert br.converged and 0.0 <= br.lower <= br.upper < 1e-11
     assert max(b.eps_f0.value, b.eps_f.value, b.eps_g.value) < 1e-11
+
+
+def test_a_rounding_level_pair_is_taken_without_a_certification():
+    """dc_motor's slabs beyond the friction transition: tanh(w/ws) is +-1 to 1e-20 there, so
+    the PALM is exact up to rounding. Their per-slab pair is (0, sup ||e||) at once (no branch
+    and bound could certify a smaller b below the rounding floor), and it is valid."""
+    from ismpc_gen.spec import load_spec
+
+    palm = build_palm(load_spec("dc_motor"))
+    j = 0
+    reg = bnd.slab_region(palm, palm.slabs[j])
+    enc, mx = bnd.Enclosure(palm), bnd.Maximiser(palm)
+    ratio, _, _ = bnd.bracket(bnd.make_objective(palm, enc, reg, "ratio"), mx, 0.01, 0)
+    absb, pts, _ = bnd.bracket(bnd.make_objective(palm, enc, reg, "abs"), mx, 0.01, 0)
+    floor = bnd.make_objective(palm, enc, reg, "pair").atol
+    assert 0 < absb.upper <= floor
+    known = bnd.PairPoints({j: []})
+    for x in pts:
+        known.add(j, palm, palm.slabs[j], x)
+    a, b_lo, bc, evals = bnd.certify_pair(palm, enc, {j: reg}, mx, known, [j], 1.0,
+                                          ratio.upper, absb.upper, 0.01)
+    assert (a, bc, evals) == (0.0, absb.upper, 0) and 0.0 <= b_lo <= bc
+    sp_ = dense_points(reg.lo, reg.hi, 7, 3000)
+    assert np.all(np.linalg.norm(palm.error(palm.slabs[j], sp_), axis=1) <= bc)
 
 
 def test_pole_on_the_box_edge_is_an_error_in_certified_mode():
@@ -951,3 +1001,65 @@ def test_cache_without_entries_and_the_workers_record(cached_refinement):
     b = compute_bounds(palm, mode="sampled", workers=1, cache=none)
     compute_bounds(palm, mode="sampled", workers=1, cache=none)
     assert none.hits == 0 and len(none) == 0 and b.workers == 1 and base.workers == 1
+
+
+# ----------------------------------------------------------------------------- flat maxima
+
+
+@pytest.fixture(scope="module")
+def boost():
+    from ismpc_gen.spec import load_spec
+
+    return build_palm(load_spec("boost"))
+
+
+def _boost_ratio_sup(palm, slab) -> float:
+    """The closed form: boost's error is e = (u - u_i) [x2 / L; -x1 / C] (bilinear terms about
+    (0, 0, u_i)), L = C, so ||e|| / ||xbar|| = |u - u_i| ||x|| / (L sqrt(||x||^2 + u^2)),
+    largest at the corner of largest ||x|| and at one of the slab's u-edges."""
+    p = dict(palm.spec.parameters)
+    L, C = float(p["L"]), float(p["C"])
+    assert L == C
+    R2 = max(a * a for a in (palm.lower[0], palm.upper[0])) + \
+        max(a * a for a in (palm.lower[1], palm.upper[1]))
+    ui = float(slab.operating_point[2])
+    return max(abs(u - ui) * math.sqrt(R2) / (L * math.sqrt(R2 + u * u))
+               for u in (float(slab.lower), float(slab.upper)))
+
+
+@pytest.mark.parametrize("j", [0, 2])
+def test_bilinear_error_sup_is_bracketed_on_its_edge(boost, j):
+    """A flat maximum (the ratio is within 1 % of its sup on most of the slab's u-edges): the
+    bracket holds the closed form and closes to the tolerance (origin slab and another)."""
+    slab = boost.slabs[j]
+    obj = bnd.make_objective(boost, bnd.Enclosure(boost), bnd.slab_region(boost, slab), "ratio")
+    br, _, _ = bnd.bracket(obj, bnd.Maximiser(boost), 0.01, 0)
+    exact = _boost_ratio_sup(boost, slab)
+    assert br.lower <= exact * (1 + 1e-12) and exact <= br.upper
+    assert br.converged and br.upper <= 1.01 * br.lower
+
+
+def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
+    """On a box of boost's slab 0 beyond its operating point (u below u_i), the ratio grows as
+    u falls: the node becomes the face u = lo, and its bound still covers the box's values.
+    A box across u_i is not monotone in u and is kept whole."""
+    from ismpc_gen.bounds.branch import _monotone_face
+
+    slab = boost.slabs[0]
+    obj = bnd.make_objective(boost, bnd.Enclosure(boost), bnd.slab_region(boost, slab), "ratio")
+    ui = float(slab.operating_point[2])
+    lo = np.array([2.0, 5.0, float(slab.lower)])
+    hi = np.array([2.5, 5.5, float(slab.lower) + 0.25 * (ui - float(slab.lower))])
+    u = obj.upper(lo, hi)
+    assert obj.monotone is not None and obj.monotone[2] == -1
+    uf, lf, hf = _monotone_face(obj, u, lo, hi)
+    assert lf[2] == hf[2] == lo[2] and np.array_equal(lf[:2], lo[:2])
+    assert np.array_equal(hf[:2], hi[:2])
+    pts = dense_points(lo, hi, 9, 3000)
+    assert float(np.max(obj.values(pts))) <= uf <= u
+    across = hi.copy()
+    across[2] = ui + 0.01
+    ua = obj.upper(lo, across)
+    assert obj.monotone is not None and obj.monotone[2] == 0
+    _, la, ha = _monotone_face(obj, ua, lo, across)
+    assert (la[2], ha[2]) == (lo[2], across[2])

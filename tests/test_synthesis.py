@@ -422,3 +422,52 @@ def test_escalation_only_when_theta_splits_every_nonlinearity():
     from ismpc_gen.spec import load_spec
 
     assert synthesis._off_theta(build_palm(load_spec("quadtank"))) == ["x1", "x2", "x4"]
+
+
+def test_block_matrices_are_assembled_like_numpy_block():
+    rng = np.random.default_rng(3)
+    rows = [[rng.random((2, 3)), rng.random((2, 1))], [rng.random((4, 3)), rng.random((4, 1))]]
+    assert np.array_equal(synthesis._bmat(rows), np.block(rows))
+    with pytest.raises(ValueError, match=r"block of shape \(3, 1\) where \(4, 1\)"):
+        synthesis._bmat([rows[0], [rows[1][0], rng.random((3, 1))]])
+
+
+def test_phase1_program_is_compiled_once_and_solves_like_a_fresh_problem():
+    """The design search scores Theorem 2's phase 1 with one parametrised problem per shape:
+    its optimum equals that of the problem built afresh, and does not depend on what it
+    solved before (the search must repeat exactly)."""
+    import cvxpy as cp
+
+    b = _spec_bounds(VDP)
+    o = synthesis._options(b.palm.spec.design)
+    v = synthesis._lemma1_options(o)[0]
+    ctx = synthesis._context(b.palm, v.rows_mode)
+    solver = synthesis._Solver()
+    ok, _, _, Hz, _, Dz = synthesis._lemma1_stage(ctx, b.palm, v, solver)
+    assert ok
+    Wz = synthesis._lemma1_solve(ctx, Dz, v, solver)[1]
+    Kz = [H @ np.linalg.inv(Wz) for H in Hz]
+    cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(len(Kz))]
+    eps = synthesis._eps_candidates(b, v)[0][1]
+    half = tuple((0.5 * a, 0.5 * g) for a, g in eps)
+
+    progs = synthesis._phase1_programs()
+    progs.clear()
+    t1 = synthesis._theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
+    (prog,) = progs.values()
+    t2 = synthesis._theorem2_solve(ctx, Kz, cz, half, v, solver, mode="phase1")[4]
+    t3 = synthesis._theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
+    assert list(progs.values()) == [prog] and t3 == t1 and t2 < t1
+
+    # the same problem without parameters
+    N = ctx.N
+    p, P, _ = synthesis._sym_var(N)
+    t = cp.Variable()
+    cons = [P >> 0, cp.trace(P) == N]
+    for i, (F0, F) in enumerate(synthesis._theorem2_affine(ctx, Kz, cz, eps, v.form, 0.0,
+                                                           synthesis._young(v))):
+        e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
+        blk = synthesis._affine_block(F0, F, cp.hstack([p, e]))
+        cons.append(synthesis._sym(blk) << t * np.eye(blk.shape[0]))
+    cp.Problem(cp.Minimize(t), cons).solve(solver="CLARABEL")
+    assert abs(float(t.value) - t1) <= 1e-6 * max(1.0, abs(t1))

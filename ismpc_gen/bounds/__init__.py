@@ -16,7 +16,13 @@ slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i`
   ``{(a, b) >= 0: ||e(xbar)|| <= a ||xbar|| + b on every slab}`` is convex; an LP in (a, b)
   solved by piqp keeps one cut per known point, CasADi supplies the most violated point for the
   current (a, b), and the chosen pair is certified by a branch and bound of
-  ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b.
+  ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b;
+- two tests settle the boxes of a flat maximum (e.g. a bilinear error, largest along a whole
+  side of the slab): the monotonicity test (where the enclosure of d objective / dx_j over a box
+  has one sign, the box is replaced by its face ``x_j = hi_j`` or ``lo_j``: the sup is there), for
+  an axis-aligned slab; and, for the ratio sups, the level test ``||e||^2 - t^2 ||xbar||^2 <= 0``
+  at ``t = best * (1 + tol / 2)`` (a mean-value form without the division). Measured on the
+  boost converter's five slabs: 70 s of bounds became 17 s.
 
 Choice of the pair (``eps_split = "tradeoff"``): minimise ``a * R + b`` on the valid set with
 ``R = sup||e|| / sup(||e||/||xbar||)`` over the non-origin slabs (so the objective is
@@ -26,7 +32,7 @@ by a ``DesignOptions.eps_weight`` field when the spec has one. ``eps_split = "pa
 paper's half/half split (eq. ``norm11``/``re``) of the two certified sups.
 
 Any partition direction theta. With one non-zero entry the slab is a box and the branch and
-bound runs on it as it always has (the committed designs' floats). With several, the sup is over
+bound runs on it. With several, the sup is over
 the polytope box ∩ slab:
 
 - the branch and bound runs in slab coordinates (:class:`SlabFrame`): ``y_k = theta^T xbar`` for a

@@ -28,14 +28,38 @@ class BnbResult:
 
 def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
     """A node: its upper bound on box ∩ slab, the box (shrunk to an outer box of box ∩ slab
-    for a mixed theta) and, for a mixed theta, the influence of each coordinate (or None)."""
+    for a mixed theta, or to a face by :func:`_monotone_face`) and, for a mixed theta, the
+    influence of each coordinate (or None)."""
     if obj.mixed:
         sh = obj.shrink(lo, hi)
         if sh is None:
             return -math.inf, lo, hi, None
         lo, hi = sh
     u = obj.upper(lo, hi)
+    if not obj.mixed:
+        u, lo, hi = _monotone_face(obj, u, lo, hi)
     return u, lo, hi, obj.influence
+
+
+def _monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray) -> tuple:
+    """The monotonicity test of interval branch and bound (axis-aligned slab: box ∩ slab is
+    the box). Where the enclosure of d objective / dx_j over the box is >= 0 (<= 0), the sup
+    over the box is its sup over the face x_j = hi_j (lo_j): the node becomes that face, with
+    the smaller of the two bounds. A flat maximum on an edge (e.g. a bilinear error, largest
+    along a whole side) is then searched in fewer dimensions."""
+    sg = obj.monotone
+    if not math.isfinite(u) or sg is None or not any(sg):
+        return u, lo, hi
+    lo2, hi2 = lo.copy(), hi.copy()
+    for j, s in enumerate(sg):
+        if hi[j] > lo[j] and s:
+            if s > 0:
+                lo2[j] = hi[j]
+            else:
+                hi2[j] = lo[j]
+    if np.array_equal(lo2, lo) and np.array_equal(hi2, hi):
+        return u, lo, hi
+    return min(u, obj.upper(lo2, hi2)), lo2, hi2
 
 
 def _bisect(obj: Objective, lo: np.ndarray, hi: np.ndarray, j: int) -> tuple:
@@ -105,19 +129,23 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
     whose bound is dominated by one long side would otherwise be sliced thinner forever.
     For a mixed theta, where each node carries the influence of its coordinates (gradient
     enclosure times width), the coordinate of largest influence is bisected instead (2 bound
-    evaluations per split rather than 2N), and the ratio sups also test each node against the
+    evaluations per split rather than 2N). For an axis-aligned slab every node passes the
+    monotonicity test (:func:`_monotone_face`). The ratio sups also test each node against the
     level ``best * (1 + tol / 2)`` (``ErrorRatio.probe``).
     """
     reg = obj.region
     lo0, hi0 = obj.root()
     scale = np.where(hi0 > lo0, hi0 - lo0, 1.0)
-    # mixed theta, ratio: boxes are also tested against the level best * (1 + tol / 2), which
-    # settles the many boxes near a flat maximum (see ErrorRatio._ratio_mv)
-    probing = obj.mixed and isinstance(obj, ErrorRatio) and target is None
+    # ratio: boxes are also tested against the level best * (1 + tol / 2), which settles the
+    # many boxes near a flat maximum (see ErrorRatio._ratio_mv)
+    probing = isinstance(obj, ErrorRatio) and target is None
     if probing and lower > 0:
         obj.probe = lower * (1 + 0.5 * tol)
     u0 = obj.upper(lo0, hi0)
-    heap = [(-u0, 0, lo0, hi0, obj.influence)]
+    infl0 = obj.influence
+    if not obj.mixed:
+        u0, lo0, hi0 = _monotone_face(obj, u0, lo0, hi0)
+    heap = [(-u0, 0, lo0, hi0, infl0)]
     count = 1
     pruned = -math.inf
     splits = 0

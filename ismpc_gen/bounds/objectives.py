@@ -90,7 +90,9 @@ class Objective:
         # below on box ∩ slab (an axis-aligned slab is a box: nothing to do)
         self.mixed = int(np.count_nonzero(self.thf)) > 1
         self.influence: np.ndarray | None = None   # mixed: |d objective / dx_j| * width_j
-        self.probe: float | None = None   # mixed, ratio: a level t to try ||e||^2 <= t^2 ||x||^2
+        self.monotone: list[int] | None = None   # axis slab: sign of d objective / dx_j on the
+        #                                          last box (+1 >= 0, -1 <= 0, 0 unknown)
+        self.probe: float | None = None   # ratio: a level t to try ||e||^2 <= t^2 ||x||^2
         self.boxes = 0
         # absolute tolerance: rounding-level values (e.g. a PALM that is exact on the slab)
         big = np.maximum(np.abs(region.lo), np.abs(region.hi))
@@ -208,6 +210,9 @@ class Objective:
                 self.influence = np.array(
                     [round_up(gj.abs_upper()) * float(h - l) if gj.is_finite() else math.inf
                      for gj, l, h in zip(grads, lo, hi)], dtype=float)
+            else:
+                self.monotone = [0 if not gj.is_finite() else 1 if round_down(gj) >= 0
+                                 else -1 if round_up(gj) <= 0 else 0 for gj in grads]
             mv = base
             for gj, d in zip(grads, dx):
                 mv = mv + gj * d
@@ -345,6 +350,7 @@ class Objective:
         """
         self.boxes += 1
         self.influence = None
+        self.monotone = None
         bx = self.box_terms(lo, hi)
         if bx is None:
             return -math.inf
@@ -528,7 +534,9 @@ class ErrorRatio(Objective):
             hb = sum((v * v for v in bx.ec), arb(0)) - t2 * Sc
             hg = [2 * ds[j] - 2 * t2 * gS[j] for j in range(N)]
             infl = self.influence
+            mono = self.monotone        # the signs are the ratio's, not the level test's
             h = self._mv(hb, hg, bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
+            self.monotone = mono
             if h.is_finite() and round_up(h) <= 0:
                 best = t
             elif infl is not None:

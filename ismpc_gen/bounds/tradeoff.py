@@ -73,8 +73,18 @@ def certify_pair(palm: Palm, enc: Enclosure, regions: dict, mx: Maximiser,
     ``a`` has a smaller b. ``b_certified`` passed the interval branch and bound on every slab.
     None when the certification fails within its budget (the caller falls back to the paper's
     split of the certified sups, which is always valid).
+
+    When ``bmax`` (the certified sup of ||e|| over these slabs) is itself at the rounding level
+    of the slabs' objectives (their ``atol``: e.g. a slab where the PALM is exact up to
+    rounding), the pair is ``(0, bmax)`` at once: valid, and no branch and bound could certify
+    a smaller b there (measured on dc_motor: 8 such slabs took 168 s of failing certifications).
     """
     ev0 = mx.evaluations
+    floor = min((make_objective(palm, enc, regions[j], "pair").atol for j in slabs),
+                default=0.0)
+    if 0.0 <= bmax <= floor:
+        rs, es = pts.arrays(slabs)
+        return 0.0, min(max(float(np.max(es)) if len(es) else 0.0, 0.0), bmax), bmax, 0
     a = b = 0.0
     for _ in range(30):                         # cutting-plane rounds
         rs, es = pts.arrays(slabs)
