@@ -1063,3 +1063,15 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     assert obj.monotone is not None and obj.monotone[2] == 0
     _, la, ha = _monotone_face(obj, ua, lo, across)
     assert (la[2], ha[2]) == (lo[2], across[2])
+
+
+def test_the_theta_benchmark_times_computed_bounds_not_cache_hits():
+    """The bench's timed runs follow a warm-up of the same plant: each must compute every sup
+    (a cache hit would time a dictionary lookup)."""
+    from ismpc_gen.bench import bounds as bench_bounds
+    from ismpc_gen.spec import parse_spec
+
+    palm = build_palm(parse_spec(MIXED_SPEC.replace("THETA", "{ x1 = 1 }"), origin="test"))
+    compute_bounds(palm, mode="certified", workers=1)          # warms the default cache
+    _, b = bench_bounds._timed(palm, 1, 1)
+    assert b.reused == 0 and b.computed == b.tasks > 0

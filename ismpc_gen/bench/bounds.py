@@ -26,10 +26,16 @@ GRID_CASES = (("pendulum", 2, "ratio"), ("pendulum", 4, "abs"), ("chua", 12, "ab
               ("chua", 6, "ratio"))
 
 
+def _no_cache() -> bnd.BoundsCache:
+    """A cache that keeps nothing: a timed run computes every sup (the process-wide default
+    would serve a repeat, or an earlier stage's slabs, from memory)."""
+    return bnd.BoundsCache(max_entries=0)
+
+
 def _bracket_rows(name: str, tolerance: float) -> list[dict]:
     palm = build_palm(load_spec(name))
     t0 = time.perf_counter()
-    b = bnd.compute_bounds(palm, mode="certified", tolerance=tolerance)
+    b = bnd.compute_bounds(palm, mode="certified", tolerance=tolerance, cache=_no_cache())
     secs = time.perf_counter() - t0
     brs = [br for sb in b.slabs for br in (sb.error_ratio, sb.error_abs) if br is not None]
     gap = max(br.gap for br in brs)
@@ -128,7 +134,8 @@ def _timed(palm, workers: int, repeat: int):
     best, b = math.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        b = bnd.compute_bounds(palm, mode="certified", tolerance=0.01, workers=workers)
+        b = bnd.compute_bounds(palm, mode="certified", tolerance=0.01, workers=workers,
+                               cache=_no_cache())
         best = min(best, time.perf_counter() - t0)
     return best, b
 
@@ -140,7 +147,7 @@ def _theta_rows(quick: bool) -> list[dict]:
              for k, t in THETAS}
     pool = default_workers()
     for palm in palms.values():                 # warm-up: imports, the pool's workers
-        bnd.compute_bounds(palm, mode="certified", workers=pool)
+        bnd.compute_bounds(palm, mode="certified", workers=pool, cache=_no_cache())
     times: dict = {}
     notes: dict = {}
     for w in sorted({1, pool}):
