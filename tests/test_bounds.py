@@ -529,6 +529,33 @@ def test_a_rounding_level_pair_is_taken_without_a_certification():
     assert np.all(np.linalg.norm(palm.error(palm.slabs[j], sp_), axis=1) <= bc)
 
 
+def test_a_pair_run_out_of_budget_still_certifies_its_lifted_b():
+    """maglev's slab 2, with a budget far too small to certify any margin: each run still
+    bounds the excess ||e|| - a ||xbar|| - b from above by U, so the pair (a, b + U) is
+    returned, and it holds on the slab (dense sampling), where the runs alone give up (None)."""
+    from ismpc_gen.spec import load_spec
+
+    palm = build_palm(load_spec("maglev"))
+    j = 2
+    slab = palm.slabs[j]
+    reg = bnd.slab_region(palm, slab)
+    enc, mx = bnd.Enclosure(palm), bnd.Maximiser(palm)
+    ratio, _, _ = bnd.bracket(bnd.make_objective(palm, enc, reg, "ratio"), mx, 0.05, 0)
+    absb, pts, _ = bnd.bracket(bnd.make_objective(palm, enc, reg, "abs"), mx, 0.05, 0)
+    known = bnd.PairPoints({j: []})
+    for x in pts:
+        known.add(j, palm, slab, x)
+    w = absb.upper / ratio.upper
+    out = bnd.certify_pair(palm, enc, {j: reg}, mx, known, [j], w, ratio.upper, absb.upper,
+                           0.01, budget=2)
+    assert out is not None
+    a, b_lo, bc, _ = out
+    assert 0 <= b_lo <= bc and a >= 0
+    xs = dense_points(reg.lo, reg.hi, 5, 20000)
+    e = np.linalg.norm(palm.error(slab, xs), axis=1)
+    assert np.all(e <= a * np.linalg.norm(xs, axis=1) + bc)
+
+
 def test_pole_on_the_box_edge_is_an_error_in_certified_mode():
     """tan(x1) on [-pi/2, pi/2]: the float box stops just short of the pole, so validation
     passes, but the certified sup is unbounded: a one-line InputError, not eps = inf."""
