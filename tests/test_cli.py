@@ -266,7 +266,12 @@ def test_eps_too_large_is_a_warning_with_the_dominant_term(tmp_path):
     (tmp_path / "big.toml").write_text(text)
     r = run("bounds", str(tmp_path / "big.toml"), "--json")
     assert r.returncode == 0, r.stderr
-    assert "warning: eps too large: slab 3: sup ||e||/||xbar|| = 2.06e+10 (eps_f0)" in r.stderr
+    origin = json.loads(r.stdout)["slabs"][3]
+    assert origin["contains_origin"]
+    ratio = origin["error_ratio"]
+    assert 1e10 < ratio["lower"] <= ratio["upper"] <= 1.01 * ratio["lower"]
+    assert (f"warning: eps too large: slab 3: sup ||e||/||xbar|| = {ratio['upper']:.3g} "
+            "(eps_f0)") in r.stderr
     assert "the term -1.0*x**3 of dynamics.v dominates" in r.stderr
     r = run("bounds", "duffing", "--json")
     assert "eps too large" not in r.stderr

@@ -16,7 +16,8 @@ slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i`
   ``{(a, b) >= 0: ||e(xbar)|| <= a ||xbar|| + b on every slab}`` is convex; an LP in (a, b)
   solved by piqp keeps one cut per known point, CasADi supplies the most violated point for the
   current (a, b), and the chosen pair is certified by a branch and bound of
-  ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b;
+  ``max(||e|| - a ||xbar|| - b) <= 0`` after adding a small margin to b (on one slab, a run that
+  ends its budget with the excess still bounded by U > 0 certifies b + U instead);
 - two tests settle the boxes of a flat maximum (e.g. a bilinear error, largest along a whole
   side of the slab): the monotonicity test (where the enclosure of d objective / dx_j over a box
   has one sign, the box is replaced by its face ``x_j = hi_j`` or ``lo_j``: the sup is there), for
