@@ -662,9 +662,8 @@ class _Phase1Program:
         for i, (size, nz) in enumerate(shapes):
             e = cp.Variable(1 if i == origin else 3, nonneg=True)
             F0, F = cp.Parameter(size), cp.Parameter((size, nz))
-            d = int(round(np.sqrt(size)))
-            cons.append(_sym(cp.reshape(F @ cp.hstack([self.p, e]) + F0, (d, d), order="F"))
-                        << self.t * np.eye(d))
+            blk = _affine_block(F0, F, cp.hstack([self.p, e]))
+            cons.append(_sym(blk) << self.t * np.eye(blk.shape[0]))
             self.etas.append(e)
             self.params.append((F0, F))
         self.prob = cp.Problem(cp.Minimize(self.t), cons)
