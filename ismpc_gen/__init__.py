@@ -16,6 +16,11 @@ light::
 called, runs :func:`ismpc_gen.api.design`.
 """
 
+# Before anything imports NumPy: pin OpenBLAS's kernels and threads (see ismpc_gen.numerics).
+from . import numerics as _numerics
+
+_numerics.pin()
+
 __version__ = "0.1.0"
 
 __all__ = ["__version__", "design", "load_design", "load_spec"]

@@ -8,7 +8,7 @@ exports of :mod:`ismpc_gen` and the call hook of :mod:`ismpc_gen.design`)::
     spec = ismpc_gen.load_spec("duffing")              # a file, or a built-in example name
     d = ismpc_gen.design(spec, delta=0.02)             # options override the spec's [design]
     d.verdict                                          # value and reason
-    d.certified_set                                    # P, level, half-widths by name
+    d.certified_set                                    # P, level, extent, axis intercepts
     run = d.simulate({"x": 0.3})                       # a SimResult
     d.render("out/duffing")                            # the C and Python, design.json
     c = d.controller([0.3, 0.0])                       # the generated Python Controller
@@ -60,6 +60,9 @@ class Verdict:
     value: str
     reason: str
     attained_ratio: float | None = None
+    #: which loop the verdict covers: "implemented loop at dt = 0.001 s in single precision",
+    #: or how far the implemented loop falls short (:func:`ismpc_gen.verdict.loop_claim`)
+    loop: str = ""
 
     @property
     def certified_for_plant(self) -> bool:
@@ -67,26 +70,50 @@ class Verdict:
 
         return self.value == PLANT
 
+    @property
+    def implemented_loop_certified(self) -> bool:
+        """True when the loop the generated code runs is certified at the spec's sample time."""
+        return self.loop.startswith("implemented loop at dt")
+
+    @property
+    def headline(self) -> str:
+        """The one verdict line the header, report.md, ``design`` and ``certify`` print."""
+        from .verdict import compose
+
+        return compose(self.value, self.loop)
+
     def __str__(self) -> str:
-        return f"{self.value}: {self.reason}"
+        return f"{self.headline}: {self.reason}"
 
     def __repr__(self) -> str:
-        return f"Verdict({self.value!r},\n  reason={self.reason!r})"
+        return f"Verdict({self.headline!r},\n  reason={self.reason!r})"
 
 
 @dataclass(frozen=True, eq=False)
 class CertifiedSet:
     """The certified set of initial states ``{xbar = [x; u] : xbar^T P xbar <= level}``.
 
-    ``half_widths`` are its extents along each axis, by variable name (states, then inputs):
-    ``sqrt(level / P_kk)``, where the axis of ``xbar_k`` meets the boundary (a start with only
-    that variable non-zero), as design.json's ``invariant_set.max_abs``.
+    By variable name (states, then inputs):
+
+    - ``axis_intercepts``: ``sqrt(level / P_kk)``, where the axis of ``xbar_k`` meets the
+      boundary (a start with only that variable non-zero), design.json's
+      ``invariant_set.axis_intercepts``. Not a bound on ``|xbar_k|`` over the set.
+    - ``extent``: ``sqrt(level (P^-1)_kk)``, the set's extent along ``xbar_k`` with the other
+      variables free: every point of the set has ``|xbar_k| <= extent[k]``, and one attains it
+      (design.json's ``invariant_set.extent``).
     """
 
     P: np.ndarray
     level: float
     variables: tuple[str, ...]
-    half_widths: Mapping[str, float]
+    axis_intercepts: Mapping[str, float]
+    extent: Mapping[str, float]
+
+    @property
+    def half_widths(self) -> Mapping[str, float]:
+        """Deprecated name of :attr:`axis_intercepts` (where each axis meets the boundary; not
+        a bound on the set: :attr:`extent` is)."""
+        return self.axis_intercepts
 
     def V(self, xbar) -> float:
         """``xbar^T P xbar`` (inside the set when ``<= level``)."""
@@ -109,9 +136,18 @@ class CertifiedSet:
         return d * np.sqrt(self.level / q)
 
     def __repr__(self) -> str:
-        hw = ", ".join(f"|{k}| <= {v:.4g}" for k, v in self.half_widths.items())
         over = ", ".join(self.variables)
-        return f"CertifiedSet(xbar^T P xbar <= {self.level:.6g} over [{over}];\n  {hw})"
+        return (f"CertifiedSet(xbar^T P xbar <= {self.level:.6g} over [{over}];\n"
+                f"  extent (others free): {_bounds(self.extent)};\n"
+                f"  axis intercepts (others 0): {_values(self.axis_intercepts)})")
+
+
+def _bounds(by_name: Mapping[str, float]) -> str:
+    return ", ".join(f"|{k}| <= {v:.4g}" for k, v in by_name.items())
+
+
+def _values(by_name: Mapping[str, float]) -> str:
+    return ", ".join(f"{k} {v:.4g}" for k, v in by_name.items())
 
 
 # ----------------------------------------------------------------------------- the design
@@ -151,7 +187,9 @@ class Design:
             from .verdict import NOT_CERTIFIED
 
             return Verdict(NOT_CERTIFIED, "the record carries no certificate")
-        return Verdict(v.value, v.reason, v.attained_ratio)
+        from .verdict import loop_claim
+
+        return Verdict(v.value, v.reason, v.attained_ratio, loop_claim(self.record.data)[1])
 
     @property
     def certified_set(self) -> CertifiedSet | None:
@@ -161,9 +199,11 @@ class Design:
             return None
         names = self.states + self.inputs
         P = np.array(inv.P, dtype=float)
-        hw = inv.max_abs if inv.max_abs is not None else \
-            tuple(np.sqrt(inv.level / np.diag(P)))
-        return CertifiedSet(P, float(inv.level), names, dict(zip(names, map(float, hw))))
+        from .reference import set_widths
+
+        ai, ex = set_widths(inv)
+        return CertifiedSet(P, float(inv.level), names, dict(zip(names, map(float, ai))),
+                            dict(zip(names, map(float, ex))))
 
     # -- operations
     def simulate(self, x0, *, u0=None, t_end: float = 5.0, mode: str = "continuous",
@@ -222,8 +262,7 @@ class Design:
         lines = [f"Design({self.name!r}: {self.verdict.value}; states {', '.join(r.states)}; "
                  f"inputs {', '.join(r.inputs)}; {len(r.slabs)} slabs; sha256 {r.sha256[:12]})"]
         if cs is not None:
-            lines.append("  certified set: " + ", ".join(
-                f"|{k}| <= {v:.4g}" for k, v in cs.half_widths.items()))
+            lines.append(f"  certified set: {_bounds(cs.extent)} (extent, others free)")
         return "\n".join(lines)
 
 
@@ -288,7 +327,8 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
         from .region import search_region
 
         syn, _ = search_region(sp, progress=progress)
-        return Design(design_mod.from_synthesis(syn), spec=sp, synthesis=syn)
+        return Design(design_mod.proved(design_mod.from_synthesis(syn), progress), spec=sp,
+                      synthesis=syn)
     palm = build_palm(sp)
     if bounds_file is not None:
         bounds = bounds_from_file(bounds_file, palm)
@@ -300,7 +340,8 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
                  f"{bounds.computed} computed"]
     notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]
     syn = synthesize_with_fallback(bounds, progress=progress)
-    return Design(design_mod.from_synthesis(syn), spec=sp, synthesis=syn, notes=tuple(notes))
+    return Design(design_mod.proved(design_mod.from_synthesis(syn), progress), spec=sp,
+                  synthesis=syn, notes=tuple(notes))
 
 
 def load_design(path: str | Path) -> Design:

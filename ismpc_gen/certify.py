@@ -98,6 +98,7 @@ __all__ = [
     "check_tree",
     "invariant_blocks",
     "lemma1_blocks",
+    "lmi_groups",
     "max_eig",
     "prove",
     "theorem2_blocks",
@@ -542,6 +543,13 @@ def _eps_checks(data: dict, raw: list, eps: list, lower: np.ndarray,
     return out
 
 
+#: The warning of a per-slab pair the stored brackets do not imply (the bounds stage proved the
+#: pair itself): only ``certify``'s interval proof settles it, so only ``certify --fast`` (which
+#: skips that proof) prints it; the readers that refuse uncertified records do not.
+PAIR_BY_PROOF = ("per-slab pair not implied by the stored brackets (the bounds stage proved the "
+                 "pair itself): `ismpc-gen certify DIR` without --fast proves it from "
+                 "system.dynamics")
+
 #: The global eps of the bounds stage, in the order (eps_f0, eps_f, eps_g).
 EPS_KEYS = ("eps_f0", "eps_f", "eps_g")
 
@@ -629,9 +637,7 @@ def _certified_needs(ctx: _EpsContext, i: int, s: dict, a: float, b: float, orig
                 need.append((f"bounds.{key}.upper", up[key], used))
     elif not brackets_cover(s, a, b, *slab_radii(ctx.theta, float(s["lower"]),
                                                  float(s["upper"]), ctx.lower, ctx.upper)):
-        return short, ("per-slab pair not covered by the stored brackets: this check "
-                       "re-reads only the attained lower bounds; `ismpc-gen certify` "
-                       "proves the pair from system.dynamics")
+        return short, PAIR_BY_PROOF
     return short, None
 
 
@@ -739,14 +745,15 @@ def check_tree(data: dict) -> tuple[LmiCheck, ...]:
     return lmi + tuple(r for r in record if not r.label.startswith("certificate."))
 
 
-def prove(data: dict, *, progress=None) -> tuple[LmiCheck, ...]:
+def prove(data: dict, *, progress=None, max_boxes: int | None = None) -> tuple[LmiCheck, ...]:
     """Prove the error model of a design.json from ``system.dynamics`` alone (interval
     arithmetic, no solver): ``proof.partition``, ``proof.palm`` and ``proof.eps`` rows, see
     :func:`ismpc_gen.prove.prove_design`. :func:`check_tree` trusts the stored eps; this does
-    not."""
+    not. ``max_boxes``: the interval prover's adaptive budget cap per slab (None: its default,
+    :data:`ismpc_gen.prove.DEFAULT_MAX_BOXES`)."""
     from .prove import prove_design
 
-    return prove_design(data, progress=progress)
+    return prove_design(data, progress=progress, max_boxes=max_boxes)
 
 
 _ERRORS = (TypeError, ValueError, IndexError, AttributeError, np.linalg.LinAlgError)
@@ -780,8 +787,18 @@ def _decay(data: dict) -> float:
     return float(lookup_or(l1, "decay_rate", fallback))
 
 
-def _lmi_rows(data: dict) -> list[LmiCheck]:
-    """Lemma 1 (of the stored gains), Theorem 2 and the invariant-set blocks."""
+def lmi_groups(data: dict) -> dict[str, list[LmiCheck]]:
+    """The LMI rows of a design tree by part: ``"lemma1"`` (Lemma 1 of the stored gains and the
+    ``lemma1.gain`` agreement rows), ``"theorem2"`` and ``"invariant_set"`` (the box blocks of
+    the stored level and the ``invariant.lyapunov`` row; empty without a set). The stored
+    ``max_eig`` lists of the record are the first two parts' block rows
+    (:mod:`ismpc_gen.derived`).
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError, IndexError, numpy.linalg.LinAlgError
+        On a missing or malformed part (:func:`check_tree` turns them into one failing row).
+    """
     n, raw, slabs = _slab_dicts(data)
     h = np.asarray(lookup(data, "certificate.scaling"), float)
     margin = float(lookup(data, "certificate.margin"))
@@ -791,30 +808,38 @@ def _lmi_rows(data: dict) -> list[LmiCheck]:
     W = np.asarray(l1["W"], float)
     # Lemma 1 of the stored gains: H_i := K_i W (K_i = H_i W^-1, eq. lemmaf)
     HK = [np.asarray(s["K"], float) @ W for s in slabs]
-    checks = list(check_blocks(lemma1_blocks(h, n, slabs, W, HK, l1["lambda"], _decay(data)),
+    lemma1 = list(check_blocks(lemma1_blocks(h, n, slabs, W, HK, l1["lambda"], _decay(data)),
                                margin))
+    gains = []
     # the stored H agrees with the stored gains (a file whose two copies disagree is corrupt)
     for i, s in enumerate(slabs):
         Kl = np.linalg.solve(W.T, np.asarray(l1["H"][i], float).T).T
         Kz = np.asarray(s["K"], float) / h[n:, None] * h[None, :]
         Klz = Kl / h[n:, None] * h[None, :]
         gap = float(np.max(np.abs(Kz - Klz)) / max(1.0, float(np.max(np.abs(Klz)))))
-        checks.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
+        gains.append(LmiCheck("lemma1.gain", i, gap, gap <= 1e-6))
     form = str(lookup_or(t2, "form", PAPER_FORM))
     _, rows = _rows_check(lookup_or(t2, "rows", None), n, slabs)
-    checks += check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
-                                           list(t2["eps"]), form=form, rows=rows,
-                                           young=young_weight(t2)), margin)
+    theorem2 = list(check_blocks(theorem2_blocks(h, n, slabs, t2["P"], S, t2["eta0"], t2["eta"],
+                                                 list(t2["eps"]), form=form, rows=rows,
+                                                 young=young_weight(t2)), margin))
+    inv_rows: list[LmiCheck] = []
     inv = lookup_or(data, "certificate.invariant_set", None)
     if inv is not None:
         lower = np.asarray(lookup(data, "region.lower"), float)
         upper = np.asarray(lookup(data, "region.upper"), float)
-        checks += check_blocks(invariant_blocks(h, lower, upper, inv["P"], inv["level"]),
-                               margin)
+        inv_rows = list(check_blocks(invariant_blocks(h, lower, upper, inv["P"], inv["level"]),
+                                     margin))
         gap = float(np.max(np.abs(np.asarray(inv["P"], float) - np.asarray(t2["P"], float))
                            * np.outer(h, h)))
-        checks.append(LmiCheck("invariant.lyapunov", None, gap, gap <= 1e-9))
-    return checks
+        inv_rows.append(LmiCheck("invariant.lyapunov", None, gap, gap <= 1e-9))
+    return {"lemma1": lemma1, "gains": gains, "theorem2": theorem2, "invariant_set": inv_rows}
+
+
+def _lmi_rows(data: dict) -> list[LmiCheck]:
+    """Lemma 1 (of the stored gains), Theorem 2 and the invariant-set blocks."""
+    g = lmi_groups(data)
+    return g["lemma1"] + g["gains"] + g["theorem2"] + g["invariant_set"]
 
 
 def _record_rows(data: dict) -> list[LmiCheck]:

@@ -125,7 +125,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
         from .region import search_region
 
         syn, _ = search_region(palm.spec, progress=progress)
-        return design_mod.from_synthesis(syn), syn, []
+        return design_mod.proved(design_mod.from_synthesis(syn), progress), syn, []
     if bounds_file is not None:
         bounds = bounds_from_file(bounds_file, palm)
         notes = [f"bounds: read from {bounds_file} (spec sha256 "
@@ -136,7 +136,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     for w in scale_warnings(bounds):
         _err(f"warning: eps too large: {w}")
     syn = synthesize_with_fallback(bounds, progress=progress)
-    return design_mod.from_synthesis(syn), syn, notes
+    return design_mod.proved(design_mod.from_synthesis(syn), progress), syn, notes
 
 
 def _bounds_note(bounds) -> str:
@@ -157,20 +157,29 @@ def _load_design(path: str, *, certified: bool = True):
 
     d = design_mod.load(path)  # validates schema, shapes and numbers first
     if certified:
-        _require_certificate(d)
+        try:
+            _require_certificate(d)
+        except IsmpcError:
+            raise
+        except design_mod.MALFORMED as exc:
+            raise design_mod.malformed(exc) from None
     return d
 
 
 def _require_certificate(d) -> None:
-    from .certify import check_tree
+    from .derived import check_record
     from .errors import DesignFileError
 
-    checks = check_tree(d.data)
+    checks = check_record(d.data)
     bad = [c for c in checks if not c.ok]
     if bad:
         raise DesignFileError(f"certificate does not hold: {_why(bad[0])}", field="design.json",
                               hint="Consider regenerating it with `ismpc-gen design`")
-    warned = sorted({c.warning for c in checks if getattr(c, "warning", None)})
+    from .certify import PAIR_BY_PROOF
+
+    # a pair only certify's proof settles needs no action here (certify runs the proof)
+    warned = sorted({c.warning for c in checks if getattr(c, "warning", None)
+                     and c.warning != PAIR_BY_PROOF})
     for w in warned:
         _err(f"warning: {w}")
     from . import verdict as verdict_mod
@@ -232,14 +241,28 @@ def _boxes(attempts) -> bool:
 ATTEMPT_COLUMNS = ["slabs", "Lemma 1", "eps", "result", "Thm 2 max eig", "eps margin k", "s"]
 
 
-def _lmi_rows(checks) -> list[list[str]]:
+def _live_warning(c, proved=frozenset()) -> str | None:
+    """The warning of a check row, unless the interval proof settled it: a ``theorem2.eps``
+    row of a slab whose eps ``proof.eps`` proved (``proved``: those slabs). ``certify``'s
+    warning count and ``--verbose``'s "warn" rows both use it."""
+    warning = getattr(c, "warning", None)
+    if not warning or (getattr(c, "label", None) == "theorem2.eps" and c.slab in proved):
+        return None
+    return warning
+
+
+def _lmi_rows(checks, proved=frozenset()) -> list[list[str]]:
+    """Table rows: label, slab, value, status (FAIL, warn, ok), note; a warning the interval
+    proof of slab ``proved`` settled is an "ok" row that says so."""
     rows = []
     for c in checks:
         label, slab, val = (c.label, c.slab, c.max_eig) if hasattr(c, "label") else c
         ok = getattr(c, "ok", None)
-        warning = getattr(c, "warning", None)
+        warning = _live_warning(c, proved)
         status = "" if ok is None else ("FAIL" if not ok else ("warn" if warning else "ok"))
         note = getattr(c, "detail", "") if ok is False else (warning or "")
+        if ok and not warning and getattr(c, "warning", None):
+            note = "settled: the interval proof proved this slab's eps (proof.eps)"
         rows.append([str(label), "-" if slab is None else str(slab), f"{val:.3e}", status,
                      note or ""])
     return rows
@@ -339,10 +362,10 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
                      _attempt_rows(syn.attempt_rows))
     if syn.region_rows:
         _print_table(con, "region search (uniform scaling of the box; every probe)",
-                     ["scale", "result", "slabs", "certified half-widths", "s"],
+                     ["scale", "result", "slabs", "certified set's extent", "s"],
                      [[f"{r.scale:.4g}", r.result, str(r.slabs or "-"),
-                       "-" if r.half_widths is None else
-                       ", ".join(f"{v:.3g}" for v in r.half_widths), f"{r.seconds:.1f}"]
+                       "-" if r.extent is None else
+                       ", ".join(f"{v:.3g}" for v in r.extent), f"{r.seconds:.1f}"]
                       for r in syn.region_rows])
         if syn.bounds.palm.spec.design.region == opt_table.REGION_FALLBACK:
             con.print(f"[bold]warning: the spec's box: {syn.region_rows[0].result}; the "
@@ -356,7 +379,8 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
     for note in notes:
         con.print(note)
     ver = design.certificate.verdict
-    con.print(f"[bold]{design.name}: {ver.value}[/], {syn.sdp_count} SDPs, "
+    con.print(f"[bold]{design.name}: {verdict_mod.headline(design.data)}[/], "
+              f"{syn.sdp_count} SDPs, "
               f"{len(design.slabs)} slabs, {syn.seconds:.1f} s -> {outdir}/ "
               f"({len(written)} files)")
     if ver.value != verdict_mod.PLANT:
@@ -372,10 +396,15 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
 
         con.print(f"[bold yellow]note[/]: {EXACT_FORM_NOTE}")
     inv = design.invariant_set
-    if inv is not None and inv.max_abs is not None:
-        axes = ", ".join(f"|{v}| <= {a:.4g}" for v, a in
-                         zip(design.states + design.inputs, inv.max_abs))
-        con.print(f"certified set of initial states (along each axis): {axes}")
+    if inv is not None:
+        from .reference import set_widths
+
+        names = design.states + design.inputs
+        ai, ex = set_widths(inv)
+        con.print("certified set of initial states: every start has "
+                  + ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, ex))
+                  + " (its extent, others free); it meets each axis (others 0) at "
+                  + ", ".join(f"{v} {a:.4g}" for v, a in zip(names, ai)))
     from .render import implemented_text
 
     con.print(implemented_text(design).replace("SAMPLE_TIME = ", "the sample time "))
@@ -431,6 +460,46 @@ def cmd_render(args, progress: Progress) -> int:
     return 0
 
 
+def _redesign_diffs(d: Path, progress: Progress) -> list[str]:
+    """``check --redesign``: design again from the spec text ``d/design.json`` carries, render
+    and report as ``design`` does, and name every file of ``d`` (but timings.md) that differs
+    (for design.json, its first differing fields)."""
+    import tempfile
+
+    from . import design as design_mod
+    from .derived import leaves
+    from .render import rendered_precision
+
+    old = design_mod.load(d / "design.json")
+    text = design_mod.lookup_or(old.data, "system.spec")
+    if not isinstance(text, str):
+        raise InputError(f"{d}/design.json carries no spec text", field="check --redesign",
+                         hint="Regenerate it with `ismpc-gen design`")
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / f"{old.name}.toml"
+        spec.write_text(text, encoding="utf-8")
+        new, _, _ = _design_from_spec(str(spec), progress)
+        files = _render_files(new, rendered_precision(d, old.name))
+        if (d / "report.md").exists():
+            files.update(_report_files(new, progress, code=files))
+    have = {p.relative_to(d).as_posix() for p in d.rglob("*")
+            if p.is_file() and "__pycache__" not in p.parts}
+    out = []
+    for rel in sorted((set(files) | have) - {"timings.md"}):
+        if rel not in files or rel not in have:
+            out.append(f"{d}/{rel}: {'only in the committed tree' if rel in have else 'new'}")
+        elif (d / rel).read_bytes() != files[rel]:
+            out.append(f"{d}/{rel}: differs")
+            if rel == "design.json":
+                a = dict(leaves(old.data))
+                b = dict(leaves(json.loads(files[rel])))
+                fields = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+                out += [f"  {k}: {a.get(k)!r} -> {b.get(k)!r}" for k in fields[:10]]
+                if len(fields) > 10:
+                    out.append(f"  ... {len(fields) - 10} more fields")
+    return out
+
+
 def cmd_check(args, progress: Progress) -> int:
     from .render import check
 
@@ -450,13 +519,18 @@ def cmd_check(args, progress: Progress) -> int:
     dirty = 0
     for d in targets:
         _load_design(str(d))
-        diffs = check(d)
+        diffs = _redesign_diffs(d, progress) if args.redesign else check(d)
         if diffs:
             dirty += 1
             for chunk in diffs:
                 sys.stdout.write(chunk if chunk.endswith("\n") else chunk + "\n")
         if not args.quiet:
             print(f"{d}: {'differs' if diffs else 'up to date'}", file=sys.stderr)
+    if dirty and args.redesign:
+        _err(f"{dirty} design{'' if dirty == 1 else 's'} not reproduced by a fresh design on "
+             "this machine; check the dependency versions against constraints.txt "
+             "(`pip install -c constraints.txt .`) and the numerics pin (docs: determinism)")
+        return 1
     if dirty:
         _err(f"{dirty} generated director{'y' if dirty == 1 else 'ies'} out of date; "
              "Consider `ismpc-gen render DIR/design.json -o DIR` or `pytest --update-golden`")
@@ -465,22 +539,40 @@ def cmd_check(args, progress: Progress) -> int:
 
 
 def cmd_certify(args, progress: Progress) -> int:
+    """``certify``; a record too damaged to be read by a check is refused (exit 2, one line)
+    with what was found, never an internal error."""
+    from .design import MALFORMED, malformed
+
+    try:
+        return _certify(args, progress)
+    except IsmpcError:
+        raise
+    except MALFORMED as exc:
+        raise malformed(exc) from None
+
+
+def _certify(args, progress: Progress) -> int:
     """Verdict first (exit 0 for the plant, 4 for the given eps only, 2 not certified), then
     the counts and every warning; ``--verbose`` adds the full table."""
     import time
 
-    from . import certify, implemented
+    from . import certify, derived, implemented
     from . import design as design_mod
     from . import verdict as verdict_mod
 
     d = design_mod.load(args.design)
     t0 = time.perf_counter()
-    checks = certify.check_tree(d.data) + tuple(implemented.checks(d.data))
+    checks = derived.check_record(d.data)
     t_lmi = time.perf_counter() - t0
     proof = None
+    max_boxes = getattr(args, "max_boxes", None)
+    if max_boxes is not None and not max_boxes > 0:
+        raise InputError(f"must be > 0, got {max_boxes}", field="--max-boxes",
+                         hint="Give the interval proof's cap in boxes per slab, e.g. "
+                              "--max-boxes 4000000")
     if not args.fast and hasattr(certify, "prove"):
         t1 = time.perf_counter()
-        proof = tuple(certify.prove(d.data, progress=progress))
+        proof = tuple(certify.prove(d.data, progress=progress, max_boxes=max_boxes))
         t_proof = time.perf_counter() - t1
     v = verdict_mod.decide(d.data, checks, proof)
     cert = d.certificate
@@ -492,8 +584,8 @@ def cmd_certify(args, progress: Progress) -> int:
                                 f"{v.value!r}: {v.reason}", v.attained_ratio, v.proved)
     rows = tuple(checks) + tuple(proof or ())
     proved = {c.slab for c in proof or () if c.label == "proof.eps" and c.ok}
-    warned = sorted({c.warning for c in rows if getattr(c, "warning", None)
-                     and not (c.label == "theorem2.eps" and c.slab in proved)})
+    warned_rows = [c for c in rows if c.ok and _live_warning(c, proved)]
+    warned = sorted({c.warning for c in warned_rows})
     bad = [c for c in rows if not c.ok]
     form = None if cert is None else cert.form
     if args.json:
@@ -506,7 +598,7 @@ def cmd_certify(args, progress: Progress) -> int:
             _err("certificate does not hold: " + (_why(bad[0]) if bad else v.reason))
         return v.exit_code
     con = _console()
-    con.print(f"[bold]{d.name}: {v.value}[/]")
+    con.print(f"[bold]{d.name}: {v.headline}[/]")
     con.print(f"  {v.reason}")
     timing = f"LMI and record checks {t_lmi:.2f} s"
     if proof is not None:
@@ -514,11 +606,12 @@ def cmd_certify(args, progress: Progress) -> int:
     else:
         timing += "; interval proof skipped" + (" (--fast)" if args.fast else "")
     con.print(f"  {len(rows)} checks ({len(checks)} LMI/record, {len(proof or ())} proof), "
-              f"{len(bad)} failed, {len(warned)} warnings; {timing}")
+              f"{len(bad)} failed, {len(warned_rows)} warnings; {timing}")
     for c in bad:
         con.print(f"  [red]FAIL[/] {_why(c)}")
     for w in warned:
-        con.print(f"  [yellow]warning[/]: {w}")
+        k = sum(c.warning == w for c in warned_rows)
+        con.print(f"  [yellow]warning[/] ({k} row{'' if k == 1 else 's'}): {w}")
     if form == opt_table.EXACT_FORM:
         from .report import EXACT_FORM_NOTE
 
@@ -535,7 +628,7 @@ def cmd_certify(args, progress: Progress) -> int:
         _print_table(con, f"{d.name}: every check (LMI rows: largest eigenvalue <= -margin; "
                      f"record rows: shortfall <= 0; margin "
                      f"{_margin(cert):.1e})",
-                     ["label", "slab", "value", "", "note"], _lmi_rows(rows))
+                     ["label", "slab", "value", "", "note"], _lmi_rows(rows, proved))
     elif bad or warned:
         con.print("  (`--verbose` prints every check)")
     return v.exit_code
@@ -698,6 +791,10 @@ def _design_commands(sub, common) -> None:
     s.add_argument("design", help="design.json or its directory")
     s.add_argument("--fast", action="store_true",
                    help="skip the interval proof of the eps (the verdict says so)")
+    s.add_argument("--max-boxes", type=int, default=None, metavar="N",
+                   help="cap of the interval proof's adaptive budget, in boxes per slab "
+                        "(default 1000000; it grows x4 per round while the undecided boxes "
+                        "shrink)")
     s.add_argument("--verbose", "-v", action="store_true", help="print every check")
     s.set_defaults(func=cmd_certify)
 
@@ -713,6 +810,9 @@ def _code_commands(sub, common) -> None:
     s = sub.add_parser("check", parents=[common],
                        help="re-render committed designs; exit 1 with a diff if anything differs")
     s.add_argument("dirs", nargs="*", help="generated directories (default: generated/)")
+    s.add_argument("--redesign", action="store_true",
+                   help="design each again from the spec text its design.json carries and "
+                        "diff every file (but timings.md): the same bytes on this machine?")
     s.set_defaults(func=cmd_check)
 
     s = sub.add_parser("verify", parents=[common], help="compile and run the generated C")

@@ -32,7 +32,6 @@ import numpy as np
 
 from . import __version__
 from .errors import DesignFileError
-from .options import REGION_FALLBACK
 
 SCHEMA = "ismpc-gen/design/1"
 
@@ -70,17 +69,13 @@ def lookup_or(tree: Any, path: str, default: Any = None) -> Any:
 
 def scaled_region(tree: Any) -> tuple[float, str] | None:
     """``(scale, how)`` when the record's box is the spec's box scaled by ``scale < 1``
-    (``provenance.region_search``; ``how`` is "the region fallback" or "the region search"),
-    None when the record's box is the spec's own."""
-    rs = lookup_or(tree, "provenance.region_search")
-    if not rs or rs.get("scale") is None or not float(rs["scale"]) < 1.0:
-        return None
-    return float(rs["scale"]), _region_how(rs.get("trigger"))
+    (``how`` is "the region fallback" or "the region search"), None when the record's box is
+    the spec's own. Both follow from comparing ``region`` with the spec text the record
+    carries (``system.spec``), never from provenance: :func:`ismpc_gen.derived.scaled_region`.
+    """
+    from .derived import scaled_region as _from_spec
 
-
-def _region_how(trigger) -> str:
-    """How a scaled box came about, from ``design.region`` ("fallback" or "search")."""
-    return "the region fallback" if trigger == REGION_FALLBACK else "the region search"
+    return _from_spec(tree)
 
 
 # ----------------------------------------------------------------------------- typed records
@@ -157,7 +152,11 @@ class InvariantSet:
 
     P: np.ndarray                                # (N, N)
     level: float
-    max_abs: tuple[float, ...] | None = None     # certified half-widths along each axis
+    #: per variable, where the set meets its axis (the other variables 0): sqrt(level / P_kk)
+    axis_intercepts: tuple[float, ...] | None = None
+    #: per variable, the set's true extent (the others free): sqrt(level (P^-1)_kk); every
+    #: point of the set has |xbar_k| <= extent[k], and the bound is attained
+    extent: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -178,7 +177,7 @@ class LoopLevel:
     holds: bool = False
     sample_time: float | None = None
     level: float | None = None
-    half_widths: tuple[float, ...] | None = None
+    extent: tuple[float, ...] | None = None      # of {V <= level}: sqrt(level (P^-1)_kk)
     ultimate_level: float | None = None
     s_max: float | None = None
     reason: str = ""
@@ -350,7 +349,8 @@ def _versions() -> dict:
     import importlib.metadata as md
 
     out = {}
-    for pkg in ("casadi", "clarabel", "cvxpy", "numpy", "python-flint", "piqp", "scs", "sympy"):
+    for pkg in ("casadi", "clarabel", "cvxpy", "numpy", "python-flint", "piqp", "scipy", "scs",
+                "sympy"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:  # pragma: no cover - all are dependencies
@@ -358,13 +358,11 @@ def _versions() -> dict:
     return out
 
 
-def _checks(checks) -> list:
-    return [{"label": c.label, "slab": c.slab, "value": c.max_eig} for c in checks]
-
-
 def from_synthesis(syn) -> Design:
-    """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`."""
-    from . import implemented
+    """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`: its primary
+    data from the synthesis, then its derived part by :func:`ismpc_gen.derived.fill` (what
+    ``certify`` re-derives and compares, field by field)."""
+    from . import derived
     from . import verdict as verdict_mod
     from .bounds import bounds_to_dict
 
@@ -374,15 +372,12 @@ def from_synthesis(syn) -> Design:
     opts = spec.design
     tree = bounds_to_dict(bounds)
     slabs = tree["slabs"]
-    for i, entry in enumerate(slabs):
-        entry["index"] = i
-        entry["eps"] = {"f": syn.theorem2.eps[i][0], "g": syn.theorem2.eps[i][1]}
     inv = syn.invariant_set
     data = {
         "schema": SCHEMA,
         "system": {
             "name": spec.name, "states": list(spec.states), "inputs": list(spec.inputs),
-            "spec_sha256": spec.source_sha256,
+            "spec": spec.source,
             "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
             "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
             **({"units": dict(spec.units)} if spec.units else {}),
@@ -395,29 +390,20 @@ def from_synthesis(syn) -> Design:
                    "weight": getattr(bounds, "weight", None),
                    "tolerance": getattr(bounds, "tolerance", None),
                    "tradeoff": [list(p) for p in bounds.tradeoff]},
-        "gains": {
-            "K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
-            "delta": syn.delta, "alpha": list(syn.alpha),
-            "upsilon_coeff": list(syn.upsilon_coeff), "sample_time": opts.sample_time,
-        },
+        "gains": {"K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
+                  "delta": syn.delta, "sample_time": opts.sample_time},
         "certificate": {
             "scaling": syn.scaling, "margin": syn.margin,
             "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),
-                       "lambda": list(syn.lemma1.lam), "max_eig": _checks(syn.lemma1.checks),
-                       "decay_rate": syn.lemma1.decay_rate},
+                       "lambda": list(syn.lemma1.lam), "decay_rate": syn.lemma1.decay_rate},
             "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
                          "form": syn.theorem2.form,
                          "young_weight": syn.theorem2.young,
                          "rows": None if syn.theorem2.rows is None else list(syn.theorem2.rows),
                          "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
-                         "eps": [list(e) for e in syn.theorem2.eps],
-                         "max_eig": _checks(syn.theorem2.checks)},
-            "verdict": verdict_mod.at_design(bounds.mode, (
-                float(syn.region_scale), _region_how(opts.region))
-                if syn.region_rows and syn.region_scale < 1.0 else None).record(),
-            "invariant_set": None if inv is None else {
-                "P": inv.P, "level": inv.level, "max_abs": list(inv.max_abs),
-                "max_eig": _checks(inv.checks)},
+                         "eps": [list(e) for e in syn.theorem2.eps]},
+            "verdict": {"value": verdict_mod.at_design(bounds.mode).value},
+            "invariant_set": None if inv is None else {},
         },
         "provenance": {
             "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
@@ -433,11 +419,37 @@ def from_synthesis(syn) -> Design:
             "options": {k: getattr(opts, k) for k in sorted(vars(opts))},
         },
     }
-    tree = json.loads(dumps(data))
-    tree["certificate"]["verdict"]["attained_ratio"] = verdict_mod.attained_ratio(tree)
-    if tree["certificate"]["invariant_set"] is not None:
-        tree["certificate"]["implemented"] = implemented.certificate(tree)
+    tree = derived.fill(json.loads(dumps(data)))
     return from_dict(json.loads(dumps(tree)))
+
+
+def proved(record: Design, progress=None) -> Design:
+    """The record with its verdict decided by ``certify``'s own interval proof.
+
+    A fresh design in mode "certified" claims "certified for the plant" only if the proof
+    ``ismpc-gen certify`` runs (:func:`ismpc_gen.prove.design_proof`: the same rows, budget and
+    cap) holds on it; otherwise its stored verdict is "not certified", with a reason that says
+    the proof did not close (``certify DIR`` names the slab and what to do). So ``design`` never
+    claims what ``certify`` refutes. Explicit or sampled eps ("certified for the given eps
+    only") are not claimed as bounds, so they are not proved here.
+
+    Returns
+    -------
+    Design
+        ``record`` itself when the proof holds (or is not needed), else a new record.
+    """
+    from . import derived
+    from . import verdict as verdict_mod
+    from .prove import design_proof
+
+    if lookup_or(record.data, "certificate.verdict.value") != verdict_mod.PLANT:
+        return record
+    rows = design_proof(record.data, progress=progress)
+    if all(r.ok for r in rows):
+        return record
+    tree = json.loads(dumps(record.data))
+    tree["certificate"]["verdict"] = {"value": verdict_mod.NOT_CERTIFIED}
+    return from_dict(json.loads(dumps(derived.fill(tree))))
 
 
 # ----------------------------------------------------------------------------- loading
@@ -535,12 +547,8 @@ def _invariant_view(raw: Any) -> InvariantSet | None:
         level = float(raw["level"])
     except (KeyError, TypeError, ValueError):
         return None
-    max_abs = raw.get("max_abs")
-    try:
-        half = None if max_abs is None else tuple(float(v) for v in max_abs)
-    except (TypeError, ValueError):
-        half = None
-    return InvariantSet(P=P, level=level, max_abs=half)
+    return InvariantSet(P=P, level=level, axis_intercepts=_floats(raw.get("axis_intercepts")),
+                        extent=_floats(raw.get("extent")))
 
 
 def _floats(raw: Any) -> tuple[float, ...] | None:
@@ -556,7 +564,7 @@ def _loop_level_view(raw: Any) -> LoopLevel | None:
     return LoopLevel(holds=bool(raw.get("holds")),
                      sample_time=_number_or_none(raw.get("sample_time")),
                      level=_number_or_none(raw.get("level")),
-                     half_widths=_floats(raw.get("half_widths")),
+                     extent=_floats(raw.get("extent")),
                      ultimate_level=_number_or_none(raw.get("ultimate_level")),
                      s_max=_number_or_none(raw.get("s_max")), reason=str(raw.get("reason", "")))
 
@@ -628,8 +636,37 @@ def provenance_view(data: dict) -> Provenance:
         sdp_count=sdp if isinstance(sdp, int) and not isinstance(sdp, bool) else None)
 
 
+#: What reading a damaged tree may raise besides DesignFileError (a wrong type where the schema
+#: has a number, a list or an object): each becomes a DesignFileError naming it.
+MALFORMED = (TypeError, ValueError, KeyError, AttributeError, IndexError, ZeroDivisionError,
+             OverflowError, np.linalg.LinAlgError)
+
+
+def malformed(exc: BaseException, where: str = "design.json") -> DesignFileError:
+    """The one-line refusal of a record that a reader could not read (see :data:`MALFORMED`)."""
+    what = f"missing {exc.args[0]}" if isinstance(exc, KeyError) and exc.args else \
+        f"{type(exc).__name__}: {exc}"
+    return DesignFileError(f"malformed record ({what})", field=where,
+                           hint="Consider regenerating it with `ismpc-gen design`")
+
+
 def from_dict(data: dict) -> Design:
-    """Validate a design tree (schema, shapes, finiteness) and build the typed record."""
+    """Validate a design tree (schema, shapes, finiteness) and build the typed record.
+
+    Raises
+    ------
+    DesignFileError
+        On any damage: a wrong schema, shape, type or value, naming what it found.
+    """
+    try:
+        return _from_dict(data)
+    except DesignFileError:
+        raise
+    except MALFORMED as exc:
+        raise malformed(exc) from None
+
+
+def _from_dict(data: dict) -> Design:
     if not isinstance(data, dict):
         raise DesignFileError("top level must be a JSON object", field="design.json")
     schema = data.get("schema")

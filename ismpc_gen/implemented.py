@@ -11,8 +11,9 @@ proves a level set of the same ``V = xbar^T P xbar`` for the loop it really clos
   with ``u_{k+1}`` held until ``t_{k+1}`` (zero-order hold, as ``simulate --sampled`` and a
   firmware loop that applies the step's output at once).
 
-Arithmetic is exact here: single-precision rounding is **not** covered (say so wherever the
-certificate is printed).
+Rounding of the step in the precision it is rendered in (single by default: the firmware
+build) is covered as bounded disturbances of the sampled recursion (step 2'); what is not
+covered is listed there and in the record.
 
 The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xbar_z = T^-1 xbar``)
 -------------------------------------------------------------------------------------------------
@@ -25,13 +26,56 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
 2. **A bound on s** (Theorem 1's reaching argument with the smoothed sign). With
    ``a(xbar) = alpha_i + upsilon_i ||xbar|| >= ||S_x e_i(xbar)||`` and ``a_max`` its sup over the
    certified set, ``d||s||/dt <= (a delta - gamma ||s||) / (||s|| + delta)``; from ``s(0) = 0``,
-   ``||s|| <= s_max = delta a_max / gamma``. Sampled at ``dt``: ``s_{k+1} = s_k - dt (gamma +
-   a_k) s_k/(||s_k|| + delta) + dt w_k`` with ``||w_k|| <= a_k + d``, ``d = ||S_x|| sup ||f(x(t),
-   u_k+1) - f(x_k, u_k)||`` (the rectangle rule of the integral term), so
-   ``||s|| <= max(delta (a_max + d)/(gamma - d), (sqrt(dt (gamma + a_max)) - sqrt(delta))_+^2 +
-   dt (a_max + d))`` at and between samples (needs ``d < gamma``; the second term is the
-   overshoot past 0 when ``dt (gamma + a) > delta``). ``_s_bound`` iterates it with the bound
-   ``||s||/(||s|| + delta)`` of the switching term.
+   ``||s|| <= s_max = delta a_max / gamma`` (the continuous-time limit, exact arithmetic).
+   Sampled at ``dt`` (the step's rectangle rule ``I += dt (M_i xbar_k + c_i)`` and its law
+   ``u_k+1 = u_k + dt (K_i xbar_k + D_i - (gamma + a_k) S_u^-1 sgn_delta(s_k))``), exactly
+   ``s_{k+1} = s_k - dt (gamma + a_k) sgn_delta(s_k) + dt w_k`` with
+   ``dt w_k = S_x [x_{k+1} - x_k - dt (A_i x_k + B_i u_k + C_i)]``. Slab ``i``'s PALM over the
+   held input (variation of constants, ``Phi = e^{A_i dt}``, ``Gamma = int_0^dt e^{A_i t} dt``):
+   ``w_k = S_x e_i(xbar_k) + L_i xbar_k + l_i + S_x (Gamma/dt - I) e_i(xbar_k)
+   - Q_i (gamma + a_k) sgn_delta(s_k) + S_x r_k / dt`` with the **exact** one-sample linear map
+   ``L_i = S_x [(Phi - I - dt A_i) R1^T + (Gamma - dt I) B_i R2^T] / dt + S_x Gamma B_i K_i``,
+   ``l_i = S_x (Gamma - dt I) C_i / dt + S_x Gamma B_i D_i``, ``Q_i = S_x Gamma B_i S_u^-1``
+   (:func:`s_step`), and the **bounded** rest: ``||S_x e_i(xbar_k)|| <= a_k`` (what the switching
+   gain dominates); ``||E^T e_i(xbar_k)|| <= eps_f ||xbar_k|| + eps_g`` (the stored PALM-error
+   bounds); ``||sgn_delta(s_k)|| <= sigma``; and ``r_k = int_0^dt e^{A_i (dt - t)} (e_i(x(t),
+   u_k+1) - e_i(xbar_k)) dt``, ``||r_k|| <= e^{||A_i|| dt} dt^2 (Le_x sup||xdot|| / 2 + Le_u
+   ||udot||)`` with the PALM error's own Lipschitz constants near the slab (``Le_x``, ``Le_u``,
+   as in step 3'), not ``f``'s. So ``||w_k - S_x e_i(xbar_k)|| <= d_i`` (:class:`SampleS`, at
+   ``v = sqrt(c)``); the older bound ``d_i = ||S_x|| sup ||f(x(t), u_k+1) - f(x_k, u_k)||`` (via
+   ``L_x``, ``L_u``) is kept and the smaller is used (each is sound), ``d = max_i d_i``. Then
+   ``||s_k|| <= max(delta (a_max + d)/(gamma - d), (sqrt(dt (gamma + a_max)) -
+   sqrt(delta))_+^2 + dt (a_max + d))`` at every sample (needs ``d < gamma``; the second term is
+   the overshoot past 0 when ``dt (gamma + a) > delta``). ``_s_bound`` iterates it with the
+   bound ``sigma = ||s||/(||s|| + delta)`` of the switching term (each pass assumes only what the
+   previous one proved).
+2'. **Rounding** (:class:`RoundingData`, ``precision`` single ``u = 2^-24`` or double
+   ``u = 2^-53``, round to nearest). Every output of the step is a sum of terms, each through at
+   most ``k = max(N + 2m + 14, reference.chain_length(n, m))`` roundings in any evaluation order
+   (FMA contraction and ``x/y = x (1/y)`` included), counting the rounding of every printed
+   constant to the precision (relative ``u``; ``dt``, ``gamma + alpha_i`` once more for its
+   render-time double sum), so it errs by at most ``gamma_k = k u/(1 - k u)`` times the sum of
+   the terms' magnitudes (Higham, Lemma 3.1); ``M_i``, ``c_i`` are computed at render time in
+   double (``+ gamma_{N+1}^double |S| |[Abar_i; K_i]|``, ``|S| |[C_i; D_i]|``) and ``S_u^-1``
+   by an inversion whose residual ``S_u X - I`` is evaluated exactly (rationals). Let ``s_k``
+   be the exact ``S (xbar_k - xbar0) - I_k`` of the stored state; with the magnitudes on the
+   certified set (``xbar_k``, ``xbar0`` in ``{V <= c}``, ``||s_k|| <= s_bar``, sups of
+   ``sum_j |a_j||xbar_j|`` over the ellipsoid):
+   - the computed ``s`` errs by ``||ds|| <= gamma_k || |S| |xbar - xbar0| + |I| ||``;
+   - the applied input ``u_k+1 = u_k + dt udot(xbar_k, s_k) + eu_k`` with ``||eu_k|| <= eu =
+     gamma_k || |u| + dt (|K_i| |xbar| + |D_i|) || + dt (gamma + a_max) [(gamma_k || |X| || +
+     ||X - S_u^-1||) sigma_hat + ||S_u^-1|| ||ds|| / delta]`` (``1/delta`` is the Lipschitz
+     constant of ``sgn_delta``);
+   - the integral term ``I_k+1 = I_k + dt (M_i xbar_k + c_i) + eI_k``, ``||eI_k|| <= eI``.
+   In the s recursion ``dt w_k`` gains ``S_u eu_k - eI_k`` (``d += (||S_u|| eu + eI)/dt``) and,
+   through the plant, ``eu_k`` wherever ``udot`` enters (``||udot|| += eu/dt``); in step 3'
+   ``z_k+1`` gains ``Pi Gamma B_i eu_k + R2 S_u^-1 eI_k`` (``z`` does not depend on ``u``), and
+   between samples ``xbar(t)`` moves by ``||R2 eu_k||_P`` more. The continuous-time limit
+   (``dt = 0``) is exact arithmetic (the per-step rounding does not vanish with ``dt``). **Not
+   covered:** the conversion of the sensor value (``x_k`` is the plant's state exactly), the
+   slab lookup when ``theta^T xbar`` is within rounding of a breakpoint (the slab's bounds are
+   used as if ``xbar`` were on it), subnormal or flushed-to-zero intermediate results, and the
+   hold time (exactly ``dt``).
 3. **The state, continuous time (``dt = 0``).** ``z = xbar - R2 S_u^-1 s`` obeys
    ``zdot = F_i(xbar)``, ``F_i`` the sliding-motion field of slab ``i``. With ``W = V(z)``,
    ``v = sqrt(V(xbar))`` and ``S F_i(xbar) = M_i xbar + c_i`` (the step's integrand):
@@ -73,6 +117,7 @@ dynamics text, the matrices, the LMI blocks) and compares it with what the recor
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -85,9 +130,17 @@ from .certify import LmiCheck
 
 #: What the certificate covers, word for word in design.json, report.md and the headers.
 LOOP = ("the generated step: sgn(s) smoothed to s/(||s|| + delta), u by forward Euler, the "
-        "plant input held between samples (zero-order hold), exact arithmetic")
+        "plant input held between samples (zero-order hold)")
+#: The record's text when the precision is not known (no certificate could be derived).
 ROUNDING = ("rounding is not covered: neither of the step's single- or double-precision "
             "operations nor of its precomputed constants (M_i = S [A_i B_i; K_i], c_i, S_u^-1)")
+#: Unit roundoff of each precision the generated step is rendered in (round to nearest).
+ROUNDING_PRECISIONS = {"single": 2.0 ** -24, "double": 2.0 ** -53}
+#: What the rounding claim does not cover, word for word in the summary.
+NOT_COVERED = ("not covered: the conversion of the sensor value to that precision, the slab "
+               "lookup when theta^T xbar is within rounding of a breakpoint, subnormal or "
+               "flushed-to-zero intermediate results, the continuous-time limit (exact "
+               "arithmetic)")
 #: Sub-boxes of the grid on which f and its Jacobian are enclosed.
 GRID_BOXES = 4096
 
@@ -253,6 +306,136 @@ class _Sampled:
 
 
 @dataclass(frozen=True, eq=False)
+class RoundingData:
+    """Step 2' (module docstring): the record-derived magnitudes of the rounding bounds.
+
+    With ``R`` a proved bound of ``||s_k||`` and ``dt`` the sample time (:meth:`at`):
+    ``||ds|| <= || ds_a + gamma_k R ||`` (the computed ``s``), ``||eu_k|| <= max_i || ua + dt
+    ub_i || + dt (sw sigma_hat + ds_gain ||ds||)`` (the applied input) and ``||eI_k|| <= max_i
+    || ia + gamma_k R + dt ib_i ||`` (the integral term, per step)."""
+
+    precision: str
+    unit: float              # u
+    chain: int               # k: roundings per term, constants included
+    gamma_k: float           # k u / (1 - k u)
+    delta: float
+    ua: np.ndarray           # (m,) gamma_k sup |u| on the set
+    ub: np.ndarray           # (L, m) gamma_k (sup |K_i| |xbar| + |D_i|)
+    sw: float                # (gamma + a_max) (gamma_k || |X| || + ||X - S_u^-1||)
+    ds_gain: float           # (gamma + a_max) ||S_u^-1|| / delta
+    ds_a: np.ndarray         # (m,) gamma_k (sup |S| |xbar - xbar0| + sup |S (xbar - xbar0)|)
+    ia: np.ndarray           # (m,) gamma_k sup |S (xbar - xbar0)|
+    ib: np.ndarray           # (L, m) gamma_k (sup |M_i| |xbar| + |c_i|) + render-time error
+
+    def at(self, dt: float, R: float) -> tuple[float, float, float]:
+        """``(eu, eI, ds)``: the bounds of ``||eu_k||``, ``||eI_k||`` and ``||ds||``."""
+        up = 1.0 + 1e-12                       # the float evaluation of these sums, outward
+        ds = float(np.linalg.norm(self.ds_a + self.gamma_k * R)) * up
+        sig = min(1.0, (R + ds) / (R + ds + self.delta))
+        eu = (float(np.max(np.linalg.norm(self.ua + dt * self.ub, axis=1)))
+              + dt * (self.sw * sig + self.ds_gain * ds)) * up
+        eI = float(np.max(np.linalg.norm(self.ia + self.gamma_k * R + dt * self.ib,
+                                         axis=1))) * up
+        return eu, eI, ds
+
+
+def _abs_sup(A: np.ndarray, P: np.ndarray, level: float) -> np.ndarray:
+    """Per row ``a`` of ``A``: an upper bound of ``sum_j |a_j| |y_j|`` over ``{y^T P y <= level}``
+    (the max over sign patterns of ``sqrt(level b^T P^-1 b)``, ``b = a o sign``; for large
+    ``N`` the sum of the row times the extents)."""
+    A = np.abs(np.atleast_2d(np.asarray(A, float)))
+    Pinv = np.linalg.inv(P)
+    Pinv = 0.5 * (Pinv + Pinv.T)
+    lv = max(float(level), 0.0)
+    crude = A @ np.sqrt(lv * np.maximum(np.diag(Pinv), 0.0))
+    N = A.shape[1]
+    if N > 14:
+        return crude * (1.0 + 1e-9)
+    signs = np.array(list(itertools.product((1.0, -1.0), repeat=N - 1))).reshape(-1, N - 1)
+    signs = np.hstack([np.ones((signs.shape[0], 1)), signs])
+    out = []
+    for a, cr in zip(A, crude):
+        V = signs * a
+        q = float(np.max(np.einsum("ij,jk,ik->i", V, Pinv, V)))
+        out.append(min(cr, math.sqrt(lv * max(q, 0.0))))
+    return np.asarray(out) * (1.0 + 1e-9)
+
+
+def _lin_sup(A: np.ndarray, P: np.ndarray, level: float) -> np.ndarray:
+    """Per row ``a``: ``sup |a^T y|`` over ``{y^T P y <= level}`` (``sqrt(level a^T P^-1 a)``)."""
+    A = np.atleast_2d(np.asarray(A, float))
+    q = np.einsum("ij,jk,ik->i", A, np.linalg.inv(P), A)
+    return np.sqrt(max(float(level), 0.0) * np.maximum(q, 0.0)) * (1.0 + 1e-9)
+
+
+def _gamma(k: int, unit: float) -> float:
+    if k * unit >= 0.5:
+        raise ValueError(f"{k} roundings of unit roundoff {unit:g} are too many to bound")
+    return k * unit / (1.0 - k * unit)
+
+
+def _inverse_residual(Su: np.ndarray, X: np.ndarray) -> float:
+    """``||S_u X - I||_F`` evaluated exactly (rationals), rounded up."""
+    from fractions import Fraction
+
+    m = Su.shape[0]
+    a = [[Fraction(float(v)) for v in row] for row in Su]
+    x = [[Fraction(float(v)) for v in row] for row in X]
+    sq = Fraction(0)
+    for i in range(m):
+        for j in range(m):
+            e = sum((a[i][t] * x[t][j] for t in range(m)), Fraction(0)) - (1 if i == j else 0)
+            sq += e * e
+    return math.sqrt(float(sq) * (1.0 + 1e-15)) * (1.0 + 1e-15)
+
+
+def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: float,
+                  Su_inv_norm: float) -> RoundingData:
+    """Step 2': the magnitudes of the rounding bounds of the step rendered in ``precision``."""
+    from . import reference
+
+    if precision not in ROUNDING_PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r} (single or double)")
+    unit = ROUNDING_PRECISIONS[precision]
+    rp = prove.palm_from_record(data)
+    n, N = rp.n, rp.N
+    m = N - n
+    gains = data["gains"]
+    S = np.asarray(gains["S"], float)
+    gamma, delta = float(gains["gamma"]), float(gains["delta"])
+    chain = max(N + 2 * m + 14, reference.chain_length(n, m))
+    gk = _gamma(chain, unit)
+    gd = _gamma(N + 1, ROUNDING_PRECISIONS["double"])       # the render-time dot products
+    ext = np.asarray(_half_widths(P, c)) * (1.0 + 1e-9)
+    ua = gk * ext[n:]
+    aS = np.abs(S)
+    ub, ib = [], []
+    for i, sl in enumerate(data["slabs"]):
+        A = np.asarray(sl["A"], float).reshape(n, n)
+        B = np.asarray(sl["B"], float).reshape(n, m)
+        C = np.asarray(sl["C"], float).reshape(n)
+        K = np.asarray(gains["K"][i], float).reshape(m, N)
+        D = np.asarray(gains["D"][i], float).reshape(m)
+        ub.append(gk * (_abs_sup(K, P, c) + np.abs(D)))
+        rows = np.vstack([np.hstack([A, B]), K])
+        Md = reference.matmul(S, rows)                      # as reference.constants
+        cd = reference.matvec(S, np.concatenate([C, D]))
+        Mr = gd * (aS @ np.abs(rows))
+        cr = gd * (aS @ np.abs(np.concatenate([C, D])))
+        ib.append(gk * (_abs_sup(Md, P, c) + np.abs(cd)) + _abs_sup(Mr, P, c) + cr)
+    S2 = _lin_sup(S, P, 4.0 * c)                  # xbar - xbar0 in {V <= 4 c}
+    aS2 = _abs_sup(S, P, 4.0 * c)
+    X = reference.inverse(S[:, n:])
+    dX = Su_inv_norm * (1.0 + 1e-9) * _inverse_residual(S[:, n:], X)
+    g_a = gamma + a_max
+    return RoundingData(
+        precision=precision, unit=unit, chain=chain, gamma_k=gk, delta=delta, ua=ua,
+        ub=np.asarray(ub), sw=g_a * (gk * _norm(np.abs(X)) + dX),
+        ds_gain=g_a * Su_inv_norm * (1.0 + 1e-9) / delta, ds_a=gk * (aS2 + S2), ia=gk * S2,
+        ib=np.asarray(ib))
+
+
+@dataclass(frozen=True, eq=False)
 class LoopData:
     """The numbers the argument uses, all from the record (see the module docstring)."""
 
@@ -272,6 +455,9 @@ class LoopData:
     e_norm: float            # ||P^1/2 R2 S_u^-1||
     r1_norm: float           # ||P^1/2 R1||
     sampled: _Sampled        # the matrices of the sampled-data argument (dt > 0)
+    Su_norm: float = 0.0     # ||S_u||
+    r2_norm: float = 0.0     # ||P^1/2 R2||
+    rounding: RoundingData | None = None     # step 2' (None: exact arithmetic)
 
     @property
     def mu(self) -> tuple[float, ...]:
@@ -285,8 +471,11 @@ def _sqrt_p(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V @ np.diag(np.sqrt(w)) @ V.T, V @ np.diag(1.0 / np.sqrt(w)) @ V.T
 
 
-def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
-    """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed)."""
+def loop_data(data: dict, enc: Enclosure | None = None,
+              precision: str | None = "single") -> LoopData:
+    """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed).
+
+    ``precision``: the rounding of the step covered (step 2'; ``None``: exact arithmetic)."""
     rp = prove.palm_from_record(data)
     n, N = rp.n, rp.N
     cert = data["certificate"]
@@ -350,12 +539,15 @@ def loop_data(data: dict, enc: Enclosure | None = None) -> LoopData:
             p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * m.eg))
     sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
                        R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
+    rounding = None if precision is None else rounding_data(data, precision, P, c,
+                                                            float(a_max), _norm(Su_inv))
     return LoopData(
         paper_form=str(t2.get("form", "paper")) == "paper", c=c, P=P,
         P_max=float(np.max(np.linalg.eigvalsh(P))), gamma=gamma, delta=delta,
         slabs=tuple(rates), a_max=float(a_max), Su_inv=_norm(Su_inv), f_max=enc.f_max,
         L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx),
-        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1), sampled=sampled)
+        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1), sampled=sampled,
+        Su_norm=_norm(Su), r2_norm=_norm(Ph @ R2), rounding=rounding)
 
 
 @dataclass(frozen=True)
@@ -363,7 +555,7 @@ class LoopLevel:
     """The implemented-loop certificate at one sample time (0 = continuous-time update)."""
 
     dt: float
-    s_max: float        # sup ||s(t)|| along the loop (between samples too)
+    s_max: float        # sup ||s_k|| at the samples (the continuous limit: sup ||s(t)||)
     rho: float          # sup ||R2 S_u^-1 s||_P
     level: float        # c_impl: starts with V <= level are certified (0 when none)
     ultimate: float     # c_ult: W enters {W <= ultimate}
@@ -388,8 +580,11 @@ class _Motion:
     fx0: float
 
 
-def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float) -> _Motion:
-    k0 = r.k0 + (k.gamma + k.a_max) * k.Su_inv * sigma       # ||udot|| <= k1 v + k0
+def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float, eu: float = 0.0) -> _Motion:
+    """``eu``: the bound of the rounding error of the applied input (step 2'), which moves the
+    held input by ``eu`` more (``||udot|| += eu/dt``)."""
+    extra = eu / dt if dt > 0.0 else 0.0
+    k0 = r.k0 + (k.gamma + k.a_max) * k.Su_inv * sigma + extra   # ||udot|| <= k1 v + k0
     grow = math.exp(k.L_x * dt)                              # Gronwall over one sample
     fx1 = grow * (r.f1 + k.L_u * dt * r.k1)                  # ||xdot(t)|| <= fx1 v + fx0
     fx0 = grow * (r.f0 + k.L_u * dt * k0)
@@ -397,29 +592,177 @@ def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float) -> _Motion:
     x0 = k.L_x * fx0 + k.L_u * k0
     # xbar' = F_i(xbar_k) + R1 (f(x(t), u_k+1) - f(xbar_k)) + R2 S_u^-1 (S_x e_i - (gamma + a) sgn)
     w1 = r.p1 + k.r1_norm * dt * x1
-    w0 = r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_max + (k.gamma + k.a_max) * sigma)
+    w0 = (r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_max + (k.gamma + k.a_max) * sigma)
+          + k.r2_norm * extra)
     return _Motion(w1, w0, x1, x0, fx1, fx0)
 
 
-def _s_bound(k: LoopData, dt: float) -> tuple[float, float] | str:
-    """``(s_bar, sigma)``: the bound of ||s|| (between samples too) and of ||sgn_delta(s)||."""
-    if dt == 0.0:
-        s_bar = k.delta * k.a_max / k.gamma
-        return s_bar, s_bar / (s_bar + k.delta)
+def _zoh2(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(e^{A dt}, Gamma, int_0^dt Gamma(t) dt)`` from one block exponential, so that
+    ``Gamma - dt I = A G2`` and ``e^{A dt} - I - dt A = A^2 G2`` carry no cancellation."""
+    n = A.shape[0]
+    M = np.zeros((3 * n, 3 * n))
+    M[:n, :n] = A
+    M[:n, n:2 * n] = np.eye(n)
+    M[n:2 * n, 2 * n:] = np.eye(n)
+    X = expm(M * dt)
+    return X[:n, :n], X[:n, n:2 * n], X[:n, 2 * n:]
+
+
+def _omega(k: LoopData, dt: float, sigma: float, eu: float) -> float:
+    """``||udot - K_i xbar - D_i||``: the switching term and the input's rounding (step 2')."""
+    return (k.gamma + k.a_max) * k.Su_inv * sigma + (eu / dt if dt > 0.0 else 0.0)
+
+
+def _near_lipschitz(k: LoopData, m: _SlabModel, dt: float, omega: float) -> tuple[float, float]:
+    """``(Le_x, Le_u)`` of slab ``m``'s PALM error near the slab, widened by how far ``theta^T
+    xbar`` moves within one sample."""
+    sd = k.sampled
+    n = sd.E.shape[0]
     vc = math.sqrt(k.c)
-    sigma = 1.0
-    s_bar = math.inf
-    for _ in range(4):                  # each pass is sound; sigma shrinks with s_bar
-        d = max(k.Sx_norm * dt * (m.x1 * vc + m.x0)
-                for m in (_motion(k, r, dt, sigma) for r in k.slabs))
+    nu_max = max(r.k1 * vc + r.k0 for r in k.slabs) + omega       # ||u_k+1 - u_k|| / dt
+    pad = dt * (float(np.abs(m.Q[:n]) @ sd.enc.f_abs) + float(np.linalg.norm(m.Q[n:])) * nu_max)
+    return sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, pad)
+
+
+@dataclass(frozen=True, eq=False)
+class SampleS:
+    """Slab ``i``, one sample (module docstring, step 2): ``w_k - S_x e_i(xbar_k) = L xbar_k + l
+    + Em E^T e_i(xbar_k) - Q (gamma + a_k) sgn_delta(s_k) + QB eu_k / dt + S_x r_k / dt``
+    (``eu_k`` the input's rounding, step 2'; the integral's, ``(S_u eu_k - eI_k)/dt``, is
+    added by ``_s_bound`` for every slab), and the bounds ``||L xbar + l|| <= lin1 v + lin0``,
+    ``||Em E^T e|| <= err1 v + err0``, ``||Q (gamma + a) sgn + QB eu/dt|| <= sw``,
+    ``||S_x r_k|| / dt <= rem1 v + rem0`` (``v = sqrt(V(xbar_k))``)."""
+
+    L: np.ndarray
+    l: np.ndarray
+    Em: np.ndarray
+    Q: np.ndarray
+    QB: np.ndarray
+    lin1: float
+    lin0: float
+    err1: float
+    err0: float
+    sw: float
+    rem1: float
+    rem0: float
+
+    def bound(self, v: float) -> float:
+        """The bound of ``||w_k - S_x e_i(xbar_k)||`` without the integral's rounding."""
+        return ((self.lin1 + self.err1 + self.rem1) * v + self.lin0 + self.err0 + self.sw
+                + self.rem0)
+
+
+@functools.lru_cache(maxsize=4096)
+def _s_map(k: LoopData, i: int, dt: float) -> tuple:
+    """Slab ``i``'s exact one-sample map of ``s`` at ``dt`` and its norms (cached: it depends on
+    neither ``sigma`` nor the rounding)."""
+    sd = k.sampled
+    m = sd.models[i]
+    n = m.A.shape[0]
+    Sx = sd.S[:, :n]
+    _, Gam, G2 = _zoh2(m.A, dt)
+    GmI = m.A @ G2                          # Gamma - dt I
+    PmI = m.A @ GmI                         # e^{A dt} - I - dt A
+    GB = Gam @ m.B
+    L = np.hstack([Sx @ PmI, Sx @ GmI @ m.B]) / dt + Sx @ GB @ m.K
+    lv = Sx @ GmI @ m.C / dt + Sx @ GB @ m.D
+    Em = Sx @ GmI @ sd.E / dt
+    QB = Sx @ GB
+    Q = QB @ sd.Su_inv
+    norms = (_norm(L @ sd.Pih), float(np.linalg.norm(lv)), _norm(Em), _norm(Q), _norm(QB),
+             k.Sx_norm * math.exp(_norm(m.A) * dt) * dt)
+    for a in (L, lv, Em, Q, QB):
+        a.setflags(write=False)                 # shared through the cache
+    return L, lv, Em, Q, QB, norms
+
+
+def s_step(k: LoopData, i: int, dt: float, sigma: float, eu: float = 0.0) -> SampleS:
+    """Slab ``i``'s exact one-sample map of ``s`` and the bounds of the rest (:class:`SampleS`):
+    ``||sgn_delta(s_k)|| <= sigma``, ``||eu_k|| <= eu``."""
+    sd = k.sampled
+    m, r = sd.models[i], k.slabs[i]
+    L, lv, Em, Q, QB, (lin1, lin0, nE, nQ, nQB, rem) = _s_map(k, i, float(dt))
+    omega = _omega(k, dt, sigma, eu)
+    mo = _motion(k, r, dt, sigma, eu)
+    Lex, Leu = _near_lipschitz(k, m, dt, omega)
+    return SampleS(
+        L=L, l=lv, Em=Em, Q=Q, QB=QB, lin1=lin1, lin0=lin0,
+        err1=nE * m.ef * sd.p_inv, err0=nE * m.eg,
+        sw=nQ * (k.gamma + k.a_max) * sigma + nQB * (eu / dt),
+        rem1=rem * (0.5 * Lex * mo.fx1 + Leu * r.k1),
+        rem0=rem * (0.5 * Lex * mo.fx0 + Leu * (r.k0 + omega)))
+
+
+@dataclass(frozen=True)
+class SBound:
+    """``_s_bound``'s result: ``||s_k|| <= s_bar`` at every sample, ``||sgn_delta(s_k)|| <=
+    sigma``, the sampling error ``d`` of s (``rounding`` of it from the integral and the input)
+    and the rounding bounds (step 2') ``eu``, ``eI``, ``ds`` (0 in exact arithmetic)."""
+
+    s_bar: float
+    sigma: float
+    d: float = 0.0
+    rounding: float = 0.0
+    eu: float = 0.0
+    eI: float = 0.0
+    ds: float = 0.0
+
+
+def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float,
+                   eI: float) -> tuple[float, float]:
+    """``(d, share)``: ``||w_k - S_x e_i(xbar_k)|| <= d`` on every slab (the smaller of the
+    exact-map bound and the Lipschitz one per slab), ``share`` its part from ``S_u eu_k - eI_k``."""
+    vc = math.sqrt(k.c)
+    worst = 0.0
+    for i, r in enumerate(k.slabs):
+        mo = _motion(k, r, dt, sigma, eu)
+        old = k.Sx_norm * dt * (mo.x1 * vc + mo.x0)
+        new = s_step(k, i, dt, sigma, eu).bound(vc)
+        worst = max(worst, min(old, new))
+    share = (k.Su_norm * eu + eI) / dt
+    return worst + share, share
+
+
+def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
+    """The recursion of step 2 under ``||s_k|| <= R`` (``inf``: no assumption, exact
+    arithmetic); each pass assumes only what the previous one proved."""
+    rd = k.rounding if math.isfinite(R) else None
+    eu = eI = ds = 0.0
+    if rd is not None:
+        eu, eI, ds = rd.at(dt, R)
+    sigma = R / (R + k.delta) if math.isfinite(R) else 1.0
+    s_bar = R
+    d = share = 0.0
+    for p in range(4):                  # each pass is sound; sigma shrinks with s_bar
+        d, share = _s_disturbance(k, dt, sigma, eu, eI)
         if d >= k.gamma:
-            return f"the sampling error of s ({d:.3g}) reaches gamma ({k.gamma:g})"
+            extra = f", of which rounding {share:.3g}" if rd is not None else ""
+            return f"the sampling error of s ({d:.3g}{extra}) reaches gamma ({k.gamma:g})"
         # overshoot of s - dt g s/(|s| + delta) past 0, at most (sqrt(dt g) - sqrt(delta))^2
         over = max(0.0, math.sqrt(dt * (k.gamma + k.a_max)) - math.sqrt(k.delta)) ** 2
         s_new = max(k.delta * (k.a_max + d) / (k.gamma - d), over + dt * (k.a_max + d))
+        if p == 0 and s_new > s_bar:
+            return (f"the bound of s with rounding ({s_new:.3g}) exceeds the bound it "
+                    f"assumes ({s_bar:.3g})")
         s_bar = min(s_bar, s_new)
         sigma = min(sigma, s_bar / (s_bar + k.delta))
-    return s_bar, sigma
+        if rd is not None:
+            eu, eI, ds = rd.at(dt, s_bar)
+    return SBound(s_bar, sigma, d, share, eu, eI, ds)
+
+
+def _s_bound(k: LoopData, dt: float) -> SBound | str:
+    """The bound of ``||s_k||`` at the samples and of ``||sgn_delta(s_k)||`` (step 2, 2')."""
+    if dt == 0.0:
+        s_bar = k.delta * k.a_max / k.gamma
+        return SBound(s_bar, s_bar / (s_bar + k.delta))
+    exact = _s_passes(k, dt, math.inf)
+    if isinstance(exact, str) or k.rounding is None:
+        return exact
+    # the rounding bounds need a bound of ||s_k||: assume twice the exact-arithmetic one,
+    # and the first pass proves it (or the argument fails)
+    return _s_passes(k, dt, 2.0 * exact.s_bar + k.delta)
 
 
 def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
@@ -549,6 +892,7 @@ class SampledBounds:
     rho: float
     vmax: float          # sqrt(V(xbar_k)) <= vmax keeps xbar(t) in {V <= c} between samples
     rates: tuple[SampledRate, ...]
+    s: SBound | None = None     # step 2 and 2': the sampling and rounding numbers of s
 
 
 def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
@@ -556,14 +900,13 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
     got = _s_bound(k, dt)
     if isinstance(got, str):
         return got
-    s_bar, sigma = got
+    s_bar, sigma, eu, eI = got.s_bar, got.sigma, got.eu, got.eI
     sd = k.sampled
-    n = sd.E.shape[0]
     rho = k.e_norm * s_bar
     vc = math.sqrt(k.c)
-    omega = (k.gamma + k.a_max) * k.Su_inv * sigma        # ||S_u^-1 (gamma + a) sgn(s)||
-    motions = [_motion(k, r, dt, sigma) for r in k.slabs]
-    nu_max = max(r.k1 * vc + r.k0 + omega for r in k.slabs)       # ||u_k+1 - u_k|| / dt
+    # ||S_u^-1 (gamma + a) sgn(s)|| and the input's rounding (step 2')
+    omega = _omega(k, dt, sigma, eu)
+    motions = [_motion(k, r, dt, sigma, eu) for r in k.slabs]
     vmax = min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions)
     if vmax <= rho:
         return "the motion within one sample leaves no room in the ideal-loop set"
@@ -577,15 +920,14 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
             return (f"the sampled loop loses the decrease of V at this sample time "
                     f"(continuous rate {r.mu:.3g})")
         # theta^T xbar moves by at most pad (in slab units) within the sample
-        pad = dt * (float(np.abs(m.Q[:n]) @ sd.enc.f_abs)
-                    + float(np.linalg.norm(m.Q[n:])) * nu_max)
-        Lex, Leu = sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, pad)
+        Lex, Leu = _near_lipschitz(k, m, dt, omega)
         grow = math.exp(st.nA * dt)
         # ||eps_k||_P <= dt^2 (eps1 v + eps0): the PALM error's change within the sample and
-        # the switching term's effect through the held input
+        # the switching term's effect through the held input (with the input's rounding in
+        # omega, step 2'), and the integral's rounding R2 S_u^-1 eI_k
         eps1 = ph_pi * grow * (0.5 * Lex * mo.fx1 + Leu * r.k1)
         eps0 = (ph_pi * grow * (0.5 * Lex * mo.fx0 + Leu * (r.k0 + omega))
-                + _norm(sd.Ph @ st.PiGB) / dt * omega)
+                + _norm(sd.Ph @ st.PiGB) / dt * omega + k.e_norm * eI / (dt * dt))
         PiGE = st.PiG @ sd.E
         dI = st.Phi - np.eye(st.Phi.shape[0])
         # ||Psi - xbar||_P <= dt (psi1 v + psi0); ||S_u^-T R2^T P (Psi - xbar)|| <= dt (G v + g)
@@ -604,7 +946,7 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
         vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
         rates.append(SampledRate(mu_d, qa, qb, qc, vstar,
                                  a1 * vstar + b1 + dt * dt * (eps1 * vstar + eps0)))
-    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates))
+    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates), got)
 
 
 def _sampled_level(dt: float, b: SampledBounds | str) -> LoopLevel:
@@ -626,7 +968,7 @@ def _continuous_level(k: LoopData, dt: float) -> LoopLevel:
     got = _s_bound(k, 0.0)
     if isinstance(got, str):
         return _fail(dt, got)
-    s_bar, _ = got
+    s_bar = got.s_bar
     rho = k.e_norm * s_bar
     # Wdot <= -mu v^2 + 2 s_bar (G v + g) on the slab: negative once v > vstar
     edge = max((s_bar * r.G + math.sqrt((s_bar * r.G) ** 2 + 2.0 * r.mu * s_bar * r.g)) / r.mu
@@ -666,14 +1008,15 @@ def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
 
 
 def _half_widths(P: np.ndarray, level: float) -> list[float]:
-    """Per axis, the largest |xbar_k| of ``{V <= level}`` (the projection)."""
+    """Per axis, the extent of ``{V <= level}``: the largest |xbar_k| on it (the projection)."""
     Pinv = np.linalg.inv(P)
     return [float(math.sqrt(max(level, 0.0) * Pinv[j, j])) for j in range(P.shape[0])]
 
 
 def _axis_widths(P: np.ndarray, level: float) -> list[float]:
-    """Per axis, the largest |xbar_k| of ``{V <= level}`` with the other coordinates 0 (what
-    ``certificate.invariant_set.max_abs`` gives for the ideal loop)."""
+    """Per axis, where ``{V <= level}`` meets the axis (the other coordinates 0): the axis
+    intercepts, as ``certificate.invariant_set.axis_intercepts`` gives them for the ideal
+    loop. Not a bound on |xbar_k| over the set (that is the extent)."""
     return [float(math.sqrt(max(level, 0.0) / P[j, j])) for j in range(P.shape[0])]
 
 
@@ -686,18 +1029,19 @@ def _level_record(P: np.ndarray, lv: LoopLevel) -> dict:
     ok = lv.holds
     return {"sample_time": lv.dt, "holds": ok, "s_max": _finite(lv.s_max),
             "rho": _finite(lv.rho), "level": lv.level,
-            "half_widths": _half_widths(P, lv.level) if ok else None,
-            "axis_half_widths": _axis_widths(P, lv.level) if ok else None,
+            "extent": _half_widths(P, lv.level) if ok else None,
+            "axis_intercepts": _axis_widths(P, lv.level) if ok else None,
             "ultimate_level": _finite(lv.ultimate) if ok else None,
-            "ultimate_half_widths": _half_widths(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
+            "ultimate_extent": _half_widths(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
             if ok else None,
             "reason": lv.reason}
 
 
-def certificate(data: dict) -> dict:
-    """``certificate.implemented`` of a design.json tree (see the module docstring)."""
+def certificate(data: dict, precision: str = "single") -> dict:
+    """``certificate.implemented`` of a design.json tree (see the module docstring), the
+    rounding of the step rendered in ``precision`` (single: the firmware build) covered."""
     try:
-        k = loop_data(data)
+        k = loop_data(data, precision=precision)
     except (KeyError, ValueError, TypeError, IndexError, np.linalg.LinAlgError) as exc:
         return {"loop": LOOP, "rounding": ROUNDING, "holds": False,
                 "reason": f"cannot be derived from the record: {exc}"}
@@ -705,19 +1049,28 @@ def certificate(data: dict) -> dict:
     cont = at_sample_time(k, 0.0)
     nums = _sampled(k, dt)
     samp = _sampled_level(dt, nums)
+    sb = None if isinstance(nums, str) else nums.s
+    rd = k.rounding
     return {
-        "loop": LOOP, "rounding": ROUNDING, "holds": samp.holds,
+        "loop": LOOP, "rounding": rd.precision, "holds": samp.holds,
         "reason": samp.reason,
         "form": "paper" if k.paper_form else "exact",
         "continuous": _level_record(k.P, cont),
         "sampled": _level_record(k.P, samp),
         "max_sample_time": max_sample_time(k, dt),
-        "argument": "sampled-data (step 3'): each slab's one-sample linear map exact",
+        "argument": ("sampled-data (steps 2, 3'): each slab's one-sample linear map of s and "
+                     "of the state exact; rounding (step 2') as bounded disturbances"),
         "constants": {"a_max": k.a_max, "decay": list(k.mu),
                       "sampled_decay": None if isinstance(nums, str) else [
                           r.mu_d for r in nums.rates],
                       "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
-                      "enclosed_on": _half_widths(k.P, k.c)},
+                      "enclosed_on": _half_widths(k.P, k.c),
+                      "s_sampling": None if sb is None else sb.d,
+                      "rounding_unit": rd.unit, "rounding_chain": rd.chain,
+                      "rounding_gamma": rd.gamma_k,
+                      "rounding_u": None if sb is None else sb.eu,
+                      "rounding_integral": None if sb is None else sb.eI,
+                      "rounding_s": None if sb is None else sb.ds},
     }
 
 
@@ -741,7 +1094,8 @@ def checks(data: dict) -> list[LmiCheck]:
         return [LmiCheck("implemented.loop", None, 0.0, True,
                          "the record has no implemented-loop certificate",
                          "only the ideal sliding motion (s = 0) is certified")]
-    again = certificate(data)
+    prec = stored.get("rounding")
+    again = certificate(data, precision=prec if prec in ROUNDING_PRECISIONS else "single")
     out = []
     s_lv = (stored.get("sampled") or {}).get("level", 0.0) if stored.get("holds") else 0.0
     a_lv = again["sampled"]["level"] if again.get("holds") else 0.0
@@ -779,10 +1133,19 @@ def summary(data: dict) -> list[str]:
     samp, cont = imp.get("sampled") or {}, imp.get("continuous") or {}
     if imp.get("holds"):
         lines.append(f"  certified at the spec's sample time {dt:g} s: starts with "
-                     f"V <= {samp['level']:.6g} stay in X x U and enter "
-                     f"V <= {samp['ultimate_level']:.3g}; along each axis (others 0): "
-                     f"{_axes(names, samp['axis_half_widths'])}; extent (others free): "
-                     f"{_axes(names, samp['half_widths'])}")
+                     f"V(xbar) <= {samp['level']:.6g} (V = xbar^T P xbar, s(0) = 0) stay in "
+                     f"X x U; that start set has extent (others free) "
+                     f"{_axes(names, samp['extent'])} and meets each axis (others 0) at "
+                     + ", ".join(f"{k} {v:.4g}" for k, v in zip(names,
+                                                               samp['axis_intercepts'])))
+        ult, rho = samp.get("ultimate_level"), samp.get("rho")
+        line = (f"  ultimate set, proved for W = V(xbar - R2 S_u^-1 s), not V(xbar): W at the "
+                f"samples enters W <= {ult:.3g}")
+        if rho is not None and samp.get("ultimate_extent"):
+            line += (f"; with ||R2 S_u^-1 s||_P <= rho = {rho:.3g}, then V(xbar) <= "
+                     f"(sqrt({ult:.3g}) + rho)^2 = {(math.sqrt(ult) + rho) ** 2:.3g} at the "
+                     f"samples: {_axes(names, samp['ultimate_extent'])}")
+        lines.append(line)
     else:
         lines.append(f"  NOT certified at the spec's sample time {dt:g} s: "
                      f"{samp.get('reason') or imp.get('reason', '')}")
@@ -798,5 +1161,20 @@ def summary(data: dict) -> list[str]:
                      f"|s| <= {cont['s_max']:.3g}")
     elif cont:
         lines.append(f"  not certified even as dt -> 0: {cont.get('reason', '')}")
-    lines.append(f"  {imp.get('rounding', ROUNDING)}")
+    lines.append("  " + rounding_text(imp))
     return lines
+
+
+def rounding_text(imp: dict) -> str:
+    """What the record's claim covers of rounding (one line of :func:`summary`)."""
+    prec = imp.get("rounding")
+    if prec not in ROUNDING_PRECISIONS:
+        return str(prec or ROUNDING)
+    k = imp.get("constants") or {}
+    eu, ei = k.get("rounding_u"), k.get("rounding_integral")
+    nums = (f" (per step |u_k+1| off by <= {eu:.2g}, the integral term by <= {ei:.2g})"
+            if eu is not None and ei is not None else "")
+    return (f"rounding of the {prec}-precision step (its operations in any order and its "
+            f"printed constants; M_i, c_i, S_u^-1 as computed in double at render time) is "
+            f"covered as a bounded disturbance of u, of the integral term and of s{nums}; "
+            f"{NOT_COVERED}")

@@ -34,7 +34,7 @@ from .design import Design
 from .errors import InputError
 from .executor import Executor, make_executor
 from .progress import SILENT, Progress
-from .simulate import Plant, _r, simulate
+from .simulate import Plant, _c, _r, simulate
 
 OUTCOMES = ("converged", "stayed", "left", "failed")
 
@@ -152,7 +152,9 @@ class MonteCarloResult:
         return out
 
     def summary(self) -> dict:
-        """The ``montecarlo.json`` tree (no timings; numbers to 9 significant digits)."""
+        """The ``montecarlo.json`` tree (no timings): starts and fractions to 9 significant
+        digits, integrated times to ``simulate.COMPUTED_DIGITS`` (above the integrator's
+        noise, so that a last-ulp difference of the BLAS or libm changes no byte)."""
         fr = self.fractions()
         for part in fr.values():
             for key in ("stayed_fraction", "converged_fraction"):
@@ -160,7 +162,7 @@ class MonteCarloResult:
         fails, slow = self.failures_inside(), self.slow_inside()
         for row in fails + slow:
             row["start"] = [_r(v) for v in row["start"]]
-            row["left_time"] = _r(row["left_time"])
+            row["left_time"] = _c(row["left_time"], self.t_end)
         conv = self.converged_time[np.isfinite(self.converged_time)]
         return {
             "design": self.design_name, "seed": self.seed, "samples": self.samples,
@@ -171,7 +173,7 @@ class MonteCarloResult:
             "soundness_failures": fails,
             "not_converged_inside": slow,
             "converged_time": None if conv.size == 0 else {
-                "median": _r(np.median(conv)), "max": _r(np.max(conv))},
+                "median": _c(np.median(conv), self.t_end), "max": _c(np.max(conv), self.t_end)},
         }
 
 
@@ -387,9 +389,12 @@ def write_outputs(mc: MonteCarloResult, design: Design, outdir: str | Path) -> d
     names = list(design.states) + list(design.inputs)
     lines = [",".join(["index", *names, "source", "inside", "outcome", "left_time", "bound",
                        "converged_time", "sliding_time"])]
+    # starts (drawn through LAPACK: last-ulp noise only) to 9 significant digits, the
+    # integrated times to simulate.COMPUTED_DIGITS, which stay above the integrator's noise
+    def num(v):
+        return "" if math.isnan(v) else repr(_c(v, mc.t_end))
+
     for k in range(mc.samples):
-        def num(v):
-            return "" if math.isnan(v) else repr(_r(v))
         lines.append(",".join([str(k), *[repr(_r(v)) for v in mc.starts[k]], mc.source[k],
                                str(bool(mc.inside[k])).lower(), mc.outcomes[k],
                                num(mc.left_time[k]), mc.left_bound[k],

@@ -30,8 +30,12 @@ On a sub-box ``B`` of the slab the claim is decided by, whichever succeeds:
 
 Sub-boxes whose ``theta^T xbar`` enclosure misses the slab are pruned; the rest are bisected
 along the coordinate of the largest smear (``width x ||column of J_e||``), best box first, up to
-``budget`` boxes per slab. A box left undecided is a failure, never rounded up; a box centre
-that violates the claim in rigorous arithmetic is a counterexample (the claim is false).
+``budget`` boxes per slab. When that budget is spent with boxes left, the same search goes on
+(the adaptive budget): ``GROWTH`` x the boxes per round while a round cuts the undecided count
+or the worst box's bound, up to ``max_boxes`` (``certify --max-boxes``). A box left undecided
+is a failure, never rounded up, and its row says how many boxes were spent and left, how close
+the eps are to the sup, and what to do; a box centre that violates the claim in rigorous
+arithmetic is a counterexample (the claim is false).
 
 Rows (``certify.LmiCheck``): ``proof.partition`` (None), ``proof.palm`` (slab i: A/B/C re-derived
 at the operating point, Q/f and lower/upper from the breakpoints), ``proof.eps`` (slab i: the
@@ -60,14 +64,20 @@ from .errors import SpecError
 __all__ = [
     "BoundResult",
     "RecordPalm",
+    "check_max_boxes",
+    "design_proof",
     "palm_checks",
     "palm_from_record",
     "prove_bound",
     "prove_design",
+    "suggested_max_boxes",
 ]
 
 PALM_RTOL = 1e-9          # stored A/B/C/Q/f against the re-derivation
-DEFAULT_BUDGET = 20_000   # boxes per slab
+DEFAULT_BUDGET = 20_000   # boxes per slab, first round
+DEFAULT_MAX_BOXES = 1_000_000   # boxes per slab, the adaptive budget's cap (``certify``)
+GROWTH = 4                # the budget's factor from one round to the next
+STALL = 0.99              # a round must cut the undecided count or the worst bound by 1 %
 
 
 # ============================================================================ exact constants
@@ -272,6 +282,12 @@ class BoundResult:
     + slack)(a ||xbar|| + b)`` on the slab); otherwise the relative bound of the worst box left.
     ``attained``: the largest ``||e|| / (a ||xbar|| + b)`` seen at a point of the slab (box
     centres; on failure also a sampled search), with its point.
+    Undecided by the budget (the adaptive budget's last round): ``undecided`` boxes were left,
+    ``upper`` bounds the sup of that ratio on the slab (1 + the largest relative bound of the
+    boxes left; inf when a box left has no finite one), ``rounds`` holds ``(boxes, undecided,
+    worst bound)`` at the end of each round, and ``stop`` says why it did not go on:
+    ``"cap"`` (``max_boxes`` reached), ``"stalled"`` (neither the undecided count nor the
+    worst bound shrank over a round) or ``"attained"`` (a sampled point exceeds the bound).
     """
 
     status: str
@@ -283,6 +299,11 @@ class BoundResult:
     point: tuple[float, ...] | None          # counterexample or undecided box centre
     seconds: float
     reason: str = ""
+    undecided: int = 0
+    upper: float = math.nan
+    rounds: tuple[tuple[int, int, float], ...] = ()
+    stop: str = ""
+    max_boxes: int = 0
 
     @property
     def proved(self) -> bool:
@@ -305,7 +326,8 @@ class _SlabTask:
     a: float
     b: float
     origin: bool
-    budget: int
+    budget: int                  # boxes of the first round
+    max_boxes: int = 0           # the adaptive budget's cap (<= budget: no second round)
 
 
 def _residual(task: _SlabTask) -> tuple[list[sp.Expr], list[list[sp.Expr]]]:
@@ -538,13 +560,28 @@ class _Prover:
         out = push(*box)
         if out is not None:
             return out
+        # the adaptive budget: rounds of GROWTH x the boxes while the boxes left shrink (in
+        # number or in their worst bound); every round continues the same best-first search,
+        # so a proof is a proof of the same claim and nothing is ever rounded up
+        cap = max(int(self.t.budget), int(self.t.max_boxes or 0))
+        limit = min(int(self.t.budget), cap)
+        rounds: list[tuple[int, int, float]] = []
+        last = (len(heap), -heap[0][0]) if heap else (0, 0.0)
         while heap:
-            if count >= self.t.budget:
-                _, _, lo, hi, _, rel = heap[0]
-                c = tuple(float(v) for v in 0.5 * (lo + hi))
-                return self._result("undecided", count, mv_count, rel, c, t0,
-                                    f"budget of {self.t.budget} boxes spent, "
-                                    f"{len(heap)} undecided" + self._why())
+            if count >= limit:
+                und, worst = len(heap), -heap[0][0]
+                stop = ""
+                if count >= cap:
+                    stop = "cap"
+                elif not (und < last[0] or worst < STALL * last[1]):
+                    stop = "stalled"
+                elif self.best[0] > 1.0 or (not rounds and self.sampled()[0] > 1.0):
+                    stop = "attained"
+                rounds.append((count, und, float(worst)))
+                if stop:
+                    return self._undecided(heap, count, mv_count, t0, rounds, stop, cap)
+                last = (und, worst)
+                limit = min(cap, GROWTH * limit)
             _, _, lo, hi, k, _ = heapq.heappop(heap)
             mid = 0.5 * (lo[k] + hi[k])
             hi1, lo2 = hi.copy(), lo.copy()
@@ -556,6 +593,23 @@ class _Prover:
                     return out
         return BoundResult("proved", count, mv_count, worst_rel, self.best[0], self.best[1],
                            None, time.perf_counter() - t0)
+
+    def _undecided(self, heap, count, mv_count, t0, rounds, stop, cap) -> BoundResult:
+        """The budget's failure: the worst box left, how many are left, and the sup's bracket."""
+        _, _, lo, hi, _, rel = heap[0]
+        c = tuple(float(v) for v in 0.5 * (lo + hi))
+        upper = 1.0 + max(e[5] for e in heap)
+        why = {"cap": f"the cap of {cap} boxes reached",
+               "stalled": "the boxes left stopped shrinking (neither fewer nor a smaller worst "
+                          "bound over the last round)",
+               "attained": "a point of the slab exceeds the bound in floating point"}[stop]
+        grown = f" in {len(rounds)} rounds" if len(rounds) > 1 else ""
+        res = self._result("undecided", count, mv_count, rel, c, t0,
+                           f"budget of {count} boxes spent{grown}, {len(heap)} undecided "
+                           f"({why})" + self._why())
+        return BoundResult(res.status, res.boxes, res.mean_value_boxes, res.slack, res.attained,
+                           res.attained_at, res.point, time.perf_counter() - t0, res.reason,
+                           len(heap), float(upper), tuple(rounds), stop, int(cap))
 
     def _why(self) -> str:
         if self.t.origin and not self.zero_ok:
@@ -657,9 +711,14 @@ def _run_task(task: _SlabTask) -> BoundResult:
 
 def prove_bound(f: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], Abar, C, lower, upper,
                 theta, sigma: tuple[float, float], a: float, b: float, *,
-                origin: bool = False, budget: int = DEFAULT_BUDGET) -> BoundResult:
+                origin: bool = False, budget: int = DEFAULT_BUDGET,
+                max_boxes: int | None = None) -> BoundResult:
     """Prove ``||f(xbar) - Abar xbar - C||_2 <= a ||xbar||_2 + b`` on the slab
     ``sigma[0] <= theta^T xbar <= sigma[1]`` of the box ``[lower, upper]``.
+
+    ``budget`` boxes first; with ``max_boxes`` above it, the adaptive budget goes on in rounds
+    of :data:`GROWTH` x the boxes while the boxes left shrink, up to ``max_boxes`` (None: one
+    round of ``budget``).
 
     ``origin``: the slab holds the origin and ``b = 0`` (the mean-value form is used near 0;
     it needs ``f(0) - C = 0`` exactly). Floats (in ``f`` and the arrays) are taken as the exact
@@ -672,7 +731,7 @@ def prove_bound(f: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], Abar, C, low
                      np.atleast_1d(np.asarray(C, float)), np.asarray(lower, float),
                      np.asarray(upper, float), np.asarray(theta, float),
                      (float(sigma[0]), float(sigma[1])), float(a), float(b), bool(origin),
-                     int(budget))
+                     int(budget), int(max_boxes or 0))
     return _run_task(task)
 
 
@@ -996,10 +1055,55 @@ def _eps_row(rp: RecordPalm, i: int, res: BoundResult, bad_rows: list[int],
         if att:
             detail += f"; {att}"
         detail += f"; {method}"
+        if res.undecided:
+            detail += _budget_advice(res, "eps_f0" if origin else "the eps pair")
     return LmiCheck("proof.eps", i, float(res.slack), False, None, detail)
 
 
-def _tasks(rp: RecordPalm, budget: int) -> list[_SlabTask]:
+def _round_up(n: float) -> int:
+    """``n`` rounded up to two significant digits."""
+    n = max(1, math.ceil(n))
+    step = 10 ** max(0, len(str(n)) - 2)
+    return -(-n // step) * step
+
+
+def suggested_max_boxes(res: BoundResult) -> int:
+    """A ``--max-boxes`` for a slab the cap left undecided: the rounds the undecided count's
+    last-round shrink needs to reach 0 (two more rounds when it did not shrink), at most four
+    more rounds, above the cap."""
+    more = 2
+    if len(res.rounds) >= 2:
+        (_, u0, _), (_, u1, _) = res.rounds[-2], res.rounds[-1]
+        if 0 < u1 < u0:
+            more = min(4, max(1, math.ceil(math.log(u1) / -math.log(u1 / u0))))
+    return _round_up(max(res.boxes, res.max_boxes) * GROWTH ** more)
+
+
+def _budget_advice(res: BoundResult, name: str) -> str:
+    """How close the eps are to the sup, and what to do, for a slab the budget left undecided."""
+    out = ""
+    if math.isfinite(res.attained) and res.attained > 0:
+        out = (f"; {name} is {1.0 / res.attained:.4g}x the largest error found on the slab "
+               f"(attained {res.attained:.4g}x the bound)")
+        if math.isfinite(res.upper):
+            out += (f" and the {res.undecided} boxes left bound the error by {res.upper:.4g}x "
+                    f"the bound: the sup of the error is within [{res.attained:.4g}, "
+                    f"{res.upper:.4g}] x the bound")
+        out += ", too close for this budget"
+    redesign = ("re-design so the eps leave more room above the error (`ismpc-gen design` with "
+                "more slabs, or a smaller box)")
+    if res.stop == "cap":
+        out += (f"; to go on: `ismpc-gen certify DIR --max-boxes {suggested_max_boxes(res)}` "
+                "(the time grows with the boxes), or " + redesign)
+    elif res.stop == "stalled":
+        out += ("; more boxes will not help (the enclosure stopped tightening over a round of "
+                f"{GROWTH}x the boxes): " + redesign)
+    else:
+        out += "; " + redesign
+    return out
+
+
+def _tasks(rp: RecordPalm, budget: int, max_boxes: int) -> list[_SlabTask]:
     out = []
     for i, s in enumerate(rp.stored):
         a, b = rp.eps[i]
@@ -1009,22 +1113,37 @@ def _tasks(rp: RecordPalm, budget: int) -> list[_SlabTask]:
         # Theorem 2's origin block uses eps_f0 alone: there the claim is ||e_0|| <= a ||xbar||
         out.append(_SlabTask(rp.f, rp.jacobian, rp.symbols, np.hstack([s["A"], s["B"]]),
                              s["C"], rp.lower, rp.upper, rp.theta, (lo, hi), a,
-                             0.0 if origin else b, origin, int(budget)))
+                             0.0 if origin else b, origin, int(budget), int(max_boxes)))
     return out
 
 
+def check_max_boxes(max_boxes) -> int:
+    """``max_boxes`` as a positive int (None: :data:`DEFAULT_MAX_BOXES`); ValueError if not."""
+    if max_boxes is None:
+        return DEFAULT_MAX_BOXES
+    if isinstance(max_boxes, bool) or not isinstance(max_boxes, (int, np.integer)) \
+            or max_boxes <= 0:
+        raise ValueError(f"max_boxes must be a positive integer, got {max_boxes!r}")
+    return int(max_boxes)
+
+
 def prove_design(data: dict, *, progress=None, budget: int = DEFAULT_BUDGET,
-                 executor=None) -> tuple[LmiCheck, ...]:
+                 executor=None, max_boxes: int | None = None) -> tuple[LmiCheck, ...]:
     """Prove the error model of a design.json from ``system.dynamics`` alone.
 
     Returns ``proof.partition``, ``proof.palm`` (per slab) and ``proof.eps`` (per slab) rows;
     see the module docstring. A malformed record gives one failing ``proof.palm`` row.
     ``executor``: anything with ``map(fn, items)`` in item order (e.g.
     :class:`ismpc_gen.executor.LocalExecutor`); serial when None (results are identical).
+    ``budget``: boxes per slab in the first round; ``max_boxes``: the adaptive budget's cap per
+    slab (None: :data:`DEFAULT_MAX_BOXES`; a cap below ``budget`` lowers the first round): a
+    slab left undecided goes on with :data:`GROWTH` x the boxes while the boxes left shrink.
     """
     from .progress import SILENT
 
     progress = progress or SILENT
+    cap = check_max_boxes(max_boxes)
+    budget = min(int(budget), cap)
     try:
         rp = palm_from_record(data)
         rows = palm_checks(rp)
@@ -1034,7 +1153,7 @@ def prove_design(data: dict, *, progress=None, budget: int = DEFAULT_BUDGET,
                              f"for {L} slabs")
         if rp.rows is not None and (not rp.rows or any(r < 0 or r >= rp.n for r in rp.rows)):
             raise ValueError(f"theorem2.rows {list(rp.rows)} are not row indices")
-        tasks = _tasks(rp, budget)
+        tasks = _tasks(rp, budget, cap)
     except (KeyError, ValueError, TypeError, IndexError, AttributeError, SpecError) as exc:
         # a malformed record is a failing row, not a crash
         what = f"missing key {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
@@ -1062,3 +1181,25 @@ def prove_design(data: dict, *, progress=None, budget: int = DEFAULT_BUDGET,
                 bad, note = bad or sorted(set(range(rp.n)) - set(rp.rows or ())), f" ({why})"
         rows.append(_eps_row(rp, i, res, bad, note))
     return tuple(rows)
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def design_proof(tree: dict, progress=None) -> tuple[LmiCheck, ...]:
+    """Exactly the interval proof ``ismpc-gen certify DIR`` runs (same rows, same default
+    budget and cap, :func:`ismpc_gen.certify.prove` on the tree as design.json holds it): a
+    design whose rows all hold here passes ``certify``'s proof. For the design stage, before
+    it records "certified for the plant". ``tree``: the design.json tree (numpy values are
+    taken as the JSON numbers they are written as)."""
+    import json
+
+    from . import certify
+
+    data = json.loads(json.dumps(tree, default=_jsonable))
+    return tuple(certify.prove(data, progress=progress))

@@ -162,7 +162,11 @@ class Constants:
     origin_slab: int
     P: np.ndarray | None = None             # (N, N) certified set xbar^T P xbar <= level
     level: float | None = None
-    half_widths: np.ndarray | None = None   # (N,) certified half-widths (max_abs)
+    #: (N,) where the certified set meets each axis, the other variables 0: sqrt(level / P_kk)
+    axis_intercepts: np.ndarray | None = None
+    #: (N,) the certified set's extent along each variable, the others free:
+    #: sqrt(level (P^-1)_kk); every point of the set has |xbar_k| <= extent[k] (attained)
+    extent: np.ndarray | None = None
 
     @property
     def N(self) -> int:
@@ -212,12 +216,36 @@ def constants(design: Design) -> Constants:
     )
 
 
+def axis_intercepts(P, level: float) -> np.ndarray:
+    """Per variable, where ``{xbar : xbar^T P xbar <= level}`` meets its axis (the other
+    variables 0): ``sqrt(level / P_kk)``. Not a bound on the set: see :func:`extents`."""
+    d = np.diag(np.asarray(P, dtype=float))
+    return np.sqrt(max(float(level), 0.0) / d)
+
+
+def extents(P, level: float) -> np.ndarray:
+    """Per variable, the extent of ``{xbar : xbar^T P xbar <= level}`` (the others free):
+    ``sqrt(level (P^-1)_kk)``. Every point of the set has ``|xbar_k| <= extent[k]``, with
+    equality at ``xbar = +-extent[k] P^-1 e_k / (P^-1)_kk``; at least the axis intercept."""
+    d = np.diag(np.linalg.inv(np.asarray(P, dtype=float)))
+    return np.sqrt(max(float(level), 0.0) * d)
+
+
+def set_widths(inv) -> tuple[np.ndarray, np.ndarray]:
+    """``(axis_intercepts, extent)`` of a certified set (``design.InvariantSet``): the
+    record's lists, each derived from ``P`` and ``level`` when the record has none (a
+    record written before they were stored)."""
+    ai = axis_intercepts(inv.P, inv.level) if inv.axis_intercepts is None else inv.axis_intercepts
+    ex = extents(inv.P, inv.level) if inv.extent is None else inv.extent
+    return _frozen(ai), _frozen(ex)
+
+
 def _certified_set(design: Design) -> dict:
     inv = design.invariant_set
     if inv is None:
         return {}
-    half = None if inv.max_abs is None else _frozen(inv.max_abs)
-    return {"P": _frozen(inv.P), "level": float(inv.level), "half_widths": half}
+    ai, ex = set_widths(inv)
+    return {"P": _frozen(inv.P), "level": float(inv.level), "axis_intercepts": ai, "extent": ex}
 
 
 def first_outside(c: Constants, xbar) -> int:

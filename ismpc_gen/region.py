@@ -22,7 +22,8 @@ neighbourhood of the origin, so the fallback does not go there on its own (a sma
 spec, or ``region = "search"``, does). A designed scale is then doubled (up to 1/2, never to a
 scale already probed) while the last design holds at :data:`GROW_MARGIN` times its eps or, with
 ``design.budget`` > 0, while time is left; of the designed probes, the one whose certified set
-has the largest volume along the states is kept.
+meets the states' axes furthest out is kept (the largest product of the states' axis intercepts
+``sqrt(level / P_kk)``, a proxy of the set's size, not its volume).
 Deterministic for a given spec; every probe, the spec's box first, is one row.
 """
 
@@ -49,19 +50,31 @@ class Probe:
 
     scale: float
     result: str                                # "designed" or why not
-    half_widths: tuple[float, ...] | None      # certified set along each axis (designed)
+    #: the certified set's extent along each variable, the others free (designed probes):
+    #: every start of the set has |xbar_k| <= extent[k] (:func:`set_extent`)
+    extent: tuple[float, ...] | None
     slabs: int | None
     seconds: float = 0.0
 
     def record(self) -> dict:
         return {"scale": self.scale, "result": self.result, "slabs": self.slabs,
-                "half_widths": None if self.half_widths is None else list(self.half_widths)}
+                "extent": None if self.extent is None else list(self.extent)}
 
     def line(self) -> str:
         s = f"region x{self.scale:.4g}: {self.result}"
-        if self.half_widths is not None:
-            s += " | set " + ", ".join(f"{v:.3g}" for v in self.half_widths)
+        if self.extent is not None:
+            s += " | set extent " + ", ".join(f"{v:.3g}" for v in self.extent)
         return s
+
+
+def set_extent(inv) -> tuple[float, ...]:
+    """Per variable, the extent of ``{xbar : xbar^T P xbar <= level}`` (the others free):
+    ``sqrt(level (P^-1)_kk)``, a bound on ``|xbar_k|`` over the set, attained. (The search's
+    ``max_abs`` is the axis intercept ``sqrt(level / P_kk)``, no bound.)"""
+    import numpy as np
+
+    d = np.diag(np.linalg.inv(np.asarray(inv.P, dtype=float)))
+    return tuple(float(math.sqrt(max(float(inv.level), 0.0) * v)) for v in d)
 
 
 def scaled_spec(spec, s: float):
@@ -98,7 +111,7 @@ def _probe(spec, s: float, progress: Progress):
         return None, Probe(s, f"designed on {b.mode} eps (not certified for the plant)", None,
                            len(syn.bounds.palm.slabs), time.perf_counter() - t0), \
             _tagged(syn.attempt_rows, s)
-    hw = None if syn.invariant_set is None else tuple(syn.invariant_set.max_abs)
+    hw = None if syn.invariant_set is None else set_extent(syn.invariant_set)
     return syn, Probe(s, "designed", hw, len(syn.bounds.palm.slabs), time.perf_counter() - t0), \
         _tagged(syn.attempt_rows, s)
 
@@ -113,8 +126,9 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
     """Largest uniform scale s of the spec's box with a design certified for the plant.
 
     With ``design.region_objective = "<variable>"`` the result is instead the designed probe
-    whose certified set reaches furthest along that variable (the probes are the same: the
-    largest box does not always give the largest set).
+    whose certified set meets that variable's axis furthest out (its axis intercept
+    ``sqrt(level / P_kk)``, the other variables 0; the probes are the same: the largest box
+    does not always give the largest set).
 
     Returns
     -------
@@ -243,13 +257,15 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
                               attempts=exc.attempts + [r.line() for r in rows[1:]],
                               fastest=exc.fastest, eps_margin=k, attempt_rows=tried)
     # the largest box does not always give the largest set: keep the designed probe whose
-    # certified set has the largest volume along the states (ties: the larger scale)
+    # certified set meets the states' axes furthest out (ties: the larger scale)
     s, syn = max(designed, key=lambda d: (_log_volume(d[1]), d[0]))
     return _with_rows(syn, tried, region_rows=tuple(rows), region_scale=s)
 
 
 def _log_volume(syn) -> float:
-    """Sum over the states of log(certified half-width); -inf without a certified set."""
+    """Sum over the states of log(axis intercept sqrt(level / P_kk)) (the search's
+    ``max_abs``: where the set meets each axis, a size proxy, not a bound); -inf without a
+    certified set."""
     if syn.invariant_set is None:
         return -math.inf
     n = len(syn.bounds.palm.spec.states)

@@ -450,15 +450,28 @@ def _constants_context(design: Design, c: reference.Constants, p: Printer) -> di
         "upsilon": [p.lit(v) for v in c.upsilon_coeff],
         "flags": [(name, bit) for name, bit in reference.FLAG_NAMES],
         "verdict": _verdict(design),
+        "verdict_line": _verdict_line(design),
         "coverage": _coverage(design),
         "certified_set": c.has_certified_set,
         "P": _rows(p, c.P) if c.has_certified_set else [],
         "level": p.lit(c.level) if c.has_certified_set else None,
-        "half_widths": [] if c.half_widths is None else
+        # per variable: where the certified set meets its axis (the others 0), and the set's
+        # extent along it (the others free: every state of the set has |xbar_k| <= it)
+        "axis_intercepts": [] if c.axis_intercepts is None else
         [(v, p.lit(w)) for v, w in zip(list(design.states) + list(design.inputs),
-                                        c.half_widths)],
+                                        c.axis_intercepts)],
+        "extent": [] if c.extent is None else
+        [(v, p.lit(w)) for v, w in zip(list(design.states) + list(design.inputs), c.extent)],
         "margin_invalid": p.lit(reference.MARGIN_INVALID),
     }
+
+
+def _verdict_line(design: Design) -> str:
+    """The one verdict line (the value and which loop it covers) for the header comment and the
+    Python docstring."""
+    from . import verdict
+
+    return verdict.headline(design.data, _verdict(design))
 
 
 def _verdict(design: Design) -> str:
@@ -498,12 +511,15 @@ def _coverage(design: Design) -> list[str]:
     if scaled is not None:
         text += (f" Box: X x U below is the spec's box scaled by {scaled[0]:g} about the "
                  f"origin ({scaled[1]}), NOT the spec's own box.")
-    if inv is not None and inv.max_abs is not None:
-        hw = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, inv.max_abs))
-        text += (" Region: starts with xbar^T P xbar <= level inside X x U; certified "
-                 f"half-widths along each axis: {hw}.")
+    if inv is not None:
+        ai, ex = reference.set_widths(inv)
+        bound = ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, ex))
+        axes = ", ".join(f"{v} {a:.4g}" for v, a in zip(names, ai))
+        text += (" Region: starts with xbar^T P xbar <= level inside X x U; every such state "
+                 f"has {bound} (the set's extent, attained); it meets each axis (the other "
+                 f"variables 0) at {axes}.")
     text += " " + implemented_text(design)
-    return textwrap.wrap(text, 88)
+    return textwrap.wrap(text, 88, break_on_hyphens=False)   # "single-precision" stays whole
 
 
 def implemented_text(design: Design) -> str:
@@ -524,7 +540,9 @@ def implemented_text(design: Design) -> str:
         if cont is not None and cont.holds:
             head += f" (only for sample times <= {top:.3g} s)" if top > 0 else \
                 " (only in the continuous-time limit)"
-    return head + "; rounding is not covered."
+    from .implemented import rounding_text
+
+    return head + "; " + rounding_text(design.data["certificate"]["implemented"]) + "."
 
 
 # ----------------------------------------------------------------------------- render

@@ -48,6 +48,19 @@ def fnum(v, digits: int = 6) -> str:
     return "0" if s in ("-0", "0") else s
 
 
+#: The rounding floor of the certificate table: a stored or re-checked value of magnitude below
+#: it (a record row's relative gap, an LMI row's eigenvalue of box-scaled matrices) is rounding
+#: noise of the platform's BLAS, printed as 0 (the table says so once).
+RESIDUAL_FLOOR = 1e-12
+
+
+def fresidual(v, digits: int = 4) -> str:
+    """A certificate-table value: :func:`fnum`, with ``|v| < RESIDUAL_FLOOR`` printed as 0."""
+    if v is not None and math.isfinite(float(v)) and abs(float(v)) < RESIDUAL_FLOOR:
+        return "0"
+    return fnum(v, digits)
+
+
 def fmat(a) -> str:
     """A matrix or vector as ``[a, b; c, d]``."""
     arr = np.atleast_1d(np.asarray(a, float))
@@ -73,15 +86,17 @@ def largest_certified(design: Design) -> dict | None:
 
     ``alone``: ``sqrt(level / P_kk)`` (a start on axis k, all else 0, e.g. the largest
     certified angle of the pendulum with ``x2 = u = 0``). ``any``: ``sqrt(level (P^-1)_kk)``
-    (the extent of the set along axis k, the other coordinates free).
+    (the extent of the set along axis k, the other coordinates free: a bound on ``|xbar_k|``
+    over the set, attained). design.json's ``invariant_set.axis_intercepts`` and ``extent``
+    (derived from P and level for a record without them).
     """
+    from .reference import set_widths
+
     inv = design.invariant_set
     if inv is None:
         return None
-    P = np.array(inv.P, float)
-    level = inv.level
-    return {"alone": np.sqrt(level / np.diag(P)),
-            "any": np.sqrt(level * np.diag(np.linalg.inv(P)))}
+    ai, ex = set_widths(inv)
+    return {"alone": np.asarray(ai), "any": np.asarray(ex)}
 
 
 def default_runs(design: Design) -> list[tuple[str, dict, float]]:
@@ -226,12 +241,20 @@ def _region_probes(d: Design) -> list[str]:
     lines = [f"**This region is the spec's box scaled by {fnum(scaled[0])} about the origin** "
              f"({how}; README, \"Region search\"). Every certificate below covers this region, "
              "not the spec's box. Probes:", ""]
-    lines += _table(["scale", "result", "slabs", "certified half-widths"],
+    lines += _table(["scale", "result", "slabs", "certified set's extent (others free)"],
                     [[fnum(p["scale"]), str(p["result"]), str(p.get("slabs") or "-"),
-                      "-" if p.get("half_widths") is None else
-                      ", ".join(fnum(v, 3) for v in p["half_widths"])]
-                     for p in rs.get("probes", [])])
+                      _probe_set(p)] for p in rs.get("probes", [])])
     return lines
+
+
+def _probe_set(p: dict) -> str:
+    """A probe's certified set: its extent; a record written before the extent was stored has
+    the axis intercepts (``half_widths``), said as such."""
+    if p.get("extent") is not None:
+        return ", ".join(fnum(v, 3) for v in p["extent"])
+    if p.get("half_widths") is not None:
+        return "axis intercepts (others 0) " + ", ".join(fnum(v, 3) for v in p["half_widths"])
+    return "-"
 
 
 def _palm_section(d: Design) -> list[str]:
@@ -307,7 +330,9 @@ def _verdict_section(d: Design) -> list[str]:
     v = None if d.certificate is None else d.certificate.verdict
     if v is None:
         return ["**Verdict: not certified** (design.json records no verdict).", ""]
-    out = [f"**Verdict: {v.value}.** {v.reason.rstrip('.')}."]
+    from .verdict import headline
+
+    out = [f"**Verdict: {headline(d.data, v.value)}.** {v.reason.rstrip('.')}."]
     ratio = v.attained_ratio
     if ratio is not None and ratio > 1:
         out[0] += f" The attained error reaches {ratio:.3g}x what the eps allow."
@@ -345,7 +370,7 @@ def _search_section(d: Design) -> list[str]:
             "-" if hw is None else ", ".join(fnum(v, 3) for v in hw)])
     lines += _table((["box"] if boxes else []) + [
         "slabs", "Lemma 1", "eps", "result", "max eig", "eps margin k",
-        "certified half-widths"], tab)
+        "set's axis intercepts (others 0)"], tab)
     return lines
 
 
@@ -357,7 +382,9 @@ def _certificate_section(d: Design) -> list[str]:
     lines = ["## Certificate (largest eigenvalue of every LMI)", "",
              "`stored` is the value design.json records; `re-checked` is recomputed here with "
              "numpy eigenvalues (:func:`ismpc_gen.certify.check_tree`), which decides the "
-             f"status (strict LMIs need <= -margin = {fnum(-margin)}, non-strict ones <= 0).", ""]
+             f"status (strict LMIs need <= -margin = {fnum(-margin)}, non-strict ones <= 0). "
+             f"Values of magnitude below {RESIDUAL_FLOOR:g} (the rounding floor: the "
+             "re-check's record rows are relative gaps) are printed as 0.", ""]
     try:
         rechecked = {(c.label, c.slab): c for c in certify.check_tree(d.data)}
     except Exception as exc:  # noqa: BLE001 - the report shows the failure instead
@@ -369,12 +396,13 @@ def _certificate_section(d: Design) -> list[str]:
         seen.add(key)
         rc = rechecked.get(key)
         ok = rc.ok if rc is not None else c.value <= -margin
-        rows.append([c.part, str(key[0]), "-" if key[1] is None else str(key[1]), fnum(c.value, 4),
-                     "-" if rc is None else fnum(rc.max_eig, 4), "ok" if ok else "VIOLATED"])
+        rows.append([c.part, str(key[0]), "-" if key[1] is None else str(key[1]),
+                     fresidual(c.value), "-" if rc is None else fresidual(rc.max_eig),
+                     "ok" if ok else "VIOLATED"])
     for key in sorted(set(rechecked) - seen, key=lambda k: (k[0], -1 if k[1] is None else k[1])):
         rc = rechecked[key]
         rows.append(["re-check", str(key[0]), "-" if key[1] is None else str(key[1]), "-",
-                     fnum(rc.max_eig, 4), "ok" if rc.ok else "VIOLATED"])
+                     fresidual(rc.max_eig), "ok" if rc.ok else "VIOLATED"])
     lines += _table(["block", "LMI", "slab", "stored max eig", "re-checked", ""], rows) \
         if rows else ["No certificate checks are stored in design.json.", ""]
     inv = cert.invariant_set
@@ -397,8 +425,8 @@ def _certificate_section(d: Design) -> list[str]:
              fnum(a) + (f" ({fnum(math.degrees(a))} deg)" if d.unit(v) == "rad" else ""),
              fnum(b)]
             for v, a, b in zip(names, lc["alone"], lc["any"])]
-    lines += _table(["axis", "largest |start| alone (others 0)",
-                     "extent of the set (others free)"], rows)
+    lines += _table(["axis", "axis intercept: largest |start| alone (others 0)",
+                     "extent of the set (others free): |xbar_k| <= it on the set"], rows)
     return lines + _implemented_section(d)
 
 

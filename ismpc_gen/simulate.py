@@ -120,26 +120,29 @@ class SimResult:
         return self.stayed and self.converged_time is not None
 
     def summary(self) -> dict:
-        """The ``summary.json`` tree (numbers rounded to 9 significant digits)."""
+        """The ``summary.json`` tree: the given numbers (start, t_end, tolerances) to 9
+        significant digits, the integrated ones to :data:`COMPUTED_DIGITS`, with those below
+        :data:`NOISE_FLOOR` of their scale written as 0 (see there)."""
+        tx, ts, te = self.tolerances.get("x"), self.tolerances.get("s"), self.t_end
         return {
             "mode": self.mode,
             "status": self.status,
             "message": self.message,
             "left_region": None if self.left_region is None else {
-                "time": _r(self.left_region["time"]), "bound": self.left_region["bound"]},
-            "sliding_time": _r(self.sliding_time),
-            "converged_time": _r(self.converged_time),
-            "max_abs_u": _r(self.max_abs_u),
-            "max_abs_s": _r(self.max_abs_s),
-            "final_state": [_r(v) for v in self.final_state],
-            "final_input": [_r(v) for v in self.final_input],
+                "time": _c(self.left_region["time"], te), "bound": self.left_region["bound"]},
+            "sliding_time": _c(self.sliding_time, te),
+            "converged_time": _c(self.converged_time, te),
+            "max_abs_u": _c(self.max_abs_u),
+            "max_abs_s": _c(self.max_abs_s, ts),
+            "final_state": [_c(v, tx) for v in self.final_state],
+            "final_input": [_c(v, self.max_abs_u) for v in self.final_input],
             "x0": [_r(v) for v in self.x0],
             "u0": [_r(v) for v in self.u0],
             "t_end": _r(self.t_end),
             "sample_time": _r(self.sample_time),
             "tolerances": {k: _r(v) for k, v in sorted(self.tolerances.items())},
             "region_switches": len(self.switches),
-            "switches": [{"time": _r(w["time"]), "from": w["from"], "to": w["to"]}
+            "switches": [{"time": _c(w["time"], te), "from": w["from"], "to": w["to"]}
                          for w in self.switches[:50]],
             "warnings": list(self.warnings),
         }
@@ -208,15 +211,40 @@ def summary_lines(result: SimResult, design: Design) -> list[str]:
     return lines
 
 
-def _r(v):
-    """Round to 9 significant digits (stable across BLAS builds); None stays None."""
+#: Significant digits of the numbers a simulation computes (event times, final state, max |u|,
+#: |s|) in summary.json, simulations.json, montecarlo.json and montecarlo.csv. The integrator
+#: runs at rtol 1e-8 (LSODA switches methods on heuristics), so a last-ulp difference of the BLAS
+#: or libm moves its results far more than an ulp: measured, perturbing the 200 Monte Carlo
+#: starts of generated/pendulum by 4 ulp moved converged times by up to 2.4e-9 relative (left
+#: times by 5e-11), which the 9 digits used before showed in their last digit. 6 digits stay
+#: about 400x above that noise and still resolve a microsecond of a 10 s run.
+COMPUTED_DIGITS = 6
+#: A computed number below this fraction of its scale (x_tol for the state, s_tol for |s|, the
+#: run's max |u| for the input, t_end for times) is integration noise (a converged final state
+#: of 1e-13): it is written as 0, where relative rounding alone would keep the noise.
+NOISE_FLOOR = 1e-6
+
+
+def _r(v, digits: int = 9):
+    """Round to ``digits`` significant digits; None (and non-finite) becomes None."""
     if v is None:
         return None
     v = float(v)
     if not math.isfinite(v):
         return None
-    r = float(f"{v:.9g}")
+    r = float(f"{v:.{int(digits)}g}")
     return 0.0 if r == 0.0 else r
+
+
+def _c(v, scale=None):
+    """A computed number for a record: :data:`COMPUTED_DIGITS` significant digits, 0 below
+    :data:`NOISE_FLOOR` ``* |scale|`` (no floor without a scale); None stays None."""
+    if v is None or not math.isfinite(float(v)):
+        return None
+    if scale is not None and math.isfinite(float(scale)) and \
+            abs(float(v)) < NOISE_FLOOR * abs(float(scale)):
+        return 0.0
+    return _r(v, COMPUTED_DIGITS)
 
 
 # ----------------------------------------------------------------------------- input parsing
@@ -900,7 +928,8 @@ def load_generated_controller(path: str | Path):
 # ----------------------------------------------------------------------------- outputs
 
 def summary_bytes(result: SimResult, design: Design | None = None) -> bytes:
-    """Canonical ``summary.json`` bytes: sorted keys, 9 significant digits, trailing newline."""
+    """Canonical ``summary.json`` bytes: sorted keys, bounded digits (:meth:`SimResult.summary`),
+    trailing newline."""
     tree = result.summary()
     if design is not None:
         tree["design"] = design.name

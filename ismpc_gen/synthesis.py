@@ -144,6 +144,7 @@ class Synthesis:
     attempt_rows: tuple = ()               # the search's Attempt rows
     region_rows: tuple = ()                # region search probes (ismpc_gen.region)
     region_scale: float | None = None      # the scale of the spec's box the design is on
+    variant: tuple | None = None           # the search's Lemma 1 (condition_bound, decay_rate)
 
 
 # ----------------------------------------------------------------------------- options
@@ -1426,7 +1427,8 @@ def _try_variant(bounds: Bounds, ctx: _Ctx, v: _Opts, cands, solver: _Solver,
             kmax = _eps_scale(ctx, palm, Kz, Dz, eps, v, solver, 1.0, 16.0)
             hw = None if syn.invariant_set is None else tuple(syn.invariant_set.max_abs)
             row(name, "designed", tp, eps_scale=kmax, half_widths=hw, t0=t0)
-            return replace(syn, eps_scale=kmax, lemma1_label=label, eps_label=name)
+            return replace(syn, eps_scale=kmax, lemma1_label=label, eps_label=name,
+                           variant=(v.condition_bound, v.decay_rate))
     row(name, f"final Theorem 2 solve failed its re-check ({status})", tp, t0=t0)
     return None
 
@@ -1612,9 +1614,63 @@ def _search(bounds: Bounds, o: _Opts, solver: _Solver, progress: Progress, limit
         current = _refine(current, miss, progress, split_all=split_all)
     if not designs:
         raise _infeasible(current, o, best, rows, solver, limit)
-    syn = max(designs, key=_set_size)
+    syn = _settle(designs, o, solver, progress, rows)
     return replace(syn, attempts=tuple(r.line() for r in rows),
                    attempt_rows=tuple(rows))
+
+
+def _settle(designs: list[Synthesis], o: _Opts, solver: _Solver, progress: Progress,
+            rows: list[Attempt]) -> Synthesis:
+    """gamma, delta and (when the loop is too fast for the sample time) a Lemma 1 speed limit
+    chosen for the implemented loop at the spec's sample time (:mod:`ismpc_gen.switching`);
+    one attempt row per design tuned, just before that design's "designed" row (so a table
+    still ends with the chosen design's). A speed the spec sets is never retried."""
+    from . import switching
+
+    def note(syn: Synthesis, ch, seconds: float) -> None:
+        L = len(syn.bounds.palm.slabs)
+        row = Attempt(L, syn.lemma1_label or "-", syn.eps_label or "-",
+                      "implemented loop: not derived" if ch is None else ch.text(),
+                      seconds=round(seconds, 3))
+        at = next((j for j in range(len(rows) - 1, -1, -1) if rows[j].result == "designed"
+                   and (rows[j].slabs, rows[j].lemma1, rows[j].eps) == (row.slabs, row.lemma1,
+                                                                         row.eps)), len(rows))
+        rows.insert(at, row)
+        progress.log("attempt: " + row.line())
+
+    def retry(syn: Synthesis, speed: float) -> list[Synthesis]:
+        """The design's own Lemma 1 variant and Young weight, with the speed limit."""
+        progress.log(f"implemented loop too fast for the sample time: speed_limit {speed:g}")
+        v = replace(o, speed_limit=speed)
+        if syn.variant is not None:
+            v = replace(v, condition_bound=syn.variant[0], decay_rate=syn.variant[1],
+                        given=tuple(v.given) + ("condition_bound", "decay_rate"))
+        if syn.theorem2.young not in (None, 1.0):
+            v = replace(v, young=syn.theorem2.young)
+        return _search_partition(syn.bounds, v, solver, progress, rows, _Best(), None)
+
+    fixed = (o.speed_limit is not None or o.input_speed is not None
+             or "speed_limit" in o.given or o.coupling == _opt.COUPLING_NONE)
+    chosen = switching.settle(designs, size=_set_size, given=o.given, note=note,
+                              retry=None if fixed else retry)
+    _chosen_last(rows, chosen)
+    return chosen
+
+
+def _chosen_last(rows: list[Attempt], syn: Synthesis) -> None:
+    """Move the chosen design's "designed" row (and its tuning row just before it) to the end
+    of the table, after the speed retries' rows: the table ends with what was chosen."""
+    key = (len(syn.bounds.palm.slabs), syn.lemma1_label or "-", syn.eps_label or "-")
+    at = next((j for j in range(len(rows) - 1, -1, -1) if rows[j].result == "designed"
+               and (rows[j].slabs, rows[j].lemma1, rows[j].eps) == key), None)
+    if at is None or at == len(rows) - 1:
+        return
+    first = at - 1 if at > 0 and (rows[at - 1].slabs, rows[at - 1].lemma1,
+                                  rows[at - 1].eps) == key and \
+        str(rows[at - 1].result).startswith("implemented loop") else at
+    moved = rows[first:at + 1]
+    del rows[first:at + 1]
+    rows.extend(moved)
 
 
 def _closest(bounds: Bounds, best: _Best, solver: _Solver) -> _Best:

@@ -35,6 +35,12 @@ class Verdict:
     reason: str
     attained_ratio: float | None = None     # largest attained ||e|| over the eps-allowed bound
     proved: bool | None = None              # eps re-proved from the dynamics (None: not run)
+    loop: str = ""                          # which loop: :func:`loop_claim`'s words
+
+    @property
+    def headline(self) -> str:
+        """The one verdict line: the value and which loop it covers (:func:`headline`)."""
+        return compose(self.value, self.loop)
 
     @property
     def exit_code(self) -> int:
@@ -85,6 +91,58 @@ def attained_ratio(data: dict) -> float | None:
         return None
 
 
+def loop_claim(data: dict) -> tuple[bool, str]:
+    """``(holds, words)``: whether the implemented loop is certified at the spec's sample time,
+    and which loop the verdict covers, in the words every output uses ("implemented loop at
+    dt = 0.001 s in single precision", "implemented loop certified only for dt <= 0.0002 s",
+    ...). Read from ``certificate.implemented`` (which ``certify`` re-derives)."""
+    imp = lookup_or(data, "certificate.implemented")
+    try:
+        dt = f"{float(lookup(data, 'gains.sample_time')):g} s"
+    except (KeyError, TypeError, ValueError):
+        dt = "the spec's sample time"
+    if not isinstance(imp, dict) or not imp:
+        return False, "implemented loop not certified (the record has no implemented-loop " \
+                      "certificate)"
+    prec = imp.get("rounding")
+    how = f" in {prec} precision" if prec in ("single", "double") else \
+        " in exact arithmetic (rounding not covered)"
+    if imp.get("holds"):
+        return True, f"implemented loop at dt = {dt}{how}"
+    try:
+        top = float(imp.get("max_sample_time") or 0.0)
+    except (TypeError, ValueError):
+        top = 0.0
+    if top > 0.0:
+        return False, f"implemented loop certified only for dt <= {top:.3g} s{how}, not at " \
+                      f"the spec's dt = {dt}"
+    cont = imp.get("continuous")
+    if isinstance(cont, dict) and cont.get("holds"):
+        return False, "implemented loop certified only in the continuous-time limit (dt -> 0), " \
+                      f"not at the spec's dt = {dt}"
+    return False, "implemented loop not certified, not even as dt -> 0"
+
+
+def compose(value: str, loop: str) -> str:
+    """The verdict line from its value and :func:`loop_claim`'s words."""
+    if value == NOT_CERTIFIED or not loop:
+        return value
+    if loop.startswith("implemented loop at dt"):
+        return f"{value}; {loop}"
+    return f"{value} (ideal sliding motion); {loop}"
+
+
+def headline(data: dict, value: str | None = None) -> str:
+    """The one verdict line of a record (its stored verdict, or ``value``) that says which loop
+    is certified: "certified for the plant; implemented loop at dt = 0.001 s in single
+    precision", or "certified for the plant (ideal sliding motion); implemented loop certified
+    only for dt <= 0.0002 s ...". The header, the Python docstring, report.md, ``design``,
+    ``certify`` and the API's ``Design.verdict`` print it."""
+    if value is None:
+        value = str(lookup_or(data, "certificate.verdict.value", NOT_CERTIFIED))
+    return compose(value, loop_claim(data)[1])
+
+
 def region_note(scaled: tuple[float, str] | None) -> str:
     """What region a verdict covers when it is not the spec's own box ("" when it is);
     ``scaled`` is :func:`ismpc_gen.design.scaled_region`'s ``(scale, how)``."""
@@ -100,7 +158,7 @@ def decide(data: dict, checks, proof=None) -> Verdict:
     ``certify.prove`` rows (None: the interval proof was skipped, and the reason says so)."""
     v = _decide(data, checks, proof)
     note = region_note(scaled_region(data))
-    return Verdict(v.value, v.reason + note, v.attained_ratio, v.proved) if note else v
+    return Verdict(v.value, v.reason + note, v.attained_ratio, v.proved, loop_claim(data)[1])
 
 
 def _decide(data: dict, checks, proof=None) -> Verdict:
@@ -147,12 +205,24 @@ def _decide(data: dict, checks, proof=None) -> Verdict:
                           "system.dynamics by interval arithmetic", ratio, True)
 
 
-def at_design(mode: str, scaled: tuple[float, str] | None = None) -> Verdict:
-    """The verdict the design stage records (its own bounds proved certified eps); ``scaled``
-    is ``(scale, how)`` when its box is the spec's scaled (:func:`region_note`)."""
+def at_design(mode: str, scaled: tuple[float, str] | None = None,
+              value: str | None = None, why: str = "") -> Verdict:
+    """The verdict the design stage records; ``scaled`` is ``(scale, how)`` when its box is
+    the spec's scaled (:func:`region_note`).
+
+    ``value`` None: what the mode gives (its own bounds proved certified eps: "certified for the
+    plant"; explicit or sampled eps: "certified for the given eps only"). ``value`` "not
+    certified": the design-time interval proof did not close, ``why`` says what it found.
+    The reason is a function of these arguments only, so ``certify`` re-derives it
+    (:func:`ismpc_gen.derived.verdict_record`).
+    """
+    if value == NOT_CERTIFIED:
+        return Verdict(NOT_CERTIFIED, "the LMIs hold, but the interval proof of the eps from "
+                                      "system.dynamics did not close at design time"
+                       + (f": {why}" if why else "") + region_note(scaled))
     if mode == CERTIFIED:
         return Verdict(PLANT, "every LMI holds on eps proved by interval branch and bound "
-                              "(bounds stage); `ismpc-gen certify` proves them again from "
-                              "system.dynamics" + region_note(scaled))
+                              "(bounds stage) and proved again from system.dynamics by "
+                              "`certify`'s interval prover" + region_note(scaled))
     return Verdict(GIVEN_EPS, f"the LMIs hold for {mode} eps, which are not bounds proved "
                               "from the dynamics" + region_note(scaled))

@@ -11,6 +11,12 @@ exercises the renderer for m > 1.
 
 from __future__ import annotations
 
+# ismpc_gen first, before anything imports NumPy: it pins OpenBLAS's kernels and threads (see
+# ismpc_gen.numerics), so the tests run on the numerics the committed designs were made with.
+import ismpc_gen  # noqa: F401
+
+# isort: split
+
 from functools import cache
 
 import numpy as np

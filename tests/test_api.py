@@ -34,7 +34,10 @@ def duffing(cache_dir):
 def test_import_is_light():
     code = ("import sys, ismpc_gen; ismpc_gen.__version__; "
             "print(' '.join(m for m in sys.modules if m.split('.')[0] in "
-            "('numpy', 'sympy', 'cvxpy', 'casadi') or m.startswith('ismpc_gen.')))")
+            "('numpy', 'sympy', 'cvxpy', 'casadi') or (m.startswith('ismpc_gen.') "
+            "and m != 'ismpc_gen.numerics')))")
+    # ismpc_gen.numerics (standard library only) is the one module loaded: it pins the numerics
+    # before anything loads numpy
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        check=True)
     assert r.stdout.strip() == ""

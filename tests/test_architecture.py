@@ -261,7 +261,19 @@ def test_typed_design_record_views():
     assert cert.verdict.value == d.data["certificate"]["verdict"]["value"]
     assert cert.form == "paper" and cert.margin == d.data["certificate"]["margin"]
     assert d.invariant_set is cert.invariant_set and d.invariant_set.level > 0
-    assert len(d.invariant_set.max_abs) == d.N
+    assert d.invariant_set.P.shape == (d.N, d.N)
+    # the set's two per-variable lists: where it meets each axis, and its extent (a bound)
+    import numpy as np
+
+    whole = json.loads((ROOT / "generated" / "pendulum" / "design.json").read_text())
+    raw = whole["certificate"]["invariant_set"]
+    P, level = np.asarray(raw["P"]), raw["level"]
+    raw["axis_intercepts"] = [float(v) for v in np.sqrt(level / np.diag(P))]
+    raw["extent"] = [float(v) for v in np.sqrt(level * np.diag(np.linalg.inv(P)))]
+    view = design.from_dict(whole).invariant_set
+    assert view.axis_intercepts == tuple(raw["axis_intercepts"])
+    assert view.extent == tuple(raw["extent"])
+    assert all(a <= e for a, e in zip(view.axis_intercepts, view.extent))
     assert {c.part for c in cert.checks} == {"lemma1", "theorem2", "invariant_set"}
     assert d.provenance.options["bounds"] == "certified" and d.provenance.attempts
     assert d.slabs[0].error_ratio.upper is not None and d.slabs[0].eps is not None

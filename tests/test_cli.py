@@ -115,6 +115,27 @@ def test_report_keeps_the_rendered_code(tmp_path):
     assert changed == ["timings.md"], "everything but the timings is deterministic"
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_certify_warning_count_is_the_verbose_warn_rows(fast):
+    """One warning count: the summary's N warnings are the rows --verbose marks "warn" (a
+    theorem2.eps warning the interval proof settled is an "ok" row, counted nowhere)."""
+    import re
+
+    args = ("--fast",) if fast else ()
+    r = run("certify", str(ROOT / "generated" / "chua"), "--verbose", *args)
+    assert r.returncode in (0, 2, 4), r.stderr
+    (count,) = re.findall(r"(\d+) warnings;", r.stdout)
+    warn_rows = [line for line in r.stdout.splitlines() if re.search(r"[│|] warn [│|]", line)]
+    assert int(count) == len(warn_rows)
+    listed = sum(int(k) for k in re.findall(r"warning \((\d+) rows?\):", r.stdout))
+    assert listed == len(warn_rows)
+    if fast:        # without the proof the per-slab pairs stay warnings
+        assert warn_rows
+    else:
+        assert not any("theorem2.eps" in line for line in warn_rows)
+        assert "settled: the interval proof" in r.stdout
+
+
 def test_certify_verdict_and_exit_codes(tmp_path):
     """One verdict, three values: 0 for the plant, 4 for the given eps only, 2 not certified;
     the verdict comes first, the full table only with --verbose."""
@@ -122,13 +143,22 @@ def test_certify_verdict_and_exit_codes(tmp_path):
 
     r = run("certify", str(ROOT / "generated" / "chua"))
     assert r.returncode == 0, r.stderr
-    assert r.stdout.splitlines()[0] == "chua: certified for the plant"
+    # the one verdict line says which loop: chua's implemented loop holds at its sample time
+    tree = json.loads((ROOT / "generated" / "chua" / "design.json").read_text())
+    assert tree["certificate"]["implemented"]["holds"] is True
+    dt = tree["gains"]["sample_time"]
+    assert r.stdout.splitlines()[0] == ("chua: certified for the plant; implemented loop at "
+                                        f"dt = {dt:g} s in single precision")
     assert "interval proof of the eps from system.dynamics" in r.stdout
     assert "every check (LMI rows" not in r.stdout
     assert "0 failed, 0 warnings" in r.stdout      # the proof covers the per-slab pairs
     r = run("certify", str(ROOT / "generated" / "pendulum_paper"))
     assert r.returncode == 4, r.stderr
-    assert r.stdout.splitlines()[0] == "pendulum_paper: certified for the given eps only"
+    from ismpc_gen.verdict import headline
+
+    paper = json.loads((ROOT / "generated" / "pendulum_paper" / "design.json").read_text())
+    assert r.stdout.splitlines()[0] == f"pendulum_paper: {headline(paper)}"
+    assert headline(paper).startswith("certified for the given eps only (ideal sliding motion)")
     assert "x what they allow" in r.stdout
     r = run("certify", str(ROOT / "generated" / "chua"), "--fast", "--verbose")
     assert r.returncode == 0 and "proof of the eps was skipped: --fast" in r.stdout
@@ -156,7 +186,7 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
     assert "duffing: certified for the plant" in r.stdout
     assert "design search (every attempt)" in r.stdout
     h = (tmp_path / "d" / "c" / "duffing_ismpc.h").read_text()
-    assert "Verdict: certified for the plant." in h
+    assert "Verdict: certified for the plant" in h
     assert '#define DUFFING_ISMPC_VERDICT "certified for the plant"' in h
     py = (tmp_path / "d" / "python" / "duffing_ismpc.py").read_text()
     assert 'VERDICT = "certified for the plant"' in py
@@ -167,7 +197,10 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
     said = "certified at" if imp["holds"] else "NOT certified at"
     assert f"Implemented loop (smoothed sign, Euler steps, zero-order hold): {said}" in r.stdout
     flat = " ".join(h.replace(" * ", " ").split())       # the header comment, unwrapped
-    assert "Implemented loop" in flat and "rounding is not covered" in flat
+    assert "Implemented loop" in flat
+    # rounding: what the certificate covers, and what it does not, in the header too
+    assert f"rounding of the {imp['rounding']}-precision step" in flat
+    assert "not covered: the conversion of the sensor value" in flat
 
 
 # ----------------------------------------------------------------------------- everyday use

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ismpc_gen import certify, design, implemented, simulate, verdict
+from ismpc_gen import certify, derived, design, implemented, simulate, verdict
 
 #: Four plants of different kinds: a hardening spring, a state-dependent input gain, a
 #: one-state tank, and Van der Pol. Measured: each designs in well under a minute.
@@ -33,11 +33,12 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
 
     syn = synthesize(compute_bounds(build_palm(load_spec(name))))
     assert syn.bounds.mode == "certified" and syn.theorem2.form == "paper"
-    d = design.from_synthesis(syn)
-    checks = certify.check_tree(d.data)
+    d = design.proved(design.from_synthesis(syn))        # what `ismpc-gen design` stores
+    checks = derived.check_record(d.data)
     proof = certify.prove(d.data)
-    v = verdict.decide(d.data, checks, proof)
+    v = verdict.decide(d.data, checks, proof)             # what `ismpc-gen certify` says
     assert v.value == verdict.PLANT, v.reason
+    assert d.data["certificate"]["verdict"]["value"] == v.value   # design never claims more
     assert d.data["certificate"]["theorem2"]["form"] == "paper"
     S = np.asarray(d.data["gains"]["S"])
     assert np.any(np.abs(S[:, :len(d.states)]) > 0), "S_x != 0: switching action exists"
@@ -45,7 +46,7 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
     n = len(d.states)
     for k in range(n):                     # along each state axis, on the set's edge
         x0 = np.zeros(n)
-        x0[k] = 0.95 * inv.max_abs[k]
+        x0[k] = 0.95 * d.invariant_set.axis_intercepts[k]    # on the axis, inside the set
         run = simulate.simulate(d, x0, t_end=10.0)
         assert run.left_region is None, (name, k, run.left_region)
         xbar = np.concatenate([run.final_state, run.final_input])
@@ -58,7 +59,7 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
         dt = float(d.data["gains"]["sample_time"])
         for k in range(n):
             x0 = np.zeros(n)
-            x0[k] = 0.95 * imp["sampled"]["axis_half_widths"][k]
+            x0[k] = 0.95 * imp["sampled"]["axis_intercepts"][k]
             run = simulate.simulate(d, x0, t_end=2.0, mode="sampled", sample_time=dt)
             assert run.left_region is None, (name, k, run.left_region)
             xb = np.hstack([run.x, run.u])

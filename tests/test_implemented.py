@@ -17,6 +17,27 @@ from ismpc_gen import simulate as sim
 ROOT = Path(__file__).resolve().parent.parent
 CHUA = ROOT / "generated" / "chua"
 
+#: Re-derived numbers against the committed ones: the same on the pinned numerics
+#: (ismpc_gen.numerics), within 6e-14 relative on other BLAS kernels (measured, AVX-512 without
+#: the pin); a wrong derivation is off by far more.
+RTOL = 1e-9
+
+
+def assert_same_record(got, want, path="record"):
+    """Same structure, strings, bools and ints exactly; floats to :data:`RTOL`."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), path
+        for k in want:
+            assert_same_record(got[k], want[k], f"{path}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), path
+        for i, (g, w) in enumerate(zip(got, want)):
+            assert_same_record(g, w, f"{path}[{i}]")
+    elif isinstance(want, float) and not isinstance(got, bool) and isinstance(got, (int, float)):
+        assert got == pytest.approx(want, rel=RTOL, abs=0.0), path
+    else:
+        assert type(got) is type(want) and got == want, path
+
 
 @pytest.fixture(scope="module")
 def chua() -> dict:
@@ -26,7 +47,7 @@ def chua() -> dict:
 def test_record_is_rederived(chua):
     stored = chua["certificate"]["implemented"]
     again = implemented.certificate(chua)
-    assert json.loads(json.dumps(again)) == stored
+    assert_same_record(json.loads(json.dumps(again)), stored, "implemented")
     assert all(c.ok for c in implemented.checks(chua))
     # the continuous-time limit is certified; the Euler limit is s_max = delta a_max / gamma
     k = implemented.loop_data(chua)
@@ -236,8 +257,9 @@ def test_sampled_decay_tends_to_at_least_the_continuous_one(chua):
         assert tiny >= r.mu * (1.0 - 1e-4)
     dt = float(chua["gains"]["sample_time"])
     assert min(chua["certificate"]["implemented"]["constants"]["sampled_decay"]) > 0.0
-    assert chua["certificate"]["implemented"]["constants"]["sampled_decay"] == [
-        implemented.discrete_decay(sd, m, implemented._step(sd, m, dt), dt) for m in sd.models]
+    assert_same_record(
+        [implemented.discrete_decay(sd, m, implemented._step(sd, m, dt), dt) for m in sd.models],
+        chua["certificate"]["implemented"]["constants"]["sampled_decay"], "sampled_decay")
 
 
 @pytest.mark.parametrize("name", ["chua", "pendulum"])
@@ -263,3 +285,202 @@ def test_error_lipschitz_bounds_the_jacobian(name):
             assert np.linalg.norm(J[:, n:] - m.B) <= leu + 1e-300
             hits += 1
     assert hits > 200
+
+
+def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
+    """Step 2 checked on the true plant: from x_bar_k in the certified set {V <= c} and any
+    ||s_k|| <= s_bar, one sample of the generated Python step (double precision, so the
+    double-precision rounding bounds of step 2' apply) and the plant under zero-order hold
+    (integrated to 1e-13). With dt w_k = s_k+1 - s_k + dt (gamma + a_k) sgn_delta(s_k):
+
+    - ||S_x e_i(xbar_k)|| <= a_k (what the switching gain dominates);
+    - each piece of w_k - S_x e_i(xbar_k) by its bound: the exact linear map L xbar + l, the
+      PALM error through (Gamma/dt - I), the switching term through the held input;
+    - the rest (the PALM error's change within the sample and the rounding) by its bound;
+    - ||w_k - S_x e_i(xbar_k)|| <= d (the sampling error the recursion uses) and
+      ||s_k+1|| <= s_bar.
+
+    Returns, per check, the largest ratio of the quantity to its bound."""
+    from scipy.integrate import solve_ivp
+    from scipy.linalg import expm
+
+    root = ROOT / "generated" / name
+    d = design_mod.load(root / "design.json")
+    ctrl = sim.load_generated_controller(root / "python" / f"{d.name}_ismpc.py")([0.0] * d.n)
+    rp = prove.palm_from_record(data)
+    f = sp.lambdify(rp.symbols, list(rp.f), "math")
+    k = implemented.loop_data(data, precision="double")
+    dt = float(data["gains"]["sample_time"])
+    b = implemented.sampled_bounds(k, dt)
+    assert not isinstance(b, str), b
+    sb = b.s
+    n, N = rp.n, rp.N
+    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
+    S = np.asarray(data["gains"]["S"], float)
+    Sx = S[:, :n]
+    gains = data["gains"]
+    E = k.sampled.E
+    off = [j for j in range(n) if not E[j].any()]            # rows whose PALM error is 0
+    reach = np.array(implemented._half_widths(P, k.c))
+    steps = [implemented.s_step(k, i, dt, sb.sigma, sb.eu) for i in range(len(data["slabs"]))]
+    rng = np.random.default_rng(seed)
+    worst = dict.fromkeys(("gain", "lin", "err", "sw", "rest", "d", "s"), 0.0)
+    done = 0
+    while done < starts:
+        xb = rng.uniform(-reach, reach)
+        v2 = float(xb @ P @ xb)
+        if v2 > k.c:
+            continue
+        dirn = rng.normal(size=N - n)
+        s_k = dirn / np.linalg.norm(dirn) * sb.s_bar * rng.uniform(0.0, 1.0) ** 0.5
+        ctrl.init(list(xb[:n]), list(xb[n:]))
+        ctrl.integral = list(-s_k)                       # s = S (xbar - xbar0) - I = s_k
+        u_new = np.array(ctrl.step(list(xb[:n]), dt))
+        i = ctrl.region
+        sl = data["slabs"][i]
+        sol = solve_ivp(lambda t, x, u=u_new: f(*x, *u), (0.0, dt), xb[:n], method="DOP853",
+                        rtol=1e-13, atol=1e-14)
+        s1 = np.array(ctrl.surface(list(sol.y[:, -1])))
+        a_k = float(gains["alpha"][i]) + float(gains["upsilon_coeff"][i]) * np.linalg.norm(xb)
+        sgn = s_k / (np.linalg.norm(s_k) + k.delta)
+        w = (s1 - s_k + dt * (k.gamma + a_k) * sgn) / dt
+        A = np.asarray(sl["A"], float).reshape(n, n)
+        B = np.asarray(sl["B"], float).reshape(n, N - n)
+        C = np.asarray(sl["C"], float).reshape(n)
+        e = np.asarray(f(*xb), float) - A @ xb[:n] - B @ xb[n:] - C
+        assert np.allclose(e[off], 0.0, rtol=0.0, atol=1e-12 * (1 + np.abs(xb).max()))
+        st = steps[i]
+        v = v2 ** 0.5
+        lin = st.L @ xb + st.l
+        err = st.Em @ (E.T @ e)
+        sw = -st.Q @ ((k.gamma + a_k) * sgn)
+        # the map is exact: on slab i's PALM with its error frozen at e_i(xbar_k) (solved in
+        # closed form), w_k - S_x e = L xbar + l + Em E^T e - Q (gamma + a_k) sgn up to the
+        # rounding of the double step (step 2') and of this check; every term of the map counts
+        Mz = np.zeros((2 * n, 2 * n))
+        Mz[:n, :n], Mz[:n, n:] = A, np.eye(n)
+        Xz = expm(Mz * dt)
+        x_palm = Xz[:n, :n] @ xb[:n] + Xz[:n, n:] @ (B @ u_new + C + e)
+        w_palm = (np.array(ctrl.surface(list(x_palm))) - s_k + dt * (k.gamma + a_k) * sgn) / dt
+        terms = [Sx @ e, lin, err, sw]
+        scale = sum(np.linalg.norm(t) for t in terms)
+        gap = np.linalg.norm(w_palm - sum(terms))
+        room = np.linalg.norm(st.QB, 2) * sb.eu / dt + sb.rounding + 1e-12 * scale
+        assert gap <= room, (i, xb, gap, room, scale)
+        rest = w - Sx @ e - lin - err - sw
+        tol = 1e-9
+        got = {"gain": (np.linalg.norm(Sx @ e), a_k),
+               "lin": (np.linalg.norm(lin), st.lin1 * v + st.lin0),
+               "err": (np.linalg.norm(err), st.err1 * v + st.err0),
+               "sw": (np.linalg.norm(sw), st.sw),
+               "rest": (np.linalg.norm(rest), st.rem1 * v + st.rem0
+                        + np.linalg.norm(st.QB, 2) * sb.eu / dt + sb.rounding),
+               "d": (np.linalg.norm(w - Sx @ e), sb.d),
+               "s": (np.linalg.norm(s1), sb.s_bar)}
+        for key, (q, bound) in got.items():
+            assert q <= bound * (1.0 + tol) + 1e-300, (key, i, xb, s_k, q, bound)
+            worst[key] = max(worst[key], q / bound if bound > 0 else 0.0)
+        assert np.linalg.norm(w - Sx @ e) <= st.bound(v) + sb.rounding
+        done += 1
+    return worst
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_one_sample_of_s_obeys_its_exact_map(name):
+    data = json.loads((ROOT / "generated" / name / "design.json").read_text())
+    worst = _s_one_sample(data, name, starts=150, seed=11)
+    # the bounds are not vacuous: the linear map and the switching term reach most of theirs
+    assert worst["lin"] > 0.5 and worst["sw"] > 0.5, worst
+
+
+def _step_f32(c, xbar, xbar0, integral, dt):
+    """The generated step's arithmetic (templates/c/ismpc.c.j2, left to right) in single
+    precision, with the constants rounded to single as the renderer prints them."""
+    f = np.float32
+    N, m = c.N, c.m
+    i = int(np.searchsorted(np.asarray(c.breakpoints[1:-1], np.float32),
+                            f(sum((f(t) * x for t, x in zip(c.theta, xbar)), f(0))),
+                            side="right"))
+    s = []
+    for r in range(m):
+        acc = f(0)
+        for k in range(N):
+            acc = f(acc + f(f(c.S[r][k]) * f(xbar[k] - xbar0[k])))
+        s.append(f(acc - integral[r]))
+
+    def norm2(v):
+        acc = f(0)
+        for x in v:
+            acc = f(acc + f(x * x))
+        return f(np.sqrt(acc))
+
+    gain = f(f(f(f(c.gamma + c.alpha[i]) + f(f(c.upsilon_coeff[i]) * norm2(xbar)))
+               / f(norm2(s) + f(c.delta))))
+    unew, inew = [], []
+    for r in range(m):
+        kx = mx = sw = f(0)
+        for k in range(N):
+            kx = f(kx + f(f(c.K[i][r][k]) * xbar[k]))
+            mx = f(mx + f(f(c.M[i][r][k]) * xbar[k]))
+        for k in range(m):
+            sw = f(sw + f(f(c.Su_inv[r][k]) * s[k]))
+        inew.append(f(integral[r] + f(f(dt) * f(mx + f(c.c[i][r])))))
+        unew.append(f(xbar[c.n + r] + f(f(dt) * f(f(kx + f(c.D[i][r])) - f(gain * sw)))))
+    return i, np.array(s, float), np.array(unew, float), np.array(inew, float)
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_rounding_bounds_hold_for_the_single_precision_step(name):
+    """Step 2': the single-precision step (emulated in numpy.float32) at random states of the
+    certified set (xbar, xbar0 in {V <= c}, ||s|| <= s_bar) differs from the exact step by at
+    most the certificate's ds (the computed s), eu (the applied input) and eI (the integral)."""
+    from ismpc_gen import reference
+
+    root = ROOT / "generated" / name
+    data = json.loads((root / "design.json").read_text())
+    c = reference.constants(design_mod.load(root / "design.json"))
+    k = implemented.loop_data(data, precision="single")
+    dt = float(data["gains"]["sample_time"])
+    b = implemented.sampled_bounds(k, dt)
+    assert not isinstance(b, str), b
+    sb = b.s
+    n, N = c.n, c.N
+    P = k.P
+    S = np.asarray(data["gains"]["S"], float)
+    Su_inv = np.linalg.inv(S[:, n:])
+    reach = np.array(implemented._half_widths(P, k.c))
+    rng = np.random.default_rng(5)
+    worst = np.zeros(3)
+
+    def in_set():
+        while True:
+            xb = rng.uniform(-reach, reach).astype(np.float32).astype(float)
+            if xb @ P @ xb <= k.c:
+                return xb
+
+    for _ in range(300):
+        xb, xb0 = in_set(), in_set()
+        dirn = rng.normal(size=N - n)
+        s_goal = dirn / np.linalg.norm(dirn) * 0.99 * sb.s_bar * rng.uniform() ** 0.5
+        integral = (S @ (xb - xb0) - s_goal).astype(np.float32).astype(float)
+        i, s_hat, u_hat, i_hat = _step_f32(c, [np.float32(v) for v in xb],
+                                           [np.float32(v) for v in xb0],
+                                           [np.float32(v) for v in integral], dt)
+        sl = data["slabs"][i]
+        A = np.asarray(sl["A"], float).reshape(n, n)
+        B = np.asarray(sl["B"], float).reshape(n, N - n)
+        K = np.asarray(data["gains"]["K"][i], float).reshape(N - n, N)
+        D = np.asarray(data["gains"]["D"][i], float)
+        C = np.asarray(sl["C"], float).reshape(n)
+        s = S @ (xb - xb0) - integral                        # the exact s of the stored state
+        a = float(data["gains"]["alpha"][i]) + float(data["gains"]["upsilon_coeff"][i]) \
+            * np.linalg.norm(xb)
+        udot = K @ xb + D - (k.gamma + a) * Su_inv @ s / (np.linalg.norm(s) + k.delta)
+        u_ex = xb[n:] + dt * udot
+        i_ex = integral + dt * (S @ np.concatenate([A @ xb[:n] + B @ xb[n:] + C, K @ xb + D]))
+        got = np.array([np.linalg.norm(s_hat - s), np.linalg.norm(u_hat - u_ex),
+                        np.linalg.norm(i_hat - i_ex)])
+        bound = np.array([sb.ds, sb.eu, sb.eI])
+        assert np.all(got <= bound), (name, xb, got, bound)
+        worst = np.maximum(worst, got / bound)
+    assert np.all(worst > 1e-3), worst         # the bounds are not absurdly loose

@@ -228,8 +228,12 @@ def test_certified_margin_is_the_quadratic_form_over_level():
     want = float(xb @ inv.P @ xb) / inv.level
     assert ctl.certified_margin([0.1, 0.0, 0.2]) == pytest.approx(want, rel=1e-13)
     assert ctl.certified_margin([0.0, 0.0, 0.0]) < 1.0
-    # the half-width along x1 is inside the set's projection: beyond it the margin exceeds 1
-    far = [2.0 * inv.max_abs[0], 0.0, 0.0]
+    # the axis intercept along x1 is on the set's boundary: beyond it the margin exceeds 1
+    c = reference.constants(d)
+    on_axis = Controller(d, [0.0, 0.0, 0.0])             # u = 0: xbar on the x1 axis
+    assert on_axis.certified_margin([c.axis_intercepts[0], 0.0, 0.0]) == pytest.approx(
+        1.0, rel=1e-9)
+    far = [2.0 * c.axis_intercepts[0], 0.0, 0.0]
     assert ctl.certified_margin(far) > 1.0
     for bad in ([math.nan, 0.0, 0.0], [math.inf, 0.0, 0.0], [1e200, -1e200, 1e200]):
         m = ctl.certified_margin(bad)

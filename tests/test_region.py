@@ -107,7 +107,13 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     np.testing.assert_allclose(d.data["region"]["upper"], s * np.asarray(sp.upper))
     # the certified set lies in the scaled box, and every LMI re-checks there
     n = len(sp.states)
-    assert np.all(np.asarray(syn.invariant_set.max_abs[:n]) <= s * np.asarray(sp.upper[:n]))
+    ext = np.asarray(region.set_extent(syn.invariant_set))
+    assert np.all(ext[:n] <= s * np.asarray(sp.upper[:n]) * (1 + 1e-9))
+    inv = syn.invariant_set                   # the extent bounds the set; the intercept is in it
+    assert np.all(ext >= np.sqrt(inv.level / np.diag(inv.P)) * (1 - 1e-12))
+    kept = [r for r in rows if r.scale == s and r.result == "designed"]
+    assert kept and kept[-1].extent == tuple(ext)
+    assert [p["extent"] for p in rec["probes"] if p["scale"] == s][-1] == list(ext)
     v = verdict.decide(d.data, certify.check_tree(d.data), certify.prove(d.data))
     assert v.value == verdict.PLANT and f"scaled by {s:g}" in v.reason
     assert "not on the spec's own box" in d.data["certificate"]["verdict"]["reason"]

@@ -586,6 +586,48 @@ def test_template_dir_is_found():
     assert (render.TEMPLATE_DIR / "python" / "ismpc.py.j2").is_file()
 
 
+def _header_macros(h: str, family: str) -> dict[str, float]:
+    return {m.group(1): float(m.group(2)) for m in
+            re.finditer(rf"#define CHUA_ISMPC_{family}_(\w+) (\S+)", h)}
+
+
+def test_header_extent_bounds_the_certified_set_and_is_attained():
+    """EXTENT_k bounds |xbar_k| on {V <= level} and is approached by samples of the set;
+    AXIS_INTERCEPT_k (in the set) is not a bound: chua's set reaches past it."""
+    from ismpc_gen import design as design_mod
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua"
+                        / "design.json")
+    h = render.render(d)["c/chua_ismpc.h"].decode()
+    names = ["X1", "X2", "X3", "U"]
+    ext = _header_macros(h, "EXTENT")
+    cut = _header_macros(h, "AXIS_INTERCEPT")
+    assert list(ext) == list(cut) == names
+    P, level = np.asarray(d.invariant_set.P), d.invariant_set.level
+    L = np.linalg.cholesky(P)                       # V(xbar) = ||L^T xbar||^2
+    rng = np.random.default_rng(7)
+    w = rng.standard_normal((20000, 4))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w *= rng.uniform(0.0, 1.0, (w.shape[0], 1)) ** 0.25
+    pts = np.linalg.solve(L.T, np.sqrt(level) * w.T).T      # uniform in {V <= level}
+    assert np.all(np.einsum("ki,ij,kj->k", pts, P, pts) <= level * (1 + 1e-12))
+    reach = np.max(np.abs(pts), axis=0)
+    Pinv = np.linalg.inv(P)
+    for k, name in enumerate(names):
+        assert reach[k] <= ext[name] * (1 + 1e-12)
+        assert reach[k] >= 0.9 * ext[name]                  # approached by samples
+        # attained: the state of the set where xbar_k is largest
+        top = np.sqrt(level / Pinv[k, k]) * Pinv[:, k]
+        assert top @ P @ top == pytest.approx(level, rel=1e-12)
+        assert top[k] == pytest.approx(ext[name], rel=1e-12)
+        e_k = np.zeros(4)
+        e_k[k] = cut[name]
+        assert e_k @ P @ e_k == pytest.approx(level, rel=1e-12)   # on the boundary
+        assert cut[name] <= ext[name] * (1 + 1e-12)
+    # chua's set is not axis-aligned: for x1 the intercept understates the reach
+    assert reach[0] > cut["X1"] * 1.01
+
+
 def test_generated_python_certified_set_constants(tmp_path, pendulum_design):
     from ismpc_gen import design as design_mod
 
@@ -595,15 +637,26 @@ def test_generated_python_certified_set_constants(tmp_path, pendulum_design):
     mod = load_python(write(files, tmp_path / "chua"), "chua")
     inv = d.invariant_set
     assert mod.HAS_CERTIFIED_SET and mod.CERTIFIED_LEVEL == inv.level
-    assert list(mod.HALF_WIDTH.values()) == list(inv.max_abs)
+    P, level = np.asarray(inv.P), inv.level
+    intercepts = np.sqrt(level / np.diag(P))
+    extent = np.sqrt(level * np.diag(np.linalg.inv(P)))
+    assert list(mod.AXIS_INTERCEPT) == list(mod.EXTENT) == ["x1", "x2", "x3", "u"]
+    np.testing.assert_allclose(list(mod.AXIS_INTERCEPT.values()), intercepts, rtol=1e-12)
+    np.testing.assert_allclose(list(mod.EXTENT.values()), extent, rtol=1e-12)
+    assert not hasattr(mod, "HALF_WIDTH")
     ref = reference.Controller(d, [0.3, 0.1, -0.2])
     ctl = mod.Controller([0.3, 0.1, -0.2])
     for x in ([0.3, 0.1, -0.2], [4.0, 1.0, 4.0], [math.nan, 0.0, 0.0]):
         assert ctl.certified_margin(x) == ref.certified_margin(x)
     h = files["c/chua_ismpc.h"].decode()
     assert f"#define CHUA_ISMPC_CERTIFIED_LEVEL {render.double_literal(inv.level)}" in h
-    for name, w in zip(("X1", "X2", "X3", "U"), inv.max_abs):
-        assert f"#define CHUA_ISMPC_HALF_WIDTH_{name} {render.double_literal(w)}" in h
+    c = reference.constants(d)
+    np.testing.assert_allclose(c.axis_intercepts, intercepts, rtol=1e-12)
+    np.testing.assert_allclose(c.extent, extent, rtol=1e-12)
+    for name, a, e in zip(("X1", "X2", "X3", "U"), c.axis_intercepts, c.extent):
+        assert f"#define CHUA_ISMPC_AXIS_INTERCEPT_{name} {render.double_literal(a)}" in h
+        assert f"#define CHUA_ISMPC_EXTENT_{name} {render.double_literal(e)}" in h
+    assert "HALF_WIDTH" not in h and "half-width" not in h
     assert "#define CHUA_ISMPC_HAS_CERTIFIED_SET 1" in h and "int outside;" in h
     nos = render.render(pendulum_design)
     assert "#define PENDULUM_ISMPC_HAS_CERTIFIED_SET 0" in nos["c/pendulum_ismpc.h"].decode()

@@ -100,3 +100,77 @@ def test_report_default_runs_include_the_paper_starts(tmp_path):
     assert runs[0][1]["x1"] == certified_x1(d)[0]
     assert report.default_runs(design_mod.from_dict({**d.data, "certificate": None})) == [
         r for r in runs if r[0] != "certified-x1"]
+
+
+def _tiny_numbers(lines) -> list[str]:
+    """Numbers of magnitude in (0, RESIDUAL_FLOOR) printed in the markdown tables of ``lines``."""
+    out = []
+    for line in lines:
+        if not line.startswith("|"):
+            continue
+        for tok in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", line):
+            v = abs(float(tok))
+            if 0.0 < v < report.RESIDUAL_FLOOR:
+                out.append(tok)
+    return out
+
+
+def test_certificate_table_prints_no_residual_below_the_floor():
+    """A re-check residual at the rounding floor (one ulp of every gain: lemma1.gain's
+    relative gap ~1e-16, what another BLAS gives) and a stored eigenvalue of 4.7e-16 print
+    as 0, and the floor is said once."""
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua")
+    data = copy.deepcopy(d.data)
+    data["gains"]["K"] = np.nextafter(np.asarray(data["gains"]["K"], float), np.inf).tolist()
+    data["certificate"]["lemma1"]["max_eig"] = [
+        {"label": "lemma1.slab", "slab": 0, "value": 4.7e-16}]
+    noisy = design_mod.from_dict(data)
+    from ismpc_gen import certify
+
+    gaps = [c.max_eig for c in certify.check_tree(noisy.data) if c.label == "lemma1.gain"]
+    assert gaps and max(gaps) > 0.0 and max(gaps) < report.RESIDUAL_FLOOR   # the noise is there
+    lines = report._certificate_section(noisy)
+    assert _tiny_numbers(lines) == []
+    assert sum(f"below {report.RESIDUAL_FLOOR:g}" in line for line in lines) == 1
+    assert any(line.startswith("| lemma1 | lemma1.slab | 0 | 0 |") for line in lines)
+    assert any(line.startswith("| re-check | lemma1.gain | 0 | - | 0 | ok |") for line in lines)
+    # above the floor a value is printed as it is
+    assert report.fresidual(2e-12) == "2e-12" and report.fresidual(-4.868e-10) == "-4.868e-10"
+    assert report.fresidual(4.7e-16) == report.fresidual(0.0) == "0"
+
+
+def test_certified_set_section_states_bound_and_intercept():
+    """report.md: the extent (a bound over the set) and the axis intercept (others 0), equal
+    to sqrt(level (P^-1)_kk) and sqrt(level / P_kk)."""
+    d = pendulum()
+    lc = report.largest_certified(d)
+    P, level = np.asarray(d.invariant_set.P), d.invariant_set.level
+    np.testing.assert_allclose(lc["alone"], np.sqrt(level / np.diag(P)), rtol=1e-12)
+    np.testing.assert_allclose(lc["any"], np.sqrt(level * np.diag(np.linalg.inv(P))), rtol=1e-12)
+    text = "\n".join(report._certificate_section(d))
+    assert "extent of the set (others free)" in text and "half-width" not in text
+
+
+def test_implemented_summary_says_the_ultimate_set_is_of_W():
+    """The ultimate level is proved for W = V(xbar - R2 S_u^-1 s); V(xbar) gets rho added."""
+    from pathlib import Path
+
+    from ismpc_gen import implemented
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "chua")
+    samp = d.data["certificate"]["implemented"]["sampled"]
+    text = "\n".join(implemented.summary(d.data))
+    assert "enter V <=" not in text
+    assert "proved for W = V(xbar - R2 S_u^-1 s), not V(xbar)" in text
+    assert f"W <= {samp['ultimate_level']:.3g}" in text
+    v_ult = (math.sqrt(samp["ultimate_level"]) + samp["rho"]) ** 2
+    assert f"V(xbar) <= (sqrt({samp['ultimate_level']:.3g}) + rho)^2 = {v_ult:.3g}" in text
+    assert f"|x1| <= {samp['ultimate_extent'][0]:.4g}" in text
+    P = np.asarray(d.data["certificate"]["theorem2"]["P"], float)      # the extents of V(xbar)
+    np.testing.assert_allclose(samp["ultimate_extent"],
+                               np.sqrt(v_ult * np.diag(np.linalg.inv(P))), rtol=1e-9)
+    # the start set: its extent is a bound, the axis intercepts are named as such
+    assert f"|x1| <= {samp['extent'][0]:.4g}" in text
+    assert f"meets each axis (others 0) at x1 {samp['axis_intercepts'][0]:.4g}" in text

@@ -99,7 +99,8 @@ def build(name, states, inputs, params, dyn, lower, upper, bps, ops, *, r=1e-6,
                         "theorem2": {"P": P, "eta0": 1.0, "eta": [None] * L,
                                      "eps": [[0.0, 0.0]] * L, "max_eig": []},
                         "invariant_set": {"P": P, "level": level,
-                                          "max_abs": np.sqrt(level * np.diag(np.linalg.inv(P))),
+                                          "axis_intercepts": np.sqrt(level / np.diag(P)),
+                                          "extent": np.sqrt(level * np.diag(np.linalg.inv(P))),
                                           "max_eig": []}},
         "provenance": {"tool": "ismpc-gen", "solver": "fixture", "sdp_count": 0,
                        "attempts": [], "options": {}},
@@ -358,6 +359,7 @@ def test_summary_json_matches_the_events_and_is_deterministic(tmp_path):
         assert paths[key].read_bytes() == again[key].read_bytes(), key
     text = paths["summary"].read_text()
     tree = json.loads(text)
+    rnd = 0.5 * 10.0 ** (1 - sim.COMPUTED_DIGITS)     # computed numbers are rounded to these
     assert list(tree) == sorted(tree)
     for key in ("left_region", "sliding_time", "converged_time", "max_abs_u", "max_abs_s",
                 "final_state", "mode"):
@@ -366,14 +368,15 @@ def test_summary_json_matches_the_events_and_is_deterministic(tmp_path):
         assert tree["left_region"] is None
     else:
         assert tree["left_region"]["bound"] == r.left_region["bound"]
-        assert tree["left_region"]["time"] == pytest.approx(r.left_region["time"], rel=1e-8)
+        assert tree["left_region"]["time"] == pytest.approx(r.left_region["time"], rel=rnd)
     for key in ("sliding_time", "converged_time"):
         v = getattr(r, key)
         assert (tree[key] is None) == (v is None)
         if v is not None:
-            assert tree[key] == pytest.approx(v, rel=1e-8)
-    assert tree["max_abs_u"] == pytest.approx(np.max(np.abs(r.u)), rel=1e-8)
-    assert tree["final_state"] == pytest.approx(list(r.x[-1]), rel=1e-8)
+            assert tree[key] == pytest.approx(v, rel=rnd)
+    assert tree["max_abs_u"] == pytest.approx(np.max(np.abs(r.u)), rel=rnd)
+    assert tree["final_state"] == pytest.approx(
+        list(r.x[-1]), rel=rnd, abs=sim.NOISE_FLOOR * r.tolerances["x"])
     assert tree["region_switches"] == len(r.switches)
     assert tree["mode"] == "continuous"
     for key in ("states", "input", "surface", "phase"):

@@ -138,6 +138,10 @@ def test_invariant_set_lies_inside_the_box():
         e[k] = r
         assert e @ P @ e == pytest.approx(level, rel=1e-9)
     assert inv.max_abs[0] > 0.1                      # a useful set of initial angles
+    # the design record's view: max_abs are the axis intercepts, extent the true bound
+    rec = design.from_synthesis(syn).invariant_set
+    np.testing.assert_allclose(rec.axis_intercepts, inv.max_abs, rtol=1e-12)
+    np.testing.assert_allclose(rec.extent, ext, rtol=1e-12)
 
 
 def test_two_runs_give_identical_design_json():

@@ -5,7 +5,10 @@ goes through bounds and the design search exactly as ``ismpc-gen design NAME`` r
 record per plant:
 
 ``{name, designed, box_scale, form, eps_method, bounds_s, design_s, attempts, slabs,
-certified_half_widths, eps_margin, implemented, reason}``
+certified_extent, eps_margin, implemented, reason}``
+
+``certified_extent`` is, per variable, the certified set's extent (the other variables free):
+``sqrt(level (P^-1)_kk)``, a bound on ``|xbar_k|`` over the set, attained.
 
 ``implemented`` is, for a designed plant, the implemented-loop certificate at the spec's sample
 time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, level}``.
@@ -14,7 +17,7 @@ time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, lev
 eps **on the spec's own box**; ``reason`` says why not otherwise. ``box_scale`` is the scale of
 the box the design is on: 1 for the spec's box, s < 1 when the region fallback
 (:func:`ismpc_gen.region.fallback`) designed on the box scaled by s after the spec's box had no
-design (such a plant counts as not designed; its half-widths, margin and implemented loop are
+design (such a plant counts as not designed; its extent, margin and implemented loop are
 those of the scaled design), None when there is no design.
 ``ismpc-gen bench --only corpus --json`` prints the list; the table rows go to bench.md.
 """
@@ -31,13 +34,13 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     """Bounds + design search for one built-in plant with its spec's (default) options."""
     from ..bounds import compute_bounds
     from ..model import build_palm
-    from ..region import synthesize_with_fallback
+    from ..region import set_extent, synthesize_with_fallback
     from ..spec import load_spec
 
     rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
                  "eps_method": None, "bounds_s": None, "design_s": None, "attempts": 0,
                  "slabs": None, "young_weight": None,
-                 "certified_half_widths": None, "eps_margin": None, "implemented": None,
+                 "certified_extent": None, "eps_margin": None, "implemented": None,
                  "reason": ""}
     spec = load_spec(name)
     t0 = time.perf_counter()
@@ -66,13 +69,13 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     rec["eps_margin"] = syn.eps_scale
     if syn.invariant_set is not None:
         names = syn.bounds.palm.spec.variables
-        rec["certified_half_widths"] = {v: float(f"{a:.4g}") for v, a in
-                                        zip(names, syn.invariant_set.max_abs)}
+        rec["certified_extent"] = {v: float(f"{a:.4g}") for v, a in
+                                   zip(names, set_extent(syn.invariant_set))}
     scale = 1.0 if syn.region_scale is None else float(syn.region_scale)
     rec["box_scale"] = scale
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok and scale == 1.0
-    rec["implemented"] = _implemented(syn)
+    rec["implemented"] = _implemented(syn, rec)
     if not ok:
         rec["reason"] = f"designed, but form {syn.theorem2.form!r}, eps {syn.bounds.mode}"
     elif scale < 1.0:
@@ -82,16 +85,24 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     return rec
 
 
-def _implemented(syn) -> dict | None:
-    """The implemented-loop certificate of a synthesis, as the design record would hold it."""
-    from ..design import from_synthesis
+def _implemented(syn, rec: dict) -> dict | None:
+    """The implemented-loop certificate of a synthesis, as the design record holds it; and in
+    ``rec`` the verdict ``design`` stores (``verdict``, after its interval proof) beside the one
+    ``certify`` gives the same record (``certify_verdict``): they must agree."""
+    from .. import certify, derived, verdict
+    from ..design import from_synthesis, proved
 
-    imp = (from_synthesis(syn).data.get("certificate") or {}).get("implemented")
+    d = proved(from_synthesis(syn))
+    rec["verdict"] = (d.data["certificate"].get("verdict") or {}).get("value")
+    rec["certify_verdict"] = verdict.decide(d.data, derived.check_record(d.data),
+                                            certify.prove(d.data)).value
+    imp = (d.data.get("certificate") or {}).get("implemented")
     if not imp:
         return None
     return {"holds": bool(imp.get("holds")), "sample_time": syn.bounds.palm.spec.design.sample_time,
             "max_sample_time": float(imp.get("max_sample_time") or 0.0),
-            "level": float((imp.get("sampled") or {}).get("level") or 0.0)}
+            "level": float((imp.get("sampled") or {}).get("level") or 0.0),
+            "rounding": imp.get("rounding")}
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:
@@ -133,14 +144,14 @@ def short_reason(reason: str) -> str:
 def table(records: list[dict]) -> str:
     """A Markdown table of the records (for bench.md and the README)."""
     lines = ["| plant | designed | slabs | bounds s | design s | attempts | eps margin k | "
-             "certified half-widths | implemented loop at the spec's dt | reason |",
+             "certified set's extent | implemented loop at the spec's dt | reason |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         imp = r.get("implemented")
         loop = "-" if not imp else (
             f"{'yes' if imp['holds'] else 'no'} (dt {imp['sample_time']:g} s, max "
             f"{imp['max_sample_time']:.3g} s)")
-        hw = ", ".join(f"{k} {v:.3g}" for k, v in (r["certified_half_widths"] or {}).items())
+        hw = ", ".join(f"|{k}| <= {v:.3g}" for k, v in (r.get("certified_extent") or {}).items())
         k = "-" if r["eps_margin"] is None else f"{r['eps_margin']:.3g}"
         reason = short_reason(r["reason"]).replace("||", "‖").replace("|", "/")
         scale = r.get("box_scale")

@@ -60,7 +60,9 @@ def run(quick: bool = False) -> list[dict]:
             rows.append({"benchmark": f"certified |x1(0)| {name}",
                          "value": round(out.invariant_set.max_abs[0], 4),
                          "unit": b.palm.spec.states[0],
-                         "note": "largest x1(0) whose Lyapunov sublevel set stays in X x U"})
+                         "note": "the certified set's x1-axis intercept sqrt(level / P_11): "
+                                 "the largest x1(0) certified with the other variables 0 (not "
+                                 "a bound on x1 over the set)"})
     ls = (3, 5, 9) if quick else (3, 5, 9, 17, 33)
     times = []
     for slabs in ls:

@@ -39,8 +39,8 @@ FLOAT_FORMATS = {"double": ("DBL", 53, 1024, "binary64", "uint64_t", 52, "0x7FF"
 #: verify`` runs ``cppcheck --addon=misra``). The counts are those of one rendering
 #: (:func:`misra_deviations`).
 MISRA_DEVIATIONS = {
-    "2.5": "the header's macros (IDX_*, HALF_WIDTH_*, SAMPLE_TIME, VERDICT...) are the "
-           "caller's interface, not used by the library itself",
+    "2.5": "the header's macros (IDX_*, AXIS_INTERCEPT_*, EXTENT_*, SAMPLE_TIME, VERDICT...) "
+           "are the caller's interface, not used by the library itself",
     "8.9": "the constant tables stay together at file scope, so a review diff of the gains "
            "reads in one place (block-scope statics compile the same)",
     "19.2": "the NaN/Inf test reads the IEEE bit pattern through a union: memcpy would break "
@@ -54,8 +54,9 @@ _SINGLE_USE_TABLES = 13
 def misra_deviations(common: dict) -> list[dict]:
     """The Advisory deviations of one rendering: rule, count, reason (see
     :data:`MISRA_DEVIATIONS`)."""
-    unused_macros = (2 * len(common["variables"]) if common["half_widths"]
-                     else len(common["variables"])) + 3   # + SAMPLE_TIME, VERDICT, HAS_SET
+    per_variable = 1 + bool(common["axis_intercepts"]) + bool(common["extent"])
+    # IDX_*, AXIS_INTERCEPT_*, EXTENT_* per variable + SAMPLE_TIME, VERDICT, HAS_CERTIFIED_SET
+    unused_macros = per_variable * len(common["variables"]) + 3
     tables = _SINGLE_USE_TABLES + (1 if common["certified_set"] else 0)
     counts = {"2.5": unused_macros, "8.9": tables, "19.2": 2}
     return [{"rule": r, "count": counts[r], "reason": why} for r, why in MISRA_DEVIATIONS.items()]
