@@ -782,9 +782,8 @@ def _slab_dicts(data: dict) -> tuple[int, list, list[dict]]:
 
 
 def _decay(data: dict) -> float:
-    l1 = lookup(data, "certificate.lemma1")
-    fallback = lookup_or(data, "provenance.options.decay_rate", 0.0)
-    return float(lookup_or(l1, "decay_rate", fallback))
+    """Lemma 1's stored decay rate (required: provenance is never read for it)."""
+    return float(lookup(data, "certificate.lemma1.decay_rate"))
 
 
 def lmi_groups(data: dict) -> dict[str, list[LmiCheck]]:

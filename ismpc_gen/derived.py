@@ -50,8 +50,8 @@ from .certify import LmiCheck
 from .design import lookup, lookup_or
 
 __all__ = ["DERIVED", "HISTORY", "PRIMARY", "check_record", "classify", "compare", "derive",
-           "fill", "leaves", "region_scale", "scaled_region", "spec_box", "spec_rows",
-           "verdict_record"]
+           "fill", "leaves", "overrides", "region_scale", "scaled_region", "spec_box",
+           "spec_rows", "verdict_record", "verdict_row"]
 
 RTOL = 1e-9
 RTOL_BISECTION = 1e-5
@@ -61,7 +61,7 @@ _I = r"\[\d+\]"
 #: Primary leaves (regular expressions over leaf paths such as ``slabs[3].A[1][0]``).
 PRIMARY = (
     r"schema",
-    r"system\.(name|spec)", rf"system\.(states|inputs){_I}",
+    r"system\.(name|spec)", rf"system\.(states|inputs){_I}", r"system\.spec_overrides(\..+)?",
     rf"system\.parameters{_I}\.(name|expr)", r"system\.dynamics\.\w+", r"system\.units\.\w+",
     rf"region\.(lower|upper){_I}",
     rf"partition\.(theta|breakpoints){_I}",
@@ -178,14 +178,33 @@ def spec_rows(tree: dict) -> list[LmiCheck]:
     except Exception as exc:  # noqa: BLE001 - any failure to parse is a refusal
         msg = getattr(exc, "message", None) or str(exc)
         return [_fail("record.spec", f"system.spec does not parse: {msg}")]
+    over = lookup_or(tree, "system.spec_overrides", {})
+    try:
+        if not isinstance(over, dict):
+            raise TypeError("system.spec_overrides is not an object")
+        sp = _with_overrides(text, over)
+    except Exception as exc:  # noqa: BLE001 - an override the spec refuses is a refusal
+        msg = getattr(exc, "message", None) or str(exc)
+        return [_fail("record.spec", f"system.spec_overrides do not apply to the spec: {msg}")]
+    opts = sp.design
     want = {"system.name": sp.name, "system.states": list(sp.states),
             "system.inputs": list(sp.inputs),
             "system.parameters": [{"name": k, "expr": e} for k, e in sp.parameter_exprs],
-            "system.dynamics": dict(zip(sp.states, sp.dynamics_text))}
-    bad = [k for k, v in want.items() if lookup_or(tree, k) != v]
+            "system.dynamics": dict(zip(sp.states, sp.dynamics_text)),
+            "system.units": dict(sp.units) if sp.units else None,
+            "gains.sample_time": float(opts.sample_time),
+            "bounds.mode": str(opts.bounds)}
+    for key in ("gamma", "delta"):
+        if key in opts.given:
+            want[f"gains.{key}"] = float(getattr(opts, key))
+    if opts.eps is not None:       # explicit eps: the record's are the spec's
+        want.update({f"bounds.{k}.value": float(v)
+                     for k, v in zip(("eps_f0", "eps_f", "eps_g"), opts.eps)})
+    bad = [k for k, v in want.items() if not _same(lookup_or(tree, k), v)]
     rows = [LmiCheck("record.spec", None, float(len(bad)), not bad, None,
-                     "the model is the spec text's" if not bad else
-                     f"{', '.join(bad)} differ from the spec text the record carries")]
+                     "the model, units, sample time and eps mode are the spec text's" if not bad
+                     else f"{', '.join(bad)} differ from the spec text the record carries "
+                     "(with its system.spec_overrides)")]
     s = region_scale(tree)
     ok = s is not None and s <= 1.0
     rows.append(LmiCheck("record.region", None, 0.0 if ok else 1.0, ok, None,
@@ -193,6 +212,41 @@ def spec_rows(tree: dict) -> list[LmiCheck]:
                          if ok else "region.lower/upper are not the spec's box scaled about the "
                          "origin by one factor s in (0, 1]"))
     return rows
+
+
+def _same(a, b) -> bool:
+    if isinstance(b, float) and isinstance(a, (int, float)) and not isinstance(a, bool):
+        return float(a) == b
+    return a == b
+
+
+@functools.lru_cache(maxsize=16)
+def _with_overrides_cached(text: str, over: str):
+    from .spec import with_options
+
+    return with_options(_parse(text), json.loads(over))
+
+
+def _with_overrides(text: str, over: dict):
+    """The spec the design was made from: the text with its ``[design]`` overrides (the API's
+    keyword options), validated as the spec's own keys are."""
+    return _with_overrides_cached(text, json.dumps(over, sort_keys=True))
+
+
+def overrides(spec) -> dict:
+    """The ``[design]`` keys of an effective spec that differ from its text's own (the API's
+    keyword options): ``system.spec_overrides`` of the record."""
+    from .spec import parse_spec
+
+    base = parse_spec(spec.source, origin=spec.origin).design
+    out = {}
+    for k in sorted(vars(spec.design)):
+        if k == "given":
+            continue
+        v, w = getattr(spec.design, k), getattr(base, k)
+        if v != w:
+            out[k] = list(v) if isinstance(v, tuple) else v
+    return out
 
 
 def _fail(label: str, detail: str) -> LmiCheck:
@@ -460,4 +514,19 @@ def check_record(data: dict) -> tuple[LmiCheck, ...]:
     (:func:`ismpc_gen.certify.check_tree`), the model and box against the spec text
     (:func:`spec_rows`) and every derived field (:func:`compare`). ``render``, ``check``,
     ``report``, ``simulate`` and ``verify`` refuse a record for which a row fails."""
-    return tuple(certify.check_tree(data)) + tuple(spec_rows(data)) + tuple(compare(data))
+    rows = tuple(certify.check_tree(data)) + tuple(spec_rows(data)) + tuple(compare(data))
+    return rows + (verdict_row(data, rows),)
+
+
+def verdict_row(data: dict, rows) -> LmiCheck:
+    """``record.verdict``: the stored verdict is one of the three values and claims no more
+    than these checks give (the interval proof aside: ``certify`` compares that too)."""
+    stored = lookup_or(data, "certificate.verdict.value")
+    if stored not in verdict_mod.VALUES:
+        return _fail("record.verdict", f"certificate.verdict.value {_show(stored)} is not one of "
+                     f"{', '.join(verdict_mod.VALUES)}")
+    again = verdict_mod.decide(data, rows).value
+    ok = verdict_mod.VALUES.index(stored) >= verdict_mod.VALUES.index(again)
+    return LmiCheck("record.verdict", None, 0.0 if ok else 1.0, ok, None,
+                    f"design.json claims {stored!r}" + ("" if ok else
+                                                       f", but the checks give {again!r}"))

@@ -377,7 +377,7 @@ def from_synthesis(syn) -> Design:
         "schema": SCHEMA,
         "system": {
             "name": spec.name, "states": list(spec.states), "inputs": list(spec.inputs),
-            "spec": spec.source,
+            "spec": spec.source, "spec_overrides": derived.overrides(spec),
             "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
             "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
             **({"units": dict(spec.units)} if spec.units else {}),
@@ -767,9 +767,18 @@ def load(path: str | Path) -> Design:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise DesignFileError(f"cannot read {p}: {exc.strerror}", field="design.json") from None
+    except UnicodeDecodeError:
+        raise DesignFileError(f"{p.name} is not UTF-8 text", field="design.json") from None
+
+    def _no_constant(name: str):      # NaN, Infinity: not JSON numbers, never a design's
+        raise ValueError(f"{name} is not a JSON number")
+
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
+        data = json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as exc:
+        if not isinstance(exc, json.JSONDecodeError):
+            raise DesignFileError(f"{p.name} is not a design record ({exc})",
+                                  field="design.json") from None
         raise DesignFileError(f"{p.name} is not valid JSON ({exc.msg} at line {exc.lineno})",
                               field="design.json",
                               hint="Consider regenerating it with `ismpc-gen design`") from None

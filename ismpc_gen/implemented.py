@@ -1176,5 +1176,7 @@ def rounding_text(imp: dict) -> str:
             if eu is not None and ei is not None else "")
     return (f"rounding of the {prec}-precision step (its operations in any order and its "
             f"printed constants; M_i, c_i, S_u^-1 as computed in double at render time) is "
-            f"covered as a bounded disturbance of u, of the integral term and of s{nums}; "
+            f"covered as a bounded disturbance of u, of the integral term and of s{nums}"
+            + (" (a double-precision build rounds less: it is covered too)"
+               if prec == "single" else "") + "; "
             f"{NOT_COVERED}")

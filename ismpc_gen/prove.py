@@ -26,7 +26,13 @@ On a sub-box ``B`` of the slab the claim is decided by, whichever succeeds:
   natural interval extension and the mean-value (centred) form ``e(c) + J_e(B)(B - c)``;
 - *origin slab* (``b = 0``, ``e_0(0) = 0`` checked exactly): the mean-value form
   ``e_0(xbar) = int_0^1 J_e(s xbar) ds xbar`` gives ``||e_0(xbar)|| <= sup_{xi in hull(B u {0})}
-  ||J(xi) - [A_0 B_0]||_F ||xbar||``; the box is decided if that sup is ``<= a``.
+  ||J(xi) - [A_0 B_0]||_F ||xbar||``; the box is decided if that sup is ``<= a``;
+- *level form* (``a, b >= 0``): ``g = ||e||^2 - (a ||xbar|| + b)^2 <= 0`` on ``B`` (no
+  division; P = ``||e||^2 - a^2 ||xbar||^2 - b^2`` expanded exactly when e is polynomial, its
+  natural extension intersected with its mean-value form, the gradient's with the exact
+  Hessian's), with the *monotonicity test*: where the gradient enclosure of g has one sign in
+  x_j on the whole of ``B``, sup g over ``B`` is its sup over the face x_j = hi_j (lo_j), and the
+  claim proved on the whole face (any of these forms, no slab pruning) holds on ``B``.
 
 Sub-boxes whose ``theta^T xbar`` enclosure misses the slab are pruned; the rest are bisected
 along the coordinate of the largest smear (``width x ||column of J_e||``), best box first, up to
@@ -78,6 +84,8 @@ DEFAULT_BUDGET = 20_000   # boxes per slab, first round
 DEFAULT_MAX_BOXES = 1_000_000   # boxes per slab, the adaptive budget's cap (``certify``)
 GROWTH = 4                # the budget's factor from one round to the next
 STALL = 0.99              # a round must cut the undecided count or the worst bound by 1 %
+LEVEL_FORM = True         # the level form and the monotonicity test (see _Prover._level)
+LEVEL_TERMS = 4000        # the level form's P is expanded when sum (terms of e_k)^2 is below
 
 
 # ============================================================================ exact constants
@@ -282,6 +290,7 @@ class BoundResult:
     + slack)(a ||xbar|| + b)`` on the slab); otherwise the relative bound of the worst box left.
     ``attained``: the largest ``||e|| / (a ||xbar|| + b)`` seen at a point of the slab (box
     centres; on failure also a sampled search), with its point.
+    ``level_boxes``: proved: the boxes decided by the level form (with the monotonicity test).
     Undecided by the budget (the adaptive budget's last round): ``undecided`` boxes were left,
     ``upper`` bounds the sup of that ratio on the slab (1 + the largest relative bound of the
     boxes left; inf when a box left has no finite one), ``rounds`` holds ``(boxes, undecided,
@@ -304,6 +313,7 @@ class BoundResult:
     rounds: tuple[tuple[int, int, float], ...] = ()
     stop: str = ""
     max_boxes: int = 0
+    level_boxes: int = 0
 
     @property
     def proved(self) -> bool:
@@ -352,6 +362,38 @@ def _residual(task: _SlabTask) -> tuple[list[sp.Expr], list[list[sp.Expr]]]:
     return e, je
 
 
+class _Forms:
+    """The enclosures of one box (see :meth:`_Prover._forms`)."""
+
+    __slots__ = ("lo", "hi", "X", "Xc", "D", "ec", "E", "JE", "lbx", "bound", "rel", "how")
+
+    def __init__(self, lo, hi, X, Xc, D, ec, E, JE, lbx, bound, rel, how):
+        self.lo, self.hi, self.X, self.Xc, self.D = lo, hi, X, Xc, D
+        self.ec, self.E, self.JE, self.lbx = ec, E, JE, lbx
+        self.bound, self.rel, self.how = bound, rel, how
+
+
+def _meet(x: arb, y: arb) -> arb:
+    """The intersection of two enclosures of one quantity (either one if they do not meet in
+    floating point, or when one is not finite)."""
+    if not y.is_finite():
+        return x
+    if not x.is_finite():
+        return y
+    try:
+        return x.intersection(y)
+    except ValueError:
+        return x
+
+
+def _level_rel(gub: float, rmax: float) -> float:
+    """The relative slack (<= 0, for the report) that ``g <= gub <= 0`` on a box gives:
+    ||e|| <= sqrt(1 + gub / rhs^2) rhs <= sqrt(1 + gub / rmax^2) rhs, rmax >= rhs on the box."""
+    if rmax <= 0:
+        return -1.0
+    return math.sqrt(max(0.0, 1.0 + gub / (rmax * rmax))) - 1.0
+
+
 class _Prover:
     def __init__(self, task: _SlabTask):
         self.t = task
@@ -374,6 +416,8 @@ class _Prover:
             vals = [ek.subs(dict(zip(task.symbols, z))) for ek in e]
             self.zero_ok = all(sp.simplify(v) == 0 for v in vals)
         self.best = (-math.inf, None)       # attained ratio at a box centre in the slab
+        self.oblique = np.count_nonzero(task.theta) > 1
+        self._level_tapes(e)
 
     # ------------------------------------------------------------------ geometry
     def initial_box(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -430,14 +474,12 @@ class _Prover:
         return bool(s >= self.sig[0]) and bool(s <= self.sig[1])
 
     # ------------------------------------------------------------------ one box
-    def evaluate(self, lo: np.ndarray, hi: np.ndarray):
-        """None if the box misses the slab; else (bound, rel, mv, split) with ``bound`` an
-        upper bound of sup (||e|| - a||xbar|| - b) on the box, ``rel`` relative to the bound's
-        right-hand side, ``mv`` whether the mean-value form decided it."""
+    def _forms(self, lo: np.ndarray, hi: np.ndarray) -> _Forms:
+        """The enclosures of e and J_e on the box and the bound of the direct form and (origin
+        slab) the mean-value form: the claim holds on the *whole* box if ``bound <= 0`` (no
+        slab pruning here)."""
         N = self.N
         X = [_ball(float(lo[k]), float(hi[k])) for k in range(N)]
-        if self._outside(X):
-            return None
         c = 0.5 * (lo + hi)
         Xc = [arb(float(v)) for v in c]
         vals = self.tape_ej(X)
@@ -467,7 +509,7 @@ class _Prover:
         bound = _hi(ub_e - self.A * lbx - self.B)
         rhs = float(self.t.a) * math.sqrt(sum(d * d for d in dist)) + float(self.t.b)
         rel = bound / rhs if rhs > 0 else (math.inf if bound > 0 else -math.inf)
-        mv = False
+        how = ""
         if bound > 0 and self.zero_ok:
             H = [_ball(min(float(lo[k]), 0.0), max(float(hi[k]), 0.0)) for k in range(N)]
             F = _norm_up(self.tape_j(H))
@@ -476,7 +518,27 @@ class _Prover:
             mv_bound = gap * ubx if gap > 0 else gap
             mv_rel = gap / self.t.a if self.t.a > 0 else (math.inf if gap > 0 else -math.inf)
             if mv_bound <= 0 or mv_bound < bound:
-                bound, rel, mv = mv_bound, mv_rel, True
+                bound, rel, how = mv_bound, mv_rel, "mv"
+        return _Forms(lo, hi, X, Xc, D, ec, E, JE, lbx, bound, rel, how)
+
+    def evaluate(self, lo: np.ndarray, hi: np.ndarray):
+        """None if the box misses the slab; else (bound, rel, how, split) with ``bound`` an
+        upper bound of sup (||e|| - a||xbar|| - b) on the box (or a number <= 0 when the
+        level form decided it), ``rel`` relative to the bound's right-hand side, ``how`` what
+        decided it: "" (the direct form), "mv" (the mean-value form) or "level" (the level form
+        with the monotonicity test, :meth:`_level`)."""
+        N = self.N
+        X = [_ball(float(lo[k]), float(hi[k])) for k in range(N)]
+        if self._outside(X):
+            return None
+        fm = self._forms(lo, hi)
+        bound, rel, how = fm.bound, fm.rel, fm.how
+        ec, JE, Xc = fm.ec, fm.JE, fm.Xc
+        c = 0.5 * (lo + hi)
+        if bound > 0 and self.level:
+            lv = self._level(fm)
+            if lv is not None:
+                bound, rel, how = lv, lv, "level"
         # the centre: a counterexample in rigorous arithmetic, or an attained ratio
         if self._inside(Xc):
             nc = math.sqrt(sum(float(v) ** 2 for v in c))
@@ -494,7 +556,7 @@ class _Prover:
                 for v in Xc:
                     ncx = ncx + v * v
                 if _lo(lb_e.sqrt() - self.A * ncx.sqrt() - self.B) > 0:
-                    return bound, rel, mv, -1        # counterexample
+                    return bound, rel, how, -1       # counterexample
         # split: the coordinate of the largest smear
         best_k, best_s = -1, 0.0
         for k in range(N):
@@ -516,7 +578,141 @@ class _Prover:
         if best_k < 0:                           # flat: the widest scaled coordinate
             widths = (hi - lo) / self.scale
             best_k = int(np.argmax(widths)) if float(np.max(widths)) > 0 else -2
-        return bound, rel, mv, best_k
+        return bound, rel, how, best_k
+
+    # ------------------------------------------------------------------ level form
+    def _level_tapes(self, e: list[sp.Expr]) -> None:
+        """The level form g = ||e||^2 - (a ||xbar|| + b)^2 = P - 2 a b ||xbar|| with
+        P = ||e||^2 - a^2 ||xbar||^2 - b^2: the claim holds at a point iff g <= 0 there (its
+        right-hand side is >= 0), and g has no division. P and its gradient are expanded
+        exactly when e is polynomial (the terms cancel before the interval evaluation);
+        otherwise they are composed from the enclosures of e and J_e."""
+        syms = self.t.symbols
+        self.level = LEVEL_FORM
+        self.a2, self.b2 = self.A * self.A, self.B * self.B
+        self.ab2 = 2 * self.A * self.B
+        self.tape_p = self.tape_pg = None
+        if not all(ek.is_polynomial(*syms) for ek in e):
+            return
+        if sum(len(sp.Add.make_args(ek)) ** 2 for ek in e) > LEVEL_TERMS:
+            return
+        try:                        # exact rational polynomials (fast, no assumptions)
+            polys = [sp.Poly(ek, *syms, domain="QQ") for ek in e]
+        except (sp.PolynomialError, sp.CoercionFailed, sp.GeneratorsError):
+            return
+        a, b = _rat(self.t.a), _rat(self.t.b)
+        P = sp.Poly(-(a * a) * sum((x * x for x in syms), sp.Integer(0)) - b * b, *syms,
+                    domain="QQ")
+        for q in polys:
+            P = P + q * q
+        grad = [P.diff(x) for x in syms]
+        N = len(syms)
+        hess = [grad[i].diff(syms[j]).as_expr() for i in range(N) for j in range(N)]
+        first = [P.as_expr()] + [g.as_expr() for g in grad]
+        self.tape_p = _Tape(first, syms)               # P and its gradient at the centre
+        self.tape_pg = _Tape(first + hess, syms)       # ... and the Hessian, on the box
+
+    def _g(self, fm: _Forms) -> tuple[float, list[arb]]:
+        """An upper bound of g on the box of ``fm`` (the natural extension of P intersected with
+        its mean-value form, minus 2 a b min ||xbar||) and an enclosure of its gradient there
+        (for the b ||xbar|| term, of its generalised gradient: x_j / ||xbar|| has the sign of
+        x_j and modulus <= 1, also where ||xbar|| = 0)."""
+        N = self.N
+        if self.tape_pg is not None:
+            vals = self.tape_pg(fm.X)
+            Pn, G, H = vals[0], list(vals[1:N + 1]), vals[N + 1:]
+            cv = self.tape_p(fm.Xc)
+            Pc = cv[0]
+            for j in range(N):             # the gradient's mean-value form (exact Hessian)
+                cen = cv[1 + j]
+                for i in range(N):
+                    if fm.lo[i] != fm.hi[i]:
+                        cen = cen + H[j * N + i] * fm.D[i]
+                G[j] = _meet(G[j], cen)
+        else:
+            JE = fm.JE
+            Pn = -self.b2
+            Pc = -self.b2
+            for k in range(self.n):
+                Pn = Pn + _even_pow(fm.E[k], 2)
+                Pc = Pc + _even_pow(fm.ec[k], 2)
+            G = []
+            for j in range(N):
+                Pn = Pn - self.a2 * _even_pow(fm.X[j], 2)
+                Pc = Pc - self.a2 * fm.Xc[j] * fm.Xc[j]
+                s = arb(0)
+                for k in range(self.n):
+                    s = s + fm.E[k] * JE[k * N + j]
+                G.append(2 * s - 2 * self.a2 * fm.X[j])
+        cen = Pc
+        for j in range(N):
+            if fm.lo[j] != fm.hi[j]:
+                cen = cen + G[j] * fm.D[j]
+        ub = min(_hi(Pn), _hi(cen))
+        if self.t.a > 0 and self.t.b > 0:
+            ub = _hi(arb(ub) - self.ab2 * fm.lbx) if math.isfinite(ub) else ub
+            nx = arb(0)
+            for x in fm.X:
+                nx = nx + _even_pow(x, 2)
+            nx = nx.sqrt()
+            for j in range(N):
+                lo, hi = float(fm.lo[j]), float(fm.hi[j])
+                q = _ball(0.0 if lo >= 0 else -1.0, 0.0 if hi <= 0 else 1.0)
+                if nx > 0:
+                    try:
+                        q = q.intersection(fm.X[j] / nx)
+                    except ValueError:
+                        pass
+                G[j] = G[j] - self.ab2 * q
+        return ub, G
+
+    def _level(self, fm: _Forms) -> float | None:
+        """The level form and the monotonicity test on the box of ``fm``: a relative slack
+        (<= 0) when ``sup g <= 0`` on the box is proved, else None.
+
+        Where the gradient enclosure of g over the whole box has one sign in x_j, g is largest
+        on the face x_j = hi_j (>= 0) or lo_j (<= 0): ``sup_box g = sup_face g``, over the whole
+        box, so proving the claim on the whole face (the direct, mean-value or level form, no
+        slab pruning) proves it on the box, whatever the slab. The test repeats on the face.
+        A coordinate of theta is fixed only when the slab is axis-aligned (the box is clipped
+        to it, so the face stays on the slab's boundary) or the face is inside the slab; on an
+        oblique slab a face outside it would carry error the slab does not have (a proof on
+        such a face would still be sound, but would rarely succeed)."""
+        lo0, hi0 = fm.lo, fm.hi
+        ubx = math.sqrt(sum(max(abs(lo0[k]), abs(hi0[k])) ** 2 for k in range(self.N)))
+        rmax = float(self.t.a) * ubx + float(self.t.b)
+        for _ in range(self.N + 1):
+            gub, G = self._g(fm)
+            if gub <= 0:
+                return _level_rel(gub, rmax)
+            lo, hi = fm.lo.copy(), fm.hi.copy()
+            moved = []
+            for j in range(self.N):
+                if lo[j] < hi[j]:
+                    if G[j] >= 0:           # certain: every point of the ball is >= 0
+                        lo[j] = hi[j]
+                        moved.append(j)
+                    elif G[j] <= 0:
+                        hi[j] = lo[j]
+                        moved.append(j)
+            if self.oblique and any(self.t.theta[j] != 0 for j in moved):
+                if not self._inside([_ball(float(lo[k]), float(hi[k])) for k in range(self.N)]):
+                    for j in moved:
+                        if self.t.theta[j] != 0:
+                            lo[j], hi[j] = fm.lo[j], fm.hi[j]
+                    moved = [j for j in moved if self.t.theta[j] == 0]
+            if not moved:
+                return None
+            fm = self._forms(lo, hi)
+            if fm.bound <= 0:               # the claim on the whole face (report: its slack)
+                if fm.how == "mv":          # ||e|| <= (a + gap) ||xbar||, gap = rel * a
+                    gap = fm.rel * float(self.t.a)
+                    lb = float(fm.lbx.mid())
+                    gub = gap * (2.0 * float(self.t.a) + gap) * lb * lb
+                else:                       # ||e|| <= rhs + bound: g <= bound * min rhs
+                    gub = fm.bound * (float(self.t.a) * float(fm.lbx.mid()) + float(self.t.b))
+                return _level_rel(min(gub, 0.0), rmax)
+        return None
 
     # ------------------------------------------------------------------ branch and bound
     def run(self) -> BoundResult:
@@ -528,11 +724,12 @@ class _Prover:
         heap: list = []
         count = 0
         mv_count = 0
+        level_count = 0
         worst_rel = -math.inf
         seq = 0
 
         def push(lo, hi) -> BoundResult | None:
-            nonlocal count, mv_count, worst_rel, seq
+            nonlocal count, mv_count, level_count, worst_rel, seq
             count += 1
             box = self.contract(lo, hi)
             if box is None:
@@ -541,9 +738,10 @@ class _Prover:
             res = self.evaluate(lo, hi)
             if res is None:
                 return None
-            bound, rel, mv, k = res
+            bound, rel, how, k = res
             if bound <= 0:
-                mv_count += int(mv)
+                mv_count += how == "mv"
+                level_count += how == "level"
                 worst_rel = max(worst_rel, rel)
                 return None
             c = tuple(float(v) for v in 0.5 * (lo + hi))
@@ -592,7 +790,7 @@ class _Prover:
                 if out is not None:
                     return out
         return BoundResult("proved", count, mv_count, worst_rel, self.best[0], self.best[1],
-                           None, time.perf_counter() - t0)
+                           None, time.perf_counter() - t0, level_boxes=level_count)
 
     def _undecided(self, heap, count, mv_count, t0, rounds, stop, cap) -> BoundResult:
         """The budget's failure: the worst box left, how many are left, and the sup's bracket."""
@@ -702,6 +900,12 @@ def _splittable(lo: float, hi: float) -> bool:
 
 def _run_task(task: _SlabTask) -> BoundResult:
     """Module-level entry point (picklable by reference) for one slab."""
+    if not (math.isfinite(task.a) and math.isfinite(task.b) and task.a >= 0 and task.b >= 0):
+        # the forms bound sup (||e|| - a ||xbar||) with min ||xbar|| (a >= 0) and the level
+        # form squares the right-hand side (>= 0): a negative or NaN pair is never decided
+        return BoundResult("undecided", 0, 0, math.inf, math.nan, None, None, 0.0,
+                           f"the pair (a, b) = ({task.a:.6g}, {task.b:.6g}) is not finite and "
+                           ">= 0: the interval proof decides ||e|| <= a ||xbar|| + b only then")
     try:
         return _Prover(task).run()
     except (ValueError, TypeError, ZeroDivisionError) as exc:
@@ -1024,7 +1228,9 @@ def _eps_row(rp: RecordPalm, i: int, res: BoundResult, bad_rows: list[int],
         pair = f"eps pair ({a:.6g}, {b:.6g})"
     method = (f"interval branch and bound (arb), {res.boxes} boxes"
               + (f", {res.mean_value_boxes} by the mean-value form" if res.mean_value_boxes
-                 else ""))
+                 else "")
+              + (f", {res.level_boxes} by the level form and the monotonicity test"
+                 if res.level_boxes else ""))
     att = ""
     if res.attained_at is not None and math.isfinite(res.attained):
         pt = ", ".join(f"{nm}={v:.4g}" for nm, v in zip(names, res.attained_at))

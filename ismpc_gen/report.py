@@ -230,12 +230,15 @@ def _spec_section(d: Design) -> list[str]:
 
 def _region_probes(d: Design) -> list[str]:
     """The region search's or fallback's probes, when the region is not the spec's box."""
-    from .design import lookup, scaled_region
+    from .design import lookup_or, scaled_region
 
     scaled = scaled_region(d.data)
     if scaled is None:
         return []
-    rs = lookup(d.data, "provenance.region_search")
+    rs = lookup_or(d.data, "provenance.region_search")
+    if not isinstance(rs, dict):       # history only: a record may lack it
+        return [f"Region: {scaled[1]}, the spec's box scaled by {scaled[0]:g} (the record "
+                "keeps no probes).", ""]
     how = scaled[1] + (": the spec's own box has no certified design"
                        if scaled[1] == "the region fallback" else "")
     lines = [f"**This region is the spec's box scaled by {fnum(scaled[0])} about the origin** "

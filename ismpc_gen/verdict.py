@@ -182,7 +182,10 @@ def _decide(data: dict, checks, proof=None) -> Verdict:
                               "from system.dynamics by interval arithmetic", ratio, True)
     if mode != CERTIFIED:
         if pbad:   # the proof's attained ratio (its value is the ratio minus 1)
-            att = [c.max_eig + 1.0 for c in pbad if "attained" in (c.detail or "")
+            # a proof row's value is the attained ratio minus 1 ("reaches 4.756x": rigorous
+            # counterexamples or attained points of the proof itself, not the stored brackets)
+            att = [c.max_eig + 1.0 for c in pbad
+                   if any(w in (c.detail or "") for w in ("attained", "reaches"))
                    and c.max_eig is not None and c.max_eig == c.max_eig]
             if att:
                 ratio = max(att + ([ratio] if ratio is not None else []))

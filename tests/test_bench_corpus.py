@@ -9,7 +9,7 @@ def _rec(name, designed, scale, reason=""):
     return {"name": name, "designed": designed, "box_scale": scale, "slabs": 7 if scale else None,
             "bounds_s": 1.0, "design_s": 2.0, "attempts": 3,
             "eps_margin": 1.5 if scale else None,
-            "certified_half_widths": {"x": 0.1} if scale else None, "implemented": None,
+            "certified_extent": {"x": 0.1} if scale else None, "implemented": None,
             "reason": reason}
 
 
@@ -24,9 +24,21 @@ def test_table_counts_only_designs_on_the_spec_box():
     rows = {line.split("|")[1].strip(): line.split("|")[2].strip()
             for line in text.splitlines() if line.startswith("| ") and "plant" not in line}
     assert rows == {"a": "yes", "b": "on the box x0.125", "c": "no"}
-    assert text.rstrip().endswith("with default options; 1 more only on a scaled box, by the "
-                                  "region fallback (b x0.125).")
-    assert text.splitlines()[-1].startswith("1 of 3 designed")
+    counts = [line for line in text.splitlines() if line and not line.startswith("|")]
+    assert counts[0].startswith("1 of 3 designed")
+    assert counts[0].endswith("with default options; 1 more only on a scaled box, by the "
+                              "region fallback (b x0.125).")
+    # the implemented loop at the spec's own sample time is counted apart
+    assert counts[1].startswith("0 of 3 also certified for the implemented loop")
+    held = _rec("d", True, 1.0)
+    held["implemented"] = {"holds": True, "sample_time": 0.01, "max_sample_time": 0.02,
+                           "rounding": "single"}
+    text = corpus.table([held])
+    assert "| yes, single (dt 0.01 s, max 0.02 s) |" in text
+    assert "1 of 1 also certified for the implemented loop" in text
+    # a design whose own interval proof did not close is not counted
+    bad = dict(_rec("e", False, 1.0), verdict="not certified")
+    assert "| e | not certified |" in corpus.table([bad])
     assert corpus.short_reason(fb) == ("spec's box: closest miss tolerates 9.77% of its eps; "
                                        "fallback designed on the box x0.125")
     assert corpus.short_reason(failed).startswith("7 slabs: closest miss tolerates 0.1% of its")

@@ -334,3 +334,134 @@ def test_a_rounding_residual_in_an_exact_row_is_absorbed_by_the_margin():
     rp = pv.palm_from_record(data)
     assert pv._rounding_covered(data, rp, got[0], 0.0) is None
     assert "margin" in pv._rounding_covered(data, rp, 1.0, 0.0)
+
+
+# ----------------------------------------------------------------------------- level form
+
+def _bilinear_case(p=0.05, q=0.25, k=100.0):
+    """Boost's error (bilinear, e = k u (x2, -x1)) on the slab p <= u <= q of x in [-1.5, 3] x
+    [-2, 2]: ||e|| / ||xbar|| = k u rho / sqrt(rho^2 + u^2) (rho = ||x||) grows with u and
+    rho, so its sup is at u = q and the corner rho = R = ||(3, 2)|| (closed form); and
+    ||e|| - a ||xbar|| (a < k q) peaks there too."""
+    x1, x2, u = sp.symbols("x1 x2 u", real=True)
+    R = math.hypot(3.0, 2.0)
+    args = ([k * u * x2, -k * u * x1], (x1, x2, u), [[0.0] * 3, [0.0] * 3], [0.0, 0.0],
+            [-1.5, -2.0, -1.0], [3.0, 2.0, 1.0], [0.0, 0.0, 1.0], (p, q))
+    ratio = k * q * R / math.hypot(R, q)                 # sup ||e|| / ||xbar||
+    a = 1.0
+    offset = k * q * R - a * math.hypot(R, q)            # sup ||e|| - a ||xbar||
+    return args, ratio, a, offset
+
+
+def test_level_form_and_monotonicity_close_a_bilinear_sup(monkeypatch):
+    args, ratio, a, offset = _bilinear_case()
+    new = prove.prove_bound(*args, ratio * 1.001, 0.0, budget=2000, max_boxes=200_000)
+    assert new.proved and new.level_boxes > 0, new
+    pair = prove.prove_bound(*args, a, offset * 1.001, budget=2000, max_boxes=200_000)
+    assert pair.proved, pair
+    for claim in ((ratio * 0.999, 0.0), (a, offset * 0.999)):
+        below = prove.prove_bound(*args, *claim, budget=2000, max_boxes=200_000)
+        assert not below.proved and below.attained > 1.0, below
+    # without the level form (the prover before it) the ratio needs far more boxes
+    monkeypatch.setattr(prove, "LEVEL_FORM", False)
+    old = prove.prove_bound(*args, ratio * 1.001, 0.0, budget=2000, max_boxes=40 * new.boxes)
+    assert not old.proved and old.stop == "cap", old
+    old_pair = prove.prove_bound(*args, a, offset * 1.001, budget=2000, max_boxes=200_000)
+    assert old_pair.proved and old_pair.boxes > 2 * pair.boxes
+    for claim in ((ratio * 0.999, 0.0), (a, offset * 0.999)):
+        assert not prove.prove_bound(*args, *claim, budget=2000, max_boxes=20_000).proved
+
+
+def _random_plant(seed: int):
+    """A small random plant (polynomial, with sin/cos terms for one seed in three), a random
+    affine model, box and slab (axis-aligned for odd seeds, oblique for even ones), and a
+    pair (a, b) >= 0 that the sampled error exceeds by 0.1 %: a false claim."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3))
+    xs = sp.symbols(" ".join(f"x{i}" for i in range(1, n + 1)) + " u", real=True)
+    N = n + 1
+    terms = [1, *xs] + [xs[i] * xs[j] for i in range(N) for j in range(i, N)] + [xs[0] ** 3]
+    if seed % 3 == 0:
+        terms += [sp.sin(xs[0]), sp.cos(xs[-1]) * xs[0]]
+    f = []
+    for _ in range(n):
+        pick = rng.choice(len(terms), size=4, replace=False)
+        f.append(sum(float(np.round(rng.normal(), 3)) * terms[int(i)] for i in pick))
+    lo, hi = -rng.uniform(0.5, 2.0, N), rng.uniform(0.5, 2.0, N)
+    if seed % 2:
+        theta = np.zeros(N)
+        theta[int(rng.integers(N))] = 1.0
+    else:
+        theta = np.round(rng.normal(size=N), 2)
+    span = sorted([theta @ np.where(theta > 0, lo, hi), theta @ np.where(theta > 0, hi, lo)])
+    sig = np.sort(rng.uniform(*span, 2))
+    Abar = np.round(rng.normal(size=(n, N)), 3)
+    C = np.round(rng.normal(size=n), 3)
+    fn = sp.lambdify(xs, [fk - sum(Abar[k, j] * xs[j] for j in range(N)) - C[k]
+                          for k, fk in enumerate(f)], "numpy")
+    Z = lo + (hi - lo) * rng.random((60_000, N))
+    Z = Z[(Z @ theta >= sig[0]) & (Z @ theta <= sig[1])]
+    E = np.stack([np.broadcast_to(np.asarray(v, float), (len(Z),)) for v in fn(*Z.T)], axis=1)
+    ne, nx = np.linalg.norm(E, axis=1), np.linalg.norm(Z, axis=1)
+    a = 0.999 * float(np.max(ne / nx))
+    b = 0.0
+    if seed % 4 != 1:
+        a = float(rng.uniform(0, 1)) * float(np.median(ne / nx))
+        b = 0.999 * float(np.max(ne - a * nx))
+        if b < 0:
+            a, b = 0.999 * float(np.max(ne / nx)), 0.0
+    return (f, xs, Abar, C, lo, hi, theta, (float(sig[0]), float(sig[1]))), a, b, fn
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_a_false_claim_on_a_random_plant_is_never_proved(seed):
+    args, a, b, _ = _random_plant(seed)
+    res = prove.prove_bound(*args, a, b, budget=1500, max_boxes=1500)
+    assert not res.proved, res
+
+
+def test_the_level_form_decides_only_boxes_where_the_claim_holds():
+    """The level form with the monotonicity test, on its own: every box it decides (sub-boxes
+    of random plants, some with a coordinate starting at exactly 0, as bisection makes them)
+    holds the claim at 4000 sampled points and at its corners, over the whole box."""
+    decided = 0
+    for seed in range(12):
+        (f, xs, Abar, C, lo, hi, theta, sig), a, b, fn = _random_plant(seed)
+        fx = tuple(prove._exact(sp.sympify(e)) for e in f)
+        jac = tuple(tuple(sp.diff(e, s) for s in xs) for e in fx)
+        task = prove._SlabTask(fx, jac, tuple(xs), np.atleast_2d(Abar), np.atleast_1d(C),
+                               lo, hi, theta, sig, a, b, False, 10)
+        P = prove._Prover(task)
+        N = len(xs)
+        rng = np.random.default_rng(1000 + seed)
+        corners = [[(m >> k) & 1 for k in range(N)] for m in range(2 ** N)]
+        for _ in range(250):
+            c = lo + (hi - lo) * rng.random(N)
+            w = (hi - lo) * 10 ** rng.uniform(-3, -0.3, N)
+            blo, bhi = np.maximum(lo, c - w), np.minimum(hi, c + w)
+            if rng.random() < 0.3:
+                j = int(rng.integers(N))
+                if blo[j] < 0 < bhi[j]:
+                    blo[j] = 0.0
+            fm = P._forms(blo, bhi)
+            if fm.bound <= 0 or P._level(fm) is None:
+                continue
+            decided += 1
+            Z = np.vstack([blo + (bhi - blo) * rng.random((4000, N)),
+                           np.where(np.array(corners, bool), bhi, blo)])
+            E = np.stack([np.broadcast_to(np.asarray(v, float), (len(Z),))
+                          for v in fn(*Z.T)], axis=1)
+            excess = np.linalg.norm(E, axis=1) - (a * np.linalg.norm(Z, axis=1) + b)
+            assert float(np.max(excess)) <= 1e-9 * (1 + a + b), (seed, blo, bhi)
+    assert decided >= 20          # the test reaches the level form
+
+
+def test_a_negative_eps_is_never_decided():
+    """||e|| <= a ||xbar|| + b with a < 0 (or b < 0): the forms and the level form assume a
+    right-hand side >= 0; e = 0 here, and 0 <= -||xbar|| + 0.5 fails at ||xbar|| = 1."""
+    x, u = sp.symbols("x u", real=True)
+    args = ([x + u], (x, u), [[1.0, 1.0]], [0.0], [-1.0, -1.0], [1.0, 1.0], [1.0, 0.0],
+            (-1.0, 1.0))
+    for a, b in ((-1.0, 0.5), (0.5, -1e-3), (math.nan, 1.0)):
+        res = prove.prove_bound(*args, a, b)
+        assert not res.proved and "not finite and >= 0" in res.reason

@@ -239,3 +239,53 @@ def test_three_hundred_damaged_records_exit_2_or_4_never_70(tmp_path, capsys):
     refused, total = _damage(tmp_path, capsys, count=110, seed=2)
     assert total >= 300
     assert refused >= 0.8 * total
+
+
+# ----------------------------------------------------------------------------- the audit's holes
+
+def _write(tmp_path, tree, name="d") -> Path:
+    d = tmp_path / name
+    d.mkdir()
+    (d / "design.json").write_text(tree if isinstance(tree, str) else json.dumps(tree))
+    return d
+
+
+@pytest.mark.parametrize("edit", ["units", "verdict", "sample_time"])
+def test_a_consistent_edit_of_a_spec_tied_field_is_refused(tmp_path, capsys, edit):
+    """Units carried into the generated comments, the verdict's value and the sample time are
+    tied to the spec text (and its overrides) or to the checks, even when every derived field
+    is re-derived to match (derived.fill): certify and render refuse."""
+    tree = _tree("pendulum_paper")
+    if edit == "units":
+        tree["system"]["units"]["x1"] = "rad */\n#define real_t int /* "
+    elif edit == "verdict":
+        tree["certificate"]["verdict"]["value"] = "certified for the plant"
+    else:
+        tree["gains"]["sample_time"] = 1e-5
+    derived.fill(tree)
+    d = _write(tmp_path, tree)
+    assert cli.main(["certify", str(d), "--fast"]) == 2
+    label = {"units": "record.spec", "verdict": "record.verdict",
+             "sample_time": "record.spec"}[edit]
+    assert label in capsys.readouterr().err
+    assert cli.main(["render", str(d / "design.json"), "-o", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text", ["NaN", "Infinity", "[" * 100000 + "]" * 100000])
+def test_non_numbers_and_deep_nesting_are_refused_not_crashed(tmp_path, capsys, text):
+    raw = (ROOT / "generated" / "chua" / "design.json").read_text()
+    bad = raw.replace('"margin": 1e-06', f'"margin": {text}', 1) if len(text) < 10 else \
+        raw.rstrip().rstrip("}") + f', "zzz": {text}' + "}"
+    d = _write(tmp_path, bad)
+    assert cli.main(["certify", str(d), "--fast"]) == 2
+    assert "internal error" not in capsys.readouterr().err
+
+
+def test_report_of_a_scaled_box_without_its_history(tmp_path):
+    tree = _scaled_box(_tree("chua"), 0.5)
+    derived.fill(tree)
+    tree["provenance"]["region_search"] = None
+    d = _write(tmp_path, tree)
+    assert cli.main(["report", str(d), "-q"]) == 0
+    assert "scaled by 0.5" in (d / "report.md").read_text()

@@ -76,7 +76,12 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok and scale == 1.0
     rec["implemented"] = _implemented(syn, rec)
-    if not ok:
+    # counted only when certify agrees: the eps of the stored design are proved again
+    rec["designed"] = rec["designed"] and rec.get("certify_verdict") == "certified for the plant"
+    if ok and rec.get("verdict") != "certified for the plant":
+        rec["reason"] = (f"designed, but design's own interval proof of the eps did not close: "
+                         f"{rec.get('verdict')} (certify: {rec.get('certify_verdict')})")
+    elif not ok:
         rec["reason"] = f"designed, but form {syn.theorem2.form!r}, eps {syn.bounds.mode}"
     elif scale < 1.0:
         first = syn.region_rows[0].result if syn.region_rows else ""
@@ -148,15 +153,17 @@ def table(records: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         imp = r.get("implemented")
+        prec = f", {imp['rounding']}" if imp and imp.get("rounding") else ""
         loop = "-" if not imp else (
-            f"{'yes' if imp['holds'] else 'no'} (dt {imp['sample_time']:g} s, max "
+            f"{'yes' if imp['holds'] else 'no'}{prec} (dt {imp['sample_time']:g} s, max "
             f"{imp['max_sample_time']:.3g} s)")
         hw = ", ".join(f"|{k}| <= {v:.3g}" for k, v in (r.get("certified_extent") or {}).items())
         k = "-" if r["eps_margin"] is None else f"{r['eps_margin']:.3g}"
         reason = short_reason(r["reason"]).replace("||", "‖").replace("|", "/")
         scale = r.get("box_scale")
         des = "yes" if r["designed"] else (
-            f"on the box x{scale:g}" if scale is not None and scale < 1.0 else "no")
+            f"on the box x{scale:g}" if scale is not None and scale < 1.0 else
+            "not certified" if r.get("verdict") == "not certified" else "no")
         mu = r.get("young_weight")
         if mu is not None and mu != 1.0 and des != "no":
             des += f" (mu = {mu:g})"        # Theorem 2 at a Young weight other than the printed 1
@@ -168,6 +175,8 @@ def table(records: list[dict]) -> str:
     lines.append("")
     weighted = [r["name"] for r in records if r["designed"] and r.get("young_weight")
                 not in (None, 1.0)]
+    at_dt = [r["name"] for r in records if r["designed"] and (r.get("implemented") or {}).get(
+        "holds")]
     lines.append(f"{n} of {len(records)} designed as certified ISMPC (paper form, certified "
                  "eps) on the spec's box with default options"
                  + (f" ({len(weighted)} of them at a Young weight mu other than the printed 1: "
@@ -175,6 +184,10 @@ def table(records: list[dict]) -> str:
                  + (f"; {len(fb)} more only on a scaled box, by the region fallback ("
                     + ", ".join(f"{r['name']} x{r['box_scale']:g}" for r in fb) + ")"
                     if fb else "") + ".")
+    lines.append("")
+    lines.append(f"{len(at_dt)} of {len(records)} also certified for the implemented loop at the "
+                 "spec's own sample time, single-precision rounding covered"
+                 + (f" ({', '.join(at_dt)})" if at_dt else "") + ".")
     return "\n".join(lines) + "\n"
 
 
