@@ -64,3 +64,22 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
             assert run.left_region is None, (name, k, run.left_region)
             xb = np.hstack([run.x, run.u])
             assert float(np.max(np.einsum("ij,jk,ik->i", xb, inv.P, xb))) <= inv.level
+
+
+#: The other corpus plants that design on their own box (test above: duffing, cartpole_reduced,
+#: tank, vanderpol). cstr and maglev get no design; ball_beam and quadtank design only on a
+#: scaled box (ismpc-gen bench --only corpus records design's and certify's verdicts for all 14).
+AGREE = ("attitude_tanh", "boost", "dc_motor", "flexible_joint", "pendulum_actuator",
+         "three_tank")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", AGREE)
+def test_design_and_certify_give_the_same_verdict(name):
+    """`design` stores the verdict of certify's own interval proof: certify (LMIs, record,
+    spec text, every derived field, the interval proof) gives the same on the stored record."""
+    import ismpc_gen
+
+    d = ismpc_gen.design(name).record                  # the API's pipeline, as the CLI's
+    again = verdict.decide(d.data, derived.check_record(d.data), certify.prove(d.data))
+    assert d.data["certificate"]["verdict"]["value"] == again.value, again.reason
