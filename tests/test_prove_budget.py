@@ -9,32 +9,17 @@ Every expectation is derived at test time (from a closed form or from the design
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 
 import pytest
-import sympy as sp
+from test_prove import _chord_case  # the closed-form chord case (f = 2 x^3 + u)
 
 from ismpc_gen import certify, prove
 from ismpc_gen.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = ROOT / "tests" / "specs"
-
-
-def _chord_case():
-    """f = 2 x^3 + u on x in [-2, 2], u in [-1, 1]; slab 0.5 <= x <= 1.5 with the chord of
-    2 x^3 as its affine model; sup |e| at x = sqrt((p^2 + pq + q^2)/3) (closed form)."""
-    x, u = sp.symbols("x u", real=True)
-    c, p, q = 2.0, 0.5, 1.5
-    slope = c * (p * p + p * q + q * q)
-    icpt = -c * p * q * (p + q)
-    xs = math.sqrt((p * p + p * q + q * q) / 3.0)
-    sup = abs(c * (xs - p) * (xs - q) * (xs + p + q))
-    args = ([c * x**3 + u], (x, u), [[slope, 1.0]], [icpt], [-2.0, -1.0], [2.0, 1.0],
-            [1.0, 0.0], (p, q))
-    return args, sup
 
 
 def test_the_budget_grows_until_the_sup_is_proved():
