@@ -26,6 +26,19 @@ __version__ = "0.1.0"
 __all__ = ["__version__", "design", "load_design", "load_spec"]
 
 
+class DesignModule(type(_numerics)):
+    """The class of the module :mod:`ismpc_gen.design`: callable, ``ismpc_gen.design(spec,
+    **options)`` runs the pipeline (:func:`ismpc_gen.api.design`), while
+    ``ismpc_gen.design.Design`` stays the record. The API is imported at call time only: the
+    design module imports no stage, and the package root (not a module of the import graph:
+    it is loaded before any of them) is the API's facade."""
+
+    def __call__(self, spec, **options):
+        from . import api
+
+        return api.design(spec, **options)
+
+
 def __getattr__(name: str):
     """The API's names, imported on first use."""
     if name in ("load_spec", "load_design"):

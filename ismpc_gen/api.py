@@ -206,10 +206,12 @@ class Design:
                             dict(zip(names, map(float, ex))))
 
     # -- operations
-    def simulate(self, x0, *, u0=None, t_end: float = 5.0, mode: str = "continuous",
+    def simulate(self, x0, *, u0=None, t_end: float | None = None, mode: str = "continuous",
                  **options):
         """Simulate the closed loop from ``x0`` (array, mapping name -> value, or text
-        ``"x=0.3,v=0"``); see :func:`ismpc_gen.simulate.simulate` for ``options``.
+        ``"x=0.3,v=0"``); see :func:`ismpc_gen.simulate.simulate` for ``options``. ``t_end``
+        (in the design's time unit) defaults to the design's own decay time, as ``ismpc-gen
+        simulate`` chooses it (``SimResult.t_end_note`` says how).
 
         Returns
         -------
@@ -314,6 +316,7 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
     InfeasibleError
         No certified design (``.table`` has the per-LMI rows).
     """
+    from . import assemble
     from .bounds import bounds_from_file, compute_bounds, scale_warnings
     from .model import build_palm
     from .options import REGION_SEARCH
@@ -327,7 +330,7 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
         from .region import search_region
 
         syn, _ = search_region(sp, progress=progress)
-        return Design(design_mod.proved(design_mod.from_synthesis(syn), progress), spec=sp,
+        return Design(assemble.proved(assemble.from_synthesis(syn), progress), spec=sp,
                       synthesis=syn)
     palm = build_palm(sp)
     if bounds_file is not None:
@@ -340,7 +343,7 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
                  f"{bounds.computed} computed"]
     notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]
     syn = synthesize_with_fallback(bounds, progress=progress)
-    return Design(design_mod.proved(design_mod.from_synthesis(syn), progress), spec=sp,
+    return Design(assemble.proved(assemble.from_synthesis(syn), progress), spec=sp,
                   synthesis=syn, notes=tuple(notes))
 
 

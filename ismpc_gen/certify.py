@@ -89,6 +89,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import LmiCheck
 from .design import lookup, lookup_or
 from .options import BOUNDS_MODES, CERTIFIED, EXACT_FORM, EXPLICIT, PAPER_FORM
 
@@ -104,24 +105,6 @@ __all__ = [
     "theorem2_blocks",
     "young_weight",
 ]
-
-
-@dataclass(frozen=True)
-class LmiCheck:
-    """One re-checked row: an LMI block (largest eigenvalue, must be <= -margin) or a record check.
-
-    For a record check (``theorem2.eps``, ``partition.par3``, ...) ``max_eig`` holds the signed
-    relative shortfall or gap (``<= 0`` or tiny passes) and ``detail`` says what is wrong.
-    ``warning`` is set on a row that passes but whose claim does not cover the plant (explicit
-    or sampled eps below an attained lower bound of the sup they stand for): ``ok`` stays True.
-    """
-
-    label: str               # e.g. "lemma1.origin", "lemma1.slab", "theorem2.slab", "invariant.box"
-    slab: int | None
-    max_eig: float
-    ok: bool
-    warning: str | None = None
-    detail: str = ""
 
 
 @dataclass(frozen=True, eq=False)

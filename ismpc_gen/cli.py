@@ -112,7 +112,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
                       region_search: bool = False, bounds_file: str | None = None):
     """``(design, synthesis, notes)``: the notes say where the bounds came from and warn of
     eps too large to use."""
-    from . import design as design_mod
+    from . import assemble
     from .bounds import bounds_from_file, compute_bounds, scale_warnings
     from .region import synthesize_with_fallback
 
@@ -125,7 +125,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
         from .region import search_region
 
         syn, _ = search_region(palm.spec, progress=progress)
-        return design_mod.proved(design_mod.from_synthesis(syn), progress), syn, []
+        return assemble.proved(assemble.from_synthesis(syn), progress), syn, []
     if bounds_file is not None:
         bounds = bounds_from_file(bounds_file, palm)
         notes = [f"bounds: read from {bounds_file} (spec sha256 "
@@ -136,7 +136,7 @@ def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = No
     for w in scale_warnings(bounds):
         _err(f"warning: eps too large: {w}")
     syn = synthesize_with_fallback(bounds, progress=progress)
-    return design_mod.proved(design_mod.from_synthesis(syn), progress), syn, notes
+    return assemble.proved(assemble.from_synthesis(syn), progress), syn, notes
 
 
 def _bounds_note(bounds) -> str:
@@ -180,6 +180,18 @@ def _require_certificate(d) -> None:
     # a pair only certify's proof settles needs no action here (certify runs the proof)
     warned = sorted({c.warning for c in checks if getattr(c, "warning", None)
                      and c.warning != PAIR_BY_PROOF})
+    # "<mode> eps do not bound the PALM error on slab i (...)": one line for all the slabs,
+    # with what to do (the verdict below says what the certificate covers)
+    slabs = sorted({c.slab for c in checks if getattr(c, "warning", None)
+                    and " eps do not bound the PALM error on slab " in c.warning})
+    warned = [w for w in warned if " eps do not bound the PALM error on slab " not in w]
+    if slabs:
+        mode = d.bounds.mode or "the given"
+        warned.append(f"the {mode} eps do not bound the PALM error on slab"
+                      f"{'s' if len(slabs) > 1 else ''} {', '.join(map(str, slabs))}: the "
+                      "certificate covers those eps, not the plant. For a design certified for "
+                      'the plant, design with [design] bounds = "certified"; `ismpc-gen certify '
+                      "DIR --verbose` shows each slab's numbers")
     for w in warned:
         _err(f"warning: {w}")
     from . import verdict as verdict_mod
@@ -200,6 +212,9 @@ def _design_or_spec(src: str, progress: Progress):
     p = Path(src)
     if p.suffix == ".json" or (p.is_dir() and (p / "design.json").exists()):
         return _load_design(src)
+    _err(f"{src} is a spec, not a design: designing it first (the whole design search, "
+         "5-120 s; nothing is written). To simulate it again without that, run "
+         f"`ismpc-gen design {src} -o DIR` once and `ismpc-gen simulate DIR`")
     return _design_from_spec(src, progress)[0]
 
 
@@ -337,6 +352,12 @@ def cmd_design(args, progress: Progress) -> int:
                          ["label", "slab", "max eig", "", "note"], _lmi_rows(exc.table))
         for line in exc.attempts:
             print(f"  attempt: {line}", file=sys.stderr)
+        outdir = _failure_dir(args)
+        written = write_tree(outdir, _failure_files(args.spec, exc))
+        _err(f"no certified design; the attempt table, the closest miss and the next steps: "
+             f"{outdir}/{written[0]}, {outdir}/{written[1]}"
+             + (" (design.json and the code there are from an earlier run)"
+                if (outdir / "design.json").exists() else ""))
         return 3
     files = _render_files(design, args.precision)
     outdir = Path(args.output) if args.output else Path("generated") / design.name
@@ -350,6 +371,93 @@ def cmd_design(args, progress: Progress) -> int:
     elif not args.quiet:
         _print_design(_console(), design, syn, outdir, written, notes)
     return 0
+
+
+def _failure_dir(args) -> Path:
+    """Where a failed ``design`` writes its record: ``-o DIR``, else ``generated/<name>``."""
+    if args.output:
+        return Path(args.output)
+    from .spec import load_spec
+
+    return Path("generated") / load_spec(args.spec).name
+
+
+def _table_rows(table) -> list[dict]:
+    """The per-LMI rows of an :class:`InfeasibleError` as records."""
+    out = []
+    for c in table:
+        label, slab, val = (c.label, c.slab, c.max_eig) if hasattr(c, "label") else c[:3]
+        out.append({"label": str(label), "slab": slab, "max_eig": _finite(val),
+                    "detail": getattr(c, "detail", "") or ""})
+    return out
+
+
+def _finite(v):
+    import math
+
+    return float(v) if v is not None and math.isfinite(float(v)) else None
+
+
+def _next_steps(hint: str | None) -> tuple[str, list[str]]:
+    """``(what binds, [next steps, most promising first])`` from a design-search hint
+    (``"Binding: ... Next steps, most promising first: (1) ...; (2) ..."``)."""
+    import re
+
+    text = hint or ""
+    head, sep, tail = text.partition("Next steps, most promising first:")
+    if not sep:
+        return "", [text] if text else []
+    head = head.strip().rstrip(".")
+    head = head[:1].lower() + head[1:]
+    steps = [t.strip(" ;.") for t in re.split(r"\(\d+\)\s", tail) if t.strip(" ;.")]
+    return head, steps
+
+
+def _failure_files(spec_src: str, exc) -> dict[str, bytes]:
+    """``attempts.json`` and ``report.md`` of a design search that found no certified design:
+    every attempt, the closest miss and the ranked next steps (what the terminal showed)."""
+    import hashlib
+
+    from .spec import load_spec
+
+    spec = load_spec(spec_src)
+    binding, steps = _next_steps(exc.hint)
+    rows = [{**a.record(), "seconds": round(float(getattr(a, "seconds", 0.0)), 3)}
+            for a in exc.attempt_rows]
+    record = {
+        "schema": "ismpc-gen/attempts/1", "spec": spec.name, "origin": spec.origin,
+        "spec_sha256": hashlib.sha256(spec.source.encode("utf-8")).hexdigest(),
+        "exit_code": exc.exit_code, "result": "no certified design (infeasible)",
+        "message": exc.message,
+        "closest_miss": {"eps_margin": _finite(exc.eps_margin), "binding": binding,
+                         "fastest_eigenvalue": _finite(exc.fastest),
+                         "lmi_table": _table_rows(exc.table)},
+        "next_steps": steps,
+        "attempts": rows if rows else [{"line": line} for line in exc.attempts],
+    }
+    text = json.dumps(record, sort_keys=True, indent=1, allow_nan=False) + "\n"
+    k = exc.eps_margin
+    lines = [f"# {spec.name}: no certified design", "",
+             f"`ismpc-gen design {spec_src}` found no certified design (exit 3). Every attempt, "
+             "the per-LMI table of the closest miss and the next steps are in "
+             "`attempts.json`; design.json and the code, if this directory has them, are from "
+             "an earlier run.", "", f"**{exc.message}**", ""]
+    if k is not None:
+        lines += [f"Closest miss: Theorem 2 holds up to {100 * float(k):.3g}% of the eps it "
+                  "needs" + (f"; {binding}" if binding else "") + ".", ""]
+    if steps:
+        lines += ["Next steps, most promising first:", ""]
+        lines += [f"{n + 1}. {t}" for n, t in enumerate(steps)] + [""]
+    cols = ATTEMPT_COLUMNS[:-1]
+    lines += [f"Attempts ({len(exc.attempt_rows) or len(exc.attempts)}):", "",
+              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for a in exc.attempt_rows:
+        lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in _attempt_rows([a])[0][
+            -len(ATTEMPT_COLUMNS):-1]) + " |")
+    if not exc.attempt_rows:
+        lines = lines[:-2] + [f"- {line}" for line in exc.attempts]
+    return {"attempts.json": text.encode("utf-8"),
+            "report.md": ("\n".join(lines).rstrip() + "\n").encode("utf-8")}
 
 
 def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
@@ -387,7 +495,10 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
         ratio = ver.attained_ratio
         con.print(f"[bold yellow]warning[/]: {ver.reason}" + (
             f"; the attained error reaches {ratio:.3g}x what the eps allow"
-            if ratio is not None and ratio > 1 else ""))
+            if ratio is not None and ratio > 1 else "") + (
+            '; for a design certified for the plant, design with [design] bounds = "certified"'
+            if ver.value == verdict_mod.GIVEN_EPS else
+            f"; `ismpc-gen certify {outdir}` names the check that fails"))
     if syn.eps_scale is not None:
         con.print(f"search: Lemma 1 {syn.lemma1_label}; eps {syn.eps_label}; Theorem 2 "
                   f"holds up to {syn.eps_scale:.3g} x the eps used")
@@ -399,7 +510,8 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
     if inv is not None:
         from .reference import set_widths
 
-        names = design.states + design.inputs
+        names = [f"{v} - {v}_eq" if design.equilibrium else v
+                 for v in design.states + design.inputs]
         ai, ex = set_widths(inv)
         con.print("certified set of initial states: every start has "
                   + ", ".join(f"|{v}| <= {a:.4g}" for v, a in zip(names, ex))
@@ -658,8 +770,10 @@ def cmd_simulate(args, progress: Progress) -> int:
 
     _check_output(args.output)
     design = _design_or_spec(args.design, progress)
-    x0 = sim.parse_assignments(args.x0, design.states, field="--x0")
-    u0 = sim.parse_assignments(args.u0, design.inputs, field="--u0") if args.u0 else None
+    units = dict(design.units)
+    x0 = sim.parse_assignments(args.x0, design.states, field="--x0", units=units)
+    u0 = sim.parse_assignments(args.u0, design.inputs, field="--u0", units=units) \
+        if args.u0 else None
     res = sim.simulate(design, x0, u0=u0, t_end=args.t_end, mode=args.mode,
                        sample_time=args.sample_time, s_tol=args.s_tol, x_tol=args.x_tol)
     outdir = Path(args.output) if args.output else None
@@ -829,16 +943,22 @@ def _run_commands(sub, common) -> None:
     s = sub.add_parser("simulate", parents=[common],
                        help="closed-loop simulation (exit 1 when it leaves X x U)")
     s.add_argument("design", help="design.json, its directory, or a spec")
-    s.add_argument("--x0", required=True, help='e.g. "x1=82deg,x2=0"')
+    s.add_argument("--x0", required=True,
+                   help='e.g. "x1=82deg,x2=0": a value may carry its [units] unit (deg for a '
+                        'variable in rad); physical values for a spec with [equilibrium] (a '
+                        'name not given is at the equilibrium)')
     s.add_argument("--u0", default=None)
-    s.add_argument("--t-end", type=float, default=5.0)
+    s.add_argument("--t-end", type=float, default=None,
+                   help="end time in the spec's time unit (default: from the design's "
+                        "certified decay rate; the summary says which)")
     s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
     s.add_argument("--sample-time", type=float, default=None,
                    help="sampled mode: controller period (default: the design's)")
     s.add_argument("--s-tol", type=float, default=None,
                    help="'sliding reached' tolerance on ||s|| (default: delta)")
     s.add_argument("--x-tol", type=float, default=None,
-                   help="'converged' tolerance on ||x|| (default: 1%% of X's half-widths)")
+                   help="'converged': every state within this fraction of its own half-width "
+                        "of X (default 0.01)")
     s.add_argument("-o", "--output", default=None)
     s.set_defaults(func=cmd_simulate)
 
@@ -848,7 +968,9 @@ def _run_commands(sub, common) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None)
     s.add_argument("--scheduler", default=None, metavar="ADDRESS", help=SCHEDULER_HELP)
-    s.add_argument("--t-end", type=float, default=10.0)
+    s.add_argument("--t-end", type=float, default=None,
+                   help="end time in the spec's time unit (default: from the design's "
+                        "certified decay rate)")
     s.add_argument("--mode", choices=("continuous", "sampled"), default="continuous")
     s.add_argument("-o", "--output", default=None)
     s.set_defaults(func=cmd_montecarlo)

@@ -47,7 +47,7 @@ import numpy as np
 from . import certify, implemented
 from . import verdict as verdict_mod
 from .certify import LmiCheck
-from .design import lookup, lookup_or
+from .design import lookup, lookup_or, record_spec, region_scale, scaled_region, spec_box
 
 __all__ = ["DERIVED", "HISTORY", "PRIMARY", "check_record", "classify", "compare", "derive",
            "fill", "leaves", "overrides", "region_scale", "scaled_region", "spec_box",
@@ -63,6 +63,7 @@ PRIMARY = (
     r"schema",
     r"system\.(name|spec)", rf"system\.(states|inputs){_I}", r"system\.spec_overrides(\..+)?",
     rf"system\.parameters{_I}\.(name|expr)", r"system\.dynamics\.\w+", r"system\.units\.\w+",
+    r"system\.equilibrium\.\w+", r"system\.time_unit",
     rf"region\.(lower|upper){_I}",
     rf"partition\.(theta|breakpoints){_I}",
     rf"slabs{_I}\.(A|B){_I}{_I}", rf"slabs{_I}\.(C|operating_point){_I}",
@@ -119,48 +120,6 @@ def leaves(tree: Any, prefix: str = ""):
 
 # ----------------------------------------------------------------------------- the spec text
 
-@functools.lru_cache(maxsize=16)
-def _parse(text: str):
-    from .spec import parse_spec
-
-    return parse_spec(text, origin="design.json system.spec")
-
-
-def spec_box(tree: Any):
-    """The spec's own box ``(lower, upper)`` over xbar, from the spec text the record carries
-    (``system.spec``); None when the record carries none or it does not parse."""
-    text = lookup_or(tree, "system.spec")
-    if not isinstance(text, str):
-        return None
-    try:
-        sp = _parse(text)
-    except Exception:  # noqa: BLE001 - a damaged text is judged by spec_rows
-        return None
-    return np.asarray(sp.lower, float), np.asarray(sp.upper, float), sp
-
-
-def region_scale(tree: Any) -> float | None:
-    """``s`` with region = s x the spec's box (about the origin, one s for every variable),
-    from the record's region and its spec text; None when it is not such a box."""
-    got = spec_box(tree)
-    if got is None:
-        return None
-    lo_s, hi_s, _ = got
-    try:
-        lo = np.asarray(lookup(tree, "region.lower"), float)
-        hi = np.asarray(lookup(tree, "region.upper"), float)
-    except (KeyError, TypeError, ValueError):
-        return None
-    if lo.shape != lo_s.shape or hi.shape != hi_s.shape:
-        return None
-    ratios = np.concatenate([lo / lo_s, hi / hi_s])
-    s = float(np.median(ratios))
-    if not (np.all(np.isfinite(ratios)) and s > 0.0
-            and float(np.max(np.abs(ratios - s))) <= 1e-12 * s):
-        return None
-    return 1.0 if abs(s - 1.0) <= 1e-12 else s
-
-
 def spec_rows(tree: dict) -> list[LmiCheck]:
     """The model and the box against the spec text the record carries.
 
@@ -174,7 +133,7 @@ def spec_rows(tree: dict) -> list[LmiCheck]:
         return [_fail("record.spec", "the record carries no spec text (system.spec): "
                       "regenerate it with `ismpc-gen design`")]
     try:
-        sp = _parse(text)
+        sp = record_spec(text)
     except Exception as exc:  # noqa: BLE001 - any failure to parse is a refusal
         msg = getattr(exc, "message", None) or str(exc)
         return [_fail("record.spec", f"system.spec does not parse: {msg}")]
@@ -192,6 +151,8 @@ def spec_rows(tree: dict) -> list[LmiCheck]:
             "system.parameters": [{"name": k, "expr": e} for k, e in sp.parameter_exprs],
             "system.dynamics": dict(zip(sp.states, sp.dynamics_text)),
             "system.units": dict(sp.units) if sp.units else None,
+            "system.equilibrium": dict(sp.equilibrium) if sp.equilibrium else None,
+            "system.time_unit": sp.time_unit or None,
             "gains.sample_time": float(opts.sample_time),
             "bounds.mode": str(opts.bounds)}
     for key in ("gamma", "delta"):
@@ -224,7 +185,7 @@ def _same(a, b) -> bool:
 def _with_overrides_cached(text: str, over: str):
     from .spec import with_options
 
-    return with_options(_parse(text), json.loads(over))
+    return with_options(record_spec(text), json.loads(over))
 
 
 def _with_overrides(text: str, over: dict):
@@ -251,20 +212,6 @@ def overrides(spec) -> dict:
 
 def _fail(label: str, detail: str) -> LmiCheck:
     return LmiCheck(label, None, math.inf, False, None, detail)
-
-
-def scaled_region(tree: Any) -> tuple[float, str] | None:
-    """``(s, how)`` when the record's box is the spec's scaled by ``s < 1`` (how: "the region
-    fallback" or "the region search", from the spec's own ``design.region``), None when it is
-    the spec's own box or cannot be compared (then :func:`spec_rows` refuses the record)."""
-    s = region_scale(tree)
-    if s is None or s >= 1.0:
-        return None
-    from .options import REGION_FALLBACK
-
-    sp = spec_box(tree)[2]
-    how = "the region fallback" if sp.design.region == REGION_FALLBACK else "the region search"
-    return s, how
 
 
 # ----------------------------------------------------------------------------- derive

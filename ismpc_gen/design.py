@@ -13,12 +13,14 @@ views are read leniently (an absent or unreadable part is ``None`` or empty), be
 them is :mod:`ismpc_gen.certify`'s business: it re-checks ``Design.data`` as untrusted input,
 walking it with :func:`lookup` / :func:`lookup_or`, the one accessor of the tree.
 
-This module imports neither the bounds nor the synthesis stage at module level (only
-:func:`from_synthesis` does, lazily), so the independent checker can use it.
+This module imports no stage (the spec text a record carries is parsed by :func:`record_spec`,
+which imports the spec stage lazily), so the independent checker can use it. A record is
+assembled from a synthesis by :mod:`ismpc_gen.assemble`.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -30,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
 from .errors import DesignFileError
 
 SCHEMA = "ismpc-gen/design/1"
@@ -67,15 +68,66 @@ def lookup_or(tree: Any, path: str, default: Any = None) -> Any:
     return default if v is None else v
 
 
-def scaled_region(tree: Any) -> tuple[float, str] | None:
-    """``(scale, how)`` when the record's box is the spec's box scaled by ``scale < 1``
-    (``how`` is "the region fallback" or "the region search"), None when the record's box is
-    the spec's own. Both follow from comparing ``region`` with the spec text the record
-    carries (``system.spec``), never from provenance: :func:`ismpc_gen.derived.scaled_region`.
-    """
-    from .derived import scaled_region as _from_spec
+# ----------------------------------------------------------------------------- the spec text
 
-    return _from_spec(tree)
+@functools.lru_cache(maxsize=16)
+def record_spec(text: str):
+    """The :class:`~ismpc_gen.spec.Spec` of a record's spec text (``system.spec``), parsed
+    once per text (the spec stage is imported here, lazily)."""
+    from .spec import parse_spec
+
+    return parse_spec(text, origin="design.json system.spec")
+
+
+def spec_box(tree: Any):
+    """The spec's own box ``(lower, upper)`` over xbar, from the spec text the record carries
+    (``system.spec``); None when the record carries none or it does not parse."""
+    text = lookup_or(tree, "system.spec")
+    if not isinstance(text, str):
+        return None
+    try:
+        sp = record_spec(text)
+    except Exception:  # noqa: BLE001 - a damaged text is judged by derived.spec_rows
+        return None
+    return np.asarray(sp.lower, float), np.asarray(sp.upper, float), sp
+
+
+def region_scale(tree: Any) -> float | None:
+    """``s`` with region = s x the spec's box (about the origin, one s for every variable),
+    from the record's region and its spec text; None when it is not such a box."""
+    got = spec_box(tree)
+    if got is None:
+        return None
+    lo_s, hi_s, _ = got
+    try:
+        lo = np.asarray(lookup(tree, "region.lower"), float)
+        hi = np.asarray(lookup(tree, "region.upper"), float)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if lo.shape != lo_s.shape or hi.shape != hi_s.shape:
+        return None
+    ratios = np.concatenate([lo / lo_s, hi / hi_s])
+    s = float(np.median(ratios))
+    if not (np.all(np.isfinite(ratios)) and s > 0.0
+            and float(np.max(np.abs(ratios - s))) <= 1e-12 * s):
+        return None
+    return 1.0 if abs(s - 1.0) <= 1e-12 else s
+
+
+def scaled_region(tree: Any) -> tuple[float, str] | None:
+    """``(s, how)`` when the record's box is the spec's scaled by ``s < 1`` (how: "the region
+    fallback" or "the region search", from the spec's own ``design.region``), None when it is
+    the spec's own box or cannot be compared (then :func:`ismpc_gen.derived.spec_rows` refuses
+    the record). Both follow from comparing ``region`` with the spec text the record carries
+    (``system.spec``), never from provenance."""
+    s = region_scale(tree)
+    if s is None or s >= 1.0:
+        return None
+    from .options import REGION_FALLBACK
+
+    sp = spec_box(tree)[2]
+    how = "the region fallback" if sp.design.region == REGION_FALLBACK else "the region search"
+    return s, how
 
 
 # ----------------------------------------------------------------------------- typed records
@@ -275,6 +327,21 @@ class Design:
     certificate: Certificate | None = None    # None: the record carries no certificate
     provenance: Provenance = Provenance()
     units: tuple[tuple[str, str], ...] = ()   # system.units: (variable, unit) in xbar order
+    #: system.equilibrium: (variable, physical value) in xbar order; () when the model is
+    #: written in deviations. Every array of the record is in deviations from it.
+    equilibrium: tuple[tuple[str, float], ...] = ()
+    time_unit: str = ""                       # system.time_unit ("" : not given, seconds)
+
+    @property
+    def xbar_eq(self) -> np.ndarray:
+        """The equilibrium over xbar = [x; u] (zeros without one)."""
+        eq = dict(self.equilibrium)
+        return np.array([float(eq.get(v, 0.0)) for v in self.states + self.inputs])
+
+    @property
+    def time(self) -> str:
+        """The time unit for printing (``s`` unless the spec names another)."""
+        return self.time_unit or "s"
 
     def unit(self, name: str) -> str:
         """The unit of a state or input ("" when the spec gives none)."""
@@ -343,113 +410,6 @@ def dumps(data: dict) -> bytes:
     text = json.dumps(_plain(data), sort_keys=True, indent=1, allow_nan=False,
                       ensure_ascii=True)
     return (text + "\n").encode("ascii")
-
-
-def _versions() -> dict:
-    import importlib.metadata as md
-
-    out = {}
-    for pkg in ("casadi", "clarabel", "cvxpy", "numpy", "python-flint", "piqp", "scipy", "scs",
-                "sympy"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:  # pragma: no cover - all are dependencies
-            out[pkg] = None
-    return out
-
-
-def from_synthesis(syn) -> Design:
-    """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`: its primary
-    data from the synthesis, then its derived part by :func:`ismpc_gen.derived.fill` (what
-    ``certify`` re-derives and compares, field by field)."""
-    from . import derived
-    from . import verdict as verdict_mod
-    from .bounds import bounds_to_dict
-
-    bounds = syn.bounds
-    palm = bounds.palm
-    spec = palm.spec
-    opts = spec.design
-    tree = bounds_to_dict(bounds)
-    slabs = tree["slabs"]
-    inv = syn.invariant_set
-    data = {
-        "schema": SCHEMA,
-        "system": {
-            "name": spec.name, "states": list(spec.states), "inputs": list(spec.inputs),
-            "spec": spec.source, "spec_overrides": derived.overrides(spec),
-            "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
-            "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
-            **({"units": dict(spec.units)} if spec.units else {}),
-        },
-        "region": tree["region"],
-        "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
-        "slabs": slabs,
-        "bounds": {"mode": bounds.mode, **tree["bounds"],
-                   "split": getattr(bounds, "split", None),
-                   "weight": getattr(bounds, "weight", None),
-                   "tolerance": getattr(bounds, "tolerance", None),
-                   "tradeoff": [list(p) for p in bounds.tradeoff]},
-        "gains": {"K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
-                  "delta": syn.delta, "sample_time": opts.sample_time},
-        "certificate": {
-            "scaling": syn.scaling, "margin": syn.margin,
-            "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),
-                       "lambda": list(syn.lemma1.lam), "decay_rate": syn.lemma1.decay_rate},
-            "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
-                         "form": syn.theorem2.form,
-                         "young_weight": syn.theorem2.young,
-                         "rows": None if syn.theorem2.rows is None else list(syn.theorem2.rows),
-                         "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
-                         "eps": [list(e) for e in syn.theorem2.eps]},
-            "verdict": {"value": verdict_mod.at_design(bounds.mode).value},
-            "invariant_set": None if inv is None else {},
-        },
-        "provenance": {
-            "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
-            "versions": _versions(), "sdp_count": syn.sdp_count,
-            "max_speed": syn.max_speed, "euler_dt": syn.euler_dt,
-            "attempts": [a.record() for a in syn.attempt_rows] if syn.attempt_rows
-            else list(syn.attempts),
-            "region_search": None if not syn.region_rows else {
-                "rule": "uniform", "trigger": str(opts.region), "scale": syn.region_scale,
-                "probes": [r.record() for r in syn.region_rows]},
-            "search": None if not syn.attempt_rows else {
-                "lemma1": syn.lemma1_label, "eps": syn.eps_label, "eps_scale": syn.eps_scale},
-            "options": {k: getattr(opts, k) for k in sorted(vars(opts))},
-        },
-    }
-    tree = derived.fill(json.loads(dumps(data)))
-    return from_dict(json.loads(dumps(tree)))
-
-
-def proved(record: Design, progress=None) -> Design:
-    """The record with its verdict decided by ``certify``'s own interval proof.
-
-    A fresh design in mode "certified" claims "certified for the plant" only if the proof
-    ``ismpc-gen certify`` runs (:func:`ismpc_gen.prove.design_proof`: the same rows, budget and
-    cap) holds on it; otherwise its stored verdict is "not certified", with a reason that says
-    the proof did not close (``certify DIR`` names the slab and what to do). So ``design`` never
-    claims what ``certify`` refutes. Explicit or sampled eps ("certified for the given eps
-    only") are not claimed as bounds, so they are not proved here.
-
-    Returns
-    -------
-    Design
-        ``record`` itself when the proof holds (or is not needed), else a new record.
-    """
-    from . import derived
-    from . import verdict as verdict_mod
-    from .prove import design_proof
-
-    if lookup_or(record.data, "certificate.verdict.value") != verdict_mod.PLANT:
-        return record
-    rows = design_proof(record.data, progress=progress)
-    if all(r.ok for r in rows):
-        return record
-    tree = json.loads(dumps(record.data))
-    tree["certificate"]["verdict"] = {"value": verdict_mod.NOT_CERTIFIED}
-    return from_dict(json.loads(dumps(derived.fill(tree))))
 
 
 # ----------------------------------------------------------------------------- loading
@@ -748,7 +708,19 @@ def _from_dict(data: dict) -> Design:
         spec_sha256=str(lookup_or(data, "system.spec_sha256", "")),
         bounds=bounds_view(data), certificate=certificate_view(data),
         provenance=provenance_view(data), units=_units_view(data, states + inputs),
+        equilibrium=_equilibrium_view(data, states + inputs),
+        time_unit=str(lookup_or(data, "system.time_unit", "") or ""),
     )
+
+
+def _equilibrium_view(data: dict, names) -> tuple[tuple[str, float], ...]:
+    raw = lookup_or(data, "system.equilibrium", None)
+    if not isinstance(raw, dict):
+        return ()
+    try:
+        return tuple((n, _num(raw, n)) for n in names)
+    except DesignFileError as exc:
+        raise DesignFileError(f"system.equilibrium: {exc.message}", field="design.json") from None
 
 
 def _units_view(data: dict, names) -> tuple[tuple[str, str], ...]:
@@ -791,17 +763,11 @@ def save(design: Design, path: str | Path) -> None:
 
 # ----------------------------------------------------------------------------- call hook
 
-class _CallableModule(type(json)):
-    """This module, callable: ``ismpc_gen.design(spec, **options)`` runs the pipeline
-    (:func:`ismpc_gen.api.design`), while ``ismpc_gen.design.Design`` stays the record. The
-    API is imported at call time only, so the checker's import of this module stays light."""
-
-    def __call__(self, spec, **options):
-        from . import api
-
-        return api.design(spec, **options)
-
-
+# ``ismpc_gen.design(spec, **options)`` runs the pipeline while ``ismpc_gen.design.Design``
+# stays the record: this module's class is the package root's call hook, which imports the API
+# at call time only (so this module imports no stage, and the checker's import stays light).
 import sys as _sys  # noqa: E402
 
-_sys.modules[__name__].__class__ = _CallableModule
+from . import DesignModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = DesignModule

@@ -16,6 +16,14 @@ Contract for ``fn`` and the items, so that any engine can run them:
 - ``fn`` does not rely on state shared with the caller or with other items (randomness is
   seeded from the item's content, never per worker).
 
+Progress reports
+----------------
+A running item may call :func:`report` with a small dict (e.g. the bounds stage's branch and
+bound: its slab, sup, bracket and boxes per second, once a second). In the parent the innermost
+:func:`listening` callable receives them, from a serial run directly and from a
+:class:`LocalExecutor`'s workers through a queue the pool is started with; a Dask worker's
+reports are dropped. Reports never change a result.
+
 Engines
 -------
 :class:`SerialExecutor`
@@ -152,11 +160,78 @@ def _start_method() -> str:
     return "forkserver" if "forkserver" in methods else "spawn"
 
 
+# ----------------------------------------------------------------------------- reports
+
+_CHANNEL: Any = None          # in a pool worker: the queue to its parent (see report)
+_LISTENERS: list = []         # in the parent: the report listeners, innermost last
+_LISTEN_LOCK = threading.Lock()
+
+
+def report(event: dict) -> None:
+    """A progress report of a running item (a small dict of plain values), for the parent.
+
+    In a :class:`LocalExecutor` worker it is queued to the parent, where a thread hands it to
+    the innermost :func:`listening` callable; in the parent itself (a serial run) it goes to
+    that callable directly; with no listener, or on a Dask worker, it is dropped. Never
+    raises, never blocks (a full queue drops the report): reports are advisory, results do
+    not depend on them.
+    """
+    ch = _CHANNEL
+    if ch is not None:
+        try:
+            ch.put_nowait(event)
+        except Exception:  # noqa: BLE001 - a full or closed queue: drop the report
+            pass
+        return
+    _dispatch(event)
+
+
+def _dispatch(event) -> None:
+    with _LISTEN_LOCK:
+        fn = _LISTENERS[-1] if _LISTENERS else None
+    if fn is not None:
+        try:
+            fn(event)
+        except Exception:  # noqa: BLE001 - a broken listener must not stop the work
+            pass
+
+
+@contextlib.contextmanager
+def listening(fn: Callable[[dict], None]) -> Iterator[None]:
+    """Within the block, :func:`report` calls from this process and from the local pools'
+    workers go to ``fn`` (from the pool's reader thread: ``fn`` must be thread-safe)."""
+    with _LISTEN_LOCK:
+        _LISTENERS.append(fn)
+    try:
+        yield
+    finally:
+        with _LISTEN_LOCK:
+            _LISTENERS.remove(fn)
+
+
+def _init_worker(channel) -> None:
+    global _CHANNEL
+    _CHANNEL = channel
+
+
+def _drain(channel) -> None:
+    """The parent's reader of a pool's reports (a daemon thread, ended by a None)."""
+    while True:
+        try:
+            event = channel.get()
+        except Exception:  # noqa: BLE001 - the queue closed (interpreter exit): stop reading
+            return
+        if event is None:
+            return
+        _dispatch(event)
+
+
 class LocalExecutor:
     """A pool of ``workers`` local processes (started lazily, on the first ``map``).
 
     ``preload``: modules the forkserver imports once, so that each worker starts as a cheap
-    fork with them already imported (ignored by other start methods).
+    fork with them already imported (ignored by other start methods). The workers'
+    :func:`report` calls reach the parent's :func:`listening` callable through a queue.
     """
 
     def __init__(self, workers: int | None = None, *, preload: Sequence[str] = ()):
@@ -165,16 +240,31 @@ class LocalExecutor:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.preload = tuple(preload)
         self._pool: ProcessPoolExecutor | None = None
+        self._channel: Any = None
+
+    def _stop_channel(self) -> None:
+        if self._channel is not None:
+            try:
+                self._channel.put_nowait(None)
+            except Exception:  # noqa: BLE001 - already closed
+                pass
+            self._channel = None
 
     def _ensure(self) -> ProcessPoolExecutor:
         if self._pool is not None and getattr(self._pool, "_broken", False):
             self._pool.shutdown(wait=False, cancel_futures=True)    # a worker died: replace
             self._pool = None
+            self._stop_channel()
         if self._pool is None:
             ctx = multiprocessing.get_context(_start_method())
             if self.preload and ctx.get_start_method() == "forkserver":
                 ctx.set_forkserver_preload(list(self.preload))
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            self._channel = ctx.Queue(maxsize=10_000)
+            threading.Thread(target=_drain, args=(self._channel,), daemon=True,
+                             name="ismpc-gen-reports").start()
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                             initializer=_init_worker,
+                                             initargs=(self._channel,))
         return self._pool
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
@@ -187,6 +277,7 @@ class LocalExecutor:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        self._stop_channel()
 
     def __enter__(self) -> LocalExecutor:
         return self
@@ -406,5 +497,5 @@ def make_executor(workers: int | None = None, *, items: int | None = None,
 
 
 __all__ = ["DaskExecutor", "Executor", "LocalExecutor", "MissingExtraError", "SerialExecutor",
-           "current", "default_workers", "engine", "make_executor", "require_extra",
-           "shared_executor", "using"]
+           "current", "default_workers", "engine", "listening", "make_executor", "report",
+           "require_extra", "shared_executor", "using"]

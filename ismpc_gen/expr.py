@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 from collections.abc import Mapping
 
 import sympy as sp
@@ -193,3 +194,20 @@ class _Builder:
 
 def free_names(expr: sp.Expr) -> set[str]:
     return {str(s) for s in expr.free_symbols}
+
+
+#: A decimal literal of an expression text (not part of a name).
+_DECIMAL = re.compile(r"(?<![A-Za-z_0-9.])((?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?)")
+
+
+def rational_text(text: str) -> str:
+    """``text`` with every decimal literal written as an exact fraction ``(p/q)`` (how
+    ``certify``'s prover and the ``[equilibrium]`` shift read ``system.dynamics``)."""
+    def repl(m: re.Match) -> str:
+        lit = m.group(1)
+        if lit.isdigit():
+            return lit
+        r = sp.Rational(lit)
+        return f"({r.p}/{r.q})" if r.q != 1 else f"({r.p})"
+
+    return _DECIMAL.sub(repl, text)

@@ -48,7 +48,18 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
    sqrt(delta))_+^2 + dt (a_max + d))`` at every sample (needs ``d < gamma``; the second term is
    the overshoot past 0 when ``dt (gamma + a) > delta``). ``_s_bound`` iterates it with the
    bound ``sigma = ||s||/(||s|| + delta)`` of the switching term (each pass assumes only what the
-   previous one proved).
+   previous one proved). **The switching step through the plant kept exact:** the term
+   ``-Q_i (gamma + a_k) sgn_delta(s_k)`` of ``w_k`` (the input's jump moves the plant within
+   the sample, and s sees it) is proportional to gamma; instead of a disturbance it may be kept
+   in the recursion as ``s_{k+1} = s_k - dt (gamma + a_k) (I + Q_i) sgn_delta(s_k) + dt w'_k``
+   with ``||(I - tau (I + Q_i)) s|| <= (|1 - tau b_i| + tau kappa_i) ||s||``
+   (:func:`switching_gain`; exact for one input), and the invariant bound of ``||s||`` is the
+   least ``R`` the worst case of this map keeps (:func:`_invariant_s`); per slab the option
+   with the smaller ``R`` is used. The kernel ``||S_x e^{A_i tau}||`` of ``r_k`` is bounded on a
+   grid (:func:`kernel_sup`) rather than by ``||S_x|| e^{||A_i|| dt}``, and the state part of
+   the PALM error's change within the sample also by ``sum_j cols_j sup |f_j|`` with
+   ``cols_j = sup ||(df/dx - A_i)[:, j]||`` near the slab (:meth:`Enclosure.error_columns`): a
+   state the error does not depend on weighs nothing, however fast it moves.
 2'. **Rounding** (:class:`RoundingData`, ``precision`` single ``u = 2^-24`` or double
    ``u = 2^-53``, round to nearest). Every output of the step is a sum of terms, each through at
    most ``k = max(N + 2m + 14, reference.chain_length(n, m))`` roundings in any evaluation order
@@ -99,7 +110,13 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
      R2 S_u^-1 s_k)^T P eps_k + V(eps_k)`` exactly, so ``(W_{k+1} - W_k)/dt <= -qa v^2 + qb v +
      qc`` (:class:`SampledRate`); when ``v <= v*``, ``sqrt(W_{k+1}) <= edge``.
    - Between samples ``||xbar(t) - xbar_k||_P <= dt (w1 v + w0)`` (:class:`_Motion`), so
-     ``v <= vmax = (sqrt(c) - dt w0)/(1 + dt w1)`` keeps ``xbar(t)`` in ``{V <= c}``.
+     ``v <= vmax = (sqrt(c) - dt w0)/(1 + dt w1)`` keeps ``xbar(t)`` in ``{V <= c}``; or, by
+     the held input (:func:`_held_room`), ``xbar(t) = [x(t); u_k+1]`` is within ``dt
+     box_reach`` of ``[x_k; u_k+1] = z_k + R2 S_u^-1 s~_k + dt R2 (K_i xbar_k + D_i)``, where
+     the input's jump and the boundary layer's offset combine into ``s~_k = s_k - dt (gamma +
+     a_k) sgn_delta(s_k)``, no larger than the bound of ``s``; the larger room is used. The
+     same kernel and per-variable bounds as in step 2 bound ``eps_k``, and per slab the one
+     with the smaller edge is kept.
    ``c_ult = max edge^2`` and ``c_impl = (vmax - rho)^2``. ``tests/test_implemented.py`` checks
    the one-sample inequality on the true plant with the generated step.
 4. **Conclusion.** If ``c_ult < c_impl``, every start with ``V(xbar(0)) <= c_impl`` (and the step's
@@ -169,19 +186,67 @@ class Enclosure:
                         pad: float) -> tuple[float, float]:
         """``(sup ||df/dx - A||_F, sup ||df/du - B||_F)`` over the grid boxes that meet the slab
         widened to ``|Q xbar + f| <= 1 + pad``: outward in floats."""
-        Q = np.asarray(Q, float).reshape(-1)
-        lo_s = self.lo @ np.where(Q > 0, Q, 0.0) + self.hi @ np.where(Q < 0, Q, 0.0) + f
-        hi_s = self.hi @ np.where(Q > 0, Q, 0.0) + self.lo @ np.where(Q < 0, Q, 0.0) + f
-        pad = 1.0 + pad
-        slack = 1e-12 * (1.0 + np.abs(lo_s) + np.abs(hi_s))
-        near = (hi_s + slack >= -pad) & (lo_s - slack <= pad)
-        ref = np.hstack([np.asarray(A, float).reshape(n, n), np.asarray(B, float).reshape(n, -1)])
-        dev = np.maximum(np.abs(self.jlo[near] - ref), np.abs(self.jhi[near] - ref))
-        dev = dev * (1.0 + 1e-15) + 1e-300               # the float subtraction, outward
-        up = 1.0 + 1e-14
-        lx = float(np.max(np.sqrt(np.sum(dev[:, :, :n] ** 2, axis=(1, 2))), initial=0.0)) * up
-        lu = float(np.max(np.sqrt(np.sum(dev[:, :, n:] ** 2, axis=(1, 2))), initial=0.0)) * up
+        lx, lu, _ = self.error_columns(n, A, B, Q, f, pad)
         return lx, lu
+
+    def error_columns(self, n: int, A: np.ndarray, B: np.ndarray, Q: np.ndarray, f: float,
+                      pad: float) -> tuple[float, float, np.ndarray]:
+        """:meth:`error_lipschitz` and, per state ``j``, ``sup ||(df/dx - A)[:, j]||`` over the
+        same boxes (so ``||e(x + y, u) - e(x, u)|| <= sum_j cols_j |y_j|`` on a segment there)."""
+        return _near_query(*_slab_profile(self, n, _frozen(A), _frozen(B), _frozen(Q),
+                                          float(f)), n, pad)
+
+
+def _near_query(lo_s, hi_s, lx_box, lu_box, col_box, n: int,
+                pad: float) -> tuple[float, float, np.ndarray]:
+    """The maxima of :meth:`Enclosure.error_columns` over the boxes near the slab."""
+    pad = 1.0 + pad
+    slack = 1e-12 * (1.0 + np.abs(lo_s) + np.abs(hi_s))
+    near = (hi_s + slack >= -pad) & (lo_s - slack <= pad)
+    cols = (np.max(col_box[near], axis=0) if np.any(near) else np.zeros(n))
+    return (float(np.max(lx_box[near], initial=0.0)),
+            float(np.max(lu_box[near], initial=0.0)), cols)
+
+
+class _Key:
+    """An array as an lru_cache key (by value: its bytes and shape)."""
+
+    __slots__ = ("a", "h")
+
+    def __init__(self, a: np.ndarray):
+        self.a = np.ascontiguousarray(np.asarray(a, float))
+        self.h = hash((self.a.shape, self.a.tobytes()))
+
+    def __hash__(self) -> int:
+        return self.h
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, _Key) and self.a.shape == other.a.shape
+                and self.a.tobytes() == other.a.tobytes())
+
+
+def _frozen(a) -> _Key:
+    return _Key(a)
+
+
+@functools.lru_cache(maxsize=1024)
+def _slab_profile(enc: Enclosure, n: int, A: _Key, B: _Key, Q: _Key, f: float):
+    """Per grid box: the range of ``Q xbar + f`` and the outward sups of ``||df/dx - A||_F``
+    and ``||df/du - B||_F`` (what :meth:`Enclosure.error_lipschitz` maximises over the boxes
+    near the slab; it depends on the sample time only through ``pad``)."""
+    Qv = Q.a.reshape(-1)
+    lo_s = enc.lo @ np.where(Qv > 0, Qv, 0.0) + enc.hi @ np.where(Qv < 0, Qv, 0.0) + f
+    hi_s = enc.hi @ np.where(Qv > 0, Qv, 0.0) + enc.lo @ np.where(Qv < 0, Qv, 0.0) + f
+    ref = np.hstack([A.a.reshape(n, n), B.a.reshape(n, -1)])
+    dev = np.maximum(np.abs(enc.jlo - ref), np.abs(enc.jhi - ref))
+    dev = dev * (1.0 + 1e-15) + 1e-300               # the float subtraction, outward
+    up = 1.0 + 1e-14
+    lx = np.sqrt(np.sum(dev[:, :, :n] ** 2, axis=(1, 2))) * up
+    lu = np.sqrt(np.sum(dev[:, :, n:] ** 2, axis=(1, 2))) * up
+    cols = np.sqrt(np.sum(dev[:, :, :n] ** 2, axis=1)) * up          # (boxes, n)
+    for a in (lo_s, hi_s, lx, lu, cols):
+        a.setflags(write=False)
+    return lo_s, hi_s, lx, lu, cols
 
 
 def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES, lower=None, upper=None) -> Enclosure:
@@ -597,6 +662,34 @@ def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float, eu: float = 0.0)
     return _Motion(w1, w0, x1, x0, fx1, fx0)
 
 
+#: Grid of the kernel sup (:func:`kernel_sup`): at least this many steps, each with
+#: ``||A|| h <= KERNEL_STEP`` (at most ``KERNEL_MAX`` steps).
+KERNEL_MIN, KERNEL_STEP, KERNEL_MAX = 8, 0.05, 512
+
+
+def kernel_sup(M: np.ndarray, A: np.ndarray, dt: float) -> float:
+    """An upper bound of ``sup_{0 <= tau <= dt} ||M e^{A tau}||`` (spectral norm).
+
+    On the grid ``tau_j = j h`` the norm is evaluated; between grid points ``e^{A tau} =
+    e^{A tau_j} e^{A (tau - tau_j)}`` and ``||e^{A t}|| <= e^{||A|| t}``, so the grid maximum
+    times ``e^{||A|| h}`` bounds the sup (a factor ``1 + 1e-12`` covers the float evaluation).
+    Never above ``||M|| e^{||A|| dt}``, the bound it replaces; much below it for stiff or
+    oscillatory ``A``, whose norm overstates how far ``e^{A tau}`` moves."""
+    nA = _norm(A)
+    crude = _norm(M) * math.exp(nA * dt)
+    if dt <= 0.0 or nA * dt <= KERNEL_STEP:
+        return crude
+    steps = int(min(KERNEL_MAX, max(KERNEL_MIN, math.ceil(nA * dt / KERNEL_STEP))))
+    h = dt / steps
+    step = expm(A * h)
+    E = np.eye(A.shape[0])
+    top = _norm(M)
+    for _ in range(steps):
+        E = E @ step
+        top = max(top, _norm(M @ E))
+    return min(crude, top * math.exp(nA * h) * (1.0 + 1e-12))
+
+
 def _zoh2(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(e^{A dt}, Gamma, int_0^dt Gamma(t) dt)`` from one block exponential, so that
     ``Gamma - dt I = A G2`` and ``e^{A dt} - I - dt A = A^2 G2`` carry no cancellation."""
@@ -614,7 +707,18 @@ def _omega(k: LoopData, dt: float, sigma: float, eu: float) -> float:
     return (k.gamma + k.a_max) * k.Su_inv * sigma + (eu / dt if dt > 0.0 else 0.0)
 
 
+@functools.lru_cache(maxsize=1024)
+def _model_profile(enc: Enclosure, m: _SlabModel, n: int):
+    """:func:`_slab_profile` of one stored slab model (cached on the model object)."""
+    return _slab_profile(enc, n, _frozen(m.A), _frozen(m.B), _frozen(m.Q), float(m.f))
+
+
 def _near_lipschitz(k: LoopData, m: _SlabModel, dt: float, omega: float) -> tuple[float, float]:
+    return _near_columns(k, m, dt, omega)[:2]
+
+
+def _near_columns(k: LoopData, m: _SlabModel, dt: float,
+                  omega: float) -> tuple[float, float, np.ndarray]:
     """``(Le_x, Le_u)`` of slab ``m``'s PALM error near the slab, widened by how far ``theta^T
     xbar`` moves within one sample."""
     sd = k.sampled
@@ -622,7 +726,8 @@ def _near_lipschitz(k: LoopData, m: _SlabModel, dt: float, omega: float) -> tupl
     vc = math.sqrt(k.c)
     nu_max = max(r.k1 * vc + r.k0 for r in k.slabs) + omega       # ||u_k+1 - u_k|| / dt
     pad = dt * (float(np.abs(m.Q[:n]) @ sd.enc.f_abs) + float(np.linalg.norm(m.Q[n:])) * nu_max)
-    return sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, pad)
+    lo_s, hi_s, lx_box, lu_box, col_box = _model_profile(sd.enc, m, n)
+    return _near_query(lo_s, hi_s, lx_box, lu_box, col_box, n, pad)
 
 
 @dataclass(frozen=True, eq=False)
@@ -646,6 +751,7 @@ class SampleS:
     sw: float
     rem1: float
     rem0: float
+    sw_switch: float = 0.0      # the part of ``sw`` from ``Q (gamma + a) sgn``
 
     def bound(self, v: float) -> float:
         """The bound of ``||w_k - S_x e_i(xbar_k)||`` without the integral's rounding."""
@@ -653,11 +759,14 @@ class SampleS:
                 + self.rem0)
 
 
-@functools.lru_cache(maxsize=4096)
 def _s_map(k: LoopData, i: int, dt: float) -> tuple:
     """Slab ``i``'s exact one-sample map of ``s`` at ``dt`` and its norms (cached: it depends on
-    neither ``sigma`` nor the rounding)."""
-    sd = k.sampled
+    neither ``sigma``, ``gamma``, ``delta`` nor the rounding)."""
+    return _s_map_of(k.sampled, i, float(dt))
+
+
+@functools.lru_cache(maxsize=4096)
+def _s_map_of(sd: _Sampled, i: int, dt: float) -> tuple:
     m = sd.models[i]
     n = m.A.shape[0]
     Sx = sd.S[:, :n]
@@ -671,7 +780,7 @@ def _s_map(k: LoopData, i: int, dt: float) -> tuple:
     QB = Sx @ GB
     Q = QB @ sd.Su_inv
     norms = (_norm(L @ sd.Pih), float(np.linalg.norm(lv)), _norm(Em), _norm(Q), _norm(QB),
-             k.Sx_norm * math.exp(_norm(m.A) * dt) * dt)
+             kernel_sup(Sx, m.A, dt) * dt)
     for a in (L, lv, Em, Q, QB):
         a.setflags(write=False)                 # shared through the cache
     return L, lv, Em, Q, QB, norms
@@ -685,20 +794,44 @@ def s_step(k: LoopData, i: int, dt: float, sigma: float, eu: float = 0.0) -> Sam
     L, lv, Em, Q, QB, (lin1, lin0, nE, nQ, nQB, rem) = _s_map(k, i, float(dt))
     omega = _omega(k, dt, sigma, eu)
     mo = _motion(k, r, dt, sigma, eu)
-    Lex, Leu = _near_lipschitz(k, m, dt, omega)
+    rem1, rem0 = _within(k, rem, _near_columns(k, m, dt, omega), mo, r.k1, r.k0 + omega)
     return SampleS(
         L=L, l=lv, Em=Em, Q=Q, QB=QB, lin1=lin1, lin0=lin0,
         err1=nE * m.ef * sd.p_inv, err0=nE * m.eg,
         sw=nQ * (k.gamma + k.a_max) * sigma + nQB * (eu / dt),
-        rem1=rem * (0.5 * Lex * mo.fx1 + Leu * r.k1),
-        rem0=rem * (0.5 * Lex * mo.fx0 + Leu * (r.k0 + omega)))
+        sw_switch=nQ * (k.gamma + k.a_max) * sigma,
+        rem1=rem1, rem0=rem0)
+
+
+def _within(k: LoopData, scale: float, near: tuple[float, float, np.ndarray], mo: _Motion,
+            k1: float, k0: float) -> tuple[float, float]:
+    """``scale (sup||e(x(t), u_k+1) - e(x_k, u_k+1)|| / t / 2 + Le_u ||udot||)`` as
+    ``(c1, c0)`` of ``c1 v + c0``: the change of the PALM error within one sample, with
+    ``near = (Le_x, Le_u, cols)`` of :meth:`Enclosure.error_columns`. The state part is
+    bounded either by ``Le_x ||xdot||`` with ``||xdot(t)|| <= fx1 v + fx0`` (:class:`_Motion`)
+    or by ``sum_j cols_j sup |f_j|`` (``xbar(t)`` stays in ``{V <= c}``, where each ``|f_j|``
+    is enclosed: a variable the error does not depend on, or that moves slowly, weighs
+    nothing or little); the one smaller at ``v = sqrt(c)`` is used (each holds for every v)."""
+    vc = math.sqrt(k.c)
+    return min(_within_options(k, scale, near, mo, k1, k0), key=lambda c: c[0] * vc + c[1])
+
+
+def _within_options(k: LoopData, scale: float, near: tuple[float, float, np.ndarray],
+                    mo: _Motion, k1: float, k0: float) -> tuple[tuple[float, float], ...]:
+    """Both bounds of :func:`_within`, ``(by the rate, by the per-variable sups)``."""
+    Lex, Leu, cols = near
+    by_rate = (scale * (0.5 * Lex * mo.fx1 + Leu * k1), scale * (0.5 * Lex * mo.fx0 + Leu * k0))
+    per_var = float(np.dot(cols, k.sampled.enc.f_abs))
+    return by_rate, (scale * Leu * k1, scale * (0.5 * per_var + Leu * k0))
 
 
 @dataclass(frozen=True)
 class SBound:
     """``_s_bound``'s result: ``||s_k|| <= s_bar`` at every sample, ``||sgn_delta(s_k)|| <=
-    sigma``, the sampling error ``d`` of s (``rounding`` of it from the integral and the input)
-    and the rounding bounds (step 2') ``eu``, ``eI``, ``ds`` (0 in exact arithmetic)."""
+    sigma``, the sampling error ``d`` of s (``rounding`` of it from the integral and the input),
+    the rounding bounds (step 2') ``eu``, ``eI``, ``ds`` (0 in exact arithmetic), and per slab
+    whether the switching step through the plant is kept exact (``through``: the gain matrix
+    ``I + Q_i``, :func:`switching_gain`) or bounded as a disturbance."""
 
     s_bar: float
     sigma: float
@@ -707,26 +840,80 @@ class SBound:
     eu: float = 0.0
     eI: float = 0.0
     ds: float = 0.0
+    through: tuple[bool, ...] = ()
+
+
+def switching_gain(k: LoopData, i: int, dt: float) -> tuple[float, float]:
+    """``(b, kappa)`` of slab ``i``'s switching gain ``M_i = I + Q_i`` at ``dt``: ``b`` the least
+    eigenvalue of its symmetric part, ``kappa = sqrt(||M_i||^2 - b^2)``, so that
+    ``||(I - tau M_i) s|| <= |1 - tau b| ||s|| + tau kappa ||s||`` for every ``tau >= 0``
+    (``kappa = 0`` and the bound is exact for one input)."""
+    return _gain_of(k.sampled, i, float(dt))
+
+
+@functools.lru_cache(maxsize=4096)
+def _gain_of(sd: _Sampled, i: int, dt: float) -> tuple[float, float]:
+    Q = _s_map_of(sd, i, dt)[3]
+    M = np.eye(Q.shape[0]) + Q
+    b = float(np.min(np.linalg.eigvalsh(0.5 * (M + M.T))))
+    top = _norm(M)
+    return b, math.sqrt(max(0.0, top * top - b * b))
 
 
 def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float,
-                   eI: float) -> tuple[float, float]:
-    """``(d, share)``: ``||w_k - S_x e_i(xbar_k)|| <= d`` on every slab (the smaller of the
-    exact-map bound and the Lipschitz one per slab), ``share`` its part from ``S_u eu_k - eI_k``."""
+                   eI: float) -> tuple[tuple[tuple[float, float, float, float], ...], float]:
+    """Per slab, the sound options ``(b, d, kappa_term, exact)`` of the recursion
+    ``s_k+1 = s_k - dt (gamma + a_k) M sgn_delta(s_k) + dt w'_k`` with ``||w'_k - S_x e_i|| <= d``:
+
+    - ``M = I`` (``b = 1``), ``d`` the smaller of the exact-map bound (:func:`s_step`) and the
+      Lipschitz one (the switching step through the plant is in ``d``);
+    - ``M = I + Q_i`` (:func:`switching_gain`), ``d`` the exact-map bound without the switching
+      term ``Q_i (gamma + a_k) sgn_delta`` plus ``kappa (gamma + a_max) sigma``.
+
+    ``share`` is the part of every ``d`` from the integral's and the input's rounding."""
     vc = math.sqrt(k.c)
-    worst = 0.0
+    share = (k.Su_norm * eu + eI) / dt
+    out = []
     for i, r in enumerate(k.slabs):
         mo = _motion(k, r, dt, sigma, eu)
         old = k.Sx_norm * dt * (mo.x1 * vc + mo.x0)
-        new = s_step(k, i, dt, sigma, eu).bound(vc)
-        worst = max(worst, min(old, new))
-    share = (k.Su_norm * eu + eI) / dt
-    return worst + share, share
+        st = s_step(k, i, dt, sigma, eu)
+        new = st.bound(vc)
+        b, kappa = switching_gain(k, i, float(dt))
+        plain = (1.0, min(old, new) + share, False)
+        through = (b, new - st.sw_switch + kappa * (k.gamma + k.a_max) * sigma + share, True)
+        out.append((plain, through))
+    return tuple(out), share
+
+
+def _overshoot(g: float, delta: float) -> float:
+    """``-min_r (r - g r/(r + delta))`` over ``r >= 0``: how far ``s - g s/(||s|| + delta)`` may
+    pass 0 (0 when ``g <= delta``)."""
+    return max(0.0, math.sqrt(g) - math.sqrt(delta)) ** 2
+
+
+def _invariant_s(k: LoopData, dt: float, b: float, d: float) -> float:
+    """The least ``R`` with ``[0, R]`` invariant under ``r -> |r - dt (gamma + a) b r/(r +
+    delta)| + dt (a + d)`` for every ``a`` in ``[0, a_max]`` (``inf`` when none): the map is
+    convex in ``r``, so its sup on ``[0, R]`` is at ``R`` or at the overshoot past 0, and the
+    fixed-point condition ``(gamma + a) b R/(R + delta) >= a + d`` is a ratio of affine
+    functions of ``a``, extreme at an end."""
+    if b <= 0.0:
+        return math.inf
+    worst = 0.0
+    for a in (0.0, k.a_max):
+        den = (k.gamma + a) * b - a - d
+        if den <= 0.0:
+            return math.inf
+        worst = max(worst, k.delta * (a + d) / den)
+    over = _overshoot(dt * (k.gamma + k.a_max) * b, k.delta)
+    return max(worst, over + dt * (k.a_max + d))
 
 
 def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
     """The recursion of step 2 under ``||s_k|| <= R`` (``inf``: no assumption, exact
-    arithmetic); each pass assumes only what the previous one proved."""
+    arithmetic); each pass assumes only what the previous one proved. Per slab the option of
+    :func:`_s_disturbance` with the smaller invariant bound is used (each is sound)."""
     rd = k.rounding if math.isfinite(R) else None
     eu = eI = ds = 0.0
     if rd is not None:
@@ -734,22 +921,33 @@ def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
     sigma = R / (R + k.delta) if math.isfinite(R) else 1.0
     s_bar = R
     d = share = 0.0
+    through: tuple[bool, ...] = ()
     for p in range(4):                  # each pass is sound; sigma shrinks with s_bar
-        d, share = _s_disturbance(k, dt, sigma, eu, eI)
-        if d >= k.gamma:
-            extra = f", of which rounding {share:.3g}" if rd is not None else ""
-            return f"the sampling error of s ({d:.3g}{extra}) reaches gamma ({k.gamma:g})"
-        # overshoot of s - dt g s/(|s| + delta) past 0, at most (sqrt(dt g) - sqrt(delta))^2
-        over = max(0.0, math.sqrt(dt * (k.gamma + k.a_max)) - math.sqrt(k.delta)) ** 2
-        s_new = max(k.delta * (k.a_max + d) / (k.gamma - d), over + dt * (k.a_max + d))
+        opts, share = _s_disturbance(k, dt, sigma, eu, eI)
+        s_new, d, picks = 0.0, 0.0, []
+        for plain, exact in opts:
+            best = min((plain, exact), key=lambda o: _invariant_s(k, dt, o[0], o[1]))
+            got = _invariant_s(k, dt, best[0], best[1])
+            if not math.isfinite(got):
+                extra = f", of which rounding {share:.3g}" if rd is not None else ""
+                return (f"the sampling error of s ({plain[1]:.3g}{extra}) reaches gamma "
+                        f"({k.gamma:g})")
+            s_new, d = max(s_new, got), max(d, best[1])
+            picks.append(best[2])
         if p == 0 and s_new > s_bar:
             return (f"the bound of s with rounding ({s_new:.3g}) exceeds the bound it "
                     f"assumes ({s_bar:.3g})")
         s_bar = min(s_bar, s_new)
+        through = tuple(picks)
         sigma = min(sigma, s_bar / (s_bar + k.delta))
         if rd is not None:
             eu, eI, ds = rd.at(dt, s_bar)
-    return SBound(s_bar, sigma, d, share, eu, eI, ds)
+    return SBound(s_bar, sigma, d, share, eu, eI, ds, through)
+
+
+#: The bounds of ``||s_k||`` the rounding pass assumes, as multiples of the exact-arithmetic
+#: bound (plus ``delta``), tried in turn: each is sound, the first the pass proves is used.
+ROUNDING_ASSUMPTIONS = (2.0, 4.0, 16.0)
 
 
 def _s_bound(k: LoopData, dt: float) -> SBound | str:
@@ -760,9 +958,14 @@ def _s_bound(k: LoopData, dt: float) -> SBound | str:
     exact = _s_passes(k, dt, math.inf)
     if isinstance(exact, str) or k.rounding is None:
         return exact
-    # the rounding bounds need a bound of ||s_k||: assume twice the exact-arithmetic one,
-    # and the first pass proves it (or the argument fails)
-    return _s_passes(k, dt, 2.0 * exact.s_bar + k.delta)
+    # the rounding bounds need a bound of ||s_k||: assume a multiple of the exact-arithmetic
+    # one, and the first pass proves it (or the next, larger, assumption is tried)
+    got: SBound | str = ""
+    for grow in ROUNDING_ASSUMPTIONS:
+        got = _s_passes(k, dt, grow * exact.s_bar + k.delta)
+        if not isinstance(got, str):
+            return got
+    return got
 
 
 def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
@@ -895,6 +1098,68 @@ class SampledBounds:
     s: SBound | None = None     # step 2 and 2': the sampling and rounding numbers of s
 
 
+@functools.lru_cache(maxsize=256)
+def box_reach(sd: _Sampled) -> float:
+    """``sup ||P^1/2 R1 y||`` over ``|y_j| <= sup |f_j|`` (the enclosed sup of each row of f on
+    ``{V <= c}``): how far ``xdot`` may move ``xbar`` in P-norm per unit time. A convex function
+    on a box peaks at a vertex (all of them for ``n <= 12``, else ``|| |P^1/2 R1| f_abs ||``)."""
+    n = sd.E.shape[0]
+    M = sd.Ph[:, :n]
+    f_abs = np.asarray(sd.enc.f_abs, float) * (1.0 + 1e-12)
+    if n > 12:
+        return float(np.linalg.norm(np.abs(M) @ f_abs)) * (1.0 + 1e-12)
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=n)))
+    return float(np.max(np.linalg.norm((signs * f_abs) @ M.T, axis=1))) * (1.0 + 1e-12)
+
+
+def _held_room(k: LoopData, dt: float, sb: SBound, motions) -> float:
+    """The largest ``y`` with ``sqrt(W_k) <= y`` keeping ``xbar(t)`` in ``{V <= c}`` over the
+    sample, by the held input (step 3', "between samples"; ``-inf`` when none).
+
+    Over ``(t_k, t_k+1]`` the plant sees ``u_k+1``, so ``xbar(t) = xbar_k^+ + R1 (x(t) - x_k)``
+    with ``xbar_k^+ = [x_k; u_k+1] = z_k + R2 S_u^-1 s~_k + dt R2 (K_i xbar_k + D_i) + R2 eu_k``
+    and ``s~_k = s_k - dt (gamma + a_k) sgn_delta(s_k)``: the input's jump and the boundary
+    layer's offset combine into ``s~``, whose norm is at most ``max(R - dt gamma R/(R + delta),
+    overshoot)`` on ``||s_k|| <= R`` (the map is convex in ``||s||``). While ``xbar(t)`` is in
+    ``{V <= c}``, ``||x(t) - x_k|| <= dt (fx1 v + fx0)`` (:class:`_Motion`) and ``<= dt f_max``,
+    so the first exit time cannot come before ``t_k+1`` when
+    ``y + ||s~||_e + dt (k1 v + k0 + ||R2 eu||_P) + min(||P^1/2 R1|| dt (fx1 v + fx0),
+    dt sup{||P^1/2 R1 y|| : |y_j| <= sup |f_j|}) <= sqrt(c)`` with ``v <= y + rho``
+    (:func:`box_reach`)."""
+    sd = k.sampled
+    R, g = sb.s_bar, dt * k.gamma
+    s_tilde = max(R - g * R / (R + k.delta), _overshoot(dt * (k.gamma + k.a_max), k.delta), 0.0)
+    rho, rho_t = k.e_norm * R, k.e_norm * s_tilde
+    vc = math.sqrt(k.c)
+    n, N = sd.E.shape[0], sd.Pz.shape[0]
+    R2 = np.eye(N)[:, n:]
+    room = math.inf
+    for m, mo in zip(sd.models, motions):
+        k1, k0 = _norm(sd.Ph @ R2 @ m.K @ sd.Pih), float(np.linalg.norm(sd.Ph @ R2 @ m.D))
+        fixed = vc - rho_t - dt * (k1 * rho + k0) - k.r2_norm * sb.eu
+        # the within-sample motion bound, affine (fx) or constant (f_max) in v = y + rho
+        by_rate = (fixed - k.r1_norm * dt * (mo.fx1 * rho + mo.fx0)) / (
+            1.0 + dt * k1 + k.r1_norm * dt * mo.fx1)
+        by_sup = (fixed - dt * box_reach(sd)) / (1.0 + dt * k1)
+        room = min(room, max(by_rate, by_sup))
+    return min(room, vc - rho)
+
+
+@functools.lru_cache(maxsize=4096)
+def _pi_kernel(sd: _Sampled, m: _SlabModel, dt: float) -> float:
+    """``sup_tau ||P^1/2 Pi e^{A_i tau}||`` over one sample (:func:`kernel_sup`): the weight of
+    the within-sample PALM error change in ``z``."""
+    return kernel_sup(sd.Ph @ sd.Pi, m.A, dt)
+
+
+@functools.lru_cache(maxsize=4096)
+def _step_decay(sd: _Sampled, m: _SlabModel, dt: float) -> tuple[_Step, float]:
+    """:func:`_step` and :func:`discrete_decay` of one slab at ``dt`` (neither depends on gamma,
+    delta or the rounding: cached for the switching search)."""
+    st = _step(sd, m, dt)
+    return st, discrete_decay(sd, m, st, dt)
+
+
 def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
     """The numbers of the sampled-data argument at ``dt > 0`` (a reason string if it fails)."""
     got = _s_bound(k, dt)
@@ -907,27 +1172,22 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
     # ||S_u^-1 (gamma + a) sgn(s)|| and the input's rounding (step 2')
     omega = _omega(k, dt, sigma, eu)
     motions = [_motion(k, r, dt, sigma, eu) for r in k.slabs]
-    vmax = min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions)
+    vmax = max(min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions),
+               rho + _held_room(k, dt, got, motions))
     if vmax <= rho:
         return "the motion within one sample leaves no room in the ideal-loop set"
-    ph_pi = _norm(sd.Ph @ sd.Pi)
     Su_T = sd.Su_inv.T @ sd.R2P
     rates = []
     for r, m, mo in zip(k.slabs, sd.models, motions):
-        st = _step(sd, m, dt)
-        mu_d = discrete_decay(sd, m, st, dt)
+        st, mu_d = _step_decay(sd, m, float(dt))
         if mu_d <= 0.0:
             return (f"the sampled loop loses the decrease of V at this sample time "
                     f"(continuous rate {r.mu:.3g})")
-        # theta^T xbar moves by at most pad (in slab units) within the sample
-        Lex, Leu = _near_lipschitz(k, m, dt, omega)
-        grow = math.exp(st.nA * dt)
         # ||eps_k||_P <= dt^2 (eps1 v + eps0): the PALM error's change within the sample and
         # the switching term's effect through the held input (with the input's rounding in
-        # omega, step 2'), and the integral's rounding R2 S_u^-1 eI_k
-        eps1 = ph_pi * grow * (0.5 * Lex * mo.fx1 + Leu * r.k1)
-        eps0 = (ph_pi * grow * (0.5 * Lex * mo.fx0 + Leu * (r.k0 + omega))
-                + _norm(sd.Ph @ st.PiGB) / dt * omega + k.e_norm * eI / (dt * dt))
+        # omega, step 2'), and the integral's rounding R2 S_u^-1 eI_k; of the two bounds of
+        # the first (_within_options, each sound) the one with the smaller edge is kept
+        e_rest = _norm(sd.Ph @ st.PiGB) / dt * omega + k.e_norm * eI / (dt * dt)
         PiGE = st.PiG @ sd.E
         dI = st.Phi - np.eye(st.Phi.shape[0])
         # ||Psi - xbar||_P <= dt (psi1 v + psi0); ||S_u^-T R2^T P (Psi - xbar)|| <= dt (G v + g)
@@ -936,16 +1196,25 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
         G = (_norm(Su_T @ dI @ sd.Pih) + _norm(Su_T @ PiGE) * m.ef * sd.p_inv) / dt
         g = (float(np.linalg.norm(Su_T @ st.phi)) + _norm(Su_T @ PiGE) * m.eg) / dt
         a1, b1 = 1.0 + dt * psi1, dt * psi0 + rho
-        A2, B2 = 2.0 * a1 + dt * dt * eps1, 2.0 * b1 + dt * dt * eps0
-        qa = mu_d - dt * A2 * eps1
-        qb = 2.0 * s_bar * G + dt * (A2 * eps0 + B2 * eps1)
-        qc = 2.0 * s_bar * g + dt * B2 * eps0
-        if qa <= 0.0:
+        best: SampledRate | None = None
+        for eps1, e0 in _within_options(k, _pi_kernel(sd, m, dt),
+                                        _near_columns(k, m, dt, omega), mo, r.k1, r.k0 + omega):
+            eps0 = e0 + e_rest
+            A2, B2 = 2.0 * a1 + dt * dt * eps1, 2.0 * b1 + dt * dt * eps0
+            qa = mu_d - dt * A2 * eps1
+            if qa <= 0.0:
+                continue
+            qb = 2.0 * s_bar * G + dt * (A2 * eps0 + B2 * eps1)
+            qc = 2.0 * s_bar * g + dt * B2 * eps0
+            vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
+            rate = SampledRate(mu_d, qa, qb, qc, vstar,
+                               a1 * vstar + b1 + dt * dt * (eps1 * vstar + eps0))
+            if best is None or rate.edge < best.edge:
+                best = rate
+        if best is None:
             return (f"the within-sample error outgrows the sampled decrease of V "
                     f"(rate {mu_d:.3g}) at this sample time")
-        vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
-        rates.append(SampledRate(mu_d, qa, qb, qc, vstar,
-                                 a1 * vstar + b1 + dt * dt * (eps1 * vstar + eps0)))
+        rates.append(best)
     return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates), got)
 
 

@@ -8,7 +8,8 @@ Remark 3.1; these starts carry their ``u(0)`` component), half uniformly over X 
 design as its JSON bytes. The starts are all drawn here, before any item is sent, and a
 simulation has no randomness: the outcomes do not depend on the executor or on the chunking.
 
-Outcomes: ``converged`` (stayed in X x U and ``||x||`` settled below its tolerance by ``t_end``),
+Outcomes: ``converged`` (stayed in X x U and every state settled within 1% of its own
+half-width of X by ``t_end``, never a norm across units),
 ``stayed`` (stayed but did not settle), ``left`` (left X x U; the time and face are kept),
 ``failed`` (the integrator gave up). Every start inside the certified set that leaves X x U or
 fails is listed with its start, never dropped: the certificate covers the ideal sliding motion
@@ -75,6 +76,7 @@ class MonteCarloResult:
     has_certified_set: bool
     workers: int = 1
     seconds: float = 0.0
+    time_unit: str = "s"                 # the design's (spec [units] time), for printing
     extra: dict = field(default_factory=dict)
 
     def fractions(self) -> dict:
@@ -128,7 +130,8 @@ class MonteCarloResult:
         certified set that did not converge (soundness failures first)."""
         fr = self.fractions()
         out = [f"{self.design_name}: {self.samples} starts (seed {self.seed}, {self.mode}, "
-               f"t_end {self.t_end:g} s, {self.workers} workers, {self.seconds:.1f} s)"]
+               f"t_end {self.t_end:g} {self.time_unit}, {self.workers} workers, "
+               f"{self.seconds:.1f} s)"]
         for key in ("inside", "outside"):
             v = fr[key]
             if v["count"] == 0:
@@ -147,7 +150,8 @@ class MonteCarloResult:
         slow = self.slow_inside()
         if slow:
             out.append(f"  {len(slow)} start(s) inside the certified set stayed but had not "
-                       f"converged by t_end = {self.t_end:g} s (consider a longer --t-end):")
+                       f"converged by t_end = {self.t_end:g} {self.time_unit} (consider a "
+                       "longer --t-end):")
             out += ["    " + _describe(f) for f in slow]
         return out
 
@@ -288,7 +292,7 @@ def default_workers() -> int:
 
 
 def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | None = None,
-        t_end: float = 10.0, mode: str = "continuous", sample_time: float | None = None,
+        t_end: float | None = None, mode: str = "continuous", sample_time: float | None = None,
         x_tol: float | None = None, s_tol: float | None = None, starts: np.ndarray | None = None,
         method: str = "LSODA", progress: Progress = SILENT,
         executor: Executor | None = None) -> MonteCarloResult:
@@ -309,7 +313,9 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         ``workers``, as does an engine installed by :func:`ismpc_gen.executor.using`. The
         result is the same from every executor.
     t_end, mode, sample_time, x_tol, s_tol
-        Passed to :func:`ismpc_gen.simulate.simulate`.
+        Passed to :func:`ismpc_gen.simulate.simulate`; ``t_end`` defaults to
+        :func:`ismpc_gen.simulate.default_horizon` (the design's certified decay, in its time
+        unit). Starts are deviations from the equilibrium of a design that has one.
     method : str
         Integrator of the continuous mode; LSODA (stiff/non-stiff switching) by default, about
         5x faster than Radau here with the same tolerances (``tests/test_simulate.py`` checks
@@ -335,8 +341,12 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise InputError(f"workers must be at least 1, got {workers}", field="--workers")
+    if t_end is None:
+        from .simulate import default_horizon
+
+        t_end = default_horizon(design, 0.01 if x_tol is None else float(x_tol))[0]
     options = {"t_end": float(t_end), "mode": mode, "sample_time": sample_time,
-               "x_tol": x_tol, "s_tol": s_tol, "method": method}
+               "x_tol": x_tol, "s_tol": s_tol, "method": method, "physical": False}
     design_json = design.to_json()
     digest = hashlib.sha256(design_json).hexdigest()
     tasks = [(k, tuple(float(v) for v in starts[k])) for k in range(K)]
@@ -355,7 +365,8 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     seconds = time.perf_counter() - t0
     ordered = [rows[k] for k in range(K)]
     return MonteCarloResult(
-        design_name=design.name, seed=int(seed), samples=K, t_end=float(t_end), mode=mode,
+        time_unit=design.time, design_name=design.name, seed=int(seed), samples=K,
+        t_end=float(t_end), mode=mode,
         starts=starts, source=tuple(source), inside=inside_certified_set(design, starts),
         outcomes=tuple(r[1] for r in ordered),
         left_time=np.array([r[2] for r in ordered], float),

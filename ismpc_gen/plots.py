@@ -90,10 +90,10 @@ def _ellipse(E, level, k=241):
 def _plane(design):
     """Indices over xbar and labels of the phase plane: (x1, x2), or (x1, u1) when n = 1."""
     names = design.states + design.inputs
-    return (0, 1), (_label(design, names[0]), _label(design, names[1]))
+    return (0, 1), (axis_label(design, names[0]), axis_label(design, names[1]))
 
 
-def _label(design, name: str) -> str:
+def axis_label(design, name: str) -> str:
     """An axis label: the variable and its ``[units]`` entry, if the spec gives one."""
     unit = design.unit(name) if hasattr(design, "unit") else ""
     return f"{name} [{unit}]" if unit else name
@@ -181,7 +181,7 @@ def plot_states(result, design, path) -> Path:
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
     for k, name in enumerate(design.states):
-        _draw(ax, result, result.t, result.x[:, k], lw=1.2, label=_label(design, name))
+        _draw(ax, result, result.t, result.x[:, k], lw=1.2, label=axis_label(design, name))
     return _finish_time_plot(fig, ax, result, "x", "states", path)
 
 
@@ -192,7 +192,7 @@ def plot_input(result, design, path) -> Path:
     n = design.n
     for k, name in enumerate(design.inputs):
         _draw(ax, result, result.t, result.u[:, k], held=True, lw=1.2,
-              label=_label(design, name))
+              label=axis_label(design, name))
         for lim in (design.lower[n + k], design.upper[n + k]):
             ax.axhline(lim, color="k", lw=0.6, ls="--")
     return _finish_time_plot(fig, ax, result, "u", "input (dashed: bounds of U)", path)

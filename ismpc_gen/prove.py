@@ -54,7 +54,6 @@ from __future__ import annotations
 import heapq
 import math
 import operator
-import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -64,14 +63,18 @@ import numpy as np
 import sympy as sp
 from flint import arb, fmpz
 
-from .certify import LmiCheck
+from .checks import LmiCheck
 from .errors import SpecError
+from .expr import rational_text
 
 __all__ = [
     "BoundResult",
+    "Prover",
     "RecordPalm",
+    "SlabTask",
     "check_max_boxes",
     "design_proof",
+    "exact",
     "palm_checks",
     "palm_from_record",
     "prove_bound",
@@ -84,13 +87,13 @@ DEFAULT_BUDGET = 20_000   # boxes per slab, first round
 DEFAULT_MAX_BOXES = 1_000_000   # boxes per slab, the adaptive budget's cap (``certify``)
 GROWTH = 4                # the budget's factor from one round to the next
 STALL = 0.99              # a round must cut the undecided count or the worst bound by 1 %
-LEVEL_FORM = True         # the level form and the monotonicity test (see _Prover._level)
+LEVEL_FORM = True         # the level form and the monotonicity test (see Prover._level)
 LEVEL_TERMS = 4000        # the level form's P is expanded when sum (terms of e_k)^2 is below
 
 
 # ============================================================================ exact constants
 
-def _exact(e: sp.Expr) -> sp.Expr:
+def exact(e: sp.Expr) -> sp.Expr:
     """``e`` with every Float replaced by the exact rational it holds."""
     floats = e.atoms(sp.Float)
     if not floats:
@@ -321,7 +324,7 @@ class BoundResult:
 
 
 @dataclass(frozen=True)
-class _SlabTask:
+class SlabTask:
     """One slab to prove: a picklable work item (SymPy expressions, arrays, floats)."""
 
     f: tuple                     # SymPy rows of f, exact rationals
@@ -340,7 +343,7 @@ class _SlabTask:
     max_boxes: int = 0           # the adaptive budget's cap (<= budget: no second round)
 
 
-def _residual(task: _SlabTask) -> tuple[list[sp.Expr], list[list[sp.Expr]]]:
+def _residual(task: SlabTask) -> tuple[list[sp.Expr], list[list[sp.Expr]]]:
     """e_k = f_k - Abar_k xbar - C_k and J_e = J - Abar, exactly (rationals), expanded when
     polynomial (so that the affine parts cancel before the interval evaluation)."""
     syms = task.symbols
@@ -363,7 +366,7 @@ def _residual(task: _SlabTask) -> tuple[list[sp.Expr], list[list[sp.Expr]]]:
 
 
 class _Forms:
-    """The enclosures of one box (see :meth:`_Prover._forms`)."""
+    """The enclosures of one box (see :meth:`Prover._forms`)."""
 
     __slots__ = ("lo", "hi", "X", "Xc", "D", "ec", "E", "JE", "lbx", "bound", "rel", "how")
 
@@ -394,8 +397,8 @@ def _level_rel(gub: float, rmax: float) -> float:
     return math.sqrt(max(0.0, 1.0 + gub / (rmax * rmax))) - 1.0
 
 
-class _Prover:
-    def __init__(self, task: _SlabTask):
+class Prover:
+    def __init__(self, task: SlabTask):
         self.t = task
         self.n, self.N = task.Abar.shape
         e, je = _residual(task)
@@ -898,7 +901,7 @@ def _splittable(lo: float, hi: float) -> bool:
     return lo < mid < hi
 
 
-def _run_task(task: _SlabTask) -> BoundResult:
+def _run_task(task: SlabTask) -> BoundResult:
     """Module-level entry point (picklable by reference) for one slab."""
     if not (math.isfinite(task.a) and math.isfinite(task.b) and task.a >= 0 and task.b >= 0):
         # the forms bound sup (||e|| - a ||xbar||) with min ||xbar|| (a >= 0) and the level
@@ -907,7 +910,7 @@ def _run_task(task: _SlabTask) -> BoundResult:
                            f"the pair (a, b) = ({task.a:.6g}, {task.b:.6g}) is not finite and "
                            ">= 0: the interval proof decides ||e|| <= a ||xbar|| + b only then")
     try:
-        return _Prover(task).run()
+        return Prover(task).run()
     except (ValueError, TypeError, ZeroDivisionError) as exc:
         return BoundResult("undecided", 0, 0, math.inf, math.nan, None, None, 0.0,
                            f"cannot evaluate the error in interval arithmetic: {exc}")
@@ -929,13 +932,13 @@ def prove_bound(f: Sequence[sp.Expr], symbols: Sequence[sp.Symbol], Abar, C, low
     binary values they hold.
     """
     syms = tuple(symbols)
-    fx = tuple(_exact(sp.sympify(e)) for e in f)
+    fx = tuple(exact(sp.sympify(e)) for e in f)
     jac = tuple(tuple(sp.diff(e, s) for s in syms) for e in fx)
-    task = _SlabTask(fx, jac, syms, np.atleast_2d(np.asarray(Abar, float)),
-                     np.atleast_1d(np.asarray(C, float)), np.asarray(lower, float),
-                     np.asarray(upper, float), np.asarray(theta, float),
-                     (float(sigma[0]), float(sigma[1])), float(a), float(b), bool(origin),
-                     int(budget), int(max_boxes or 0))
+    task = SlabTask(fx, jac, syms, np.atleast_2d(np.asarray(Abar, float)),
+                    np.atleast_1d(np.asarray(C, float)), np.asarray(lower, float),
+                    np.asarray(upper, float), np.asarray(theta, float),
+                    (float(sigma[0]), float(sigma[1])), float(a), float(b), bool(origin),
+                    int(budget), int(max_boxes or 0))
     return _run_task(task)
 
 
@@ -979,19 +982,6 @@ def _eval30(e: sp.Expr, subs: dict) -> float:
     return float(sp.N(v, 30))
 
 
-_DECIMAL = re.compile(r"(?<![A-Za-z_0-9.])((?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?)")
-
-
-def _rational_text(text: str) -> str:
-    """``text`` with every decimal literal written as an exact fraction ``(p/q)``."""
-    def repl(m: re.Match) -> str:
-        lit = m.group(1)
-        if lit.isdigit():
-            return lit
-        r = sp.Rational(lit)
-        return f"({r.p}/{r.q})" if r.q != 1 else f"({r.p})"
-
-    return _DECIMAL.sub(repl, text)
 
 
 def palm_from_record(data: dict) -> RecordPalm:
@@ -1012,9 +1002,9 @@ def palm_from_record(data: dict) -> RecordPalm:
     # parameter defined as an expression of others (an equilibrium input, say) stays exact
     # and f(0) = 0 holds exactly where the spec's algebra makes it so
     symbols, exprs = parse_dynamics(states, inputs,
-                                    [(k, _rational_text(str(v))) for k, v in params],
-                                    [_rational_text(str(t)) for t in texts])
-    f = tuple(_exact(e) for e in exprs)
+                                    [(k, rational_text(str(v))) for k, v in params],
+                                    [rational_text(str(t)) for t in texts])
+    f = tuple(exact(e) for e in exprs)
     jac = tuple(tuple(sp.diff(e, s) for s in symbols) for e in f)
     n, N = len(states), len(symbols)
     lower = np.asarray(data["region"]["lower"], float)
@@ -1309,7 +1299,7 @@ def _budget_advice(res: BoundResult, name: str) -> str:
     return out
 
 
-def _tasks(rp: RecordPalm, budget: int, max_boxes: int) -> list[_SlabTask]:
+def _tasks(rp: RecordPalm, budget: int, max_boxes: int) -> list[SlabTask]:
     out = []
     for i, s in enumerate(rp.stored):
         a, b = rp.eps[i]
@@ -1317,9 +1307,9 @@ def _tasks(rp: RecordPalm, budget: int, max_boxes: int) -> list[_SlabTask]:
         hi = float(rp.breakpoints[i + 1])
         origin = bool(s["contains_origin"])
         # Theorem 2's origin block uses eps_f0 alone: there the claim is ||e_0|| <= a ||xbar||
-        out.append(_SlabTask(rp.f, rp.jacobian, rp.symbols, np.hstack([s["A"], s["B"]]),
-                             s["C"], rp.lower, rp.upper, rp.theta, (lo, hi), a,
-                             0.0 if origin else b, origin, int(budget), int(max_boxes)))
+        out.append(SlabTask(rp.f, rp.jacobian, rp.symbols, np.hstack([s["A"], s["B"]]),
+                            s["C"], rp.lower, rp.upper, rp.theta, (lo, hi), a,
+                            0.0 if origin else b, origin, int(budget), int(max_boxes)))
     return out
 
 
@@ -1399,13 +1389,12 @@ def _jsonable(obj):
 
 def design_proof(tree: dict, progress=None) -> tuple[LmiCheck, ...]:
     """Exactly the interval proof ``ismpc-gen certify DIR`` runs (same rows, same default
-    budget and cap, :func:`ismpc_gen.certify.prove` on the tree as design.json holds it): a
-    design whose rows all hold here passes ``certify``'s proof. For the design stage, before
+    budget and cap: :func:`prove_design` on the tree as design.json holds it, which is what
+    :func:`ismpc_gen.certify.prove` runs): a design whose rows all hold here passes
+    ``certify``'s proof. For the design stage, before
     it records "certified for the plant". ``tree``: the design.json tree (numpy values are
     taken as the JSON numbers they are written as)."""
     import json
 
-    from . import certify
-
     data = json.loads(json.dumps(tree, default=_jsonable))
-    return tuple(certify.prove(data, progress=progress))
+    return tuple(prove_design(data, progress=progress))

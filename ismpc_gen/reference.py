@@ -167,10 +167,18 @@ class Constants:
     #: (N,) the certified set's extent along each variable, the others free:
     #: sqrt(level (P^-1)_kk); every point of the set has |xbar_k| <= extent[k] (attained)
     extent: np.ndarray | None = None
+    #: (N,) the physical equilibrium [x_eq; u_eq] of a design written in physical
+    #: coordinates (design.json ``system.equilibrium``); None: the model is in deviations.
+    #: Everything above is in deviations from it; :class:`PhysicalController` converts.
+    xbar_eq: np.ndarray | None = None
 
     @property
     def N(self) -> int:
         return self.n + self.m
+
+    @property
+    def has_equilibrium(self) -> bool:
+        return self.xbar_eq is not None
 
     @property
     def has_certified_set(self) -> bool:
@@ -213,6 +221,7 @@ def constants(design: Design) -> Constants:
         upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),
         origin_slab=int(design.origin_slab),
         **_certified_set(design),
+        **({"xbar_eq": _frozen(design.xbar_eq)} if getattr(design, "equilibrium", ()) else {}),
     )
 
 
@@ -366,6 +375,8 @@ class Controller:
         c = self.constants
         x = np.array(x0, dtype=float).reshape(c.n)
         u = np.zeros(c.m) if u0 is None else np.array(u0, dtype=float).reshape(c.m)
+        self.x_err: np.ndarray | None = None     # see PhysicalController
+        self.x0_err: np.ndarray | None = None
         self.region = -1
         self.outside = -1
         self.integral = np.zeros(c.m)
@@ -385,7 +396,8 @@ class Controller:
         """The rounding scale of :meth:`surface` (:func:`surface_scale`)."""
         c = self.constants
         xb = np.concatenate([np.asarray(x, dtype=float).reshape(c.n), self.u])
-        return surface_scale(c, xb, self.xbar0, self.integral, self.rounding)
+        return surface_scale(c, xb, self.xbar0, self.integral, self.rounding,
+                             getattr(self, "x_err", None), getattr(self, "x0_err", None))
 
     def margin_scale(self, x) -> float:
         """The rounding scale of :meth:`certified_margin` (:func:`margin_scale`)."""
@@ -429,7 +441,8 @@ class Controller:
             s = matvec(c.S, xb - self.xbar0) - self.integral
             new_integral = self.integral + dt * surface_rate(c, i, xb)
             new_u = self.u + dt * udot(c, i, xb, s)
-            rounding = self.rounding.step(c, i, xb, self.integral, s, s_scale, dt)
+            rounding = self.rounding.step(c, i, xb, self.integral, s, s_scale, dt,
+                                          getattr(self, "x_err", None))
         if not _all_finite(new_u, new_integral):
             status |= NONFINITE
             self.rounding = self.rounding.kept(s_scale)
@@ -438,6 +451,135 @@ class Controller:
             self.rounding = rounding
         self.status, self.region = status, i
         return self.u.copy()
+
+
+class PhysicalController:
+    """The step of a design written in physical coordinates, as the generated code runs it:
+    the physical measurement in, the physical input out, the state in deviations.
+
+    ``init(x0, u0)``: the core :class:`Controller` starts from ``x0 - x_eq`` and
+    ``u0 - u_eq`` (``u0`` None: the equilibrium input, deviation 0); ``step(x, dt)`` steps it
+    at ``x - x_eq`` and returns ``u_eq +`` its input; ``surface(x)`` and
+    ``certified_margin(x)`` at ``x - x_eq``. Each difference is one double subtraction, in
+    this order, exactly what the generated C and Python do. ``u`` is the physical input,
+    ``du`` the deviation the core integrates; ``core`` is the deviation controller.
+
+    The rounding scales (:attr:`rounding`) add the conversion: a measurement rounded to the
+    step's precision and shifted carries an error of at most ``gamma_k (|x| + |x_eq|)``, and
+    the output sum ``du + u_eq`` one of ``gamma_k (|du| + |u_eq|)``.
+    """
+
+    def __init__(self, design: Design | Constants, x0, u0=None):
+        self.constants = design if isinstance(design, Constants) else constants(design)
+        if not self.constants.has_equilibrium:
+            raise ValueError("the design has no equilibrium: use Controller")
+        c = self.constants
+        self.core = Controller(c, np.zeros(c.n))
+        self.init(x0, u0)
+
+    @property
+    def x_eq(self) -> np.ndarray:
+        return self.constants.xbar_eq[:self.constants.n]
+
+    @property
+    def u_eq(self) -> np.ndarray:
+        return self.constants.xbar_eq[self.constants.n:]
+
+    def _dx(self, x) -> np.ndarray:
+        return np.asarray(x, dtype=float).reshape(self.constants.n) - self.x_eq
+
+    def _errors(self, x) -> None:
+        ax = np.abs(np.asarray(x, dtype=float).reshape(self.constants.n))
+        with np.errstate(all="ignore"):
+            err = np.concatenate([ax + np.abs(self.x_eq), np.zeros(self.constants.m)])
+        self.core.x_err = np.where(np.isfinite(err), err, 0.0)
+
+    def init(self, x0, u0=None) -> int:
+        c, core = self.constants, self.core
+        x = np.asarray(x0, dtype=float).reshape(c.n)
+        u = None if u0 is None else np.asarray(u0, dtype=float).reshape(c.m)
+        with np.errstate(all="ignore"):
+            status = core.init(x - self.x_eq, None if u is None else u - self.u_eq)
+        zero = np.zeros(c.m)
+        if status & NONFINITE:          # the zero state: exact
+            core.x0_err = np.zeros(c.N)
+            core.rounding = Rounding(zero.copy(), zero.copy())
+        else:
+            eu = zero if u is None else np.abs(u) + np.abs(self.u_eq)
+            core.x0_err = np.concatenate([np.abs(x) + np.abs(self.x_eq), eu])
+            core.rounding = Rounding(eu.copy(), zero.copy())
+        core.x_err = np.zeros(c.N)
+        return status
+
+    @property
+    def status(self) -> int:
+        return self.core.status
+
+    @property
+    def region(self) -> int:
+        return self.core.region
+
+    @property
+    def outside(self) -> int:
+        return self.core.outside
+
+    @property
+    def integral(self) -> np.ndarray:
+        return self.core.integral
+
+    @property
+    def du(self) -> np.ndarray:
+        return self.core.u
+
+    @property
+    def u(self) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return self.core.u + self.u_eq
+
+    @property
+    def rounding(self) -> Rounding:
+        r = self.core.rounding
+        u_scale = r.u_scale if r.u_scale.size == 0 else r.u_scale + np.abs(self.u_eq)
+        return Rounding(r.u_err, r.integral_err, r.s_scale, u_scale)
+
+    def surface(self, x) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return self.core.surface(self._dx(x))
+
+    def surface_scale(self, x) -> np.ndarray:
+        self._errors(x)
+        with np.errstate(all="ignore"):
+            return self.core.surface_scale(self._dx(x))
+
+    def certified_margin(self, x) -> float:
+        with np.errstate(all="ignore"):
+            return self.core.certified_margin(self._dx(x))
+
+    def margin_scale(self, x) -> float:
+        c = self.constants
+        with np.errstate(all="ignore"):
+            dx = self._dx(x)
+            base = self.core.margin_scale(dx)
+            if base == 0.0:
+                return 0.0
+            xb = np.concatenate([dx, self.core.u])
+            ex = np.abs(np.asarray(x, dtype=float)) + np.abs(self.x_eq)
+            return base + 2.0 * dot(np.abs(matvec(c.P, xb))[:c.n], ex) / c.level
+
+    def step(self, x, dt=None) -> np.ndarray:
+        """One sample at the physical ``x``; returns the physical input."""
+        self._errors(x)
+        with np.errstate(all="ignore"):
+            du = self.core.step(self._dx(x), dt)
+            return du + self.u_eq
+
+
+def controller(design: Design | Constants, x0, u0=None):
+    """The reference step with the generated code's interface: :class:`PhysicalController`
+    (physical measurement and input) for a design with an equilibrium, else
+    :class:`Controller`."""
+    c = design if isinstance(design, Constants) else constants(design)
+    return PhysicalController(c, x0, u0) if c.has_equilibrium else Controller(c, x0, u0)
 
 
 # ----------------------------------------------------------------------------- rounding scales
@@ -488,7 +630,8 @@ class Rounding:
         """A step that kept the state: the output ``u`` is the state's."""
         return Rounding(self.u_err, self.integral_err, s_scale, self.u_err.copy())
 
-    def step(self, c: Constants, i: int, xb, integral, s, s_scale, dt: float) -> Rounding:
+    def step(self, c: Constants, i: int, xb, integral, s, s_scale, dt: float,
+             x_err=None) -> Rounding:
         """The scales after one accepted step, at the reference's values.
 
         ``udot_r = (K xb + D)_r - g sw_r`` with ``g = num / den``, ``num = gamma + alpha_i +
@@ -497,7 +640,9 @@ class Rounding:
         + |sw| (g sum s_scale + upsilon sum u_err) / den + |K_u| u_err)`` (its own terms, the
         error of ``s`` through ``sw`` and through ``||s||`` in ``den``, and the error of the
         state's ``u`` through ``K_u`` and ``||xb||``), and
-        ``I_err' = I_err + |I| + dt (|M| |xb| + |c| + |M_u| u_err)``.
+        ``I_err' = I_err + |I| + dt (|M| |xb| + |c| + |M_u| u_err)``. ``x_err`` (N,), when
+        given, is the error scale ``xb`` itself carries (a physical measurement converted to
+        deviations, :class:`PhysicalController`): it enters through ``K``, ``||xb||`` and ``M``.
         """
         n = c.n
         ax, ai = np.abs(xb), np.abs(integral)
@@ -510,20 +655,29 @@ class Rounding:
         rate = (matvec(aK, ax) + np.abs(c.D[i]) + g * sw + g * matvec(np.abs(c.Su_inv), s_scale)
                 + sw * (g * _sum(s_scale) + c.upsilon_coeff[i] * _sum(eu))
                 / den + matvec(aK[:, n:], eu))
+        if x_err is not None:
+            rate = rate + matvec(aK, x_err) + sw * (c.upsilon_coeff[i] * _sum(x_err)) / den
         u_scale = eu + ax[n:] + abs(dt) * rate
         i_err = ei + ai + abs(dt) * (matvec(aM, ax) + np.abs(c.c[i]) + matvec(aM[:, n:], eu))
+        if x_err is not None:
+            i_err = i_err + abs(dt) * matvec(aM, x_err)
         return Rounding(u_scale.copy(), i_err, np.asarray(s_scale), u_scale)
 
 
-def surface_scale(c: Constants, xbar, xbar0, integral, rounding: Rounding) -> np.ndarray:
+def surface_scale(c: Constants, xbar, xbar0, integral, rounding: Rounding, x_err=None,
+                  x0_err=None) -> np.ndarray:
     """The rounding scale of ``s = S (xb - xb0) - I`` (units of ``gamma_k``):
     ``|S| (|xb| + |xb0|) + |I| + |S_u| u_err + I_err`` (its terms, and the errors the state
-    carries)."""
+    carries), plus ``|S| (x_err + x0_err)`` for the errors ``xb`` and ``xb0`` carry from a
+    physical measurement (:class:`PhysicalController`)."""
     aS = np.abs(c.S)
     ax, ax0 = np.abs(np.asarray(xbar, dtype=float)), np.abs(np.asarray(xbar0, dtype=float))
     with np.errstate(all="ignore"):
-        return (matvec(aS, ax + ax0) + np.abs(integral) + matvec(aS[:, c.n:], rounding.u_err)
-                + rounding.integral_err)
+        out = (matvec(aS, ax + ax0) + np.abs(integral) + matvec(aS[:, c.n:], rounding.u_err)
+               + rounding.integral_err)
+        if x_err is not None:
+            out = out + matvec(aS, x_err + x0_err)
+        return out
 
 
 def margin_scale(c: Constants, xbar, u_err) -> float:

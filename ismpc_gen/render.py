@@ -118,13 +118,28 @@ class _Recorder:
 
     def segment(self, label: str, x0, u0, dt: float, xs: Iterable, dts: Sequence | None = None,
                 precisions: Sequence[str] = PRECISIONS):
-        ctl = reference.Controller(self.c, x0, u0)
+        """One segment from the deviation start ``(x0, u0)`` and points ``xs`` (deviations,
+        or functions of the deviation controller); a design with an equilibrium records
+        (and replays) them as physical values (:class:`reference.PhysicalController`)."""
+        c = self.c
+        if c.has_equilibrium:
+            n = c.n
+            with np.errstate(all="ignore"):
+                x0 = np.ravel(np.asarray(x0, float)) + c.xbar_eq[:n]
+                u0 = np.ravel(np.asarray(u0, float)) + c.xbar_eq[n:]
+            ctl = reference.PhysicalController(c, x0, u0)
+            core = ctl.core
+        else:
+            ctl = core = reference.Controller(c, x0, u0)
         seg = {"label": label, "precisions": list(precisions),
                "x0": [_enc(v) for v in np.ravel(x0)],
                "u0": [_enc(v) for v in np.ravel(u0)], "init_status": ctl.status,
                "init_outside": ctl.outside, "steps": []}
         for k, x in enumerate(xs):
-            x = x(ctl) if callable(x) else x
+            x = x(core) if callable(x) else x
+            if c.has_equilibrium:
+                with np.errstate(all="ignore"):
+                    x = np.asarray(x, float) + c.xbar_eq[:c.n]
             step_dt = dt if dts is None else dts[k]
             s = ctl.surface(x)
             margin = ctl.certified_margin(x)
@@ -175,7 +190,9 @@ def vectors(design: Design) -> dict:
                    _huge_segments, _bad_input_segments, _sample_time_segments):
         family(g)
     c = g.c
+    physical = {"equilibrium": [float(v) for v in c.xbar_eq]} if c.has_equilibrium else {}
     return {
+        **physical,
         "schema": VECTOR_SCHEMA,
         "name": c.name,
         "design_sha256": design.sha256,
@@ -216,6 +233,11 @@ class _VectorGen:
     @property
     def n(self) -> int:
         return self.c.n
+
+    @property
+    def exact_points(self) -> tuple[str, ...]:
+        """The precisions of segments whose points sit exactly on a breakpoint or a face."""
+        return ("double",) if self.c.has_equilibrium else PRECISIONS
 
     @property
     def m(self) -> int:
@@ -284,29 +306,37 @@ def _sweep_segments(g: _VectorGen) -> None:
 
 
 def _breakpoint_segments(g: _VectorGen) -> None:
-    """3. on and around every breakpoint (including the outer ones)."""
+    """3. on and around every breakpoint (including the outer ones). With an equilibrium the
+    points are physical and their deviations rounded in the step's precision, so which side
+    of a breakpoint they land on is decided in double only."""
     m = g.m
     for k, bp in enumerate(g.bps):
         d = 1e-6 * max(1.0, abs(float(bp)))
         base = g.inner(0.2)
         xs = g.on_sigma(base, (bp - d, bp, bp + d, bp, bp - 10 * d, bp + 10 * d))
         g.rec.segment(f"breakpoint {k}", _x_at_sigma(g.c, base, np.zeros(m), float(bp)),
-                      np.zeros(m), g.dt_fast, xs)
+                      np.zeros(m), g.dt_fast, xs, precisions=g.exact_points)
 
 
 def _box_segments(g: _VectorGen) -> None:
     """4. outside the box on every side of every state and input."""
     n, m = g.n, g.m
     xlo, xhi, ulo, uhi = g.lo[:n], g.hi[:n], g.lo[n:], g.hi[n:]
+    on_face = ((0.0, 0.01, 0.2, 1.0, 0.01, 0.0, -0.01),)
+    if g.c.has_equilibrium:      # a point on a face: decided in double only (see above)
+        on_face = ((0.001, 0.01, 0.2, 1.0, 0.01, 0.001, -0.01), (0.0, 0.01, 0.0, -0.01))
     for j in range(n):
         for side, edge in (("below", xlo[j]), ("above", xhi[j])):
             width = xhi[j] - xlo[j]
-            xs = []
-            for f in (0.0, 0.01, 0.2, 1.0, 0.01, 0.0, -0.01):
-                x = g.inner(0.2)
-                x[j] = edge - f * width if side == "below" else edge + f * width
-                xs.append(x)
-            g.rec.segment(f"x{j} {side} the box", g.inner(0.2), np.zeros(m), g.dt_fast, xs)
+            for v, fs in enumerate(on_face):
+                xs = []
+                for f in fs:
+                    x = g.inner(0.2)
+                    x[j] = edge - f * width if side == "below" else edge + f * width
+                    xs.append(x)
+                g.rec.segment(f"x{j} {side} the box" + (", on its face" if v else ""),
+                              g.inner(0.2), np.zeros(m), g.dt_fast, xs,
+                              precisions=g.exact_points if v else PRECISIONS)
     for j in range(m):
         for sign in (-1.0, 1.0):
             u0 = g.uinner(0.0)
@@ -463,7 +493,38 @@ def _constants_context(design: Design, c: reference.Constants, p: Printer) -> di
         "extent": [] if c.extent is None else
         [(v, p.lit(w)) for v, w in zip(list(design.states) + list(design.inputs), c.extent)],
         "margin_invalid": p.lit(reference.MARGIN_INVALID),
+        **_equilibrium_context(design, c, p),
     }
+
+
+def _equilibrium_context(design: Design, c: reference.Constants, p: Printer) -> dict:
+    """A design written in physical coordinates: the equilibrium per state and input (name,
+    literal, unit) and the one paragraph every backend prints about the coordinates."""
+    if not c.has_equilibrium:
+        return {"equilibrium": False}
+    n = c.n
+    eq = [(v, p.lit(float(w)), design.unit(v)) for v, w in
+          zip(list(design.states) + list(design.inputs), c.xbar_eq)]
+    return {"equilibrium": True, "x_eq": eq[:n], "u_eq": eq[n:],
+            "equilibrium_lines": equilibrium_text(design)}
+
+
+def equilibrium_text(design: Design, width: int = 88) -> list[str]:
+    """The coordinates paragraph of a design with an equilibrium (comment lines)."""
+    import textwrap
+
+    def at(v, w):
+        unit = design.unit(v)
+        return f"{v} = {w:.9g}" + (f" {unit}" if unit else "")
+
+    pts = ", ".join(at(v, w) for v, w in design.equilibrium)
+    text = (f"Physical coordinates: the spec names its operating point in [equilibrium] "
+            f"({pts}). The step takes the measured state x and returns the input u to apply, "
+            "both physical; inside, it subtracts X_EQ from x (and U_EQ from u0) and adds U_EQ "
+            "to the input it integrates, so the state (xbar0, u, the integral) holds "
+            "deviations from the equilibrium. The box X x U, the breakpoints, the certified set "
+            "and every bound below are in those deviations.")
+    return textwrap.wrap(text, width, break_on_hyphens=False)
 
 
 def _verdict_line(design: Design) -> str:
@@ -529,16 +590,17 @@ def implemented_text(design: Design) -> str:
         return ("The implemented loop (smoothed sign, Euler steps at SAMPLE_TIME, zero-order "
                 "hold, rounding) is not covered.")
     dt = design.sample_time
+    unit = getattr(design, "time", "s")          # the spec's time unit ([units] time)
     top = imp.max_sample_time or 0.0
     cont = imp.continuous
     if imp.holds and imp.sampled is not None:
         head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): certified at "
-                f"SAMPLE_TIME = {dt:g} s for xbar^T P xbar <= {imp.sampled.level:.6g}")
+                f"SAMPLE_TIME = {dt:g} {unit} for xbar^T P xbar <= {imp.sampled.level:.6g}")
     else:
         head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): NOT certified "
-                f"at SAMPLE_TIME = {dt:g} s")
+                f"at SAMPLE_TIME = {dt:g} {unit}")
         if cont is not None and cont.holds:
-            head += f" (only for sample times <= {top:.3g} s)" if top > 0 else \
+            head += f" (only for sample times <= {top:.3g} {unit})" if top > 0 else \
                 " (only in the continuous-time limit)"
     from .implemented import rounding_text
 

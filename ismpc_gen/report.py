@@ -103,12 +103,16 @@ def default_runs(design: Design) -> list[tuple[str, dict, float]]:
     """The report's simulations: a start inside the certified set, then the paper's starts.
 
     The certified start lies on the x1 axis at 90% of the largest certified ``|x1(0)|`` (other
-    coordinates 0); it is omitted when the design has no certified set.
+    coordinates 0; deviations from the equilibrium of a design that has one), run for 10 time
+    units or the default horizon (:func:`ismpc_gen.simulate.default_horizon`) if longer; it is
+    omitted when the design has no certified set.
     """
     runs = []
     lc = largest_certified(design)
     if lc is not None:
-        runs.append(("certified-x1", {design.states[0]: 0.9 * float(lc["alone"][0])}, 10.0))
+        horizon = sim_mod.default_horizon(design)[0]     # a slow plant runs longer than 10
+        runs.append(("certified-x1", {design.states[0]: 0.9 * float(lc["alone"][0])},
+                     max(10.0, horizon)))
     for label, x0, t_end in PAPER_STARTS.get(design.name, []):
         if set(x0) <= set(design.states):
             runs.append((label, x0, t_end))
@@ -172,11 +176,13 @@ def write_report(design: Design, outdir: str | Path, *,
                            total=len(default_runs(design))) as task:
             for label, x0, t_end in default_runs(design):
                 t0 = time.perf_counter()
-                runs[label] = sim_mod.simulate(design, x0, t_end=t_end, plant=plant)
+                runs[label] = sim_mod.simulate(design, x0, t_end=t_end, plant=plant,
+                                               physical=False)
                 times[f"simulate {label} (continuous)"] = time.perf_counter() - t0
                 task.advance()
     if mc is None and run_defaults and mc_samples > 0:
-        mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress)
+        mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress,
+                        t_end=max(10.0, sim_mod.default_horizon(design)[0]))
     if mc is not None:
         times[f"montecarlo {mc.samples} starts, {mc.workers} workers"] = mc.seconds
 
@@ -212,6 +218,7 @@ def _spec_section(d: Design) -> list[str]:
              f"spec sha256 `{d.spec_sha256[:16]}`.", ""]
     if d.parameters:
         lines += _table(["parameter", "expression"], [[k, f"`{e}`"] for k, e in d.parameters])
+    lines += _equilibrium_lines(d)
     lines += _table(["state", "derivative (eq. `nonl`)"],
                     [[s, f"`{e}`"] for s, e in zip(d.states, d.dynamics)])
     lines += ["Region X x U:", ""]
@@ -225,6 +232,28 @@ def _spec_section(d: Design) -> list[str]:
     if opts:
         lines += ["Design options: " + ", ".join(f"{k} = {json.dumps(opts[k], sort_keys=True)}"
                                                  for k in sorted(opts)) + ".", ""]
+    return lines
+
+
+def _equilibrium_lines(d: Design) -> list[str]:
+    """A design written in physical coordinates: its operating point, and what is shifted."""
+    if not d.equilibrium:
+        return []
+    lines = ["The spec is written in physical variables and names its operating point in "
+             "[equilibrium]; everything below (the dynamics, the box, the partition, the "
+             "gains, the simulations) is in deviations from it, x = x_eq + dx, u = u_eq + du. "
+             "The generated code takes the measured state and returns the input to apply, "
+             "both physical.", ""]
+    lines += _table(["variable", "equilibrium", "unit"],
+                    [[v, fnum(w, 12), d.unit(v) or "-"] for v, w in d.equilibrium])
+    from .derived import spec_box
+
+    got = spec_box(d.data)
+    if got is not None and got[2].physical_dynamics_text:
+        lines += ["As written in the spec (physical variables):", ""]
+        lines += _table(["state", "derivative"],
+                        [[s, f"`{e}`"] for s, e in zip(d.states,
+                                                      got[2].physical_dynamics_text)])
     return lines
 
 
@@ -319,7 +348,7 @@ def _gains_section(d: Design) -> list[str]:
         f"`lemma12`; mu = 1 is the LMI as printed, any mu > 0 is sound; S = R2^T P either way)")
     lines += [f"Sliding surface (Theorem 2, eq. `lmi2`{weight}): Sbar = [S_x, S_u] = "
               f"{fmat(d.S)}; gamma = {fnum(d.gamma)}, delta = {fnum(d.delta)}, sample_time = "
-              f"{fnum(d.sample_time)} s.", ""]
+              f"{fnum(d.sample_time)} {d.time}.", ""]
     return lines
 
 
@@ -461,19 +490,23 @@ def _sim_section(d: Design, runs: Mapping[str, sim_mod.SimResult], out: Path) ->
         summaries[label] = r.summary()
         rows.append([label, r.mode, fmat(r.x0), fnum(r.t_end),
                      "-" if r.left_region is None else
-                     f"{fnum(r.left_region['time'])} s ({r.left_region['bound']})",
+                     f"{fnum(r.left_region['time'])} {d.time} ({r.left_region['bound']})",
                      fnum(r.sliding_time), fnum(r.converged_time), fnum(r.max_abs_u),
                      fnum(r.max_abs_s), str(len(r.switches)), fmat(r.final_state)])
-    lines += ["Tolerances: sliding reached when ||s|| stays below s_tol, converged when ||x|| "
-              "stays below x_tol, from that time to the end of the run; a run that leaves "
-              "X x U stops there (never clipped).", ""]
+    lines += ["Tolerances: sliding reached when ||s|| stays below s_tol, converged when every "
+              "state stays within x_tol of its own half-width of X (each variable in its own "
+              "unit, never a norm across units), from that time to the end of the run; a run "
+              "that leaves X x U stops there (never clipped)."
+              + (" Values are deviations from the equilibrium." if d.equilibrium else ""), ""]
     lines += _table(["run", "mode", "x0", "t_end", "left X x U", "sliding reached",
                      "converged", "max |u|", "max |s|", "switches", "final x"], rows)
     for label, r in runs.items():
         tol = r.tolerances
         lines += [f"### {label}", "",
                   f"{r.message or r.status}; s_tol = {fnum(tol.get('s'))}, "
-                  f"x_tol = {fnum(tol.get('x'))}.", ""]
+                  f"x_tol = {fnum(100 * float(tol.get('x') or 0))}% of each half-width ("
+                  + ", ".join(f"|{k}| <= {fnum(v, 3)}" for k, v in
+                              zip(d.states, tol.get("x_abs") or ())) + ").", ""]
         for w in r.warnings:
             lines += [f"- warning: {w}"]
         if r.warnings:
@@ -483,7 +516,8 @@ def _sim_section(d: Design, runs: Mapping[str, sim_mod.SimResult], out: Path) ->
                         ("surface", "plot_surface"), ("phase", "plot_phase")):
             from . import plots
 
-            getattr(plots, fn)(r, d, out / "plots" / f"{prefix}{key}.png")
+            with np.errstate(divide="ignore", invalid="ignore"):   # a boundary off the plane
+                getattr(plots, fn)(r, d, out / "plots" / f"{prefix}{key}.png")
             lines += [f"![{label}: {key}](plots/{prefix}{key}.png)"]
         lines += ["", "Phase portrait: the solid ellipse is the certified set sliced through "
                   "the start's other coordinates, the dashed one its projection onto (x1, x2).",
@@ -502,7 +536,8 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
     # keep the scatter with the other figures
     (out / "montecarlo.png").replace(out / "plots" / "montecarlo.png")
     fr = mc.fractions()
-    lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {fnum(mc.t_end)} s: "
+    lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {fnum(mc.t_end)} "
+              f"{d.time}: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
               "uniformly over X with u(0) = 0.", ""]
     def pct(x):
@@ -522,7 +557,7 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
     slow = mc.slow_inside()
     if slow:
         lines += [f"{len(slow)} start(s) inside the certified set stayed in X x U but had not "
-                  f"converged by t_end = {fnum(mc.t_end)} s:", ""]
+                  f"converged by t_end = {fnum(mc.t_end)} {d.time}:", ""]
         lines += _table(["index", "start [x0; u0]", "outcome"],
                         [[str(f["index"]), fmat(f["start"]), f["outcome"]] for f in slow])
     if mc.has_certified_set and not fails and not slow:

@@ -15,8 +15,12 @@ design.json. The controller is the law of :mod:`ismpc_gen.reference` and nothing
 Events are located by event functions, never by clipping or post-hoc sampling: leaving X x U
 (one terminal event per face of the box, named like ``"x1 upper"``), region switches
 (``theta^T xbar`` crossing a breakpoint), ``||s||`` crossing its tolerance ("sliding reached" is
-the time from which it stays below) and ``||x||`` crossing its tolerance ("converged"). A run
-that leaves X x U stops there and says so; the state is never clipped.
+the time from which it stays below) and the states entering their tolerances ("converged":
+every ``|x_k|`` within 1% of its own half-width of X, never a norm across units). A run that
+leaves X x U stops there and says so; the state is never clipped. The default horizon follows
+the design's certified decay rate (:func:`default_horizon`), in the spec's time unit. A design
+written in physical coordinates is simulated in deviations from its equilibrium; starts are
+given, and summaries printed, in physical values.
 
 In ``sampled`` mode the controller exists only at the sample instants, so ``s``, the region and
 the tolerance crossings are taken there, and a held input outside U is reported at the instant it
@@ -70,7 +74,9 @@ class SimResult:
     sliding_time : float or None
         Time from which ``||s||`` stays below ``tolerances["s"]`` until the end of the run.
     converged_time : float or None
-        Time from which ``||x||`` stays below ``tolerances["x"]`` until the end of the run.
+        Time from which every state stays within its own tolerance until the end of the run:
+        ``|x_k| <= tolerances["x"] * h_k`` with ``h_k`` the half-width of x_k's range in X
+        (``tolerances["x_abs"]`` holds the products), never a norm across units.
     switches : tuple of dict
         Region switches ``{"time", "from", "to"}``.
     max_abs_u, max_abs_s : float
@@ -83,6 +89,12 @@ class SimResult:
         ``"completed"``, ``"left_region"`` or ``"failed"`` (integrator failure, see message).
     warnings : tuple of str
         E.g. an unstable sampled input loop (``dt * |G_i|`` > 2).
+    equilibrium : numpy.ndarray or None
+        ``[x_eq; u_eq]`` of a design written in physical coordinates: every array above
+        (``x``, ``u``, ``x0``...) is in deviations from it; :attr:`x_physical` and
+        :attr:`u_physical` add it back.
+    t_end_note : str
+        How the default ``t_end`` was chosen (empty when it was given).
     """
 
     mode: str
@@ -108,6 +120,19 @@ class SimResult:
     message: str = ""
     warnings: tuple[str, ...] = ()
     stats: dict = field(default_factory=dict)
+    equilibrium: np.ndarray | None = None
+    t_end_note: str = ""
+
+    @property
+    def x_physical(self) -> np.ndarray:
+        """``x`` with the equilibrium added back (``x`` itself without one)."""
+        return self.x if self.equilibrium is None else self.x + self.equilibrium[:self.x.shape[1]]
+
+    @property
+    def u_physical(self) -> np.ndarray:
+        """``u`` with the equilibrium input added back (``u`` itself without one)."""
+        return self.u if self.equilibrium is None else \
+            self.u + self.equilibrium[self.x.shape[1]:]
 
     @property
     def stayed(self) -> bool:
@@ -123,7 +148,8 @@ class SimResult:
         """The ``summary.json`` tree: the given numbers (start, t_end, tolerances) to 9
         significant digits, the integrated ones to :data:`COMPUTED_DIGITS`, with those below
         :data:`NOISE_FLOOR` of their scale written as 0 (see there)."""
-        tx, ts, te = self.tolerances.get("x"), self.tolerances.get("s"), self.t_end
+        ts, te = self.tolerances.get("s"), self.t_end
+        tabs = list(self.tolerances.get("x_abs") or [self.tolerances.get("x")] * len(self.x0))
         return {
             "mode": self.mode,
             "status": self.status,
@@ -134,17 +160,24 @@ class SimResult:
             "converged_time": _c(self.converged_time, te),
             "max_abs_u": _c(self.max_abs_u),
             "max_abs_s": _c(self.max_abs_s, ts),
-            "final_state": [_c(v, tx) for v in self.final_state],
+            "final_state": [_c(v, tk) for v, tk in zip(self.final_state, tabs)],
             "final_input": [_c(v, self.max_abs_u) for v in self.final_input],
             "x0": [_r(v) for v in self.x0],
             "u0": [_r(v) for v in self.u0],
             "t_end": _r(self.t_end),
             "sample_time": _r(self.sample_time),
-            "tolerances": {k: _r(v) for k, v in sorted(self.tolerances.items())},
+            "tolerances": {k: [_r(w) for w in v] if isinstance(v, (list, tuple)) else _r(v)
+                           for k, v in sorted(self.tolerances.items())},
             "region_switches": len(self.switches),
             "switches": [{"time": _c(w["time"], te), "from": w["from"], "to": w["to"]}
                          for w in self.switches[:50]],
             "warnings": list(self.warnings),
+            **({} if self.equilibrium is None else {
+                "equilibrium": [_r(v) for v in self.equilibrium],
+                "x0_physical": [_r(v) for v in self.x0 + self.equilibrium[:len(self.x0)]],
+                "final_state_physical": [
+                    _c(v + e, tk) for v, e, tk in
+                    zip(self.final_state, self.equilibrium[:len(self.x0)], tabs)]}),
         }
 
 
@@ -171,12 +204,22 @@ def certified_level(design: Design, x0, u0=None) -> tuple[float, float] | None:
     return float(xb @ np.asarray(inv.P, dtype=float) @ xb), float(inv.level)
 
 
+def _quantity(design: Design, name: str, v: float, digits: int = 6) -> str:
+    unit = design.unit(name)
+    return f"{name}={v:.{digits}g}" + (f" {unit}" if unit else "")
+
+
 def summary_lines(result: SimResult, design: Design) -> list[str]:
     """The human summary of a run: the start against the certified set, whether and where it
-    left X x U, the sliding and convergence times."""
-    res, names = result, design.states + design.inputs
-    start = ", ".join(f"{k}={v:.6g}" for k, v in zip(names, np.concatenate([res.x0, res.u0])))
-    lines = [f"{design.name}: {res.mode} simulation from {start}, t_end = {res.t_end:g} s"]
+    left X x U, the sliding and convergence times. Values are physical (the equilibrium
+    added back) for a design written in physical coordinates; times are in its time unit."""
+    res, names, ts = result, design.states + design.inputs, design.time
+    eq = design.xbar_eq
+    start = ", ".join(_quantity(design, k, v) for k, v in
+                      zip(names, np.concatenate([res.x0, res.u0]) + eq))
+    how = f" ({res.t_end_note})" if res.t_end_note else ""
+    lines = [f"{design.name}: {res.mode} simulation from {start}, t_end = {res.t_end:g} {ts}"
+             + how]
     vl = certified_level(design, res.x0, res.u0)
     if vl is None:
         lines.append("  start: the design has no certified set")
@@ -188,24 +231,32 @@ def summary_lines(result: SimResult, design: Design) -> list[str]:
     if res.left_region is not None:
         t, bound = res.left_region["time"], res.left_region["bound"]
         k = names.index(bound.rsplit(" ", 1)[0])
-        edge = design.upper[k] if bound.endswith("upper") else design.lower[k]
-        val = np.concatenate([res.final_state, res.final_input])[k]
+        edge = (design.upper[k] if bound.endswith("upper") else design.lower[k]) + eq[k]
+        val = np.concatenate([res.final_state, res.final_input])[k] + eq[k]
         side = ">" if bound.endswith("upper") else "<"
-        when = "the start lies OUTSIDE X x U" if t == 0 else f"LEFT X x U at t = {t:.6g} s"
+        when = "the start lies OUTSIDE X x U" if t == 0 else f"LEFT X x U at t = {t:.6g} {ts}"
         lines.append(f"  box: {when} through {bound} ({names[k]} = {val:.6g} {side} "
                      f"{edge:.6g}); the run stopped there")
     elif res.status == "completed":
         lines.append("  box: stayed inside X x U for the whole run")
     if res.status == "failed":
         lines.append(f"  integrator failed: {res.message}")
-    tol_s, tol_x = res.tolerances.get("s"), res.tolerances.get("x")
+    tol_s, frac = res.tolerances.get("s"), res.tolerances.get("x")
+    tabs = res.tolerances.get("x_abs") or ()
+    each = ", ".join(f"|{k}{' - ' + k + '_eq' if design.equilibrium else ''}| <= "
+                     + _quantity(design, k, v, 3).split("=", 1)[1]
+                     for k, v in zip(design.states, tabs))
     lines.append(f"  sliding reached (||s|| <= {tol_s:.3g} from then on): "
-                 + ("not reached" if res.sliding_time is None else f"t = {res.sliding_time:.6g} s"))
-    lines.append(f"  converged (||x|| <= {tol_x:.3g} from then on): "
-                 + (f"not by t = {float(res.t[-1]) if len(res.t) else res.t_end:.6g} s"
-                    if res.converged_time is None else f"t = {res.converged_time:.6g} s"))
-    final = ", ".join(f"{k}={v:.4g}" for k, v in zip(design.states, res.final_state))
-    lines.append(f"  max |u| = {res.max_abs_u:.4g}, max |s| = {res.max_abs_s:.4g}, "
+                 + ("not reached" if res.sliding_time is None else
+                    f"t = {res.sliding_time:.6g} {ts}"))
+    lines.append(f"  converged (every state within {100 * frac:.3g}% of its half-width of X: "
+                 f"{each}, from then on): "
+                 + (f"not by t = {float(res.t[-1]) if len(res.t) else res.t_end:.6g} {ts}"
+                    if res.converged_time is None else f"t = {res.converged_time:.6g} {ts}"))
+    final = ", ".join(_quantity(design, k, v, 4) for k, v in
+                      zip(design.states, res.final_state + eq[:design.n]))
+    du = "u - u_eq" if design.equilibrium else "u"
+    lines.append(f"  max |{du}| = {res.max_abs_u:.4g}, max |s| = {res.max_abs_s:.4g}, "
                  f"{len(res.switches)} region switches; final {final}")
     lines += [f"  warning: {w}" for w in res.warnings]
     return lines
@@ -249,21 +300,44 @@ def _c(v, scale=None):
 
 # ----------------------------------------------------------------------------- input parsing
 
-_NUM = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(deg|rad)?\s*$")
+_NUM = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
+#: A variable declared in rad may be given in deg (converted); no other unit converts.
+RADIAN, DEGREE = "rad", "deg"
 
 
-def parse_assignments(text: str, names: Sequence[str], *, field: str = "--x0") -> dict:
+def _unit_value(key: str, value: str, v: float, unit: str, declared: str, field: str) -> float:
+    """``v`` given with ``unit``, in ``key``'s declared unit (deg -> rad only)."""
+    if not unit or unit == declared:
+        return v
+    if declared == RADIAN and unit == DEGREE:
+        return math.radians(v)
+    if declared:
+        other = " or deg" if declared == RADIAN else ""
+        raise InputError(f"{key}: {unit!r} is not the unit of {key} ([units] declares "
+                         f"{key} = {declared!r})", field=field,
+                         hint=f"Give {key} in {declared}{other}, or as a plain number (in "
+                              f"{declared}); no other unit is converted")
+    raise InputError(f"{key}: {value!r} has the unit {unit!r}, but the spec declares no unit "
+                     f"for {key}", field=field,
+                     hint=f"Give {key} as a plain number in the model's unit, or declare its "
+                          f'unit in the spec\'s [units] ({key} = "rad" accepts deg too)')
+
+
+def parse_assignments(text: str, names: Sequence[str], *, field: str = "--x0",
+                      units: Mapping[str, str] | None = None) -> dict:
     """Parse ``"x1=82deg,x2=0"`` into ``{"x1": 1.431..., "x2": 0.0}``.
 
-    Values are numbers with an optional ``deg`` or ``rad`` suffix (``deg`` is converted to
-    radians). Names must be among ``names``; each may appear once. Names not given are absent
-    from the result (the simulator takes them as 0).
+    Values are numbers, optionally followed by a unit: the variable's own ``[units]`` entry
+    (``units``), or ``deg`` for a variable in ``rad`` (converted to radians). Any other unit,
+    or a unit on a variable without one, is refused. Names must be among ``names``; each may
+    appear once. Names not given are absent from the result.
 
     Raises
     ------
     InputError
         Naming the field and the offending entry.
     """
+    units = dict(units or {})
     out: dict[str, float] = {}
     text = (text or "").strip()
     if not text:
@@ -274,7 +348,7 @@ def parse_assignments(text: str, names: Sequence[str], *, field: str = "--x0") -
             continue
         if "=" not in part:
             raise InputError(f"expected NAME=VALUE, got {part!r}", field=field,
-                             hint=f"e.g. {names[0]}=82deg" if names else None)
+                             hint=f"e.g. {names[0]}=0.1" if names else None)
         key, value = (p.strip() for p in part.split("=", 1))
         if key not in names:
             raise InputError(f"unknown variable {key!r}; expected one of {', '.join(names)}",
@@ -284,34 +358,87 @@ def parse_assignments(text: str, names: Sequence[str], *, field: str = "--x0") -
         mt = _NUM.match(value)
         if mt is None:
             raise InputError(f"{key}: cannot read {value!r} as a number "
-                             "(optionally suffixed deg or rad)", field=field)
-        v = float(mt.group(1))
-        if mt.group(2) == "deg":
-            v = math.radians(v)
+                             "(optionally followed by its unit)", field=field)
+        v = _unit_value(key, value, float(mt.group(1)), mt.group(2), units.get(key, ""), field)
         if not math.isfinite(v):
             raise InputError(f"{key}: {value!r} is not finite", field=field)
         out[key] = v
     return out
 
 
-def _vector(value, names: Sequence[str], what: str) -> np.ndarray:
+def _vector(value, names: Sequence[str], what: str, units=None, origin=None) -> np.ndarray:
+    """The vector over ``names`` of a start given as None, text, a mapping or an array;
+    ``origin`` (the equilibrium, for physical values) is subtracted, and a name a text or
+    mapping does not give is at the origin."""
+    base = np.zeros(len(names)) if origin is None else np.asarray(origin, float)
     if value is None:
         return np.zeros(len(names))
     if isinstance(value, str):
-        value = parse_assignments(value, names, field=what)
+        value = parse_assignments(value, names, field=what, units=units)
     if isinstance(value, Mapping):
         unknown = sorted(set(value) - set(names))
         if unknown:
             raise InputError(f"unknown variable {unknown[0]!r}; expected one of "
                              f"{', '.join(names)}", field=what)
-        return np.array([float(value.get(k, 0.0)) for k in names])
+        return np.array([float(value[k]) - b if k in value else 0.0
+                         for k, b in zip(names, base)])
     arr = np.array(value, dtype=float).ravel()
     if arr.shape != (len(names),):
         raise InputError(f"expected {len(names)} values ({', '.join(names)}), got {arr.size}",
                          field=what)
     if not np.all(np.isfinite(arr)):
         raise InputError("values must be finite", field=what)
-    return arr
+    return arr - base if origin is not None else arr
+
+
+# ----------------------------------------------------------------------------- horizon
+
+#: The default run ends this many times after the certified decay of V brings every start of
+#: the certified set within the convergence tolerance (a margin over the bound).
+HORIZON_MARGIN = 1.5
+#: The default tolerance of "converged": this fraction of each state's half-width of X.
+X_TOL = 0.01
+
+
+def default_horizon(design: Design, x_tol: float = X_TOL) -> tuple[float, str]:
+    """The default ``t_end`` and how it was chosen, from the design's own decay.
+
+    With ``Vdot <= -nu V`` every start of the certified set has ``|x_k(t)| <= h_k
+    exp(-nu t / 2)`` (h_k its extent <= the half-width), so it is within ``x_tol h_k`` after
+    ``2 ln(1/x_tol) / nu``; the horizon is :data:`HORIZON_MARGIN` times that, rounded up to
+    two digits. ``nu``: the implemented-loop certificate's slowest certified decay of V
+    (``certificate.implemented.constants.decay``), else Lemma 1's ``2 decay_rate``, else twice
+    the slowest rate of the origin slab's nominal closed loop; 5 time units without any.
+    """
+    from .design import lookup_or
+
+    unit = design.time
+    dec = lookup_or(design.data, "certificate.implemented.constants.decay")
+    a = lookup_or(design.data, "certificate.lemma1.decay_rate")
+    nu, why = 0.0, ""
+    if isinstance(dec, list) and dec and min(float(v) for v in dec) > 0:
+        nu = min(float(v) for v in dec)
+        why = (f"nu = {nu:.3g}/{unit}, the slowest decay rate of V in the certificate "
+               "(certificate.implemented)")
+    elif isinstance(a, (int, float)) and a > 0:
+        nu = 2.0 * float(a)
+        why = f"nu = {nu:.3g}/{unit}, twice Lemma 1's decay rate (certificate.lemma1)"
+    else:
+        sl = design.slabs[design.origin_slab]
+        A = np.block([[sl.A, sl.B], [sl.K]])
+        lam = float(-np.max(np.linalg.eigvals(A).real))
+        if lam > 0:
+            nu = 2.0 * lam
+            why = (f"nu = {nu:.3g}/{unit}, twice the slowest nominal closed-loop rate of the "
+                   "origin slab (the record certifies no decay)")
+    if nu <= 0 or not math.isfinite(nu):
+        return 5.0, f"default: the record gives no decay rate, so 5 {unit}"
+    t = HORIZON_MARGIN * 2.0 * math.log(1.0 / x_tol) / nu
+    e = math.floor(math.log10(t)) - 1
+    t = math.ceil(t / 10.0 ** e - 1e-9) * 10.0 ** e
+    t = float(f"{t:.2g}")
+    return t, (f"default: {HORIZON_MARGIN:g} x 2 ln(1/{x_tol:g}) / nu with {why}; "
+               "--t-end sets another")
 
 
 # ----------------------------------------------------------------------------- the plant
@@ -381,23 +508,25 @@ class _Trace:
     x_cross: list = field(default_factory=list)
 
 
-def simulate(design: Design, x0, *, u0=None, t_end: float = 5.0, mode: str = "continuous",
-             sample_time: float | None = None, s_tol: float | None = None,
-             x_tol: float | None = None, rtol: float = 1e-8, atol: float = 1e-10,
-             method: str = "Radau", t_eval: Sequence[float] | None = None,
+def simulate(design: Design, x0, *, u0=None, t_end: float | None = None,
+             mode: str = "continuous", sample_time: float | None = None,
+             s_tol: float | None = None, x_tol: float | None = None, rtol: float = 1e-8,
+             atol: float = 1e-10, method: str = "Radau", t_eval: Sequence[float] | None = None,
              max_switches: int = 10000, plant: Plant | None = None,
-             controller=None) -> SimResult:
+             controller=None, physical: bool = True) -> SimResult:
     """Simulate the closed loop of ``design`` on its nonlinear plant from ``x0``.
 
     Parameters
     ----------
     design : Design
     x0 : array_like (n,), mapping name -> value, or text ``"x1=82deg,x2=0"``
-        Initial state; names not given are 0.
+        Initial state; names not given are 0 (at the equilibrium). A text value may carry
+        the variable's ``[units]`` unit, or deg for a variable in rad.
     u0 : same forms as ``x0`` over the inputs, optional
-        Initial input; the paper's ``u(0) = 0`` by default.
-    t_end : float
-        End time (s).
+        Initial input; the paper's ``u(0) = 0`` (the equilibrium input) by default.
+    t_end : float, optional
+        End time, in the design's time unit; by default :func:`default_horizon` (from the
+        design's certified decay rate; ``SimResult.t_end_note`` says so).
     mode : {"continuous", "sampled"}
         ``continuous`` integrates the ODE of eqs. ``nonl`` + ``cont`` + ``resurf`` with the
         controller state ``[u; I]``; ``sampled`` runs :class:`ismpc_gen.reference.Controller`
@@ -408,7 +537,8 @@ def simulate(design: Design, x0, *, u0=None, t_end: float = 5.0, mode: str = "co
         Tolerance on ``||s||`` for "sliding reached"; ``design.delta`` by default (the
         boundary layer of the smoothed sign).
     x_tol : float, optional
-        Tolerance on ``||x||`` for "converged"; 1% of the norm of X's half-widths by default.
+        "Converged": every state within this fraction of its own half-width of X
+        (``|x_k| <= x_tol h_k``; :data:`X_TOL`, 1%, by default).
     rtol, atol : float
         Integrator tolerances; ``atol`` is relative to the box half-widths per component.
     method : {"Radau", "BDF", "LSODA"}
@@ -423,6 +553,12 @@ def simulate(design: Design, x0, *, u0=None, t_end: float = 5.0, mode: str = "co
         Sampled mode only: ``controller(x0, u0)`` returns an object with ``step(x, dt) -> u``
         and ``surface(x) -> s``, e.g. the ``Controller`` class of a generated Python module
         (:func:`load_generated_controller`). :class:`ismpc_gen.reference.Controller` by default.
+        For a design with an equilibrium the generated class takes physical values: it is
+        wrapped so the loop (in deviations) can drive it.
+    physical : bool
+        For a design written in physical coordinates (``design.equilibrium``): ``x0`` and
+        ``u0`` are physical values (the default) or, False, deviations from the equilibrium.
+        The result's arrays are deviations either way (``SimResult.x_physical`` adds it).
 
     Returns
     -------
@@ -434,27 +570,80 @@ def simulate(design: Design, x0, *, u0=None, t_end: float = 5.0, mode: str = "co
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}",
                          field="method")
-    if not (math.isfinite(t_end) and t_end > 0):
-        raise InputError(f"t_end must be a positive number, got {t_end!r}", field="--t-end")
-    x0v = _vector(x0, design.states, "--x0")
-    u0v = _vector(u0, design.inputs, "--u0")
+    t_end, note, tol = _horizon_and_tolerances(design, t_end, x_tol, s_tol, rtol, atol)
     n = design.n
-    half = (design.upper - design.lower) / 2.0
-    tol = {
-        "s": float(design.delta if s_tol is None else s_tol),
-        "x": float(0.01 * np.linalg.norm(half[:n]) if x_tol is None else x_tol),
-        "rtol": float(rtol), "atol": float(atol),
-    }
+    eq = design.xbar_eq if design.equilibrium and physical else None
+    units = dict(design.units)
+    x0v = _vector(x0, design.states, "--x0", units, None if eq is None else eq[:n])
+    u0v = _vector(u0, design.inputs, "--u0", units, None if eq is None else eq[n:])
+    if controller is not None and design.equilibrium:
+        controller = _physical_controller(controller, design.xbar_eq, n)
     plant = plant if plant is not None else Plant(design)
     c = reference.constants(design)
     if mode == "continuous":
-        return _continuous(design, c, plant, x0v, u0v, float(t_end), tol, method, t_eval,
-                           max_switches)
-    dt = float(design.sample_time if sample_time is None else sample_time)
-    if not (math.isfinite(dt) and dt > 0):
-        raise InputError(f"sample_time must be positive, got {sample_time!r}",
-                         field="--sample-time")
-    return _sampled(design, c, plant, x0v, u0v, float(t_end), dt, tol, controller)
+        res = _continuous(design, c, plant, x0v, u0v, float(t_end), tol, method, t_eval,
+                          max_switches)
+    else:
+        dt = float(design.sample_time if sample_time is None else sample_time)
+        if not (math.isfinite(dt) and dt > 0):
+            raise InputError(f"sample_time must be positive, got {sample_time!r}",
+                             field="--sample-time")
+        res = _sampled(design, c, plant, x0v, u0v, float(t_end), dt, tol, controller)
+    if note or design.equilibrium:
+        from dataclasses import replace
+
+        res = replace(res, t_end_note=note,
+                      equilibrium=design.xbar_eq if design.equilibrium else None)
+    return res
+
+
+def _horizon_and_tolerances(design: Design, t_end, x_tol, s_tol, rtol, atol):
+    """``(t_end, how it was chosen, tolerances)`` of a run (see :func:`simulate`)."""
+    frac = float(X_TOL if x_tol is None else x_tol)
+    if not (math.isfinite(frac) and frac > 0):
+        raise InputError(f"must be a positive fraction of each half-width, got {x_tol!r}",
+                         field="--x-tol", hint="e.g. 0.01: every state within 1% of its "
+                         "half-width of X")
+    note = ""
+    if t_end is None:
+        t_end, note = default_horizon(design, frac)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise InputError(f"t_end must be a positive number, got {t_end!r}", field="--t-end")
+    half = (design.upper - design.lower) / 2.0
+    tol = {
+        "s": float(design.delta if s_tol is None else s_tol),
+        "x": frac, "x_abs": [float(frac * h) for h in half[:design.n]],
+        "rtol": float(rtol), "atol": float(atol),
+    }
+    return float(t_end), note, tol
+
+
+def _physical_controller(cls, xbar_eq: np.ndarray, n: int):
+    """A generated ``Controller`` class of a physical-coordinates design, driven in
+    deviations: the loop passes deviations, the class sees physical values."""
+    x_eq, u_eq = [float(v) for v in xbar_eq[:n]], [float(v) for v in xbar_eq[n:]]
+
+    class _InDeviations:
+        def __init__(self, x0, u0):
+            self.ctl = cls([a + b for a, b in zip(x0, x_eq)],
+                           [a + b for a, b in zip(u0, u_eq)])
+
+        @property
+        def u(self):
+            return [a - b for a, b in zip(self.ctl.u, u_eq)]
+
+        @property
+        def status(self):
+            return self.ctl.status
+
+        def surface(self, x):
+            return self.ctl.surface([a + b for a, b in zip(x, x_eq)])
+
+        def step(self, x, dt):
+            u = self.ctl.step([a + b for a, b in zip(x, x_eq)], dt)
+            return [a - b for a, b in zip(u, u_eq)]
+
+    return _InDeviations
 
 
 def _box_bound(design: Design, xbar: np.ndarray) -> str | None:
@@ -566,15 +755,16 @@ def _face_events(design: Design) -> tuple[list, list[str]]:
 
 
 def _level_event(loop: _Loop, tol: dict, kind: str, direction: int):
-    """Non-terminal event: ``||s||`` (kind ``"s"``) or ``||x||`` crossing its tolerance."""
+    """Non-terminal event: ``||s||`` (kind ``"s"``) crossing its tolerance, or (``"x"``) the
+    largest ``|x_k| / tol_k`` crossing 1 (every state against its own tolerance)."""
     if kind == "s":
         def ev(t, z):
             return float(np.linalg.norm(loop.surface(z))) - tol["s"]
     else:
-        n = loop.n
+        n, scale = loop.n, np.asarray(tol["x_abs"], float)
 
         def ev(t, z):
-            return float(np.linalg.norm(z[:n])) - tol["x"]
+            return float(np.max(np.abs(z[:n]) / scale)) - 1.0
     ev.terminal = False
     ev.direction = direction
     return ev
@@ -720,6 +910,12 @@ def _continuous(design, c, plant, x0, u0, t_end, tol, method, t_eval, max_switch
                    (), stats=stats, surface=loop.surface)
 
 
+def _x_measure(x: np.ndarray, tol: dict) -> np.ndarray:
+    """Per point, the largest ``|x_k| / tol_k``: below 1 exactly when every state is within
+    its own tolerance (shape (K,) for x of shape (K, n), a float for one point)."""
+    return np.max(np.abs(x) / np.asarray(tol["x_abs"], float), axis=-1)
+
+
 def _finish(design, mode, trace, left, x0, u0, t_end, dt, tol, status, message, warnings, *,
             stats=None, surface=None):
     n, N = design.n, design.N
@@ -732,19 +928,19 @@ def _finish(design, mode, trace, left, x0, u0, t_end, dt, tol, status, message, 
     u = Z[:, n:N]
     s = np.array([surface(z) for z in Z]) if surface is not None else Z[:, N:]
     s_norm = np.linalg.norm(s, axis=1)
-    x_norm = np.linalg.norm(x, axis=1)
+    x_norm = _x_measure(x, tol)
     sliding = _crossing_time(trace.s_cross, bool(s_norm[-1] < tol["s"]),
                              bool(s_norm[0] < tol["s"]))
-    converged = _crossing_time(trace.x_cross, bool(x_norm[-1] < tol["x"]),
-                               bool(x_norm[0] < tol["x"]))
+    converged = _crossing_time(trace.x_cross, bool(x_norm[-1] < 1.0),
+                               bool(x_norm[0] < 1.0))
     if sliding is not None:        # guard against a crossing the event search missed
         late = t[(s_norm > tol["s"] * (1 + 1e-6)) & (t > sliding)]
         if late.size:
             sliding = None if s_norm[-1] >= tol["s"] else float(late[-1])
     if converged is not None:
-        late = t[(x_norm > tol["x"] * (1 + 1e-6)) & (t > converged)]
+        late = t[(x_norm > 1.0 + 1e-6) & (t > converged)]
         if late.size:
-            converged = None if x_norm[-1] >= tol["x"] else float(late[-1])
+            converged = None if x_norm[-1] >= 1.0 else float(late[-1])
     if status != "completed":
         converged = None if left is not None or status == "failed" else converged
     return SimResult(
@@ -765,9 +961,15 @@ def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None
     Forward Euler on ``udot = G_i u + ...`` is unstable when ``|1 + dt lambda(G_i)| > 1``
     (``dt |G_i| > 2`` for a real negative ``G_i``). The smoothed switching term adds a gain up to
     ``(gamma + alpha_i + upsilon_coeff_i ||xbar||) / delta`` on ``s``; ``dt`` times it above 2
-    makes ``s`` oscillate inside the boundary layer. Returns one warning per offending slab.
+    makes ``s`` oscillate inside the boundary layer. Returns one warning per offending slab,
+    each with what to do; none when the implemented-loop certificate covers ``dt`` (up to its
+    largest certified sample time): then the loop is proved, whatever these factors say.
     """
     n = design.n
+    imp = None if design.certificate is None else design.certificate.implemented
+    top = 0.0 if imp is None else float(imp.max_sample_time or 0.0)
+    if imp is not None and imp.holds and dt <= max(top, design.sample_time) * (1 + 1e-12):
+        return []
     out = []
     for sl in design.slabs:
         G = sl.K[:, n:]
@@ -780,8 +982,10 @@ def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None
                         f"{float(np.min(-2.0 * lam.real / np.abs(lam) ** 2)):.3g} s")
             else:
                 hint = (f"G_{sl.index} has an eigenvalue with Re >= 0, so no sample time makes "
-                        "this factor contract: the input loop alone is not stable and only the "
-                        "feedback through x can stabilise the sampled loop")
+                        "this factor contract (only the feedback through x can stabilise the "
+                        "sampled loop): consider a sample time the implemented-loop "
+                        "certificate covers" + (f" (<= {top:.3g})" if top > 0 else
+                                                " (`ismpc-gen certify DIR` says which)"))
             out.append(f"sample_time {dt:.3g} s: the sampled input loop of slab {sl.index} is "
                        f"unstable (max |1 + dt eig(G_{sl.index})| = {rho:.3g} > 1, "
                        f"dt*|G| = {dt * float(np.max(np.abs(lam))):.3g}); {hint}")
@@ -823,11 +1027,11 @@ def _sampled(design, c, plant, x0, u0, t_end, dt, tol, controller=None):
         trace.region.append(region)
         if trace.region[-2:-1] and trace.region[-2] != region:
             trace.switches.append({"time": tk, "from": int(trace.region[-2]), "to": int(region)})
-        sn, xn = float(np.linalg.norm(s)), float(np.linalg.norm(x))
+        sn, xn = float(np.linalg.norm(s)), float(_x_measure(x, tol))
         if s_prev is not None and (s_prev < tol["s"]) != (sn < tol["s"]):
             trace.s_cross.append((tk, -1 if sn < tol["s"] else +1))
-        if x_prev is not None and (x_prev < tol["x"]) != (xn < tol["x"]):
-            trace.x_cross.append((tk, -1 if xn < tol["x"] else +1))
+        if x_prev is not None and (x_prev < 1.0) != (xn < 1.0):
+            trace.x_cross.append((tk, -1 if xn < 1.0 else +1))
         s_prev, x_prev = sn, xn
         if bound is not None:
             left = {"time": tk, "bound": bound}
@@ -965,6 +1169,7 @@ def write_outputs(result: SimResult, design: Design, outdir: str | Path, *,
     for key, fn in (("states", plots.plot_states), ("input", plots.plot_input),
                     ("surface", plots.plot_surface), ("phase", plots.plot_phase)):
         p = out / f"{prefix}{key}.png"
-        fn(result, design, p)
+        with np.errstate(divide="ignore", invalid="ignore"):   # a boundary off the plane
+            fn(result, design, p)
         paths[key] = p
     return paths

@@ -22,11 +22,12 @@ try:
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+from . import equilibrium as _eq
 from . import expr as _expr
 from . import options as _opt
 from .backends import registry
 from .errors import SpecError, did_you_mean
-from .walker import SympyWalker
+from .walker import iv_eval
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,13 @@ class Spec:
     source_sha256: str
     origin: str                                     # file path or "builtin:NAME"
     units: tuple[tuple[str, str], ...] = ()         # [units]: (variable, unit), xbar order
+    #: [equilibrium]: (variable, value) over xbar, physical; () when the spec has none (then
+    #: the model is written in deviations). With one, ``dynamics``, ``lower``/``upper``,
+    #: ``breakpoints`` and ``operating_points`` are the physical ones shifted to deviations
+    #: from it (x = x_eq + dx, u = u_eq + du), and ``dynamics_text`` is the shifted text
+    equilibrium: tuple[tuple[str, float], ...] = ()
+    physical_dynamics_text: tuple[str, ...] = ()    # [dynamics] as written (with [equilibrium])
+    time_unit: str = ""                              # [units] time = "..." ("" if not given)
 
     @property
     def variables(self) -> tuple[str, ...]:
@@ -114,7 +122,9 @@ RESERVED_WORDS = registry.LiveTuple(lambda: tuple(sorted(registry.keywords())))
 GENERATED_NAMES = registry.LiveTuple(lambda: tuple(sorted(registry.generated_names())))
 
 _TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design",
-             "units"}
+             "units", "equilibrium"}
+#: The ``[units]`` key that names the time unit (unless a state or input is called so).
+TIME_KEY = "time"
 #: A unit string: printable ASCII, short, safe inside a C comment and a Markdown table.
 _UNIT = re.compile(r"[A-Za-z0-9 ./^()%+-]{1,16}")
 _PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
@@ -195,6 +205,34 @@ class _Validator:
         self.d = data
         self.text = text
         self.origin = origin
+        self.unit_of: dict[str, str] = {}        # [units] per variable
+        self.eq_exact: dict[str, sp.Expr] | None = None   # [equilibrium], exact
+        self.pexact: dict[str, sp.Expr] = {}     # parameters from exact rationals
+        self.pexprs: list[tuple[str, str]] = []  # parameters as written (for pexact)
+
+    def quantity(self, value: object, var: str | None, field: str, names=None, *,
+                 shift: bool = True) -> float:
+        """A number that may carry ``var``'s unit (or deg for a variable in rad), in
+        deviations from ``[equilibrium]`` (``shift``) when the spec has one."""
+        val, factor = (value, sp.Integer(1)) if var is None else \
+            _eq.split_unit(value, var, self.unit_of.get(var, ""), field)
+        v = self.number(val, field, names)
+        if self.eq_exact is None and factor == 1:
+            return v
+        e = self.exact(val, field) * factor
+        if shift and var is not None and self.eq_exact is not None:
+            e = e - self.eq_exact[var]
+        return float(sp.N(e, 30))
+
+    def exact(self, value: object, field: str) -> sp.Expr:
+        """``value`` (already validated by :meth:`number`) with its decimals as exact
+        rationals and the parameters as the spec's algebra defines them."""
+        if len(self.pexact) < len(self.pexprs):      # the parameters as the proof reads them
+            for k, e in self.pexprs[len(self.pexact):]:
+                self.pexact[k] = _expr.parse(_eq.rational_text(e), self.pexact,
+                                             field=f"parameters.{k}")
+        text = _eq.rational_text(value if isinstance(value, str) else repr(value))
+        return _expr.parse(text, self.pexact, field=field)
 
     # ------------------------------------------------------------------ helpers
     def table(self, key: str, *, required: bool = True) -> dict:
@@ -253,14 +291,30 @@ class _Validator:
         symbols = tuple(sp.Symbol(s, real=True) for s in states + inputs)
         symmap = dict(zip(states + inputs, symbols))
         pvals, pexprs, pfloats = self.parameters(seen)
+        self.pexprs = list(pexprs)
+        variables = states + inputs
+        units, time_unit = self.units(variables)
+        self.unit_of = dict(units)
+        equilibrium = self.equilibrium(variables, pvals, pexprs, symmap)
         dynamics, dyn_text = self.dynamics(states, {**pvals, **symmap})
-        lower, upper = self.region(states + inputs, symmap, pvals)
+        phys_text: tuple[str, ...] = ()
+        if equilibrium is not None:
+            phys_text = tuple(dyn_text)
+            dyn_text = [_eq.deviation_text(t, equilibrium) for t in phys_text]
+            dynamics = [_expr.parse(t, {**pvals, **symmap}, field=f"dynamics.{s}")
+                        for s, t in zip(states, dyn_text)]
+        lower, upper = self.region(variables, symmap, pvals)
         lo_a, hi_a = np.array(lower), np.array(upper)
+        self.origin_inside(variables, lo_a, hi_a, pexprs, dyn_text, states, inputs)
 
-        _check_dynamics(dynamics, symbols, lo_a, hi_a, states)
+        if equilibrium is not None:
+            self.equilibrium_holds(states, phys_text, symmap)
+        _check_dynamics(dynamics, symbols, lo_a, hi_a, states,
+                        hint=None if equilibrium is not None else
+                        lambda: _eq.suggest(dyn_text, pexprs, states, inputs, lo_a, hi_a, units))
 
         design = self.design_options()
-        theta, bps, ops = self.partition(states + inputs, symmap, pvals, lo_a, hi_a)
+        theta, bps, ops = self.partition(variables, symmap, pvals, lo_a, hi_a)
         n_slabs = len(bps) - 1
         if design.offsets is not None:
             design = replace(design, offsets=self.offsets(design.offsets, n_slabs, len(inputs),
@@ -272,28 +326,116 @@ class _Validator:
             dynamics_text=tuple(dyn_text), symbols=symbols, lower=tuple(lower),
             upper=tuple(upper), theta=theta, breakpoints=bps, operating_points=ops,
             design=design, source=self.text, source_sha256=digest, origin=self.origin,
-            units=self.units(states + inputs),
+            units=units, time_unit=time_unit, physical_dynamics_text=phys_text,
+            equilibrium=() if self.eq_exact is None else tuple(
+                (v, float(sp.N(self.eq_exact[v], 30)) + 0.0) for v in variables),
         )
 
-    def units(self, names) -> tuple[tuple[str, str], ...]:
+    # ------------------------------------------------------------------ [equilibrium]
+    def equilibrium(self, variables, pvals, pexprs, symmap) -> dict[str, str] | None:
+        """``[equilibrium]``: one value or expression per state and input (the parameters
+        and the other entries may appear, without a cycle; a value may carry its unit).
+        Sets ``eq_exact`` and returns the offsets of the shift (variable -> the text of its
+        equilibrium over the parameters; variables at 0 are left out), or None."""
+        raw = self.d.get("equilibrium")
+        if raw is None:
+            return None
+        if not isinstance(raw, dict):
+            raise SpecError("must be a table of variable = value", field="equilibrium",
+                            hint='e.g. [equilibrium] h = 12.4, v = "a*sqrt(2*g*h)/kp"')
+        for key in raw:
+            if key not in symmap:
+                raise SpecError(f"{key!r} is not a state or input", field=f"equilibrium.{key}",
+                                hint=did_you_mean(key, variables, known="States and inputs"))
+        entries = {}
+        for v in variables:
+            field = f"equilibrium.{v}"
+            if v not in raw:
+                raise SpecError("missing: [equilibrium] names the operating point of every "
+                                "state and input", field=field)
+            if isinstance(raw[v], (dict, list, bool)):
+                raise SpecError("must be a number or an expression string", field=field)
+            val, factor = _eq.split_unit(raw[v], v, self.unit_of.get(v, ""), field)
+            e = _expr.parse(val, {**pvals, **symmap}, field=field)
+            deps = [w for w in variables if symmap[w] in e.free_symbols]
+            entries[v] = (val, factor, deps)
+        texts: dict[str, str] = {}
+
+        def resolve(v, chain):
+            if v in texts:
+                return
+            if v in chain:
+                raise SpecError("refers to itself: " + " -> ".join(chain[chain.index(v):] + [v]),
+                                field=f"equilibrium.{chain[0]}")
+            val, factor, deps = entries[v]
+            for w in deps:
+                resolve(w, chain + [v])
+            t = _eq.substitute(val, {w: f"({texts[w]})" for w in deps}, keep=False)
+            texts[v] = t if factor == 1 else f"({t})*pi/180"
+
+        self.eq_exact = {}
+        for v in variables:
+            resolve(v, [])
+            field = f"equilibrium.{v}"
+            self.number(texts[v], field, pvals)          # a finite real constant
+            self.eq_exact[v] = self.exact(texts[v], field)
+        return {v: f"({texts[v]})" for v in variables if self.eq_exact[v] != 0}
+
+    def equilibrium_holds(self, states, phys_text, symmap) -> None:
+        """f(x_eq, u_eq) = 0: proved by an arb enclosure, then exactly (see
+        :func:`ismpc_gen.equilibrium.check_zero`)."""
+        at = {symmap[v]: e for v, e in self.eq_exact.items()}
+        values = [_expr.parse(_eq.rational_text(t), {**self.pexact, **symmap},
+                              field=f"dynamics.{s}").xreplace(at)
+                  for s, t in zip(states, phys_text)]
+        _eq.check_zero(values, states)
+
+    def origin_inside(self, variables, lo, hi, pexprs, dyn_text, states, inputs) -> None:
+        """The box holds 0 (the equilibrium, with [equilibrium]) in its interior; without
+        [equilibrium] the error names an equilibrium inside the box and the table to add."""
+        for k, v in enumerate(variables):
+            if lo[k] < 0 < hi[k]:
+                continue
+            field = f"region.{v}"
+            if self.eq_exact is not None:
+                eq = float(sp.N(self.eq_exact[v], 30))
+                raise SpecError(f"[{lo[k] + eq:.6g}, {hi[k] + eq:.6g}] does not contain the "
+                                f"equilibrium {v} = {eq:.6g} in its interior", field=field,
+                                hint="The operating point must lie inside X x U")
+            hint = _eq.suggest(dyn_text, pexprs, states, inputs, lo, hi, dict(self.unit_of))
+            raise SpecError(f"[{lo[k]:.6g}, {hi[k]:.6g}] does not contain 0 in its interior",
+                            field=field, hint="The origin must lie inside X x U"
+                            + (f". {hint}" if hint else ""))
+
+    def units(self, names) -> tuple[tuple[tuple[str, str], ...], str]:
         """Optional ``[units]``: a unit string per state or input (header comments, report
-        tables, plot axes; angles are shown in degrees only for variables in ``rad``)."""
+        tables, plot axes, values that carry it; angles are shown in degrees only for
+        variables in ``rad``), and ``time`` (the unit of t, unless a variable is named so).
+        Returns ``(units in xbar order, time unit or "")``."""
         raw = self.d.get("units")
         if raw is None:
-            return ()
+            return (), ""
         if not isinstance(raw, dict):
             raise SpecError("must be a table of variable = \"unit\"", field="units",
                             hint='e.g. [units] x1 = "rad", u = "N m"')
+        time_unit = ""
+        if isinstance(raw.get(TIME_KEY), str) and TIME_KEY not in names:
+            raw = dict(raw)
+            time_unit = raw.pop(TIME_KEY)
+            if not _UNIT.fullmatch(time_unit):
+                raise SpecError(f"{time_unit!r} is not a unit string (1-16 characters of "
+                                "letters, digits, spaces and . / ^ ( ) % + -)",
+                                field=f"units.{TIME_KEY}")
         for key, unit in raw.items():
             if key not in names:
                 close = difflib.get_close_matches(str(key), names, n=1)
                 raise SpecError(f"unknown variable {key!r}", field=f"units.{key}",
                                 hint=(f"Did you mean {close[0]!r}? " if close else "")
-                                + f"Known: {', '.join(names)}")
+                                + f"Known: {', '.join(names)}, and time (the unit of t)")
             if not isinstance(unit, str) or not _UNIT.fullmatch(unit):
                 raise SpecError(f"{unit!r} is not a unit string (1-16 characters of letters, "
                                 "digits, spaces and . / ^ ( ) % + -)", field=f"units.{key}")
-        return tuple((n, raw[n]) for n in names if n in raw)
+        return tuple((n, raw[n]) for n in names if n in raw), time_unit
 
     def system_name(self) -> str:
         """``name``: a lowercase identifier, not a keyword (it becomes the code's prefix)."""
@@ -369,7 +511,8 @@ class _Validator:
         return dynamics, dyn_text
 
     def region(self, variables, symmap, pvals) -> tuple[list[float], list[float]]:
-        """``[region]``: a bound [lower, upper] per state and input, holding 0 inside."""
+        """``[region]``: a bound [lower, upper] per state and input (in deviations from
+        [equilibrium] when the spec has one; :meth:`origin_inside` checks they hold 0)."""
         reg = self.table("region")
         for key in reg:
             if key not in symmap:
@@ -383,13 +526,10 @@ class _Validator:
             b = reg[v]
             if not isinstance(b, list) or len(b) != 2:
                 raise SpecError(f"must be [lower, upper], got {b!r}", field=field)
-            lo = self.number(b[0], field + "[0]", pvals)
-            hi = self.number(b[1], field + "[1]", pvals)
+            lo = self.quantity(b[0], v, field + "[0]", pvals)
+            hi = self.quantity(b[1], v, field + "[1]", pvals)
             if not lo < hi:
                 raise SpecError(f"lower {lo:.6g} >= upper {hi:.6g}", field=field)
-            if not lo < 0 < hi:
-                raise SpecError(f"[{lo:.6g}, {hi:.6g}] does not contain 0 in its interior",
-                                field=field, hint="The origin must lie inside X x U")
             lower.append(lo)
             upper.append(hi)
         return lower, upper
@@ -414,6 +554,7 @@ class _Validator:
             raise SpecError(f"unknown key {extra[0]!r}", field="partition",
                             hint=did_you_mean(extra[0], _PARTITION_KEYS, known="Known keys"))
         theta = self.theta(part, variables, symmap, pvals)
+        self.theta_values = tuple(float(t) for t in theta)
         smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
         smax = float(np.sum(np.where(theta > 0, theta * hi, theta * lo)))
         tol = 1e-9 * max(1.0, abs(smin), abs(smax))
@@ -453,8 +594,13 @@ class _Validator:
         if not isinstance(raw_bp, list) or len(raw_bp) < 2:
             raise SpecError("must be a list of at least 2 numbers (or give slabs = N)",
                             field="partition.breakpoints")
-        bps = np.array([self.number(v, f"partition.breakpoints[{k}]", pvals)
+        bps = np.array([self.quantity(v, None, f"partition.breakpoints[{k}]", pvals)
                         for k, v in enumerate(raw_bp)])
+        if self.eq_exact is not None:      # physical theta^T xbar: shift by theta^T xbar_eq
+            sig = sum((sp.Rational(float(t)) * self.eq_exact[v]
+                       for t, v in zip(self.theta_values, self.eq_exact)), sp.Integer(0))
+            bps = np.array([float(sp.N(self.exact(v, "partition.breakpoints") - sig, 30))
+                            for v in raw_bp])
         for k in range(1, len(bps)):
             if not bps[k] > bps[k - 1]:
                 raise SpecError(f"not strictly increasing: {bps[k]:.6g} after {bps[k - 1]:.6g}",
@@ -493,7 +639,7 @@ class _Validator:
                     raise SpecError(f"{key!r} is not a state or input", field=f"{field}.{key}",
                                     hint=did_you_mean(key, variables,
                                                       known="States and inputs"))
-                pt[variables.index(key)] = self.number(val, f"{field}.{key}", pvals)
+                pt[variables.index(key)] = self.quantity(val, key, f"{field}.{key}", pvals)
             _check_operating_point(pt, k, field, variables, theta, bps, lo, hi, tol)
             ops.append(pt)
         return ops
@@ -663,76 +809,6 @@ def _check_operating_point(pt, k: int, field: str, variables, theta, bps, lo, hi
 
 # ============================================================================ model checks
 
-class _IntervalEvaluator(SympyWalker):
-    """Encloses an expression over flint ``arb`` balls (symbol -> arb in ``env``): each node's
-    arguments first, then the node's natural interval extension (no memo)."""
-
-    def __init__(self, env: dict):
-        super().__init__()
-        self.env = env
-
-    def unsupported(self, e):
-        for a in e.args:
-            self.walk(a)
-        raise ValueError(f"no interval form for {e.func.__name__}")
-
-    def Symbol(self, e):
-        return self.env[e]
-
-    def Pi(self, e):
-        import flint
-
-        return flint.arb.pi()
-
-    def Exp1(self, e):
-        import flint
-
-        return flint.arb(1).exp()
-
-    def Integer(self, e):
-        import flint
-
-        return flint.arb(int(e))
-
-    def Rational(self, e):
-        import flint
-
-        return flint.arb(int(e.p)) / int(e.q)
-
-    def Number(self, e):
-        import flint
-
-        return flint.arb(float(e))
-
-    def Add(self, e):
-        args = [self.walk(a) for a in e.args]
-        out = args[0]
-        for a in args[1:]:
-            out = out + a
-        return out
-
-    def Mul(self, e):
-        args = [self.walk(a) for a in e.args]
-        out = args[0]
-        for a in args[1:]:
-            out = out * a
-        return out
-
-    def Pow(self, e):
-        base, ex = (self.walk(a) for a in e.args)
-        if e.args[1].is_Integer:
-            return base ** int(e.args[1])
-        return (ex * base.log()).exp()
-
-    def function(self, e, name):
-        return getattr(self.walk(e.args[0]), name)()
-
-
-def _iv_eval(e: sp.Expr, env: dict):
-    """Enclose ``e`` over the flint ``arb`` balls in ``env`` (symbol -> arb)."""
-    return _IntervalEvaluator(env).walk(e)
-
-
 def _conditions(e: sp.Expr):
     """(what, expression that must stay away from 0 / stay positive, kind) for every singular
     point of ``e``: denominators, log/sqrt/fractional-power arguments, tan poles, asin/acos."""
@@ -774,7 +850,7 @@ def _prove(cond: sp.Expr, kind: str, symbols, lo, hi, max_boxes: int = 4000) -> 
                                      0.5 * (float(b[k]) - float(a[k])))
                for k in range(len(symbols))}
         try:
-            enc = _iv_eval(cond, env)
+            enc = iv_eval(cond, env)
             ok = bool(enc > 0) if kind == "positive" else bool(enc > 0 or enc < 0)
         except (ValueError, ZeroDivisionError, TypeError):
             ok = False
@@ -831,7 +907,10 @@ def _witness(cond, kind, symbols, used, a, b):
     return None
 
 
-def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:
+def _check_dynamics(dynamics, symbols, lo, hi, states, hint=None) -> None:
+    """f is C1 on the box (no non-smooth node, no singular point: proved by interval
+    bisection) and f(0, 0) = 0; ``hint()`` (when given) names an equilibrium for the error
+    of f(0, 0) != 0. With [equilibrium] (``hint`` None) f(0, 0) = 0 was proved exactly."""
     for s, e in zip(states, dynamics):
         field = f"dynamics.{s}"
         for atom in e.atoms(sp.Number):
@@ -851,6 +930,8 @@ def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:
                                 f"{'positive' if kind == 'positive' else 'nonzero'} on the box",
                                 field=field,
                                 hint="f must be C1 on X x U; consider a smaller region")
+    if hint is None:
+        return
     origin = {sym: 0 for sym in symbols}
     for s, e in zip(states, dynamics):
         try:
@@ -859,7 +940,7 @@ def _check_dynamics(dynamics, symbols, lo, hi, states) -> None:
             raise SpecError("cannot be evaluated at the origin", field=f"dynamics.{s}") from None
         if abs(v) > 1e-12:
             raise SpecError(f"f(0,0) = {v.real:.6g}, not 0: the origin must be an equilibrium",
-                            field=f"dynamics.{s}")
+                            field=f"dynamics.{s}", hint=hint() or None)
 
 
 # ============================================================================ helpers for stages

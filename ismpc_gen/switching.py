@@ -222,10 +222,10 @@ def for_record(tree: dict, given: tuple[str, ...] = ()) -> Choice:
 def tune(syn, given: tuple[str, ...] = ()):
     """``(synthesis with the chosen gamma/delta, Choice)`` for a
     :class:`~ismpc_gen.synthesis.Synthesis`; its record is built as the design stage builds it
-    (:func:`ismpc_gen.design.from_synthesis`), so the certificate chosen for is the one stored.
+    (:func:`ismpc_gen.assemble.from_synthesis`), so the certificate chosen for is the one stored.
     A design without a certified set, or whose record cannot be derived, is returned unchanged
     with ``None``."""
-    from .design import from_synthesis  # lazily: the record module, not a pipeline stage
+    from .assemble import from_synthesis  # lazily: it needs the checker's derivations
 
     if syn.invariant_set is None:
         return syn, None

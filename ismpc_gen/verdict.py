@@ -97,8 +97,9 @@ def loop_claim(data: dict) -> tuple[bool, str]:
     dt = 0.001 s in single precision", "implemented loop certified only for dt <= 0.0002 s",
     ...). Read from ``certificate.implemented`` (which ``certify`` re-derives)."""
     imp = lookup_or(data, "certificate.implemented")
+    unit = str(lookup_or(data, "system.time_unit", "") or "s")     # [units] time, else s
     try:
-        dt = f"{float(lookup(data, 'gains.sample_time')):g} s"
+        dt = f"{float(lookup(data, 'gains.sample_time')):g} {unit}"
     except (KeyError, TypeError, ValueError):
         dt = "the spec's sample time"
     if not isinstance(imp, dict) or not imp:
@@ -114,7 +115,7 @@ def loop_claim(data: dict) -> tuple[bool, str]:
     except (TypeError, ValueError):
         top = 0.0
     if top > 0.0:
-        return False, f"implemented loop certified only for dt <= {top:.3g} s{how}, not at " \
+        return False, f"implemented loop certified only for dt <= {top:.3g} {unit}{how}, not at " \
                       f"the spec's dt = {dt}"
     cont = imp.get("continuous")
     if isinstance(cont, dict) and cont.get("holds"):

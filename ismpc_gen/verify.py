@@ -58,14 +58,18 @@ while a wrong constant, far above ``gamma_k``, still fails.
 
 The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
 on the integral surface of eq. ``resurf``); the test vectors come from that reference.
+
+Where the parts are: the checks are the C backend's (:mod:`ismpc_gen.backends.c.host`,
+:mod:`~ismpc_gen.backends.c.m4`), built on its toolchain (:mod:`ismpc_gen.backends.c.toolchain`:
+the flag sets, the header and MISRA readers, the stack analysis; re-exported here) and the
+process helpers (:mod:`ismpc_gen.backends.process`). This module runs a target's checks and
+passes them what needs a stage: :func:`render_into` and :func:`fastmath_rounding`, through
+:class:`~ismpc_gen.backends.base.RunOptions`.
 """
 
 from __future__ import annotations
 
-import os
-import re
 import shutil
-import subprocess
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -73,37 +77,43 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .backends import registry
-from .backends.base import Check, RunOptions, Target, symbol_prefix, template_root
+from .backends.base import Check, RunOptions, Target
+from .backends.c.toolchain import (
+    FASTMATH,
+    FASTMATH_ROUNDINGS,
+    FUZZ_STEPS,
+    M4_FLAGS,
+    MISRA_CPPCHECK,
+    OPT_LEVELS,
+    STRICT_C,
+    STRICT_CXX,
+    UNIT_ROUNDOFF,
+    Rendering,
+    StackUse,
+    exported_symbols,
+    foreign_symbols,
+    fuzz_config,
+    header_flags,
+    header_names,
+    header_precision,
+    image_stack,
+    loosened,
+    misra_deviations,
+    misra_findings,
+    misra_verdict,
+    parse_call_graph,
+    parse_disassembly,
+    parse_stack_usage,
+    size_of,
+    templates_dir,
+    worst_stack,
+)
+from .backends.process import APT_PACKAGES
 from .design import Design
 from .design import load as load_design
 from .errors import InputError, IsmpcError, ToolchainError
 from .progress import SILENT, Progress
 
-#: Strict C flags every generated C file must compile under (issue 4, DEVELOPERS.md).
-STRICT_C = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wshadow",
-            "-Wmissing-prototypes", "-Wdouble-promotion")
-#: Optimisation levels the library is compiled at (host, C).
-OPT_LEVELS = ("-O0", "-O2", "-O3", "-Os")
-#: The same set for C++ (``-Wmissing-prototypes`` is C-only in g++: ``-Wmissing-declarations``).
-STRICT_CXX = ("-x", "c++", "-std=c++11", "-pedantic", "-Wall", "-Wextra", "-Werror",
-              "-Wconversion", "-Wshadow", "-Wmissing-declarations", "-Wdouble-promotion")
-#: Sanitizers for the fuzz run; ``float-cast-overflow`` is not part of gcc's ``undefined``.
-SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-recover=all",
-            "-fno-omit-frame-pointer", "-g", "-O1")
-#: Cortex-M4F code generation (hard-float ABI, single-precision FPU).
-M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
-#: Flags of the fast-math library build (common in Cortex-M firmware): ``-ffinite-math-only``
-#: lets compilers fold ``isfinite()`` away, so the generated code tests the bit pattern.
-FASTMATH = ("-O2", "-ffast-math")
-#: Unit roundoff of each precision (IEEE 754 binary64, binary32, round to nearest).
-UNIT_ROUNDOFF = {"double": 2.0 ** -53, "single": 2.0 ** -24}
-#: Roundings counted per chain: the fast-math library's and the reference's.
-FASTMATH_ROUNDINGS = 2
-#: MISRA C:2012 through cppcheck's addon (C99); findings are ``misra-c2012-<rule>``.
-MISRA_CPPCHECK = ("--addon=misra", "--std=c99", "--enable=style", "-q",
-                  "--template={file}:{line}:{id}")
-#: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
-FUZZ_STEPS = 100_000
 #: Verification targets of every registered backend (``--target``), in registry order.
 TARGETS = registry.LiveTuple(registry.target_names)
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
@@ -119,8 +129,6 @@ def fastmath_rounding(precision: str, n: int, m: int) -> float:
     return FASTMATH_ROUNDINGS * rounding_gamma(n, m, UNIT_ROUNDOFF[precision])
 
 
-#: tool -> Debian package that provides it (for the ToolchainError hint).
-APT_PACKAGES = {tool: pkg for t in registry.targets() for tool, pkg in t.packages.items()}
 HOST_TOOLS = registry.target("host").tools
 M4_TOOLS = registry.target("cortex-m4").tools
 
@@ -140,20 +148,6 @@ class VerifyStep:
     @property
     def result(self) -> str:
         return "SKIPPED" if self.skipped else ("ok" if self.ok else "FAIL")
-
-
-@dataclass(frozen=True)
-class StackUse:
-    """Worst stack use of one entry point of the library (``-fstack-usage`` + call graph)."""
-
-    function: str
-    frame: int                 # bytes of the function's own frame
-    worst: int                 # bytes along the deepest call chain inside the library
-    chain: tuple[str, ...]     # that chain, entry first
-    external: tuple[str, ...]  # callees outside the library (libm...), not in ``worst``
-    bounded: bool              # every frame on the chain is static or bounded
-    image_worst: int | None = None        # deepest chain in the linked image, libm included
-    image_chain: tuple[str, ...] = ()     # (from the disassembly, see :func:`image_stack`)
 
 
 @dataclass(frozen=True)
@@ -248,15 +242,6 @@ class VerifyReport:
 
 # ----------------------------------------------------------------------------- helpers
 
-def templates_dir() -> Path:
-    """The ``templates/`` folder (:func:`ismpc_gen.backends.base.template_root`), checked to
-    hold the verification harness."""
-    root = template_root()
-    if (root / "verify").is_dir():
-        return root
-    raise ToolchainError("cannot find the verification templates (templates/verify)",
-                         hint="Consider reinstalling ismpc-gen")
-
 
 def require_tool(tool: str, target: str = "host") -> str:
     """Absolute path of ``tool``, or :class:`ToolchainError` naming its apt package."""
@@ -302,53 +287,6 @@ def _target(name: str) -> Target:
     except KeyError:
         raise InputError(f"unknown target {name!r}, expected one of {', '.join(TARGETS)}",
                          field="--target") from None
-
-
-@dataclass(frozen=True)
-class _Result:
-    returncode: int
-    stdout: str
-    stderr: str
-    timed_out: bool = False
-
-
-def _run(cmd: Sequence[str], *, cwd: Path | None = None, timeout: float = 300,
-         env: dict | None = None) -> _Result:
-    try:
-        proc = subprocess.run(list(cmd), cwd=cwd, capture_output=True, text=True,
-                              errors="replace", timeout=timeout,
-                              env=None if env is None else {**os.environ, **env})
-    except subprocess.TimeoutExpired as exc:
-        def _s(v):
-            return v.decode(errors="replace") if isinstance(v, bytes) else (v or "")
-        return _Result(-1, _s(exc.stdout), _s(exc.stderr), timed_out=True)
-    except FileNotFoundError:
-        raise ToolchainError(f"`{cmd[0]}` is not installed", field="verify",
-                             hint=f"Consider `apt-get install {APT_PACKAGES.get(cmd[0], cmd[0])}`"
-                             ) from None
-    return _Result(proc.returncode, proc.stdout, proc.stderr)
-
-
-def _tail(text: str, lines: int = 12) -> str:
-    rows = [r for r in text.strip().splitlines() if r.strip()]
-    if len(rows) > lines:
-        rows = [f"... ({len(rows) - lines} more lines)"] + rows[-lines:]
-    return "\n".join(rows)
-
-
-def _head(text: str, lines: int = 8) -> str:
-    rows = [r for r in text.strip().splitlines() if r.strip()]
-    if len(rows) > lines + 1:
-        rows = rows[:lines] + [f"... ({len(rows) - lines - 1} more lines)", rows[-1]]
-    return "\n".join(rows)
-
-
-def _failure(res: _Result, what: str, *, head: bool = False) -> str:
-    text = res.stdout + res.stderr if head else res.stderr + res.stdout
-    body = _head(text) if head else _tail(text)
-    if res.timed_out:
-        return f"{what}: timed out\n{body}"
-    return f"{what}: exit status {res.returncode}\n{body}"
 
 
 class _Steps:
@@ -415,43 +353,6 @@ class _Steps:
                                          other=getattr(state, "other_precision", "")), reason)
 
 
-@dataclass(frozen=True)
-class Rendering:
-    """Paths of one rendering of a design (``c/``, ``vectors/`` files) and its names."""
-
-    root: Path
-    name: str
-    precision: str
-
-    @property
-    def prefix(self) -> str:
-        return symbol_prefix(self.name)
-
-    @property
-    def macro(self) -> str:
-        return self.prefix.upper()
-
-    @property
-    def header(self) -> Path:
-        return self.root / "c" / f"{self.prefix}.h"
-
-    @property
-    def source(self) -> Path:
-        return self.root / "c" / f"{self.prefix}.c"
-
-    @property
-    def test_program(self) -> Path:
-        return self.root / "c" / f"{self.prefix}_test.c"
-
-    @property
-    def includes(self) -> tuple[str, ...]:
-        return ("-I", str(self.root / "c"), "-I", str(self.root / "vectors"))
-
-    def missing(self) -> list[str]:
-        need = [self.header, self.source, self.test_program]
-        return [str(p.relative_to(self.root)) for p in need if not p.is_file()]
-
-
 def _rendering(directory: Path, design: Design, precision: str) -> Rendering:
     r = Rendering(directory, design.name, precision)
     missing = r.missing()
@@ -474,348 +375,6 @@ def render_into(design: Design, root: Path, precision: str) -> Rendering:
         p.write_bytes(data)
     (root / "design.json").write_bytes(design.to_json())
     return _rendering(root, design, precision)
-
-
-def loosened(r: Rendering, root: Path, tolerance: float | None = None, *,
-             rounding: float | None = None) -> Rendering:
-    """Copy ``r``'s ``c/`` and ``vectors/`` into ``root`` with the vectors' relative tolerance
-    (``<PREFIX>_VEC_TOLERANCE``) set to ``tolerance`` and/or the coefficient of their rounding
-    scales (``<PREFIX>_VEC_ROUNDING``) set to ``rounding`` (:func:`fastmath_rounding`); for
-    replays that may differ from the reference in the last bits (fast-math). Everything else
-    is byte for byte the same; ``root == r.root`` edits the header in place."""
-    if Path(root).resolve() != Path(r.root).resolve():
-        for sub in ("c", "vectors"):
-            if (root / sub).exists():
-                shutil.rmtree(root / sub)
-            shutil.copytree(r.root / sub, root / sub)
-    vec = root / "vectors" / f"{r.prefix}_vectors.h"
-    text = vec.read_text(encoding="utf-8")
-    for macro, value in (("VEC_TOLERANCE", tolerance), ("VEC_ROUNDING", rounding)):
-        if value is None:
-            continue
-        lit = repr(float(value)) + ("f" if r.precision == "single" else "")
-        text, count = re.subn(rf"^(#define {re.escape(r.macro)}_{macro} )\S+",
-                              lambda m, lit=lit: m[1] + lit, text, count=1, flags=re.M)
-        if count != 1:
-            raise InputError(f"{vec.name} defines no {r.macro}_{macro}", field="verify",
-                             hint="Consider re-rendering the design with `ismpc-gen render`")
-    vec.write_text(text, encoding="utf-8")
-    return Rendering(root, r.name, r.precision)
-
-
-def header_precision(r: Rendering) -> str:
-    """``"single"`` when the header's ``<prefix>_real`` is ``float``, else ``"double"``."""
-    text = r.header.read_text(encoding="utf-8", errors="replace")
-    m = re.search(rf"typedef\s+(float|double)\s+{re.escape(r.prefix)}_real\s*;", text)
-    return "single" if m and m[1] == "float" else "double"
-
-
-def header_flags(header: Path, macro: str) -> dict[str, int]:
-    """Status flags declared in the generated header: ``{"NONFINITE": 2, ...}`` (``#define
-    <MACRO>_<FLAG> <bit> /* status flag */``, or the enum of older renderings)."""
-    text = header.read_text(encoding="utf-8", errors="replace")
-    pat = re.compile(rf"\b{re.escape(macro)}_([A-Z_]+)\s*=\s*(\d+)")
-    found = {k: int(v) for k, v in pat.findall(text)}
-    pat = re.compile(rf"^#define\s+{re.escape(macro)}_([A-Z_]+)\s+(\d+)\s*/\*\s*status flag",
-                     re.M)
-    found.update({k: int(v) for k, v in pat.findall(text)})
-    return found
-
-
-_DEVIATION_ROW = re.compile(r"^\s*\*\s+(\d+\.\d+)\s+Advisory\s+(\d+)\s", re.M)
-
-
-def misra_deviations(header_text: str) -> dict[str, int]:
-    """The Advisory deviation table of a generated header: ``{rule: count}``."""
-    return {rule: int(count) for rule, count in _DEVIATION_ROW.findall(header_text)}
-
-
-def misra_findings(output: str) -> dict[str, list[str]]:
-    """``cppcheck --addon=misra`` output (:data:`MISRA_CPPCHECK` template) -> ``{rule:
-    ["file:line", ...]}``."""
-    found: dict[str, list[str]] = {}
-    for line in output.splitlines():
-        m = re.match(r"^(.*):(\d+):misra-c2012-(\d+\.\d+)\s*$", line.strip())
-        if m:
-            found.setdefault(m[3], []).append(f"{Path(m[1]).name}:{m[2]}")
-    return found
-
-
-def misra_verdict(found: dict[str, list[str]], declared: dict[str, int]) -> tuple[bool, str]:
-    """Compare the findings with the declared deviations: any rule outside the table, or a
-    deviated rule found more often than declared, fails; no finding at all while some are
-    declared means cppcheck did not analyse the file (e.g. an ``#error`` branch), and fails."""
-    bad = [f"rule {rule} (not a listed deviation): {', '.join(where[:6])}"
-           + (f" (+{len(where) - 6})" if len(where) > 6 else "")
-           for rule, where in sorted(found.items()) if rule not in declared]
-    bad += [f"rule {rule}: {len(found[rule])} findings, {declared[rule]} declared: "
-            f"{', '.join(found[rule][:6])}"
-            for rule in sorted(declared) if len(found.get(rule, ())) > declared[rule]]
-    if not found and any(declared.values()):
-        bad.append("no finding at all, while the header declares deviations: cppcheck did "
-                   "not analyse the file")
-    table = ", ".join(f"{rule} x{len(found.get(rule, ()))}/{declared[rule]}"
-                      for rule in sorted(declared, key=lambda r: tuple(map(int, r.split(".")))))
-    if bad:
-        return False, "MISRA C:2012 findings outside the deviations:\n" + "\n".join(bad)
-    return True, (f"0 findings outside the Advisory deviations ({table} "
-                  "found/declared); no Mandatory or Required finding")
-
-
-def exported_symbols(obj: Path, nm: str = "nm") -> list[str]:
-    """Global symbols an object file defines (``nm -g --defined-only``), sorted."""
-    res = _run([nm, "-g", "--defined-only", "-P", str(obj)], timeout=60)
-    if res.returncode != 0:
-        raise ToolchainError(f"nm failed on {obj.name}: {_tail(res.stderr, 3)}", field="verify")
-    names = set()
-    for line in res.stdout.splitlines():
-        parts = line.split()
-        if len(parts) >= 2 and not parts[0].endswith(":"):
-            names.add(parts[0])
-    return sorted(names)
-
-
-_DEFINE = re.compile(r"^\s*#\s*define\s+(\w+)", re.M)
-_TYPEDEF_SIMPLE = re.compile(r"\btypedef\s+[^;{}]*?\b(\w+)\s*;")
-_TYPEDEF_BRACED = re.compile(r"\}\s*(\w+)\s*;")
-_ENUM_BODY = re.compile(r"\benum\s*\w*\s*\{([^}]*)\}", re.S)
-_COMMENTS = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
-
-
-def header_names(header_text: str) -> list[str]:
-    """Names a generated header puts in the caller's namespace: macros, typedef names, enum
-    constants (comments stripped), sorted."""
-    text = _COMMENTS.sub(" ", header_text)
-    names = set(_DEFINE.findall(text))
-    names |= set(_TYPEDEF_SIMPLE.findall(text)) | set(_TYPEDEF_BRACED.findall(text))
-    for body in _ENUM_BODY.findall(text):
-        for item in body.split(","):
-            m = re.match(r"\s*(\w+)", item)
-            if m:
-                names.add(m[1])
-    return sorted(names)
-
-
-def foreign_symbols(symbols: Sequence[str], prefix: str) -> list[str]:
-    """Symbols that do not carry ``prefix`` (the rule: every export is ``<name>_ismpc_*``)."""
-    return [s for s in symbols if not s.startswith(prefix + "_")]
-
-
-# ----------------------------------------------------------------------------- stack usage
-
-_SU_LINE = re.compile(r"^(?P<loc>.*):(?P<func>[^:\s]+)\s+(?P<bytes>\d+)\s+(?P<kind>\S+)\s*$")
-_CI_NODE = re.compile(r'node:\s*\{\s*title:\s*"(?P<name>[^"]+)"\s*label:\s*"(?P<label>[^"]*)"')
-_CI_EDGE = re.compile(r'edge:\s*\{\s*sourcename:\s*"(?P<src>[^"]+)"\s*'
-                      r'targetname:\s*"(?P<dst>[^"]+)"')
-
-
-def parse_stack_usage(su_text: str) -> dict[str, tuple[int, str]]:
-    """``.su`` file -> ``{function: (bytes, "static"|"dynamic"|"dynamic,bounded")}``."""
-    out: dict[str, tuple[int, str]] = {}
-    for line in su_text.splitlines():
-        m = _SU_LINE.match(line.strip())
-        if m:
-            out[m["func"]] = (int(m["bytes"]), m["kind"])
-    return out
-
-
-def parse_call_graph(ci_text: str) -> dict[str, tuple[str, ...]]:
-    """``-fcallgraph-info`` (VCG) -> ``{caller: sorted callees}`` (names as in ``.su``)."""
-    def bare(title: str) -> str:
-        return title.rsplit(":", 1)[-1]     # static functions are titled "file.c:name"
-
-    edges: dict[str, set[str]] = {}
-    for m in _CI_NODE.finditer(ci_text):
-        edges.setdefault(bare(m["name"]), set())
-    for m in _CI_EDGE.finditer(ci_text):
-        edges.setdefault(bare(m["src"]), set()).add(bare(m["dst"]))
-    return {k: tuple(sorted(v)) for k, v in sorted(edges.items())}
-
-
-def worst_stack(frames: dict[str, tuple[int, str]], calls: dict[str, tuple[str, ...]],
-                entries: Sequence[str]) -> tuple[StackUse, ...]:
-    """Worst stack per entry point: the deepest frame sum along the call graph.
-
-    Callees without a frame (outside the library, e.g. ``sqrtf``) are listed in ``external``;
-    a recursive chain is reported with the cycle cut (and ``bounded=False``).
-    """
-    def walk(fn: str, seen: tuple[str, ...]) -> tuple[int, tuple[str, ...], set[str], bool]:
-        size, kind = frames[fn]
-        best, chain, ext, bounded = -1, (), set(), kind in ("static", "dynamic,bounded")
-        for callee in calls.get(fn, ()):
-            if callee in seen:
-                bounded = False
-                continue
-            if callee not in frames:
-                ext.add(callee)
-                continue
-            w, c, e, b = walk(callee, seen + (callee,))
-            ext |= e
-            bounded = bounded and b
-            if w > best:
-                best, chain = w, c
-        return size + max(best, 0), (fn,) + chain, ext, bounded
-
-    out = []
-    for fn in sorted(entries):
-        if fn not in frames:
-            continue
-        w, chain, ext, bounded = walk(fn, (fn,))
-        out.append(StackUse(fn, frames[fn][0], w, chain, tuple(sorted(ext)), bounded))
-    return tuple(out)
-
-
-_FN_HEAD = re.compile(r"^([0-9a-f]+) <([^>]+)>:$")
-_INSN = re.compile(r"^\s*[0-9a-f]+:\s+(\S+)\s*(.*)$")
-_REG_RANGE = re.compile(r"([rsd])(\d+)-[rsd]?(\d+)")
-
-
-def _reg_bytes(reglist: str) -> int:
-    """Bytes pushed by a register list such as ``{r4, r5, lr}`` or ``{d8-d9}``."""
-    total = 0
-    for item in reglist.strip("{} ").split(","):
-        item = item.strip()
-        if not item:
-            continue
-        m = _REG_RANGE.fullmatch(item)
-        if m:
-            count = int(m[3]) - int(m[2]) + 1
-            total += count * (8 if m[1] == "d" else 4)
-        else:
-            total += 8 if item.startswith("d") else 4
-    return total
-
-
-def parse_disassembly(text: str) -> dict[str, tuple[int, tuple[str, ...], tuple[str, ...], bool]]:
-    """``objdump -d`` of an Arm Thumb image -> per function ``(frame, calls, tail_calls,
-    dynamic)``.
-
-    ``frame`` sums the function's ``push``/``stmdb sp!``/``vpush`` register lists and
-    ``sub sp, #N`` adjustments (every one, so a function with two prologue paths is
-    over-estimated, never under-estimated); ``calls`` are ``bl``/``blx`` targets; ``tail_calls``
-    are branches to another function's first instruction; ``dynamic`` flags an indirect call
-    or a register-sized stack adjustment.
-    """
-    funcs: dict[str, list] = {}
-    current = None
-    for line in text.splitlines():
-        head = _FN_HEAD.match(line.strip())
-        if head:
-            current = head[2]
-            funcs[current] = [0, set(), set(), False]
-            continue
-        if current is None:
-            continue
-        ins = _INSN.match(line)
-        if not ins:
-            continue
-        op, args = ins[1].lower(), ins[2].split("@")[0].strip()
-        rec = funcs[current]
-        if op in ("push", "push.w", "vpush") or (
-                op.startswith(("stmdb", "stmfd", "vstmdb")) and args.startswith("sp!")):
-            rec[0] += _reg_bytes(args[args.index("{"):] if "{" in args else "")
-        elif op.startswith("sub") and re.match(r"^sp,\s*(sp,\s*)?#", args):
-            rec[0] += int(re.search(r"#(\d+)", args)[1])
-        elif op.startswith("sub") and re.match(r"^sp,\s*(sp,\s*)?r", args):
-            rec[3] = True
-        elif op.startswith("str") and re.search(r"\[sp, #-(\d+)\]!", args):
-            rec[0] += int(re.search(r"\[sp, #-(\d+)\]!", args)[1])
-        elif op in ("bl", "blx") and "<" in args:
-            target = args[args.index("<") + 1:args.index(">")]
-            if "+" not in target:
-                rec[1].add(target)
-        elif op in ("blx",) or (op == "bx" and args != "lr"):
-            rec[3] = True
-        elif op.split(".")[0] == "b" and "<" in args:
-            target = args[args.index("<") + 1:args.index(">")]
-            if "+" not in target and target != current:
-                rec[2].add(target)
-    return {k: (v[0], tuple(sorted(v[1])), tuple(sorted(v[2])), v[3])
-            for k, v in sorted(funcs.items())}
-
-
-def image_stack(funcs: dict[str, tuple[int, tuple[str, ...], tuple[str, ...], bool]],
-                entry: str) -> tuple[int, tuple[str, ...], bool]:
-    """Worst stack from ``entry`` through a linked image (see :func:`parse_disassembly`):
-    ``(bytes, chain, bounded)``. A tail call reuses the caller's frame; recursion or an
-    indirect call makes the figure unbounded (``bounded=False``, the cycle cut)."""
-    memo: dict[str, tuple[int, tuple[str, ...], bool]] = {}
-
-    def walk(fn: str, seen: frozenset[str]) -> tuple[int, tuple[str, ...], bool]:
-        if fn in memo:
-            return memo[fn]
-        if fn not in funcs:
-            return 0, (fn,), False
-        frame, calls, tails, dynamic = funcs[fn]
-        best, chain, bounded = frame, (fn,), not dynamic
-        for callee, tail in [(c, False) for c in calls] + [(c, True) for c in tails]:
-            if callee in seen:
-                bounded = False
-                continue
-            w, c, b = walk(callee, seen | {callee})
-            bounded = bounded and b
-            total = w if tail else frame + w
-            if total > best or (total == best and len(chain) == 1):
-                best, chain = total, (fn,) + c
-        memo[fn] = (best, chain, bounded)
-        return memo[fn]
-
-    return walk(entry, frozenset({entry}))
-
-
-def size_of(obj: Path, tool: str = "arm-none-eabi-size") -> tuple[int, int, int]:
-    """``(.text, .data, .bss)`` in bytes (Berkeley format of ``size``)."""
-    res = _run([tool, "-B", str(obj)], timeout=60)
-    if res.returncode != 0:
-        raise ToolchainError(f"{tool} failed on {obj.name}: {_tail(res.stderr, 3)}",
-                             field="verify")
-    row = res.stdout.strip().splitlines()[-1].split()
-    return int(row[0]), int(row[1]), int(row[2])
-
-
-# ----------------------------------------------------------------------------- builders
-
-def _compile(cc: str, flags: Sequence[str], sources: Sequence[Path], out: Path,
-             *, link: bool, includes: Sequence[str] = (), libs: Sequence[str] = ()) -> _Result:
-    cmd = [cc, *flags, *includes]
-    if not link:
-        cmd += ["-c"]
-    cmd += [str(s) for s in sources] + ["-o", str(out)]
-    if link:
-        cmd += list(libs)
-    return _run(cmd, cwd=out.parent, timeout=300)
-
-
-def fuzz_config(design: Design, flags: dict[str, int], *, steps: int, seed: int,
-                single: bool) -> str:
-    """The ``fuzz_config.h`` the fuzz driver includes: box, slabs, flag values."""
-    def arr(v) -> str:
-        return ", ".join(repr(float(x)) for x in v)
-
-    nonfinite = flags.get("NONFINITE", 2)
-    dt_flag = flags.get("BAD_DT", nonfinite)
-    mask = 0
-    for v in flags.values():
-        if v > 0 and (v & (v - 1)) == 0:
-            mask |= v
-    return (
-        "/* written by ismpc_gen.verify for the fuzz driver; do not edit */\n"
-        f"#define FUZZ_STEPS {int(steps)}L\n"
-        f"#define FUZZ_SEED {int(seed)}ull\n"
-        f"#define FUZZ_SINGLE {1 if single else 0}\n"
-        f"#define FUZZ_NSLABS {len(design.slabs)}\n"
-        f"#define FUZZ_SAMPLE_TIME {design.sample_time!r}\n"
-        f"#define FUZZ_NONFINITE {nonfinite}\n"
-        f"#define FUZZ_DT_FLAG {dt_flag}\n"
-        f"#define FUZZ_BAD_DT {1 if 'BAD_DT' in flags else 0}\n"
-        f"#define FUZZ_FLAG_MASK {mask}\n"
-        f"static const double FUZZ_LO[{design.N}] = {{{arr(design.lower)}}};\n"
-        f"static const double FUZZ_HI[{design.N}] = {{{arr(design.upper)}}};\n"
-    )
-
-
-def _harness_macros(r: Rendering) -> list[str]:
-    return [f'-DFUZZ_HEADER="{r.prefix}.h"', f"-DFUZZ_P={r.prefix}_", f"-DFUZZ_U={r.macro}_"]
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -873,7 +432,8 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     committed = _rendering(directory.resolve(), design, "double")
     committed = replace(committed, precision=header_precision(committed))
     plan = tuple(tgt.checks())
-    options = RunOptions(fuzz_steps, seed, qemu_timeout, enabled)
+    options = RunOptions(fuzz_steps, seed, qemu_timeout, enabled, render_into=render_into,
+                         fastmath_rounding=fastmath_rounding)
     with progress.task(f"verify {design.name} ({target})", total=len(plan)) as task:
         steps = _Steps(task, enabled, tgt)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:

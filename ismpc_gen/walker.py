@@ -152,3 +152,73 @@ class SympyWalker:
 
     def acos(self, e):
         return self.function(e, "acos")
+
+
+class IntervalEvaluator(SympyWalker):
+    """Encloses an expression over flint ``arb`` balls (symbol -> arb in ``env``): each node's
+    arguments first, then the node's natural interval extension (no memo)."""
+
+    def __init__(self, env: dict):
+        super().__init__()
+        self.env = env
+
+    def unsupported(self, e):
+        for a in e.args:
+            self.walk(a)
+        raise ValueError(f"no interval form for {e.func.__name__}")
+
+    def Symbol(self, e):
+        return self.env[e]
+
+    def Pi(self, e):
+        import flint
+
+        return flint.arb.pi()
+
+    def Exp1(self, e):
+        import flint
+
+        return flint.arb(1).exp()
+
+    def Integer(self, e):
+        import flint
+
+        return flint.arb(int(e))
+
+    def Rational(self, e):
+        import flint
+
+        return flint.arb(int(e.p)) / int(e.q)
+
+    def Number(self, e):
+        import flint
+
+        return flint.arb(float(e))
+
+    def Add(self, e):
+        args = [self.walk(a) for a in e.args]
+        out = args[0]
+        for a in args[1:]:
+            out = out + a
+        return out
+
+    def Mul(self, e):
+        args = [self.walk(a) for a in e.args]
+        out = args[0]
+        for a in args[1:]:
+            out = out * a
+        return out
+
+    def Pow(self, e):
+        base, ex = (self.walk(a) for a in e.args)
+        if e.args[1].is_Integer:
+            return base ** int(e.args[1])
+        return (ex * base.log()).exp()
+
+    def function(self, e, name):
+        return getattr(self.walk(e.args[0]), name)()
+
+
+def iv_eval(e: sp.Expr, env: dict):
+    """Enclose ``e`` over the flint ``arb`` balls in ``env`` (symbol -> arb)."""
+    return IntervalEvaluator(env).walk(e)

@@ -17,6 +17,8 @@ import ismpc_gen  # noqa: F401
 
 # isort: split
 
+import os
+import re
 from functools import cache
 
 import numpy as np
@@ -30,6 +32,38 @@ from ismpc_gen import design as design_mod
 def pytest_addoption(parser):
     parser.addoption("--update-golden", action="store_true", default=False,
                      help="rewrite the committed generated/*/ files from their design.json")
+    parser.addoption("--slow", action="store_true", default=False,
+                     help="also run the tests marked slow, which a plain run deselects "
+                          "(ISMPC_GEN_SLOW=1 does the same; `-m slow` runs only them)")
+
+
+# ----------------------------------------------------------------------------- test selection
+# A plain `python -m pytest` (the README's test command) runs the quick tests: the ones marked
+# `slow` are deselected. They run with `--slow` or ISMPC_GEN_SLOW=1 (everything), with a `-m`
+# expression that names `slow` (`-m slow`: only them; .ci/run runs it after the quick run, so CI
+# runs every test once), or when a test is named by its node id (tests/test_x.py::test_y).
+
+def _slow_selected(config) -> bool:
+    """Whether the run keeps the slow tests (else they are deselected)."""
+    return bool(config.getoption("--slow") or os.environ.get("ISMPC_GEN_SLOW") == "1"
+                or re.search(r"\bslow\b", config.getoption("markexpr") or "")
+                or any("::" in str(a) for a in config.args))
+
+
+def pytest_collection_modifyitems(config, items):
+    if _slow_selected(config):
+        return
+    slow = [it for it in items if it.get_closest_marker("slow")]
+    if slow:
+        items[:] = [it for it in items if not it.get_closest_marker("slow")]
+        config.hook.pytest_deselected(items=slow)
+
+
+def pytest_report_header(config):
+    if not _slow_selected(config):
+        return ("slow tests deselected: `python -m pytest -m slow` runs them, "
+                "`python -m pytest --slow` runs everything")
+    return None
 
 
 @pytest.fixture

@@ -54,6 +54,7 @@ def test_unknown_option_suggests_the_closest():
         ismpc_gen.load_spec("dufing")
 
 
+@pytest.mark.slow
 def test_design_verdict_and_option(duffing):
     assert isinstance(duffing, ismpc_gen.api.Design)
     assert isinstance(duffing.record, ismpc_gen.design.Design)      # the record module
@@ -64,6 +65,7 @@ def test_design_verdict_and_option(duffing):
     assert any("computed" in n for n in duffing.notes)
 
 
+@pytest.mark.slow
 def test_certified_set_against_P_and_level(duffing):
     cs = duffing.certified_set
     inv = duffing.record.invariant_set
@@ -80,6 +82,7 @@ def test_certified_set_against_P_and_level(duffing):
     assert cs.contains([0.0, 0.0]) and not cs.contains(2 * cs.boundary_point([1, 0, 0])[:2])
 
 
+@pytest.mark.slow
 def test_simulate_from_inside_stays_in_the_box(duffing):
     cs = duffing.certified_set
     x0 = 0.9 * cs.boundary_point([1.0, 0.5, 0.0])[:2]
@@ -93,6 +96,7 @@ def test_simulate_from_inside_stays_in_the_box(duffing):
     assert "stayed in X x U" in text and len(text.splitlines()) <= 4 and "array(" not in text
 
 
+@pytest.mark.slow
 def test_render_and_the_generated_controller_matches_the_reference(duffing, tmp_path):
     out = duffing.render(tmp_path / "duffing")
     assert (out / "design.json").read_bytes() == duffing.record.to_json()
@@ -111,6 +115,7 @@ def test_render_and_the_generated_controller_matches_the_reference(duffing, tmp_
         x = x + 0.01 * rng.normal(size=2)
 
 
+@pytest.mark.slow
 def test_save_and_load_round_trip(duffing, tmp_path):
     path = duffing.save(tmp_path / "d")
     again = ismpc_gen.load_design(path)
@@ -118,6 +123,7 @@ def test_save_and_load_round_trip(duffing, tmp_path):
     assert ismpc_gen.load_design(tmp_path / "d").verdict == duffing.verdict
 
 
+@pytest.mark.slow
 def test_reprs_are_short(duffing):
     for obj in (duffing, duffing.certified_set, duffing.verdict, duffing.record):
         text = repr(obj)
@@ -125,6 +131,7 @@ def test_reprs_are_short(duffing):
     assert "duffing" in repr(duffing) and "|x| <=" in repr(duffing)
 
 
+@pytest.mark.slow
 def test_second_design_does_no_branch_and_bound(duffing, cache_dir, monkeypatch):
     """Same spec, same options, the disk cache of the first: every sup and pair is a hit, so
     no task runs (counted at the task entry points), and the design is the same bytes."""
@@ -148,6 +155,7 @@ def test_second_design_does_no_branch_and_bound(duffing, cache_dir, monkeypatch)
     assert again.record.sha256 == duffing.record.sha256
 
 
+@pytest.mark.slow
 def test_design_from_a_bounds_file(duffing, tmp_path, monkeypatch):
     """``bounds_file``: the bounds stage does not run at all, and the design is the same."""
     from ismpc_gen import bounds
@@ -165,6 +173,7 @@ def test_design_from_a_bounds_file(duffing, tmp_path, monkeypatch):
         ismpc_gen.design("duffing", eps_split="paper", bounds_file=path)
 
 
+@pytest.mark.slow
 def test_an_unguarded_script_designs(tmp_path):
     """A plain script without ``if __name__ == "__main__":`` (what a user pastes from the README)
     must not be re-run by the bounds pool's workers: the API goes serial for scripts."""

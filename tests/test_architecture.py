@@ -6,10 +6,13 @@ Imports are read with :mod:`ast` from every module under ``ismpc_gen/`` (a modul
 
     spec -> model -> bounds -> synthesis -> design -> simulate -> render -> verify
 
-and no stage imports a later one. ``backends`` (the code-generation plug-ins: the registry
-read by spec, render, output, report, verify and the CLI) is outside the ranking: its
-module-level imports stay inside ``backends``, so reading the registry loads no stage; its
-verify steps reach ``verify`` only lazily. Beside the pipeline: the independent checker
+and no stage imports a later one. Every component is ranked (:data:`LAYERS`, ``backends``
+included): an import, at module level or inside a function, goes to the same layer or a lower
+one, and no components import each other in a cycle. ``backends`` (the code-generation
+plug-ins: the registry read by spec, render, output, report, verify and the CLI, their C
+toolchain and checks) sits just above the leaves: it imports no stage; ``verify`` runs its
+checks and lends them what needs a stage (rendering, the fast-math bound). Beside the
+pipeline: the independent checker
 (``certify``, ``prove``, ``verdict``) imports no solver and neither the bounds nor the
 synthesis stage, not even through module-level imports of the modules it uses; the code side
 (``render``, ``verify``) reads the design record only; nothing imports ``cli``; cvxpy is the
@@ -39,10 +42,14 @@ ALLOWED_USERS = {"cvxpy": {"synthesis", "region"}, "casadi": {"bounds", "simulat
 
 
 def _component(module: str) -> str:
-    """``ismpc_gen.bounds.core`` -> ``bounds``; ``cvxpy.atoms`` -> ``cvxpy``."""
+    """``ismpc_gen.bounds.core`` -> ``bounds``; ``cvxpy.atoms`` -> ``cvxpy``; a name of the
+    package root (``ismpc_gen.__version__``) -> ``ismpc_gen``."""
     parts = module.split(".")
     if parts[0] == "ismpc_gen":
-        return parts[1] if len(parts) > 1 else "ismpc_gen"
+        if len(parts) == 1:
+            return "ismpc_gen"
+        top = PKG / parts[1]
+        return parts[1] if top.is_dir() or top.with_suffix(".py").is_file() else "ismpc_gen"
     return parts[0]
 
 
@@ -128,6 +135,130 @@ def _rank(comp: str) -> int | None:
 def test_the_graph_is_read():
     assert {"spec", "model", "bounds", "synthesis", "design", "certify", "render"} <= set(GRAPH)
     assert "design" in _edges("render") and "bounds" in _edges("synthesis")
+    assert "backends" in _edges("spec") and "__version__" not in GRAPH
+
+
+# ----------------------------------------------------------------------------- the ranking
+
+#: Every component of ``ismpc_gen``, lowest layer first. A component imports (at module level
+#: or inside a function) only components of its own layer or a lower one, and the graph has no
+#: cycle (:func:`test_no_import_cycle`), so this is a ranking of every module.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    # leaves: no stage, no solver
+    ("errors", "options", "progress", "numerics", "checks", "expr", "walker", "executor",
+     "plots"),
+    # the code-generation plug-ins (registry, printers, the C toolchain and checks)
+    ("backends",),
+    ("spec", "equilibrium"),                    # equilibrium: the spec's units and shift
+    ("model", "bounds"),
+    # the design record and the independent checker; the record's derived part
+    ("design", "certify", "prove", "verdict", "reference", "implemented", "derived",
+     "interop"),
+    # the design stage's assembly of a record, and the switching terms chosen on it: below
+    # synthesis, whose search tunes gamma and delta on the record it will store
+    ("assemble", "switching"),
+    ("synthesis", "region"),
+    ("simulate", "montecarlo", "render", "report", "verify", "output"),
+    # the drivers: the API, the benchmark harness, the CLI
+    ("api", "bench", "cli"),
+)
+#: The package root is not ranked: Python loads it before any of its modules, and it is the
+#: API's facade (lazy ``load_spec``/``load_design``, ``ismpc_gen.design(...)``'s call hook).
+ROOT_COMPONENT = "ismpc_gen"
+LAYER = {c: i for i, layer in enumerate(LAYERS) for c in layer}
+INTERNAL = sorted(c for c in GRAPH if c != ROOT_COMPONENT) + sorted(
+    {p.name if p.is_dir() else p.stem for p in PKG.iterdir()
+     if (p.is_dir() and (p / "__init__.py").is_file()) or (p.suffix == ".py"
+                                                          and p.name != "__init__.py")}
+    - set(GRAPH))
+
+
+def _internal_edges(comp: str) -> set[str]:
+    """The components of ``ismpc_gen`` that ``comp`` imports, function-level imports counted."""
+    return {d for d in _edges(comp) if d in LAYER or d == ROOT_COMPONENT}
+
+
+def test_every_module_is_ranked():
+    """Each top-level module and package of ``ismpc_gen`` (``backends`` too) is in exactly
+    one layer, and the layers name nothing else."""
+    ranked = [c for layer in LAYERS for c in layer]
+    assert len(ranked) == len(set(ranked)), sorted(c for c in ranked if ranked.count(c) > 1)
+    assert set(INTERNAL) == set(ranked), {"unranked": sorted(set(INTERNAL) - set(ranked)),
+                                          "not a module": sorted(set(ranked) - set(INTERNAL))}
+    assert "backends" in LAYER and "synthesis" in LAYER
+
+
+def test_no_module_imports_a_higher_layer():
+    bad = {}
+    for comp in INTERNAL:
+        up = {d for d in _internal_edges(comp) - {ROOT_COMPONENT} if LAYER[d] > LAYER[comp]}
+        if up:
+            bad[comp] = {d: _where(comp, d) for d in sorted(up)}
+    assert not bad, bad
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one node (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                scc.append(w)
+                if w == v:
+                    break
+            if len(scc) > 1:
+                out.append(sorted(scc))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycle():
+    """No two components import each other, directly or through others, counting
+    function-level imports (the package root aside: see :data:`ROOT_COMPONENT`)."""
+    graph = {c: _internal_edges(c) - {ROOT_COMPONENT} for c in INTERNAL}
+    found = _cycles(graph)
+    assert not found, [{a: {b: _where(a, b) for b in sorted(graph[a]) if b in scc}
+                        for a in scc} for scc in found]
+
+
+def test_the_package_root_only_hooks_the_api():
+    """The root imports ``numerics`` at module level (to pin BLAS first) and, at call time
+    only, the API and the design module it exposes."""
+    eager = _edges(ROOT_COMPONENT, module_level_only=True) & set(LAYER)
+    assert eager <= {"numerics"}, eager
+    assert _internal_edges(ROOT_COMPONENT) - {ROOT_COMPONENT} <= {"numerics", "api", "design"}
+
+
+def test_backends_import_no_stage():
+    """The plug-ins are a leaf of the pipeline: nothing above the leaves, lazily or not."""
+    leaves = set(LAYERS[0])
+    assert _internal_edges("backends") <= leaves, {
+        d: _where("backends", d) for d in _internal_edges("backends") - leaves}
 
 
 @pytest.mark.parametrize("comp", CHECKER)
@@ -161,8 +292,8 @@ def test_nothing_imports_the_cli():
 
 
 #: Who may import the API facade, lazily (inside a function) only: the package root's lazy
-#: exports and the design record module's call hook (``ismpc_gen.design(spec)``).
-API_USERS = {"ismpc_gen", "design"}
+#: exports and its call hook of the design module (``ismpc_gen.design(spec)``).
+API_USERS = {"ismpc_gen"}
 
 
 def test_nothing_imports_the_api_but_its_lazy_hooks():
@@ -201,6 +332,14 @@ def test_design_record_imports_no_stage_at_module_level():
     """certify walks the tree with design.lookup: design must stay light to import."""
     assert not _edges("design", module_level_only=True) & ({"bounds", "synthesis", "verdict"}
                                                            | SOLVERS)
+
+
+def test_the_design_record_imports_no_stage_but_the_spec_lazily():
+    """The record module reads the spec text a record carries (lazily); assembling a record
+    from a synthesis is :mod:`ismpc_gen.assemble`'s, above the checker it needs."""
+    assert _internal_edges("design") <= set(LAYERS[0]) | {"spec", ROOT_COMPONENT}
+    assert "spec" not in _edges("design", module_level_only=True)
+    assert {"derived", "verdict", "prove", "bounds"} <= _edges("assemble")
 
 
 def test_options_is_a_leaf():

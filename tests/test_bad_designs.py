@@ -62,6 +62,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 @pytest.mark.parametrize("command", ["certify", "render", "check"])
 def test_bad_design_json(name, command, tmp_path):
@@ -84,6 +85,7 @@ def test_bad_design_json(name, command, tmp_path):
     assert sorted(p.name for p in d.iterdir()) == ["design.json"]
 
 
+@pytest.mark.slow
 def test_committed_design_passes_all_three(tmp_path):
     for args in (["certify", str(DESIGN)], ["render", str(DESIGN), "-o", str(tmp_path / "o")],
                  ["check", str(DESIGN.parent)]):

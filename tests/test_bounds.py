@@ -281,6 +281,7 @@ def test_tradeoff_curve_is_monotone_and_spans_the_extremes(chua_bounds):
         assert chosen_b >= (1 - t) * bb[k - 1] + t * bb[k] - 1e-9
 
 
+@pytest.mark.slow
 def test_paper_split_is_half_of_certified_sups(chua):
     b = compute_bounds(with_design(chua, eps_split="paper"), mode="certified", tolerance=0.05)
     assert b.split == "paper" and b.tradeoff == ()
@@ -293,6 +294,7 @@ def test_paper_split_is_half_of_certified_sups(chua):
 
 # ----------------------------------------------------------------------------- modes
 
+@pytest.mark.slow
 def test_sampled_mode_is_the_papers_vertex_sampling(pendulum):
     b = compute_bounds(pendulum, mode="sampled")
     assert {b.eps_f0.method, b.eps_f.method, b.eps_g.method} == {"sampled"}
@@ -309,6 +311,7 @@ def test_sampled_mode_is_the_papers_vertex_sampling(pendulum):
     assert b.eps_f.value <= b.eps_f.upper and b.eps_g.value <= b.eps_g.upper
 
 
+@pytest.mark.slow
 def test_explicit_mode_uses_spec_values(pendulum):
     assert pendulum.spec.design.eps == (0.02, 0.01, 0.35)
     b = compute_bounds(pendulum)                     # the shipped pendulum is explicit
@@ -448,6 +451,7 @@ class Recorder(Progress):
         self.events.append(("log", message))
 
 
+@pytest.mark.slow
 def test_progress_and_json(chua):
     rec = Recorder()
     palm = chord_palm(chua, slabs=3)
@@ -474,6 +478,7 @@ def test_progress_and_json(chua):
                                   "upper": b.slabs[1].error_ratio.upper}
 
 
+@pytest.mark.slow
 def test_per_slab_pairs_are_certified_per_slab(chua):
     palm = with_design(chord_palm(chua, slabs=5), per_slab_eps=True)
     b = compute_bounds(palm, mode="certified", tolerance=0.02)
@@ -1054,6 +1059,7 @@ def _boost_ratio_sup(palm, slab) -> float:
                for u in (float(slab.lower), float(slab.upper)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("j", [0, 2])
 def test_bilinear_error_sup_is_bracketed_on_its_edge(boost, j):
     """A flat maximum (the ratio is within 1 % of its sup on most of the slab's u-edges): the
@@ -1079,7 +1085,7 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     hi = np.array([2.5, 5.5, float(slab.lower) + 0.25 * (ui - float(slab.lower))])
     u = obj.upper(lo, hi)
     assert obj.monotone is not None and obj.monotone[2] == -1
-    uf, lf, hf = _monotone_face(obj, u, lo, hi)
+    uf, lf, hf, _ = _monotone_face(obj, u, lo, hi)
     assert lf[2] == hf[2] == lo[2] and np.array_equal(lf[:2], lo[:2])
     assert np.array_equal(hf[:2], hi[:2])
     pts = dense_points(lo, hi, 9, 3000)
@@ -1088,7 +1094,7 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     across[2] = ui + 0.01
     ua = obj.upper(lo, across)
     assert obj.monotone is not None and obj.monotone[2] == 0
-    _, la, ha = _monotone_face(obj, ua, lo, across)
+    _, la, ha, _ = _monotone_face(obj, ua, lo, across)
     assert (la[2], ha[2]) == (lo[2], across[2])
 
 
@@ -1102,3 +1108,333 @@ def test_the_theta_benchmark_times_computed_bounds_not_cache_hits():
     compute_bounds(palm, mode="certified", workers=1)          # warms the default cache
     _, b = bench_bounds._timed(palm, 1, 1)
     assert b.reused == 0 and b.computed == b.tasks > 0
+
+
+# ----------------------------------------------------------------------------- slope forms
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_home_cache():
+    """No test of this module writes to the user's cache directory: the default cache stays
+    in memory (the tests that want a disk cache pass one, or set the variable themselves)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(bnd.CACHE_ENV, "")
+        yield
+
+
+def bench_spec(name):
+    from pathlib import Path
+
+    from ismpc_gen import bench
+    from ismpc_gen.spec import load_spec
+
+    return build_palm(load_spec(str(Path(bench.__file__).parent / "specs" / f"{name}.toml")))
+
+
+@pytest.fixture(scope="module")
+def bergman():
+    return bench_spec("bergman")
+
+
+def _bergman_sups(palm, slab) -> tuple[float, float]:
+    """The closed forms on a slab [x_l, x_h] of the glucose model, slabs on x: about the
+    operating point (0, x0, 0, 0) e = -(x - x0) g e_g exactly, so ||e|| / ||xbar|| = |x - x0|
+    |g| / sqrt(g^2 + x^2 + i^2 + u^2). It grows with |g| and falls with |i|, |u|: the sup has
+    i = u = 0, |g| = G = 120; then |x - x0| G / sqrt(G^2 + x^2) is largest at an end of the
+    slab (increasing away from x0, as G^2 > |x x0|). sup ||e|| = max |x - x0| G."""
+    G = max(abs(float(palm.lower[0])), abs(float(palm.upper[0])))
+    x0 = float(slab.operating_point[1])
+    ends = (float(slab.lower), float(slab.upper))
+    ratio = max(abs(x - x0) * G / math.sqrt(G * G + x * x) for x in ends)
+    return ratio, max(abs(x - x0) for x in ends) * G
+
+
+@pytest.mark.parametrize("j", range(7))
+def test_multiscale_bilinear_sup_is_bracketed_to_one_percent(bergman, j):
+    """Bergman's glucose model (g ~ 100, x ~ 0.1, u ~ 100): the ratio is within 1 % of its
+    sup on most of the slab (a flat maximum across five orders of magnitude), where the
+    classic forms stall (measured: 5-10 % gaps after 40000 bisections). With the slope forms
+    every bracket holds the closed form and closes to 1 %, ratio and abs."""
+    slab = bergman.slabs[j]
+    enc, mx = bnd.Enclosure(bergman), bnd.Maximiser(bergman)
+    reg = bnd.slab_region(bergman, slab)
+    ratio, ab = _bergman_sups(bergman, slab)
+    kinds = [("ratio", ratio)] + ([] if slab.contains_origin else [("abs", ab)])
+    for kind, exact in kinds:
+        obj = bnd.make_objective(bergman, enc, reg, kind, enclosures="slopes")
+        br, _, _ = bnd.bracket(obj, mx, 0.01, 0)
+        assert br.lower <= exact * (1 + 1e-9) and exact * (1 - 1e-9) <= br.upper, (kind, br)
+        assert br.converged and br.upper <= 1.01 * br.lower
+
+
+@pytest.mark.parametrize("j", range(5))
+def test_bilinear_sup_with_slopes_is_bracketed_at_the_root(boost, j):
+    """Boost (bilinear u x): with the slope forms the ratio's bracket holds the closed form on
+    every slab and closes to 1 %; its sup ||e|| = max |u - u_i| sqrt(R2) / L too."""
+    slab = boost.slabs[j]
+    enc, mx = bnd.Enclosure(boost), bnd.Maximiser(boost)
+    reg = bnd.slab_region(boost, slab)
+    p = dict(boost.spec.parameters)
+    R2 = max(a * a for a in (boost.lower[0], boost.upper[0])) + \
+        max(a * a for a in (boost.lower[1], boost.upper[1]))
+    ui = float(slab.operating_point[2])
+    ab = max(abs(u - ui) for u in (slab.lower, slab.upper)) * math.sqrt(R2) / float(p["L"])
+    kinds = [("ratio", _boost_ratio_sup(boost, slab))] + \
+        ([] if slab.contains_origin else [("abs", ab)])
+    for kind, exact in kinds:
+        obj = bnd.make_objective(boost, enc, reg, kind, enclosures="slopes")
+        br, _, _ = bnd.bracket(obj, mx, 0.01, 0)
+        assert br.lower <= exact * (1 + 1e-9) and exact * (1 - 1e-9) <= br.upper, (kind, br)
+        assert br.converged and br.upper <= 1.01 * br.lower
+
+
+def test_the_slope_form_of_a_bilinear_error_is_its_sup_on_the_whole_slab(bergman):
+    """One box, the whole slab: the quotient of enclosures is off by orders of magnitude (g
+    spans 0), the slope form charges (x - x0) g to g and gives max |x - x0| (the sup, up to
+    G / sqrt(G^2 + x^2) = 1 - 1e-7)."""
+    slab = bergman.slabs[3]
+    reg = bnd.slab_region(bergman, slab)
+    enc = bnd.Enclosure(bergman)
+    exact, _ = _bergman_sups(bergman, slab)
+    classic = bnd.make_objective(bergman, enc, reg, "ratio").upper(reg.lo, reg.hi)
+    slopes = bnd.make_objective(bergman, enc, reg, "ratio", enclosures="slopes")
+    u = slopes.upper(reg.lo, reg.hi)
+    assert classic > 100 * exact
+    assert exact <= u <= exact * (1 + 1e-6)
+
+
+def test_slope_tape_encloses_every_function():
+    """For every function the tape knows: on random boxes, about centres inside and outside
+    the box, f(x) lies in f(c) + S (x - c) and in the tape's box enclosure, at random x."""
+    from ismpc_gen.bounds.slopes import SlopeTape
+
+    x, y = sp.symbols("x y")
+    exprs = [sp.sin(x) * y, sp.cos(x) + sp.exp(y), sp.tan(x / 3), sp.log(2 + x),
+             sp.tanh(x * y), sp.sinh(x) - sp.cosh(y), sp.atan(x) * y ** 2, sp.asin(x / 2),
+             sp.acos(y / 3), sp.sqrt(3 + x), (2 + x) ** -2, (1 + y ** 2) ** sp.Rational(1, 3),
+             (2 + x) ** (y / 2), 1 / (3 + x * y), x ** 3 * y - x * y ** 4, 1 / sp.sqrt(2 + y),
+             sp.Float("0.3") * x * (y + 1.7)]
+    tape = SlopeTape(exprs, [x, y])
+    val = bnd.ArbTape(exprs, [x, y])
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        lo = rng.uniform(-1, 0.9, 2)
+        hi = lo + rng.uniform(0, 1.0, 2) * (1 - lo)
+        c = rng.uniform(-1, 1, 2)
+        xs = [bnd.ball(float(a), float(b)) for a, b in zip(lo, hi)]
+        cs = [arb(float(v)) for v in c]
+        out = tape.slopes(xs, cs, [1.0, rng.uniform(0.01, 100)])
+        for _ in range(10):
+            pt = lo + (hi - lo) * rng.random(2)
+            fx = val([arb(float(v)) for v in pt])
+            for k, (fc, S, V) in enumerate(out):
+                r = fc
+                for j, sj in S.items():
+                    r = r + sj * (arb(float(pt[j])) - cs[j])
+                assert r.overlaps(fx[k]), (k, exprs[k], lo, hi, c, pt)
+                assert V.overlaps(fx[k]), (k, exprs[k])
+
+
+def test_spectral_bound_is_above_the_norm_of_every_dominated_matrix():
+    from ismpc_gen.bounds.slopes import spectral_up
+
+    rng = np.random.default_rng(5)
+    for n, m in ((1, 1), (3, 4), (6, 7), (2, 9)):
+        M = rng.random((n, m)) * rng.choice([1e-6, 1.0, 1e6])
+        M[rng.random((n, m)) < 0.3] = 0.0
+        s = spectral_up(M)
+        assert np.linalg.norm(M, 2) <= s <= np.linalg.norm(M, 2) * (1 + 1e-9) + 1e-300
+        for _ in range(5):
+            A = M * rng.uniform(-1, 1, (n, m))
+            assert np.linalg.norm(A, 2) <= s
+    assert spectral_up(np.zeros((2, 3))) == 0.0
+    assert spectral_up(np.array([[1.0, math.inf]])) == math.inf
+
+
+def test_vertex_form_bounds_every_point_and_slope_of_the_box():
+    """For s in S (interval matrix) and x in the box: ||s (x - p) + e_p|| - a w^T x is below
+    max_v G_v - a L_v, and ||s (x - p) + e_p|| / w^T x below max_v G_v / L_v."""
+    from ismpc_gen.bounds.slopes import unit_below, vertex_excess, vertex_form, vertex_ratio
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n, N = rng.integers(1, 4), rng.integers(1, 6)
+        smid, srad = rng.normal(size=(n, N)), rng.random((n, N)) * 0.3
+        emid, erad = rng.normal(size=n) * 0.1, rng.random(n) * 0.05
+        lo = rng.uniform(0.5, 2.0, N) * rng.choice([-1, 1], N)
+        hi = lo + rng.uniform(0.01, 1.0, N)
+        if trial % 3 == 0:
+            hi[0] = lo[0]                       # a degenerate side
+        p = rng.normal(size=N)
+        om = unit_below((lo + hi) / 2)
+        assert np.linalg.norm(om) <= 1.0
+        G, L = vertex_form(smid, srad, emid, erad, p, lo, hi, om)
+        a, b = float(rng.random()), float(rng.random())
+        ex, rt = vertex_excess(G, L, a, b), vertex_ratio(G, L)
+        for _ in range(200):
+            x = lo + (hi - lo) * rng.random(N)
+            s = smid + srad * rng.uniform(-1, 1, (n, N))
+            e = emid + erad * rng.uniform(-1, 1, n)
+            val = float(np.linalg.norm(s @ (x - p) + e))
+            assert val - a * float(om @ x) - b <= ex
+            assert val - a * float(np.linalg.norm(x)) - b <= ex
+            if np.all(L > 0):
+                assert val / float(np.linalg.norm(x)) <= rt
+    assert vertex_form(np.zeros((1, 9)), np.zeros((1, 9)), np.zeros(1), np.zeros(1),
+                       np.zeros(9), -np.ones(9), np.ones(9), np.ones(9) / 3) is None
+
+
+@pytest.fixture(scope="module")
+def slopes_bounds(chua, pendulum):
+    return {name: compute_bounds(palm, mode="certified", tolerance=0.01,
+                                 enclosures="slopes", cache=bnd.BoundsCache(max_entries=0))
+            for name, palm in (("chua", chua), ("pendulum", pendulum))}
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_slope_brackets_contain_dense_sampling_and_close(name, chua, pendulum, slopes_bounds,
+                                                         chua_bounds, pendulum_bounds):
+    """The slope forms are enclosures: on the shipped examples (transcendental f, input gains
+    that depend on the state) every bracket holds the densely sampled sup and closes to 1 %;
+    the lower ends are the classic run's (the same multistart)."""
+    palm = {"chua": chua, "pendulum": pendulum}[name]
+    b, classic = slopes_bounds[name], {"chua": chua_bounds, "pendulum": pendulum_bounds}[name]
+    assert b.enclosures == "slopes" and classic.enclosures == "classic"
+    for s, sb, cb in zip(palm.slabs, b.slabs, classic.slabs):
+        assert sb.error_ratio.lower == pytest.approx(cb.error_ratio.lower, rel=1e-9)
+        pts = slab_points(palm, s, per_dim=9 if palm.N == 4 else 15)
+        e = np.linalg.norm(palm.error(s, pts), axis=1)
+        r = np.linalg.norm(pts, axis=1)
+        keep = r > 0
+        assert_below(palm, s, pts[keep], e[keep] / r[keep], sb.error_ratio.upper, 1)
+        assert sb.error_ratio.gap <= 0.01 * (1 + 1e-9) and sb.error_ratio.converged
+        if sb.error_abs is not None:
+            assert_below(palm, s, pts, e, sb.error_abs.upper, 0)
+            assert sb.error_abs.gap <= 0.01 * (1 + 1e-9)
+
+
+def test_certified_pairs_hold_with_slopes(chua, slopes_bounds):
+    """Each slab's pair from the slope forms holds at dense samples of its slab."""
+    b = slopes_bounds["chua"]
+    for s, sb in zip(chua.slabs, b.slabs):
+        if s.contains_origin:
+            continue
+        pts = slab_points(chua, s, per_dim=9, extra=5000)
+        e = np.linalg.norm(chua.error(s, pts), axis=1)
+        r = np.linalg.norm(pts, axis=1)
+        assert float(np.max(e - sb.eps_f * r - sb.eps_g)) <= 1e-12 * (1 + sb.eps_g)
+
+
+def test_unknown_enclosures_is_an_input_error(chua, monkeypatch):
+    with pytest.raises(InputError, match="unknown enclosures"):
+        compute_bounds(chua, mode="sampled", enclosures="fast")
+    monkeypatch.setenv("ISMPC_GEN_ENCLOSURES", "nope")
+    with pytest.raises(InputError, match="ISMPC_GEN_ENCLOSURES"):
+        compute_bounds(chua, mode="sampled")
+
+
+# ----------------------------------------------------------------------------- the disk cache
+
+def test_default_cache_directory(monkeypatch, tmp_path):
+    """ISMPC_GEN_CACHE_DIR (empty: memory only), else $XDG_CACHE_HOME/ismpc-gen/bounds, else
+    ~/.cache/ismpc-gen/bounds; none under a running pytest unless the variable says so."""
+    monkeypatch.delenv(bnd.CACHE_ENV, raising=False)
+    assert bnd.default_directory() is None          # PYTEST_CURRENT_TEST is set
+    monkeypatch.delenv("PYTEST_CURRENT_TEST")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert bnd.default_directory() == tmp_path / "xdg" / "ismpc-gen" / "bounds"
+    c = bnd.default_cache()
+    assert c.directory == tmp_path / "xdg" / "ismpc-gen" / "bounds" and c.directory.is_dir()
+    assert bnd.cache_location() == str(c.directory)
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert bnd.default_directory() == tmp_path / "home" / ".cache" / "ismpc-gen" / "bounds"
+    monkeypatch.setenv(bnd.CACHE_ENV, "")
+    assert bnd.default_directory() is None and bnd.default_cache().directory is None
+    assert bnd.cache_location() == "this process's memory"
+    monkeypatch.setenv(bnd.CACHE_ENV, str(tmp_path / "mine"))
+    assert bnd.default_cache().directory == tmp_path / "mine"
+
+
+def _timeless(tree):
+    """A bounds file without its times (a cached sup keeps the time it first took)."""
+    if isinstance(tree, dict):
+        return {k: _timeless(v) for k, v in tree.items() if k != "seconds"}
+    if isinstance(tree, list):
+        return [_timeless(v) for v in tree]
+    return tree
+
+
+def test_an_interrupted_run_resumes_from_its_cache(tmp_path, monkeypatch):
+    """A run stopped after 4 of its 9 sups (an exception, as from Ctrl-C or a timeout) left
+    those 4 in its disk cache; the run again computes the other 5 and the pairs, says that it
+    resumes, and writes the bounds file of an uninterrupted run (times aside)."""
+    from ismpc_gen.bounds import stage
+
+    palm = axis_palm()
+    whole = compute_bounds(palm, mode="certified", workers=1,
+                           cache=bnd.BoundsCache(tmp_path / "whole"))
+    calls = []
+    real = stage.run_sup
+
+    def stopping(task):
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        calls.append(task.kind)
+        return real(task)
+
+    monkeypatch.setattr(stage, "run_sup", stopping)
+    with pytest.raises(KeyboardInterrupt):
+        compute_bounds(palm, mode="certified", workers=1, cache=bnd.BoundsCache(tmp_path / "a"))
+    assert len(list((tmp_path / "a").glob("*.json"))) == 4
+    monkeypatch.setattr(stage, "run_sup", real)
+    rec = Recorder()
+    again = compute_bounds(palm, mode="certified", workers=1, progress=rec,
+                           cache=bnd.BoundsCache(tmp_path / "a"))
+    assert (again.reused, again.computed, again.tasks) == (4, whole.tasks - 4, whole.tasks)
+    logs = [ev[1] for ev in rec.events if ev[0] == "log"]
+    assert f"bounds: resuming from the cache {tmp_path / 'a'}: 4 of 9 sup tasks already " \
+           "done, 5 to compute" in logs
+    assert sum(m.count("(cached)") for m in logs) == 4   # slabs 0, 1: ratio, abs
+    assert _timeless(bnd.bounds_file_dict(again)) == _timeless(bnd.bounds_file_dict(whole))
+
+
+def test_a_worker_stores_its_result_when_it_finishes(tmp_path):
+    """With a disk cache the tasks carry its directory: the worker writes each result itself
+    (a pool's finished sups are kept even when an earlier one never returns)."""
+    from ismpc_gen.bounds.cache import Stored, _StoringCall
+    from ismpc_gen.bounds.tasks import Problem, SupTask, run_sup
+
+    palm = axis_palm()
+    s = palm.slabs[0]
+    key, seed = bnd.sup_identity(bnd.palm_content(palm), s, "abs", 0.05, "certified")
+    task = SupTask(Problem.of(palm), bnd.slab_region(palm, s), "abs", 0.05, seed)
+    out = _StoringCall(run_sup)(Stored(task, str(tmp_path), key, "abs"))
+    assert out[0] == "ok" and (tmp_path / f"{key}.json").is_file()
+    got = bnd.BoundsCache(tmp_path).get(key, "abs")
+    assert got[0] == out[1]
+    import pickle
+
+    pickle.dumps(_StoringCall(run_sup))
+
+
+# ----------------------------------------------------------------------------- progress
+
+def test_progress_names_the_running_sup_its_gap_and_rate(chua, monkeypatch):
+    """A running branch and bound reports its slab, sup, bracket and boxes per second; the
+    stage shows them as the task's description, and logs each bracket's time and rate."""
+    import re
+
+    from ismpc_gen.bounds import branch
+
+    monkeypatch.setattr(branch, "REPORT_SECONDS", 0.0)
+    rec = Recorder()
+    compute_bounds(chord_palm(chua, slabs=3), mode="certified", workers=1, progress=rec,
+                   cache=bnd.BoundsCache(max_entries=0))
+    ups = [ev[1] for ev in rec.events if ev[0] == "update"]
+    live = [u for u in ups if "boxes/s" in u]
+    assert live, ups
+    assert any(re.fullmatch(r"bounds: slab \d/3 sup \|\|e\|\|(/\|\|xbar\|\|)?: gap \d+\.\d\d% "
+                            r"\[.*\], [\d,]+ boxes/s, \d+ s", u) for u in live), live
+    logs = [ev[1] for ev in rec.events if ev[0] == "log"]
+    assert any(re.search(r"ratio \[.*\] \(\d+\.\d s, [\d,]+ boxes, [\d,]+ boxes/s\)", m)
+               for m in logs), logs

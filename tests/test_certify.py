@@ -9,8 +9,8 @@ from functools import cache
 import numpy as np
 import pytest
 
+from ismpc_gen import assemble, certify, model, spec, synthesis
 from ismpc_gen import bounds as bounds_mod
-from ismpc_gen import certify, design, model, spec, synthesis
 
 
 @cache
@@ -20,7 +20,7 @@ def _tree() -> str:
     text = text.replace('bounds = "certified"',
                         "bounds = { eps_f0 = 0.01, eps_f = 0.01, eps_g = 0.01 }")
     b = bounds_mod.compute_bounds(model.build_palm(spec.parse_spec(text, origin="test")))
-    return json.dumps(design.from_synthesis(synthesis.synthesize(b)).data)
+    return json.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
 
 
 def tree() -> dict:
@@ -151,9 +151,9 @@ def test_certify_does_not_import_later_stages():
     assert not mods & {"cvxpy", "casadi", "synthesis", "bounds", ".synthesis", ".bounds"}
     # prove: the independent interval prover (sympy + flint, no solver, no CasADi); design: the
     # record's tree accessor (it imports no stage at module level, tests/test_architecture.py);
-    # options: the option table (modes)
+    # options: the option table (modes); checks: the row type (a leaf)
     assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "math", "numpy",
-                               "prove", "design", "options"}
+                               "prove", "design", "options", "checks"}
 
 
 # ----------------------------------------------------------------------------- record checks

@@ -20,6 +20,7 @@ def run(*args, cwd=None, timeout=600):
                           text=True, cwd=cwd or ROOT, env=env, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", BAD[::7], ids=[p.stem for p in BAD[::7]])
 @pytest.mark.parametrize("command", ["bounds", "design"])
 def test_bad_spec_exit_2_one_line(path, command, tmp_path):
@@ -82,8 +83,11 @@ def test_version():
     assert json.loads('"' + r.stdout.strip().split()[-1] + '"')
 
 
-def test_infeasible_design_exit_3_with_table_and_nothing_written(tmp_path):
-    """The paper-faithful pendulum (its slabs, offsets and printed eps, Theorem 2 as printed)."""
+@pytest.mark.slow
+def test_infeasible_design_exit_3_with_table_and_its_record_written(tmp_path):
+    """The paper-faithful pendulum (its slabs, offsets and printed eps, Theorem 2 as printed):
+    exit 3, and (issue 27) the attempt table, the closest miss and the ranked next steps are
+    written into -o DIR (attempts.json, report.md); nothing else there is touched."""
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
@@ -97,24 +101,49 @@ def test_infeasible_design_exit_3_with_table_and_nothing_written(tmp_path):
     assert len(rows) == 5, "one row per slab"
     # every row's eigenvalue is positive: the LMI really fails on every slab
     assert all(float(ln.split("│")[3]) > 0 for ln in rows)
-    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["attempts.json", "keep.txt", "report.md"]
+    assert (out / "keep.txt").read_text() == "mine"
+    assert f"{out}/attempts.json" in r.stderr
+    rec = json.loads((out / "attempts.json").read_text())
+    printed = [ln for ln in r.stderr.splitlines() if ln.startswith("  attempt: ")]
+    assert rec["exit_code"] == 3 and len(rec["attempts"]) >= len(printed) - 1 > 10
+    assert 0 < rec["closest_miss"]["eps_margin"] < 1
+    assert len([t for t in rec["closest_miss"]["lmi_table"]
+                if t["label"].startswith("theorem2.")]) == 5
+    assert rec["next_steps"][0].startswith("Consider smaller explicit eps")
+    md = (out / "report.md").read_text()
+    assert md.startswith("# pendulum_as_printed: no certified design")
+    assert "1. Consider smaller explicit eps" in md and md.count("\n| 5 |") == len(rec["attempts"])
 
 
+@pytest.mark.slow
 def test_report_keeps_the_rendered_code(tmp_path):
     """`ismpc-gen report DIR` rewrites report.md and plots/ and leaves c/, python/, vectors/."""
     import shutil
 
     d = tmp_path / "pendulum"
     shutil.copytree(ROOT / "generated" / "pendulum", d)
-    before = {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+    def files():
+        return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
+                if p.is_file()}
+
+    before = files()
     r = run("report", str(d), "-q", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    after = {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+    after = files()
     assert sorted(after) == sorted(before)
-    changed = sorted(k for k in before if before[k] != after[k])
+    code = [k for k in before if k.split("/")[0] in ("c", "python", "vectors")
+            or k == "design.json"]
+    assert code and all(before[k] == after[k] for k in code), "the code is left as it was"
+    # a second report gives the same bytes (the committed report may predate a report change)
+    r = run("report", str(d), "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    again = files()
+    changed = sorted(k for k in after if after[k] != again[k])
     assert changed == ["timings.md"], "everything but the timings is deterministic"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fast", [False, True])
 def test_certify_warning_count_is_the_verbose_warn_rows(fast):
     """One warning count: the summary's N warnings are the rows --verbose marks "warn" (a
@@ -136,6 +165,7 @@ def test_certify_warning_count_is_the_verbose_warn_rows(fast):
         assert "settled: the interval proof" in r.stdout
 
 
+@pytest.mark.slow
 def test_certify_verdict_and_exit_codes(tmp_path):
     """One verdict, three values: 0 for the plant, 4 for the given eps only, 2 not certified;
     the verdict comes first, the full table only with --verbose."""
@@ -180,6 +210,7 @@ def test_certify_verdict_and_exit_codes(tmp_path):
     assert "not certified" in r.stdout
 
 
+@pytest.mark.slow
 def test_design_prints_the_verdict_and_every_attempt(tmp_path):
     r = run("design", "duffing", "-o", str(tmp_path / "d"), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -208,6 +239,7 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
 DUFFING = ROOT / "ismpc_gen" / "examples" / "corpus" / "duffing.toml"
 
 
+@pytest.mark.slow
 def test_output_paths_are_checked_before_any_work(tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
@@ -250,11 +282,17 @@ def test_exit_codes_are_documented():
     assert "exit codes: 0 success" in r.stdout and "70 internal error" in r.stdout
 
 
+@pytest.mark.slow
 def test_simulate_summary_and_exit_1_when_it_leaves_the_box():
     r = run("simulate", "generated/pendulum", "--x0", "x1=0.1,x2=0", "-q")
     assert r.returncode == 0, r.stderr
     assert "start: inside the certified set (V/level = " in r.stdout
-    assert "stayed inside X x U" in r.stdout and "converged (||x|| <= " in r.stdout
+    assert "stayed inside X x U" in r.stdout
+    # convergence per variable, each against its own half-width (issue 27), and the default
+    # horizon from the design's decay rate, printed
+    assert "converged (every state within 1% of its half-width of X: |x1| <= 0.00785 rad, " \
+        "|x2| <= 0.015 rad/s, from then on)" in r.stdout
+    assert "t_end = 7.4 s (default: 1.5 x 2 ln(1/0.01) / nu with nu = 1.89/s" in r.stdout
     r = run("simulate", "generated/pendulum/design.json", "--x0", "x1=0.7,x2=0", "-q")
     assert r.returncode == 1, r.stderr
     assert "start: OUTSIDE the certified set" in r.stdout
@@ -264,6 +302,7 @@ def test_simulate_summary_and_exit_1_when_it_leaves_the_box():
     assert json.loads(r.stdout)["left_region"]["bound"] == "x2 lower"
 
 
+@pytest.mark.slow
 def test_design_json_accepted_where_a_directory_is(tmp_path):
     (tmp_path / "design.json").write_bytes((ROOT / "generated/pendulum/design.json").read_bytes())
     r = run("verify", str(tmp_path / "design.json"), "-q")
@@ -291,6 +330,7 @@ def test_did_you_mean(tmp_path, edit, message):
     assert r.returncode == 2 and message in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_eps_too_large_is_a_warning_with_the_dominant_term(tmp_path):
     text = DUFFING.read_text()
     for a, b in (("x = [-2, 2]", "x = [-1e6, 1e6]"), ("v = [-4, 4]", "v = [-1e6, 1e6]"),
@@ -310,6 +350,7 @@ def test_eps_too_large_is_a_warning_with_the_dominant_term(tmp_path):
     assert "eps too large" not in r.stderr
 
 
+@pytest.mark.slow
 def test_design_reuses_a_bounds_file_after_checking_it(tmp_path):
     r = run("bounds", "duffing", "--json")
     assert r.returncode == 0, r.stderr
@@ -338,3 +379,16 @@ def test_design_reuses_a_bounds_file_after_checking_it(tmp_path):
     assert r.returncode == 2
     assert "holds 'sampled' bounds, but the spec's design.bounds is 'certified'" in r.stderr
     assert not (tmp_path / "o2").exists() and not (tmp_path / "o3").exists()
+
+
+def test_simulate_a_spec_says_it_designs_first(tmp_path):
+    """`simulate SPEC` runs the whole design search: it says so before it starts (issue 27),
+    and takes the start in the spec's physical units."""
+    r = run("simulate", str(ROOT / "tests" / "specs" / "tank_physical.toml"), "--x0",
+            "h=14 cm", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    first = r.stderr.splitlines()[0]
+    assert "tank_physical.toml is a spec, not a design: designing it first" in first
+    assert "ismpc-gen design" in first and "ismpc-gen simulate DIR" in first
+    assert "simulation from h=14 cm" in r.stdout
+    assert not (tmp_path / "generated").exists(), "nothing written"

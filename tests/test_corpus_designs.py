@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_c_closed_loop import check_single_precision_loop
 
-from ismpc_gen import certify, derived, design, implemented, simulate, verdict
+from ismpc_gen import assemble, certify, derived, implemented, simulate, verdict
 
 #: Four plants of different kinds: a hardening spring, a state-dependent input gain, a
 #: one-state tank, and Van der Pol. Measured: each designs in well under a minute.
@@ -33,7 +34,7 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
 
     syn = synthesize(compute_bounds(build_palm(load_spec(name))))
     assert syn.bounds.mode == "certified" and syn.theorem2.form == "paper"
-    d = design.proved(design.from_synthesis(syn))        # what `ismpc-gen design` stores
+    d = assemble.proved(assemble.from_synthesis(syn))        # what `ismpc-gen design` stores
     checks = derived.check_record(d.data)
     proof = certify.prove(d.data)
     v = verdict.decide(d.data, checks, proof)             # what `ismpc-gen certify` says
@@ -64,6 +65,8 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
             assert run.left_region is None, (name, k, run.left_region)
             xb = np.hstack([run.x, run.u])
             assert float(np.max(np.einsum("ij,jk,ik->i", xb, inv.P, xb))) <= inv.level
+        # the loop the firmware runs: the single-precision C step, compiled on the host
+        check_single_precision_loop(d, tmp_path)
 
 
 #: The other corpus plants that design on their own box (test above: duffing, cartpole_reduced,
@@ -75,11 +78,15 @@ AGREE = ("attitude_tanh", "boost", "dc_motor", "flexible_joint", "pendulum_actua
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", AGREE)
-def test_design_and_certify_give_the_same_verdict(name):
+def test_design_and_certify_give_the_same_verdict(name, tmp_path):
     """`design` stores the verdict of certify's own interval proof: certify (LMIs, record,
-    spec text, every derived field, the interval proof) gives the same on the stored record."""
+    spec text, every derived field, the interval proof) gives the same on the stored record.
+    Where the implemented loop is certified at the spec's sample time, the single-precision
+    C step closes the loop on the plant from that set (``test_c_closed_loop``)."""
     import ismpc_gen
 
     d = ismpc_gen.design(name).record                  # the API's pipeline, as the CLI's
     again = verdict.decide(d.data, derived.check_record(d.data), certify.prove(d.data))
     assert d.data["certificate"]["verdict"]["value"] == again.value, again.reason
+    if d.data["certificate"]["implemented"]["holds"]:
+        check_single_precision_loop(d, tmp_path)

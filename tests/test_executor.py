@@ -11,6 +11,15 @@ import pytest
 from ismpc_gen import executor as exm
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_home_cache():
+    """No test of this module writes to the user's cache directory (the bounds stage's
+    default cache stays in memory)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ISMPC_GEN_CACHE_DIR", "")
+        yield
+
+
 def _square_slowly(x):
     """Later items finish first (so order is the executor's doing, not the schedule's)."""
     time.sleep(0.02 * (5 - x % 5))
@@ -138,6 +147,7 @@ def serial_results():
     return _engine_bounds(None), _engine_montecarlo(None)
 
 
+@pytest.mark.slow
 def test_local_pool_gives_the_serial_results(serial_results):
     with exm.LocalExecutor(2) as ex:
         assert _engine_bounds(ex) == serial_results[0]
@@ -169,6 +179,7 @@ def _restore_environ(saved: dict) -> None:
     os.environ.update(saved)
 
 
+@pytest.mark.slow
 def test_dask_cluster_gives_the_serial_results(serial_results, dask_cluster):
     with exm.DaskExecutor(dask_cluster.scheduler_address) as ex:
         assert ex.workers == 2
@@ -184,6 +195,7 @@ def test_dask_cluster_gives_the_serial_results(serial_results, dask_cluster):
             next(it)
 
 
+@pytest.mark.slow
 def test_dask_executor_on_a_given_client_leaves_it_open(dask_cluster):
     from dask.distributed import Client
 
@@ -195,6 +207,7 @@ def test_dask_executor_on_a_given_client_leaves_it_open(dask_cluster):
         assert client.status == "running"                              # not ours to close
 
 
+@pytest.mark.slow
 def test_an_installed_engine_is_what_make_executor_returns(serial_results, dask_cluster):
     """``using``/``engine`` (what ``--scheduler`` does) route every stage to the cluster,
     however it asks for workers, and only inside the block."""
@@ -228,6 +241,7 @@ def test_engine_without_scheduler_installs_nothing():
         exm.DaskExecutor()
 
 
+@pytest.mark.slow
 def test_cli_scheduler_option(tmp_path, dask_cluster):
     """``ismpc-gen montecarlo --scheduler`` writes the same montecarlo.json as ``--workers 1``;
     an unreachable scheduler is a clean input error naming the option."""
@@ -246,3 +260,53 @@ def test_cli_scheduler_option(tmp_path, dask_cluster):
     with pytest.raises(InputError, match=r"--scheduler: cannot reach a Dask scheduler.*dask "
                        r"scheduler"):
         exm.DaskExecutor("tcp://127.0.0.1:9", timeout=1).connect()
+
+
+# ------------------------------------------------------------------ progress reports
+
+def _reporting(x):
+    exm.report({"item": x, "pid": os.getpid()})
+    return x
+
+
+def test_reports_reach_the_innermost_listener_in_a_serial_run():
+    outer, inner = [], []
+    exm.report({"nobody": "listens"})                       # dropped, no error
+    with exm.listening(outer.append):
+        with exm.listening(inner.append):
+            assert list(exm.SerialExecutor().map(_reporting, range(3))) == [0, 1, 2]
+        exm.report({"item": 9})
+    assert [e["item"] for e in inner] == [0, 1, 2] and [e["item"] for e in outer] == [9]
+
+    def broken(ev):
+        raise RuntimeError("a listener's error never stops the work")
+
+    with exm.listening(broken):
+        exm.report({"item": 1})
+
+
+def test_reports_of_pool_workers_reach_the_parent():
+    got = []
+    with exm.LocalExecutor(2) as ex, exm.listening(got.append):
+        assert list(ex.map(_reporting, range(6))) == list(range(6))
+        deadline = time.monotonic() + 10
+        while len(got) < 6 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    assert sorted(e["item"] for e in got) == list(range(6))
+    assert os.getpid() not in {e["pid"] for e in got}
+
+
+def test_pool_workers_store_finished_sups_in_the_disk_cache(serial_results, tmp_path):
+    """With a disk cache, the pool's workers write each finished sup there themselves; the
+    results are the serial run's."""
+    from ismpc_gen.bounds import BoundsCache, bounds_to_dict, compute_bounds
+    from ismpc_gen.model import build_palm
+    from ismpc_gen.spec import parse_spec
+
+    palm = build_palm(parse_spec(SPEC, origin="test"))
+    with exm.LocalExecutor(2) as ex:
+        b = compute_bounds(palm, mode="certified", executor=ex, cache=BoundsCache(tmp_path))
+    assert bounds_to_dict(b) == serial_results[0]
+    assert len(list(tmp_path.glob("*.json"))) == b.computed == b.tasks
+    again = compute_bounds(palm, mode="certified", workers=1, cache=BoundsCache(tmp_path))
+    assert again.reused == again.tasks and bounds_to_dict(again) == serial_results[0]

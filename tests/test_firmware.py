@@ -62,6 +62,7 @@ def test_example_runs_to_the_end_inside_the_certified_set(run):
     assert "outside index -1" in out
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_example_agrees_with_the_host_simulation(run):
     """The firmware's final state against the same loop simulated on the host (sampled mode,

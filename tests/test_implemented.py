@@ -68,6 +68,7 @@ def test_a_record_that_claims_more_fails(chua):
     assert not rows["implemented.max_dt"].ok
 
 
+@pytest.mark.slow
 def test_levels_shrink_with_the_sample_time(chua):
     k = implemented.loop_data(chua)
     top = implemented.max_sample_time(k, float(chua["gains"]["sample_time"]))
@@ -210,6 +211,8 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
     lift = np.zeros((N, N - n))
     lift[n:] = np.linalg.inv(S[:, n:])                   # R2 S_u^-1
     reach = np.array(implemented._half_widths(P, b.vmax ** 2))
+    level = (b.vmax - b.rho) ** 2                        # the certified start level
+    c = k.c
     rng = np.random.default_rng(seed)
     worst, done = -np.inf, 0
     while done < starts:
@@ -219,14 +222,21 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
             continue
         dirn = rng.normal(size=N - n)
         s_k = dirn / np.linalg.norm(dirn) * b.s_bar * rng.uniform(0.0, 1.0) ** 0.5
+        zk = xb - lift @ s_k
+        if float(zk @ P @ zk) > level:                   # the argument's premise: W_k <= level
+            continue
         ctrl.init(list(xb[:n]), list(xb[n:]))
         ctrl.integral = list(-s_k)                       # s = S (xbar - xbar0) - I = s_k
         assert np.allclose(ctrl.surface(list(xb[:n])), s_k, rtol=0, atol=1e-15)
         u_new = np.array(ctrl.step(list(xb[:n]), dt))
         slab = ctrl.region
         sol = solve_ivp(lambda t, x, u=u_new: f(*x, *u), (0.0, dt), xb[:n], method="DOP853",
-                        rtol=1e-12, atol=1e-12)
+                        rtol=1e-12, atol=1e-12, dense_output=True)
         x1 = sol.y[:, -1]
+        # between the samples the plant sees u_k+1: xbar(t) stays in {V <= c}
+        held = np.vstack([sol.sol(np.linspace(0.0, dt, 41)),
+                          np.repeat(u_new.reshape(-1, 1), 41, axis=1)]).T
+        assert float(np.max(np.einsum("ij,jk,ik->i", held, P, held))) <= c * (1 + 1e-9)
         s1 = np.array(ctrl.surface(list(x1)))
         z0 = xb - lift @ s_k
         z1 = np.concatenate([x1, u_new]) - lift @ s1
@@ -277,14 +287,50 @@ def test_error_lipschitz_bounds_the_jacobian(name):
     n = rp.n
     hits = 0
     for m in sd.models:
-        lex, leu = sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, 0.0)
+        lex, leu, cols = sd.enc.error_columns(n, m.A, m.B, m.Q, m.f, 0.0)
+        assert (lex, leu) == sd.enc.error_lipschitz(n, m.A, m.B, m.Q, m.f, 0.0)
+        assert np.all(cols <= lex * (1 + 1e-12))        # a column is at most the whole
         on = np.abs(pts @ m.Q + m.f) <= 1.0
         for xb in pts[on][:100]:
             J = np.asarray(jac(*xb), float)
             assert np.linalg.norm(J[:, :n] - m.A) <= lex
             assert np.linalg.norm(J[:, n:] - m.B) <= leu + 1e-300
+            assert np.all(np.linalg.norm(J[:, :n] - m.A, axis=0) <= cols + 1e-300)
             hits += 1
     assert hits > 200
+
+
+def test_kernel_sup_bounds_the_kernel_and_beats_the_exponential():
+    """sup_tau ||M e^{A tau}|| over [0, dt]: above every dense sample, never above ||M||
+    e^{||A|| dt}, and far below it for a stiff oscillator (the flexible joint's kind)."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    cases = [(np.array([[0.0, 1.0], [-1.0e4, -2.0]]), 0.002),       # stiff, lightly damped
+             (rng.normal(size=(4, 4)) * 30.0, 0.01), (np.diag([-5.0, 3.0]), 0.5)]
+    for A, dt in cases:
+        M = rng.normal(size=(2, A.shape[0]))
+        bound = implemented.kernel_sup(M, A, dt)
+        crude = np.linalg.norm(M, 2) * np.exp(np.linalg.norm(A, 2) * dt)
+        dense = max(np.linalg.norm(M @ expm(A * tau), 2) for tau in np.linspace(0, dt, 2001))
+        assert dense <= bound <= crude * (1 + 1e-12)
+    A, dt = cases[0]
+    assert implemented.kernel_sup(np.eye(2), A, dt) < 0.2 * np.exp(np.linalg.norm(A, 2) * dt)
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def testbox_reach_bounds_the_state_motion(name):
+    """||P^1/2 R1 xdot|| <= box_reach on the certified set's bounding box (every |f_j| there
+    is enclosed), sampled densely."""
+    data = json.loads((ROOT / "generated" / name / "design.json").read_text())
+    rp = prove.palm_from_record(data)
+    f = sp.lambdify(rp.symbols, list(rp.f), "numpy")
+    k = implemented.loop_data(data)
+    reach = np.array(data["certificate"]["implemented"]["constants"]["enclosed_on"])
+    pts = np.random.default_rng(8).uniform(-reach, reach, size=(3000, rp.N))
+    M = k.sampled.Ph[:, :rp.n]
+    top = max(np.linalg.norm(M @ np.asarray(f(*xb), float)) for xb in pts)
+    assert top <= implemented.box_reach(k.sampled)
 
 
 def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
@@ -375,7 +421,9 @@ def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
                "sw": (np.linalg.norm(sw), st.sw),
                "rest": (np.linalg.norm(rest), st.rem1 * v + st.rem0
                         + np.linalg.norm(st.QB, 2) * sb.eu / dt + sb.rounding),
-               "d": (np.linalg.norm(w - Sx @ e), sb.d),
+               # a slab whose switching step through the plant is kept exact (gain I + Q_i)
+               # carries the rest of w as its disturbance
+               "d": (np.linalg.norm(w - Sx @ e - (sw if sb.through[i] else 0.0)), sb.d),
                "s": (np.linalg.norm(s1), sb.s_bar)}
         for key, (q, bound) in got.items():
             assert q <= bound * (1.0 + tol) + 1e-300, (key, i, xb, s_k, q, bound)
@@ -391,6 +439,11 @@ def test_one_sample_of_s_obeys_its_exact_map(name):
     worst = _s_one_sample(data, name, starts=150, seed=11)
     # the bounds are not vacuous: the linear map and the switching term reach most of theirs
     assert worst["lin"] > 0.5 and worst["sw"] > 0.5, worst
+    # the switching step through the plant is kept exact (gain I + Q_i) on some slab here, so
+    # the check above exercises that branch of the recursion
+    k = implemented.loop_data(data, precision="double")
+    b = implemented.sampled_bounds(k, float(data["gains"]["sample_time"]))
+    assert any(b.s.through), b.s
 
 
 def _step_f32(c, xbar, xbar0, integral, dt):

@@ -46,6 +46,7 @@ def test_no_certified_set_draws_over_the_box(pendulum_design):
     assert not mc.inside_certified_set(pendulum_design, starts).any()
 
 
+@pytest.mark.slow
 def test_parallel_equals_serial_and_inside_starts_converge():
     d = pendulum()
     serial = mc.run(d, samples=12, seed=1, workers=1, t_end=6.0)

@@ -67,6 +67,7 @@ def test_dependency_dirs_hold_the_dependencies():
         assert any((d / mod).is_dir() for d in dirs), f"{mod} not under {dirs}"
 
 
+@pytest.mark.slow
 def test_installed_wheel_runs_from_anywhere(wheel, tmp_path):
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(system_site_packages=False, with_pip=True).create(env_dir)

@@ -427,11 +427,11 @@ def test_the_level_form_decides_only_boxes_where_the_claim_holds():
     decided = 0
     for seed in range(12):
         (f, xs, Abar, C, lo, hi, theta, sig), a, b, fn = _random_plant(seed)
-        fx = tuple(prove._exact(sp.sympify(e)) for e in f)
+        fx = tuple(prove.exact(sp.sympify(e)) for e in f)
         jac = tuple(tuple(sp.diff(e, s) for s in xs) for e in fx)
-        task = prove._SlabTask(fx, jac, tuple(xs), np.atleast_2d(Abar), np.atleast_1d(C),
-                               lo, hi, theta, sig, a, b, False, 10)
-        P = prove._Prover(task)
+        task = prove.SlabTask(fx, jac, tuple(xs), np.atleast_2d(Abar), np.atleast_1d(C),
+                              lo, hi, theta, sig, a, b, False, 10)
+        P = prove.Prover(task)
         N = len(xs)
         rng = np.random.default_rng(1000 + seed)
         corners = [[(m >> k) & 1 for k in range(N)] for m in range(2 ** N)]

@@ -83,6 +83,7 @@ def test_every_edit_of_a_derived_leaf_is_refused_naming_it():
     assert edited > 400          # chua's derived part: slabs, gains, certificate, verdict
 
 
+@pytest.mark.slow
 def test_derive_depends_on_the_primary_data_only():
     tree = _tree("pendulum")
     bad = copy.deepcopy(tree)
@@ -128,6 +129,7 @@ def _scaled_box(tree: dict, s: float) -> dict:
     return t
 
 
+@pytest.mark.slow
 def test_the_region_claim_follows_from_the_spec_text_not_from_provenance():
     tree = _tree("chua")
     assert derived.scaled_region(tree) is None            # the spec's own box
@@ -282,6 +284,7 @@ def test_non_numbers_and_deep_nesting_are_refused_not_crashed(tmp_path, capsys, 
     assert "internal error" not in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_report_of_a_scaled_box_without_its_history(tmp_path):
     tree = _scaled_box(_tree("chua"), 0.5)
     derived.fill(tree)

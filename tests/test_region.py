@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ismpc_gen import certify, design, region, spec, verdict
+from ismpc_gen import assemble, certify, design, region, spec, verdict
 
 #: f is nonlinear in x2 (theta does not split it): no design on the full box, one on a smaller.
 OFF_THETA = """
@@ -49,7 +49,7 @@ def test_region_search_finds_a_smaller_box_certified_for_the_plant():
                if p.scale > syn.region_scale)
     s = syn.region_scale
     np.testing.assert_allclose(syn.bounds.palm.upper, s * np.asarray(sp.upper))
-    d = design.from_synthesis(syn)
+    d = assemble.from_synthesis(syn)
     rec = d.data["provenance"]["region_search"]
     assert rec["rule"] == "uniform" and rec["scale"] == s
     assert [p["scale"] for p in rec["probes"]] == [p.scale for p in probes]
@@ -101,7 +101,7 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     assert [r.scale for r in rows if r.result == "designed"] and s < 1.0
     np.testing.assert_allclose(syn.bounds.palm.lower, s * np.asarray(sp.lower))
     np.testing.assert_allclose(syn.bounds.palm.upper, s * np.asarray(sp.upper))
-    d = design.from_synthesis(syn)
+    d = assemble.from_synthesis(syn)
     rec = d.data["provenance"]["region_search"]
     assert rec["trigger"] == "fallback" and rec["scale"] == s
     np.testing.assert_allclose(d.data["region"]["upper"], s * np.asarray(sp.upper))

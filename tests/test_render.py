@@ -176,6 +176,7 @@ def test_non_ascii_name_is_diagnosed(pendulum_design):
         render.render(design_mod.from_dict(data))
 
 
+@pytest.mark.slow
 def test_rendering_is_byte_identical_across_hash_seeds(tmp_path):
     paths = f"[{str(ROOT)!r}, {str(ROOT / 'tests')!r}]"
     script = (f"import hashlib, sys; sys.path[:0] = {paths}; import conftest; "
@@ -403,6 +404,7 @@ int main(void)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
 @pytest.mark.parametrize("precision", ["double", "single"])

@@ -7,6 +7,7 @@ import math
 import re
 
 import numpy as np
+import pytest
 from test_simulate import certified_x1, pendulum
 
 from ismpc_gen import design as design_mod
@@ -25,6 +26,7 @@ def _inputs():
     return d, runs, res
 
 
+@pytest.mark.slow
 def test_report_content_links_and_determinism(tmp_path):
     d, runs, res = _inputs()
     code = {"c/pendulum.c": b"int x;\nint y;\n", "python/pendulum.py": b"x = 1\n",

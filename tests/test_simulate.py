@@ -27,6 +27,7 @@ from ismpc_gen.spec import parse_dynamics
 ROOT = Path(__file__).resolve().parents[1]
 PI = math.pi
 PEND_PARAMS = [("g", "9.8"), ("M", "4"), ("m", "2"), ("l", "0.5"), ("a", "1/(M + m)")]
+PEND_UNITS = {"x1": "rad", "x2": "rad/s", "u": "N"}     # as the spec declares them
 PEND_DYN = {"x1": "x2", "x2": "(g*sin(x1) - a*m*l*x2**2*sin(2*x1)/2 - a*cos(x1)*u)"
                               "/(4*l/3 - a*m*l*cos(x1)**2)"}
 
@@ -39,8 +40,8 @@ def _pendulum_f(x1, x2, u):
 
 
 def build(name, states, inputs, params, dyn, lower, upper, bps, ops, *, r=1e-6,
-          level_scale=0.5, gamma=1.0, delta=0.02, sample_time=1e-3, checks=None):
-    """A fixture design tree (layout of ``design.from_synthesis``) with an invariant set."""
+          level_scale=0.5, gamma=1.0, delta=0.02, sample_time=1e-3, checks=None, units=None):
+    """A fixture design tree (layout of ``assemble.from_synthesis``) with an invariant set."""
     n, m = len(states), len(inputs)
     N = n + m
     symbols, exprs = parse_dynamics(states, inputs, params, [dyn[s] for s in states])
@@ -83,7 +84,7 @@ def build(name, states, inputs, params, dyn, lower, upper, bps, ops, *, r=1e-6,
         "system": {"name": name, "states": list(states), "inputs": list(inputs),
                    "spec_sha256": "0" * 64,
                    "parameters": [{"name": k, "expr": e} for k, e in params],
-                   "dynamics": dict(dyn)},
+                   "dynamics": dict(dyn), **({"units": units} if units else {})},
         "region": {"lower": lower, "upper": upper},
         "partition": {"theta": theta, "breakpoints": np.asarray(bps, float)},
         "slabs": slabs,
@@ -114,7 +115,8 @@ def pendulum(level_scale: float = 0.5):
     bps = [-PI / 2, -5 * PI / 12, -PI / 3, PI / 3, 5 * PI / 12, PI / 2]
     ops = [[x, 0, 0] for x in (-13 * PI / 30, -PI / 3, 0, PI / 3, 13 * PI / 30)]
     return build("pendulum", ("x1", "x2"), ("u",), PEND_PARAMS, PEND_DYN,
-                 [-PI / 2, -3, -300], [PI / 2, 3, 300], bps, ops, level_scale=level_scale)
+                 [-PI / 2, -3, -300], [PI / 2, 3, 300], bps, ops, level_scale=level_scale,
+                 units=PEND_UNITS)
 
 
 @cache
@@ -147,22 +149,39 @@ def real_design(name):
 
 # ----------------------------------------------------------------------------- parsing
 
+UNITS = {"x1": "rad", "x2": "rad"}
+
+
 def test_parse_assignments_units_and_defaults():
-    got = sim.parse_assignments("x1=82deg, x2=-0.5rad", ("x1", "x2"))
+    got = sim.parse_assignments("x1=82deg, x2=-0.5rad", ("x1", "x2"), units=UNITS)
     assert got == {"x1": pytest.approx(math.radians(82)), "x2": -0.5}
     assert sim.parse_assignments("x2=1e-3", ("x1", "x2")) == {"x2": 1e-3}
     assert sim.parse_assignments("", ("x1",)) == {}
+    assert sim.parse_assignments("p=5 MPa", ("p",), units={"p": "MPa"}) == {"p": 5.0}
 
 
 @pytest.mark.parametrize("text, message", [
     ("x3=1", r"--x0: unknown variable 'x3'; expected one of x1, x2"),
-    ("x1=82dg", r"--x0: x1: cannot read '82dg' as a number"),
+    ("x1=82dg", r"--x0: x1: 'dg' is not the unit of x1 \(\[units\] declares x1 = 'rad'\)"),
+    ("x1=a1", r"--x0: x1: cannot read 'a1' as a number"),
     ("x1", r"--x0: expected NAME=VALUE, got 'x1'"),
     ("x1=1,x1=2", r"--x0: x1 is given twice"),
 ])
 def test_parse_assignments_errors_name_the_field(text, message):
     with pytest.raises(InputError, match=message):
-        sim.parse_assignments(text, ("x1", "x2"))
+        sim.parse_assignments(text, ("x1", "x2"), units=UNITS)
+
+
+@pytest.mark.parametrize("text, units, message", [
+    ("p=5deg", {"p": "MPa"}, r"--x0: p: 'deg' is not the unit of p \(\[units\] declares "
+                             r"p = 'MPa'\)\. Give p in MPa, or as a plain number"),
+    ("p=5 kPa", {"p": "MPa"}, r"'kPa' is not the unit of p"),
+    ("x=82deg", {}, r"--x0: x: '82deg' has the unit 'deg', but the spec declares no unit for x"),
+])
+def test_parse_assignments_refuses_any_other_unit(text, units, message):
+    """Issue 27: "p=5deg" for a pressure in MPa was silently read as 0.0873."""
+    with pytest.raises(InputError, match=message):
+        sim.parse_assignments(text, tuple(text.split("=")[:1]), units=units)
 
 
 def test_bad_arguments_are_input_errors():
@@ -199,7 +218,7 @@ def test_start_inside_the_certified_set_stays_converges_and_slides():
     xb = np.hstack([r.x, r.u])
     assert np.all(xb >= d.lower) and np.all(xb <= d.upper)
     assert r.converged_time is not None and r.converged_time < 6.0
-    assert np.linalg.norm(r.final_state) < r.tolerances["x"]
+    assert np.all(np.abs(r.final_state) < r.tolerances["x_abs"])
     # s(0) = 0 and the smoothed sign keeps it inside the boundary layer throughout.
     assert r.s[0] == pytest.approx(0.0, abs=1e-15)
     assert r.max_abs_s < r.tolerances["s"] and r.sliding_time == 0.0
@@ -264,13 +283,16 @@ def test_sliding_and_converged_times_are_last_crossings():
     base = sim.simulate(d, x0, t_end=4.0)
     tol = 0.3 * base.max_abs_s
     r = sim.simulate(d, x0, t_end=4.0, s_tol=tol, x_tol=1e-3)
-    sn, xn = np.abs(r.s[:, 0]), np.linalg.norm(r.x, axis=1)
+    half = (d.upper - d.lower)[:d.n] / 2
+    assert r.tolerances["x_abs"] == pytest.approx(list(1e-3 * half))
+    # each state against its own tolerance: the largest |x_k| / (1e-3 h_k)
+    sn, xn = np.abs(r.s[:, 0]), np.max(np.abs(r.x) / (1e-3 * half), axis=1)
     assert r.sliding_time is not None and r.sliding_time > 0
     assert np.all(sn[r.t > r.sliding_time + 1e-12] <= tol * (1 + 1e-6))
     assert np.any(sn[r.t < r.sliding_time] > tol)
     assert r.converged_time is not None
-    assert np.all(xn[r.t > r.converged_time + 1e-12] <= 1e-3 * (1 + 1e-6))
-    assert np.any(xn[r.t < r.converged_time] > 1e-3)
+    assert np.all(xn[r.t > r.converged_time + 1e-12] <= 1 + 1e-6)
+    assert np.any(xn[r.t < r.converged_time] > 1)
     short = sim.simulate(d, x0, t_end=0.2, x_tol=1e-3)
     assert short.converged_time is None and short.status == "completed"
 
@@ -375,8 +397,8 @@ def test_summary_json_matches_the_events_and_is_deterministic(tmp_path):
         if v is not None:
             assert tree[key] == pytest.approx(v, rel=rnd)
     assert tree["max_abs_u"] == pytest.approx(np.max(np.abs(r.u)), rel=rnd)
-    assert tree["final_state"] == pytest.approx(
-        list(r.x[-1]), rel=rnd, abs=sim.NOISE_FLOOR * r.tolerances["x"])
+    for got, want, tol in zip(tree["final_state"], r.x[-1], r.tolerances["x_abs"]):
+        assert got == pytest.approx(want, rel=rnd, abs=sim.NOISE_FLOOR * tol)
     assert tree["region_switches"] == len(r.switches)
     assert tree["mode"] == "continuous"
     for key in ("states", "input", "surface", "phase"):

@@ -31,6 +31,7 @@ def _with(tree: dict, gamma: float, delta: float) -> dict:
     return out
 
 
+@pytest.mark.slow
 def test_the_chosen_pair_is_certified_by_the_checker(tree, free):
     assert free.holds and free.searched == ("gamma", "delta")
     again = implemented.certificate(_with(tree, free.gamma, free.delta))
@@ -43,10 +44,12 @@ def test_the_chosen_pair_is_certified_by_the_checker(tree, free):
     assert free.level >= (given.level if given.holds else 0.0)
 
 
+@pytest.mark.slow
 def test_the_selection_is_deterministic(tree, free):
     assert switching.for_record(tree) == free
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("given", [("gamma",), ("delta",), ("delta", "gamma")])
 def test_a_given_key_is_never_overridden(tree, given):
     gains = tree["gains"]

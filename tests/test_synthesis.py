@@ -11,9 +11,10 @@ from functools import cache
 import numpy as np
 import pytest
 
+from ismpc_gen import assemble, certify, design, model, spec, synthesis
 from ismpc_gen import bounds as bounds_mod
-from ismpc_gen import certify, design, model, spec, synthesis
 from ismpc_gen.errors import InfeasibleError, InputError
+from ismpc_gen.progress import SILENT
 
 CHUA = spec.example_path("chua").read_text(encoding="utf-8")
 
@@ -54,7 +55,7 @@ def test_every_stored_check_passes_and_is_recomputed_from_the_record():
     labels = {c.label for c in checks}
     assert {"lemma1.origin", "lemma1.slab", "theorem2.origin", "theorem2.slab",
             "invariant.box"} <= labels
-    tree = design.from_synthesis(syn).data
+    tree = assemble.from_synthesis(syn).data
     again = certify.check_tree(tree)
     assert all(c.ok for c in again), [c for c in again if not c.ok]
     strict = [c for c in again if c.label in ("lemma1.origin", "lemma1.slab",
@@ -139,18 +140,20 @@ def test_invariant_set_lies_inside_the_box():
         assert e @ P @ e == pytest.approx(level, rel=1e-9)
     assert inv.max_abs[0] > 0.1                      # a useful set of initial angles
     # the design record's view: max_abs are the axis intercepts, extent the true bound
-    rec = design.from_synthesis(syn).invariant_set
+    rec = assemble.from_synthesis(syn).invariant_set
     np.testing.assert_allclose(rec.axis_intercepts, inv.max_abs, rtol=1e-12)
     np.testing.assert_allclose(rec.extent, ext, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_two_runs_give_identical_design_json():
     b = _bounds(5, (0.01, 0.01, 0.01))
-    one = design.dumps(design.from_synthesis(synthesis.synthesize(b)).data)
-    two = design.dumps(design.from_synthesis(synthesis.synthesize(b)).data)
+    one = design.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
+    two = design.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
     assert one == two
 
 
+@pytest.mark.slow
 def test_infeasible_theorem2_raises_with_a_table():
     b = _bounds(3, (5.0, 5.0, 50.0))
     with pytest.raises(InfeasibleError, match=r"Theorem 2 \(eq. lmi2") as info:
@@ -163,10 +166,11 @@ def test_infeasible_theorem2_raises_with_a_table():
     assert err.attempts and "infeasible" in err.attempts[-1]
 
 
+@pytest.mark.slow
 def test_fixed_offsets_skip_the_search_and_are_used_verbatim():
     syn = _syn(5, (0.01, 0.01, 0.01), "offsets = [-1, -0.5, 0, 0.5, 1]\n")
     assert [float(d[0]) for d in syn.D] == [-1.0, -0.5, 0.0, 0.5, 1.0]
-    assert all(c.ok for c in certify.check_tree(design.from_synthesis(syn).data))
+    assert all(c.ok for c in certify.check_tree(assemble.from_synthesis(syn).data))
     legacy = _syn(5, (0.01, 0.01, 0.01), "offsets = [-1, -0.5, 0, 0.5, 1]\nsearch = false\n")
     assert [float(d[0]) for d in legacy.D] == [-1.0, -0.5, 0.0, 0.5, 1.0]
     assert legacy.sdp_count == 2                     # no search: one Lemma 1, one Theorem 2
@@ -185,14 +189,14 @@ def test_unknown_sliding_form_is_an_input_error():
 def test_refined_partition_splits_failing_slabs_and_keeps_the_origin():
     palm = _bounds(5, (0.01, 0.01, 0.01)).palm
     table = [("theorem2.slab", 1, 0.3), ("theorem2.origin", 2, -0.1)]
-    bps, ops = synthesis._refined_partition(palm, table)
+    bps, ops = synthesis.search.refined_partition(palm, table)
     assert len(ops) == len(bps) - 1 == 7            # slab 1 and its mirror 3 split in two
     assert np.all(np.diff(bps) > 0)
     np.testing.assert_allclose(bps, -np.asarray(bps)[::-1], atol=1e-12)
     centres = [op[0] for op in ops]
     assert sum(1 for a, b in zip(bps, bps[1:]) if a <= 0 <= b) == 1
     assert 0.0 in centres
-    all_split = synthesis._refined_partition(palm, [("theorem2.origin", 2, 0.5)])
+    all_split = synthesis.search.refined_partition(palm, [("theorem2.origin", 2, 0.5)])
     assert len(all_split[1]) == 7                   # the origin slab becomes three
 
 
@@ -216,6 +220,7 @@ def _with(b, **extra):
     return replace(b, palm=replace(b.palm, spec=replace(b.palm.spec, design=d)))
 
 
+@pytest.mark.slow
 def test_structured_uncertainty_exact_form_extension():
     b = _with(_bounds(5, (0.01, 0.01, 0.01)), sliding_form="exact", uncertain_rows="auto")
     syn = synthesis.synthesize(b)
@@ -224,7 +229,7 @@ def test_structured_uncertainty_exact_form_extension():
     np.testing.assert_array_equal(syn.S, [[0.0, 0.0, 0.0, 1.0]])
     assert syn.alpha == (0.0,) * 5 and syn.upsilon_coeff == (0.0,) * 5   # S_x = 0
     assert all(c.ok for c in syn.theorem2.checks)
-    tree = design.from_synthesis(syn).data
+    tree = assemble.from_synthesis(syn).data
     t2 = tree["certificate"]["theorem2"]
     assert t2["form"] == "exact" and t2["rows"] == [0]     # design.json stores both
     assert all(c.ok for c in certify.check_tree(tree))
@@ -233,6 +238,7 @@ def test_structured_uncertainty_exact_form_extension():
     assert not all(c.ok for c in certify.check_tree(tree))
 
 
+@pytest.mark.slow
 def test_per_slab_eps_are_certified_pairs_the_proof_re_derives():
     """Default search: slab j's pair is either on its certified line (t R_j, (1 - t) A_j), R_j
     and A_j its certified sups, so ||e_j|| <= min(R_j ||xbar||, A_j) <= eps_f ||xbar|| + eps_g,
@@ -253,7 +259,7 @@ def test_per_slab_eps_are_certified_pairs_the_proof_re_derives():
             kinds.add(round(a / R, 12))
     assert len(kinds) == 1
     assert syn.eps_label.startswith(("t = ", "cutting-plane"))
-    tree = design.from_synthesis(syn).data
+    tree = assemble.from_synthesis(syn).data
     checks = certify.check_tree(tree)
     assert all(c.ok for c in checks), [c for c in checks if not c.ok]
     proof = certify.prove(tree)
@@ -266,6 +272,7 @@ def test_per_slab_eps_are_certified_pairs_the_proof_re_derives():
     assert bad == [j]
 
 
+@pytest.mark.slow
 def test_shipped_chua_designs_in_certified_mode_through_the_search():
     """13 uniform slabs, certified eps, default options: the search designs it in the paper's
     form, with a speed limit on the nominal loop (every eigenvalue in that disc), the paper's
@@ -276,7 +283,7 @@ def test_shipped_chua_designs_in_certified_mode_through_the_search():
     assert syn.theorem2.form == "paper" and syn.attempt_rows
     assert syn.attempt_rows[-1].result == "designed"
     assert [a.line() for a in syn.attempt_rows] == list(syn.attempts)
-    assert all(c.ok for c in certify.check_tree(design.from_synthesis(syn).data))
+    assert all(c.ok for c in certify.check_tree(assemble.from_synthesis(syn).data))
     assert "speed <=" in syn.lemma1_label
     limit = float(syn.lemma1_label.split("speed <= ")[1].split(",")[0])
     assert syn.max_speed <= limit * (1 + 1e-6)     # every eigenvalue in the disc
@@ -284,14 +291,14 @@ def test_shipped_chua_designs_in_certified_mode_through_the_search():
     assert x0 @ syn.invariant_set.P @ x0 <= syn.invariant_set.level
     assert syn.eps_scale is not None and syn.eps_scale >= 1.0
     # the margin figure is real: Theorem 2 still holds at k times the eps, re-solved here
-    ctx = synthesis._context(b.palm, "auto")
+    ctx = synthesis.scaling.context(b.palm, "auto")
     h = ctx.h
     Kz = [h[None, :] * np.asarray(k) / h[ctx.n:, None] for k in syn.K]
     Dz = [np.asarray(d) / h[ctx.n:] for d in syn.D]
-    o = synthesis._options(b.palm.spec.design)
+    o = synthesis.records.read_options(b.palm.spec.design)
     k = syn.eps_scale
     scaled = tuple((k * a, k * g) for a, g in syn.theorem2.eps)
-    t, _ = synthesis._theorem2_phase1(ctx, b.palm, Kz, Dz, scaled, o, synthesis._Solver())
+    t, _ = synthesis.theorem2.phase1(ctx, b.palm, Kz, Dz, scaled, o, synthesis.sdp.Solver())
     assert t < 0
     # the first release's defaults (no search, global eps, every row uncertain, no coupling)
     # still fail: the search and the sound defaults are what design it
@@ -344,6 +351,7 @@ def _spec_bounds(text: str):
                                      workers=1)
 
 
+@pytest.mark.slow
 def test_search_designs_a_fresh_plant_with_defaults_and_repeats_exactly():
     b = _spec_bounds(VDP)
     assert b.mode == "certified"
@@ -356,26 +364,28 @@ def test_search_designs_a_fresh_plant_with_defaults_and_repeats_exactly():
             assert a.max_eig < 0
         if a.result == "Theorem 2 infeasible":
             assert a.max_eig >= 0
-    tree = design.from_synthesis(one).data
+    tree = assemble.from_synthesis(one).data
     assert all(c.ok for c in certify.check_tree(tree))
     assert tree["provenance"]["attempts"] == [a.record() for a in one.attempt_rows]
     assert tree["provenance"]["search"]["eps_scale"] == one.eps_scale
     two = synthesis.synthesize(b)
-    assert design.dumps(tree) == design.dumps(design.from_synthesis(two).data)
+    assert design.dumps(tree) == design.dumps(assemble.from_synthesis(two).data)
 
 
+@pytest.mark.slow
 def test_search_respects_options_the_spec_sets():
-    o = synthesis._options(spec.parse_spec(VDP + "[design]\ndecay_rate = 0.25\n",
-                                           origin="test").design)
-    variants = synthesis._lemma1_options(o)
+    o = synthesis.records.read_options(spec.parse_spec(VDP + "[design]\ndecay_rate = 0.25\n",
+                                                       origin="test").design)
+    variants = synthesis.lemma1.variants(o)
     assert variants and all(v.decay_rate == 0.25 for v in variants)
     assert all(v.form == "paper" for v in variants)          # never the exact form
-    o = synthesis._options(spec.parse_spec(VDP + '[design]\neps_split = "paper"\n',
-                                           origin="test").design)
-    cands = synthesis._eps_candidates(_spec_bounds(VDP), o)
+    o = synthesis.records.read_options(spec.parse_spec(VDP + '[design]\neps_split = "paper"\n',
+                                                       origin="test").design)
+    cands = synthesis.search.eps_candidates(_spec_bounds(VDP), o)
     assert [c[0] for c in cands] == ["t = 0.5 (paper split)"]
 
 
+@pytest.mark.slow
 def test_infeasible_search_ranks_next_steps_from_what_it_measured():
     b = _spec_bounds(OFF_THETA)
     with pytest.raises(InfeasibleError, match="no certified ISMPC") as info:
@@ -389,24 +399,27 @@ def test_infeasible_search_ranks_next_steps_from_what_it_measured():
     assert len(err.attempts) >= len(synthesis.LEMMA1_VARIANTS)
 
 
+@pytest.mark.slow
 def test_refinement_splits_where_theorem2_binds_and_the_error_is_largest():
     b = _spec_bounds(VDP)
-    o = synthesis._options(b.palm.spec.design)
-    eps = synthesis._eps_candidates(b, o)[0][1]
-    best = synthesis._Best(table=[("theorem2.slab", i, 0.1) for i in range(5)], eps=eps)
-    new = synthesis._refine(b, best, synthesis.SILENT)
+    o = synthesis.records.read_options(b.palm.spec.design)
+    eps = synthesis.search.eps_candidates(b, o)[0][1]
+    best = synthesis.records.ClosestMiss(table=[("theorem2.slab", i, 0.1) for i in range(5)],
+                                         eps=eps)
+    new = synthesis.search.refine(b, best, SILENT)
     L = len(new.palm.slabs)
     assert 5 < L < 5 * 2 + 1                 # not every slab: the largest errors only
     assert new.palm.breakpoints[0] == b.palm.breakpoints[0]
     assert np.allclose(new.palm.breakpoints, -np.asarray(new.palm.breakpoints)[::-1])
 
 
+@pytest.mark.slow
 def test_escalated_refinement_splits_every_slab():
     """When a targeted split did not raise the eps margin, the search splits every slab once
     (the origin slab into three, keeping one slab on the origin) before it gives up."""
     b = _spec_bounds(VDP)
-    best = synthesis._Best(table=[("theorem2.slab", 0, 0.1)], eps=None)
-    new = synthesis._refine(b, best, synthesis.SILENT, split_all=True)
+    best = synthesis.records.ClosestMiss(table=[("theorem2.slab", 0, 0.1)], eps=None)
+    new = synthesis.search.refine(b, best, SILENT, split_all=True)
     assert len(new.palm.slabs) == 2 * (len(b.palm.slabs) - 1) + 3
     assert sum(s.contains_origin for s in new.palm.slabs) == 1
     old_bps = set(np.round(b.palm.breakpoints, 12))
@@ -415,25 +428,25 @@ def test_escalated_refinement_splits_every_slab():
 
 def test_escalation_only_when_theta_splits_every_nonlinearity():
     why = "the last refinement did not raise the eps margin (0.344 -> 0.32)"
-    assert synthesis._escalation(why, [], False) == (True, why)
-    assert synthesis._escalation(why, [], True) == (False, why)      # once only
-    esc, text = synthesis._escalation(why, ["x1", "x4"], False)
+    assert synthesis.diagnostics.escalation(why, [], False) == (True, why)
+    assert synthesis.diagnostics.escalation(why, [], True) == (False, why)      # once only
+    esc, text = synthesis.diagnostics.escalation(why, ["x1", "x4"], False)
     assert not esc and text.startswith(why) and "nonlinear in x1, x4" in text
-    assert synthesis._escalation("the eps are explicit", [], False) == \
+    assert synthesis.diagnostics.escalation("the eps are explicit", [], False) == \
         (False, "the eps are explicit")
     # the corpus plant it was measured on: quadtank's square roots in x1, x2, x4 are off theta
     from ismpc_gen.model import build_palm
     from ismpc_gen.spec import load_spec
 
-    assert synthesis._off_theta(build_palm(load_spec("quadtank"))) == ["x1", "x2", "x4"]
+    assert synthesis.diagnostics.off_theta(build_palm(load_spec("quadtank"))) == ["x1", "x2", "x4"]
 
 
 def test_block_matrices_are_assembled_like_numpy_block():
     rng = np.random.default_rng(3)
     rows = [[rng.random((2, 3)), rng.random((2, 1))], [rng.random((4, 3)), rng.random((4, 1))]]
-    assert np.array_equal(synthesis._bmat(rows), np.block(rows))
+    assert np.array_equal(synthesis.sdp.bmat(rows), np.block(rows))
     with pytest.raises(ValueError, match=r"block of shape \(3, 1\) where \(4, 1\)"):
-        synthesis._bmat([rows[0], [rows[1][0], rng.random((3, 1))]])
+        synthesis.sdp.bmat([rows[0], [rows[1][0], rng.random((3, 1))]])
 
 
 def test_phase1_program_is_compiled_once_and_solves_like_a_fresh_problem():
@@ -443,35 +456,36 @@ def test_phase1_program_is_compiled_once_and_solves_like_a_fresh_problem():
     import cvxpy as cp
 
     b = _spec_bounds(VDP)
-    o = synthesis._options(b.palm.spec.design)
-    v = synthesis._lemma1_options(o)[0]
-    ctx = synthesis._context(b.palm, v.rows_mode)
-    solver = synthesis._Solver()
-    ok, _, _, Hz, _, Dz = synthesis._lemma1_stage(ctx, b.palm, v, solver)
+    o = synthesis.records.read_options(b.palm.spec.design)
+    v = synthesis.lemma1.variants(o)[0]
+    ctx = synthesis.scaling.context(b.palm, v.rows_mode)
+    solver = synthesis.sdp.Solver()
+    ok, _, _, Hz, _, Dz = synthesis.lemma1.stage(ctx, b.palm, v, solver)
     assert ok
-    Wz = synthesis._lemma1_solve(ctx, Dz, v, solver)[1]
+    Wz = synthesis.lemma1.solve(ctx, Dz, v, solver)[1]
     Kz = [H @ np.linalg.inv(Wz) for H in Hz]
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(len(Kz))]
-    eps = synthesis._eps_candidates(b, v)[0][1]
+    eps = synthesis.search.eps_candidates(b, v)[0][1]
     half = tuple((0.5 * a, 0.5 * g) for a, g in eps)
 
-    progs = synthesis._phase1_programs()
+    progs = synthesis.theorem2.phase1_programs()
     progs.clear()
-    t1 = synthesis._theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
+    t1 = synthesis.theorem2.solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
     (prog,) = progs.values()
-    t2 = synthesis._theorem2_solve(ctx, Kz, cz, half, v, solver, mode="phase1")[4]
-    t3 = synthesis._theorem2_solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
+    t2 = synthesis.theorem2.solve(ctx, Kz, cz, half, v, solver, mode="phase1")[4]
+    t3 = synthesis.theorem2.solve(ctx, Kz, cz, eps, v, solver, mode="phase1")[4]
     assert list(progs.values()) == [prog] and t3 == t1 and t2 < t1
 
     # the same problem without parameters
     N = ctx.N
-    p, P, _ = synthesis._sym_var(N)
+    p, P, _ = synthesis.sdp.sym_var(N)
     t = cp.Variable()
     cons = [P >> 0, cp.trace(P) == N]
-    for i, (F0, F) in enumerate(synthesis._theorem2_affine(ctx, Kz, cz, eps, v.form, 0.0,
-                                                           synthesis._young(v))):
+    maps = synthesis.theorem2.affine_blocks(ctx, Kz, cz, eps, v.form, 0.0,
+                                            synthesis.theorem2.young_weight(v))
+    for i, (F0, F) in enumerate(maps):
         e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
-        blk = synthesis._affine_block(F0, F, cp.hstack([p, e]))
-        cons.append(synthesis._sym(blk) << t * np.eye(blk.shape[0]))
+        blk = synthesis.sdp.affine_block(F0, F, cp.hstack([p, e]))
+        cons.append(synthesis.sdp.sym(blk) << t * np.eye(blk.shape[0]))
     cp.Problem(cp.Minimize(t), cons).solve(solver="CLARABEL")
     assert abs(float(t.value) - t1) <= 1e-6 * max(1.0, abs(t1))

@@ -61,10 +61,10 @@ def test_the_pendulum_record_carries_its_units_and_the_report_shows_degrees_for_
     row_x1 = next(ln for ln in lines.splitlines() if ln.startswith("| x1 [rad]"))
     row_x2 = next(ln for ln in lines.splitlines() if ln.startswith("| x2 [rad/s]"))
     assert "deg" in row_x1 and "deg" not in row_x2
-    assert plots._label(d, "x1") == "x1 [rad]"
+    assert plots.axis_label(d, "x1") == "x1 [rad]"
     # a design without units: no degrees anywhere, even for an angle-sized range
     bare = json.loads(json.dumps(data))
     bare["system"].pop("units", None)
     d2 = design_mod.from_dict(bare)
     assert "deg" not in "\n".join(report._certificate_section(d2))
-    assert plots._label(d2, "x1") == "x1"
+    assert plots.axis_label(d2, "x1") == "x1"

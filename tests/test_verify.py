@@ -342,6 +342,7 @@ def test_host_verification_passes(tmp_path, which, pendulum_design, mimo_design)
     assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_host_verifies_a_single_precision_rendering(tmp_path, mimo_design):
     """A directory rendered with --precision single: its own vectors in single, the double
@@ -371,6 +372,7 @@ def test_host_detects_corrupted_vectors(tmp_path, pendulum_design):
     assert step(rep, "nm prefix").ok
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_host_detects_foreign_symbol(tmp_path, pendulum_design):
     need(*HOST)
@@ -420,6 +422,7 @@ WRAPPERS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 @pytest.mark.parametrize("bug", sorted(WRAPPERS))
 def test_fuzz_detects_injected_bugs(tmp_path, pendulum_design, bug):
@@ -443,6 +446,7 @@ def test_fuzz_detects_injected_bugs(tmp_path, pendulum_design, bug):
     assert step(rep, "asan+ubsan fuzz single (clang)").ok   # re-rendered, not injected
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_host_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_design):
     """The library built with -O2 -ffast-math keeps the flags and the state; the pre-fix
@@ -477,6 +481,7 @@ def test_host_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_desig
 @pytest.mark.toolchain
 @pytest.mark.parametrize("name", sorted(p.parent.name for p in
                                         (ROOT / "generated").glob("*/design.json")) or ["-"])
+@pytest.mark.slow
 def test_committed_generated_passes_host_verification(name):
     if name == "-":
         pytest.skip("no generated/<name>/design.json committed yet")
@@ -540,6 +545,7 @@ def test_cortex_m4_verification_passes(tmp_path, pendulum_design):
     assert any(line.startswith("  library size") for line in rep.lines())
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_cortex_m4_firmware_cmake_build(tmp_path, pendulum_design):
     need(*M4, "cmake")
@@ -550,6 +556,7 @@ def test_cortex_m4_firmware_cmake_build(tmp_path, pendulum_design):
     assert rep.ok
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_cortex_m4_detects_corrupted_vectors(tmp_path, pendulum_design):
     need(*M4)
@@ -574,6 +581,7 @@ def test_casadi_comparator_matches_the_reference(pendulum_design, mimo_design):
         assert codegen.casadi_agreement(design, steps=150) < 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_cortex_m4_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_design):
     need(*M4)
@@ -586,6 +594,7 @@ def test_cortex_m4_fast_math_build_catches_a_folded_isfinite(tmp_path, pendulum_
     assert re.search(r"status \d+, expected [24]\b", bad.detail), bad.detail
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_cortex_m4_hang_times_out(tmp_path, pendulum_design):
     need(*M4)
@@ -666,6 +675,7 @@ def test_fastmath_tolerance_is_derived_from_the_rounding_scale(tmp_path):
     assert run.returncode == 1 and "FAIL" in run.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.toolchain
 def test_fastmath_step_passes_on_the_exact_zero_design(tmp_path):
     import conftest

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from test_implemented import assert_decay_on_the_true_sliding_motion
 
+from ismpc_gen import assemble, certify, design, model, spec, synthesis
 from ismpc_gen import bounds as bounds_mod
-from ismpc_gen import certify, design, model, spec, synthesis
 from ismpc_gen.errors import InfeasibleError
 
 
@@ -35,7 +35,7 @@ def _vdp_text(weight: float | None) -> str:
 def _tree(weight: float | None) -> str:
     s = spec.parse_spec(_vdp_text(weight), origin="test")
     b = bounds_mod.compute_bounds(model.build_palm(s), workers=1)
-    return json.dumps(design.from_synthesis(synthesis.synthesize(b)).data)
+    return json.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +43,7 @@ def weighted() -> dict:
     return json.loads(_tree(8.0))
 
 
+@pytest.mark.slow
 def test_the_given_weight_is_recorded_and_rechecked(weighted):
     t2 = weighted["certificate"]["theorem2"]
     assert t2["young_weight"] == 8.0
@@ -58,6 +59,7 @@ def test_the_given_weight_is_recorded_and_rechecked(weighted):
     assert any(c.label.startswith("certificate.malformed") for c in certify.check_tree(t))
 
 
+@pytest.mark.slow
 def test_a_record_without_the_field_is_the_printed_lmi():
     t = json.loads(_tree(None))
     assert t["certificate"]["theorem2"]["young_weight"] == 1.0     # mu = 1 designed it
@@ -66,6 +68,7 @@ def test_a_record_without_the_field_is_the_printed_lmi():
     assert all(c.ok for c in certify.check_tree(t))
 
 
+@pytest.mark.slow
 def test_the_weighted_certificate_holds_on_the_true_sliding_motion(weighted):
     """Vdot of the plant's sliding motion (S = R2^T P, the true error) <= -mu_i V, mu_i the
     decay the weighted Theorem 2 blocks certify, at points of every slab in the box."""
@@ -104,11 +107,12 @@ def test_search_takes_a_weight_only_when_the_printed_one_fails():
     # every row at the printed weight failed, on the spec's partition and on any refinement
     assert all(r.result != "Theorem 2 feasible" for r in rows if "; mu = " not in r.eps)
     assert rows[0].slabs == len(b.palm.slabs) and "; mu = " not in rows[0].eps
-    tree = design.from_synthesis(syn).data
+    tree = assemble.from_synthesis(syn).data
     assert tree["certificate"]["theorem2"]["young_weight"] == syn.theorem2.young
     assert all(c.ok for c in certify.check_tree(tree))
 
 
+@pytest.mark.slow
 def test_report_and_view_name_the_weight(weighted):
     from ismpc_gen import report
 
@@ -122,6 +126,7 @@ def test_report_and_view_name_the_weight(weighted):
     assert "Young weight" not in "\n".join(report._gains_section(plain_d))
 
 
+@pytest.mark.slow
 def test_a_failed_search_scanned_the_weight_and_a_fixed_weight_is_a_next_step():
     from test_synthesis import OFF_THETA, _spec_bounds
 
@@ -135,6 +140,7 @@ def test_a_failed_search_scanned_the_weight_and_a_fixed_weight_is_a_next_step():
     assert "unset design.young_weight (fixed at 1)" in info.value.hint
 
 
+@pytest.mark.slow
 def test_the_closest_miss_is_the_larger_eps_margin_of_either_weight():
     """A failed partition keeps two closest misses, at mu = 1 and among the weighted rows; the
     one refinement targets and the error reports is the one with the larger eps margin k, and
@@ -144,44 +150,45 @@ def test_the_closest_miss_is_the_larger_eps_margin_of_either_weight():
     from ismpc_gen.progress import SILENT
 
     b = _spec_bounds(OFF_THETA)
-    o = synthesis._options(b.palm.spec.design)
-    solver = synthesis._Solver()
-    best = synthesis._Best()
-    found = synthesis._search_partition(b, o, solver, SILENT, [], best, None)
+    o = synthesis.records.read_options(b.palm.spec.design)
+    solver = synthesis.sdp.Solver()
+    best = synthesis.records.ClosestMiss()
+    found = synthesis.search.search_partition(b, o, solver, SILENT, [], best, None)
     assert not found and best.weighted is not None and best.weighted.Kz is not None
-    miss = synthesis._closest(b, best, solver)
-    assert synthesis._young(best.o) == 1.0 and synthesis._young(best.weighted.o) != 1.0
+    miss = synthesis.diagnostics.closest(b, best, solver)
+    young = synthesis.theorem2.young_weight
+    assert young(best.o) == 1.0 and young(best.weighted.o) != 1.0
     assert miss.k == max(best.k, best.weighted.k)
     assert miss is best or miss.k > best.k                   # a tie keeps the printed weight
-    ctx = synthesis._context(b.palm, miss.o.rows_mode)
+    ctx = synthesis.scaling.context(b.palm, miss.o.rows_mode)
     if miss.k > 0:
         scaled = tuple((miss.k * a, miss.k * g) for a, g in miss.eps)
-        tp, _ = synthesis._theorem2_phase1(ctx, b.palm, miss.Kz, miss.Dz, scaled, miss.o, solver)
+        tp, _ = synthesis.theorem2.phase1(ctx, b.palm, miss.Kz, miss.Dz, scaled, miss.o, solver)
         assert tp < 0
     # and the choice is made by k, not by phase 1's eigenvalue (whose scale depends on mu)
     lo, hi = sorted((best, best.weighted), key=lambda m: m.k)
     for m, k in ((lo, 0.0), (hi, 0.5)):
         m.k = k
-    assert synthesis._closest(b, best, solver) is hi
+    assert synthesis.diagnostics.closest(b, best, solver) is hi
 
 
 def _landscape_search(monkeypatch, eig):
     """Run the weight scan on a synthetic phase 1: ``eig(mu, t)`` for eps point t. Returns
     (options, max eig, eps name, scored rows as (eps name, mu), the weighted closest miss)."""
-    o = synthesis._options(spec.parse_spec(_vdp_text(None), origin="test").design)
+    o = synthesis.records.read_options(spec.parse_spec(_vdp_text(None), origin="test").design)
     assert o.young is None and o.search
     cands = [(f"t = {t:g}", ((t, 0.0),)) for t in synthesis.EPS_POINTS]
 
     def phase1(ctx, palm, Kz, Dz, eps, v, solver):
-        return eig(synthesis._young(v), eps[0][0]), [("theorem2.slab", 0, 0.0)]
+        return eig(synthesis.theorem2.young_weight(v), eps[0][0]), [("theorem2.slab", 0, 0.0)]
 
-    monkeypatch.setattr(synthesis, "_theorem2_phase1", phase1)
+    monkeypatch.setattr(synthesis.theorem2, "phase1", phase1)
     scored = [(eig(1.0, e[0][0]), n, e) for n, e in cands]
     rows = []
-    best = synthesis._Best()
-    v, tp, name, _ = synthesis._young_search(None, None, [np.eye(1)], [np.zeros(1)], o, cands,
-                                             scored, None,
-                                             lambda n, *a, **k: rows.append(n), best)
+    best = synthesis.records.ClosestMiss()
+    v, tp, name, _ = synthesis.search.young_search(None, None, [np.eye(1)], [np.zeros(1)], o,
+                                                   cands, scored, None,
+                                                   lambda n, *a, **k: rows.append(n), best)
     return v, tp, name, rows, best
 
 
@@ -200,8 +207,9 @@ def test_the_weight_scan_follows_a_better_eps_point_to_its_own_weight(monkeypatc
 
     v, tp, name, rows, best = _landscape_search(monkeypatch, eig)
     assert (v.young, name) == (64.0, "t = 0.03") and tp < 0
-    assert rows[-1] == synthesis._weighted("t = 0.03", 64.0)            # stopped there
-    assert best.weighted is None and best.max_eig == tp and synthesis._young(best.o) == 64.0
+    assert rows[-1] == synthesis.search.weighted("t = 0.03", 64.0)      # stopped there
+    assert best.weighted is None and best.max_eig == tp
+    assert synthesis.theorem2.young_weight(best.o) == 64.0
     # the first pass scanned the grid at the mu = 1 best point, t = 0.97
     first = [r for r in rows if r.startswith("t = 0.97; ")]
     assert len(first) >= len(synthesis.YOUNG_GRID)
@@ -211,7 +219,8 @@ def test_the_weight_scan_stops_at_the_first_feasible_weight(monkeypatch):
     v, tp, name, rows, _ = _landscape_search(
         monkeypatch, lambda mu, t: -0.01 if mu == 16.0 else 0.05)
     assert v.young == 16.0 and tp < 0 and name == "t = 0.5"
-    assert rows == [synthesis._weighted("t = 0.5", 4.0), synthesis._weighted("t = 0.5", 16.0)]
+    weighted = synthesis.search.weighted
+    assert rows == [weighted("t = 0.5", 4.0), weighted("t = 0.5", 16.0)]
 
 
 def test_a_weight_that_never_helps_returns_the_printed_one(monkeypatch):

@@ -124,6 +124,12 @@ class RunOptions:
     seed: int
     qemu_timeout: float
     enabled: frozenset[str] | None = None      # selected groups (None: all)
+    #: What the runner (:func:`ismpc_gen.verify.verify`) lends the checks, so that the backends
+    #: import no stage: ``render_into(design, root, precision) -> Rendering`` renders another
+    #: precision into a scratch directory; ``fastmath_rounding(precision, n, m) -> float`` is
+    #: the rounding coefficient of a fast-math replay.
+    render_into: Callable[[Any, Any, str], Any] | None = None
+    fastmath_rounding: Callable[[str, int, int], float] | None = None
 
     def want(self, group: str) -> bool:
         """Whether the checks of ``group`` are selected."""
@@ -143,7 +149,7 @@ class Target:
     packages : mapping
         Tool -> Debian package that provides it (for the ToolchainError hint).
     checks : callable
-        ``checks() -> sequence of Check`` (imported lazily: the checks use the verifier).
+        ``checks() -> sequence of Check`` (imported lazily: the checks build programs).
     state : callable
         ``state(design, committed, work, options) -> object`` the checks share; its
         ``report_fields()`` gives the extra :class:`~ismpc_gen.verify.VerifyReport` fields.

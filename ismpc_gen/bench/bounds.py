@@ -5,7 +5,12 @@
   value each finds, the evaluations it costs and the wall time;
 - a partition direction with two non-zero entries (``theta = {x1 = 1, x2 = 1}``) against the
   axis direction (``theta = {x1 = 1}``) on the same plant and slab count, in the same run: the
-  ratio of the times (serial), and a serial run against the process pool (``workers``).
+  ratio of the times (serial), and a serial run against the process pool (``workers``);
+- the plants that scale (``specs/``, written from their physics): Bergman's glucose-insulin
+  model (3 states, bilinear, five orders of magnitude between its variables, 7 slabs) and a
+  cascade of six heated tanks (6 states, 6 bilinear terms in the flow, 9 slabs), certified to
+  a 1 % bracket with the slope forms (``enclosures = "slopes"``), on the pool and serially in
+  the same run (the pool's speed-up; the classic forms take 10-15 minutes on them).
 """
 
 from __future__ import annotations
@@ -173,12 +178,56 @@ def _theta_rows(quick: bool) -> list[dict]:
     return rows
 
 
+#: the plants that scale (``ismpc_gen/bench/specs/NAME.toml``)
+SCALING = ("bergman", "heat_cascade6")
+
+
+def spec_path(name: str) -> str:
+    """The path of a bench spec (``ismpc_gen/bench/specs/NAME.toml``)."""
+    from pathlib import Path
+
+    return str(Path(__file__).parent / "specs" / f"{name}.toml")
+
+
+def _scaling_rows(quick: bool) -> list[dict]:
+    """Each scaling plant certified to a 1 % bracket with the slope forms: on the pool (all
+    cores) and serially, in the same run (their ratio is the pool's speed-up)."""
+    pool = default_workers()
+    rows = []
+    for name in SCALING:
+        palm = build_palm(load_spec(spec_path(name)))
+        times = {}
+        for w in sorted({pool, 1}, reverse=True):
+            t0 = time.perf_counter()
+            b = bnd.compute_bounds(palm, mode="certified", tolerance=0.01, workers=w,
+                                   cache=_no_cache(), enclosures="slopes")
+            times[w] = time.perf_counter() - t0
+            if quick:
+                break
+        brs = [br for sb in b.slabs for br in (sb.error_ratio, sb.error_abs) if br is not None]
+        rows.append({
+            "benchmark": f"{name} ({palm.n} states, {len(palm.slabs)} slabs): certified bounds "
+                         f"to a 1% bracket, slope forms, workers={pool}",
+            "value": times[pool], "unit": "s",
+            "note": f"worst gap {100 * max(br.gap for br in brs):.2f}%, "
+                    f"{sum(br.boxes for br in brs)} boxes in the sups, {b.tasks} tasks, "
+                    f"eps_f0={b.eps_f0.value:.4g}; target <= 60 s; the classic forms: "
+                    "10-15 min with brackets left at the budget"})
+        if len(times) > 1:
+            rows.append({"benchmark": f"{name}: workers=1 / workers={pool} (slope forms)",
+                         "value": times[1] / times[pool], "unit": "x",
+                         "note": f"serial {times[1]:.1f} s, pool {times[pool]:.1f} s, "
+                                 "measured in the same run"})
+    return rows
+
+
 def run(quick: bool = False) -> list[dict]:
     """Rows ``{"benchmark", "value", "unit", "note"}`` (quick: 5% brackets, 10^5-point grid)."""
     tol = 0.05 if quick else 0.01
     rows: list[dict] = []
     for name in EXAMPLES:
         rows.extend(_bracket_rows(name, tol))
+    rows.extend(_scaling_rows(quick))
     rows.extend(_theta_rows(quick))
     rows.extend(_grid_rows(10 ** 5 if quick else 10 ** 6))
     return rows

@@ -95,7 +95,7 @@ def _implemented(syn, rec: dict) -> dict | None:
     ``rec`` the verdict ``design`` stores (``verdict``, after its interval proof) beside the one
     ``certify`` gives the same record (``certify_verdict``): they must agree."""
     from .. import certify, derived, verdict
-    from ..design import from_synthesis, proved
+    from ..assemble import from_synthesis, proved
 
     d = proved(from_synthesis(syn))
     rec["verdict"] = (d.data["certificate"].get("verdict") or {}).get("value")

@@ -25,6 +25,20 @@ slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i`
   at ``t = best * (1 + tol / 2)`` (a mean-value form without the division). Measured on the
   boost converter's five slabs: 70 s of bounds became 17 s.
 
+The slope forms (``enclosures = "slopes"``, :mod:`.slopes`; the default "classic" keeps the
+forms above alone, which the committed designs were made with): on an axis-aligned slab, the
+slopes of e about the operating point p (``e(x) = e(p) + S (x - p)``, S an interval matrix
+over the box, evaluated forward along the tape with each product's slope charged to the
+factor that keeps it narrow) give ``||e|| / ||xbar|| <= ||S_P||_2 + tau / ||xbar||_low`` (P
+the coordinates where ``p_j = 0``; the matrix norm by a Collatz-Wielandt bound), and, because
+``sup_{s in S} ||s (x - p) + e(p)||`` is convex in x, the vertex form: ``||e|| - a ||xbar||``
+and ``||e|| / ||xbar||`` bounded by their values at the box's vertices (``||xbar|| >=
+omega^T xbar`` for a unit omega). A bilinear error such as the glucose model's ``(x - x0) g``
+is then bounded by its sup on the whole slab (classic: off by the ratio of the box's ends,
+and 40 000 bisections leave 5-10 % gaps). The slope forms only lower the classic bounds (the
+minimum is taken) and do not steer the bisections (the classic bound does); a sup where they
+stop paying tries them on every 16th box only (``SLOPE_CREDIT``, ``SLOPE_DECAY``).
+
 Choice of the pair (``eps_split = "tradeoff"``): minimise ``a * R + b`` on the valid set with
 ``R = sup||e|| / sup(||e||/||xbar||)`` over the non-origin slabs (so the objective is
 ``a / amax + b / bmax`` up to a factor, and the chosen pair is never worse in it than the paper's
@@ -61,8 +75,17 @@ Per-slab cache (:class:`BoundsCache`): a work item's result is a function of its
 the tolerance and the kind of sup; not the slab's position), and its seed is derived from that
 content too. So the design search's refinements and the region search reuse every unchanged
 slab's brackets and pairs, and get exactly the floats of a fresh run. The process-wide default
-is in memory; the environment variable ``ISMPC_GEN_CACHE_DIR`` (unset by default) backs it with
-a directory of JSON files, one per work item, shared by later processes.
+is in memory and backed by a directory of JSON files, one per work item, shared by later
+processes (:func:`default_directory`: ``$ISMPC_GEN_CACHE_DIR``, else the user's cache directory
+``$XDG_CACHE_HOME/ismpc-gen/bounds`` or ``~/.cache/ismpc-gen/bounds``;
+``ISMPC_GEN_CACHE_DIR=""`` keeps it in memory). Each worker writes its result there as soon as
+it finishes, so an interrupted run loses none of its finished sups, and the next run resumes
+(and says so).
+
+Progress: a running branch and bound reports its slab, sup, bracket and boxes per second
+about once a second (:func:`ismpc_gen.executor.report`, from the pool's workers too); the
+stage shows the slowest running sup in its progress task, and logs each bracket's time and
+rate.
 
 Cost: in "sampled" and "explicit" modes the brackets only inform the report, so they use a
 tolerance of at least ``CHEAP_TOLERANCE`` and skip the trade-off curve.
@@ -79,6 +102,7 @@ tests use):
 - :mod:`.objectives`: the sups as classes, :class:`ErrorRatio` (``||e|| / ||xbar||``),
   :class:`ErrorNorm` (``||e||``) and :class:`PairExcess` (``||e|| - a ||xbar|| - b``), on a
   common :class:`Objective`, in slab coordinates for a mixed theta (:func:`make_objective`);
+- :mod:`.slopes`: the slope tape, the certified matrix norm and the vertex form;
 - :mod:`.local`: SymPy -> CasADi and the IPOPT multistart (:class:`Maximiser`);
 - :mod:`.branch`: :func:`branch_and_bound` and :func:`bracket`;
 - :mod:`.tradeoff`: the cutting-plane trade-off curve and the certified pair;
@@ -96,7 +120,9 @@ from .cache import (
     CACHE_ENV,
     CACHE_VERSION,
     BoundsCache,
+    cache_location,
     default_cache,
+    default_directory,
     palm_content,
     sup_identity,
 )
@@ -122,6 +148,9 @@ from .objectives import (
 from .records import (
     ASPECT,
     CHEAP_TOLERANCE,
+    DEFAULT_ENCLOSURES,
+    ENCLOSURES,
+    ENCLOSURES_ENV,
     IPOPT_STARTS,
     MAX_SPLITS,
     MODES,
@@ -153,7 +182,9 @@ from .tradeoff import PairPoints, certify_pair, lp_pair, trace_curve, tradeoff_w
 
 __all__ = ["Bracket", "Bounds", "BoundsCache", "EpsValue", "SlabBounds", "bounds_to_dict",
            "compute_bounds", "default_cache", "slab_to_dict", "BOUNDS_SCHEMA", "EPS_SCALE_LIMIT",
-           "bounds_file_dict", "bounds_from_file", "check_bounds_file", "scale_warnings"] + [
+           "bounds_file_dict", "bounds_from_file", "check_bounds_file", "scale_warnings",
+           "cache_location", "default_directory", "DEFAULT_ENCLOSURES", "ENCLOSURES",
+           "ENCLOSURES_ENV"] + [
     # internals, public for the tests and the benchmarks
     "ASPECT", "ArbTape", "BnbResult", "CACHE_ENV", "CACHE_VERSION", "CHEAP_TOLERANCE",
     "Enclosure", "ErrorNorm", "ErrorRatio", "IPOPT_STARTS", "MAX_SPLITS", "MODES", "Maximiser",

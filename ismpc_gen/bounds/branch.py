@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..executor import report
 from .local import Maximiser, casadi_lower, start_points
 from .objectives import ErrorRatio, Objective
 from .records import ASPECT, MAX_SPLITS, TINY_BOX, Bracket
@@ -28,28 +29,33 @@ class BnbResult:
 
 def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
     """A node: its upper bound on box ∩ slab, the box (shrunk to an outer box of box ∩ slab
-    for a mixed theta, or to a face by :func:`_monotone_face`) and, for a mixed theta, the
-    influence of each coordinate (or None)."""
+    for a mixed theta, or to a face by :func:`_monotone_face`), for a mixed theta the
+    influence of each coordinate (or None), and the guide of the bisection rule (the classic
+    forms' bound, :attr:`Objective.guide`)."""
     if obj.mixed:
         sh = obj.shrink(lo, hi)
         if sh is None:
-            return -math.inf, lo, hi, None
+            return -math.inf, lo, hi, None, -math.inf
         lo, hi = sh
     u = obj.upper(lo, hi)
+    g = obj.guide
     if not obj.mixed:
-        u, lo, hi = _monotone_face(obj, u, lo, hi)
-    return u, lo, hi, obj.influence
+        u, lo, hi, g = _monotone_face(obj, u, lo, hi, g)
+    return u, lo, hi, obj.influence, g
 
 
-def _monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray) -> tuple:
+def _monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray,
+                   g: float | None = None) -> tuple:
     """The monotonicity test of interval branch and bound (axis-aligned slab: box ∩ slab is
     the box). Where the enclosure of d objective / dx_j over the box is >= 0 (<= 0), the sup
     over the box is its sup over the face x_j = hi_j (lo_j): the node becomes that face, with
     the smaller of the two bounds. A flat maximum on an edge (e.g. a bilinear error, largest
-    along a whole side) is then searched in fewer dimensions."""
+    along a whole side) is then searched in fewer dimensions. ``g``: the node's guide
+    (default u), returned as the smaller of the two guides."""
+    g = u if g is None else g
     sg = obj.monotone
     if not math.isfinite(u) or sg is None or not any(sg):
-        return u, lo, hi
+        return u, lo, hi, g
     lo2, hi2 = lo.copy(), hi.copy()
     for j, s in enumerate(sg):
         if hi[j] > lo[j] and s:
@@ -58,8 +64,9 @@ def _monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray) -> 
             else:
                 hi2[j] = lo[j]
     if np.array_equal(lo2, lo) and np.array_equal(hi2, hi):
-        return u, lo, hi
-    return min(u, obj.upper(lo2, hi2)), lo2, hi2
+        return u, lo, hi, g
+    uf = obj.upper(lo2, hi2)
+    return min(u, uf), lo2, hi2, min(g, obj.guide)
 
 
 def _bisect(obj: Objective, lo: np.ndarray, hi: np.ndarray, j: int) -> tuple:
@@ -74,9 +81,9 @@ def _bisect(obj: Objective, lo: np.ndarray, hi: np.ndarray, j: int) -> tuple:
 
 def _split_node(obj: Objective, lo: np.ndarray, hi: np.ndarray, infl: np.ndarray | None,
                 scale: np.ndarray, U: float, thresh: float) -> tuple | None:
-    """The two children of the node [lo, hi] (bound U) to keep, or None when no coordinate can
-    be split: the bisection rules of :func:`branch_and_bound` (``thresh`` the level to beat:
-    the target, or the best value so far)."""
+    """The two children of the node [lo, hi] (guide U) to keep, or None when no coordinate
+    can be split: the bisection rules of :func:`branch_and_bound` (``thresh`` the level to
+    beat: the target, or the best value so far), on the children's guides."""
     choice = None
     rel = (hi - lo) / scale
     smear = None
@@ -94,7 +101,7 @@ def _split_node(obj: Objective, lo: np.ndarray, hi: np.ndarray, infl: np.ndarray
         elif hi[j] <= lo[j] or rel[j] <= 1e-12 or rel[j] * ASPECT < rel.max():
             continue
         c1, c2 = _bisect(obj, lo, hi, j)
-        u1, u2 = c1[0], c2[0]
+        u1, u2 = c1[4], c2[4]
         key = (max(u1, u2), u1 + u2 if math.isfinite(u1 + u2) else math.inf,
                -(hi[j] - lo[j]) / scale[j])
         if choice is None or key < choice[0]:
@@ -107,6 +114,53 @@ def _split_node(obj: Objective, lo: np.ndarray, hi: np.ndarray, infl: np.ndarray
         j = int(np.argmax((hi - lo) / scale))
         choice = (None, _bisect(obj, lo, hi, j))
     return choice[1]
+
+
+#: a running branch and bound reports its state (:func:`ismpc_gen.executor.report`) at most
+#: once per REPORT_SECONDS, checking the clock every REPORT_EVERY bisections
+REPORT_SECONDS = 1.0
+REPORT_EVERY = 16
+
+
+def _report(obj: Objective, target, best: float, U: float, splits: int, secs: float,
+            done: bool = False) -> None:
+    """The state of a running branch and bound, for the progress display: the slab, the sup,
+    its bracket (or, certifying a pair, the excess bound against the target 0), the boxes
+    and their rate."""
+    report({"event": "bnb", "slab": int(obj.slab.index), "sup": obj.kind,
+            "certifying": target is not None, "lower": float(best), "upper": float(U),
+            "splits": int(splits), "boxes": int(obj.boxes), "seconds": float(secs),
+            "done": done})
+
+
+def _settled(U: float, best: float, target: float | None, tol: float,
+             atol: float) -> tuple[bool, bool]:
+    """``(stop, converged)``: the test at the top of :func:`branch_and_bound`'s loop."""
+    if target is not None:
+        if U <= target or best > target:
+            return True, U <= target
+        return False, False
+    if math.isfinite(U) and (U <= best or U - best <= max(tol * abs(U), atol)):
+        return True, True
+    return False, False
+
+
+def _push_children(heap: list, children, thresh: float, count: int,
+                   pruned: float) -> tuple[int, float]:
+    """Push the children whose bound exceeds ``thresh``; the others are pruned (their bound
+    kept in ``pruned``). Returns the new ``(count, pruned)``."""
+    for u, bl, bh, inf_, g in children:
+        if u == -math.inf:
+            continue
+        if u <= thresh:
+            pruned = max(pruned, u)
+        else:
+            # infinite bounds are explored newest first (a depth-first dive): either the
+            # enclosure becomes finite on smaller boxes, or a box TINY_BOX small is reached
+            # quickly and the singularity is located
+            heapq.heappush(heap, (-u, count if math.isfinite(u) else -count, bl, bh, inf_, g))
+            count += 1
+    return count, pruned
 
 
 def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarray | None,
@@ -142,34 +196,37 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
     if probing and lower > 0:
         obj.probe = lower * (1 + 0.5 * tol)
     u0 = obj.upper(lo0, hi0)
+    g0 = obj.guide
     infl0 = obj.influence
     if not obj.mixed:
-        u0, lo0, hi0 = _monotone_face(obj, u0, lo0, hi0)
-    heap = [(-u0, 0, lo0, hi0, infl0)]
+        u0, lo0, hi0, g0 = _monotone_face(obj, u0, lo0, hi0, g0)
+    heap = [(-u0, 0, lo0, hi0, infl0, g0)]
     count = 1
     pruned = -math.inf
     splits = 0
     best, best_x = lower, argmax
     converged = False
     singular = None
+    t_start = t_last = time.perf_counter()
     while heap:
         U = -heap[0][0]
-        if target is not None:
-            if U <= target or best > target:
-                converged = U <= target
-                break
-        elif math.isfinite(U) and (U <= best or U - best <= max(tol * abs(U), obj.atol)):
-            converged = True
+        if splits % REPORT_EVERY == 0 and splits:
+            now = time.perf_counter()
+            if now - t_last >= REPORT_SECONDS:
+                t_last = now
+                _report(obj, target, best, U, splits, now - t_start)
+        stop, converged = _settled(U, best, target, tol, obj.atol)
+        if stop:
             break
         if splits >= budget:
             break
-        _, _, lo, hi, infl = heapq.heappop(heap)
+        _, _, lo, hi, infl, G = heapq.heappop(heap)
         if not math.isfinite(U) and float(((hi - lo) / scale).max()) < TINY_BOX:
             # the enclosure stays infinite on a box a millionth of the slab that meets the
             # slab: a singularity of f (e.g. a pole on the box edge); the sup is unbounded,
             # stop here (upper = inf)
             singular = obj.to_x((lo + hi) / 2)
-            heapq.heappush(heap, (-U, count, lo, hi, infl))
+            heapq.heappush(heap, (-U, count, lo, hi, infl, G))
             break
         splits += 1
         c = obj.to_x((lo + hi) / 2)
@@ -181,24 +238,17 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
                 best, best_x = v, c
         if probing and best > 0:
             obj.probe = best * (1 + 0.5 * tol)
-        children = _split_node(obj, lo, hi, infl, scale, U,
+        children = _split_node(obj, lo, hi, infl, scale, G,
                                target if target is not None else best)
         if children is None:    # a box too small to split: keep its bound
             pruned = max(pruned, U)
             continue
-        thresh = target if target is not None else best
-        for u, bl, bh, inf_ in children:
-            if u == -math.inf:
-                continue
-            if u <= thresh:
-                pruned = max(pruned, u)
-            else:
-                # infinite bounds are explored newest first (a depth-first dive): either the
-                # enclosure becomes finite on smaller boxes, or a box TINY_BOX small is reached
-                # quickly and the singularity is located
-                heapq.heappush(heap, (-u, count if math.isfinite(u) else -count, bl, bh, inf_))
-                count += 1
+        count, pruned = _push_children(heap, children, target if target is not None else best,
+                                       count, pruned)
     obj.probe = None
+    if time.perf_counter() - t_start >= REPORT_SECONDS:
+        _report(obj, target, best, -heap[0][0] if heap else pruned, splits,
+                time.perf_counter() - t_start, done=True)
     upper = max(-heap[0][0] if heap else -math.inf, pruned)
     if not heap:                # everything pruned: the bound holds on the whole box
         converged = (math.isfinite(upper) or upper == -math.inf) if target is None \

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -170,45 +172,102 @@ class BoundsCache:
             return
         text = json.dumps({"key": key, "kind": kind, "version": CACHE_VERSION,
                            "result": ent[1]})
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".tmp-", suffix=".part")
+        try:
+            fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".tmp-", suffix=".part")
+        except OSError:         # a directory that cannot be written: memory only
+            return
         try:
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)
             os.replace(tmp, self._path(key))
-        except BaseException:
+        except BaseException as exc:
             try:
                 os.unlink(tmp)
             except OSError:
                 pass
-            raise
+            if not isinstance(exc, OSError):
+                raise
 
 
 _DEFAULT_CACHE = BoundsCache()
 _DISK_CACHES: dict = {}
 
 
-def default_cache() -> BoundsCache:
-    """The process-wide cache ``compute_bounds`` uses when given none: in memory, or backed by
-    the directory ``$ISMPC_GEN_CACHE_DIR`` when that variable is set (read at each call)."""
+def default_directory() -> Path | None:
+    """The directory of the default cache (read at each call), or None (memory only):
+
+    - ``$ISMPC_GEN_CACHE_DIR`` when set and not empty; set to the empty string, no directory
+      (the opt-out: nothing is kept between processes);
+    - else the user's cache directory (XDG base directories): ``$XDG_CACHE_HOME/ismpc-gen/
+      bounds`` or ``~/.cache/ismpc-gen/bounds``;
+    - else (no home directory), and under a running pytest (``PYTEST_CURRENT_TEST``, so that a
+      test never writes to the user's cache unless it sets the variable), none.
+    """
     import os
 
     d = os.environ.get(CACHE_ENV)
-    if not d:
+    if d is not None:
+        return Path(d) if d else None
+    if os.environ.get("PYTEST_CURRENT_TEST"):
+        return None
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base or not os.path.isabs(base):
+        try:
+            base = str(Path.home() / ".cache")
+        except (RuntimeError, KeyError):    # no home directory
+            return None
+    return Path(base) / "ismpc-gen" / "bounds"
+
+
+def default_cache() -> BoundsCache:
+    """The process-wide cache ``compute_bounds`` uses when given none: in memory, backed by
+    :func:`default_directory` (one JSON file per finished sup, shared by later processes: an
+    interrupted run resumes from it). A directory that cannot be created leaves the cache in
+    memory."""
+    d = default_directory()
+    if d is None:
         return _DEFAULT_CACHE
-    c = _DISK_CACHES.get(d)
+    key = str(d)
+    c = _DISK_CACHES.get(key)
     if c is None:
-        c = _DISK_CACHES[d] = BoundsCache(d)
+        try:
+            c = BoundsCache(d)
+        except OSError:
+            return _DEFAULT_CACHE
+        _DISK_CACHES[key] = c
     return c
+
+
+def cache_location(cache: BoundsCache | None = None) -> str:
+    """Where ``cache`` (default: :func:`default_cache`) keeps its entries, for messages."""
+    c = default_cache() if cache is None else cache
+    if c.directory is None:
+        return "this process's memory" if c.max_entries > 0 else "nowhere (caching disabled)"
+    return str(c.directory)
 
 
 def cached_map(ex_factory, fn, tasks: list, keys: list, kinds: list,
                 cache: BoundsCache) -> tuple:
     """Results of ``fn`` over ``tasks`` in order (as :func:`unwrap` returns them): the cached
     ones from ``cache``, the others run on the executor ``ex_factory(count)`` and stored.
-    Returns ``(lazy results, executor, number of cached ones)``."""
+    Returns ``(lazy results, executor, number of cached ones)``; the results' generator has
+    a ``cached`` attribute, which of the tasks were found in the cache.
+
+    With a disk cache and a local pool, each task to run carries the directory and its key
+    (``Stored``), so that the worker stores its result the moment it finishes (a run
+    interrupted while later tasks are still running keeps every finished one, whatever order
+    they finish in); the results are stored here as well, when read."""
+    from ..executor import LocalExecutor
+
     found = [cache.get(k, kd) for k, kd in zip(keys, kinds)]
     todo = [t for t, r in zip(tasks, found) if r is None]
     ex = ex_factory(len(todo))
+    if cache.directory is not None and isinstance(ex, LocalExecutor):
+        # (a serial run stores each result before the next starts; a remote worker may not
+        # see this directory)
+        todo_keys = [(k, kd) for (k, kd), r in zip(zip(keys, kinds), found) if r is None]
+        todo = [Stored(t, str(cache.directory), k, kd) for t, (k, kd) in zip(todo, todo_keys)]
+        fn = _StoringCall(fn)
     fresh = iter(ex.map(fn, todo))
 
     def gen():
@@ -218,4 +277,45 @@ def cached_map(ex_factory, fn, tasks: list, keys: list, kinds: list,
                 cache.put(k, kd, r)
             yield r
 
-    return gen(), ex, sum(r is not None for r in found)
+    return _Results(gen(), [r is not None for r in found]), ex, sum(r is not None for r in found)
+
+
+class _Results:
+    """An iterator of task results with ``cached``: which came from the cache."""
+
+    def __init__(self, it, cached: list):
+        self._it, self.cached = it, cached
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        return next(self._it)
+
+
+@dataclass(frozen=True)
+class Stored:
+    """A task and where its worker stores its result: a cache directory and the key."""
+
+    task: object
+    directory: str
+    key: str
+    kind: str
+
+
+@dataclass(frozen=True)
+class _StoringCall:
+    """``fn`` on a :class:`Stored` task, its result written to the task's cache directory
+    (best effort: a worker that cannot write there, e.g. on another machine, only returns it).
+    Picklable (``fn`` by reference)."""
+
+    fn: object
+
+    def __call__(self, item: Stored):
+        out = self.fn(item.task)
+        if out[0] != "error":
+            try:
+                BoundsCache(item.directory, max_entries=0).put(item.key, item.kind, out[1:])
+            except OSError:
+                pass
+        return out

@@ -271,6 +271,17 @@ class Enclosure:
         self.f = ArbTape(list(palm.f), palm.symbols)
         self.palm = palm
         self._frames: dict = {}
+        self._slope = None
+
+    @property
+    def slope(self):
+        """The slope tape of f (:class:`~ismpc_gen.bounds.slopes.SlopeTape`, built on first
+        use)."""
+        if self._slope is None:
+            from .slopes import SlopeTape
+
+            self._slope = SlopeTape(list(self.palm.f), self.palm.symbols)
+        return self._slope
 
     def frame(self, theta: np.ndarray) -> SlabFrame:
         """The slab coordinates of a mixed theta (built once per theta)."""

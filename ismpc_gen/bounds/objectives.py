@@ -7,11 +7,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from flint import arb
+from flint import arb, ctx
 
 from ..model import Palm
 from .enclosure import Enclosure, ball, ipow, raise_floor, round_down, round_up
 from .geometry import Region, dist_low_bound, hyper_point, inert_coordinates, shrink_box
+from .records import DEFAULT_ENCLOSURES
+from .slopes import spectral_up, unit_below, vertex_excess, vertex_form, vertex_ratio
+
+#: the slope forms' budget on one sup (see Objective._slope_due): the initial credit, its decay
+#: per try and the period of the tries once the credit is spent
+SLOPE_CREDIT, SLOPE_DECAY, SLOPE_PROBE = 8.0, 0.97, 16
+#: a slope bound counts as a win when it settles the box or lowers its bound by this fraction
+SLOPE_GAIN = 0.25
 
 
 @dataclass(eq=False)
@@ -42,6 +50,19 @@ class BoxTerms:
     eup: object
     dx: list
     ds: list
+    slope: tuple | None = None      # the slope form (Objective._slope_terms), once computed
+
+
+def _mid_rad(x) -> tuple[float, float]:
+    """Floats ``(m, r)`` with the ball x inside ``[m - r, m + r]`` (inf when not finite)."""
+    if not x.is_finite():
+        return math.inf, math.inf
+    m = float(x.mid())
+    if ctx.prec != 53:          # a mid of more bits than a double: round outward
+        return m, math.nextafter(max(round_up(x) - m, m - round_down(x), 0.0), math.inf)
+    # the ball is exactly [mid - rad, mid + rad]: mid a 53-bit float, rad a 30-bit magnitude
+    # (both exact as doubles); the slack covers a mid outside the normal range of doubles
+    return m, float(x.rad()) * (1.0 + 2.0 ** -40) + 1e-300
 
 
 class Objective:
@@ -67,6 +88,7 @@ class Objective:
     """
 
     kind = ""
+    slope_steers = False      # may the slope bound guide the bisections (see _slope_won)?
     uses_norm = True          # does the sup involve ||xbar|| (lower bounds of it are needed)?
     af = bf = 0.0             # (a, b) of ||e|| - a ||xbar|| - b, floats (PairExcess)
 
@@ -93,7 +115,21 @@ class Objective:
         self.monotone: list[int] | None = None   # axis slab: sign of d objective / dx_j on the
         #                                          last box (+1 >= 0, -1 <= 0, 0 unknown)
         self.probe: float | None = None   # ratio: a level t to try ||e||^2 <= t^2 ||x||^2
+        self.guide: float | None = None   # the last box's classic bound (guides bisections)
+        self._credit = SLOPE_CREDIT       # see _slope_due
+        self.slope_tries = self.slope_wins = 0
         self.boxes = 0
+        # the slope forms (axis-aligned slab, see :mod:`.slopes`; set by make_objective):
+        # slopes of e about the operating point p (e(p) = 0 up to rounding), charged to the
+        # coordinates where p_j = 0
+        self.slopes = False
+        op = np.asarray(slab.operating_point, dtype=float)
+        self._p = [float(v) for v in op]
+        self._pc = [arb(v) for v in self._p]
+        self._pa = op
+        self._P = [j for j in range(self.N) if self._p[j] == 0.0]
+        self._Q = [j for j in range(self.N) if self._p[j] != 0.0]
+        self._Qset = frozenset(self._Q)
         # absolute tolerance: rounding-level values (e.g. a PALM that is exact on the slab)
         big = np.maximum(np.abs(region.lo), np.abs(region.hi))
         amat = float(np.linalg.norm(slab.Abar)) + 1.0
@@ -287,6 +323,124 @@ class Objective:
             out_set.append(ek)
         return out, ecs, jes, (out if cut is None else out_set)
 
+    def _slope_due(self) -> bool:
+        """Whether to try the slope forms on this box: while they pay (their credit, +1 per
+        win of :meth:`_slope_won`, decays by SLOPE_DECAY per try, is above 1/2), and on every
+        SLOPE_PROBE-th box otherwise (a sup where only the classic forms work pays for the
+        slope forms rarely; deterministic: a function of the sequence of boxes)."""
+        return self._credit > 0.5 or self.boxes % SLOPE_PROBE == 0
+
+    def _slope_won(self, classic: float, slope: float, level: float | None) -> float:
+        """min(classic, slope), counting a win when the slope forms settle the box (reach
+        ``level``: the probe or the target) or lower its bound by SLOPE_GAIN of it. The guide
+        of the bisections stays the classic bound; for a pair's certification
+        (``slope_steers``) the slope bound when it removes at least half of the box's excess
+        over the target (the vertex form does the work there: measured on the tank cascade,
+        170 bisections instead of more than 3000; steering a ratio sup by the slope bound made
+        one of pendulum_paper's 6 times longer)."""
+        won = slope < classic and ((level is not None and slope <= level)
+                                   or classic - slope >= SLOPE_GAIN * abs(classic))
+        self._credit = SLOPE_DECAY * self._credit + (1.0 if won else 0.0)
+        self.slope_tries += 1
+        self.slope_wins += won
+        self.guide = classic
+        if self.slope_steers and level is not None and \
+                slope - level <= 0.5 * (classic - level):
+            self.guide = min(classic, slope)
+        return min(classic, slope)
+
+    def _slope_terms(self, bx: BoxTerms, r: float) -> tuple:
+        """The slope form of e on the box about the operating point p (see :mod:`.slopes`):
+        ``(sigma, tau, q, pn, vf)`` with ``||e(x)|| <= sigma ||x_P|| + tau`` for every x of the
+        box (P the coordinates where ``p_j = 0``, Q the others), ``q`` a lower bound of
+        ``||x_Q||`` and ``pn`` an upper bound of ``||x_P||`` on the box, and ``vf`` the
+        slope as floats for the vertex form (``(smid, srad, emid, erad)``, or None).
+
+        ``r`` is a lower bound of ``||xbar||`` on the box: the slope of each product is
+        charged to a coordinate of P (weight 1) rather than of Q (weight ``max |x_j - p_j| /
+        r``) when that makes it narrower. On the origin slab ``e(0) = 0`` (Assumption 2.1, as
+        for the hull bound; checked by the stage). Computed once per box."""
+        if bx.slope is not None:
+            return bx.slope
+        n, N, P, Q = self.n, self.N, self._P, self._Q
+        xs = bx.xs
+        w = [1.0] * N
+        for j in Q:
+            d = max(abs(float(bx.lo[j]) - self._p[j]), abs(float(bx.hi[j]) - self._p[j]))
+            w[j] = d / r if r > 0 else 1e6
+        res = self.enc.slope.slopes(xs, self._pc, w)
+        origin = self.slab.contains_origin
+        mags = np.zeros((n, len(P)))
+        smid, srad = np.zeros((n, N)), np.zeros((n, N))
+        emid, erad = np.zeros(n), np.zeros(n)
+        tau2 = arb(0)
+        finite = True
+        for k in range(n):
+            fc, sk, _ = res[k]
+            row = self.Ab[k]
+            ep = fc - self.C[k]
+            for j in Q:
+                ep = ep - row[j] * self._pc[j]
+            if origin and ep.contains(0):
+                ep = arb(0)
+            emid[k], erad[k] = _mid_rad(ep)
+            t = ep
+            for j in range(N):
+                g = sk.get(j, arb(0)) - row[j]
+                smid[k, j], srad[k, j] = _mid_rad(g)
+                if j in self._Qset:
+                    t = t + g * (xs[j] - self._pc[j])
+            if not t.is_finite():
+                finite = False
+                break
+            tau2 = tau2 + t.abs_upper() ** 2
+        if not finite or not (np.all(np.isfinite(smid)) and np.all(np.isfinite(srad))):
+            bx.slope = (math.inf, math.inf, 0.0, math.inf, None)
+            return bx.slope
+        if P:
+            mags = np.abs(smid[:, P]) + srad[:, P]
+            mags = np.nextafter(mags, math.inf)
+        sigma = spectral_up(mags)
+        tau = round_up(tau2.sqrt())
+        q = round_down(self._norm_low([xs[j] for j in Q])) if Q else 0.0
+        pn = round_up(self._norm_up([xs[j] for j in P])) if P else 0.0
+        bx.slope = (sigma, tau, q, pn, (smid, srad, emid, erad))
+        return bx.slope
+
+    def _vertex(self, bx: BoxTerms, vf):
+        """The vertex form on the box (:func:`.slopes.vertex_form`), omega along the box's
+        centre: ``(G, L)`` per vertex, or None."""
+        if vf is None:
+            return None
+        om = unit_below((bx.lo + bx.hi) / 2)
+        if om is None:
+            return None
+        smid, srad, emid, erad = vf
+        return vertex_form(smid, srad, emid, erad, self._pa, bx.lo, bx.hi, om)
+
+    def _slope_ratio(self, bx: BoxTerms, r: float, level: float | None = None) -> float:
+        """An upper bound of ``||e|| / ||xbar||`` on the box from :meth:`_slope_terms`: the
+        smallest of ``sigma + tau / r``, ``(sigma ||x_P||_up + tau) / r``, (Cauchy-Schwarz
+        over ``||xbar||^2 = ||x_P||^2 + ||x_Q||^2``) ``sqrt(sigma^2 + (tau / q)^2)`` and, on a
+        box away from 0, the vertex form's ``max_v G_v / omega^T v``."""
+        sigma, tau, q, pn, vf = self._slope_terms(bx, r)
+        if not (math.isfinite(sigma) and math.isfinite(tau)):
+            return math.inf
+        if tau == 0.0:
+            out = sigma
+        else:
+            out = math.inf
+            s, t = arb(sigma), arb(tau)
+            if r > 0:
+                out = min(round_up(s + t / arb(r)), round_up((s * arb(pn) + t) / arb(r)))
+            if q > 0:
+                out = min(out, round_up((s * s + (t / arb(q)) ** 2).sqrt()))
+        if r > 0 and not (level is not None and out <= level):
+            vx = self._vertex(bx, vf)
+            if vx is not None:
+                out = min(out, vertex_ratio(*vx))
+        return out
+
     def _norm_up(self, vec):
         s = 0
         for v in vec:
@@ -351,10 +505,15 @@ class Objective:
         self.boxes += 1
         self.influence = None
         self.monotone = None
+        self.guide = None
         bx = self.box_terms(lo, hi)
         if bx is None:
+            self.guide = -math.inf
             return -math.inf
-        return self._upper(bx)
+        u = self._upper(bx)
+        if self.guide is None:
+            self.guide = u
+        return u
 
     def _upper(self, bx: BoxTerms) -> float:
         raise NotImplementedError
@@ -507,6 +666,12 @@ class ErrorRatio(Objective):
             best = self._ratio_mv(bx, best, cx, gS, Xg)
         if self.origin:
             best = self._origin_hull(bx, best)
+        if self.slopes and not (self.probe is not None and best <= self.probe) \
+                and self._slope_due():
+            # the slope forms where the classic ones leave the box open (the guide of the
+            # bisections: see _slope_won)
+            best = self._slope_won(best, self._slope_ratio(bx, max(round_down(r), 0.0),
+                                                           self.probe), self.probe)
         return best
 
     def _ratio_mv(self, bx: BoxTerms, best: float, cx, gS, Xg) -> float:
@@ -592,6 +757,7 @@ class PairExcess(Objective):
     """
 
     kind = "pair"
+    slope_steers = True
 
     def __init__(self, palm: Palm, enc: Enclosure, region: Region, a: float = 0.0,
                  b: float = 0.0):
@@ -614,7 +780,30 @@ class PairExcess(Objective):
             mv = self._mv(hc, grads, bx.dx, bx.c, bx.lo, bx.hi, bx.cut)
             if mv.is_finite():
                 best = min(best, round_up(mv))
+        if self.slopes and best > 0 and self._slope_due():  # certification asks for <= 0
+            best = self._slope_won(best, self._slope_pair(bx, r), 0.0)
         return best
+
+    def _slope_pair(self, bx: BoxTerms, r) -> float:
+        """``||e|| - a ||xbar|| - b <= sigma ||x_P|| + tau - a ||xbar|| - b`` (see
+        :meth:`_slope_terms`), with ``||x_P|| <= ||xbar||``: at most ``(sigma - a) ||xbar|| +
+        tau - b`` over ``||xbar||`` in ``[r, ||xbar||_up]``, and at most ``sigma ||x_P||_up +
+        tau - a r - b``; and the vertex form's ``max_v G_v - a omega^T v - b``."""
+        rl = max(round_down(r), 0.0)
+        sigma, tau, _, pn, vf = self._slope_terms(bx, rl)
+        if not (math.isfinite(sigma) and math.isfinite(tau)):
+            return math.inf
+        s, t = arb(sigma), arb(tau)
+        ru = round_up(self._norm_up(bx.X))
+        d = s - self.a
+        lin = d * arb(rl) if d < 0 else d * arb(ru)
+        out = min(round_up(lin + t - self.b),
+                  round_up(s * arb(pn) + t - self.a * arb(rl) - self.b))
+        if out > 0:
+            vx = self._vertex(bx, vf)
+            if vx is not None:
+                out = min(out, vertex_excess(*vx, self.af, self.bf))
+        return out
 
     def value(self, x: np.ndarray) -> float:
         ne = float(np.linalg.norm(self.palm.error(self.slab, x)))
@@ -731,9 +920,13 @@ OBJECTIVES: dict[str, tuple[type, type]] = {
 
 
 def make_objective(palm: Palm, enc: Enclosure, region: Region, kind: str, a: float = 0.0,
-                   b: float = 0.0) -> Objective:
+                   b: float = 0.0, enclosures: str = DEFAULT_ENCLOSURES) -> Objective:
     """The objective of one sup (``kind`` "ratio", "abs" or "pair", the latter with its pair
-    (a, b)): in slab coordinates for a theta with several non-zero entries, else in xbar."""
+    (a, b)): in slab coordinates for a theta with several non-zero entries, else in xbar.
+    ``enclosures`` "slopes" adds the slope and vertex forms (axis-aligned slabs; see
+    :data:`~.records.ENCLOSURES`)."""
     mixed = int(np.count_nonzero(np.asarray(region.slab.theta, dtype=float))) > 1
     cls = OBJECTIVES[kind][1 if mixed else 0]
-    return cls(palm, enc, region, a, b) if kind == "pair" else cls(palm, enc, region)
+    obj = cls(palm, enc, region, a, b) if kind == "pair" else cls(palm, enc, region)
+    obj.slopes = enclosures == "slopes" and not obj.mixed
+    return obj

@@ -61,6 +61,7 @@ def bounds_file_dict(bounds: Bounds) -> dict:
         "weight": float(bounds.weight),
         "seconds": float(bounds.seconds),
         "evaluations": int(bounds.evaluations),
+        "enclosures": bounds.enclosures,
         "tradeoff": [[float(a), float(b)] for a, b in bounds.tradeoff],
         "slab_bounds": [{"index": sb.index, "eps_f": float(sb.eps_f), "eps_g": float(sb.eps_g),
                          "error_ratio": _bracket(sb.error_ratio),
@@ -206,7 +207,8 @@ def bounds_from_file(path: str | Path, palm: Palm) -> Bounds:
                   tuple((float(a), float(c)) for a, c in tree.get("tradeoff") or ()),
                   float(tree.get("seconds", 0.0)), str(tree.get("split", "tradeoff")),
                   float(tree.get("weight", 0.0)), float(tree.get("tolerance", 0.01)),
-                  int(tree.get("evaluations", 0)), None, reused)
+                  int(tree.get("evaluations", 0)), None, reused,
+                  enclosures=str(tree.get("enclosures", "classic")))
 
 
 # =============================================================================== scale

@@ -11,7 +11,7 @@ import numpy as np
 from flint import arb
 
 from ..errors import InputError
-from ..executor import Executor, make_executor
+from ..executor import Executor, listening, make_executor
 from ..model import Palm
 from ..progress import SILENT, Progress
 from .cache import BoundsCache, cached_map, default_cache, floats_of, palm_content, sup_identity
@@ -20,6 +20,9 @@ from .geometry import Region, slab_region
 from .local import Maximiser
 from .records import (
     CHEAP_TOLERANCE,
+    DEFAULT_ENCLOSURES,
+    ENCLOSURES,
+    ENCLOSURES_ENV,
     MAX_SPLITS,
     MODES,
     SAMPLED_POINTS,
@@ -57,7 +60,7 @@ def _sampled(palm: Palm, region: Region) -> tuple[float, float]:
 def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.01,
                    progress: Progress = SILENT, workers: int | None = None,
                    executor: Executor | None = None, cache: BoundsCache | None = None,
-                   ) -> Bounds:
+                   enclosures: str | None = None) -> Bounds:
     """Bracket every sup of eq. ``erro1`` and choose (eps_f0, eps_f, eps_g) per the spec's mode.
 
     Parameters
@@ -82,55 +85,63 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         An :class:`~ismpc_gen.executor.Executor` to run the brackets on instead (e.g. another
         engine); it is not closed here. Overrides ``workers``.
     cache
-        A :class:`BoundsCache` of the per-slab sup results (keyed by content, see there), so
-        that a refined partition computes its new slabs only; default :func:`default_cache`
-        (process-wide, in memory; with the environment variable ``ISMPC_GEN_CACHE_DIR`` set,
-        also on disk in that directory, one JSON file per sup; unset by default). Each sup's
-        random starts are seeded from the same content, so the results (floats, argmaxes,
-        counts, ``Bracket.seconds`` included: a hit keeps the time it first took) are those
-        of a run with an empty cache. ``BoundsCache(max_entries=0)`` caches nothing.
+        A :class:`BoundsCache` of the per-slab sup results (keyed by content, see there): a
+        refined partition computes its new slabs only, an interrupted run resumes where it
+        stopped (and says so: "resuming ..."); default :func:`default_cache` (in memory and on
+        disk: ``$ISMPC_GEN_CACHE_DIR``, else ``$XDG_CACHE_HOME/ismpc-gen/bounds`` or
+        ``~/.cache/ismpc-gen/bounds``, a JSON file per finished sup; ``""`` keeps it in
+        memory). Seeded from the same content, the results (``Bracket.seconds`` included) are
+        those of an empty cache. ``BoundsCache(max_entries=0)`` caches nothing.
+    enclosures
+        The upper bounds' forms, "classic" or "slopes" (see
+        :data:`~ismpc_gen.bounds.records.ENCLOSURES`); default the environment variable
+        ``ISMPC_GEN_ENCLOSURES``, else "classic". Both are certified; "slopes" is tighter (so
+        a design made with it has other eps) and much faster on bilinear and multi-scale
+        plants.
+
+    While the sups run, ``progress`` shows the slowest one's state: its slab and sup, its
+    bracket's gap and the boxes per second (from the workers too, see
+    :func:`ismpc_gen.executor.report`).
 
     Returns
     -------
     Bounds
-        Per-slab brackets of sup ||e||/||xbar|| and sup ||e||, the per-slab pairs, the global
-        eps values with their brackets, and points on the (eps_f, eps_g) trade-off curve.
+        Per-slab brackets of the two sups, per-slab pairs, global eps, trade-off points.
 
     Raises
     ------
     InputError
-        Unknown mode or split, missing explicit values, f(0) != 0, an unsupported function,
-        or (certified mode) a sup that is unbounded or could not be bounded.
+        Unknown mode or split, missing explicit values, f(0) != 0, an unsupported function, or
+        (certified) a sup that is unbounded or could not be bounded.
     """
     t0 = time.perf_counter()
     opts = palm.spec.design
     mode, split, searching = _check_arguments(opts, mode, tolerance, workers)
+    forms = _enclosures(enclosures)
     if mode != "certified":     # brackets only inform the report: keep them cheap
         tolerance = max(tolerance, CHEAP_TOLERANCE)
     enc = Enclosure(palm)
     _check_origin(palm, enc)
+    content = palm_content(palm) + ([forms] if forms != DEFAULT_ENCLOSURES else [])
     run = _Run(palm, opts, mode, tolerance, progress, enc, Maximiser(palm),
                {s.index: slab_region(palm, s) for s in palm.slabs},
                [s.index for s in palm.slabs if not s.contains_origin], Problem.of(palm),
-               palm_content(palm), default_cache() if cache is None else cache, executor,
-               workers)
+               content, default_cache() if cache is None else cache, executor,
+               workers, forms)
     others = run.others
     njobs = len(palm.slabs) + len(others) + (
         1 if mode == "certified" and split == "tradeoff" and others else 0)
-    results, reused = _sup_results(run)
     pair_evals = 0
-    with progress.task(f"bounds: slab 1/{len(palm.slabs)}", total=njobs) as task:
+    with progress.task(f"bounds: slab 1/{len(palm.slabs)}", total=njobs) as task, \
+            listening(_Watch(run, task, njobs)):
+        results, reused = _sup_results(run)
+        _resuming(run, reused, len(results.cached), "sup")
         ratio, absb, singular, pts = _collect(run, results, task)
         if mode == "certified":
             _check_finite(palm, ratio, absb, singular)
-        bounds_evals = sum(b_.evaluations for b_ in list(ratio.values())
-                           + list(absb.values()))
-        rmax_lo = max((ratio[j].lower for j in others), default=0.0)
-        rmax_up = max((ratio[j].upper for j in others), default=0.0)
-        amax_lo = max((absb[j].lower for j in others), default=0.0)
-        amax_up = max((absb[j].upper for j in others), default=0.0)
-        weight = tradeoff_weight(opts, rmax_up, amax_up)
-        maxima = (rmax_lo, rmax_up, amax_lo, amax_up)
+        bounds_evals = sum(b_.evaluations for b_ in (*ratio.values(), *absb.values()))
+        maxima = _maxima(ratio, absb, others)
+        weight = tradeoff_weight(opts, maxima[1], maxima[3])
         if mode == "certified":
             (eps_f0, eps_f, eps_g, per_slab, tradeoff, split, more, pair_evals) = _certified(
                 run, ratio, absb, pts, weight, maxima, split, searching, task)
@@ -145,7 +156,73 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
                   time.perf_counter() - t0, split, float(weight), float(tolerance),
                   bounds_evals + run.mx.evaluations + pair_evals,
                   getattr(executor, "workers", None) if executor is not None else workers,
-                  reused, run.tasks, run.computed)
+                  reused, run.tasks, run.computed, forms)
+
+
+def _maxima(ratio: dict, absb: dict, others) -> tuple[float, float, float, float]:
+    """``(rmax_lo, rmax_up, amax_lo, amax_up)``: the brackets' extremes over the slabs off the
+    origin."""
+    return (max((ratio[j].lower for j in others), default=0.0),
+            max((ratio[j].upper for j in others), default=0.0),
+            max((absb[j].lower for j in others), default=0.0),
+            max((absb[j].upper for j in others), default=0.0))
+
+
+def _enclosures(value: str | None) -> str:
+    """The enclosures to run with: ``value``, else ``$ISMPC_GEN_ENCLOSURES``, else the default."""
+    import os
+
+    v = value if value is not None else (os.environ.get(ENCLOSURES_ENV) or DEFAULT_ENCLOSURES)
+    if v not in ENCLOSURES:
+        where = "enclosures" if value is not None else ENCLOSURES_ENV
+        raise InputError(f"unknown enclosures {v!r}", field=where,
+                         hint="Use one of " + ", ".join(ENCLOSURES))
+    return v
+
+
+def _resuming(run: _Run, found: int, total: int, what: str) -> None:
+    """Say that a run resumes from a disk cache (the sups an earlier run finished)."""
+    if found and total and run.cache.directory is not None:
+        run.progress.log(f"bounds: resuming from the cache {run.cache.directory}: {found} of "
+                         f"{total} {what} tasks already done, {total - found} to compute")
+
+
+_WHAT = {"ratio": "sup ||e||/||xbar||", "abs": "sup ||e||", "pair": "pair"}
+
+
+class _Watch:
+    """The progress display of the running sups: the reports of the branch and bounds
+    (:func:`ismpc_gen.executor.report`, from this process or the pool's workers), shown as
+    the task's description: the slab and sup that has run longest, its bracket's gap (or the
+    excess of a pair being certified) and its boxes per second."""
+
+    def __init__(self, run: _Run, task, total: int):
+        self.run, self.task, self.total = run, task, total
+        self.running: dict = {}
+        self.done = 0
+
+    def __call__(self, ev: dict) -> None:
+        if ev.get("event") != "bnb":
+            return
+        key = (ev["slab"], ev["sup"], ev["certifying"])
+        if ev.get("done"):
+            self.running.pop(key, None)
+            return
+        self.running[key] = ev
+        slow = max(self.running.values(), key=lambda e: e["seconds"])
+        L = len(self.run.palm.slabs)
+        rate = slow["boxes"] / max(slow["seconds"], 1e-9)
+        lo, up = slow["lower"], slow["upper"]
+        if slow["certifying"]:
+            state = f"certifying, excess <= {up:.3g} (needs <= 0)"
+        elif up > 0 and math.isfinite(up):
+            state = f"gap {100 * max(up - lo, 0.0) / up:.2f}% [{lo:.6g}, {up:.6g}]"
+        else:
+            state = f"upper {up:.3g}"
+        self.task.update(f"bounds: slab {slow['slab'] + 1}/{L} {_WHAT.get(slow['sup'], '')}: "
+                         f"{state}, {rate:,.0f} boxes/s, {slow['seconds']:.0f} s"
+                         + (f" (+{len(self.running) - 1} running)"
+                            if len(self.running) > 1 else ""))
 
 
 def _check_arguments(opts, mode: str | None, tolerance: float, workers) -> tuple[str, str, bool]:
@@ -194,6 +271,7 @@ class _Run:
     cache: BoundsCache
     executor: Executor | None
     workers: int | None
+    forms: str = DEFAULT_ENCLOSURES     # the upper bounds' forms (records.ENCLOSURES)
     tasks: int = 0              # sup and pair tasks of the run (cacheable or not)
     computed: int = 0           # of which computed here (not served by the cache)
 
@@ -210,7 +288,8 @@ def _sup_results(run: _Run) -> tuple:
     for s in run.palm.slabs:
         for kind in ("ratio",) if s.contains_origin else ("ratio", "abs"):
             key, seed = sup_identity(run.content, s, kind, run.tolerance, run.mode)
-            tasks.append(SupTask(run.problem, run.regions[s.index], kind, run.tolerance, seed))
+            tasks.append(SupTask(run.problem, run.regions[s.index], kind, run.tolerance, seed,
+                                 run.forms))
             keys.append(key)
             kinds.append(kind)
     results, _, reused = cached_map(run.executor_for, run_sup, tasks, keys, kinds, run.cache)
@@ -227,6 +306,7 @@ def _collect(run: _Run, results, task) -> tuple[dict, dict, dict, PairPoints]:
     absb: dict[int, Bracket] = {}
     singular: dict[tuple[int, str], tuple[float, ...]] = {}
     pts = PairPoints({j: [] for j in run.others})
+    k0 = 0                      # the slab's first task
     for s in palm.slabs:
         j = s.index
         task.update(f"bounds: slab {j + 1}/{len(palm.slabs)}")
@@ -252,9 +332,19 @@ def _collect(run: _Run, results, task) -> tuple[dict, dict, dict, PairPoints]:
                              f"after {MAX_SPLITS} bisections; its upper bound is still "
                              "valid. Consider more slabs, or a smaller region")
         progress.log(f"bounds: slab {j}: ratio [{br.lower:.6g}, {br.upper:.6g}]"
+                     + _cost(br, results.cached[k0])
                      + (f", abs [{absb[j].lower:.6g}, {absb[j].upper:.6g}]"
-                        if j in absb else ""))
+                        + _cost(absb[j], results.cached[k0 + 1]) if j in absb else ""))
+        k0 += 1 if s.contains_origin else 2
     return ratio, absb, singular, pts
+
+
+def _cost(br: Bracket, cached: bool) -> str:
+    """What a bracket cost: `` (2.1 s, 15,000 boxes, 7,100 boxes/s)``, or `` (cached)``."""
+    if cached:
+        return " (cached)"
+    return (f" ({br.seconds:.1f} s, {br.boxes:,} boxes, "
+            f"{br.boxes / max(br.seconds, 1e-9):,.0f} boxes/s)")
 
 
 def _check_origin(palm: Palm, enc: Enclosure) -> None:
@@ -319,7 +409,7 @@ def _tradeoff(run: _Run, ratio: dict, absb: dict, pts: PairPoints, weight: float
         run.computed += 1
     pair = (paper_f.value, paper_f.value, paper_g.value, 0) if searching else \
         certify_pair(run.palm, run.enc, run.regions, run.mx, pts, others, weight, rmax_up,
-                     amax_up, run.tolerance)
+                     amax_up, run.tolerance, enclosures=run.forms)
     if pair is None:
         progress.log("bounds: the trade-off pair could not be certified within the "
                      "budget; using the paper's split of the certified sups")
@@ -353,7 +443,7 @@ def _per_slab_pairs(run: _Run, ratio: dict, absb: dict, pts: PairPoints,
     others, opts = run.others, run.opts
     ptasks = [PairTask(run.problem, run.regions[j], tuple(pts.xs[j]),
                        tradeoff_weight(opts, ratio[j].upper, absb[j].upper),
-                       ratio[j].upper, absb[j].upper, run.tolerance)
+                       ratio[j].upper, absb[j].upper, run.tolerance, run.forms)
               for j in others]
     # keyed by the slab, its known points and the LP's weight and maxima
     pkeys = [sup_identity(run.content, run.palm.slabs[j], "pair", run.tolerance, run.mode,
@@ -362,6 +452,7 @@ def _per_slab_pairs(run: _Run, ratio: dict, absb: dict, pts: PairPoints,
              for j, t in zip(others, ptasks)]
     pres, _, preused = cached_map(run.executor_for, run_pair, ptasks, pkeys,
                                   ["pair"] * len(ptasks), run.cache)
+    _resuming(run, preused, len(ptasks), "per-slab pair")
     run.tasks += len(ptasks)
     run.computed += len(ptasks) - preused
     pair_evals = 0

@@ -15,7 +15,7 @@ from .enclosure import Enclosure
 from .geometry import Region
 from .local import Maximiser
 from .objectives import make_objective
-from .records import PAIR_SPLITS
+from .records import DEFAULT_ENCLOSURES, PAIR_SPLITS
 from .tradeoff import PairPoints, certify_pair
 
 
@@ -45,6 +45,7 @@ class SupTask:
     kind: str                 # "ratio" | "abs"
     tol: float
     seed: int
+    enclosures: str = DEFAULT_ENCLOSURES
 
 
 _CONTEXTS: dict = {}          # per process: problem key -> (palm, enclosure, maximiser)
@@ -71,8 +72,9 @@ def run_sup(task: SupTask) -> tuple:
     """
     try:
         palm, enc, mx = _context(task.problem)
-        br, pts, singular = bracket(make_objective(palm, enc, task.region, task.kind), mx,
-                                     task.tol, task.seed)
+        obj = make_objective(palm, enc, task.region, task.kind,
+                             enclosures=task.enclosures)
+        br, pts, singular = bracket(obj, mx, task.tol, task.seed)
         return ("ok", br, [np.asarray(p, dtype=float) for p in pts],
                 None if singular is None else tuple(float(v) for v in singular))
     except IsmpcError as exc:
@@ -90,6 +92,7 @@ class PairTask:
     amax: float
     bmax: float
     tol: float
+    enclosures: str = DEFAULT_ENCLOSURES
 
 
 def run_pair(task: PairTask) -> tuple:
@@ -99,7 +102,8 @@ def run_pair(task: PairTask) -> tuple:
         j = task.region.slab.index
         pts = PairPoints({j: list(task.points)})
         return ("ok", certify_pair(palm, enc, {j: task.region}, mx, pts, [j], task.weight,
-                                    task.amax, task.bmax, task.tol, budget=PAIR_SPLITS))
+                                    task.amax, task.bmax, task.tol, budget=PAIR_SPLITS,
+                                    enclosures=task.enclosures))
     except IsmpcError as exc:
         return ("error", type(exc), exc.message, exc.field, exc.hint)
 

@@ -13,7 +13,7 @@ from .branch import branch_and_bound
 from .enclosure import Enclosure
 from .local import Maximiser
 from .objectives import make_objective
-from .records import MAX_SPLITS
+from .records import DEFAULT_ENCLOSURES, MAX_SPLITS
 
 
 def lp_pair(rs: np.ndarray, es: np.ndarray, w: float, amax: float, bmax: float,
@@ -66,7 +66,8 @@ class PairPoints:
 
 def certify_pair(palm: Palm, enc: Enclosure, regions: dict, mx: Maximiser,
                   pts: PairPoints, slabs: Sequence[int], w: float, amax: float, bmax: float,
-                  tol: float, budget: int = MAX_SPLITS) -> tuple[float, float, float, int] | None:
+                  tol: float, budget: int = MAX_SPLITS, enclosures: str = DEFAULT_ENCLOSURES,
+                  ) -> tuple[float, float, float, int] | None:
     """Cutting planes then a certified pair on the given slabs: (a, b_lower, b_certified, evals).
 
     ``b_lower`` is max over every known point of ||e|| - a ||xbar||: no valid pair with this
@@ -95,7 +96,7 @@ def certify_pair(palm: Palm, enc: Enclosure, regions: dict, mx: Maximiser,
         worst = 0.0
         for j in slabs:
             reg = regions[j]
-            obj = make_objective(palm, enc, reg, "pair", a, b)
+            obj = make_objective(palm, enc, reg, "pair", a, b, enclosures)
             known = sorted(pts.xs[j], key=lambda t: -(t[1] - a * t[0]))[:3]
             starts = np.array([t[2] for t in known])
             for x in mx.maximise("pair", reg.slab, reg, starts, a, b):
@@ -116,7 +117,7 @@ def certify_pair(palm: Palm, enc: Enclosure, regions: dict, mx: Maximiser,
             break
         ok = True
         for j in slabs:
-            obj = make_objective(palm, enc, regions[j], "pair", a, bc)
+            obj = make_objective(palm, enc, regions[j], "pair", a, bc, enclosures)
             res = branch_and_bound(obj, tol, -math.inf, None, target=0.0, budget=budget)
             if not res.converged:
                 ok = False

@@ -16,6 +16,9 @@
  *     probe step bit for bit;
  *   - u stays finite after a finite init (overflow is flagged and the state kept);
  *   - region() is -1 outside the box, a valid slab strictly inside it, never anything else.
+ * A design written in physical coordinates (its header defines <P>_PHYSICAL 1 and the
+ * equilibrium <P>_XBAR_EQ) takes physical values: the box of fuzz_config.h (in deviations) is
+ * shifted by the equilibrium, and a point within rounding of a face is not judged by region().
  * Exit status 0 when every check held, 1 otherwise (the first violations are printed).
  * The oracle is independent of the library's own finiteness test (an exponent mask): every
  * input's class (finite or not) is known by construction, from the branch that drew it (a
@@ -43,6 +46,17 @@ typedef FN(state) state_t;
 #define NX MC(NX)
 #define NU MC(NU)
 #define NB (NX + NU)
+
+#if MC(PHYSICAL)
+static const real FUZZ_EQ[NB] = MC(XBAR_EQ);
+#define LO(k) (FUZZ_LO[k] + (double)FUZZ_EQ[k])
+#define HI(k) (FUZZ_HI[k] + (double)FUZZ_EQ[k])
+/* how far from a face the library's deviation (x - eq, rounded) may put a point */
+#define FACE_SLACK(k) (1e-5 * (fabs(LO(k)) + fabs(HI(k)) + fabs((double)FUZZ_EQ[k])))
+#else
+#define LO(k) FUZZ_LO[k]
+#define HI(k) FUZZ_HI[k]
+#endif
 
 #if FUZZ_SINGLE
 #define R_MAX FLT_MAX
@@ -231,7 +245,7 @@ static void in_box_point(real *xb)
 {
     int k;
     for (k = 0; k < NB; ++k) {
-        xb[k] = (real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * (0.05 + 0.9 * uniform()));
+        xb[k] = (real)(LO(k) + (HI(k) - LO(k)) * (0.05 + 0.9 * uniform()));
     }
 }
 
@@ -254,7 +268,7 @@ static void check_region(long step)
     real xb[NB];
     int k, r, inside = 1, outside = 0;
     for (k = 0; k < NB; ++k) {
-        drawn d = component(FUZZ_LO[k], FUZZ_HI[k]);
+        drawn d = component(LO(k), HI(k));
         check(class_agrees(d), "the driver drew a value of the wrong class", step);
         xb[k] = d.v;
         if (!d.finite) {
@@ -262,12 +276,22 @@ static void check_region(long step)
             outside = 1;
             continue;
         }
+#if MC(PHYSICAL)
+        /* judged in double, a rounding's width away from each face (see the top) */
+        if (!((double)xb[k] > LO(k) + FACE_SLACK(k) && (double)xb[k] < HI(k) - FACE_SLACK(k))) {
+            inside = 0;
+        }
+        if ((double)xb[k] < LO(k) - FACE_SLACK(k) || (double)xb[k] > HI(k) + FACE_SLACK(k)) {
+            outside = 1;
+        }
+#else
         if (!(xb[k] > (real)FUZZ_LO[k] && xb[k] < (real)FUZZ_HI[k])) {
             inside = 0;
         }
         if (!(xb[k] >= (real)FUZZ_LO[k] && xb[k] <= (real)FUZZ_HI[k])) {
             outside = 1;
         }
+#endif
     }
     r = FN(region)(xb);
     check(r >= -1 && r < FUZZ_NSLABS, "region() returned an index out of range", step);
@@ -290,15 +314,15 @@ int main(void)
         int finite_start = 1;
         long len = 1 + (long)(next_u64() % 200u);
         for (k = 0; k < NX; ++k) {
-            drawn d = (episode % 8 == 7) ? component(FUZZ_LO[k], FUZZ_HI[k])
-                : finite_value((real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform()));
+            drawn d = (episode % 8 == 7) ? component(LO(k), HI(k))
+                : finite_value((real)(LO(k) + (HI(k) - LO(k)) * uniform()));
             check(class_agrees(d), "the driver drew a value of the wrong class", call);
             x0[k] = d.v;
             finite_start = finite_start && d.finite;
         }
         for (k = 0; k < NU; ++k) {
-            drawn d = (episode % 8 == 6) ? component(FUZZ_LO[NX + k], FUZZ_HI[NX + k])
-                : finite_value((real)(FUZZ_LO[NX + k] + (FUZZ_HI[NX + k] - FUZZ_LO[NX + k]) * uniform() * 0.1));
+            drawn d = (episode % 8 == 6) ? component(LO(NX + k), HI(NX + k))
+                : finite_value((real)(LO(NX + k) + (HI(NX + k) - LO(NX + k)) * uniform() * 0.1));
             check(class_agrees(d), "the driver drew a value of the wrong class", call);
             u0[k] = d.v;
             finite_start = finite_start && d.finite;
@@ -308,7 +332,11 @@ int main(void)
         if (!finite_start) {
             check((k & FUZZ_NONFINITE) != 0, "init() with a non-finite x0/u0 did not flag NONFINITE", call);
         }
+#if MC(PHYSICAL)
+        FN(get_u)(&st, prev_u);    /* u0 - U_EQ + U_EQ: u0 up to the rounding of the shift */
+#else
         memcpy(prev_u, u0, sizeof prev_u);
+#endif
         for (; len > 0 && call < FUZZ_STEPS; --len, ++call) {
             real x[NX], u[NU], s[NU];
             drawn ddt = random_dt();
@@ -317,8 +345,8 @@ int main(void)
             int status, bad_x = 0, bad_dt;
             check(class_agrees(ddt), "the driver drew a value of the wrong class", call);
             for (k = 0; k < NX; ++k) {
-                drawn d = (next_u64() % 8u == 0u) ? component(FUZZ_LO[k], FUZZ_HI[k])
-                    : finite_value((real)(FUZZ_LO[k] + (FUZZ_HI[k] - FUZZ_LO[k]) * uniform()));
+                drawn d = (next_u64() % 8u == 0u) ? component(LO(k), HI(k))
+                    : finite_value((real)(LO(k) + (HI(k) - LO(k)) * uniform()));
                 check(class_agrees(d), "the driver drew a value of the wrong class", call);
                 x[k] = d.v;
                 bad_x = bad_x || !d.finite;

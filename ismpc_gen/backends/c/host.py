@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-from ... import verify as v
+from .. import process
 from ..base import Check, PrecisionPair, RunOptions
+from . import toolchain as tc
 from .targets import SANITIZER_RUNTIME
 
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:halt_on_error=1",
@@ -27,16 +28,16 @@ class HostState(PrecisionPair):
     (once rendered), and the objects and programs built so far."""
 
     design: object
-    committed: v.Rendering
+    committed: tc.Rendering
     work: Path
     options: RunOptions
     objs: dict[str, Path] = field(default_factory=dict)
     exes: dict[str, Path] = field(default_factory=dict)
-    other: list[v.Rendering] = field(default_factory=list)
+    other: list[tc.Rendering] = field(default_factory=list)
 
     @property
     def tdir(self) -> Path:
-        return v.templates_dir() / "verify"
+        return tc.templates_dir() / "verify"
 
     def report_fields(self) -> dict:
         return {"fuzz_steps": self.options.fuzz_steps}
@@ -48,38 +49,38 @@ def lib_c(st: HostState, cc: str) -> tuple[bool, str]:
     """The library under the strict C99 flags at every optimisation level."""
     # some warnings (maybe-uninitialized, array-bounds) only appear when optimising
     r = st.committed
-    for opt in v.OPT_LEVELS:
+    for opt in tc.OPT_LEVELS:
         out = st.work / f"lib.{cc}{opt}.o"
-        res = v._compile(cc, [*v.STRICT_C, opt], [r.source], out, link=False,
-                         includes=r.includes)
+        res = tc.build(cc, [*tc.STRICT_C, opt], [r.source], out, link=False,
+                       includes=r.includes)
         if res.returncode != 0:
-            return False, v._failure(res, f"{cc} {opt} {' '.join(v.STRICT_C)}")
+            return False, process.failure(res, f"{cc} {opt} {' '.join(tc.STRICT_C)}")
     st.objs[cc] = st.work / f"lib.{cc}-O2.o"
-    return True, (f"{r.source.name}: no warnings at {'/'.join(v.OPT_LEVELS)} "
-                  f"under {' '.join(v.STRICT_C)}")
+    return True, (f"{r.source.name}: no warnings at {'/'.join(tc.OPT_LEVELS)} "
+                  f"under {' '.join(tc.STRICT_C)}")
 
 
 def lib_cxx(st: HostState, cxx: str) -> tuple[bool, str]:
     """The library as strict C++, and a C++ caller linked against the C object."""
     r = st.committed
     out = st.work / f"lib.{cxx}.o"
-    res = v._compile(cxx, [*v.STRICT_CXX, "-O2"], [r.source], out, link=False,
-                     includes=r.includes)
+    res = tc.build(cxx, [*tc.STRICT_CXX, "-O2"], [r.source], out, link=False,
+                   includes=r.includes)
     if res.returncode != 0:
-        return False, v._failure(res, f"{cxx} -x c++ (strict)")
+        return False, process.failure(res, f"{cxx} -x c++ (strict)")
     st.objs[cxx] = out
     if "gcc" not in st.objs:
         return True, "library compiles as C++ (C++ link not checked: gcc build failed)"
     exe = st.work / f"cxx_consumer.{cxx}"
-    res = v._run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", *v._harness_macros(r),
-                  *r.includes, str(st.tdir / "cxx_consumer.cpp"), str(st.objs["gcc"]),
-                  "-o", str(exe), "-lm"], cwd=st.work)
+    res = process.run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", *tc.harness_macros(r),
+                       *r.includes, str(st.tdir / "cxx_consumer.cpp"), str(st.objs["gcc"]),
+                       "-o", str(exe), "-lm"], cwd=st.work)
     if res.returncode != 0:
-        return False, v._failure(res, "C++ consumer linked against the C library "
+        return False, process.failure(res, "C++ consumer linked against the C library "
                                       "(is the header wrapped in extern \"C\"?)")
-    res = v._run([str(exe)], cwd=st.work, timeout=60)
+    res = process.run([str(exe)], cwd=st.work, timeout=60)
     if res.returncode != 0:
-        return False, v._failure(res, "C++ consumer")
+        return False, process.failure(res, "C++ consumer")
     return True, "library compiles as C++; a C++ caller links against the C object"
 
 
@@ -90,22 +91,22 @@ def replay(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     r = st.other[0] if other else st.committed
     tag = r.precision
     exe = st.work / f"test.{tag}.{cc}"
-    res = v._compile(cc, [*v.STRICT_C, "-O2", "-g"], [r.source, r.test_program], exe,
-                     link=True, includes=r.includes, libs=["-lm"])
+    res = tc.build(cc, [*tc.STRICT_C, "-O2", "-g"], [r.source, r.test_program], exe,
+                   link=True, includes=r.includes, libs=["-lm"])
     if res.returncode != 0:
-        return False, v._failure(res, f"{cc} build of {r.test_program.name} (strict flags)")
-    res = v._run([str(exe)], cwd=st.work, timeout=300)
+        return False, process.failure(res, f"{cc} build of {r.test_program.name} (strict flags)")
+    res = process.run([str(exe)], cwd=st.work, timeout=300)
     st.exes[f"{tag}.{cc}"] = exe
     if res.returncode != 0:
-        return False, v._failure(res, f"{r.test_program.name} ({r.precision}) reported "
+        return False, process.failure(res, f"{r.test_program.name} ({r.precision}) reported "
                                       "mismatches")
-    return True, v._tail(res.stdout, 2) or "exit status 0"
+    return True, process.tail(res.stdout, 2) or "exit status 0"
 
 
 def render_other(st: HostState) -> tuple[bool, str]:
     """The other precision, rendered from design.json into the work directory."""
     p = st.other_precision
-    st.other.append(v.render_into(st.design, st.work / p, p))
+    st.other.append(st.options.render_into(st.design, st.work / p, p))
     return True, f"render.render(design, precision={p!r}) into a scratch directory"
 
 
@@ -120,9 +121,9 @@ def has_other(st: HostState) -> bool:
 
 # ----------------------------------------------------------------------------- sanitizers
 
-def _write_fuzz_config(st: HostState, r: v.Rendering, fdir: Path) -> None:
-    (fdir / "fuzz_config.h").write_text(v.fuzz_config(
-        st.design, v.header_flags(r.header, r.macro), steps=st.options.fuzz_steps,
+def _write_fuzz_config(st: HostState, r: tc.Rendering, fdir: Path) -> None:
+    (fdir / "fuzz_config.h").write_text(tc.fuzz_config(
+        st.design, tc.header_flags(r.header, r.macro), steps=st.options.fuzz_steps,
         seed=st.options.seed, single=r.precision == "single"), encoding="utf-8")
 
 
@@ -133,23 +134,23 @@ def fuzz(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     fdir.mkdir(exist_ok=True)
     _write_fuzz_config(st, r, fdir)
     exe = fdir / "fuzz"
-    res = v._run([cc, "-std=c99", "-Wall", "-Wextra", *v.SANITIZE, *v._harness_macros(r),
-                  "-I", str(fdir), *r.includes, str(st.tdir / "fuzz_driver.c"), str(r.source),
-                  "-o", str(exe), "-lm"], cwd=fdir)
+    res = process.run([cc, "-std=c99", "-Wall", "-Wextra", *tc.SANITIZE, *tc.harness_macros(r),
+                       "-I", str(fdir), *r.includes, str(st.tdir / "fuzz_driver.c"), str(r.source),
+                       "-o", str(exe), "-lm"], cwd=fdir)
     if res.returncode != 0:
-        return False, v._failure(res, f"{cc} sanitizer build of the fuzz driver")
-    res = v._run([str(exe)], cwd=fdir, timeout=600, env=SAN_ENV)
+        return False, process.failure(res, f"{cc} sanitizer build of the fuzz driver")
+    res = process.run([str(exe)], cwd=fdir, timeout=600, env=SAN_ENV)
     if res.returncode != 0:
-        return False, v._failure(res, "fuzz run", head=True)
+        return False, process.failure(res, "fuzz run", head=True)
     exe_t = fdir / "test"
-    res2 = v._compile(cc, ["-std=c99", *v.SANITIZE], [r.source, r.test_program], exe_t,
-                      link=True, includes=r.includes, libs=["-lm"])
+    res2 = tc.build(cc, ["-std=c99", *tc.SANITIZE], [r.source, r.test_program], exe_t,
+                    link=True, includes=r.includes, libs=["-lm"])
     if res2.returncode != 0:
-        return False, v._failure(res2, f"{cc} sanitizer build of the test program")
-    res2 = v._run([str(exe_t)], cwd=fdir, timeout=600, env=SAN_ENV)
+        return False, process.failure(res2, f"{cc} sanitizer build of the test program")
+    res2 = process.run([str(exe_t)], cwd=fdir, timeout=600, env=SAN_ENV)
     if res2.returncode != 0:
-        return False, v._failure(res2, "test program under ASan+UBSan")
-    return True, (v._tail(res.stdout, 1) + "; test program clean under ASan+UBSan")
+        return False, process.failure(res2, "test program under ASan+UBSan")
+    return True, (process.tail(res.stdout, 1) + "; test program clean under ASan+UBSan")
 
 
 # ----------------------------------------------------------------------------- fast-math
@@ -159,38 +160,38 @@ def fastmath(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     r = st.other[0] if other else st.committed
     fdir = st.work / f"fastmath.{r.precision}.{cc}"
     fdir.mkdir(exist_ok=True)
-    rounding = v.fastmath_rounding(r.precision, st.design.n, st.design.m)
-    loose = v.loosened(r, fdir / "tree", rounding=rounding)
+    rounding = st.options.fastmath_rounding(r.precision, st.design.n, st.design.m)
+    loose = tc.loosened(r, fdir / "tree", rounding=rounding)
     lib = fdir / f"{r.prefix}.o"
-    res = v._compile(cc, [*v.STRICT_C, *v.FASTMATH], [loose.source], lib, link=False,
-                     includes=loose.includes)
+    res = tc.build(cc, [*tc.STRICT_C, *tc.FASTMATH], [loose.source], lib, link=False,
+                   includes=loose.includes)
     if res.returncode != 0:
-        return False, v._failure(res, f"{cc} {' '.join(v.FASTMATH)} (strict) on "
+        return False, process.failure(res, f"{cc} {' '.join(tc.FASTMATH)} (strict) on "
                                       f"{r.source.name}")
     # linking with -ffast-math adds gcc's crtfastmath.o (flush-to-zero), as firmware would
     link = ["-ffast-math", "-lm"]
     exe = fdir / "test"
-    res = v._compile(cc, ["-std=c99", "-O2"], [loose.test_program, lib], exe, link=True,
-                     includes=loose.includes, libs=link)
+    res = tc.build(cc, ["-std=c99", "-O2"], [loose.test_program, lib], exe, link=True,
+                   includes=loose.includes, libs=link)
     if res.returncode != 0:
-        return False, v._failure(res, f"{cc} build of {r.test_program.name} against the "
+        return False, process.failure(res, f"{cc} build of {r.test_program.name} against the "
                                       "fast-math library")
-    vec = v._run([str(exe)], cwd=fdir, timeout=300)
+    vec = process.run([str(exe)], cwd=fdir, timeout=300)
     _write_fuzz_config(st, r, fdir)
     fexe = fdir / "fuzz"
-    res = v._run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", *v._harness_macros(r), "-I",
-                  str(fdir), *loose.includes, str(st.tdir / "fuzz_driver.c"), str(lib),
-                  "-o", str(fexe), *link], cwd=fdir)
+    res = process.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", *tc.harness_macros(r), "-I",
+                       str(fdir), *loose.includes, str(st.tdir / "fuzz_driver.c"), str(lib),
+                       "-o", str(fexe), *link], cwd=fdir)
     if res.returncode != 0:
-        return False, v._failure(res, f"{cc} build of the fuzz driver against the fast-math "
+        return False, process.failure(res, f"{cc} build of the fuzz driver against the fast-math "
                                       "library")
-    fz = v._run([str(fexe)], cwd=fdir, timeout=600)
+    fz = process.run([str(fexe)], cwd=fdir, timeout=600)
     ok = vec.returncode == 0 and fz.returncode == 0
-    parts = [f"library {' '.join(v.FASTMATH)}: no warnings under the strict flags"]
-    parts.append(v._tail(vec.stdout, 1) if vec.returncode == 0 else v._failure(
+    parts = [f"library {' '.join(tc.FASTMATH)}: no warnings under the strict flags"]
+    parts.append(process.tail(vec.stdout, 1) if vec.returncode == 0 else process.failure(
         vec, f"{r.test_program.name} against the fast-math library (rounding "
              f"{rounding:.3g} x scale = 2 gamma_k, statuses and regions exact)"))
-    parts.append(v._tail(fz.stdout, 1) if fz.returncode == 0 else v._failure(
+    parts.append(process.tail(fz.stdout, 1) if fz.returncode == 0 else process.failure(
         fz, "fuzz driver against the fast-math library", head=True))
     return ok, "\n".join(parts)
 
@@ -203,15 +204,15 @@ def memcheck(st: HostState) -> tuple[bool, str]:
     exe = st.exes.get(f"{r.precision}.gcc")
     if exe is None:
         exe = st.work / "test.memcheck"
-        res = v._compile("gcc", ["-std=c99", "-O2", "-g"], [r.source, r.test_program], exe,
-                         link=True, includes=r.includes, libs=["-lm"])
+        res = tc.build("gcc", ["-std=c99", "-O2", "-g"], [r.source, r.test_program], exe,
+                       link=True, includes=r.includes, libs=["-lm"])
         if res.returncode != 0:
-            return False, v._failure(res, "gcc build of the test program for valgrind")
-    res = v._run(["valgrind", "--tool=memcheck", "--error-exitcode=99", "--leak-check=full",
-                  "--errors-for-leak-kinds=definite,indirect", "--track-origins=yes", "-q",
-                  str(exe)], cwd=st.work, timeout=900)
+            return False, process.failure(res, "gcc build of the test program for valgrind")
+    res = process.run(["valgrind", "--tool=memcheck", "--error-exitcode=99", "--leak-check=full",
+                       "--errors-for-leak-kinds=definite,indirect", "--track-origins=yes", "-q",
+                       str(exe)], cwd=st.work, timeout=900)
     if res.returncode != 0:
-        return False, v._failure(res, "valgrind memcheck")
+        return False, process.failure(res, "valgrind memcheck")
     return True, "0 errors, no leaks"
 
 
@@ -224,12 +225,12 @@ def nm_prefix(st: HostState) -> tuple[bool, str]:
         obj = st.objs.get(tag)
         if obj is None:
             continue
-        syms = v.exported_symbols(obj)
-        bad += [f"{tag}: {s}" for s in v.foreign_symbols(syms, r.prefix)]
+        syms = tc.exported_symbols(obj)
+        bad += [f"{tag}: {s}" for s in tc.foreign_symbols(syms, r.prefix)]
         shown.append(f"{tag} {len(syms)}")
     if not shown:
         return False, "not run: no library object was built"
-    header = v.header_names(r.header.read_text(encoding="utf-8", errors="replace"))
+    header = tc.header_names(r.header.read_text(encoding="utf-8", errors="replace"))
     bad += [f"header: {h}" for h in header
             if not (h.startswith(r.prefix + "_") or h.startswith(r.macro + "_"))]
     shown.append(f"header {len(header)}")
@@ -246,12 +247,12 @@ def misra(st: HostState) -> tuple[bool, str]:
     """MISRA C:2012 (cppcheck's addon) on the library: nothing outside the header's
     Advisory deviation table."""
     r = st.committed
-    res = v._run(["cppcheck", *v.MISRA_CPPCHECK, "-I", str(r.root / "c"), str(r.source)],
-                 cwd=st.work, timeout=600)
+    res = process.run(["cppcheck", *tc.MISRA_CPPCHECK, "-I", str(r.root / "c"), str(r.source)],
+                      cwd=st.work, timeout=600)
     if res.returncode != 0:
-        return False, v._failure(res, "cppcheck --addon=misra")
-    declared = v.misra_deviations(r.header.read_text(encoding="utf-8", errors="replace"))
-    ok, detail = v.misra_verdict(v.misra_findings(res.stdout + res.stderr), declared)
+        return False, process.failure(res, "cppcheck --addon=misra")
+    declared = tc.misra_deviations(r.header.read_text(encoding="utf-8", errors="replace"))
+    ok, detail = tc.misra_verdict(tc.misra_findings(res.stdout + res.stderr), declared)
     return ok, f"{r.source.name} + {r.header.name}: {detail}"
 
 
@@ -262,7 +263,7 @@ def has_cmake(st: HostState) -> bool:
     return (st.committed.root / "c" / "CMakeLists.txt").is_file()
 
 
-def _cmake_build_consumer(r: v.Rendering, work: Path) -> tuple[Path | None, str]:
+def _cmake_build_consumer(r: tc.Rendering, work: Path) -> tuple[Path | None, str]:
     """Configure and build a consumer project that ``add_subdirectory``-s ``c/``."""
     src = work / "src"
     src.mkdir(parents=True, exist_ok=True)
@@ -275,18 +276,18 @@ def _cmake_build_consumer(r: v.Rendering, work: Path) -> tuple[Path | None, str]
         f"target_include_directories(consumer PRIVATE \"{(r.root / 'vectors').as_posix()}\")\n"
         f"target_link_libraries(consumer PRIVATE {r.prefix})\n", encoding="utf-8")
     build = work / "build"
-    res = v._run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_BUILD_TYPE=",
-                  "-DCMAKE_C_FLAGS=-O1 -DCALLER_FLAG_SENTINEL=1",
-                  "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"], cwd=work, timeout=300)
+    res = process.run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_BUILD_TYPE=",
+                       "-DCMAKE_C_FLAGS=-O1 -DCALLER_FLAG_SENTINEL=1",
+                       "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"], cwd=work, timeout=300)
     if res.returncode != 0:
-        return None, v._failure(res, "cmake configure")
-    res = v._run(["cmake", "--build", str(build)], cwd=work, timeout=300)
+        return None, process.failure(res, "cmake configure")
+    res = process.run(["cmake", "--build", str(build)], cwd=work, timeout=300)
     if res.returncode != 0:
-        return None, v._failure(res, "cmake build")
+        return None, process.failure(res, "cmake build")
     return build, ""
 
 
-def _flags_added(r: v.Rendering, build: Path) -> tuple[bool, list[str]]:
+def _flags_added(r: tc.Rendering, build: Path) -> tuple[bool, list[str]]:
     """Whether the library target sees the caller's flags, and the flags it adds itself."""
     added: list[str] = []
     try:
@@ -311,9 +312,9 @@ def cmake_subdirectory(st: HostState) -> tuple[bool, str]:
         return False, failure
     if not (build / "ismpc" / f"lib{r.prefix}.a").is_file():
         return False, f"no static library lib{r.prefix}.a from target {r.prefix}"
-    res = v._run([str(build / "consumer")], cwd=work, timeout=300)
+    res = process.run([str(build / "consumer")], cwd=work, timeout=300)
     if res.returncode != 0:
-        return False, v._failure(res, "test program built through CMake")
+        return False, process.failure(res, "test program built through CMake")
     sees_caller, added = _flags_added(r, build)
     if not sees_caller:
         return False, "the library target does not see the caller's CMAKE_C_FLAGS"

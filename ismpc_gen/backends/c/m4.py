@@ -12,9 +12,10 @@ from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 
-from ... import verify as v
 from ...errors import ToolchainError
+from .. import process
 from ..base import Check, PrecisionPair, RunOptions
+from . import toolchain as tc
 
 CC = "arm-none-eabi-gcc"
 QEMU = ("qemu-system-arm", "-M", "mps2-an386")
@@ -22,8 +23,8 @@ QEMU = ("qemu-system-arm", "-M", "mps2-an386")
 
 def require_newlib() -> None:
     """Raise :class:`ToolchainError` unless newlib with semihosting (rdimon.specs) exists."""
-    spec = v._run([CC, *v.M4_FLAGS, "-print-file-name=rdimon.specs"],
-                  timeout=30).stdout.strip()
+    spec = process.run([CC, *tc.M4_FLAGS, "-print-file-name=rdimon.specs"],
+                       timeout=30).stdout.strip()
     if not spec or not Path(spec).is_file():
         raise ToolchainError("arm-none-eabi newlib with semihosting (rdimon.specs) is not "
                              "installed", field="verify",
@@ -36,12 +37,12 @@ class M4State(PrecisionPair):
     single-precision build measured."""
 
     design: object
-    committed: v.Rendering
+    committed: tc.Rendering
     work: Path
     options: RunOptions
     figures: dict = field(default_factory=dict)
-    single: list[v.Rendering] = field(default_factory=list)
-    double: list[v.Rendering] = field(default_factory=list)
+    single: list[tc.Rendering] = field(default_factory=list)
+    double: list[tc.Rendering] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         (self.single if self.committed.precision == "single" else self.double).append(
@@ -49,7 +50,7 @@ class M4State(PrecisionPair):
 
     @property
     def fw(self) -> Path:
-        return v.templates_dir() / "firmware"
+        return tc.templates_dir() / "firmware"
 
     def report_fields(self) -> dict:
         lib = self.figures.get("lib", (None, None, None))
@@ -63,69 +64,69 @@ def render_other(st: M4State) -> tuple[bool, str]:
     """The precision the committed rendering is not, into a scratch directory."""
     p = st.other_precision
     (st.single if p == "single" else st.double).append(
-        v.render_into(st.design, st.work / p, p))
+        st.options.render_into(st.design, st.work / p, p))
     return True, f"render.render(design, precision={p!r}) into a scratch directory"
 
 
 # ----------------------------------------------------------------------------- builds
 
-def _library(st: M4State, r: v.Rendering, bdir: Path, extra: Sequence[str],
+def _library(st: M4State, r: tc.Rendering, bdir: Path, extra: Sequence[str],
              with_figures: bool) -> tuple[Path, str | None]:
     """The library object under the strict flags (``-fstack-usage`` when measuring)."""
     lib = bdir / f"{r.prefix}.o"
-    flags = [*v.M4_FLAGS, *v.STRICT_C, "-O2", *extra, "-ffunction-sections", "-fdata-sections"]
+    flags = [*tc.M4_FLAGS, *tc.STRICT_C, "-O2", *extra, "-ffunction-sections", "-fdata-sections"]
     if with_figures:
         flags += ["-fstack-usage", "-fcallgraph-info=su"]
-    res = v._compile(CC, flags, [r.source], lib, link=False, includes=r.includes)
+    res = tc.build(CC, flags, [r.source], lib, link=False, includes=r.includes)
     if res.returncode != 0:
-        return lib, v._failure(res, f"{CC} {' '.join([*v.M4_FLAGS, *extra])} (strict) on "
+        return lib, process.failure(res, f"{CC} {' '.join([*tc.M4_FLAGS, *extra])} (strict) on "
                                     f"{r.source.name}")
     return lib, None
 
 
-def _kept_symbols(st: M4State, r: v.Rendering, lib: Path) -> list[str]:
+def _kept_symbols(st: M4State, r: tc.Rendering, lib: Path) -> list[str]:
     """Link every public function, so that the image's stack covers them all."""
-    syms = v._run(["arm-none-eabi-nm", "-g", "--defined-only", "-P", str(lib)], timeout=60)
+    syms = process.run(["arm-none-eabi-nm", "-g", "--defined-only", "-P", str(lib)], timeout=60)
     nm_rows = [ln.split() for ln in syms.stdout.splitlines()]
     exported = sorted(w[0] for w in nm_rows if len(w) >= 2 and w[1] in "TtWw")
     st.figures["m4_symbols"] = exported
-    st.figures["m4_foreign"] = v.foreign_symbols(
-        v.exported_symbols(lib, "arm-none-eabi-nm"), r.prefix)
+    st.figures["m4_foreign"] = tc.foreign_symbols(
+        tc.exported_symbols(lib, "arm-none-eabi-nm"), r.prefix)
     return [f"-Wl,--undefined={name}" for name in exported]
 
 
-def _link(st: M4State, r: v.Rendering, lib: Path, elf: Path, keep: list[str]) -> v._Result:
+def _link(st: M4State, r: tc.Rendering, lib: Path, elf: Path, keep: list[str]) -> process.Result:
     """The test image: startup file, linker script, newlib nano + rdimon."""
     fw = st.fw
-    return v._run([CC, *v.M4_FLAGS, "-std=c99", "-O2", "-ffunction-sections",
-                   "-fdata-sections", *r.includes, "--specs=nano.specs", "--specs=rdimon.specs",
-                   "-nostartfiles", "-u", "_printf_float", *keep, "-T",
-                   str(fw / "mps2_an386.ld"), "-Wl,--gc-sections",
-                   str(fw / "startup_mps2_an386.c"), str(r.test_program), str(lib), "-lm",
-                   "-o", str(elf)], cwd=elf.parent)
+    return process.run([CC, *tc.M4_FLAGS, "-std=c99", "-O2", "-ffunction-sections",
+                        "-fdata-sections", *r.includes, "--specs=nano.specs",
+                        "--specs=rdimon.specs", "-nostartfiles", "-u", "_printf_float", *keep,
+                        "-T", str(fw / "mps2_an386.ld"), "-Wl,--gc-sections",
+                        str(fw / "startup_mps2_an386.c"), str(r.test_program), str(lib), "-lm",
+                        "-o", str(elf)], cwd=elf.parent)
 
 
-def _measure(st: M4State, r: v.Rendering, bdir: Path, lib: Path, elf: Path) -> None:
+def _measure(st: M4State, r: tc.Rendering, bdir: Path, lib: Path, elf: Path) -> None:
     """Sizes, and the worst stack from ``-fstack-usage`` and from the image's disassembly."""
-    st.figures["lib"] = v.size_of(lib)
-    st.figures["elf"] = v.size_of(elf)
+    st.figures["lib"] = tc.size_of(lib)
+    st.figures["elf"] = tc.size_of(elf)
     su = bdir / f"{r.prefix}.su"
     ci = bdir / f"{r.prefix}.ci"
     if not su.is_file():
         return
-    frames = v.parse_stack_usage(su.read_text(encoding="utf-8", errors="replace"))
-    calls = v.parse_call_graph(ci.read_text(encoding="utf-8", errors="replace")
-                               ) if ci.is_file() else {}
+    frames = tc.parse_stack_usage(su.read_text(encoding="utf-8", errors="replace"))
+    calls = tc.parse_call_graph(ci.read_text(encoding="utf-8", errors="replace")
+                                ) if ci.is_file() else {}
     public = [f for f in frames if f.startswith(r.prefix + "_")]
-    uses = v.worst_stack(frames, calls, public)
-    dis = v._run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)], timeout=120)
+    uses = tc.worst_stack(frames, calls, public)
+    dis = process.run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)], timeout=120)
     if dis.returncode == 0:
-        funcs = v.parse_disassembly(dis.stdout)
+        funcs = tc.parse_disassembly(dis.stdout)
         # functions the test program does not call are not linked (gc-sections)
         uses = tuple(
             replace(u, image_worst=w, image_chain=c, bounded=u.bounded and b)
             if u.function in funcs else u
-            for u in uses for (w, c, b) in [v.image_stack(funcs, u.function)])
+            for u in uses for (w, c, b) in [tc.image_stack(funcs, u.function)])
         st.figures["frames_disasm"] = {f: funcs[f][0] for f in public if f in funcs}
     st.figures["frames_su"] = {f: frames[f][0] for f in public}
     st.figures["stack"] = uses
@@ -133,18 +134,18 @@ def _measure(st: M4State, r: v.Rendering, bdir: Path, lib: Path, elf: Path) -> N
 
 def _qemu(st: M4State, elf: Path) -> tuple[bool, str]:
     timeout = st.options.qemu_timeout
-    res = v._run([*QEMU, "-cpu", "cortex-m4", "-semihosting", "-nographic", "-monitor",
-                  "none", "-serial", "none", "-kernel", str(elf)], cwd=elf.parent,
+    res = process.run([*QEMU, "-cpu", "cortex-m4", "-semihosting", "-nographic", "-monitor",
+                       "none", "-serial", "none", "-kernel", str(elf)], cwd=elf.parent,
                  timeout=timeout)
     if res.timed_out:
-        return False, f"qemu: no exit within {timeout:g} s\n{v._tail(res.stdout, 4)}"
+        return False, f"qemu: no exit within {timeout:g} s\n{process.tail(res.stdout, 4)}"
     if res.returncode != 0:
         note = " (fault handler)" if res.returncode == 126 else ""
-        return False, v._failure(res, f"test image under qemu mps2-an386{note}")
-    return True, v._tail(res.stdout, 2) or "semihosting exit status 0"
+        return False, process.failure(res, f"test image under qemu mps2-an386{note}")
+    return True, process.tail(res.stdout, 2) or "semihosting exit status 0"
 
 
-def build_and_run(st: M4State, r: v.Rendering, tag: str, with_figures: bool,
+def build_and_run(st: M4State, r: tc.Rendering, tag: str, with_figures: bool,
                   extra: Sequence[str] = ()) -> tuple[bool, str]:
     """Cross-build the library and the test image, measure (``with_figures``), run in qemu."""
     bdir = st.work / f"m4.{tag}"
@@ -156,7 +157,7 @@ def build_and_run(st: M4State, r: v.Rendering, tag: str, with_figures: bool,
     keep = _kept_symbols(st, r, lib) if with_figures else []
     res = _link(st, r, lib, elf, keep)
     if res.returncode != 0:
-        return False, v._failure(res, "link of the test image (newlib nano + rdimon)")
+        return False, process.failure(res, "link of the test image (newlib nano + rdimon)")
     if with_figures:
         _measure(st, r, bdir, lib, elf)
     return _qemu(st, elf)
@@ -171,14 +172,14 @@ def vectors_double(st: M4State) -> tuple[bool, str]:
 
 
 def fastmath_single(st: M4State) -> tuple[bool, str]:
-    loose = v.loosened(st.single[0], st.work / "m4.fastmath.tree",
-                       rounding=v.fastmath_rounding("single", st.design.n, st.design.m))
+    loose = tc.loosened(st.single[0], st.work / "m4.fastmath.tree",
+                        rounding=st.options.fastmath_rounding("single", st.design.n, st.design.m))
     return build_and_run(st, loose, "fastmath", False, ("-ffast-math",))
 
 
 # ----------------------------------------------------------------------------- cmake
 
-def _firmware_project(r: v.Rendering, fw: Path, src: Path) -> None:
+def _firmware_project(r: tc.Rendering, fw: Path, src: Path) -> None:
     src.mkdir(parents=True, exist_ok=True)
     (src / "CMakeLists.txt").write_text(
         "cmake_minimum_required(VERSION 3.13)\n"
@@ -200,26 +201,26 @@ def cmake_firmware(st: M4State) -> tuple[bool, str]:
     r, work = st.single[0], st.work / "cmake-m4"
     src, build = work / "src", work / "build"
     _firmware_project(r, st.fw, src)
-    res = v._run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_SYSTEM_NAME=Generic",
-                  "-DCMAKE_SYSTEM_PROCESSOR=arm", f"-DCMAKE_C_COMPILER={CC}",
-                  "-DCMAKE_TRY_COMPILE_TARGET_TYPE=STATIC_LIBRARY", "-DCMAKE_BUILD_TYPE=",
-                  f"-DCMAKE_C_FLAGS={' '.join(v.M4_FLAGS)} -O2"], cwd=work, timeout=300)
+    res = process.run(["cmake", "-S", str(src), "-B", str(build), "-DCMAKE_SYSTEM_NAME=Generic",
+                       "-DCMAKE_SYSTEM_PROCESSOR=arm", f"-DCMAKE_C_COMPILER={CC}",
+                       "-DCMAKE_TRY_COMPILE_TARGET_TYPE=STATIC_LIBRARY", "-DCMAKE_BUILD_TYPE=",
+                       f"-DCMAKE_C_FLAGS={' '.join(tc.M4_FLAGS)} -O2"], cwd=work, timeout=300)
     if res.returncode != 0:
-        return False, v._failure(res, "cmake configure (arm-none-eabi, Generic)")
-    res = v._run(["cmake", "--build", str(build)], cwd=work, timeout=300)
+        return False, process.failure(res, "cmake configure (arm-none-eabi, Generic)")
+    res = process.run(["cmake", "--build", str(build)], cwd=work, timeout=300)
     if res.returncode != 0:
         hint = ""
         if "undefined reference to `sqrt" in res.stdout + res.stderr:
             hint = (" (libm is not linked: find_library(m) finds nothing in a cross build; "
                     "consider target_link_libraries(<lib> PUBLIC m) on non-MSVC toolchains)")
-        return False, v._failure(res, f"cmake build of a firmware image{hint}")
-    res = v._run([*QEMU, "-semihosting", "-nographic", "-monitor", "none", "-serial", "none",
-                  "-kernel", str(build / "firmware.elf")], cwd=work,
+        return False, process.failure(res, f"cmake build of a firmware image{hint}")
+    res = process.run([*QEMU, "-semihosting", "-nographic", "-monitor", "none", "-serial", "none",
+                       "-kernel", str(build / "firmware.elf")], cwd=work,
                  timeout=st.options.qemu_timeout)
     if res.returncode != 0:
-        return False, v._failure(res, "firmware image built through CMake, under qemu")
+        return False, process.failure(res, "firmware image built through CMake, under qemu")
     return True, (f"add_subdirectory(c) in a cross CMake build links and runs under qemu: "
-                  f"{v._tail(res.stdout, 1)}")
+                  f"{process.tail(res.stdout, 1)}")
 
 
 # ----------------------------------------------------------------------------- figures

@@ -1,7 +1,7 @@
 """Verification targets of the C backend: the host toolchains and a Cortex-M4 under qemu.
 
-The checks themselves live in :mod:`.host` and :mod:`.m4` and use the verifier's builders;
-they are imported when a target runs, so reading the registry stays cheap.
+The checks themselves live in :mod:`.host` and :mod:`.m4` and use the C toolchain's builders
+(:mod:`.toolchain`); they are imported when a target runs, so reading the registry stays cheap.
 """
 
 from __future__ import annotations

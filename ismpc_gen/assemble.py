@@ -1,0 +1,130 @@
+"""The design stage's record: a :class:`~ismpc_gen.synthesis.Synthesis` assembled into the
+:class:`~ismpc_gen.design.Design` record (:func:`from_synthesis`: its primary data, then the
+derived part by :func:`ismpc_gen.derived.fill`), and its verdict decided by ``certify``'s own
+interval proof (:func:`proved`).
+
+The record module :mod:`ismpc_gen.design` stays below the checker (``certify`` walks trees
+with its :func:`~ismpc_gen.design.lookup`); assembling a record needs the checker's derivations
+(:mod:`ismpc_gen.derived`, :mod:`ismpc_gen.verdict`, :mod:`ismpc_gen.prove`), so it lives
+here, above them. :mod:`ismpc_gen.switching` assembles each candidate the search tunes the
+same way, so the certificate chosen for is the one stored.
+"""
+
+from __future__ import annotations
+
+import json
+
+from . import __version__
+from .design import SCHEMA, Design, dumps, from_dict, lookup_or
+
+__all__ = ["from_synthesis", "proved"]
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("casadi", "clarabel", "cvxpy", "numpy", "python-flint", "piqp", "scipy", "scs",
+                "sympy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:  # pragma: no cover - all are dependencies
+            out[pkg] = None
+    return out
+
+
+def from_synthesis(syn) -> Design:
+    """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`: its primary
+    data from the synthesis, then its derived part by :func:`ismpc_gen.derived.fill` (what
+    ``certify`` re-derives and compares, field by field)."""
+    from . import derived
+    from . import verdict as verdict_mod
+    from .bounds import bounds_to_dict
+
+    bounds = syn.bounds
+    palm = bounds.palm
+    spec = palm.spec
+    opts = spec.design
+    tree = bounds_to_dict(bounds)
+    slabs = tree["slabs"]
+    inv = syn.invariant_set
+    data = {
+        "schema": SCHEMA,
+        "system": {
+            "name": spec.name, "states": list(spec.states), "inputs": list(spec.inputs),
+            "spec": spec.source, "spec_overrides": derived.overrides(spec),
+            "parameters": [{"name": k, "expr": e} for k, e in spec.parameter_exprs],
+            "dynamics": {s: t for s, t in zip(spec.states, spec.dynamics_text)},
+            **({"units": dict(spec.units)} if spec.units else {}),
+            **({"time_unit": spec.time_unit} if getattr(spec, "time_unit", "") else {}),
+            **({"equilibrium": dict(spec.equilibrium)} if getattr(spec, "equilibrium", ())
+               else {}),
+        },
+        "region": tree["region"],
+        "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
+        "slabs": slabs,
+        "bounds": {"mode": bounds.mode, **tree["bounds"],
+                   "split": getattr(bounds, "split", None),
+                   "weight": getattr(bounds, "weight", None),
+                   "tolerance": getattr(bounds, "tolerance", None),
+                   "tradeoff": [list(p) for p in bounds.tradeoff]},
+        "gains": {"K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
+                  "delta": syn.delta, "sample_time": opts.sample_time},
+        "certificate": {
+            "scaling": syn.scaling, "margin": syn.margin,
+            "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),
+                       "lambda": list(syn.lemma1.lam), "decay_rate": syn.lemma1.decay_rate},
+            "theorem2": {"P": syn.theorem2.P, "eta0": syn.theorem2.eta0,
+                         "form": syn.theorem2.form,
+                         "young_weight": syn.theorem2.young,
+                         "rows": None if syn.theorem2.rows is None else list(syn.theorem2.rows),
+                         "eta": [list(e) if e is not None else None for e in syn.theorem2.eta],
+                         "eps": [list(e) for e in syn.theorem2.eps]},
+            "verdict": {"value": verdict_mod.at_design(bounds.mode).value},
+            "invariant_set": None if inv is None else {},
+        },
+        "provenance": {
+            "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
+            "versions": _versions(), "sdp_count": syn.sdp_count,
+            "max_speed": syn.max_speed, "euler_dt": syn.euler_dt,
+            "attempts": [a.record() for a in syn.attempt_rows] if syn.attempt_rows
+            else list(syn.attempts),
+            "region_search": None if not syn.region_rows else {
+                "rule": "uniform", "trigger": str(opts.region), "scale": syn.region_scale,
+                "probes": [r.record() for r in syn.region_rows]},
+            "search": None if not syn.attempt_rows else {
+                "lemma1": syn.lemma1_label, "eps": syn.eps_label, "eps_scale": syn.eps_scale},
+            "options": {k: getattr(opts, k) for k in sorted(vars(opts))},
+        },
+    }
+    tree = derived.fill(json.loads(dumps(data)))
+    return from_dict(json.loads(dumps(tree)))
+
+
+def proved(record: Design, progress=None) -> Design:
+    """The record with its verdict decided by ``certify``'s own interval proof.
+
+    A fresh design in mode "certified" claims "certified for the plant" only if the proof
+    ``ismpc-gen certify`` runs (:func:`ismpc_gen.prove.design_proof`: the same rows, budget and
+    cap) holds on it; otherwise its stored verdict is "not certified", with a reason that says
+    the proof did not close (``certify DIR`` names the slab and what to do). So ``design`` never
+    claims what ``certify`` refutes. Explicit or sampled eps ("certified for the given eps
+    only") are not claimed as bounds, so they are not proved here.
+
+    Returns
+    -------
+    Design
+        ``record`` itself when the proof holds (or is not needed), else a new record.
+    """
+    from . import derived
+    from . import verdict as verdict_mod
+    from .prove import design_proof
+
+    if lookup_or(record.data, "certificate.verdict.value") != verdict_mod.PLANT:
+        return record
+    rows = design_proof(record.data, progress=progress)
+    if all(r.ok for r in rows):
+        return record
+    tree = json.loads(dumps(record.data))
+    tree["certificate"]["verdict"] = {"value": verdict_mod.NOT_CERTIFIED}
+    return from_dict(json.loads(dumps(derived.fill(tree))))
