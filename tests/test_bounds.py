@@ -1438,3 +1438,14 @@ def test_progress_names_the_running_sup_its_gap_and_rate(chua, monkeypatch):
     logs = [ev[1] for ev in rec.events if ev[0] == "log"]
     assert any(re.search(r"ratio \[.*\] \(\d+\.\d s, [\d,]+ boxes, [\d,]+ boxes/s\)", m)
                for m in logs), logs
+
+
+def test_the_benchmarks_time_first_runs(monkeypatch, tmp_path):
+    """Inside the benchmarks the default cache keeps nothing on disk (a timed design must not
+    read the sups an earlier run left in the user's cache); the setting is restored after."""
+    from ismpc_gen.bench import first_run
+
+    monkeypatch.setenv(bnd.CACHE_ENV, str(tmp_path))
+    with first_run():
+        assert bnd.default_cache().directory is None
+    assert bnd.default_cache().directory == tmp_path

@@ -6,12 +6,32 @@ modules compare ratios measured in the same run where a comparison matters.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import platform
 import time
+from collections.abc import Iterator
 
 from ..progress import SILENT, Progress
+
+
+@contextlib.contextmanager
+def first_run() -> Iterator[None]:
+    """Within the block the bounds stage's default cache is in memory only
+    (``ISMPC_GEN_CACHE_DIR=""``): a benchmark times a first run, as a new user waits for it,
+    not the sups an earlier run left in the user's cache directory. Restored after."""
+    from ..bounds import CACHE_ENV
+
+    saved = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = ""
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(CACHE_ENV, None)
+        else:
+            os.environ[CACHE_ENV] = saved
 
 
 def row(benchmark: str, value, unit: str, note: str = "") -> dict:
@@ -69,7 +89,7 @@ def run_all(*, quick: bool = False, only=None, progress: Progress = SILENT) -> s
              f"Mode: {'quick' if quick else 'full'}. Regenerate with "
              f"`ismpc-gen bench{' --quick' if quick else ''}`.", "",
              "| stage | benchmark | value | unit | note |", "|---|---|---|---|---|"]
-    with progress.task("benchmarks", total=len(stages)) as task:
+    with progress.task("benchmarks", total=len(stages)) as task, first_run():
         for stage in stages:
             t0 = time.perf_counter()
             try:

@@ -180,6 +180,9 @@ def _theta_rows(quick: bool) -> list[dict]:
 
 #: the plants that scale (``ismpc_gen/bench/specs/NAME.toml``)
 SCALING = ("bergman", "heat_cascade6")
+#: their classic-forms figures (measured once, 2 cores with other load; too long to rerun)
+CLASSIC = {"bergman": "209 s, 4 of 7 ratio sups at the budget with 2.7-10 % gaps",
+           "heat_cascade6": "1634 s, all 9 ratio sups at the budget with 53-61 % gaps"}
 
 
 def spec_path(name: str) -> str:
@@ -212,7 +215,7 @@ def _scaling_rows(quick: bool) -> list[dict]:
             "note": f"worst gap {100 * max(br.gap for br in brs):.2f}%, "
                     f"{sum(br.boxes for br in brs)} boxes in the sups, {b.tasks} tasks, "
                     f"eps_f0={b.eps_f0.value:.4g}; target <= 60 s; the classic forms: "
-                    "10-15 min with brackets left at the budget"})
+                    f"{CLASSIC[name]}"})
         if len(times) > 1:
             rows.append({"benchmark": f"{name}: workers=1 / workers={pool} (slope forms)",
                          "value": times[1] / times[pool], "unit": "x",

@@ -111,13 +111,16 @@ def _implemented(syn, rec: dict) -> dict | None:
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:
-    """One record per corpus plant (all of them by default), in name order."""
+    """One record per corpus plant (all of them by default), in name order; each a first run
+    (no sups from the user's cache directory: :func:`ismpc_gen.bench.first_run`)."""
     from ..spec import CORPUS
+    from . import first_run
 
     out = []
-    for name in sorted(names or CORPUS):
-        progress.log(f"corpus: {name}")
-        out.append(design_plant(name, progress))
+    with first_run():
+        for name in sorted(names or CORPUS):
+            progress.log(f"corpus: {name}")
+            out.append(design_plant(name, progress))
     return out
 
 
