@@ -193,7 +193,7 @@ class Enclosure:
                       pad: float) -> tuple[float, float, np.ndarray]:
         """:meth:`error_lipschitz` and, per state ``j``, ``sup ||(df/dx - A)[:, j]||`` over the
         same boxes (so ``||e(x + y, u) - e(x, u)|| <= sum_j cols_j |y_j|`` on a segment there)."""
-        return _near_query(*_slab_profile(self, n, _frozen(A), _frozen(B), _frozen(Q),
+        return _near_query(*_slab_profile(self, n, _Key(A), _Key(B), _Key(Q),
                                           float(f)), n, pad)
 
 
@@ -223,10 +223,6 @@ class _Key:
     def __eq__(self, other) -> bool:
         return (isinstance(other, _Key) and self.a.shape == other.a.shape
                 and self.a.tobytes() == other.a.tobytes())
-
-
-def _frozen(a) -> _Key:
-    return _Key(a)
 
 
 @functools.lru_cache(maxsize=1024)
@@ -710,11 +706,7 @@ def _omega(k: LoopData, dt: float, sigma: float, eu: float) -> float:
 @functools.lru_cache(maxsize=1024)
 def _model_profile(enc: Enclosure, m: _SlabModel, n: int):
     """:func:`_slab_profile` of one stored slab model (cached on the model object)."""
-    return _slab_profile(enc, n, _frozen(m.A), _frozen(m.B), _frozen(m.Q), float(m.f))
-
-
-def _near_lipschitz(k: LoopData, m: _SlabModel, dt: float, omega: float) -> tuple[float, float]:
-    return _near_columns(k, m, dt, omega)[:2]
+    return _slab_profile(enc, n, _Key(m.A), _Key(m.B), _Key(m.Q), float(m.f))
 
 
 def _near_columns(k: LoopData, m: _SlabModel, dt: float,
