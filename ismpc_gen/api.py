@@ -316,35 +316,16 @@ def design(spec: Spec | str | Path, *, workers: int | None = None,
     InfeasibleError
         No certified design (``.table`` has the per-LMI rows).
     """
-    from . import assemble
-    from .bounds import bounds_from_file, compute_bounds, scale_warnings
-    from .model import build_palm
     from .options import REGION_SEARCH
-    from .region import synthesize_with_fallback
+    from .pipeline import run
 
     sp = spec if isinstance(spec, Spec) else load_spec(spec)
     sp = with_options(sp, options)
-    if sp.design.region == REGION_SEARCH:
-        if bounds_file is not None:
-            raise InputError("cannot be combined with region = \"search\"", field="bounds_file")
-        from .region import search_region
-
-        syn, _ = search_region(sp, progress=progress)
-        return Design(assemble.proved(assemble.from_synthesis(syn), progress), spec=sp,
-                      synthesis=syn)
-    palm = build_palm(sp)
-    if bounds_file is not None:
-        bounds = bounds_from_file(bounds_file, palm)
-        notes = [f"bounds: read from {bounds_file}"]
-    else:
-        bounds = compute_bounds(palm, progress=progress,
-                                workers=_script_safe_workers() if workers is None else workers)
-        notes = [f"bounds: {bounds.reused} of {bounds.tasks} tasks from the cache, "
-                 f"{bounds.computed} computed"]
-    notes += [f"warning: eps too large: {w}" for w in scale_warnings(bounds)]
-    syn = synthesize_with_fallback(bounds, progress=progress)
-    return Design(assemble.proved(assemble.from_synthesis(syn), progress), spec=sp,
-                  synthesis=syn, notes=tuple(notes))
+    if sp.design.region == REGION_SEARCH and bounds_file is not None:
+        raise InputError("cannot be combined with region = \"search\"", field="bounds_file")
+    got = run(sp, bounds_file=bounds_file, progress=progress,
+              workers=_script_safe_workers() if workers is None else workers)
+    return Design(got.design, spec=sp, synthesis=got.synthesis, notes=got.notes)
 
 
 def load_design(path: str | Path) -> Design:

@@ -90,11 +90,17 @@ def _design_dir(path: str) -> Path:
 # ----------------------------------------------------------------------------- pipeline helpers
 
 def _palm(spec_src: str, refine: int | None = None, budget: float | None = None):
-    """Load, validate and linearise a spec; ``refine`` overrides design.refine_limit and
-    ``budget`` design.budget."""
+    """Load, validate and linearise a spec (:func:`_spec`)."""
+    from .model import build_palm
+
+    return build_palm(_spec(spec_src, refine, budget))
+
+
+def _spec(spec_src: str, refine: int | None = None, budget: float | None = None):
+    """Load and validate a spec; ``refine`` overrides design.refine_limit and ``budget``
+    design.budget."""
     from dataclasses import replace
 
-    from .model import build_palm
     from .spec import load_spec
 
     spec = load_spec(spec_src)
@@ -104,52 +110,25 @@ def _palm(spec_src: str, refine: int | None = None, budget: float | None = None)
         if not budget >= 0:
             raise InputError(f"must be >= 0, got {budget}", field="--budget")
         spec = replace(spec, design=replace(spec.design, budget=float(budget)))
-    return build_palm(spec)
+    return spec
 
 
 def _design_from_spec(spec_src: str, progress: Progress, refine: int | None = None,
                       budget: float | None = None, workers: int | None = None,
                       region_search: bool = False, bounds_file: str | None = None):
-    """``(design, synthesis, notes)``: the notes say where the bounds came from and warn of
-    eps too large to use."""
-    from . import assemble
-    from .bounds import bounds_from_file, compute_bounds, scale_warnings
-    from .region import synthesize_with_fallback
+    """``(design, synthesis, notes)`` by the pipeline driver (:func:`ismpc_gen.pipeline.run`):
+    the notes say where the bounds came from; eps too large to use are warned of at once."""
+    from .pipeline import run
 
-    palm = _palm(spec_src, refine, budget)
-    if region_search or palm.spec.design.region == opt_table.REGION_SEARCH:
-        if bounds_file is not None:
-            raise InputError("cannot be combined with the region search (it bounds every "
-                             "scaled box anew)", field="--bounds",
-                             hint="Drop --bounds or --region-search")
-        from .region import search_region
-
-        syn, _ = search_region(palm.spec, progress=progress)
-        return assemble.proved(assemble.from_synthesis(syn), progress), syn, []
-    if bounds_file is not None:
-        bounds = bounds_from_file(bounds_file, palm)
-        notes = [f"bounds: read from {bounds_file} (spec sha256 "
-                 f"{palm.spec.source_sha256[:12]}..., mode {bounds.mode}): no branch and bound"]
-    else:
-        bounds = compute_bounds(palm, progress=progress, workers=workers)
-        notes = [_bounds_note(bounds)] if bounds.reused else []
-    for w in scale_warnings(bounds):
-        _err(f"warning: eps too large: {w}")
-    syn = synthesize_with_fallback(bounds, progress=progress)
-    return assemble.proved(assemble.from_synthesis(syn), progress), syn, notes
-
-
-def _bounds_note(bounds) -> str:
-    """Where the bounds stage's results came from (the per-slab cache)."""
-    import os
-
-    from .bounds import CACHE_ENV
-
-    where = os.environ.get(CACHE_ENV)
-    src = f"{CACHE_ENV}={where}" if where else "this process's memory"
-    return (f"bounds: {bounds.reused} of {bounds.tasks} sup/pair tasks from the cache ({src}), "
-            f"{bounds.computed} computed"
-            + (": no branch and bound" if bounds.computed == 0 else ""))
+    spec = _spec(spec_src, refine, budget)
+    if bounds_file is not None and (region_search or
+                                    spec.design.region == opt_table.REGION_SEARCH):
+        raise InputError("cannot be combined with the region search (it bounds every "
+                         "scaled box anew)", field="--bounds",
+                         hint="Drop --bounds or --region-search")
+    got = run(spec, workers=workers, bounds_file=bounds_file,
+              region_search=region_search, progress=progress, warn=_err)
+    return got.design, got.synthesis, list(got.notes)
 
 
 def _load_design(path: str, *, certified: bool = True):

@@ -73,7 +73,8 @@ class InfeasibleError(IsmpcError):
     ``attempts`` the design search's lines; ``fastest`` the largest closed-loop eigenvalue
     modulus of the gains when Lemma 1 held and Theorem 2 failed (the synthesis stage sets it
     to couple the two; None otherwise); ``eps_margin`` the design search's closest miss: the
-    largest k in [0, 1] with Theorem 2 feasible at k times its eps (None when not measured);
+    largest k in [0, 1] with Theorem 2 feasible at k times its eps (None when not measured),
+    and ``eps_margin_hi`` where it was found infeasible (:func:`tolerated` words the two);
     ``attempt_rows`` the same attempts as records (``ismpc_gen.synthesis.Attempt``).
     """
 
@@ -81,13 +82,28 @@ class InfeasibleError(IsmpcError):
 
     def __init__(self, message: str, *, table=None, field: str | None = None,
                  hint: str | None = None, attempts=None, fastest: float | None = None,
-                 eps_margin: float | None = None, attempt_rows=None):
+                 eps_margin: float | None = None, attempt_rows=None,
+                 eps_margin_hi: float | None = None):
         super().__init__(message, field=field, hint=hint)
         self.table = list(table or [])
         self.attempts = list(attempts or [])
         self.attempt_rows = tuple(attempt_rows or ())
         self.fastest: float | None = fastest
         self.eps_margin: float | None = eps_margin
+        self.eps_margin_hi: float | None = eps_margin_hi
+
+
+def tolerated(k: float, k_hi: float | None) -> str:
+    """What the eps-margin bisection measured, as words: ``"tolerates 9.77% of its eps
+    (infeasible at 19.5%)"``, or, when no tried fraction was feasible, ``"tolerates less than
+    0.0244% of its eps (below the search's resolution)"`` -- never the resolution's floor read
+    as a measurement."""
+    if k_hi is None or k >= k_hi:
+        return f"tolerates {100 * k:.3g}% of its eps"
+    if k <= 0.0:
+        return (f"tolerates less than {100 * k_hi:.3g}% of its eps (below the search's "
+                "resolution)")
+    return f"tolerates {100 * k:.3g}% of its eps (infeasible at {100 * k_hi:.3g}%)"
 
 
 class ToolchainError(IsmpcError):

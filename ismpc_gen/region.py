@@ -4,7 +4,7 @@ The rule, stated once: the box X x U of the spec is scaled **uniformly** about t
 ``[s lower, s upper]`` on every state and input, with the partition scaled with it
 (breakpoints and operating points times s, so ``slabs = N`` stays N uniform slabs); the search
 finds the largest s in (0, 1] for which the design search (bounds in the spec's mode, then
-:func:`ismpc_gen.synthesis.synthesize`) returns a design certified for the plant. It probes
+:func:`ismpc_gen.pipeline.synthesize`) returns a design certified for the plant. It probes
 s = 1 first, then bisects (s = 1/2, then halving the bracket) until the bracket is within 5 %
 or ``probes`` probes are spent. Monotonicity in s is not proved (a smaller box has smaller
 errors but other slabs), so the result is the largest *probed* s that designs; every probe is
@@ -33,7 +33,7 @@ import math
 import time
 from dataclasses import dataclass, replace
 
-from .errors import InfeasibleError
+from .errors import InfeasibleError, tolerated
 from .progress import SILENT, Progress
 
 RULE = "uniform"
@@ -93,17 +93,15 @@ def _tagged(rows, s: float) -> tuple:
     return tuple(replace(a, box_scale=s) for a in rows)
 
 
-def _probe(spec, s: float, progress: Progress):
-    """Design on the box scaled by s: (Synthesis or None, its Probe row, its attempt rows)."""
-    from .bounds import compute_bounds
-    from .model import build_palm
-    from .synthesis import synthesize
+def _probe(spec, s: float, progress: Progress, design_box):
+    """Design on the box scaled by s: (Synthesis or None, its Probe row, its attempt rows).
 
+    ``design_box(spec, progress)`` runs the pipeline's bounds and design search on one spec
+    (:func:`ismpc_gen.pipeline.design_box`): ``(bounds, synthesis)``, or InfeasibleError."""
     t0 = time.perf_counter()
     sp = scaled_spec(spec, s) if s != 1.0 else spec
     try:
-        b = compute_bounds(build_palm(sp), progress=progress)
-        syn = synthesize(b, progress=progress)
+        b, syn = design_box(sp, progress)
     except InfeasibleError as exc:
         return None, Probe(s, f"no certified design ({exc.message.split(':')[0]})", None, None,
                            time.perf_counter() - t0), _tagged(exc.attempt_rows, s)
@@ -122,8 +120,11 @@ def _with_rows(syn, tried: list, **kw):
                    **kw)
 
 
-def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
+def search_region(spec, *, design_box, progress: Progress = SILENT, probes: int = 7):
     """Largest uniform scale s of the spec's box with a design certified for the plant.
+
+    ``design_box`` designs one box (:func:`_probe`); the pipeline driver passes it
+    (:func:`ismpc_gen.pipeline.search_region`).
 
     With ``design.region_objective = "<variable>"`` the result is instead the designed probe
     whose certified set meets that variable's axis furthest out (its axis intercept
@@ -148,7 +149,7 @@ def search_region(spec, *, progress: Progress = SILENT, probes: int = 7):
     s = 1.0
     for _ in range(probes):
         progress.log(f"region search: probing scale {s:.4g}")
-        syn, row, att = _probe(spec, s, progress)
+        syn, row, att = _probe(spec, s, progress, design_box)
         rows.append(row)
         tried += att
         progress.log("region search: " + row.line())
@@ -196,13 +197,15 @@ def fallback_scales(k: float | None) -> tuple[float, ...]:
     return tuple(out)
 
 
-def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress = SILENT):
+def fallback(spec, exc: InfeasibleError, *, design_box, seconds: float,
+             progress: Progress = SILENT):
     """A design on a uniformly scaled box after the spec's box had none (``exc``).
 
     Parameters
     ----------
     spec : the spec whose box failed.
     exc : the design search's InfeasibleError on that box (its ``eps_margin`` sets the scales).
+    design_box : designs one box (:func:`_probe`; :func:`ismpc_gen.pipeline.design_box`).
     seconds : time of the failed search (the first row).
 
     Returns
@@ -217,8 +220,8 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
         ``exc`` itself, its hint extended with what the fallback probed, when no scale designs.
     """
     k = exc.eps_margin
-    first = Probe(1.0, "no certified design (closest miss tolerates "
-                       f"{100 * (k or 0.0):.3g}% of its eps)", None, None, seconds)
+    first = Probe(1.0, "no certified design (closest miss "
+                       f"{tolerated(k or 0.0, exc.eps_margin_hi)})", None, None, seconds)
     rows = [first]
     tried = list(exc.attempt_rows)          # every design-search row, the spec's box first
     scales = fallback_scales(k)
@@ -228,7 +231,7 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
 
     def probe(s: float, why: str) -> bool:
         progress.log(f"region fallback: probing scale {s:.4g} ({why})")
-        syn, row, att = _probe(spec, s, progress)
+        syn, row, att = _probe(spec, s, progress, design_box)
         rows.append(row)
         tried.extend(att)
         progress.log("region fallback: " + row.line())
@@ -250,12 +253,13 @@ def fallback(spec, exc: InfeasibleError, *, seconds: float, progress: Progress =
         why = ("; the region fallback probed the box scaled by "
                + ", ".join(f"{r.scale:g}" for r in rows[1:]) + ": no design"
                if scales else
-               f"; the region fallback did not probe: the closest miss tolerates "
-               f"{100 * (k or 0.0):.3g}% of its eps, so the box would have to shrink below "
+               f"; the region fallback did not probe: the closest miss "
+               f"{tolerated(k or 0.0, exc.eps_margin_hi)}, so the box would have to shrink below "
                f"{FALLBACK_FLOOR:g} of its size (write a smaller box, or region = \"search\")")
         raise InfeasibleError(exc.message, table=exc.table, hint=(exc.hint or "") + why,
                               attempts=exc.attempts + [r.line() for r in rows[1:]],
-                              fastest=exc.fastest, eps_margin=k, attempt_rows=tried)
+                              fastest=exc.fastest, eps_margin=k, attempt_rows=tried,
+                              eps_margin_hi=exc.eps_margin_hi)
     # the largest box does not always give the largest set: keep the designed probe whose
     # certified set meets the states' axes furthest out (ties: the larger scale)
     s, syn = max(designed, key=lambda d: (_log_volume(d[1]), d[0]))
@@ -270,19 +274,3 @@ def _log_volume(syn) -> float:
         return -math.inf
     n = len(syn.bounds.palm.spec.states)
     return float(sum(math.log(max(a, 1e-300)) for a in syn.invariant_set.max_abs[:n]))
-
-
-def synthesize_with_fallback(bounds, *, progress: Progress = SILENT):
-    """:func:`ismpc_gen.synthesis.synthesize`, then, when it finds no design on the spec's box
-    and ``design.region`` is "fallback" with certified bounds, :func:`fallback`."""
-    from .options import CERTIFIED, REGION_FALLBACK
-    from .synthesis import synthesize
-
-    t0 = time.perf_counter()
-    try:
-        return synthesize(bounds, progress=progress)
-    except InfeasibleError as exc:
-        spec = bounds.palm.spec
-        if spec.design.region != REGION_FALLBACK or bounds.mode != CERTIFIED:
-            raise
-        return fallback(spec, exc, seconds=time.perf_counter() - t0, progress=progress)

@@ -377,7 +377,7 @@ def _verdict_section(d: Design) -> list[str]:
 
 
 def _search_section(d: Design) -> list[str]:
-    """The design search's attempts (README, "Design search"): one row each."""
+    """The design search's attempts (docs/design-search.md, "Design search"): one row each."""
     rows = d.provenance.attempts
     if d.certificate is not None and d.certificate.form == EXACT_FORM:
         lines = [f"**Note.** {EXACT_FORM_NOTE}.", ""]

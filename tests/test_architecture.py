@@ -158,6 +158,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     # synthesis, whose search tunes gamma and delta on the record it will store
     ("assemble", "switching"),
     ("synthesis", "region"),
+    # the pipeline driver: chains the stages above (the refinement and the fallback included)
+    ("pipeline",),
     ("simulate", "montecarlo", "render", "report", "verify", "output"),
     # the drivers: the API, the benchmark harness, the CLI
     ("api", "bench", "cli"),

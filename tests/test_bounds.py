@@ -30,12 +30,12 @@ def with_design(palm, **changes):
 
 @pytest.fixture(scope="module")
 def chua_bounds(chua):
-    return compute_bounds(chua, mode="certified", tolerance=0.01)
+    return compute_bounds(chua, mode="certified", tolerance=0.01, enclosures="classic")
 
 
 @pytest.fixture(scope="module")
 def pendulum_bounds(pendulum):
-    return compute_bounds(pendulum, mode="certified", tolerance=0.01)
+    return compute_bounds(pendulum, mode="certified", tolerance=0.01, enclosures="classic")
 
 
 def dense_points(lo, hi, per_dim: int, extra: int, seed: int = 0) -> np.ndarray:
@@ -1330,6 +1330,25 @@ def test_unknown_enclosures_is_an_input_error(chua, monkeypatch):
     monkeypatch.setenv("ISMPC_GEN_ENCLOSURES", "nope")
     with pytest.raises(InputError, match="ISMPC_GEN_ENCLOSURES"):
         compute_bounds(chua, mode="sampled")
+
+
+def test_a_cache_never_answers_for_other_enclosures(chua, monkeypatch):
+    """Each enclosure has its own keys, whatever the default: a cache filled while "classic"
+    was the default (the disk caches of earlier releases) computes every sup anew under the
+    "slopes" default, and answers every sup of its own set."""
+    from ismpc_gen.bounds import stage
+
+    cache = bnd.BoundsCache()
+    monkeypatch.setattr(stage, "DEFAULT_ENCLOSURES", "classic")
+    old = compute_bounds(chua, mode="certified", tolerance=0.05, workers=1, cache=cache)
+    monkeypatch.setattr(stage, "DEFAULT_ENCLOSURES", "slopes")
+    new = compute_bounds(chua, mode="certified", tolerance=0.05, workers=1, cache=cache)
+    assert old.enclosures == "classic" and new.enclosures == "slopes"
+    assert new.reused == 0 and new.computed == old.computed
+    again = compute_bounds(chua, mode="certified", tolerance=0.05, workers=1, cache=cache,
+                           enclosures="classic")
+    assert again.reused == again.tasks and again.eps_f0.upper == old.eps_f0.upper
+    assert new.eps_f0.upper < old.eps_f0.upper        # the slope forms are tighter
 
 
 # ----------------------------------------------------------------------------- the disk cache

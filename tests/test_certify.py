@@ -9,7 +9,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from ismpc_gen import assemble, certify, model, spec, synthesis
+from ismpc_gen import assemble, certify, model, pipeline, spec
 from ismpc_gen import bounds as bounds_mod
 
 
@@ -20,7 +20,7 @@ def _tree() -> str:
     text = text.replace('bounds = "certified"',
                         "bounds = { eps_f0 = 0.01, eps_f = 0.01, eps_g = 0.01 }")
     b = bounds_mod.compute_bounds(model.build_palm(spec.parse_spec(text, origin="test")))
-    return json.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
+    return json.dumps(assemble.from_synthesis(pipeline.synthesize(b)).data)
 
 
 def tree() -> dict:

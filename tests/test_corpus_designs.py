@@ -29,8 +29,8 @@ PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol",
 def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
     from ismpc_gen.bounds import compute_bounds
     from ismpc_gen.model import build_palm
+    from ismpc_gen.pipeline import synthesize
     from ismpc_gen.spec import load_spec
-    from ismpc_gen.synthesis import synthesize
 
     syn = synthesize(compute_bounds(build_palm(load_spec(name))))
     assert syn.bounds.mode == "certified" and syn.theorem2.form == "paper"

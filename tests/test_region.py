@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ismpc_gen import assemble, certify, design, region, spec, verdict
+from ismpc_gen import assemble, certify, design, pipeline, region, spec, verdict
 
 #: f is nonlinear in x2 (theta does not split it): no design on the full box, one on a smaller.
 OFF_THETA = """
@@ -41,7 +41,7 @@ def test_scaled_spec_scales_box_and_partition_together():
 @pytest.mark.slow
 def test_region_search_finds_a_smaller_box_certified_for_the_plant():
     sp = spec.parse_spec(OFF_THETA, origin="test")
-    syn, probes = region.search_region(sp, probes=4)
+    syn, probes = pipeline.search_region(sp, probes=4)
     assert probes[0].scale == 1.0 and probes[0].result != "designed"   # the full box fails
     designed = [p for p in probes if p.result == "designed"]
     assert designed and syn.region_scale == max(p.scale for p in designed)
@@ -84,14 +84,13 @@ def _fallback_spec(**design):
 def test_fallback_designs_on_a_scaled_box_and_says_so():
     from ismpc_gen import bounds, model, render, report
     from ismpc_gen.errors import InfeasibleError
-    from ismpc_gen.synthesis import synthesize
 
     sp = _fallback_spec()
     assert sp.design.region == "fallback"                     # the default
     b = bounds.compute_bounds(model.build_palm(sp), workers=1)
     with pytest.raises(InfeasibleError) as exc:               # the spec's own box: no design
-        synthesize(b)
-    syn = region.synthesize_with_fallback(b)
+        pipeline.synthesize(b)
+    syn = pipeline.synthesize_with_fallback(b)
     s = syn.region_scale
     # a scale the rule probes first, or one of its doublings (the growth), never above 1/2
     firsts = region.fallback_scales(exc.value.eps_margin)
@@ -155,5 +154,5 @@ def test_region_given_refuses_instead_of_falling_back():
     sp = _fallback_spec(region="given")
     b = bounds.compute_bounds(model.build_palm(sp), workers=1)
     with pytest.raises(InfeasibleError) as exc:
-        region.synthesize_with_fallback(b)
+        pipeline.synthesize_with_fallback(b)
     assert exc.value.eps_margin is not None and "region fallback" not in (exc.value.hint or "")

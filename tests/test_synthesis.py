@@ -11,7 +11,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from ismpc_gen import assemble, certify, design, model, spec, synthesis
+from ismpc_gen import assemble, certify, design, errors, model, pipeline, spec, synthesis
 from ismpc_gen import bounds as bounds_mod
 from ismpc_gen.errors import InfeasibleError, InputError
 from ismpc_gen.progress import SILENT
@@ -36,7 +36,7 @@ def _bounds(slabs: int, eps, extra: str = ""):
 
 @cache
 def _syn(slabs: int = 5, eps=(0.01, 0.01, 0.01), extra: str = ""):
-    return synthesis.synthesize(_bounds(slabs, eps, extra))
+    return pipeline.synthesize(_bounds(slabs, eps, extra))
 
 
 def test_origin_slab_nominal_loop_is_hurwitz():
@@ -148,8 +148,8 @@ def test_invariant_set_lies_inside_the_box():
 @pytest.mark.slow
 def test_two_runs_give_identical_design_json():
     b = _bounds(5, (0.01, 0.01, 0.01))
-    one = design.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
-    two = design.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
+    one = design.dumps(assemble.from_synthesis(pipeline.synthesize(b)).data)
+    two = design.dumps(assemble.from_synthesis(pipeline.synthesize(b)).data)
     assert one == two
 
 
@@ -157,7 +157,7 @@ def test_two_runs_give_identical_design_json():
 def test_infeasible_theorem2_raises_with_a_table():
     b = _bounds(3, (5.0, 5.0, 50.0))
     with pytest.raises(InfeasibleError, match=r"Theorem 2 \(eq. lmi2") as info:
-        synthesis.synthesize(b, refine=0)
+        pipeline.synthesize(b, refine=0)
     err = info.value
     assert err.table and all(len(r) == 3 for r in err.table)
     assert {r[0] for r in err.table} <= {"theorem2.origin", "theorem2.slab"}
@@ -181,7 +181,7 @@ def test_unknown_sliding_form_is_an_input_error():
     object.__setattr__(b.palm.spec.design, "sliding_form", "magic")
     try:
         with pytest.raises(InputError, match="unknown sliding_form 'magic'"):
-            synthesis.synthesize(b)
+            pipeline.synthesize(b)
     finally:
         object.__delattr__(b.palm.spec.design, "sliding_form")
 
@@ -223,7 +223,7 @@ def _with(b, **extra):
 @pytest.mark.slow
 def test_structured_uncertainty_exact_form_extension():
     b = _with(_bounds(5, (0.01, 0.01, 0.01)), sliding_form="exact", uncertain_rows="auto")
-    syn = synthesis.synthesize(b)
+    syn = pipeline.synthesize(b)
     assert syn.theorem2.rows == (0,)               # x2dot and x3dot are linear in Chua
     assert syn.theorem2.form == "exact"
     np.testing.assert_array_equal(syn.S, [[0.0, 0.0, 0.0, 1.0]])
@@ -245,7 +245,7 @@ def test_per_slab_eps_are_certified_pairs_the_proof_re_derives():
     or the bounds stage's per-slab cutting-plane pair; either way certify proves it again from
     the dynamics, and a halved pair is refuted on exactly that slab."""
     b = _bounds(13, None)   # the shipped Chua partition, certified
-    syn = synthesis.synthesize(b)
+    syn = pipeline.synthesize(b)
     kinds = set()
     for sb, (a, g) in zip(b.slabs, syn.theorem2.eps):
         if sb.index == b.palm.origin_slab:
@@ -305,7 +305,7 @@ def test_shipped_chua_designs_in_certified_mode_through_the_search():
     first = _bounds(13, None, 'per_slab_eps = false\nuncertain_rows = "all"\n'
                               'eps_split = "tradeoff"\nrefine_limit = 0\n')
     with pytest.raises(InfeasibleError, match="Theorem 2"):
-        synthesis.synthesize(_with(first, coupling="none", search=False))
+        pipeline.synthesize(_with(first, coupling="none", search=False))
 
 # ----------------------------------------------------------------------------- design search
 
@@ -355,7 +355,7 @@ def _spec_bounds(text: str):
 def test_search_designs_a_fresh_plant_with_defaults_and_repeats_exactly():
     b = _spec_bounds(VDP)
     assert b.mode == "certified"
-    one = synthesis.synthesize(b)
+    one = pipeline.synthesize(b)
     assert one.theorem2.form == "paper" and one.attempt_rows[-1].result == "designed"
     # every row says what was tried; phase-1 eigenvalues agree in sign with the result
     for a in one.attempt_rows:
@@ -368,7 +368,7 @@ def test_search_designs_a_fresh_plant_with_defaults_and_repeats_exactly():
     assert all(c.ok for c in certify.check_tree(tree))
     assert tree["provenance"]["attempts"] == [a.record() for a in one.attempt_rows]
     assert tree["provenance"]["search"]["eps_scale"] == one.eps_scale
-    two = synthesis.synthesize(b)
+    two = pipeline.synthesize(b)
     assert design.dumps(tree) == design.dumps(assemble.from_synthesis(two).data)
 
 
@@ -389,11 +389,19 @@ def test_search_respects_options_the_spec_sets():
 def test_infeasible_search_ranks_next_steps_from_what_it_measured():
     b = _spec_bounds(OFF_THETA)
     with pytest.raises(InfeasibleError, match="no certified ISMPC") as info:
-        synthesis.synthesize(b)
+        pipeline.synthesize(b)
     err = info.value
     assert "tolerates" in err.message and "% of its eps" in err.message
-    pct = float(err.message.split("tolerates ")[1].split("%")[0])
-    assert 0 <= pct < 100
+    assert 0.0 <= err.eps_margin < 1.0
+    assert err.eps_margin_hi is not None and err.eps_margin < err.eps_margin_hi <= 1.0
+    # the message states what the bisection measured: the feasible fraction and the one
+    # found infeasible, or that the margin is below the search's resolution
+    words = errors.tolerated(err.eps_margin, err.eps_margin_hi)
+    assert words in err.message
+    if err.eps_margin == 0.0:
+        assert "below the search's resolution" in words
+    else:
+        assert f"infeasible at {100 * err.eps_margin_hi:.3g}%" in words
     assert err.hint.index("a smaller region along x2") < err.hint.index("sliding_form")
     assert "not ISMPC" in err.hint                            # exact form is labelled
     assert len(err.attempts) >= len(synthesis.LEMMA1_VARIANTS)
@@ -489,3 +497,34 @@ def test_phase1_program_is_compiled_once_and_solves_like_a_fresh_problem():
         cons.append(synthesis.sdp.sym(blk) << t * np.eye(blk.shape[0]))
     cp.Problem(cp.Minimize(t), cons).solve(solver="CLARABEL")
     assert abs(float(t.value) - t1) <= 1e-6 * max(1.0, abs(t1))
+
+
+def test_tolerated_words_what_the_bisection_measured():
+    """The closest miss's words follow the bracket: a feasible fraction and where it failed,
+    a margin below the bisection's resolution, or the full eps (no bracket)."""
+    assert errors.tolerated(0.0977e-2, 0.39e-2) == \
+        "tolerates 0.0977% of its eps (infeasible at 0.39%)"
+    assert errors.tolerated(0.0, 0.000244) == \
+        "tolerates less than 0.0244% of its eps (below the search's resolution)"
+    assert errors.tolerated(1.0, 1.0) == "tolerates 100% of its eps"
+    assert errors.tolerated(0.5, None) == "tolerates 50% of its eps"
+
+
+def test_infeasible_names_rechecks_and_never_suggests_a_declined_refinement():
+    """Rows that ended in the final solve's re-check are counted in the verdict (the eps did
+    not end them), and a refinement the search declined is not suggested again."""
+    from ismpc_gen.synthesis import diagnostics
+    from ismpc_gen.synthesis.records import Attempt, ClosestMiss, read_options
+
+    b = _spec_bounds(OFF_THETA)
+    o = read_options(b.palm.spec.design)
+    rows = [Attempt(7, "W_z >= I, decay 0", "t = 0.5", f"{diagnostics.RECHECK_FAILED} (x)"),
+            Attempt(7, "-", "-", "refinement stopped: the last refinement did not raise it")]
+    miss = ClosestMiss(max_eig=-1e-9, table=[("theorem2.slab", 1, -1e-9)], o=o,
+                       eps=tuple((0.1, 0.1) for _ in b.palm.slabs), Kz=[0], Dz=[0],
+                       lemma1_failed=False, k=1.0, k_hi=1.0)
+    err = diagnostics.infeasible(b, o, miss, rows, None, 3)
+    assert "1 of the 2 rows ended in the final solve's numerical re-check" in err.message
+    assert "tolerates 100% of its eps" in err.message
+    assert "the eps are not what stops it" in err.hint
+    assert "--refine" not in err.hint

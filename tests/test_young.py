@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from test_implemented import assert_decay_on_the_true_sliding_motion
 
-from ismpc_gen import assemble, certify, design, model, spec, synthesis
+from ismpc_gen import assemble, certify, design, model, pipeline, spec, synthesis
 from ismpc_gen import bounds as bounds_mod
 from ismpc_gen.errors import InfeasibleError
 
@@ -35,7 +35,7 @@ def _vdp_text(weight: float | None) -> str:
 def _tree(weight: float | None) -> str:
     s = spec.parse_spec(_vdp_text(weight), origin="test")
     b = bounds_mod.compute_bounds(model.build_palm(s), workers=1)
-    return json.dumps(assemble.from_synthesis(synthesis.synthesize(b)).data)
+    return json.dumps(assemble.from_synthesis(pipeline.synthesize(b)).data)
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_search_takes_a_weight_only_when_the_printed_one_fails():
     text = spec.example_path("pendulum_actuator").read_text(encoding="utf-8")
     text = text.replace('bounds = "certified"', 'bounds = "certified"\nregion = "given"')
     b = bounds_mod.compute_bounds(model.build_palm(spec.parse_spec(text, origin="test")))
-    syn = synthesis.synthesize(b)
+    syn = pipeline.synthesize(b)
     assert syn.theorem2.form == "paper" and syn.theorem2.young != 1.0
     rows = syn.attempt_rows
     assert rows[-1].result == "designed" and f"; mu = {syn.theorem2.young:g}" in rows[-1].eps
@@ -131,11 +131,11 @@ def test_a_failed_search_scanned_the_weight_and_a_fixed_weight_is_a_next_step():
     from test_synthesis import OFF_THETA, _spec_bounds
 
     with pytest.raises(InfeasibleError) as info:
-        synthesis.synthesize(_spec_bounds(OFF_THETA))
+        pipeline.synthesize(_spec_bounds(OFF_THETA))
     assert any("; mu = " in a for a in info.value.attempts)    # the scan ran, and is listed
     assert "unset design.young_weight" not in info.value.hint
     with pytest.raises(InfeasibleError) as info:
-        synthesis.synthesize(_spec_bounds(OFF_THETA + "young_weight = 1\n"))
+        pipeline.synthesize(_spec_bounds(OFF_THETA + "young_weight = 1\n"))
     assert not any("; mu = " in a for a in info.value.attempts)
     assert "unset design.young_weight (fixed at 1)" in info.value.hint
 

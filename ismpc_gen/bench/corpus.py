@@ -32,9 +32,8 @@ from ..progress import SILENT, Progress
 
 def design_plant(name: str, progress: Progress = SILENT) -> dict:
     """Bounds + design search for one built-in plant with its spec's (default) options."""
-    from ..bounds import compute_bounds
-    from ..model import build_palm
-    from ..region import set_extent, synthesize_with_fallback
+    from ..pipeline import bounds_for, synthesize_with_fallback
+    from ..region import set_extent
     from ..spec import load_spec
 
     rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
@@ -45,7 +44,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     spec = load_spec(name)
     t0 = time.perf_counter()
     try:
-        bounds = compute_bounds(build_palm(spec), progress=progress)
+        bounds = bounds_for(spec, progress=progress)[0]
     except InputError as exc:
         rec["bounds_s"] = round(time.perf_counter() - t0, 2)
         rec["reason"] = f"bounds: {exc}"
@@ -95,9 +94,9 @@ def _implemented(syn, rec: dict) -> dict | None:
     ``rec`` the verdict ``design`` stores (``verdict``, after its interval proof) beside the one
     ``certify`` gives the same record (``certify_verdict``): they must agree."""
     from .. import certify, derived, verdict
-    from ..assemble import from_synthesis, proved
+    from ..pipeline import record
 
-    d = proved(from_synthesis(syn))
+    d = record(syn)
     rec["verdict"] = (d.data["certificate"].get("verdict") or {}).get("value")
     rec["certify_verdict"] = verdict.decide(d.data, derived.check_record(d.data),
                                             certify.prove(d.data)).value
@@ -131,12 +130,12 @@ def short_reason(reason: str) -> str:
     if not reason:
         return ""
     if "region fallback on the box" in reason:
-        k = re.search(r"tolerates ([0-9.e+-]+%) of its eps", reason)
+        k = re.search(r"tolerates ((?:less than )?[0-9.e+-]+%) of its eps", reason)
         s = re.search(r"scaled by ([0-9.e+-]+)$", reason)
         return (f"spec's box: closest miss tolerates {k.group(1) if k else '?'} of its eps; "
                 f"fallback designed on the box x{s.group(1) if s else '?'}")
     m = re.search(r"on (\d+) slabs", reason)
-    k = re.search(r"tolerates ([0-9.e+-]+%) of its eps", reason)
+    k = re.search(r"tolerates ((?:less than )?[0-9.e+-]+%) of its eps", reason)
     b = re.search(r"Binding: (slab \d+), where (.+?) dominates", reason)
     off = re.search(r"a smaller region along ([^:]+):", reason)
     if not k:

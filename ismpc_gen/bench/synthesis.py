@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .. import synthesis
+from .. import pipeline
 from ..bounds import compute_bounds
 from ..errors import InfeasibleError
 from ..model import build_palm
@@ -30,7 +30,7 @@ def _chua(slabs: int) -> str:
 def _timed(b) -> tuple[float, object]:
     t0 = time.perf_counter()
     try:
-        out = synthesis.synthesize(b)
+        out = pipeline.synthesize(b)
     except InfeasibleError as exc:
         out = exc
     return time.perf_counter() - t0, out

@@ -25,8 +25,8 @@ slab intersected with the box, with ``e_i(xbar) = f(x, u) - A_i x - B_i u - C_i`
   at ``t = best * (1 + tol / 2)`` (a mean-value form without the division). Measured on the
   boost converter's five slabs: 70 s of bounds became 17 s.
 
-The slope forms (``enclosures = "slopes"``, :mod:`.slopes`; the default "classic" keeps the
-forms above alone, which the committed designs were made with): on an axis-aligned slab, the
+The slope forms (``enclosures = "slopes"``, the default, :mod:`.slopes`; "classic" keeps the
+forms above alone, as designs made before round 5 were): on an axis-aligned slab, the
 slopes of e about the operating point p (``e(x) = e(p) + S (x - p)``, S an interval matrix
 over the box, evaluated forward along the tape with each product's slope charged to the
 factor that keeps it narrow) give ``||e|| / ||xbar|| <= ||S_P||_2 + tau / ||xbar||_low`` (P

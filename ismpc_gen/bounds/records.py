@@ -21,12 +21,13 @@ IPOPT_STARTS = 8         # IPOPT starts besides the operating point and the cent
 CHEAP_TOLERANCE = 0.05   # bracket tolerance floor in "sampled" and "explicit" modes
 SAMPLED_POINTS = 5       # grid points per dimension in "sampled" mode (vertices included)
 TINY_BOX = 1e-6          # relative side below which an infinite enclosure means "unbounded"
-#: the enclosures of the upper bounds: "classic" (natural, mean-value, hull, level and
-#: monotonicity forms: the committed designs' numbers) or "slopes" (the same, and the slope
+#: the enclosures of the upper bounds: "slopes" (the default: the classic forms, and the slope
 #: and vertex forms of :mod:`.slopes` on axis-aligned slabs: tighter, much faster on bilinear
-#: and multi-scale plants; a design computed with them has other, tighter eps)
-ENCLOSURES = ("classic", "slopes")
-DEFAULT_ENCLOSURES = "classic"
+#: and multi-scale plants) or "classic" (natural, mean-value, hull, level and monotonicity
+#: forms only: the designs of rounds before 5, whose eps differ in the 3rd-5th digit)
+CLASSIC = "classic"
+ENCLOSURES = (CLASSIC, "slopes")
+DEFAULT_ENCLOSURES = "slopes"
 ENCLOSURES_ENV = "ISMPC_GEN_ENCLOSURES"   # overrides the default (e.g. for the CLI)
 
 

@@ -20,6 +20,7 @@ from .geometry import Region, slab_region
 from .local import Maximiser
 from .records import (
     CHEAP_TOLERANCE,
+    CLASSIC,
     DEFAULT_ENCLOSURES,
     ENCLOSURES,
     ENCLOSURES_ENV,
@@ -93,11 +94,8 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         memory). Seeded from the same content, the results (``Bracket.seconds`` included) are
         those of an empty cache. ``BoundsCache(max_entries=0)`` caches nothing.
     enclosures
-        The upper bounds' forms, "classic" or "slopes" (see
-        :data:`~ismpc_gen.bounds.records.ENCLOSURES`); default the environment variable
-        ``ISMPC_GEN_ENCLOSURES``, else "classic". Both are certified; "slopes" is tighter (so
-        a design made with it has other eps) and much faster on bilinear and multi-scale
-        plants.
+        "slopes" or "classic" (:data:`~ismpc_gen.bounds.records.ENCLOSURES`); default
+        ``$ISMPC_GEN_ENCLOSURES``, else "slopes" (tighter, fast on bilinear plants).
 
     While the sups run, ``progress`` shows the slowest one's state: its slab and sup, its
     bracket's gap and the boxes per second (from the workers too, see
@@ -122,7 +120,8 @@ def compute_bounds(palm: Palm, *, mode: str | None = None, tolerance: float = 0.
         tolerance = max(tolerance, CHEAP_TOLERANCE)
     enc = Enclosure(palm)
     _check_origin(palm, enc)
-    content = palm_content(palm) + ([forms] if forms != DEFAULT_ENCLOSURES else [])
+    # every enclosure but "classic" (whose keys predate the choice) is in the keys
+    content = palm_content(palm) + ([forms] if forms != CLASSIC else [])
     run = _Run(palm, opts, mode, tolerance, progress, enc, Maximiser(palm),
                {s.index: slab_region(palm, s) for s in palm.slabs},
                [s.index for s in palm.slabs if not s.contains_origin], Problem.of(palm),

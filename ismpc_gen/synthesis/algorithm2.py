@@ -144,7 +144,7 @@ def _coupled(bounds: Bounds, o: Options, solver: Solver, progress: Progress,
 
 
 def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
-               refine: int | None = None) -> Synthesis:
+               refine: int | None = None, repartition=None) -> Synthesis:
     """Run Algorithm 2 on a PALM with its bounds; raise InfeasibleError with a per-LMI table.
 
     Parameters
@@ -154,6 +154,10 @@ def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
     refine : maximum number of refinements (Algorithm 2, step 4); defaults to
         ``design.refine_limit``. Each refinement splits the failing slabs and recomputes the
         PALM (eq. ``pls``) and the bounds (eq. ``erro1``).
+    repartition : ``repartition(bounds, breakpoints, operating_points, progress) -> Bounds``,
+        the earlier stages on a new partition (the pipeline driver's
+        :func:`ismpc_gen.pipeline.repartition`; synthesis calls no earlier stage itself).
+        Without it there is no refinement (``refine`` is taken as 0).
 
     Returns
     -------
@@ -170,10 +174,10 @@ def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
     t0 = time.perf_counter()
     o = read_options(bounds.palm.spec.design)
     limit = int(getattr(bounds.palm.spec.design, "refine_limit", 0) if refine is None
-                else refine)
+                else refine) if repartition is not None else 0
     solver = Solver()
     if o.search:
-        syn = search.search(bounds, o, solver, progress, limit, t0)
+        syn = search.search(bounds, o, solver, progress, limit, t0, repartition)
         return replace(syn, sdp_count=solver.count,
                        solver="+".join(sorted(solver.used)) or "CLARABEL",
                        seconds=round(time.perf_counter() - t0, 3))
@@ -186,17 +190,11 @@ def synthesize(bounds: Bounds, *, progress: Progress = SILENT,
             if attempt == limit:
                 raise InfeasibleError(exc.message, table=exc.table, hint=exc.hint,
                                       attempts=log) from None
-            from .. import bounds as bounds_mod
-            from .. import model as model_mod
-            from .. import spec as spec_mod
-
             bps, ops = search.refined_partition(current.palm, exc.table)
             progress.log(f"refine: {len(current.palm.slabs)} -> {len(ops)} slabs")
-            new_spec = spec_mod.with_partition(current.palm.spec, bps, ops)
-            palm = model_mod.build_palm(new_spec)
-            current = bounds_mod.compute_bounds(palm, mode=current.mode, progress=progress)
+            current = repartition(current, bps, ops, progress)
             if o.offsets is not None:
-                o = read_options(new_spec.design)
+                o = read_options(current.palm.spec.design)
             continue
         solver_name = "+".join(sorted(solver.used)) or "CLARABEL"
         return Synthesis(**{**syn.__dict__, "sdp_count": solver.count, "solver": solver_name,

@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import options as _opt
 from ..bounds import Bounds
-from ..errors import InfeasibleError
+from ..errors import InfeasibleError, tolerated
 from . import lemma1, theorem2
 from .records import Attempt, ClosestMiss, Options
 from .scaling import context
@@ -47,12 +47,29 @@ def closest(bounds: Bounds, best: ClosestMiss, solver: Solver) -> ClosestMiss:
             continue
         if b.k is None:
             ctx = context(bounds.palm, b.o.rows_mode)
-            b.k = theorem2.eps_scale(ctx, bounds.palm, b.Kz, b.Dz, b.eps, b.o, solver, 0.0, 1.0)
+            b.k, b.k_hi = theorem2.eps_bracket(ctx, bounds.palm, b.Kz, b.Dz, b.eps, b.o,
+                                               solver, 0.0, 1.0)
         out.append(b)
     return max(out, key=lambda b: b.k)
 
 
-def refinement_futile(bounds: Bounds, k: float, prev_k: float | None) -> str:
+#: The result of an attempt row whose Theorem 2 was feasible but whose final solve did not
+#: pass the re-check (``search._try_variant``).
+RECHECK_FAILED = "final Theorem 2 solve failed its re-check"
+
+
+def _rechecks(rows: list[Attempt]) -> int:
+    """How many rows ended in the final solve's numerical re-check, not in the eps."""
+    return sum(str(r.result).startswith(RECHECK_FAILED) for r in rows)
+
+
+def _refinement_declined(rows: list[Attempt]) -> bool:
+    """The search already judged more slabs futile (a "refinement stopped" row)."""
+    return any(str(r.result).startswith("refinement stopped") for r in rows)
+
+
+def refinement_futile(bounds: Bounds, k: float, prev_k: float | None,
+                      k_hi: float | None = None) -> str:
     """Why more slabs cannot help, measured from the closest miss's eps margin ``k`` ("" when
     refining is worth a try)."""
     if bounds.mode == _opt.EXPLICIT:
@@ -62,7 +79,7 @@ def refinement_futile(bounds: Bounds, k: float, prev_k: float | None) -> str:
                 f"{k:.3g})")
     off = off_theta(bounds.palm)
     if off and k < 0.2:
-        return (f"Theorem 2 tolerates {100 * k:.3g}% of the eps and f is nonlinear in "
+        return (f"Theorem 2 {tolerated(k, k_hi)} and f is nonlinear in "
                 f"{', '.join(off)}, which theta does not split")
     return ""
 
@@ -130,10 +147,16 @@ def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt
     dom = _dominant(bounds, j, best.eps)
     off = off_theta(palm)
     tips: list[tuple[float, str]] = []
+    rechecks = _rechecks(rows)
+    if rechecks and k >= 1.0:
+        tips.append((2.0, f"the eps are not what stops it: {rechecks} rows found Theorem 2 "
+                          "feasible but their final solve failed the re-check (numerical "
+                          "accuracy); a smaller design.margin, or another partition (its "
+                          "conditioning), may pass"))
     if bounds.mode == _opt.EXPLICIT:   # more slabs cannot shrink eps the spec fixes
-        tips.append((1.0, f"Consider smaller explicit eps: Theorem 2 tolerates {100 * k:.3g}% "
-                          "of them"))
-    elif k >= 0.3:
+        tips.append((1.0, f"Consider smaller explicit eps: Theorem 2 {tolerated(k, best.k_hi)}"
+                          .replace(" of its eps", " of them")))
+    elif k >= 0.3 and not _refinement_declined(rows):
         tips.append((k, f"more slabs where Theorem 2 binds (slab {j}): "
                         f"`--refine {limit + 2}`; it is within a factor {1 / max(k, 1e-9):.2g} "
                         "of its eps"))
@@ -153,10 +176,14 @@ def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt
     tips.sort(key=lambda t: -t[0])
     weight = "" if best.o is None else f", Young weight mu = {young_weight(best.o):g}"
     msg = (f"Theorem 2 (eq. lmi2, form {o.form}) has no certified solution on {L} slabs "
-           f"after {len(rows)} attempts: no certified ISMPC. The closest miss tolerates "
-           f"{100 * k:.3g}% of its eps ({bounds.mode}; largest eigenvalue {best.max_eig:.3g}, "
+           f"after {len(rows)} attempts: no certified ISMPC. The closest miss "
+           f"{tolerated(k, best.k_hi)} ({bounds.mode}; largest eigenvalue {best.max_eig:.3g}, "
            f"Lemma 1: {lemma1.label(best.o)}{weight})")
+    if rechecks:
+        msg += (f"; {rechecks} of the {len(rows)} rows ended in the final solve's numerical "
+                "re-check, not in the eps")
     hint = (f"Binding: slab {j}, where {dom} dominates the error bound. Next steps, most "
             "promising first: " + "; ".join(f"({n + 1}) {t}" for n, (_, t) in enumerate(tips)))
     return InfeasibleError(msg, table=table, hint=hint, attempts=attempts, eps_margin=k,
+                           eps_margin_hi=best.k_hi,
                            attempt_rows=rows)

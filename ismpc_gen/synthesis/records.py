@@ -195,6 +195,7 @@ class ClosestMiss:
     Dz: list | None = None
     lemma1_failed: bool = True
     k: float | None = None             # its eps margin in [0, 1] (when measured)
+    k_hi: float | None = None          # ... and where Theorem 2 was found infeasible
     weighted: ClosestMiss | None = None  # the closest miss among the Young-weighted rows
 
     def offer(self, tp, table, o, eps, Kz, Dz) -> None:

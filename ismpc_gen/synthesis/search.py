@@ -1,4 +1,4 @@
-"""The design search (README, "Design search"): the eps points of the certified line
+"""The design search (docs/design-search.md, "Design search"): the eps points of the certified line
 (:data:`EPS_POINTS`, :func:`eps_candidates`), the Lemma 1 variants and input speeds per
 partition (:func:`search_partition`), the Young-weight scan (:data:`YOUNG_GRID`,
 :func:`young_search`), the adaptive refinement where the binding Theorem 2 LMI is
@@ -17,7 +17,14 @@ from ..bounds import Bounds
 from ..progress import Progress
 from . import lemma1, theorem2
 from .certificate import assemble
-from .diagnostics import closest, escalation, infeasible, off_theta, refinement_futile
+from .diagnostics import (
+    RECHECK_FAILED,
+    closest,
+    escalation,
+    infeasible,
+    off_theta,
+    refinement_futile,
+)
 from .records import Attempt, ClosestMiss, Options, Synthesis
 from .scaling import Context, context, eps_per_slab, euler_dt, phys_K
 from .sdp import Solver
@@ -157,7 +164,7 @@ def _try_variant(bounds: Bounds, ctx: Context, v: Options, cands, solver: Solver
             row(name, "designed", tp, eps_scale=kmax, half_widths=hw, t0=t0)
             return replace(syn, eps_scale=kmax, lemma1_label=label, eps_label=name,
                            variant=(v.condition_bound, v.decay_rate))
-    row(name, f"final Theorem 2 solve failed its re-check ({status})", tp, t0=t0)
+    row(name, f"{RECHECK_FAILED} ({status})", tp, t0=t0)
     return None
 
 
@@ -300,9 +307,10 @@ def _round_speed(r: float) -> float:
 
 
 def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit: int,
-           t_start: float) -> Synthesis:
-    """The design search (README, "Design search"): Lemma 1 variants x eps points, then
-    adaptive refinement where the binding Theorem 2 LMI is; deterministic for a given spec."""
+           t_start: float, repartition=None) -> Synthesis:
+    """The design search (docs/design-search.md, "Design search"): Lemma 1 variants x eps
+    points, then adaptive refinement where the binding Theorem 2 LMI is (``repartition``, the
+    earlier stages on the refined partition, :func:`refine`); deterministic for a given spec."""
     rows: list[Attempt] = []
     deadline = t_start + o.budget if o.budget > 0 else None
     current = bounds
@@ -323,7 +331,7 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
         miss = best
         if not designs:
             miss = closest(current, best, solver)
-            why = refinement_futile(current, miss.k, prev_k)
+            why = refinement_futile(current, miss.k, prev_k, miss.k_hi)
             escalate, why = escalation(why, off_theta(current.palm), escalated)
             if escalate:
                 # the targeted split did not help: split every slab once before giving up
@@ -339,7 +347,7 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
                                     f"refinement stopped: {why}", miss.max_eig, miss.k))
                 progress.log("attempt: " + rows[-1].line())
                 break
-        current = refine(current, miss, progress, split_all=split_all)
+        current = refine(current, miss, progress, repartition, split_all=split_all)
     if not designs:
         raise infeasible(current, o, best, rows, solver, limit)
     syn = _settle(designs, o, solver, progress, rows)
@@ -401,14 +409,11 @@ def _chosen_last(rows: list[Attempt], syn: Synthesis) -> None:
     rows.extend(moved)
 
 
-def refine(bounds: Bounds, best: ClosestMiss, progress: Progress, *,
+def refine(bounds: Bounds, best: ClosestMiss, progress: Progress, repartition, *,
            split_all: bool = False) -> Bounds:
     """Split the slabs whose Theorem 2 LMI binds in the closest miss (and their mirrors), or
-    every slab (``split_all``); new PALM and bounds (eq. ``pls``, ``erro1``)."""
-    from .. import bounds as bounds_mod
-    from .. import model as model_mod
-    from .. import spec as spec_mod
-
+    every slab (``split_all``); new PALM and bounds (eq. ``pls``, ``erro1``) by
+    ``repartition(bounds, breakpoints, operating_points, progress)``, the pipeline driver's."""
     table = best.table or []
     worst = max((r[2] for r in table if r[1] is not None), default=0.0)
     tol = 0.05 * max(abs(worst), 1e-9)
@@ -423,12 +428,7 @@ def refine(bounds: Bounds, best: ClosestMiss, progress: Progress, *,
     bps, ops = refined_partition(bounds.palm, [(r[0], r[1], 0.0) for r in binding])
     progress.log(f"refine: {len(bounds.palm.slabs)} -> {len(ops)} slabs (split "
                  f"{sorted({r[1] for r in binding})}, where Theorem 2 binds)")
-    new_spec = spec_mod.with_partition(bounds.palm.spec, bps, ops)
-    # the unchanged slabs' sups come from bounds' per-slab cache (keyed by content); the
-    # workers are those the first call ran with
-    return bounds_mod.compute_bounds(model_mod.build_palm(new_spec), mode=bounds.mode,
-                                     progress=progress,
-                                     workers=getattr(bounds, "workers", None))
+    return repartition(bounds, bps, ops, progress)
 
 
 def _error_size(bounds: Bounds, j: int, eps) -> float:

@@ -320,13 +320,24 @@ def phase1(ctx: Context, palm, Kz, Dz, eps, o: Options, solver: Solver):
 
 def eps_scale(ctx: Context, palm, Kz, Dz, eps, o: Options, solver: Solver, lo: float,
               hi: float, steps: int = 6) -> float:
-    """Largest k in [lo, hi] (bisection) with Theorem 2 feasible at k * eps (phase 1 < 0)."""
+    """Largest k in [lo, hi] (bisection) with Theorem 2 feasible at k * eps (phase 1 < 0):
+    the lower end of :func:`eps_bracket`."""
+    return eps_bracket(ctx, palm, Kz, Dz, eps, o, solver, lo, hi, steps)[0]
+
+
+def eps_bracket(ctx: Context, palm, Kz, Dz, eps, o: Options, solver: Solver, lo: float,
+                hi: float, steps: int = 6) -> tuple[float, float]:
+    """``(k_lo, k_hi)``: Theorem 2 is feasible at ``k_lo * eps`` (phase 1 < 0; ``k_lo = lo``
+    when no point was, i.e. the margin is below the bisection's resolution) and was found
+    infeasible at ``k_hi * eps`` (``k_hi = hi`` when ``hi`` itself is feasible, then
+    ``k_lo = k_hi``). Bisection from ``hi``: by quarters while ``lo = 0``, then halves, at most
+    ``steps`` solves after the first, stopping at a 10 % bracket."""
     def feasible(k):
         scaled = tuple((k * a, k * b) for a, b in eps)
         return phase1(ctx, palm, Kz, Dz, scaled, o, solver)[0] < 0
 
     if feasible(hi):
-        return hi
+        return hi, hi
     for _ in range(steps):
         mid = 0.5 * (lo + hi) if lo > 0 else hi / 4.0 if hi > 1e-3 else 0.5 * hi
         if feasible(mid):
@@ -335,4 +346,4 @@ def eps_scale(ctx: Context, palm, Kz, Dz, eps, o: Options, solver: Solver, lo: f
             hi = mid
         if lo > 0 and hi / lo < 1.1:
             break
-    return lo
+    return lo, hi
