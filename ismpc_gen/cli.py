@@ -851,6 +851,13 @@ def _target_names() -> tuple[str, ...]:
     return registry.target_names()
 
 
+def _precisions() -> tuple[str, ...]:
+    """``--precision`` choices (the first the default): every registered backend's."""
+    from .backends import registry
+
+    return registry.precisions()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="ismpc-gen", description="Certified integral sliding-mode parallel "
                 "controllers from nonlinear plant models, emitted as C99 and pure Python.",
@@ -883,7 +890,7 @@ def _design_commands(sub, common) -> None:
     s.add_argument("--bounds", default=None, metavar="FILE",
                    help="reuse the bounds of `ismpc-gen bounds SPEC --json > FILE` (checked: "
                         "the spec's sha256, the mode and the bounds options must match)")
-    s.add_argument("--precision", choices=("double", "single"), default="double")
+    s.add_argument("--precision", choices=_precisions(), default=_precisions()[0])
     s.add_argument("--no-report", action="store_true", help="skip report.md and plots")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the bounds stage (default: all cores; 1: no pool)")
@@ -918,7 +925,7 @@ def _code_commands(sub, common) -> None:
     s = sub.add_parser("render", parents=[common], help="render C and Python from design.json")
     s.add_argument("design", help="design.json or its directory")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--precision", choices=("double", "single"), default="double")
+    s.add_argument("--precision", choices=_precisions(), default=_precisions()[0])
     s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("check", parents=[common],

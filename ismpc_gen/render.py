@@ -33,10 +33,11 @@ from .design import Design
 from .errors import InputError
 
 __all__ = ["render", "check", "vectors", "vectors_json", "load_vectors", "decode",
-           "rendered_precision", "double_literal", "float_literal", "CPrinter", "PRECISIONS",
-           "TOLERANCE", "TEMPLATE_DIR"]
+           "rendered_precision", "coverage_lines", "double_literal", "float_literal", "CPrinter",
+           "PRECISIONS", "TOLERANCE", "TEMPLATE_DIR"]
 
-PRECISIONS = ("double", "single")
+#: Every precision a backend renders in (``render --precision``): the registry's.
+PRECISIONS = registry.LiveTuple(registry.precisions)
 VECTOR_SCHEMA = "ismpc-gen/vectors/1"
 TOLERANCE = {"double": 1e-12, "single": 1e-4}
 """Relative tolerance of the vector replay: ``|got - want| <= tol * max(|want|, 1)``."""
@@ -481,7 +482,7 @@ def _constants_context(design: Design, c: reference.Constants, p: Printer) -> di
         "flags": [(name, bit) for name, bit in reference.FLAG_NAMES],
         "verdict": _verdict(design),
         "verdict_line": _verdict_line(design),
-        "coverage": _coverage(design),
+        "coverage": coverage_lines(design),
         "certified_set": c.has_certified_set,
         "P": _rows(p, c.P) if c.has_certified_set else [],
         "level": p.lit(c.level) if c.has_certified_set else None,
@@ -548,8 +549,21 @@ def _verdict(design: Design) -> str:
     return verdict.at_design(str(design.bounds.mode)).value
 
 
-def _coverage(design: Design) -> list[str]:
-    """What the certificate covers, as comment lines (which eps, which loop, which region)."""
+def coverage_lines(design: Design) -> list[str]:
+    """What the certificate covers, as the comment lines of the generated files' preamble.
+
+    Parameters
+    ----------
+    design : Design
+        The record rendered.
+
+    Returns
+    -------
+    list of str
+        Which eps (proved, sampled or explicit), which loop (the ideal sliding motion and the
+        implemented one), which box and which region of initial states, wrapped at 88
+        characters.
+    """
     import textwrap
 
     from . import options as opt
@@ -673,13 +687,9 @@ def _render_backend(env: jinja2.Environment, backend: Backend, job: RenderJob,
 
 
 def rendered_precision(directory: Path, name: str) -> str:
-    """The precision a rendered directory was made with (read from its header's preamble)."""
-    header = Path(directory) / "c" / f"{symbol_prefix(name)}.h"
-    try:
-        text = header.read_text(encoding="ascii", errors="replace")
-    except OSError:
-        return "double"
-    return "single" if "Precision: single." in text else "double"
+    """The precision a rendered directory was made with, as its files state it (the C
+    header's preamble; :func:`ismpc_gen.backends.registry.rendered_precision`)."""
+    return registry.rendered_precision(directory, name)
 
 
 def check(directory: Path) -> list[str]:

@@ -121,17 +121,20 @@ EXAMPLES = PAPER_EXAMPLES + CORPUS
 RESERVED_WORDS = registry.LiveTuple(lambda: tuple(sorted(registry.keywords())))
 GENERATED_NAMES = registry.LiveTuple(lambda: tuple(sorted(registry.generated_names())))
 
-_TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design",
+#: The top-level keys and sections a spec may have (any other is an error naming the nearest).
+TOP_KEYS = {"name", "states", "inputs", "parameters", "dynamics", "region", "partition", "design",
              "units", "equilibrium"}
 #: The ``[units]`` key that names the time unit (unless a state or input is called so).
 TIME_KEY = "time"
 #: A unit string: printable ASCII, short, safe inside a C comment and a Markdown table.
 _UNIT = re.compile(r"[A-Za-z0-9 ./^()%+-]{1,16}")
-_PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
+#: The keys of the ``[partition]`` section.
+PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
 _DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
 _DESIGN_CHOICES = {k: _opt.choices(k) for k in _opt.names("choice")}
-_DESIGN_KEYS = set(_opt.spec_keys())
+#: The keys of the ``[design]`` section: every option of the table (:mod:`ismpc_gen.options`).
+DESIGN_KEYS = set(_opt.spec_keys())
 #: What a missing required section must hold (the hint of its error).
 _SECTION_HINTS = {
     "dynamics": 'Give one expression per state, e.g. [dynamics] x1 = "x2"',
@@ -193,14 +196,34 @@ def parse_spec(text: str, *, origin: str = "<string>") -> Spec:
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc).replace("\n", " ")
         raise SpecError(f"invalid TOML: {msg}", field="spec") from None
-    return _Validator(data, text, origin).run()
+    return Validator(data, text, origin).run()
 
 
 def _is_number(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-class _Validator:
+class Validator:
+    """The checks of one parsed spec, section by section, into a :class:`Spec`.
+
+    Every error is a :class:`~ismpc_gen.errors.SpecError` naming its field (and, for an
+    unknown key, the nearest known one).
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML tree.
+    text : str
+        The spec's text (hashed into ``source_sha256``, kept as ``source``).
+    origin : str
+        Where the text came from (a file path, ``builtin:NAME`` or ``"<string>"``).
+
+    Notes
+    -----
+    :meth:`run` does the work; :meth:`check_name` reads no state and may be called on the
+    class with ``self=None`` (``Validator.check_name(None, name, field)``).
+    """
+
     def __init__(self, data: dict, text: str, origin: str):
         self.d = data
         self.text = text
@@ -263,6 +286,27 @@ class _Validator:
         return v
 
     def check_name(self, name: object, field: str) -> str:
+        """``name`` if it may name a state, input or parameter.
+
+        Parameters
+        ----------
+        name : object
+            The name as the spec gives it.
+        field : str
+            The field for the error (``states[0]``).
+
+        Returns
+        -------
+        str
+            ``name``.
+
+        Raises
+        ------
+        SpecError
+            Not a string, not an ASCII identifier, a keyword of some backend's language
+            (:data:`RESERVED_WORDS`), a reserved function or constant, or an identifier of
+            the generated code (:data:`GENERATED_NAMES`, or a leading underscore).
+        """
         if not isinstance(name, str):
             raise SpecError(f"names must be strings, got {name!r}", field=field)
         if not name.isidentifier() or not name.isascii():
@@ -279,11 +323,12 @@ class _Validator:
 
     # ------------------------------------------------------------------ main
     def run(self) -> Spec:
+        """Validate every section and build the :class:`Spec` (raises SpecError)."""
         d = self.d
-        extra = sorted(set(d) - _TOP_KEYS)
+        extra = sorted(set(d) - TOP_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="spec",
-                            hint=did_you_mean(extra[0], _TOP_KEYS, known="Known keys"))
+                            hint=did_you_mean(extra[0], TOP_KEYS, known="Known keys"))
         name = self.system_name()
         states = self.name_list("states")
         inputs = self.name_list("inputs")
@@ -549,10 +594,10 @@ class _Validator:
         """``[partition]``: (theta, breakpoints, operating points), from ``slabs = N`` (uniform)
         or from explicit breakpoints and operating points."""
         part = self.table("partition")
-        extra = sorted(set(part) - _PARTITION_KEYS)
+        extra = sorted(set(part) - PARTITION_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="partition",
-                            hint=did_you_mean(extra[0], _PARTITION_KEYS, known="Known keys"))
+                            hint=did_you_mean(extra[0], PARTITION_KEYS, known="Known keys"))
         theta = self.theta(part, variables, symmap, pvals)
         self.theta_values = tuple(float(t) for t in theta)
         smin = float(np.sum(np.where(theta > 0, theta * lo, theta * hi)))
@@ -647,10 +692,10 @@ class _Validator:
     # ------------------------------------------------------------------ design
     def design_options(self) -> DesignOptions:
         des = self.table("design", required=False)
-        extra = sorted(set(des) - _DESIGN_KEYS)
+        extra = sorted(set(des) - DESIGN_KEYS)
         if extra:
             raise SpecError(f"unknown key {extra[0]!r}", field="design",
-                            hint=did_you_mean(extra[0], _DESIGN_KEYS, known="Known keys"))
+                            hint=did_you_mean(extra[0], DESIGN_KEYS, known="Known keys"))
         kw: dict = {}
         for key in sorted(_DESIGN_NUMBERS & set(des)):
             v = des[key]
@@ -1003,14 +1048,14 @@ def with_options(spec: Spec, options) -> Spec:
     if not options:
         return spec
     for key in options:
-        if key not in _DESIGN_KEYS:
+        if key not in DESIGN_KEYS:
             raise SpecError(f"unknown option {key!r}", field=f"design.{key}",
-                            hint=did_you_mean(key, _DESIGN_KEYS, known="Options"))
+                            hint=did_you_mean(key, DESIGN_KEYS, known="Options"))
     data = tomllib.loads(spec.source)
     table = data.get("design")
     data["design"] = {**(table if isinstance(table, dict) else {}),
                       **{k: _plain_option(v) for k, v in options.items()}}
-    return _Validator(data, spec.source, spec.origin).run()
+    return Validator(data, spec.source, spec.origin).run()
 
 
 def with_partition(spec: Spec, breakpoints, operating_points) -> Spec:

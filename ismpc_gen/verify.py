@@ -59,12 +59,18 @@ while a wrong constant, far above ``gamma_k``, still fails.
 The semantics checked are those of :mod:`ismpc_gen.reference` (Theorem 1 eq. ``cont``/``errd``
 on the integral surface of eq. ``resurf``); the test vectors come from that reference.
 
-Where the parts are: the checks are the C backend's (:mod:`ismpc_gen.backends.c.host`,
-:mod:`~ismpc_gen.backends.c.m4`), built on its toolchain (:mod:`ismpc_gen.backends.c.toolchain`:
-the flag sets, the header and MISRA readers, the stack analysis; re-exported here) and the
-process helpers (:mod:`ismpc_gen.backends.process`). This module runs a target's checks and
-passes them what needs a stage: :func:`render_into` and :func:`fastmath_rounding`, through
-:class:`~ismpc_gen.backends.base.RunOptions`.
+Where the parts are: this module is the runner, and knows no language. A backend declares its
+targets (:class:`~ismpc_gen.backends.base.Target`: the tools, how to open the committed
+rendering, the checks, the figures below the table) in the registry
+(:mod:`ismpc_gen.backends.registry`); :func:`verify` looks the target up there, opens the
+rendering through it, runs its :class:`~ismpc_gen.backends.base.Check` objects in order and
+collects their rows and the target's figures into a :class:`VerifyReport`, passing the checks
+what needs a stage through :class:`~ismpc_gen.backends.base.RunOptions` (:func:`render_into`
+and the reference's rounding bound). The C checks are :mod:`ismpc_gen.backends.c.host` and
+:mod:`~ismpc_gen.backends.c.m4`, on the C toolchain (:mod:`ismpc_gen.backends.c.toolchain`:
+flag sets, renderings, the header, ``nm``, ``size`` and stack readers) and the MISRA table and
+checker (:mod:`ismpc_gen.backends.c.misra`); their helpers stay importable from here for the
+callers of the earlier API.
 """
 
 from __future__ import annotations
@@ -73,17 +79,19 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from .backends import registry
-from .backends.base import Check, RunOptions, Target
+from .backends.base import FUZZ_STEPS, Check, RunOptions, Target, fill
+
+# The C backend's helpers, re-exported for the callers of the earlier API (scripts, the
+# benchmarks, the tests); the runner itself uses none of them.
+from .backends.c.misra import MISRA_CPPCHECK, misra_deviations, misra_findings, misra_verdict
 from .backends.c.toolchain import (
     FASTMATH,
     FASTMATH_ROUNDINGS,
-    FUZZ_STEPS,
     M4_FLAGS,
-    MISRA_CPPCHECK,
     OPT_LEVELS,
     STRICT_C,
     STRICT_CXX,
@@ -98,9 +106,6 @@ from .backends.c.toolchain import (
     header_precision,
     image_stack,
     loosened,
-    misra_deviations,
-    misra_findings,
-    misra_verdict,
     parse_call_graph,
     parse_disassembly,
     parse_stack_usage,
@@ -108,6 +113,7 @@ from .backends.c.toolchain import (
     templates_dir,
     worst_stack,
 )
+from .backends.c.toolchain import fastmath_rounding as _fastmath_rounding
 from .backends.process import APT_PACKAGES
 from .design import Design
 from .design import load as load_design
@@ -116,21 +122,29 @@ from .progress import SILENT, Progress
 
 #: Verification targets of every registered backend (``--target``), in registry order.
 TARGETS = registry.LiveTuple(registry.target_names)
+
+# The C targets' tables, as the registry holds them (for the callers of the earlier API).
 #: Groups of host checks, for ``verify(..., checks=...)``; ``nm`` implies ``compile``.
 HOST_CHECKS = registry.target("host").groups
+#: Tools of the host and the Cortex-M4 targets.
+HOST_TOOLS = registry.target("host").tools
+M4_TOOLS = registry.target("cortex-m4").tools
+
+
+def rounding_gamma(n: int, m: int, unit_roundoff: float) -> float:
+    """The bound ``gamma_k`` of a chain of roundings that the runner lends the checks
+    (:func:`ismpc_gen.reference.rounding_gamma`, imported when a check asks)."""
+    from .reference import rounding_gamma as gamma
+
+    return gamma(n, m, unit_roundoff)
 
 
 def fastmath_rounding(precision: str, n: int, m: int) -> float:
-    """The coefficient of the vectors' rounding scale in a fast-math replay:
+    """The C backend's coefficient of the vectors' rounding scale in a fast-math replay,
     ``FASTMATH_ROUNDINGS * gamma_k`` with ``k =`` :func:`ismpc_gen.reference.chain_length`
-    (see the module docstring)."""
-    from .reference import rounding_gamma
-
-    return FASTMATH_ROUNDINGS * rounding_gamma(n, m, UNIT_ROUNDOFF[precision])
-
-
-HOST_TOOLS = registry.target("host").tools
-M4_TOOLS = registry.target("cortex-m4").tools
+    (see the module docstring): :func:`ismpc_gen.backends.c.toolchain.fastmath_rounding` with
+    :func:`rounding_gamma`, for the callers of the earlier API."""
+    return _fastmath_rounding(precision, n, m, rounding_gamma)
 
 
 # ----------------------------------------------------------------------------- records
@@ -207,20 +221,16 @@ class VerifyReport:
                        f"{s.seconds:6.2f}s  {detail[0]}")
             for extra in detail[1:]:
                 out.append(f"  {'':<{width}}  {'':<7}  {'':7}  {extra}")
-        if self.text is not None:
-            out.append(f"  library size (cortex-m4, single): .text {self.text} B, "
-                       f".data {self.data} B, .bss {self.bss} B")
-        if self.elf_text is not None:
-            out.append(f"  test image size: .text {self.elf_text} B, .data {self.elf_data} B, "
-                       f".bss {self.elf_bss} B")
-        for su in self.stack:
-            text = f"  stack {su.function}: {su.worst} B in the library ({' -> '.join(su.chain)})"
-            if su.image_worst is not None:
-                text += f"; {su.image_worst} B with libc/libm ({' -> '.join(su.image_chain)})"
-            elif su.external:
-                text += f" + {', '.join(su.external)} (not counted)"
-            out.append(text + ("" if su.bounded else " [NOT BOUNDED: dynamic or recursive]"))
+        out += self.figures()
         return out
+
+    def figures(self) -> list[str]:
+        """The target's figures below the table (sizes, stack: its ``summary``), if any."""
+        try:
+            summary = registry.target(self.target).summary
+        except KeyError:
+            return []
+        return [] if summary is None else summary(self)
 
     def to_dict(self) -> dict:
         """Plain JSON-able form (sorted keys when dumped), e.g. for ``--json`` output."""
@@ -342,30 +352,31 @@ class _Steps:
             if missing:
                 self.skip_missing(name, missing)
                 if check.if_failed is not None:
-                    self.skip_missing(check.if_failed[0].format(
-                        this=getattr(state, "this", ""),
-                        other=getattr(state, "other_precision", "")), missing)
+                    self.skip_missing(fill(check.if_failed[0], state), missing)
                 return
         ok = self.run(name, lambda: check.run(state))
         if not ok and check.if_failed is not None:
             failed_name, reason = check.if_failed
-            self.skip(failed_name.format(this=getattr(state, "this", ""),
-                                         other=getattr(state, "other_precision", "")), reason)
+            self.skip(fill(failed_name, state), reason)
 
 
-def _rendering(directory: Path, design: Design, precision: str) -> Rendering:
-    r = Rendering(directory, design.name, precision)
-    missing = r.missing()
-    if missing:
-        raise InputError(f"{directory} is not a rendered design: missing {', '.join(missing)}",
-                         field="verify",
-                         hint=f"Consider `ismpc-gen render {directory / 'design.json'} "
-                              f"-o {directory}`")
-    return r
+def render_into(design: Design, root: Path, precision: str) -> Path:
+    """Render ``design`` in ``precision`` into ``root`` (a scratch directory).
 
+    Parameters
+    ----------
+    design : Design
+        The record (its ``design.json`` is written beside the rendered files).
+    root : Path
+        The directory; created when missing.
+    precision : str
+        One of :data:`ismpc_gen.render.PRECISIONS`.
 
-def render_into(design: Design, root: Path, precision: str) -> Rendering:
-    """Render ``design`` in ``precision`` into ``root`` (a scratch directory)."""
+    Returns
+    -------
+    Path
+        ``root``, for the backend to open (:class:`~ismpc_gen.backends.base.RunOptions`).
+    """
     from . import render  # render is an earlier stage: the import is allowed, kept lazy
 
     files = render.render(design, precision=precision)
@@ -374,7 +385,7 @@ def render_into(design: Design, root: Path, precision: str) -> Rendering:
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(data)
     (root / "design.json").write_bytes(design.to_json())
-    return _rendering(root, design, precision)
+    return root
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -429,11 +440,10 @@ def verify(directory: Path, *, target: str = "host", progress: Progress = SILENT
     tgt = _target(target)
     enabled = _enabled_groups(tgt, checks)
     design = load_design(directory)
-    committed = _rendering(directory.resolve(), design, "double")
-    committed = replace(committed, precision=header_precision(committed))
+    committed = tgt.open(directory.resolve(), design.name)
     plan = tuple(tgt.checks())
     options = RunOptions(fuzz_steps, seed, qemu_timeout, enabled, render_into=render_into,
-                         fastmath_rounding=fastmath_rounding)
+                         rounding_gamma=rounding_gamma)
     with progress.task(f"verify {design.name} ({target})", total=len(plan)) as task:
         steps = _Steps(task, enabled, tgt)
         with tempfile.TemporaryDirectory(prefix="ismpc-verify-") as tmp:
@@ -458,11 +468,13 @@ def _enabled_groups(tgt: Target, checks: Sequence[str] | None) -> frozenset[str]
     return frozenset(checks) | frozenset(implied)
 
 
-__all__ = ["VerifyReport", "VerifyStep", "StackUse", "verify", "check_toolchain",
-           "require_tool", "exported_symbols", "foreign_symbols", "header_flags",
-           "header_names", "parse_stack_usage", "parse_call_graph", "worst_stack",
-           "parse_disassembly", "image_stack", "size_of", "render_into", "fuzz_config",
+__all__ = ["VerifyReport", "VerifyStep", "verify", "check_toolchain", "require_tool",
+           "missing_tools", "render_into", "rounding_gamma", "TARGETS", "APT_PACKAGES",
+           # the C backend's, re-exported (see the imports)
+           "StackUse", "Rendering", "header_precision", "exported_symbols", "foreign_symbols",
+           "header_flags", "header_names", "parse_stack_usage", "parse_call_graph",
+           "worst_stack", "parse_disassembly", "image_stack", "size_of", "fuzz_config",
            "templates_dir", "loosened", "STRICT_C", "STRICT_CXX", "OPT_LEVELS", "M4_FLAGS",
-           "FASTMATH", "FASTMATH_ROUNDINGS", "UNIT_ROUNDOFF", "fastmath_rounding",
-           "missing_tools", "misra_deviations", "misra_findings", "misra_verdict",
-           "MISRA_CPPCHECK", "HOST_CHECKS", "TARGETS"]
+           "FASTMATH", "FASTMATH_ROUNDINGS", "UNIT_ROUNDOFF", "FUZZ_STEPS", "fastmath_rounding",
+           "misra_deviations", "misra_findings", "misra_verdict", "MISRA_CPPCHECK",
+           "HOST_CHECKS", "HOST_TOOLS", "M4_TOOLS"]

@@ -188,6 +188,16 @@ def test_every_module_is_ranked():
     assert "backends" in LAYER and "synthesis" in LAYER
 
 
+def test_every_file_belongs_to_a_ranked_component():
+    """Each ``.py`` file under ``ismpc_gen/`` (submodules of packages such as
+    ``backends/c/misra.py`` included) ranks through its top-level component."""
+    unranked = sorted(str(p.relative_to(PKG)) for p in PKG.rglob("*.py")
+                      if p != PKG / "__init__.py"
+                      and _component(_module_name(p)) not in LAYER)
+    assert not unranked, unranked
+    assert _component(_module_name(PKG / "backends" / "c" / "misra.py")) == "backends"
+
+
 def test_no_module_imports_a_higher_layer():
     bad = {}
     for comp in INTERNAL:

@@ -67,7 +67,7 @@ def test_a_registered_backend_is_picked_up_everywhere(with_dummy, pendulum_desig
     assert not (root / "dummy" / "stale.dmy").exists()
     assert render.check(root) == []
     with pytest.raises(SpecError, match="C or Python or Dummy keyword"):
-        spec._Validator.check_name(None, "dummykw", "states")   # the method reads no state
+        spec.Validator.check_name(None, "dummykw", "states")   # the method reads no state
 
 
 def test_registry_lists_every_backend_once():
@@ -87,6 +87,65 @@ def test_every_check_is_an_object_with_known_tools():
             assert set(c.tools) <= set(verify.APT_PACKAGES), (target.name, c.name)
     assert len(registry.target("host").checks()) == 20
     assert len(registry.target("cortex-m4").checks()) == 7
+
+
+def test_the_registry_is_the_one_source_of_the_precisions(with_dummy):
+    """``--precision`` (render, design) and ``render.PRECISIONS`` are the backends' precisions;
+    a backend declaring one more is picked up by both."""
+    from ismpc_gen import cli
+
+    assert registry.precisions() == ("double", "single") == tuple(render.PRECISIONS)
+
+    def choices():
+        sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices
+        return {name: next(a for a in sub[name]._actions if a.dest == "precision")
+                for name in ("render", "design")}
+
+    for action in choices().values():
+        assert tuple(action.choices) == registry.precisions() and action.default == "double"
+    extra = DummyBackend(name="half", precisions=("double", "half"))
+    registry.BACKENDS = (*registry.BACKENDS, extra)        # undone by the fixture
+    assert tuple(render.PRECISIONS) == ("double", "single", "half")
+    assert all("half" in a.choices for a in choices().values())
+
+
+def test_the_c_backend_states_the_rendered_precision(tmp_path, pendulum_design):
+    for precision in registry.precisions():
+        root = tmp_path / precision
+        output.write_tree(root, render.render(pendulum_design, precision=precision))
+        assert render.rendered_precision(root, "pendulum") == precision
+    assert render.rendered_precision(tmp_path / "nothing", "pendulum") == "double"
+
+
+def test_the_misra_table_and_its_reader_agree(pendulum_design):
+    """The header prints :func:`misra.deviation_table`; :func:`misra.misra_deviations` reads
+    the same rules and counts back; verify re-exports the reader and the parser."""
+    from ismpc_gen.backends.c import misra
+
+    files = render.render(pendulum_design)
+    header = files[f"c/{symbol_prefix('pendulum')}.h"].decode("ascii")
+    declared = misra.misra_deviations(header)
+    assert list(declared) == list(misra.MISRA_DEVIATIONS)
+    assert all(count > 0 for count in declared.values())
+    for name in ("misra_deviations", "misra_findings", "misra_verdict", "MISRA_CPPCHECK"):
+        assert getattr(verify, name) is getattr(misra, name)
+
+
+def test_verify_is_a_runner_that_knows_no_language():
+    """The runner's own code (every function and class of verify.py but the re-exported
+    ``fastmath_rounding``) uses no name it imports from a backend's package: file names,
+    renderings, flags and figures are the target's (``Target.rendering``, ``summary``)."""
+    tree = ast.parse((ROOT / "ismpc_gen" / "verify.py").read_text(encoding="utf-8"))
+    from_c = {a.asname or a.name for n in tree.body if isinstance(n, ast.ImportFrom)
+              and (n.module or "").startswith("backends.c") for a in n.names}
+    assert {"Rendering", "header_precision", "STRICT_C"} <= from_c
+    used = {}
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name != "fastmath_rounding":
+            names = {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+            if names & from_c:
+                used[node.name] = sorted(names & from_c)
+    assert used == {"VerifyReport": ["StackUse"]}, used       # the figures' record type only
 
 
 @pytest.mark.parametrize("value", [0.0, -0.0, 1.0, 0.1, -2.5e-300, 1e300, 3.0, 12345678.0,

@@ -201,14 +201,14 @@ def test_every_spec_key_is_documented():
 
     doc = _text(ROOT / "docs" / "spec.md")
     top = _documented_keys(_section(doc, "## Every top-level key"))
-    assert set(spec._TOP_KEYS) <= top, sorted(set(spec._TOP_KEYS) - top)
+    assert set(spec.TOP_KEYS) <= top, sorted(set(spec.TOP_KEYS) - top)
     part = _documented_keys(_section(doc, "### `[partition]`"))
-    assert set(spec._PARTITION_KEYS) <= part, sorted(set(spec._PARTITION_KEYS) - part)
+    assert set(spec.PARTITION_KEYS) <= part, sorted(set(spec.PARTITION_KEYS) - part)
     table = _section(doc, "## Every `[design]` key")
     design = _documented_keys(table)
-    missing = set(spec._DESIGN_KEYS) - design
+    missing = set(spec.DESIGN_KEYS) - design
     assert not missing, f"docs/spec.md's [design] table lacks {sorted(missing)}"
-    unknown = design - set(spec._DESIGN_KEYS)
+    unknown = design - set(spec.DESIGN_KEYS)
     assert not unknown, f"docs/spec.md documents [design] keys the spec refuses: {unknown}"
     for row in re.findall(r"^\| `.*$", table, flags=re.M):
         assert len(row.split(" | ")) >= 4, f"a [design] row without default and meaning: {row}"

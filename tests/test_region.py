@@ -121,7 +121,7 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     assert f"scaled by {report.fnum(s)} about the origin" in text and "region fallback" in text
     # the C header and the Python docstring say it too
     assert f"scaled by {s:g} about the origin (the region fallback), NOT the spec's own box" in \
-        " ".join(render._coverage(d))
+        " ".join(render.coverage_lines(d))
     # every design-search row is kept, the spec's box first: its failed rows, then each
     # probe's, tagged with the probe's scale (design.json, report.md)
     spec_rows = exc.value.attempt_rows

@@ -5,5 +5,6 @@ A backend (:class:`~ismpc_gen.backends.base.Backend`) names its templates (in th
 context, lists the identifiers the generated code reserves, and may bring verification targets
 (:class:`~ismpc_gen.backends.base.Target`, made of :class:`~ismpc_gen.backends.base.Check`
 objects). Everything else (``render.render``, ``output.MANAGED_DIRS``, the report's code files,
-the spec's reserved names, ``verify.TARGETS``, the CLI choices) is derived from the registry.
+the spec's reserved names, ``verify.TARGETS``, ``render.PRECISIONS``, the CLI choices) is
+derived from the registry.
 """

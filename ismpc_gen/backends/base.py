@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+#: Fuzzed ``step`` calls per precision by default (``verify(fuzz_steps=...)``; the issue asks
+#: for at least 10^5).
+FUZZ_STEPS = 100_000
 #: Every exported name of a rendering starts with ``<name><PREFIX_SUFFIX>``.
 PREFIX_SUFFIX = "_ismpc"
 
@@ -112,8 +115,14 @@ class Check:
 
     def title(self, state: Any) -> str:
         """The row name for this run (precisions filled in)."""
-        return self.name.format(this=getattr(state, "this", ""),
-                                other=getattr(state, "other_precision", ""))
+        return fill(self.name, state)
+
+
+def fill(name: str, state: Any) -> str:
+    """A row name with ``{this}``/``{other}`` replaced by the state's committed and other
+    precision (empty when the state has none)."""
+    return name.format(this=getattr(state, "this", ""),
+                       other=getattr(state, "other_precision", ""))
 
 
 @dataclass(frozen=True)
@@ -125,11 +134,12 @@ class RunOptions:
     qemu_timeout: float
     enabled: frozenset[str] | None = None      # selected groups (None: all)
     #: What the runner (:func:`ismpc_gen.verify.verify`) lends the checks, so that the backends
-    #: import no stage: ``render_into(design, root, precision) -> Rendering`` renders another
-    #: precision into a scratch directory; ``fastmath_rounding(precision, n, m) -> float`` is
-    #: the rounding coefficient of a fast-math replay.
-    render_into: Callable[[Any, Any, str], Any] | None = None
-    fastmath_rounding: Callable[[str, int, int], float] | None = None
+    #: import no stage: ``render_into(design, root, precision) -> root`` writes the rendering
+    #: of another precision into a scratch directory (the backend opens it);
+    #: ``rounding_gamma(n, m, unit_roundoff) -> gamma_k`` bounds a chain of roundings
+    #: (:func:`ismpc_gen.reference.rounding_gamma`).
+    render_into: Callable[[Any, Path, str], Path] | None = None
+    rounding_gamma: Callable[[int, int, float], float] | None = None
 
     def want(self, group: str) -> bool:
         """Whether the checks of ``group`` are selected."""
@@ -151,8 +161,9 @@ class Target:
     checks : callable
         ``checks() -> sequence of Check`` (imported lazily: the checks build programs).
     state : callable
-        ``state(design, committed, work, options) -> object`` the checks share; its
-        ``report_fields()`` gives the extra :class:`~ismpc_gen.verify.VerifyReport` fields.
+        ``state(design, committed, work, options) -> object`` the checks share
+        (``committed``: what ``rendering`` opened); its ``report_fields()`` gives the extra
+        :class:`~ismpc_gen.verify.VerifyReport` fields.
     groups : tuple of str
         Selectable check groups (``verify(checks=...)``).
     implied : mapping
@@ -165,6 +176,14 @@ class Target:
     probes : mapping
         Name -> ``probe() -> bool`` for components that are not programs on PATH (the clang
         sanitizer runtime); such a name may appear in ``tools`` and in a check's tools.
+    rendering : callable, optional
+        ``rendering(root, name) -> object``: the committed rendering of the design ``name``
+        in the directory ``root`` as the checks read it (its files, its precision), passed to
+        ``state``; raises :class:`~ismpc_gen.errors.InputError` when ``root`` is not a
+        rendering. None: the checks get ``root`` itself.
+    summary : callable, optional
+        ``summary(report) -> list of str``: the lines :meth:`ismpc_gen.verify.VerifyReport.lines`
+        prints below the table of steps (the target's figures: sizes, stack).
     """
 
     name: str
@@ -177,6 +196,12 @@ class Target:
     extra_toolchain: Callable[[], None] | None = None
     core: tuple[str, ...] | None = None
     probes: Mapping[str, Callable[[], bool]] = field(default_factory=dict)
+    rendering: Callable[[Path, str], Any] | None = None
+    summary: Callable[[Any], list[str]] | None = None
+
+    def open(self, root: Path, name: str) -> Any:
+        """The committed rendering in ``root`` (see ``rendering``)."""
+        return root if self.rendering is None else self.rendering(root, name)
 
     @property
     def core_tools(self) -> tuple[str, ...]:
@@ -208,6 +233,10 @@ class Backend:
         Identifiers the generated code defines beside the spec's names.
     targets : tuple of Target
         Verification targets.
+    precisions : tuple of str
+        The precisions the backend renders in (``render --precision``); the first is the
+        default. A backend that computes in one precision whatever the rendering's (Python)
+        lists only that one.
     """
 
     name: str
@@ -218,6 +247,7 @@ class Backend:
     keywords: frozenset[str] = frozenset()
     generated_names: frozenset[str] = frozenset()
     targets: tuple[Target, ...] = field(default=())
+    precisions: tuple[str, ...] = ("double",)
 
     def printer(self, precision: str) -> Printer:
         """The literal printer for ``precision``."""
@@ -230,6 +260,11 @@ class Backend:
         literal of :meth:`printer`).
         """
         return {"main": common}
+
+    def rendered_precision(self, directory: Path, name: str) -> str | None:
+        """The precision the rendering in ``directory`` was made with, as this backend's
+        files state it (None: they do not say, or are not there)."""
+        return None
 
     @property
     def output_dirs(self) -> tuple[str, ...]:

@@ -7,6 +7,7 @@ subclass, its templates in ``templates/<lang>/``, and one line here.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from .base import Backend, Target
 from .c import BACKEND as C
@@ -55,6 +56,26 @@ def generated_names() -> frozenset[str]:
 def languages() -> str:
     """The languages for messages: ``"C or Python"``."""
     return " or ".join(b.label for b in BACKENDS)
+
+
+def precisions() -> tuple[str, ...]:
+    """Every precision some backend renders in (``--precision`` choices), in registry order;
+    the first is the default."""
+    seen: list[str] = []
+    for b in BACKENDS:
+        seen += [p for p in b.precisions if p not in seen]
+    return tuple(seen)
+
+
+def rendered_precision(directory: Path, name: str) -> str:
+    """The precision the rendering of ``name`` in ``directory`` was made with: the first
+    backend whose files state it (:meth:`~.base.Backend.rendered_precision`), else the default
+    (the first of :func:`precisions`)."""
+    for b in BACKENDS:
+        found = b.rendered_precision(directory, name)
+        if found is not None:
+            return found
+    return precisions()[0]
 
 
 def targets() -> tuple[Target, ...]:

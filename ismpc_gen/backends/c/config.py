@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..base import Backend, OutputFile, RenderJob, Target, symbol_prefix
-from . import targets
+from . import misra, targets
 from .printer import CPrinter
 
 #: C99 keywords, C++ keywords (the header is usable from C++) and names of the C library the
@@ -34,33 +35,6 @@ FILES = (
 FLOAT_FORMATS = {"double": ("DBL", 53, 1024, "binary64", "uint64_t", 52, "0x7FF"),
                  "single": ("FLT", 24, 128, "binary32", "uint32_t", 23, "0xFF")}
 
-#: MISRA C:2012 Advisory rules the generated library deviates from, with the reason; every
-#: other rule (Mandatory, Required, the other Advisory ones) must have no finding (``ismpc-gen
-#: verify`` runs ``cppcheck --addon=misra``). The counts are those of one rendering
-#: (:func:`misra_deviations`).
-MISRA_DEVIATIONS = {
-    "2.5": "the header's macros (IDX_*, AXIS_INTERCEPT_*, EXTENT_*, SAMPLE_TIME, VERDICT...) "
-           "are the caller's interface, not used by the library itself",
-    "8.9": "the constant tables stay together at file scope, so a review diff of the gains "
-           "reads in one place (block-scope statics compile the same)",
-    "19.2": "the NaN/Inf test reads the IEEE bit pattern through a union: memcpy would break "
-            "the required 21.15, isfinite() is folded by -ffinite-math-only",
-}
-
-#: File-scope tables of ismpc.c.j2 each read by a single function (rule 8.9), without k_P.
-_SINGLE_USE_TABLES = 13
-
-
-def misra_deviations(common: dict) -> list[dict]:
-    """The Advisory deviations of one rendering: rule, count, reason (see
-    :data:`MISRA_DEVIATIONS`)."""
-    per_variable = 1 + bool(common["axis_intercepts"]) + bool(common["extent"])
-    # IDX_*, AXIS_INTERCEPT_*, EXTENT_* per variable + SAMPLE_TIME, VERDICT, HAS_CERTIFIED_SET
-    unused_macros = per_variable * len(common["variables"]) + 3
-    tables = _SINGLE_USE_TABLES + (1 if common["certified_set"] else 0)
-    counts = {"2.5": unused_macros, "8.9": tables, "19.2": 2}
-    return [{"rule": r, "count": counts[r], "reason": why} for r, why in MISRA_DEVIATIONS.items()]
-
 
 def library_context(job: RenderJob, common: dict) -> dict:
     """The C context: the common constants plus the scalar type and math functions."""
@@ -69,7 +43,7 @@ def library_context(job: RenderJob, common: dict) -> dict:
     return {**common,
             "float_macro": fmt[0], "mant_dig": fmt[1], "max_exp": fmt[2], "ieee_format": fmt[3],
             "bits_type": fmt[4], "exp_shift": fmt[5], "exp_mask": fmt[6],
-            "misra_deviations": misra_deviations(common),
+            "misra_deviations": misra.deviation_table(common),
             "PREFIX": common["prefix"].upper(),
             "real": p.real,
             "precision": job.precision,
@@ -123,9 +97,19 @@ class CBackend(Backend):
     code_suffixes: tuple[str, ...] = (".c", ".h")
     keywords: frozenset[str] = C_KEYWORDS
     targets: tuple[Target, ...] = field(default=(targets.HOST, targets.CORTEX_M4))
+    precisions: tuple[str, ...] = tuple(FLOAT_FORMATS)
 
     def printer(self, precision: str) -> CPrinter:
         return CPrinter(precision)
+
+    def rendered_precision(self, directory: Path, name: str) -> str | None:
+        """The precision the header's preamble states (``Precision: single.``)."""
+        header = Path(directory) / "c" / f"{symbol_prefix(name)}.h"
+        try:
+            text = header.read_text(encoding="ascii", errors="replace")
+        except OSError:
+            return None
+        return "single" if "Precision: single." in text else "double"
 
     def contexts(self, job: RenderJob, common: dict) -> dict[str, dict]:
         main = library_context(job, common)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .. import process
 from ..base import Check, PrecisionPair, RunOptions
+from . import misra
 from . import toolchain as tc
 from .targets import SANITIZER_RUNTIME
 
@@ -106,7 +107,7 @@ def replay(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
 def render_other(st: HostState) -> tuple[bool, str]:
     """The other precision, rendered from design.json into the work directory."""
     p = st.other_precision
-    st.other.append(st.options.render_into(st.design, st.work / p, p))
+    st.other.append(tc.render_other(st.options, st.design, st.work / p, p))
     return True, f"render.render(design, precision={p!r}) into a scratch directory"
 
 
@@ -160,7 +161,8 @@ def fastmath(st: HostState, cc: str, other: bool) -> tuple[bool, str]:
     r = st.other[0] if other else st.committed
     fdir = st.work / f"fastmath.{r.precision}.{cc}"
     fdir.mkdir(exist_ok=True)
-    rounding = st.options.fastmath_rounding(r.precision, st.design.n, st.design.m)
+    rounding = tc.fastmath_rounding(r.precision, st.design.n, st.design.m,
+                                    st.options.rounding_gamma)
     loose = tc.loosened(r, fdir / "tree", rounding=rounding)
     lib = fdir / f"{r.prefix}.o"
     res = tc.build(cc, [*tc.STRICT_C, *tc.FASTMATH], [loose.source], lib, link=False,
@@ -243,16 +245,16 @@ def nm_prefix(st: HostState) -> tuple[bool, str]:
 
 # ----------------------------------------------------------------------------- misra
 
-def misra(st: HostState) -> tuple[bool, str]:
-    """MISRA C:2012 (cppcheck's addon) on the library: nothing outside the header's
-    Advisory deviation table."""
+def run_misra(st: HostState) -> tuple[bool, str]:
+    """MISRA C:2012 (cppcheck's addon, :data:`.misra.MISRA_CPPCHECK`) on the library: nothing
+    outside the header's Advisory deviation table (:func:`.misra.misra_verdict`)."""
     r = st.committed
-    res = process.run(["cppcheck", *tc.MISRA_CPPCHECK, "-I", str(r.root / "c"), str(r.source)],
-                      cwd=st.work, timeout=600)
+    res = process.run(["cppcheck", *misra.MISRA_CPPCHECK, "-I", str(r.root / "c"),
+                       str(r.source)], cwd=st.work, timeout=600)
     if res.returncode != 0:
         return False, process.failure(res, "cppcheck --addon=misra")
-    declared = tc.misra_deviations(r.header.read_text(encoding="utf-8", errors="replace"))
-    ok, detail = tc.misra_verdict(tc.misra_findings(res.stdout + res.stderr), declared)
+    declared = misra.misra_deviations(r.header.read_text(encoding="utf-8", errors="replace"))
+    ok, detail = misra.misra_verdict(misra.misra_findings(res.stdout + res.stderr), declared)
     return ok, f"{r.source.name} + {r.header.name}: {detail}"
 
 
@@ -357,7 +359,7 @@ CHECKS: tuple[Check, ...] = (
           ("clang",), requires=has_other),
     Check("valgrind memcheck", memcheck, "memcheck", ("valgrind", "gcc")),
     Check("nm prefix", nm_prefix, "nm", ("nm",)),
-    Check("misra c:2012 (cppcheck)", misra, "misra", ("cppcheck",)),
+    Check("misra c:2012 (cppcheck)", run_misra, "misra", ("cppcheck",)),
     Check("cmake add_subdirectory", cmake_subdirectory, "cmake", ("cmake",),
           requires=has_cmake),
 )

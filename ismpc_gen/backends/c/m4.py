@@ -64,7 +64,7 @@ def render_other(st: M4State) -> tuple[bool, str]:
     """The precision the committed rendering is not, into a scratch directory."""
     p = st.other_precision
     (st.single if p == "single" else st.double).append(
-        st.options.render_into(st.design, st.work / p, p))
+        tc.render_other(st.options, st.design, st.work / p, p))
     return True, f"render.render(design, precision={p!r}) into a scratch directory"
 
 
@@ -172,8 +172,9 @@ def vectors_double(st: M4State) -> tuple[bool, str]:
 
 
 def fastmath_single(st: M4State) -> tuple[bool, str]:
-    loose = tc.loosened(st.single[0], st.work / "m4.fastmath.tree",
-                        rounding=st.options.fastmath_rounding("single", st.design.n, st.design.m))
+    rounding = tc.fastmath_rounding("single", st.design.n, st.design.m,
+                                    st.options.rounding_gamma)
+    loose = tc.loosened(st.single[0], st.work / "m4.fastmath.tree", rounding=rounding)
     return build_and_run(st, loose, "fastmath", False, ("-ffast-math",))
 
 
@@ -256,6 +257,38 @@ def size_and_stack(st: M4State) -> tuple[bool, str]:
     elif not bounded:
         detail += "; a frame is dynamic or recursive: the worst stack is not bounded"
     return bounded, detail
+
+
+def summary_lines(report) -> list[str]:
+    """The figures below the table of a ``verify`` report: the library's and the test image's
+    sections and the worst stack of each public function.
+
+    Parameters
+    ----------
+    report : VerifyReport
+        The report (:class:`ismpc_gen.verify.VerifyReport`): its ``text``..., ``elf_text``...
+        and ``stack`` fields (:meth:`M4State.report_fields`).
+
+    Returns
+    -------
+    list of str
+        One line per figure present (none for a report without them).
+    """
+    out = []
+    if report.text is not None:
+        out.append(f"  library size (cortex-m4, single): .text {report.text} B, "
+                   f".data {report.data} B, .bss {report.bss} B")
+    if report.elf_text is not None:
+        out.append(f"  test image size: .text {report.elf_text} B, .data {report.elf_data} B, "
+                   f".bss {report.elf_bss} B")
+    for su in report.stack:
+        text = f"  stack {su.function}: {su.worst} B in the library ({' -> '.join(su.chain)})"
+        if su.image_worst is not None:
+            text += f"; {su.image_worst} B with libc/libm ({' -> '.join(su.image_chain)})"
+        elif su.external:
+            text += f" + {', '.join(su.external)} (not counted)"
+        out.append(text + ("" if su.bounded else " [NOT BOUNDED: dynamic or recursive]"))
+    return out
 
 
 def has_single(st: M4State) -> bool:

@@ -79,8 +79,20 @@ def _m4_newlib() -> None:
     m4.require_newlib()
 
 
+def _m4_summary(report) -> list[str]:
+    from . import m4
+    return m4.summary_lines(report)
+
+
+def _rendering(root: Path, name: str):
+    """The committed C rendering (:func:`.toolchain.open_rendering`, precision from its
+    header)."""
+    from . import toolchain
+    return toolchain.open_rendering(root, name)
+
+
 HOST = Target("host", HOST_TOOLS, HOST_PACKAGES, _host_checks, _host_state, HOST_GROUPS,
               {"nm": ("compile",)}, core=HOST_CORE,
-              probes={SANITIZER_RUNTIME: has_clang_sanitizers})
+              probes={SANITIZER_RUNTIME: has_clang_sanitizers}, rendering=_rendering)
 CORTEX_M4 = Target("cortex-m4", M4_TOOLS, M4_PACKAGES, _m4_checks, _m4_state,
-                   extra_toolchain=_m4_newlib)
+                   extra_toolchain=_m4_newlib, rendering=_rendering, summary=_m4_summary)

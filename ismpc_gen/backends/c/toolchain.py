@@ -1,18 +1,19 @@
 """The C toolchain of the checks: the compiler flag sets, the renderings a check builds
-(:class:`Rendering`, :func:`loosened`), what the generated header declares (flags, names,
-precision, the MISRA deviation table) and the MISRA, ``nm``, ``size`` and stack-usage readers.
+(:class:`Rendering`, :func:`open_rendering`, :func:`loosened`), what the generated header
+declares (flags, names, precision) and the ``nm``, ``size`` and stack-usage readers; the MISRA
+table and its checker are :mod:`.misra`'s.
 
 The C backend's checks (:mod:`.host`, :mod:`.m4`) build on these; :mod:`ismpc_gen.verify`
-runs the checks and re-exports these names. A leaf of the backends: it imports no stage (what
-needs one, rendering another precision and the fast-math rounding bound, comes in through
-:class:`~ismpc_gen.backends.base.RunOptions`).
+runs the checks (and re-exports these names for its callers). A leaf of the backends: it
+imports no stage (what needs one, rendering another precision and the rounding bound
+``gamma_k``, comes in through :class:`~ismpc_gen.backends.base.RunOptions`).
 """
 
 from __future__ import annotations
 
 import re
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,11 +42,6 @@ FASTMATH = ("-O2", "-ffast-math")
 UNIT_ROUNDOFF = {"double": 2.0 ** -53, "single": 2.0 ** -24}
 #: Roundings counted per chain: the fast-math library's and the reference's.
 FASTMATH_ROUNDINGS = 2
-#: MISRA C:2012 through cppcheck's addon (C99); findings are ``misra-c2012-<rule>``.
-MISRA_CPPCHECK = ("--addon=misra", "--std=c99", "--enable=style", "-q",
-                  "--template={file}:{line}:{id}")
-#: Fuzzed ``step`` calls per precision (the issue asks for at least 10^5).
-FUZZ_STEPS = 100_000
 
 
 def templates_dir() -> Path:
@@ -136,6 +132,66 @@ def loosened(r: Rendering, root: Path, tolerance: float | None = None, *,
     return Rendering(root, r.name, r.precision)
 
 
+def open_rendering(root: Path, name: str, precision: str | None = None) -> Rendering:
+    """The C rendering of the design ``name`` in ``root``, checked to be one.
+
+    Parameters
+    ----------
+    root : Path
+        A rendered directory (``c/``, ``vectors/``, ``design.json``).
+    name : str
+        The design's name (the files are ``c/<name>_ismpc.*``).
+    precision : str, optional
+        The precision it was rendered in; None: read from its header
+        (:func:`header_precision`).
+
+    Returns
+    -------
+    Rendering
+
+    Raises
+    ------
+    InputError
+        A file of the library or its test program is missing.
+    """
+    r = Rendering(root, name, precision or "double")
+    missing = r.missing()
+    if missing:
+        raise InputError(f"{root} is not a rendered design: missing {', '.join(missing)}",
+                         field="verify",
+                         hint=f"Consider `ismpc-gen render {root / 'design.json'} "
+                              f"-o {root}`")
+    return r if precision is not None else Rendering(root, name, header_precision(r))
+
+
+def render_other(options: Any, design: Any, root: Path, precision: str) -> Rendering:
+    """Render ``design`` in ``precision`` into ``root`` through the runner's
+    ``options.render_into`` (:class:`~ismpc_gen.backends.base.RunOptions`) and open it."""
+    return open_rendering(options.render_into(design, root, precision), design.name, precision)
+
+
+def fastmath_rounding(precision: str, n: int, m: int,
+                      gamma: Callable[[int, int, float], float]) -> float:
+    """The coefficient of the vectors' rounding scale in a fast-math replay.
+
+    Parameters
+    ----------
+    precision : {"double", "single"}
+        The rendering's precision (its unit roundoff, :data:`UNIT_ROUNDOFF`).
+    n, m : int
+        States and inputs of the design.
+    gamma : callable
+        ``gamma(n, m, unit_roundoff) -> gamma_k``, the bound of a chain of roundings
+        (:func:`ismpc_gen.reference.rounding_gamma`, lent by the runner).
+
+    Returns
+    -------
+    float
+        ``FASTMATH_ROUNDINGS * gamma_k`` (see :mod:`ismpc_gen.verify`).
+    """
+    return FASTMATH_ROUNDINGS * gamma(n, m, UNIT_ROUNDOFF[precision])
+
+
 def header_precision(r: Rendering) -> str:
     """``"single"`` when the header's ``<prefix>_real`` is ``float``, else ``"double"``."""
     text = r.header.read_text(encoding="utf-8", errors="replace")
@@ -153,46 +209,6 @@ def header_flags(header: Path, macro: str) -> dict[str, int]:
                      re.M)
     found.update({k: int(v) for k, v in pat.findall(text)})
     return found
-
-
-_DEVIATION_ROW = re.compile(r"^\s*\*\s+(\d+\.\d+)\s+Advisory\s+(\d+)\s", re.M)
-
-
-def misra_deviations(header_text: str) -> dict[str, int]:
-    """The Advisory deviation table of a generated header: ``{rule: count}``."""
-    return {rule: int(count) for rule, count in _DEVIATION_ROW.findall(header_text)}
-
-
-def misra_findings(output: str) -> dict[str, list[str]]:
-    """``cppcheck --addon=misra`` output (:data:`MISRA_CPPCHECK` template) -> ``{rule:
-    ["file:line", ...]}``."""
-    found: dict[str, list[str]] = {}
-    for line in output.splitlines():
-        m = re.match(r"^(.*):(\d+):misra-c2012-(\d+\.\d+)\s*$", line.strip())
-        if m:
-            found.setdefault(m[3], []).append(f"{Path(m[1]).name}:{m[2]}")
-    return found
-
-
-def misra_verdict(found: dict[str, list[str]], declared: dict[str, int]) -> tuple[bool, str]:
-    """Compare the findings with the declared deviations: any rule outside the table, or a
-    deviated rule found more often than declared, fails; no finding at all while some are
-    declared means cppcheck did not analyse the file (e.g. an ``#error`` branch), and fails."""
-    bad = [f"rule {rule} (not a listed deviation): {', '.join(where[:6])}"
-           + (f" (+{len(where) - 6})" if len(where) > 6 else "")
-           for rule, where in sorted(found.items()) if rule not in declared]
-    bad += [f"rule {rule}: {len(found[rule])} findings, {declared[rule]} declared: "
-            f"{', '.join(found[rule][:6])}"
-            for rule in sorted(declared) if len(found.get(rule, ())) > declared[rule]]
-    if not found and any(declared.values()):
-        bad.append("no finding at all, while the header declares deviations: cppcheck did "
-                   "not analyse the file")
-    table = ", ".join(f"{rule} x{len(found.get(rule, ()))}/{declared[rule]}"
-                      for rule in sorted(declared, key=lambda r: tuple(map(int, r.split(".")))))
-    if bad:
-        return False, "MISRA C:2012 findings outside the deviations:\n" + "\n".join(bad)
-    return True, (f"0 findings outside the Advisory deviations ({table} "
-                  "found/declared); no Mandatory or Required finding")
 
 
 def exported_symbols(obj: Path, nm: str = "nm") -> list[str]:
