@@ -362,7 +362,8 @@ def cmd_design(args, progress: Progress) -> int:
     files = _render_files(design, args.precision)
     outdir = Path(args.output) if args.output else Path("generated") / design.name
     if not args.no_report:
-        files.update(_report_files(design, progress, code=files))
+        files.update(_report_files(design, progress, code=files,
+                                   mc_samples=args.mc_samples))
     written = write_tree(outdir, files)
     if args.json:
         print(json.dumps({"output": str(outdir), "files": written,
@@ -522,11 +523,12 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
     con.print(implemented_text(design).replace("SAMPLE_TIME = ", "the sample time "))
 
 
-def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:
+def _report_files(design, progress: Progress, code=None, mc_samples=None) -> dict[str, bytes]:
     """report.md, plots and summary.json, rendered in a scratch directory.
 
     ``code`` are the rendered files (for the report's code-size table); by default they are
-    rendered here.
+    rendered here. ``mc_samples``: the Monte Carlo's starts, exactly (0: none); by default
+    the report's budgeted count (:func:`ismpc_gen.montecarlo.plan_count`).
     """
     import tempfile
 
@@ -537,7 +539,8 @@ def _report_files(design, progress: Progress, code=None) -> dict[str, bytes]:
     with tempfile.TemporaryDirectory() as tmp:
         if code is None:
             code = _render_files(design, "double")
-        report_mod.write_report(design, Path(tmp), progress=progress, code=code)
+        count = {} if mc_samples is None else {"mc_samples": mc_samples, "mc_budget": None}
+        report_mod.write_report(design, Path(tmp), progress=progress, code=code, **count)
         out = {}
         for p in sorted(Path(tmp).rglob("*")):
             if p.is_file():
@@ -552,7 +555,7 @@ def cmd_report(args, progress: Progress) -> int:
     design = _load_design(args.design)
     outdir = Path(args.output) if args.output else _design_dir(args.design)
     _check_output(str(outdir))
-    write_tree(outdir, _report_files(design, progress))
+    write_tree(outdir, _report_files(design, progress, mc_samples=args.mc_samples))
     if not args.quiet:
         print(f"report written to {outdir}/report.md")
     return 0
@@ -844,6 +847,10 @@ SCHEDULER_HELP = ("run the parallel work on the Dask cluster of this scheduler, 
                   "tcp://HOST:8786 (overrides --workers; needs pip install \"ismpc-gen[dask]\")")
 
 
+MC_SAMPLES_HELP = ("the report's Monte Carlo: exactly N starts (0: none); default: up to 200, as "
+                   "many as 2,000,000 integrator steps allow, a count the same on every machine")
+
+
 def _target_names() -> tuple[str, ...]:
     """``verify --target`` choices: every registered backend's targets."""
     from .backends import registry
@@ -885,6 +892,7 @@ def _design_commands(sub, common) -> None:
                         "the spec's sha256, the mode and the bounds options must match)")
     s.add_argument("--precision", choices=("double", "single"), default="double")
     s.add_argument("--no-report", action="store_true", help="skip report.md and plots")
+    s.add_argument("--mc-samples", type=int, default=None, metavar="N", help=MC_SAMPLES_HELP)
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the bounds stage (default: all cores; 1: no pool)")
     s.add_argument("--scheduler", default=None, metavar="ADDRESS", help=SCHEDULER_HELP)
@@ -978,6 +986,7 @@ def _run_commands(sub, common) -> None:
     s = sub.add_parser("report", parents=[common], help="write report.md and plots for a design")
     s.add_argument("design", help="design.json or its directory")
     s.add_argument("-o", "--output", default=None)
+    s.add_argument("--mc-samples", type=int, default=None, metavar="N", help=MC_SAMPLES_HELP)
     s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("bench", parents=[common], help="run every benchmark, write bench.md")

@@ -31,13 +31,27 @@ from pathlib import Path
 import numpy as np
 
 from . import design as design_mod
+from .batchsim import run_batch
 from .design import Design
 from .errors import InputError
 from .executor import Executor, make_executor
 from .progress import SILENT, Progress
-from .simulate import Plant, _c, _r, simulate
+from .simulate import METHODS, Plant, _c, _horizon_and_tolerances, _r, simulate
 
 OUTCOMES = ("converged", "stayed", "left", "failed")
+#: The default integrator of :func:`run`: :func:`ismpc_gen.batchsim.run_batch`.
+BATCH = "batch"
+#: A budgeted study's first round (its steps set the count, :func:`plan_count`).
+PILOT = 40
+#: A budgeted study's count is a multiple of this.
+COUNT_STEP = 20
+#: The report's Monte Carlo: at most this many starts ...
+REPORT_SAMPLES = 200
+#: ... within this many integrator steps summed over its starts (about 25 s of the batch
+#: integrator on two cores; ``ismpc-gen bench --only simulate`` measures the rate).
+REPORT_BUDGET = 2_000_000
+#: The confidence of the printed upper bound on the leave probability.
+CONFIDENCE = 0.95
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +92,25 @@ class MonteCarloResult:
     seconds: float = 0.0
     time_unit: str = "s"                 # the design's (spec [units] time), for printing
     extra: dict = field(default_factory=dict)
+    requested: int | None = None         # the starts drawn (``samples`` ran: a budget's cut)
+    budget: int | None = None            # the step budget of the count rule, if any
+    method: str = BATCH
+    work: int = 0                        # integrator steps summed over the starts
+
+    def leave_bound(self, confidence: float = CONFIDENCE) -> dict | None:
+        """How often a start drawn uniformly in the certified set may leave X x U (or fail).
+
+        From the starts drawn in the set (source ``"certified"``): ``left`` of ``count`` left
+        or failed; ``upper`` is the one-sided Clopper-Pearson bound at ``confidence`` on the
+        probability (:func:`clopper_pearson_upper`). None without such starts.
+        """
+        sel = np.asarray(self.source) == "certified"
+        n = int(sel.sum())
+        if n == 0:
+            return None
+        k = int(np.isin(np.asarray(self.outcomes)[sel], ("left", "failed")).sum())
+        return {"count": n, "left": k, "confidence": confidence,
+                "upper": clopper_pearson_upper(k, n, confidence)}
 
     def fractions(self) -> dict:
         """Counts and fractions that stay in X x U and converge, inside vs outside the set."""
@@ -142,6 +175,7 @@ class MonteCarloResult:
                        f"{v['converged']} ({100 * v['converged_fraction']:.1f}%)")
         if not self.has_certified_set:
             out.append("  the design has no certified set of initial states")
+        out += ["  " + t for t in (self.count_text(), self.confidence_text()) if t]
         fails = self.failures_inside()
         if fails:
             out.append(f"  SOUNDNESS FAILURE: {len(fails)} start(s) inside the certified set "
@@ -154,6 +188,32 @@ class MonteCarloResult:
                        "longer --t-end):")
             out += ["    " + _describe(f) for f in slow]
         return out
+
+    def count_text(self) -> str:
+        """How many starts ran and why that many (a budget's cut, said with its rule)."""
+        oc = self.summary()["outcomes"]
+        text = (f"{self.samples} starts ran: converged {oc['converged']}, stayed (not settled) "
+                f"{oc['stayed']}, left X x U {oc['left']}, failed {oc['failed']}.")
+        if self.budget is not None and self.requested is not None:
+            text += (f" Count rule: at most {self.requested} starts within {self.budget:,} "
+                     f"integrator steps; the first {min(PILOT, self.requested)} set the mean "
+                     f"steps per start, and the count is what the budget allows at that mean, "
+                     f"a multiple of {COUNT_STEP} (steps are counted, not timed, so the "
+                     "count is the same on every machine).")
+        return text
+
+    def confidence_text(self) -> str:
+        """The Clopper-Pearson statement on leaving from the certified set (empty without
+        starts drawn in it)."""
+        b = self.leave_bound()
+        if b is None:
+            return ""
+        return (f"Of the {b['count']} starts drawn uniformly in the certified set, {b['left']} "
+                f"left X x U or failed: with {100 * b['confidence']:g}% confidence, a start "
+                f"drawn uniformly in the set leaves with probability at most "
+                f"{100 * b['upper']:.3g}% (one-sided Clopper-Pearson bound"
+                + (f"; the rule of three gives 3/{b['count']} = {300 / b['count']:.3g}%)"
+                   if b["left"] == 0 else ")") + ".")
 
     def summary(self) -> dict:
         """The ``montecarlo.json`` tree (no timings): starts and fractions to 9 significant
@@ -168,6 +228,7 @@ class MonteCarloResult:
             row["start"] = [_r(v) for v in row["start"]]
             row["left_time"] = _c(row["left_time"], self.t_end)
         conv = self.converged_time[np.isfinite(self.converged_time)]
+        bound = self.leave_bound()
         return {
             "design": self.design_name, "seed": self.seed, "samples": self.samples,
             "t_end": _r(self.t_end), "mode": self.mode,
@@ -178,7 +239,29 @@ class MonteCarloResult:
             "not_converged_inside": slow,
             "converged_time": None if conv.size == 0 else {
                 "median": _c(np.median(conv), self.t_end), "max": _c(np.max(conv), self.t_end)},
+            "method": self.method, "requested": self.requested, "budget": self.budget,
+            "leave_bound": None if bound is None else {**bound, "upper": _r(bound["upper"], 4)},
         }
+
+
+def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> float:
+    """One-sided Clopper-Pearson upper bound on a probability seen ``k`` times in ``n`` trials.
+
+    The ``confidence`` quantile of Beta(k + 1, n - k); for ``k = 0`` it is
+    ``1 - (1 - confidence)^(1/n)``, close to the rule of three's ``3 / n`` at 95%.
+
+    Examples
+    --------
+    >>> round(clopper_pearson_upper(0, 100), 6)
+    0.029513
+    """
+    if not 0 <= k <= n or n < 1:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    if k == n:
+        return 1.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(confidence, k + 1, n - k))
 
 
 def _describe(f: dict) -> str:
@@ -195,31 +278,33 @@ def draw_starts(design: Design, samples: int, seed: int = 0
                 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Deterministic starts: half uniform in the certified set (over xbar), half uniform over X.
 
-    Without a certified set every start is drawn over X. Box starts have ``u(0) = 0``.
-    Returns ``(starts (K, N), source per start)``.
+    The sources alternate (box, certified, box, ...), each drawn from its own stream of the
+    seed, so the first K starts of a larger study are the K starts of a smaller one (the
+    report's count rule, :func:`plan_count`, relies on it). Without a certified set every
+    start is drawn over X. Box starts have ``u(0) = 0``. Returns ``(starts (K, N), source per
+    start)``.
     """
     if samples < 1:
         raise InputError(f"samples must be at least 1, got {samples}", field="--samples")
-    rng = np.random.default_rng(seed)
+    directions, radii, boxes = (np.random.default_rng(q)
+                                for q in np.random.SeedSequence(seed).spawn(3))
     n, N = design.n, design.N
     inv = design.invariant_set
-    k_cert = samples // 2 if inv is not None else 0
-    rows, source = [], []
+    cert = (np.arange(samples) % 2 == 1) if inv is not None else np.zeros(samples, bool)
+    k_cert = int(cert.sum())
+    starts = np.zeros((samples, N))
     if k_cert:
         P = np.array(inv.P, float)
-        level = inv.level
         L = np.linalg.cholesky((P + P.T) / 2)
-        y = rng.standard_normal((k_cert, N))
+        y = directions.standard_normal((k_cert, N))
         y /= np.linalg.norm(y, axis=1, keepdims=True)
-        y *= (rng.random(k_cert) ** (1.0 / N) * (1.0 - 1e-9))[:, None]
-        rows.append(np.sqrt(level) * np.linalg.solve(L.T, y.T).T)
-        source += ["certified"] * k_cert
+        y *= (radii.random(k_cert) ** (1.0 / N) * (1.0 - 1e-9))[:, None]
+        # one row at a time: a start does not depend on how many are drawn (LAPACK's blocking)
+        starts[cert] = np.sqrt(inv.level) * np.array([np.linalg.solve(L.T, r) for r in y])
     k_box = samples - k_cert
-    xb = np.zeros((k_box, N))
-    xb[:, :n] = design.lower[:n] + rng.random((k_box, n)) * (design.upper[:n] - design.lower[:n])
-    rows.append(xb)
-    source += ["box"] * k_box
-    return np.vstack(rows), tuple(source)
+    starts[~cert, :n] = design.lower[:n] + boxes.random((k_box, n)) * (
+        design.upper[:n] - design.lower[:n])
+    return starts, tuple("certified" if c else "box" for c in cert)
 
 
 def inside_certified_set(design: Design, starts: np.ndarray) -> np.ndarray:
@@ -257,30 +342,49 @@ def _worker_state(chunk: _Chunk) -> tuple[Design, Plant]:
 
 
 def _run_chunk(chunk: _Chunk) -> list[tuple]:
+    """``(index, outcome, left time, face, converged time, sliding time, message, steps)``
+    per start of the chunk: all at once by :func:`ismpc_gen.batchsim.run_batch` (method
+    ``"batch"``), a start it hands back and every start of another method by
+    :func:`ismpc_gen.simulate.simulate`."""
     d, plant = _worker_state(chunk)
-    out = []
-    for k, xb in chunk.starts:
-        xb = np.asarray(xb, float)
-        try:
-            r = simulate(d, xb[:d.n], u0=xb[d.n:], plant=plant, **chunk.options)
-        except Exception as exc:  # an integrator crash is an outcome, not a reason to stop
-            out.append((k, "failed", math.nan, "", math.nan, math.nan,
-                        f"{type(exc).__name__}: {exc}"))
-            continue
-        if r.status == "failed":
-            oc = "failed"
-        elif r.left_region is not None:
-            oc = "left"
-        elif r.converged_time is not None:
-            oc = "converged"
-        else:
-            oc = "stayed"
-        lt = r.left_region["time"] if r.left_region else math.nan
-        lb = r.left_region["bound"] if r.left_region else ""
-        ct = math.nan if r.converged_time is None else r.converged_time
-        st = math.nan if r.sliding_time is None else r.sliding_time
-        out.append((k, oc, lt, lb, ct, st, r.message))
-    return out
+    opts = dict(chunk.options)
+    method = opts.pop("method")
+    out: dict[int, tuple] = {}
+    todo = list(chunk.starts)
+    if method == BATCH and opts["mode"] == "continuous":
+        t_end, _, tol = _horizon_and_tolerances(d, opts["t_end"], opts["x_tol"],
+                                                opts["s_tol"], 1e-8, 1e-10)
+        rows = run_batch(d, plant, np.array([xb for _, xb in todo], float), t_end, tol)
+        for (k, _), r in zip(todo, rows):
+            if r.outcome != "limit":
+                out[k] = (k, r.outcome, r.left_time, r.left_bound, r.converged_time,
+                          r.sliding_time, r.message, r.steps)
+        todo = [(k, xb) for k, xb in todo if k not in out]
+    for k, xb in todo:
+        out[k] = (k, *_simulate_one(d, plant, np.asarray(xb, float), opts,
+                                    "LSODA" if method == BATCH else method))
+    return [out[k] for k, _ in chunk.starts]
+
+
+def _simulate_one(d: Design, plant: Plant, xb: np.ndarray, opts: dict, method: str) -> tuple:
+    """One start by :func:`ismpc_gen.simulate.simulate`, classified as a chunk row."""
+    try:
+        r = simulate(d, xb[:d.n], u0=xb[d.n:], plant=plant, method=method, **opts)
+    except Exception as exc:  # an integrator crash is an outcome, not a reason to stop
+        return ("failed", math.nan, "", math.nan, math.nan, f"{type(exc).__name__}: {exc}", 0)
+    if r.status == "failed":
+        oc = "failed"
+    elif r.left_region is not None:
+        oc = "left"
+    elif r.converged_time is not None:
+        oc = "converged"
+    else:
+        oc = "stayed"
+    lt = r.left_region["time"] if r.left_region else math.nan
+    lb = r.left_region["bound"] if r.left_region else ""
+    ct = math.nan if r.converged_time is None else r.converged_time
+    st = math.nan if r.sliding_time is None else r.sliding_time
+    return (oc, lt, lb, ct, st, r.message, int(r.stats.get("steps", 0)))
 
 
 def default_workers() -> int:
@@ -291,10 +395,33 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def plan_count(pilot_work: int, pilot_count: int, requested: int, budget: int) -> int:
+    """The number of starts a budgeted study runs: a function of deterministic counts only.
+
+    ``pilot_work`` is the integrator steps the first ``pilot_count`` starts took (a count,
+    the same on every machine, unlike seconds); at that mean per start, as many starts as the
+    ``budget`` of steps allows, rounded down to a multiple of :data:`COUNT_STEP`, at least the
+    pilot's and at most ``requested``.
+
+    Examples
+    --------
+    >>> plan_count(40 * 5000, 40, 200, 2_000_000)
+    200
+    >>> plan_count(40 * 25000, 40, 200, 2_000_000)
+    80
+    >>> plan_count(40 * 10**6, 40, 200, 2_000_000)
+    40
+    """
+    if pilot_count >= requested or pilot_work <= 0:
+        return requested
+    fits = int(budget * pilot_count // pilot_work) // COUNT_STEP * COUNT_STEP
+    return max(pilot_count, min(requested, fits))
+
+
 def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | None = None,
         t_end: float | None = None, mode: str = "continuous", sample_time: float | None = None,
         x_tol: float | None = None, s_tol: float | None = None, starts: np.ndarray | None = None,
-        method: str = "LSODA", progress: Progress = SILENT,
+        method: str = BATCH, budget: int | None = None, progress: Progress = SILENT,
         executor: Executor | None = None) -> MonteCarloResult:
     """Simulate many starts in parallel and classify each (stays in X x U? converges?).
 
@@ -302,7 +429,7 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     ----------
     design : Design
     samples : int
-        Number of starts (ignored when ``starts`` is given).
+        Number of starts (ignored when ``starts`` is given); with ``budget``, the most.
     seed : int
         Seed of :func:`draw_starts`.
     workers : int, optional
@@ -317,9 +444,14 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         :func:`ismpc_gen.simulate.default_horizon` (the design's certified decay, in its time
         unit). Starts are deviations from the equilibrium of a design that has one.
     method : str
-        Integrator of the continuous mode; LSODA (stiff/non-stiff switching) by default, about
-        5x faster than Radau here with the same tolerances (``tests/test_simulate.py`` checks
-        that the methods agree).
+        ``"batch"`` (default): the continuous mode's starts of a work item integrated all at
+        once (:mod:`ismpc_gen.batchsim`, a start it hands back by LSODA); or a
+        :func:`ismpc_gen.simulate.simulate` method (LSODA, Radau, BDF) per start.
+        ``tests/test_montecarlo.py`` checks that batch and per-start outcomes agree.
+    budget : int, optional
+        Integrator steps (summed over the starts) the study may take: the first
+        :data:`PILOT` starts run, then :func:`plan_count` sets the count from their steps. A
+        count of steps, not of seconds, so the count is the same on every machine.
     starts : array (K, N), optional
         Explicit starts ``[x0; u0]`` instead of drawn ones (source ``"given"``).
     progress : Progress
@@ -329,18 +461,14 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     -------
     MonteCarloResult
     """
-    if starts is None:
-        starts, source = draw_starts(design, samples, seed)
-    else:
-        starts = np.atleast_2d(np.asarray(starts, float))
-        if starts.shape[1] != design.N:
-            raise InputError(f"starts must have {design.N} columns (x and u), got "
-                             f"{starts.shape[1]}", field="starts")
-        source = ("given",) * len(starts)
+    starts, source = _starts(design, samples, seed, starts)
     K = len(starts)
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise InputError(f"workers must be at least 1, got {workers}", field="--workers")
+    if method not in (BATCH, *METHODS):
+        raise InputError(f"unknown method {method!r}; expected one of "
+                         f"{', '.join((BATCH, *METHODS))}", field="method")
     if t_end is None:
         from .simulate import default_horizon
 
@@ -353,21 +481,28 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     t0 = time.perf_counter()
     ex = executor if executor is not None else make_executor(workers, items=K)
     slots = int(getattr(ex, "workers", None) or workers)
-    size = max(1, min(25, K // (slots * 8) or 1))
-    chunks = [_Chunk(design_json, digest, options, tuple(tasks[j:j + size]))
-              for j in range(0, K, size)]
     rows: dict[int, tuple] = {}
+    plan = K
     with progress.task(f"Monte Carlo {design.name}: {K} starts", total=K) as task:
-        for ch, result in zip(chunks, ex.map(_run_chunk, chunks)):   # in chunk order
-            for row in result:
-                rows[row[0]] = row
-            task.advance(len(ch.starts))
+        first = K if budget is None else min(K, PILOT)
+        for part in (tasks[:first], tasks[first:]):
+            if budget is not None and part and part[0][0] == first:
+                plan = plan_count(sum(r[7] for r in rows.values()), first, K, int(budget))
+                task.advance(K - plan)
+                part = part[:plan - first]
+            chunks = [_Chunk(design_json, digest, options, c)
+                      for c in _chunked(part, slots, method)]
+            for ch, result in zip(chunks, ex.map(_run_chunk, chunks)):   # in chunk order
+                for row in result:
+                    rows[row[0]] = row
+                task.advance(len(ch.starts))
     seconds = time.perf_counter() - t0
-    ordered = [rows[k] for k in range(K)]
+    ordered = [rows[k] for k in range(plan)]
     return MonteCarloResult(
-        time_unit=design.time, design_name=design.name, seed=int(seed), samples=K,
+        time_unit=design.time, design_name=design.name, seed=int(seed), samples=plan,
         t_end=float(t_end), mode=mode,
-        starts=starts, source=tuple(source), inside=inside_certified_set(design, starts),
+        starts=starts[:plan], source=tuple(source[:plan]),
+        inside=inside_certified_set(design, starts[:plan]),
         outcomes=tuple(r[1] for r in ordered),
         left_time=np.array([r[2] for r in ordered], float),
         left_bound=tuple(r[3] for r in ordered),
@@ -375,8 +510,31 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         sliding_time=np.array([r[5] for r in ordered], float),
         messages=tuple(r[6] for r in ordered),
         has_certified_set=design.invariant_set is not None,
-        workers=slots, seconds=seconds,
+        workers=slots, seconds=seconds, requested=K, budget=budget, method=method,
+        work=int(sum(r[7] for r in ordered)),
     )
+
+
+def _starts(design: Design, samples: int, seed: int, starts) -> tuple[np.ndarray, tuple]:
+    """The study's starts and their sources: ``starts`` as given, else drawn."""
+    if starts is None:
+        return draw_starts(design, samples, seed)
+    starts = np.atleast_2d(np.asarray(starts, float))
+    if starts.shape[1] != design.N:
+        raise InputError(f"starts must have {design.N} columns (x and u), got "
+                         f"{starts.shape[1]}", field="starts")
+    return starts, ("given",) * len(starts)
+
+
+def _chunked(tasks: list, slots: int, method: str) -> list[tuple]:
+    """Work items: for the batch integrator one per slot (a batch's cost is nearly that of
+    its slowest start, so fewer, larger batches), else up to 25 starts each."""
+    K = len(tasks)
+    if method == BATCH:
+        size = max(1, -(-K // slots))
+    else:
+        size = max(1, min(25, K // (slots * 8) or 1))
+    return [tuple(tasks[j:j + size]) for j in range(0, K, size)]
 
 
 def summary_bytes(mc: MonteCarloResult) -> bytes:

@@ -464,10 +464,25 @@ class Plant:
         jac = sp.Matrix(self.exprs).jacobian(sp.Matrix(self.symbols))
         self._jac = sp.lambdify(self.symbols, jac.tolist(), modules="math", cse=True)
         self._integrators: dict[float, object] = {}
+        self._f_rows = None
 
     def f(self, xbar) -> np.ndarray:
         """f at xbar = [x; u], shape (n,)."""
         return np.array(self._f(*xbar), dtype=float)
+
+    def f_rows(self, xbars: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """f at every row of ``xbars`` (shape (b, N)), shape (b, n): the model lambdified
+        once for NumPy, so that one call evaluates a whole batch of points. With ``out``
+        (shape (b, >= n)), written into its first n columns (and ``out`` returned)."""
+        if self._f_rows is None:
+            self._f_rows = sp.lambdify(self.symbols, list(self.exprs), modules="numpy",
+                                       cse=True)
+        xb = np.asarray(xbars, dtype=float)
+        if out is None:
+            out = np.empty((len(xb), self.n))
+        for k, v in enumerate(self._f_rows(*xb.T)):
+            out[:, k] = v                  # a constant component broadcasts
+        return out
 
     def jacobian(self, xbar) -> np.ndarray:
         """df/dxbar at xbar, shape (n, N)."""

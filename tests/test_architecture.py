@@ -158,7 +158,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     # synthesis, whose search tunes gamma and delta on the record it will store
     ("assemble", "switching"),
     ("synthesis", "region"),
-    ("simulate", "montecarlo", "render", "report", "verify", "output"),
+    ("simulate", "batchsim", "montecarlo", "render", "report", "verify", "output"),
     # the drivers: the API, the benchmark harness, the CLI
     ("api", "bench", "cli"),
 )

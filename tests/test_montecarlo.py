@@ -107,3 +107,87 @@ def test_committed_design_is_sound_on_a_small_sample(name):
     d = real_design(name)
     res = mc.run(d, samples=16, seed=0, workers=2, t_end=30.0)
     assert res.sound, "\n".join(res.lines())
+
+
+def test_batch_and_per_start_integration_agree_on_outcomes():
+    """The same starts, integrated all at once (batchsim) and one at a time by LSODA: the same
+    outcome, face and (to the integrators' accuracy) the same times."""
+    d = _inflated(pendulum(), 3.0)          # some certified-set starts leave: every outcome
+    starts, _ = mc.draw_starts(d, 16, seed=3)
+    batch = mc.run(d, starts=starts, workers=1, t_end=6.0)
+    per = mc.run(d, starts=starts, workers=1, t_end=6.0, method="LSODA")
+    assert batch.method == "batch" and per.method == "LSODA"
+    assert batch.outcomes == per.outcomes
+    assert set(batch.outcomes) >= {"converged", "left"}
+    assert batch.left_bound == per.left_bound
+    for a, b in ((batch.left_time, per.left_time), (batch.converged_time, per.converged_time),
+                 (batch.sliding_time, per.sliding_time)):
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=1e-4, atol=1e-6)
+
+
+def test_a_batch_start_does_not_depend_on_its_batch():
+    """Each start has its own step size: alone, in a different order or in a smaller batch,
+    its row is the same to the bit."""
+    from ismpc_gen import batchsim
+    from ismpc_gen import simulate as sim
+
+    d = pendulum()
+    starts, _ = mc.draw_starts(d, 6, seed=5)
+    plant = sim.Plant(d)
+    _, _, tol = sim._horizon_and_tolerances(d, 4.0, None, None, 1e-8, 1e-10)
+    whole = batchsim.run_batch(d, plant, starts, 4.0, tol)
+    order = [4, 1, 5]
+    part = batchsim.run_batch(d, plant, starts[order], 4.0, tol)
+    alone = batchsim.run_batch(d, plant, starts[2:3], 4.0, tol)
+    assert [whole[k] for k in order] == part and whole[2] == alone[0]
+    assert all(r.steps > 0 for r in whole)
+
+
+def test_draws_are_prefixes_of_larger_draws():
+    d = pendulum()
+    small, src_small = mc.draw_starts(d, 9, seed=2)
+    big, src_big = mc.draw_starts(d, 40, seed=2)
+    assert np.array_equal(small, big[:9]) and src_small == src_big[:9]
+
+
+def test_clopper_pearson_bound():
+    from scipy.stats import binom
+
+    assert mc.clopper_pearson_upper(0, 100) == pytest.approx(1 - 0.05 ** (1 / 100), rel=1e-12)
+    assert mc.clopper_pearson_upper(0, 100) < 3 / 100            # the rule of three, above
+    assert mc.clopper_pearson_upper(1, 10) == pytest.approx(0.39416, abs=1e-5)
+    assert mc.clopper_pearson_upper(5, 5) == 1.0
+    for k, n in ((0, 7), (2, 50), (9, 20)):   # the bound is where k or fewer has prob. 5%
+        assert binom.cdf(k, n, mc.clopper_pearson_upper(k, n)) == pytest.approx(0.05)
+    with pytest.raises(ValueError):
+        mc.clopper_pearson_upper(3, 2)
+
+
+def test_the_count_rule_is_a_function_of_step_counts():
+    assert mc.plan_count(40 * 5000, 40, 200, 2_000_000) == 200
+    assert mc.plan_count(40 * 25000, 40, 200, 2_000_000) == 80
+    assert mc.plan_count(40 * 10 ** 6, 40, 200, 2_000_000) == 40          # never below the pilot
+    assert mc.plan_count(123, 40, 30, 1) == 30                            # the pilot is all
+    counts = [mc.plan_count(40 * w, 40, 1000, 10 ** 6) for w in range(100, 5000, 37)]
+    assert counts == sorted(counts, reverse=True)                         # more work, fewer
+    assert all(c % mc.COUNT_STEP == 0 for c in counts)
+
+
+def test_a_budgeted_study_runs_the_first_starts_of_its_draw():
+    d = pendulum()
+    full = mc.run(d, samples=60, seed=4, workers=1, t_end=3.0)
+    res = mc.run(d, samples=60, seed=4, workers=1, t_end=3.0, budget=1)
+    assert res.samples == mc.PILOT and res.requested == 60 and res.budget == 1
+    assert np.array_equal(res.starts, full.starts[:mc.PILOT])
+    assert res.outcomes == full.outcomes[:mc.PILOT]
+    again = mc.run(d, samples=60, seed=4, workers=1, t_end=3.0, budget=1)
+    assert mc.summary_bytes(again) == mc.summary_bytes(res)
+    roomy = mc.run(d, samples=60, seed=4, workers=1, t_end=3.0, budget=10 ** 9)
+    assert roomy.samples == 60 and mc.summary_bytes(roomy) != mc.summary_bytes(full)  # budget
+    assert roomy.outcomes == full.outcomes
+    text = "\n".join(res.lines())
+    assert f"Count rule: at most 60 starts within 1 integrator steps; the first {mc.PILOT}" in text
+    b = res.leave_bound()
+    assert b["count"] == mc.PILOT // 2 and b["left"] == 0
+    assert f"at most {100 * mc.clopper_pearson_upper(0, b['count']):.3g}%" in text

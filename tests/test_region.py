@@ -117,7 +117,7 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     v = verdict.decide(d.data, certify.check_tree(d.data), certify.prove(d.data))
     assert v.value == verdict.PLANT and f"scaled by {s:g}" in v.reason
     assert "not on the spec's own box" in d.data["certificate"]["verdict"]["reason"]
-    text = "\n".join(report._spec_section(d))
+    text = "\n".join(report.spec_section(d))
     assert f"scaled by {report.fnum(s)} about the origin" in text and "region fallback" in text
     # the C header and the Python docstring say it too
     assert f"scaled by {s:g} about the origin (the region fallback), NOT the spec's own box" in \
@@ -143,7 +143,7 @@ def test_fallback_designs_on_a_scaled_box_and_says_so():
     assert stored[-1]["box_scale"] == att[-1].box_scale != 1.0
     view = design.from_dict(d.data).provenance.attempts
     assert [a.box_scale for a in view] == [a.box_scale for a in att]
-    table = "\n".join(report._search_section(d))
+    table = "\n".join(report.search_section(d))
     assert "| box | slabs |" in table and f"| x{report.fnum(s, 4)} |" in table and "| x1 |" in table
 
 

@@ -133,7 +133,7 @@ def test_certificate_table_prints_no_residual_below_the_floor():
 
     gaps = [c.max_eig for c in certify.check_tree(noisy.data) if c.label == "lemma1.gain"]
     assert gaps and max(gaps) > 0.0 and max(gaps) < report.RESIDUAL_FLOOR   # the noise is there
-    lines = report._certificate_section(noisy)
+    lines = report.certificate_section(noisy)
     assert _tiny_numbers(lines) == []
     assert sum(f"below {report.RESIDUAL_FLOOR:g}" in line for line in lines) == 1
     assert any(line.startswith("| lemma1 | lemma1.slab | 0 | 0 |") for line in lines)
@@ -151,7 +151,7 @@ def test_certified_set_section_states_bound_and_intercept():
     P, level = np.asarray(d.invariant_set.P), d.invariant_set.level
     np.testing.assert_allclose(lc["alone"], np.sqrt(level / np.diag(P)), rtol=1e-12)
     np.testing.assert_allclose(lc["any"], np.sqrt(level * np.diag(np.linalg.inv(P))), rtol=1e-12)
-    text = "\n".join(report._certificate_section(d))
+    text = "\n".join(report.certificate_section(d))
     assert "extent of the set (others free)" in text and "half-width" not in text
 
 

@@ -208,6 +208,16 @@ def test_plant_matches_the_paper_equations():
         np.testing.assert_allclose(plant.jacobian(xb), J, rtol=1e-5, atol=1e-6)
 
 
+def test_plant_rows_are_the_plant_at_each_row():
+    """The NumPy form the Monte Carlo's batch integrator evaluates, against the scalar one."""
+    plant = sim.Plant(pendulum())
+    rows = np.random.default_rng(4).uniform([-1.5, -3, -300], [1.5, 3, 300], size=(9, 3))
+    np.testing.assert_allclose(plant.f_rows(rows), [plant.f(xb) for xb in rows],
+                               rtol=1e-14, atol=1e-14)
+    out = np.full((9, 5), 7.0)
+    assert plant.f_rows(rows, out=out) is out and np.all(out[:, 2:] == 7.0)
+
+
 # ----------------------------------------------------------------------------- continuous
 
 def test_start_inside_the_certified_set_stays_converges_and_slides():

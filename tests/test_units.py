@@ -57,7 +57,7 @@ def test_the_pendulum_record_carries_its_units_and_the_report_shows_degrees_for_
     data = json.loads((ROOT / "generated" / "pendulum" / "design.json").read_text())
     d = design_mod.from_dict(data)
     assert d.unit("x1") == "rad" and d.unit("u") == "N"
-    lines = "\n".join(report._certificate_section(d))
+    lines = "\n".join(report.certificate_section(d))
     row_x1 = next(ln for ln in lines.splitlines() if ln.startswith("| x1 [rad]"))
     row_x2 = next(ln for ln in lines.splitlines() if ln.startswith("| x2 [rad/s]"))
     assert "deg" in row_x1 and "deg" not in row_x2
@@ -66,5 +66,5 @@ def test_the_pendulum_record_carries_its_units_and_the_report_shows_degrees_for_
     bare = json.loads(json.dumps(data))
     bare["system"].pop("units", None)
     d2 = design_mod.from_dict(bare)
-    assert "deg" not in "\n".join(report._certificate_section(d2))
+    assert "deg" not in "\n".join(report.certificate_section(d2))
     assert plots.axis_label(d2, "x1") == "x1"

@@ -118,12 +118,12 @@ def test_report_and_view_name_the_weight(weighted):
 
     d = design.from_dict(weighted)
     assert d.certificate.young_weight == 8.0
-    text = "\n".join(report._gains_section(d))
+    text = "\n".join(report.gains_section(d))
     assert "Young weight mu = 8" in text and "S = R2^T P" in text
     plain = json.loads(_tree(None))
     plain_d = design.from_dict(plain)
     assert plain_d.certificate.young_weight == 1.0
-    assert "Young weight" not in "\n".join(report._gains_section(plain_d))
+    assert "Young weight" not in "\n".join(report.gains_section(plain_d))
 
 
 @pytest.mark.slow

@@ -1,8 +1,11 @@
-"""Simulation benchmarks: wall time per example and mode, Monte Carlo throughput 1 vs 2 workers.
+"""Simulation benchmarks: wall time per example and mode, Monte Carlo throughput 1 vs 2 workers,
+and the Monte Carlo's batch integrator against per-start LSODA.
 
 Designs are the committed ``generated/<name>/design.json``; an example without one gives a row
-saying so. Timings are printed, never asserted; the 1- and 2-worker Monte Carlo runs use the
-same starts in the same invocation so their ratio is meaningful on a noisy machine.
+saying so. Timings are printed, never asserted; the 1- and 2-worker Monte Carlo runs, and the
+batch and per-start runs, use the same starts in the same invocation so their ratios are
+meaningful on a noisy machine. :func:`batch_vs_per_start` also takes any design.json (a corpus
+plant's): ``python -m ismpc_gen.bench.simulate DESIGN.json ...``.
 """
 
 from __future__ import annotations
@@ -70,9 +73,50 @@ def run(quick: bool = False) -> list[dict]:
         rows.append({"benchmark": f"{name}: Monte Carlo speed-up 2 vs 1 workers",
                      "value": rates[2] / rates[1], "unit": "x",
                      "note": "same starts, same run; the 2 cores are shared with other work"})
+        rows += batch_vs_per_start(d, name, samples=8 if quick else 40)
     return rows
 
 
+def batch_vs_per_start(d, name: str, *, samples: int = 40, workers: int = 1) -> list[dict]:
+    """The report's Monte Carlo settings (its horizon, seed 0) on ``samples`` starts, by the
+    batch integrator and by per-start LSODA: seconds per start, steps, the ratio, and whether
+    the outcomes agree."""
+    t_end = max(10.0, sim.default_horizon(d)[0])
+    out, res = [], {}
+    for method in ("LSODA", montecarlo.BATCH):
+        res[method] = montecarlo.run(d, samples=samples, seed=0, workers=workers, t_end=t_end,
+                                     method=method)
+        r = res[method]
+        out.append({"benchmark": f"{name}: Monte Carlo {method}, {workers} worker(s)",
+                    "value": r.seconds / samples, "unit": "s/start",
+                    "note": f"{samples} starts, t_end {t_end:g} {d.time}, {r.work} steps "
+                            f"in all"})
+    a, b = res["LSODA"], res[montecarlo.BATCH]
+    same = sum(x == y for x, y in zip(a.outcomes, b.outcomes))
+    out.append({"benchmark": f"{name}: Monte Carlo batch speed-up over per-start LSODA",
+                "value": a.seconds / b.seconds, "unit": "x",
+                "note": f"same starts, same run; outcomes agree on {same} of {samples}; the "
+                        f"report's budget ({montecarlo.REPORT_BUDGET:,} steps) would run, at "
+                        f"this mean, {_report_count(b)} starts"})
+    return out
+
+
+def _report_count(res) -> int:
+    """The report's count rule (:func:`ismpc_gen.montecarlo.plan_count`) at this run's mean
+    steps per start."""
+    k = montecarlo.PILOT
+    return montecarlo.plan_count(res.work * k // max(res.samples, 1), k,
+                                 montecarlo.REPORT_SAMPLES, montecarlo.REPORT_BUDGET)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    for row in run(quick=True):
-        print(row)
+    import sys
+
+    if len(sys.argv) > 1:
+        for path in sys.argv[1:]:
+            design = design_mod.load(path)
+            for row in batch_vs_per_start(design, design.name):
+                print(f"{row['benchmark']}: {row['value']:.4g} {row['unit']} ({row['note']})")
+    else:
+        for row in run(quick=True):
+            print(row)
