@@ -160,7 +160,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("synthesis", "region"),
     # the pipeline driver: chains the stages above (the refinement and the fallback included)
     ("pipeline",),
-    ("simulate", "montecarlo", "render", "report", "verify", "output"),
+    ("simulate", "batchsim", "montecarlo", "render", "report", "verify", "output"),
     # the drivers: the API, the benchmark harness, the CLI
     ("api", "bench", "cli"),
 )
