@@ -285,8 +285,8 @@ def _region_probes(d: Design) -> list[str]:
     how = scaled[1] + (": the spec's own box has no certified design"
                        if scaled[1] == "the region fallback" else "")
     lines = [f"**This region is the spec's box scaled by {fnum(scaled[0])} about the origin** "
-             f"({how}; docs/design-search.md, \"Region search\"). Every certificate below covers this region, "
-             "not the spec's box. Probes:", ""]
+             f"({how}; docs/design-search.md, \"Region search\"). Every certificate below "
+             "covers this region, not the spec's box. Probes:", ""]
     lines += _table(["scale", "result", "slabs", "certified set's extent (others free)"],
                     [[fnum(p["scale"]), str(p["result"]), str(p.get("slabs") or "-"),
                       _probe_set(p)] for p in rs.get("probes", [])])

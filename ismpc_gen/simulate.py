@@ -400,6 +400,19 @@ HORIZON_MARGIN = 1.5
 X_TOL = 0.01
 
 
+#: The share of the nominal closed loop's speed below which the horizon does not follow a
+#: certified decay rate (:func:`default_horizon`).
+NOMINAL_SHARE = 0.25
+
+
+def _nominal_rate(design: Design) -> float:
+    """Twice the slowest decay rate of the nominal closed loops ``[A_i B_i; K_i]`` over the
+    slabs (0 when one of them does not decay)."""
+    lam = min(float(-np.max(np.linalg.eigvals(np.block([[s.A, s.B], [s.K]])).real))
+              for s in design.slabs)
+    return 2.0 * lam if lam > 0 and math.isfinite(lam) else 0.0
+
+
 def default_horizon(design: Design, x_tol: float = X_TOL) -> tuple[float, str]:
     """The default ``t_end`` and how it was chosen, from the design's own decay.
 
@@ -408,7 +421,12 @@ def default_horizon(design: Design, x_tol: float = X_TOL) -> tuple[float, str]:
     ``2 ln(1/x_tol) / nu``; the horizon is :data:`HORIZON_MARGIN` times that, rounded up to
     two digits. ``nu``: the implemented-loop certificate's slowest certified decay of V
     (``certificate.implemented.constants.decay``), else Lemma 1's ``2 decay_rate``, else twice
-    the slowest rate of the origin slab's nominal closed loop; 5 time units without any.
+    the slowest rate of the origin slab's nominal closed loop; 5 time units without any. A
+    certified rate is a lower bound: one far below the loop's own speed (a certificate with
+    little margin: 6e-6/s on a tank loop whose nominal modes decay at 0.025/s) would set a
+    horizon of 10^6 time units, so ``nu`` is at least :data:`NOMINAL_SHARE` times twice the
+    slowest nominal closed-loop rate over the slabs; a start that needs longer to settle is
+    "stayed", not "converged" (leaving X x U is detected whatever the horizon).
     """
     from .design import lookup_or
 
@@ -416,6 +434,7 @@ def default_horizon(design: Design, x_tol: float = X_TOL) -> tuple[float, str]:
     dec = lookup_or(design.data, "certificate.implemented.constants.decay")
     a = lookup_or(design.data, "certificate.lemma1.decay_rate")
     nu, why = 0.0, ""
+    floor = NOMINAL_SHARE * _nominal_rate(design)
     if isinstance(dec, list) and dec and min(float(v) for v in dec) > 0:
         nu = min(float(v) for v in dec)
         why = (f"nu = {nu:.3g}/{unit}, the slowest decay rate of V in the certificate "
@@ -423,14 +442,15 @@ def default_horizon(design: Design, x_tol: float = X_TOL) -> tuple[float, str]:
     elif isinstance(a, (int, float)) and a > 0:
         nu = 2.0 * float(a)
         why = f"nu = {nu:.3g}/{unit}, twice Lemma 1's decay rate (certificate.lemma1)"
-    else:
-        sl = design.slabs[design.origin_slab]
-        A = np.block([[sl.A, sl.B], [sl.K]])
-        lam = float(-np.max(np.linalg.eigvals(A).real))
-        if lam > 0:
-            nu = 2.0 * lam
-            why = (f"nu = {nu:.3g}/{unit}, twice the slowest nominal closed-loop rate of the "
-                   "origin slab (the record certifies no decay)")
+    elif floor > 0:
+        nu = floor / NOMINAL_SHARE
+        why = (f"nu = {nu:.3g}/{unit}, twice the slowest nominal closed-loop rate (the record "
+               "certifies no decay)")
+    if 0 < nu < floor:
+        nu = floor
+        why = (f"nu = {nu:.3g}/{unit}, {NOMINAL_SHARE:g} x twice the slowest nominal "
+               "closed-loop rate (the certified decay is slower: a lower bound, not the "
+               "loop's speed)")
     if nu <= 0 or not math.isfinite(nu):
         return 5.0, f"default: the record gives no decay rate, so 5 {unit}"
     t = HORIZON_MARGIN * 2.0 * math.log(1.0 / x_tol) / nu

@@ -127,6 +127,29 @@ def test_the_default_horizon_follows_the_certified_decay_and_is_printed():
     assert sim.default_horizon(chua)[0] > 5.0
 
 
+def test_a_marginal_certified_decay_does_not_set_a_horizon_of_a_million_seconds():
+    """A certified decay far below the loop's own speed (a certificate with little margin) is a
+    lower bound of the rate, not the rate: the horizon follows the nominal closed loop's
+    slowest mode (NOMINAL_SHARE of it) instead, and says so."""
+    import json
+
+    from ismpc_gen import design as design_mod
+
+    d = _design("pendulum")
+    tree = json.loads(d.to_json())
+    consts = tree["certificate"]["implemented"]["constants"]
+    consts["decay"] = [5.6e-6 for _ in consts["decay"]]
+    slow = design_mod.from_dict(tree)
+    lam = min(-max(np.linalg.eigvals(np.block([[s.A, s.B], [s.K]])).real) for s in d.slabs)
+    floor = sim.NOMINAL_SHARE * 2.0 * lam
+    t, note = sim.default_horizon(slow)
+    assert t == pytest.approx(1.5 * 2 * math.log(100) / floor, rel=0.02)
+    assert t < 1e3 < 1.5 * 2 * math.log(100) / 5.6e-6
+    assert "the certified decay is slower" in note
+    # a certified decay above that floor is kept as it is
+    assert sim.default_horizon(d)[1].count("certificate.implemented") == 1
+
+
 def test_the_horizon_and_the_times_are_in_the_spec_time_unit():
     d = _design("pendulum")
     import json
