@@ -142,13 +142,16 @@ def test_unknown_form_is_rejected():
 
 def test_certify_does_not_import_later_stages():
     import ast
-    import inspect
+    from pathlib import Path
 
-    src = inspect.getsource(certify)
-    mods = {n.module for n in ast.walk(ast.parse(src)) if isinstance(n, ast.ImportFrom)}
-    mods |= {a.name for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Import)
-             for a in n.names}
+    files = sorted(Path(certify.__file__).parent.glob("*.py"))     # the package's modules
+    mods = set()
+    for path in files:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not mods & {"cvxpy", "casadi", "synthesis", "bounds", ".synthesis", ".bounds"}
+    mods -= {p.stem for p in files}                 # its own modules (relative imports)
     # prove: the independent interval prover (sympy + flint, no solver, no CasADi); design: the
     # record's tree accessor (it imports no stage at module level, tests/test_architecture.py);
     # options: the option table (modes); checks: the row type (a leaf)

@@ -279,10 +279,11 @@ def test_prove_depends_on_no_solver_and_no_later_stage():
     import subprocess
     import sys
 
-    src = (ROOT / "ismpc_gen" / "prove.py").read_text(encoding="utf-8")
-    tree = ast.parse(src)
-    mods = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    mods = set()
+    for path in (ROOT / "ismpc_gen" / "prove").glob("*.py"):      # the package's modules
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not mods & {"bounds", "synthesis", "model", "design", "casadi", "cvxpy", "piqp"}
     code = ("import json, sys\n"
             "from ismpc_gen import prove\n"

@@ -1,0 +1,207 @@
+"""What the argument of :mod:`ismpc_gen.implemented` reads from a record: the decrease of the
+sliding motion per slab (step 1, :func:`decay_rate`), the per-slab rates, the stored models
+and the matrices of the sampled-data argument (:class:`LoopData`, :func:`loop_data`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import certify, prove
+from .ellipsoid import _half_widths, _norm, _sqrt_p
+from .enclosure import Enclosure, enclose
+from .rounding import RoundingData, rounding_data
+
+
+def decay_rate(block: np.ndarray, Pz: np.ndarray, origin: bool, r: int) -> float:
+    """The largest ``nu`` with ``Vdot <= -nu V`` on the slab, from its Theorem 2 block.
+
+    The proof of Theorem 2 bounds ``Vdot`` of the sliding motion by ``[xbar_z; 1]^T N [xbar_z; 1]``
+    (just ``xbar_z^T N xbar_z`` on the origin slab), ``N`` the Schur complement of the block's
+    auxiliary rows (the two error channels and the ``R2`` row). ``nu`` is the largest number with
+    ``N + nu diag(P_z, 0) <= 0``: ``1 / lambda_max((-N)^-1 diag(P_z, 0))``. Returns 0 (no
+    certified decrease) when the block or ``N`` is not negative definite.
+    """
+    M = np.asarray(block, float)
+    Nn = Pz.shape[0]
+    keep = list(range(Nn)) if origin else list(range(Nn)) + [Nn + 2 * r]
+    rest = [j for j in range(M.shape[0]) if j not in keep]
+    Mkk = M[np.ix_(keep, keep)]
+    if rest:
+        Mke = M[np.ix_(keep, rest)]
+        Mee = M[np.ix_(rest, rest)]
+        if np.max(np.linalg.eigvalsh(0.5 * (Mee + Mee.T))) >= 0.0:
+            return 0.0
+        Mkk = Mkk - Mke @ np.linalg.solve(Mee, Mke.T)
+    Ns = 0.5 * (Mkk + Mkk.T)
+    if np.max(np.linalg.eigvalsh(Ns)) >= 0.0:
+        return 0.0
+    Dm = np.zeros_like(Ns)
+    Dm[:Nn, :Nn] = Pz
+    top = float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(-Ns, Dm)))))
+    return 1.0 / top if top > 0.0 else math.inf
+
+
+@dataclass(frozen=True)
+class SlabRates:
+    """Per slab, the coefficients of the bounds (``v = sqrt(V(xbar))`` on the slab, in the set).
+
+    ``Vdot_slide <= -mu v^2``; ``||S_u^-T (M_i xbar + c_i)|| <= G v + g``;
+    ``||f(xbar)|| <= f1 v + f0``; ``||K_i xbar + D_i|| <= k1 v + k0``;
+    ``||P^1/2 F_i(xbar)|| <= p1 v + p0`` (``F_i`` the sliding-motion field).
+    """
+
+    mu: float
+    G: float
+    g: float
+    f1: float
+    f0: float
+    k1: float
+    k0: float
+    p1: float
+    p0: float
+
+
+@dataclass(frozen=True, eq=False)
+class _SlabModel:
+    """One slab's stored PALM, gains, partition row and Theorem 2 multipliers (physical)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    Q: np.ndarray
+    f: float
+    origin: bool
+    ef: float
+    eg: float
+    eta: tuple[float, ...]        # (eta0,) on the origin slab, else (eta1, eta2, eta3)
+
+
+@dataclass(frozen=True, eq=False)
+class _Sampled:
+    """What the sampled-data argument needs beyond :class:`LoopData`'s norms."""
+
+    h: np.ndarray
+    Pz: np.ndarray
+    Pi: np.ndarray            # R1 - R2 S_u^-1 S_x
+    E: np.ndarray             # the uncertain rows' selector (n, r)
+    Ph: np.ndarray
+    Pih: np.ndarray
+    S: np.ndarray
+    Su_inv: np.ndarray
+    R2P: np.ndarray           # R2^T P (= S in the paper form)
+    p_inv: float
+    models: tuple[_SlabModel, ...]
+    enc: Enclosure
+
+
+@dataclass(frozen=True, eq=False)
+class LoopData:
+    """The numbers the argument uses, all from the record (see the module docstring)."""
+
+    paper_form: bool
+    c: float                 # the ideal-loop level (certificate.invariant_set.level)
+    P: np.ndarray
+    P_max: float             # lambda_max(P)
+    gamma: float
+    delta: float
+    slabs: tuple[SlabRates, ...]
+    a_max: float             # sup of the switching magnitude alpha_i + upsilon_i ||xbar||
+    Su_inv: float            # ||S_u^-1||
+    f_max: float
+    L_x: float
+    L_u: float
+    Sx_norm: float
+    e_norm: float            # ||P^1/2 R2 S_u^-1||
+    r1_norm: float           # ||P^1/2 R1||
+    sampled: _Sampled        # the matrices of the sampled-data argument (dt > 0)
+    Su_norm: float = 0.0     # ||S_u||
+    r2_norm: float = 0.0     # ||P^1/2 R2||
+    rounding: RoundingData | None = None     # step 2' (None: exact arithmetic)
+
+    @property
+    def mu(self) -> tuple[float, ...]:
+        return tuple(r.mu for r in self.slabs)
+
+
+def loop_data(data: dict, enc: Enclosure | None = None,
+              precision: str | None = "single") -> LoopData:
+    """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed).
+
+    ``precision``: the rounding of the step covered (step 2'; ``None``: exact arithmetic)."""
+    rp = prove.palm_from_record(data)
+    n, N = rp.n, rp.N
+    cert = data["certificate"]
+    t2 = cert["theorem2"]
+    inv = cert["invariant_set"]
+    if inv is None:
+        raise ValueError("the design has no certified set (certificate.invariant_set)")
+    h = np.asarray(cert["scaling"], float)
+    P = np.asarray(t2["P"], float)
+    c = float(inv["level"])
+    if enc is None:          # every bound is needed only on {V <= c}: its bounding box
+        reach = np.array(_half_widths(P, c)) * (1.0 + 1e-9)
+        enc = enclose(rp, lower=np.maximum(rp.lower, -reach), upper=np.minimum(rp.upper, reach))
+    gains = data["gains"]
+    S = np.asarray(gains["S"], float)
+    Sx, Su = S[:, :n], S[:, n:]
+    Su_inv = np.linalg.inv(Su)
+    gamma, delta = float(gains["gamma"]), float(gains["delta"])
+    rows = t2.get("rows")
+    E = certify._selector(n, rows)
+    slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
+              "contains_origin": bool(s["contains_origin"]),
+              "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
+    blocks = certify.theorem2_blocks(h, n, slabs, P, S, t2["eta0"], t2["eta"], list(t2["eps"]),
+                                     form=str(t2.get("form", "paper")), rows=rows,
+                                     young=certify.young_weight(t2))
+    Pz = P * np.outer(h, h)
+    r_aux = n if rows is None else len(rows)
+    mu_of = {b.slab: decay_rate(b.matrix, Pz, b.label == "theorem2.origin", r_aux)
+             for b in blocks if b.label in ("theorem2.origin", "theorem2.slab")}
+    Ph, Pih = _sqrt_p(P)
+    p_inv = _norm(Pih)                                   # ||xbar|| <= p_inv v
+    reach = np.maximum(np.abs(rp.lower), np.abs(rp.upper))
+    r = min(float(np.linalg.norm(reach)), p_inv * math.sqrt(c))     # sup ||xbar|| on the set
+    alpha = [float(v) for v in gains["alpha"]]
+    ups = [float(v) for v in gains["upsilon_coeff"]]
+    a_max = max(a + u * r for a, u in zip(alpha, ups))
+    R1 = np.eye(N)[:, :n]
+    R2 = np.eye(N)[:, n:]
+    Pi = R1 - R2 @ Su_inv @ Sx
+    models = tuple(_SlabModel(
+        A=np.asarray(s["A"], float).reshape(n, n), B=np.asarray(s["B"], float).reshape(n, N - n),
+        C=np.asarray(s["C"], float).reshape(n), K=np.asarray(s["K"], float).reshape(N - n, N),
+        D=np.asarray(s["D"], float).reshape(N - n), Q=np.asarray(s["Q"], float).reshape(-1),
+        f=float(s["f"]), origin=s["contains_origin"], ef=float(t2["eps"][i][0]),
+        eg=0.0 if s["contains_origin"] else float(t2["eps"][i][1]),
+        eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
+                                                                     t2["eta"][i]))
+        for i, s in enumerate(slabs))
+    rates = []
+    for i, m in enumerate(models):
+        Abar = np.hstack([m.A, m.B])
+        Acl = R1 @ Abar + R2 @ m.K
+        Cbar = np.concatenate([m.C, m.D])
+        rates.append(SlabRates(
+            mu=float(mu_of[i]),
+            G=_norm(Su_inv.T @ S @ Acl @ Pih), g=float(np.linalg.norm(Su_inv.T @ S @ Cbar)),
+            f1=_norm(Abar @ Pih) + m.ef * p_inv, f0=float(np.linalg.norm(m.C)) + m.eg,
+            k1=_norm(m.K @ Pih), k0=float(np.linalg.norm(m.D)),
+            p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * m.ef * p_inv,
+            p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * m.eg))
+    sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
+                       R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
+    rounding = None if precision is None else rounding_data(data, precision, P, c,
+                                                            float(a_max), _norm(Su_inv))
+    return LoopData(
+        paper_form=str(t2.get("form", "paper")) == "paper", c=c, P=P,
+        P_max=float(np.max(np.linalg.eigvalsh(P))), gamma=gamma, delta=delta,
+        slabs=tuple(rates), a_max=float(a_max), Su_inv=_norm(Su_inv), f_max=enc.f_max,
+        L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx),
+        e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1), sampled=sampled,
+        Su_norm=_norm(Su), r2_norm=_norm(Ph @ R2), rounding=rounding)

@@ -1,0 +1,251 @@
+"""Step 3' of :mod:`ismpc_gen.implemented`: the state sampled at ``dt > 0``. Each slab's
+one-sample linear map kept exact (:func:`discrete_decay`, the S-procedure of its Theorem 2
+block times ``dt``), the room between samples (the motion bound or the held input,
+:func:`box_reach`) and every slab's rate of ``W`` (:func:`sampled_bounds`)."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from .ellipsoid import _norm
+from .loopdata import LoopData, _Sampled, _SlabModel, decay_rate
+from .s_recursion import (
+    SBound,
+    _motion,
+    _near_columns,
+    _omega,
+    _overshoot,
+    _s_bound,
+    _within_options,
+    kernel_sup,
+)
+
+
+def _zoh(A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A dt}, int_0^dt e^{A t} dt)`` from one block exponential."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = A
+    M[:n, n:] = np.eye(n)
+    X = expm(M * dt)
+    return X[:n, :n], X[:n, n:]
+
+
+@dataclass(frozen=True, eq=False)
+class _Step:
+    """Slab ``i`` over one sample: ``z_{k+1} = Phi xbar_k + phi + PiG e(xbar_k) - R2 S_u^-1 s_k
+    + eps_k`` (``PiG = Pi Gamma``, ``PiGB = Pi Gamma B``; ``nA = ||A_i||``)."""
+
+    Phi: np.ndarray
+    phi: np.ndarray
+    PiG: np.ndarray
+    PiGB: np.ndarray
+    nA: float
+
+
+def _step(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
+    n, N = m.A.shape[0], sd.Pz.shape[0]
+    eA, Gam = _zoh(m.A, dt)
+    R1T, R2T = np.eye(N)[:n], np.eye(N)[n:]
+    Mx = np.hstack([eA, np.zeros((n, N - n))]) + Gam @ m.B @ (R2T + dt * m.K)
+    phx = Gam @ (m.B @ (dt * m.D) + m.C)
+    Acl = R1T.T @ np.hstack([m.A, m.B]) + R2T.T @ m.K
+    corr = R2T.T @ sd.Su_inv @ sd.S                    # R2 S_u^-1 S: the integral term
+    Phi = np.eye(N) + sd.Pi @ (Mx - R1T) + dt * corr @ Acl
+    phi = sd.Pi @ phx + dt * corr @ np.concatenate([m.C, m.D])
+    return _Step(Phi, phi, sd.Pi @ Gam, sd.Pi @ Gam @ m.B, _norm(m.A))
+
+
+def discrete_decay(sd: _Sampled, m: _SlabModel, st: _Step, dt: float) -> float:
+    """The largest ``nu`` with ``V(Phi xbar + phi + PiG e) <= (1 - nu dt) V(xbar)`` on the slab.
+
+    The S-procedure of the slab's Theorem 2 block with its stored multipliers times ``dt``
+    (the same constraints: ``||e_1|| <= eps_f ||xbar||``, ``||e_2|| <= eps_g``, the slab), on
+    ``[xbar_z; e_1; e_2; 1]`` (``[xbar_z; e]`` on the origin slab); 0 if none.
+    """
+    h = sd.h
+    n, N = m.A.shape[0], h.size
+    E = sd.E
+    r = E.shape[1]
+    T, Ti = np.diag(h), np.diag(1.0 / h)
+    Pz = 0.5 * (sd.Pz + sd.Pz.T)
+    T2 = np.diag(h ** 2)
+    Ur2 = np.diag((E.T @ h[:n]) ** 2)
+    Lx = Ti @ st.Phi @ T
+    Le = Ti @ st.PiG @ np.diag(h[:n]) @ E
+    if m.origin:
+        if float(np.linalg.norm(st.phi)) > 0.0:
+            return 0.0
+        L = np.hstack([Lx, Le])
+        D = L.T @ Pz @ L
+        D[:N, :N] -= Pz
+        (e0,) = m.eta
+        D[:N, :N] += dt * e0 * m.ef ** 2 * T2
+        D[N:, N:] -= dt * e0 * Ur2
+        return decay_rate(D / dt, Pz, True, r)
+    L = np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)])
+    D = L.T @ Pz @ L
+    D[:N, :N] -= Pz
+    e1, e2, e3 = m.eta
+    q = (m.Q.reshape(1, -1) @ T).reshape(-1)
+    one = N + 2 * r
+    D[:N, :N] += dt * (e1 * m.ef ** 2 * T2 - e3 * np.outer(q, q))
+    D[N:N + r, N:N + r] -= dt * e1 * Ur2
+    D[N + r:one, N + r:one] -= dt * e2 * Ur2
+    D[:N, one] -= dt * e3 * q * m.f
+    D[one, :N] -= dt * e3 * q * m.f
+    D[one, one] += dt * (e2 * m.eg ** 2 - e3 * (m.f ** 2 - 1.0))
+    return decay_rate(D / dt, Pz, False, r)
+
+
+@dataclass(frozen=True)
+class SampledRate:
+    """Slab ``i`` at one sample time: ``(W_{k+1} - W_k) / dt <= -qa v^2 + qb v + qc`` for
+    ``x_bar_k`` on the slab with ``v = sqrt(V(xbar_k)) <= vmax`` and ``||s_k|| <= s_bar``
+    (``mu_d`` the sampled decay of the linear part, :func:`discrete_decay`); ``edge`` bounds
+    ``sqrt(W_{k+1})`` when ``v <= vstar``."""
+
+    mu_d: float
+    qa: float
+    qb: float
+    qc: float
+    vstar: float
+    edge: float
+
+
+@dataclass(frozen=True)
+class SampledBounds:
+    """Step 3' at one sample time: the s bound, the room and every slab's rate."""
+
+    s_bar: float
+    sigma: float
+    rho: float
+    vmax: float          # sqrt(V(xbar_k)) <= vmax keeps xbar(t) in {V <= c} between samples
+    rates: tuple[SampledRate, ...]
+    s: SBound | None = None     # step 2 and 2': the sampling and rounding numbers of s
+
+
+@functools.lru_cache(maxsize=256)
+def box_reach(sd: _Sampled) -> float:
+    """``sup ||P^1/2 R1 y||`` over ``|y_j| <= sup |f_j|`` (the enclosed sup of each row of f on
+    ``{V <= c}``): how far ``xdot`` may move ``xbar`` in P-norm per unit time. A convex function
+    on a box peaks at a vertex (all of them for ``n <= 12``, else ``|| |P^1/2 R1| f_abs ||``)."""
+    n = sd.E.shape[0]
+    M = sd.Ph[:, :n]
+    f_abs = np.asarray(sd.enc.f_abs, float) * (1.0 + 1e-12)
+    if n > 12:
+        return float(np.linalg.norm(np.abs(M) @ f_abs)) * (1.0 + 1e-12)
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=n)))
+    return float(np.max(np.linalg.norm((signs * f_abs) @ M.T, axis=1))) * (1.0 + 1e-12)
+
+
+def _held_room(k: LoopData, dt: float, sb: SBound, motions) -> float:
+    """The largest ``y`` with ``sqrt(W_k) <= y`` keeping ``xbar(t)`` in ``{V <= c}`` over the
+    sample, by the held input (step 3', "between samples"; ``-inf`` when none).
+
+    Over ``(t_k, t_k+1]`` the plant sees ``u_k+1``, so ``xbar(t) = xbar_k^+ + R1 (x(t) - x_k)``
+    with ``xbar_k^+ = [x_k; u_k+1] = z_k + R2 S_u^-1 s~_k + dt R2 (K_i xbar_k + D_i) + R2 eu_k``
+    and ``s~_k = s_k - dt (gamma + a_k) sgn_delta(s_k)``: the input's jump and the boundary
+    layer's offset combine into ``s~``, whose norm is at most ``max(R - dt gamma R/(R + delta),
+    overshoot)`` on ``||s_k|| <= R`` (the map is convex in ``||s||``). While ``xbar(t)`` is in
+    ``{V <= c}``, ``||x(t) - x_k|| <= dt (fx1 v + fx0)`` (:class:`_Motion`) and ``<= dt f_max``,
+    so the first exit time cannot come before ``t_k+1`` when
+    ``y + ||s~||_e + dt (k1 v + k0 + ||R2 eu||_P) + min(||P^1/2 R1|| dt (fx1 v + fx0),
+    dt sup{||P^1/2 R1 y|| : |y_j| <= sup |f_j|}) <= sqrt(c)`` with ``v <= y + rho``
+    (:func:`box_reach`)."""
+    sd = k.sampled
+    R, g = sb.s_bar, dt * k.gamma
+    s_tilde = max(R - g * R / (R + k.delta), _overshoot(dt * (k.gamma + k.a_max), k.delta), 0.0)
+    rho, rho_t = k.e_norm * R, k.e_norm * s_tilde
+    vc = math.sqrt(k.c)
+    n, N = sd.E.shape[0], sd.Pz.shape[0]
+    R2 = np.eye(N)[:, n:]
+    room = math.inf
+    for m, mo in zip(sd.models, motions):
+        k1, k0 = _norm(sd.Ph @ R2 @ m.K @ sd.Pih), float(np.linalg.norm(sd.Ph @ R2 @ m.D))
+        fixed = vc - rho_t - dt * (k1 * rho + k0) - k.r2_norm * sb.eu
+        # the within-sample motion bound, affine (fx) or constant (f_max) in v = y + rho
+        by_rate = (fixed - k.r1_norm * dt * (mo.fx1 * rho + mo.fx0)) / (
+            1.0 + dt * k1 + k.r1_norm * dt * mo.fx1)
+        by_sup = (fixed - dt * box_reach(sd)) / (1.0 + dt * k1)
+        room = min(room, max(by_rate, by_sup))
+    return min(room, vc - rho)
+
+
+@functools.lru_cache(maxsize=4096)
+def _pi_kernel(sd: _Sampled, m: _SlabModel, dt: float) -> float:
+    """``sup_tau ||P^1/2 Pi e^{A_i tau}||`` over one sample (:func:`kernel_sup`): the weight of
+    the within-sample PALM error change in ``z``."""
+    return kernel_sup(sd.Ph @ sd.Pi, m.A, dt)
+
+
+@functools.lru_cache(maxsize=4096)
+def _step_decay(sd: _Sampled, m: _SlabModel, dt: float) -> tuple[_Step, float]:
+    """:func:`_step` and :func:`discrete_decay` of one slab at ``dt`` (neither depends on gamma,
+    delta or the rounding: cached for the switching search)."""
+    st = _step(sd, m, dt)
+    return st, discrete_decay(sd, m, st, dt)
+
+
+def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
+    """The numbers of the sampled-data argument at ``dt > 0`` (a reason string if it fails)."""
+    got = _s_bound(k, dt)
+    if isinstance(got, str):
+        return got
+    s_bar, sigma, eu, eI = got.s_bar, got.sigma, got.eu, got.eI
+    sd = k.sampled
+    rho = k.e_norm * s_bar
+    vc = math.sqrt(k.c)
+    # ||S_u^-1 (gamma + a) sgn(s)|| and the input's rounding (step 2')
+    omega = _omega(k, dt, sigma, eu)
+    motions = [_motion(k, r, dt, sigma, eu) for r in k.slabs]
+    vmax = max(min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions),
+               rho + _held_room(k, dt, got, motions))
+    if vmax <= rho:
+        return "the motion within one sample leaves no room in the ideal-loop set"
+    Su_T = sd.Su_inv.T @ sd.R2P
+    rates = []
+    for r, m, mo in zip(k.slabs, sd.models, motions):
+        st, mu_d = _step_decay(sd, m, float(dt))
+        if mu_d <= 0.0:
+            return (f"the sampled loop loses the decrease of V at this sample time "
+                    f"(continuous rate {r.mu:.3g})")
+        # ||eps_k||_P <= dt^2 (eps1 v + eps0): the PALM error's change within the sample and
+        # the switching term's effect through the held input (with the input's rounding in
+        # omega, step 2'), and the integral's rounding R2 S_u^-1 eI_k; of the two bounds of
+        # the first (_within_options, each sound) the one with the smaller edge is kept
+        e_rest = _norm(sd.Ph @ st.PiGB) / dt * omega + k.e_norm * eI / (dt * dt)
+        PiGE = st.PiG @ sd.E
+        dI = st.Phi - np.eye(st.Phi.shape[0])
+        # ||Psi - xbar||_P <= dt (psi1 v + psi0); ||S_u^-T R2^T P (Psi - xbar)|| <= dt (G v + g)
+        psi1 = (_norm(sd.Ph @ dI @ sd.Pih) + _norm(sd.Ph @ PiGE) * m.ef * sd.p_inv) / dt
+        psi0 = (float(np.linalg.norm(sd.Ph @ st.phi)) + _norm(sd.Ph @ PiGE) * m.eg) / dt
+        G = (_norm(Su_T @ dI @ sd.Pih) + _norm(Su_T @ PiGE) * m.ef * sd.p_inv) / dt
+        g = (float(np.linalg.norm(Su_T @ st.phi)) + _norm(Su_T @ PiGE) * m.eg) / dt
+        a1, b1 = 1.0 + dt * psi1, dt * psi0 + rho
+        best: SampledRate | None = None
+        for eps1, e0 in _within_options(k, _pi_kernel(sd, m, dt),
+                                        _near_columns(k, m, dt, omega), mo, r.k1, r.k0 + omega):
+            eps0 = e0 + e_rest
+            A2, B2 = 2.0 * a1 + dt * dt * eps1, 2.0 * b1 + dt * dt * eps0
+            qa = mu_d - dt * A2 * eps1
+            if qa <= 0.0:
+                continue
+            qb = 2.0 * s_bar * G + dt * (A2 * eps0 + B2 * eps1)
+            qc = 2.0 * s_bar * g + dt * B2 * eps0
+            vstar = (qb + math.sqrt(qb * qb + 4.0 * qa * qc)) / (2.0 * qa)
+            rate = SampledRate(mu_d, qa, qb, qc, vstar,
+                               a1 * vstar + b1 + dt * dt * (eps1 * vstar + eps0))
+            if best is None or rate.edge < best.edge:
+                best = rate
+        if best is None:
+            return (f"the within-sample error outgrows the sampled decrease of V "
+                    f"(rate {mu_d:.3g}) at this sample time")
+        rates.append(best)
+    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates), got)
