@@ -17,7 +17,8 @@ around ``s_cap/dt`` (both scale with S, as the argument does); the best grid poi
 refined by a pattern search in log coordinates. When no candidate holds at ``dt``, the
 candidates are compared on a ladder of smaller sample times ``dt/4^j`` (only those certified in
 the continuous-time limit, which :func:`~ismpc_gen.implemented.max_sample_time` requires), and
-the best is refined on :func:`~ismpc_gen.implemented.max_sample_time`.
+the best is refined on :func:`~ismpc_gen.implemented.max_sample_time`; when no rung holds (only
+the limit dt -> 0 is certified), the record's pair is kept, as when not even that limit holds.
 
 Cost: :func:`~ismpc_gen.implemented.loop_data` once per design (the caller's), then one
 :func:`~ismpc_gen.implemented.at_sample_time` per candidate. Deterministic: the candidates and
@@ -188,9 +189,14 @@ def choose(k: implemented.LoopData, dt: float, *, gamma: float | None = None,
             top = max(ok, key=lambda p: ev(*p, t).level)
             t_top = t
             break
-    if t_top == 0.0:     # holds only in the limit: keep the continuous-time level's best
-        top = max(cont, key=lambda p: ev(*p, 0.0).level)
-        t_top = dt / LADDER ** LADDER_STEPS
+    if t_top == 0.0:
+        # certified only in the limit dt -> 0 (no rung down to dt / 4^20 holds; the step's
+        # rounding dominates at every one): that limit's best pair is no better at any real
+        # sample time and was measured at gamma = 1e4, delta = 3e-8 (dc_motor), a boundary
+        # layer of rate 3e11/s that no simulation of the report integrates; keep the record's
+        g, d = _fallback(k, gamma, delta, cands)
+        lv = ev(g, d, dt)
+        return Choice(g, d, dt, False, 0.0, 0.0, True, lv.reason, len(ev.pairs), 0, searched)
     memo_dt: dict[tuple[float, float], float] = {}
 
     def reach(g, d):

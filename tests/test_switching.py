@@ -136,3 +136,22 @@ def test_the_search_picks_gamma_and_delta_unless_given():
     assert g.data["gains"]["gamma"] == 0.5
     assert "searched delta" in [a for a in g.data["provenance"]["attempts"]
                                 if a["result"].startswith("implemented loop")][-1]["result"]
+
+
+def test_a_loop_certified_only_as_dt_vanishes_keeps_the_records_pair(tree, monkeypatch):
+    """When no sample time down to dt / 4^20 is certified (only the limit dt -> 0, where the
+    step's rounding does not enter), the search keeps the record's pair: the limit's best pair
+    (a tiny delta) is no better at any real sample time and makes the loop too stiff to
+    simulate. The choice still says the limit holds (so the speed retries stay available)."""
+    k = implemented.loop_data(tree)
+
+    def limit_only(kk, dt):
+        ok = dt == 0.0 and kk.delta < 1e-3 * k.delta
+        return implemented.LoopLevel(dt, 0.0, 0.0, 1.0 if ok else 0.0, 0.0, ok,
+                                     "" if ok else "the sampling error of s reaches gamma")
+
+    monkeypatch.setattr(implemented, "at_sample_time", limit_only)
+    got = switching.choose(k, float(tree["gains"]["sample_time"]))
+    assert (got.gamma, got.delta) == (k.gamma, k.delta)
+    assert not got.holds and got.continuous and got.max_dt == 0.0
+    assert got.sampling_limited and "not even as dt -> 0" in got.text()
