@@ -250,12 +250,17 @@ def fallback(spec, exc: InfeasibleError, *, design_box, seconds: float,
         if not probe(2.0 * s, f"the design at {s:.4g} has eps margin {syn.eps_scale or 0.0:.3g}"):
             break
     if not designed:
-        why = ("; the region fallback probed the box scaled by "
-               + ", ".join(f"{r.scale:g}" for r in rows[1:]) + ": no design"
-               if scales else
-               f"; the region fallback did not probe: the closest miss "
-               f"{tolerated(k or 0.0, exc.eps_margin_hi)}, so the box would have to shrink below "
-               f"{FALLBACK_FLOOR:g} of its size (write a smaller box, or region = \"search\")")
+        if scales:
+            why = ("; the region fallback probed the box scaled by "
+                   + ", ".join(f"{r.scale:g}" for r in rows[1:]) + ": no design")
+        elif k is not None and k >= 1.0:
+            why = ("; the region fallback did not probe: Theorem 2 holds at the full eps, so "
+                   "a smaller box (smaller eps) is not what is missing")
+        else:
+            why = (f"; the region fallback did not probe: the closest miss "
+                   f"{tolerated(k or 0.0, exc.eps_margin_hi)}, so the box would have to shrink "
+                   f"below {FALLBACK_FLOOR:g} of its size (write a smaller box, or region = "
+                   "\"search\")")
         raise InfeasibleError(exc.message, table=exc.table, hint=(exc.hint or "") + why,
                               attempts=exc.attempts + [r.line() for r in rows[1:]],
                               fastest=exc.fastest, eps_margin=k, attempt_rows=tried,

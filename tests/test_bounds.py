@@ -1195,7 +1195,8 @@ def test_the_slope_form_of_a_bilinear_error_is_its_sup_on_the_whole_slab(bergman
     reg = bnd.slab_region(bergman, slab)
     enc = bnd.Enclosure(bergman)
     exact, _ = _bergman_sups(bergman, slab)
-    classic = bnd.make_objective(bergman, enc, reg, "ratio").upper(reg.lo, reg.hi)
+    classic = bnd.make_objective(bergman, enc, reg, "ratio",
+                                 enclosures="classic").upper(reg.lo, reg.hi)
     slopes = bnd.make_objective(bergman, enc, reg, "ratio", enclosures="slopes")
     u = slopes.upper(reg.lo, reg.hi)
     assert classic > 100 * exact

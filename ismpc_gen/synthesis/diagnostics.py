@@ -156,17 +156,18 @@ def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt
     if bounds.mode == _opt.EXPLICIT:   # more slabs cannot shrink eps the spec fixes
         tips.append((1.0, f"Consider smaller explicit eps: Theorem 2 {tolerated(k, best.k_hi)}"
                           .replace(" of its eps", " of them")))
-    elif k >= 0.3 and not _refinement_declined(rows):
+    elif 0.3 <= k < 1.0 and not _refinement_declined(rows):
         tips.append((k, f"more slabs where Theorem 2 binds (slab {j}): "
                         f"`--refine {limit + 2}`; it is within a factor {1 / max(k, 1e-9):.2g} "
                         "of its eps"))
-    if off:
+    if off and k < 1.0:
         tips.append((0.9 if k < 0.3 else 0.2,
                      f"a smaller region along {', '.join(off)}: f is nonlinear in "
                      f"{'it' if len(off) == 1 else 'them'} but theta does not split "
                      f"{'it' if len(off) == 1 else 'them'}, so more slabs cannot shrink that "
                      f"error; or a theta that includes {'it' if len(off) == 1 else 'them'}"))
-    tips.append((0.5 if k < 0.3 else 0.1, "a smaller region (the eps shrink with the box)"))
+    if k < 1.0:     # at the full eps a smaller box (smaller eps) is not what is missing
+        tips.append((0.5 if k < 0.3 else 0.1, "a smaller region (the eps shrink with the box)"))
     if o.form == _opt.PAPER_FORM and "young_weight" in o.given:
         tips.append((0.6, f"unset design.young_weight (fixed at {young_weight(o):g}): the search "
                           "then scans the weight of Theorem 2's cross-term bounds"))
