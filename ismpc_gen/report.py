@@ -24,7 +24,7 @@ import numpy as np
 from . import montecarlo as mc_mod
 from . import simulate as sim_mod
 from .backends import registry
-from .design import Bracket, Certificate, Design, EpsBound, SearchInfo
+from .design import Bracket, Certificate, Design, EpsBound, SearchInfo, lookup_or
 from .options import EXACT_FORM, EXPLICIT
 from .progress import SILENT, Progress
 
@@ -97,6 +97,37 @@ def largest_certified(design: Design) -> dict | None:
         return None
     ai, ex = set_widths(inv)
     return {"alone": np.asarray(ai), "any": np.asarray(ex)}
+
+
+#: The report integrates the continuous loop while its boundary layer's rate times the horizon
+#: stays below this (an explicit integrator needs about that over 3.3 steps per start, an
+#: implicit one fewer but no fewer than the layer's crossings); above it, the loop the
+#: firmware runs, sampled at the spec's dt (:func:`loop_mode`).
+STIFF_WORK = 1e6
+
+
+def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
+    """``(mode, sample_time, why)`` of the report's runs and Monte Carlo over ``t_end``.
+
+    The smoothed sign's boundary layer makes ``s`` decay at the rate ``(gamma + a_max) /
+    delta`` (``a_max`` the implemented-loop certificate's sup of ``||S_x e||``, 0 without
+    one). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max = 268 (a rate of
+    1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4 starts). When the
+    rate times the horizon exceeds :data:`STIFF_WORK`, the runs use ``mode = "sampled"`` at the
+    spec's sample time, the loop the generated code closes (the plant between samples is as
+    cheap to integrate as the plant), and ``why`` says so; otherwise ``("continuous", None,
+    "")``.
+    """
+    a_max = lookup_or(design.data, "certificate.implemented.constants.a_max")
+    a = float(a_max) if isinstance(a_max, (int, float)) and math.isfinite(a_max) else 0.0
+    rate = (float(design.gamma) + a) / float(design.delta)
+    if not rate * t_end > STIFF_WORK:
+        return "continuous", None, ""
+    dt = float(design.sample_time)
+    return "sampled", dt, (
+        f"sampled at the spec's dt = {dt:g} {design.time}: the continuous loop's boundary "
+        f"layer decays at (gamma + a_max)/delta = {rate:.3g}/{design.time}, about "
+        f"{rate * t_end / 3.3:.2g} integrator steps per start over {fnum(t_end)} {design.time}")
 
 
 def default_runs(design: Design) -> list[tuple[str, dict, float]]:
@@ -179,13 +210,16 @@ def write_report(design: Design, outdir: str | Path, *,
                            total=len(default_runs(design))) as task:
             for label, x0, t_end in default_runs(design):
                 t0 = time.perf_counter()
+                mode, dt, _ = loop_mode(design, t_end)
                 runs[label] = sim_mod.simulate(design, x0, t_end=t_end, plant=plant,
-                                               physical=False)
-                times[f"simulate {label} (continuous)"] = time.perf_counter() - t0
+                                               physical=False, mode=mode, sample_time=dt)
+                times[f"simulate {label} ({mode})"] = time.perf_counter() - t0
                 task.advance()
     if mc is None and run_defaults and mc_samples > 0:
+        t_mc = max(10.0, sim_mod.default_horizon(design)[0])
+        mode, dt, _ = loop_mode(design, t_mc)
         mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress,
-                        t_end=max(10.0, sim_mod.default_horizon(design)[0]), budget=mc_budget)
+                        t_end=t_mc, budget=mc_budget, mode=mode, sample_time=dt)
     if mc is not None:
         times[f"montecarlo {mc.samples} starts, {mc.workers} workers"] = mc.seconds
 
@@ -583,6 +617,9 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
     # keep the scatter with the other figures
     (out / "montecarlo.png").replace(out / "plots" / "montecarlo.png")
     fr = mc.fractions()
+    why = loop_mode(d, float(mc.t_end))[2] if mc.mode == "sampled" else ""
+    if why:
+        lines += [f"**The loop is {why}.**", ""]
     lines += [f"{mc.samples} starts (seed {mc.seed}), {mc.mode} mode, t_end = {fnum(mc.t_end)} "
               f"{d.time}: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "

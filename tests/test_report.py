@@ -176,3 +176,24 @@ def test_implemented_summary_says_the_ultimate_set_is_of_W():
     # the start set: its extent is a bound, the axis intercepts are named as such
     assert f"|x1| <= {samp['extent'][0]:.4g}" in text
     assert f"meets each axis (others 0) at x1 {samp['axis_intercepts'][0]:.4g}" in text
+
+
+def test_a_stiff_boundary_layer_is_reported_in_the_sampled_loop():
+    """The report integrates the continuous loop unless its boundary layer's rate
+    (gamma + a_max)/delta times the horizon passes STIFF_WORK; then the runs and the Monte
+    Carlo close the loop the firmware runs, sampled at the spec's dt, and say why."""
+    import json
+
+    rep = report
+
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "pendulum")
+    assert rep.loop_mode(d, 10.0) == ("continuous", None, "")
+    tree = copy.deepcopy(json.loads(d.to_json()))
+    tree["gains"]["delta"] = 1e-9
+    stiff = design_mod.from_dict(tree)
+    mode, dt, why = rep.loop_mode(stiff, 10.0)
+    a_max = tree["certificate"]["implemented"]["constants"]["a_max"]
+    assert (mode, dt) == ("sampled", d.sample_time)
+    assert f"{(d.gamma + a_max) / 1e-9:.3g}/s" in why and "steps per start" in why
