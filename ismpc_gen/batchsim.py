@@ -60,7 +60,8 @@ class BatchRow:
 
 
 class VectorLoop:
-    """The continuous closed loop of :class:`ismpc_gen.simulate._Loop`, over rows of starts.
+    """The continuous closed loop of :class:`ismpc_gen.simulate.continuous._Loop`, over rows of
+    starts.
 
     Parameters
     ----------
@@ -68,7 +69,7 @@ class VectorLoop:
     plant : ismpc_gen.simulate.Plant
         Its :meth:`~ismpc_gen.simulate.Plant.f_rows` evaluates the plant on many points.
     tol : dict
-        The tolerances of :func:`ismpc_gen.simulate._horizon_and_tolerances`.
+        The tolerances of :func:`ismpc_gen.simulate.horizon_and_tolerances`.
     """
 
     def __init__(self, design: Design, plant, tol: dict):
@@ -180,7 +181,7 @@ def run_batch(design: Design, plant, starts: np.ndarray, t_end: float, tol: dict
     starts : numpy.ndarray, shape (K, N)
     t_end : float
     tol : dict
-        As :func:`ismpc_gen.simulate._horizon_and_tolerances` returns (``s``, ``x_abs``,
+        As :func:`ismpc_gen.simulate.horizon_and_tolerances` returns (``s``, ``x_abs``,
         ``rtol``, ``atol``).
     max_switches, max_steps : int
         A start with more region switches fails (as in :func:`ismpc_gen.simulate.simulate`);
@@ -250,7 +251,7 @@ def _rms(a: np.ndarray) -> np.ndarray:
 
 def _track_high(loop: VectorLoop, st: _State, rows: np.ndarray) -> None:
     """The last recorded time at which ``||s||`` or an ``|x_k| / tol_k`` was above its
-    tolerance (the guard of :func:`ismpc_gen.simulate._finish` against a missed crossing)."""
+    tolerance (the guard of :func:`ismpc_gen.simulate.trace._finish` against a missed crossing)."""
     g = st.g[rows]
     N2 = 2 * loop.N
     sn, xm = g[:, N2] + loop.tol["s"], g[:, N2 + 2] + 1.0
@@ -406,7 +407,7 @@ def _switch(loop: VectorLoop, st: _State, k: int, upward: bool, tr: float, t_end
 
 def _row(loop: VectorLoop, st: _State, k: int, t_end: float) -> BatchRow:
     """Start ``k``'s outcome, its sliding and convergence times as
-    :func:`ismpc_gen.simulate._finish` derives them from the crossings."""
+    :func:`ismpc_gen.simulate.trace._finish` derives them from the crossings."""
     from .simulate import _crossing_time
 
     status = st.status[k]

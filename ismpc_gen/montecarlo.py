@@ -36,7 +36,7 @@ from .design import Design
 from .errors import InputError
 from .executor import Executor, make_executor
 from .progress import SILENT, Progress
-from .simulate import METHODS, Plant, _c, _horizon_and_tolerances, _r, simulate
+from .simulate import METHODS, Plant, _c, _r, horizon_and_tolerances, simulate
 
 OUTCOMES = ("converged", "stayed", "left", "failed")
 #: The default integrator of :func:`run`: :func:`ismpc_gen.batchsim.run_batch`.
@@ -352,8 +352,8 @@ def _run_chunk(chunk: _Chunk) -> list[tuple]:
     out: dict[int, tuple] = {}
     todo = list(chunk.starts)
     if method == BATCH and opts["mode"] == "continuous":
-        t_end, _, tol = _horizon_and_tolerances(d, opts["t_end"], opts["x_tol"],
-                                                opts["s_tol"], 1e-8, 1e-10)
+        t_end, _, tol = horizon_and_tolerances(d, opts["t_end"], opts["x_tol"],
+                                               opts["s_tol"], 1e-8, 1e-10)
         rows = run_batch(d, plant, np.array([xb for _, xb in todo], float), t_end, tol)
         for (k, _), r in zip(todo, rows):
             if r.outcome != "limit":

@@ -462,6 +462,14 @@ def test_no_function_longer_than_100_lines(name):
     assert not long, long
 
 
+@pytest.mark.parametrize("name", MODULES)
+def test_no_module_longer_than_800_lines(name):
+    """The size rule for modules (issue 25): a module longer than 800 lines becomes a package
+    of modules named after what they hold (cli/, spec/, simulate/, implemented/, ...)."""
+    lines = (PKG / name).read_text(encoding="utf-8").count("\n")
+    assert lines <= 800, f"{name}: {lines} lines"
+
+
 def test_the_size_rule_sees_every_module():
     assert len(MODULES) > 40 and "bounds/stage.py" in MODULES and "backends/c/host.py" in MODULES
 

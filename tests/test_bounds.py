@@ -1076,7 +1076,7 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     """On a box of boost's slab 0 beyond its operating point (u below u_i), the ratio grows as
     u falls: the node becomes the face u = lo, and its bound still covers the box's values.
     A box across u_i is not monotone in u and is kept whole."""
-    from ismpc_gen.bounds.branch import _monotone_face
+    from ismpc_gen.bounds.branch import monotone_face
 
     slab = boost.slabs[0]
     obj = bnd.make_objective(boost, bnd.Enclosure(boost), bnd.slab_region(boost, slab), "ratio")
@@ -1085,7 +1085,7 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     hi = np.array([2.5, 5.5, float(slab.lower) + 0.25 * (ui - float(slab.lower))])
     u = obj.upper(lo, hi)
     assert obj.monotone is not None and obj.monotone[2] == -1
-    uf, lf, hf, _ = _monotone_face(obj, u, lo, hi)
+    uf, lf, hf, _ = monotone_face(obj, u, lo, hi)
     assert lf[2] == hf[2] == lo[2] and np.array_equal(lf[:2], lo[:2])
     assert np.array_equal(hf[:2], hi[:2])
     pts = dense_points(lo, hi, 9, 3000)
@@ -1094,7 +1094,7 @@ def test_a_monotone_box_becomes_the_face_that_holds_its_sup(boost):
     across[2] = ui + 0.01
     ua = obj.upper(lo, across)
     assert obj.monotone is not None and obj.monotone[2] == 0
-    _, la, ha, _ = _monotone_face(obj, ua, lo, across)
+    _, la, ha, _ = monotone_face(obj, ua, lo, across)
     assert (la[2], ha[2]) == (lo[2], across[2])
 
 

@@ -210,7 +210,7 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
     S = np.asarray(data["gains"]["S"], float)
     lift = np.zeros((N, N - n))
     lift[n:] = np.linalg.inv(S[:, n:])                   # R2 S_u^-1
-    reach = np.array(implemented._half_widths(P, b.vmax ** 2))
+    reach = np.array(implemented.set_extent(P, b.vmax ** 2))
     level = (b.vmax - b.rho) ** 2                        # the certified start level
     c = k.c
     rng = np.random.default_rng(seed)
@@ -263,12 +263,13 @@ def test_sampled_decay_tends_to_at_least_the_continuous_one(chua):
     k = implemented.loop_data(chua)
     sd = k.sampled
     for m, r in zip(sd.models, k.slabs):
-        tiny = implemented.discrete_decay(sd, m, implemented._step(sd, m, 1e-8), 1e-8)
+        tiny = implemented.discrete_decay(sd, m, implemented.one_sample_map(sd, m, 1e-8), 1e-8)
         assert tiny >= r.mu * (1.0 - 1e-4)
     dt = float(chua["gains"]["sample_time"])
     assert min(chua["certificate"]["implemented"]["constants"]["sampled_decay"]) > 0.0
     assert_same_record(
-        [implemented.discrete_decay(sd, m, implemented._step(sd, m, dt), dt) for m in sd.models],
+        [implemented.discrete_decay(sd, m, implemented.one_sample_map(sd, m, dt), dt)
+         for m in sd.models],
         chua["certificate"]["implemented"]["constants"]["sampled_decay"], "sampled_decay")
 
 
@@ -367,7 +368,7 @@ def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
     gains = data["gains"]
     E = k.sampled.E
     off = [j for j in range(n) if not E[j].any()]            # rows whose PALM error is 0
-    reach = np.array(implemented._half_widths(P, k.c))
+    reach = np.array(implemented.set_extent(P, k.c))
     steps = [implemented.s_step(k, i, dt, sb.sigma, sb.eu) for i in range(len(data["slabs"]))]
     rng = np.random.default_rng(seed)
     worst = dict.fromkeys(("gain", "lin", "err", "sw", "rest", "d", "s"), 0.0)
@@ -501,7 +502,7 @@ def test_rounding_bounds_hold_for_the_single_precision_step(name):
     P = k.P
     S = np.asarray(data["gains"]["S"], float)
     Su_inv = np.linalg.inv(S[:, n:])
-    reach = np.array(implemented._half_widths(P, k.c))
+    reach = np.array(implemented.set_extent(P, k.c))
     rng = np.random.default_rng(5)
     worst = np.zeros(3)
 

@@ -135,7 +135,7 @@ def test_a_batch_start_does_not_depend_on_its_batch():
     d = pendulum()
     starts, _ = mc.draw_starts(d, 6, seed=5)
     plant = sim.Plant(d)
-    _, _, tol = sim._horizon_and_tolerances(d, 4.0, None, None, 1e-8, 1e-10)
+    _, _, tol = sim.horizon_and_tolerances(d, 4.0, None, None, 1e-8, 1e-10)
     whole = batchsim.run_batch(d, plant, starts, 4.0, tol)
     order = [4, 1, 5]
     part = batchsim.run_batch(d, plant, starts[order], 4.0, tol)

@@ -37,6 +37,13 @@ def test_wheel_contents(wheel):
     assert "ismpc_gen/examples/corpus/duffing.toml" in names
     assert "ismpc_gen/examples/corpus/README.md" in names
     assert {f"ismpc_gen/examples/corpus/{c}.toml" for c in CORPUS} <= set(names)
+    # every module of the package, those of its subpackages too (cli/, spec/, simulate/...)
+    pkg = ROOT / "ismpc_gen"
+    src_modules = {f"ismpc_gen/{p.relative_to(pkg).as_posix()}" for p in pkg.rglob("*.py")
+                   if "__pycache__" not in p.parts}
+    assert src_modules <= set(names), sorted(src_modules - set(names))
+    assert {f"ismpc_gen/{p}/__init__.py" for p in ("cli", "spec", "simulate")} <= set(names)
+    assert "ismpc_gen/cli/__main__.py" in names
     tmpl = [n for n in names if n.startswith("ismpc_gen/templates/")]
     src = [p for p in (ROOT / "templates").rglob("*") if p.is_file()]
     assert len(tmpl) == len(src) > 0, "every template file is shipped"

@@ -15,10 +15,12 @@ PKG = Path(__file__).parent.parent / "ismpc_gen"
 
 
 def _calls(path: Path) -> set[str]:
-    """The names a module calls or imports (``from x import y`` gives ``y``)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    """The names a module calls or imports (``from x import y`` gives ``y``); for a package,
+    every module of it."""
+    files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    trees = [ast.parse(f.read_text(encoding="utf-8")) for f in files]
     out: set[str] = set()
-    for node in ast.walk(tree):
+    for node in (n for tree in trees for n in ast.walk(tree)):
         if isinstance(node, ast.ImportFrom):
             out |= {a.name for a in node.names}
         elif isinstance(node, ast.Call):
@@ -35,10 +37,10 @@ def test_no_stage_reruns_the_earlier_stages():
     for p in staged:
         used = _calls(p)
         assert not used & {"build_palm", "compute_bounds", "with_partition"}, p.name
-    for p in (PKG / "cli.py", PKG / "api.py", PKG / "bench" / "corpus.py"):
+    for p in (PKG / "cli", PKG / "api.py", PKG / "bench" / "corpus.py"):
         assert not _calls(p) & {"synthesize", "search_region", "from_synthesis", "proved"}, \
             p.name
-    assert {"run"} <= _calls(PKG / "cli.py") and {"run"} <= _calls(PKG / "api.py")
+    assert {"run"} <= _calls(PKG / "cli") and {"run"} <= _calls(PKG / "api.py")
 
 
 def test_synthesis_without_the_driver_does_not_refine():

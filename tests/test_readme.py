@@ -196,7 +196,7 @@ def _section(text: str, heading: str) -> str:
 
 def test_every_spec_key_is_documented():
     """docs/spec.md has a row for every key the spec validator accepts: the top-level keys,
-    [partition]'s, and every [design] key with its default (ismpc_gen/spec.py's key sets)."""
+    [partition]'s, and every [design] key with its default (ismpc_gen/spec/keys.py's key sets)."""
     from ismpc_gen import spec
 
     doc = _text(ROOT / "docs" / "spec.md")

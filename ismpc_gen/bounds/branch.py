@@ -29,7 +29,7 @@ class BnbResult:
 
 def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
     """A node: its upper bound on box ∩ slab, the box (shrunk to an outer box of box ∩ slab
-    for a mixed theta, or to a face by :func:`_monotone_face`), for a mixed theta the
+    for a mixed theta, or to a face by :func:`monotone_face`), for a mixed theta the
     influence of each coordinate (or None), and the guide of the bisection rule (the classic
     forms' bound, :attr:`Objective.guide`)."""
     if obj.mixed:
@@ -40,18 +40,36 @@ def _child(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> tuple:
     u = obj.upper(lo, hi)
     g = obj.guide
     if not obj.mixed:
-        u, lo, hi, g = _monotone_face(obj, u, lo, hi, g)
+        u, lo, hi, g = monotone_face(obj, u, lo, hi, g)
     return u, lo, hi, obj.influence, g
 
 
-def _monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray,
-                   g: float | None = None) -> tuple:
+def monotone_face(obj: Objective, u: float, lo: np.ndarray, hi: np.ndarray,
+                  g: float | None = None) -> tuple:
     """The monotonicity test of interval branch and bound (axis-aligned slab: box ∩ slab is
     the box). Where the enclosure of d objective / dx_j over the box is >= 0 (<= 0), the sup
     over the box is its sup over the face x_j = hi_j (lo_j): the node becomes that face, with
     the smaller of the two bounds. A flat maximum on an edge (e.g. a bilinear error, largest
-    along a whole side) is then searched in fewer dimensions. ``g``: the node's guide
-    (default u), returned as the smaller of the two guides."""
+    along a whole side) is then searched in fewer dimensions.
+
+    Parameters
+    ----------
+    obj : Objective
+        The sup's objective, just evaluated on the box (its ``monotone`` signs and ``guide``
+        are the box's).
+    u : float
+        The objective's upper bound on the box.
+    lo, hi : numpy.ndarray
+        The box.
+    g : float, optional
+        The node's guide (default ``u``).
+
+    Returns
+    -------
+    tuple
+        ``(u, lo, hi, g)``: the smaller bound, the face (the box itself when no coordinate is
+        monotone or ``u`` is not finite) and the smaller of the two guides.
+    """
     g = u if g is None else g
     sg = obj.monotone
     if not math.isfinite(u) or sg is None or not any(sg):
@@ -184,7 +202,7 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
     For a mixed theta, where each node carries the influence of its coordinates (gradient
     enclosure times width), the coordinate of largest influence is bisected instead (2 bound
     evaluations per split rather than 2N). For an axis-aligned slab every node passes the
-    monotonicity test (:func:`_monotone_face`). The ratio sups also test each node against the
+    monotonicity test (:func:`monotone_face`). The ratio sups also test each node against the
     level ``best * (1 + tol / 2)`` (``ErrorRatio.probe``).
     """
     reg = obj.region
@@ -199,7 +217,7 @@ def branch_and_bound(obj: Objective, tol: float, lower: float, argmax: np.ndarra
     g0 = obj.guide
     infl0 = obj.influence
     if not obj.mixed:
-        u0, lo0, hi0, g0 = _monotone_face(obj, u0, lo0, hi0, g0)
+        u0, lo0, hi0, g0 = monotone_face(obj, u0, lo0, hi0, g0)
     heap = [(-u0, 0, lo0, hi0, infl0, g0)]
     count = 1
     pruned = -math.inf

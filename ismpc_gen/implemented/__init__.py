@@ -134,7 +134,7 @@ dynamics text, the matrices, the LMI blocks) and compares it with what the recor
 
 from __future__ import annotations
 
-from .ellipsoid import _half_widths  # noqa: F401  (the tests read the set's extent)
+from .ellipsoid import set_extent
 from .enclosure import GRID_BOXES, Enclosure, enclose
 from .levels import LoopLevel, at_sample_time, max_sample_time
 from .loopdata import LoopData, SlabRates, decay_rate, loop_data
@@ -154,9 +154,9 @@ from .s_recursion import (
 from .sampled_state import (
     SampledBounds,
     SampledRate,
-    _step,  # noqa: F401  (the tests check the one-sample map)
     box_reach,
     discrete_decay,
+    one_sample_map,
     sampled_bounds,
 )
 
@@ -189,10 +189,12 @@ __all__ = [
     "kernel_sup",
     "loop_data",
     "max_sample_time",
+    "one_sample_map",
     "rounding_data",
     "rounding_text",
     "s_step",
     "sampled_bounds",
+    "set_extent",
     "summary",
     "switching_gain",
 ]

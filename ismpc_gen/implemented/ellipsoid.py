@@ -22,8 +22,23 @@ def _sqrt_p(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V @ np.diag(np.sqrt(w)) @ V.T, V @ np.diag(1.0 / np.sqrt(w)) @ V.T
 
 
-def _half_widths(P: np.ndarray, level: float) -> list[float]:
-    """Per axis, the extent of ``{V <= level}``: the largest |xbar_k| on it (the projection)."""
+def set_extent(P: np.ndarray, level: float) -> list[float]:
+    """Per axis, the extent of the set ``{xbar : xbar^T P xbar <= level}``: the largest
+    ``|xbar_k|`` on it (its projection on the axis), ``sqrt(level (P^-1)_kk)``.
+
+    Parameters
+    ----------
+    P : numpy.ndarray, shape (N, N)
+        Symmetric positive definite.
+    level : float
+        The level of the set; a negative one counts as 0 (the set is the origin).
+
+    Returns
+    -------
+    list of float
+        One extent per axis, each a bound of ``|xbar_k|`` over the set (unlike the axis
+        intercepts, where the set meets the axis with the other coordinates 0).
+    """
     Pinv = np.linalg.inv(P)
     return [float(math.sqrt(max(level, 0.0) * Pinv[j, j])) for j in range(P.shape[0])]
 

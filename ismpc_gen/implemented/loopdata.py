@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import certify, prove
-from .ellipsoid import _half_widths, _norm, _sqrt_p
+from .ellipsoid import _norm, _sqrt_p, set_extent
 from .enclosure import Enclosure, enclose
 from .rounding import RoundingData, rounding_data
 
@@ -144,7 +144,7 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     P = np.asarray(t2["P"], float)
     c = float(inv["level"])
     if enc is None:          # every bound is needed only on {V <= c}: its bounding box
-        reach = np.array(_half_widths(P, c)) * (1.0 + 1e-9)
+        reach = np.array(set_extent(P, c)) * (1.0 + 1e-9)
         enc = enclose(rp, lower=np.maximum(rp.lower, -reach), upper=np.minimum(rp.upper, reach))
     gains = data["gains"]
     S = np.asarray(gains["S"], float)

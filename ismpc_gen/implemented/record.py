@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from ..certify import LmiCheck
-from .ellipsoid import _axis_widths, _half_widths
+from .ellipsoid import _axis_widths, set_extent
 from .levels import LoopLevel, _sampled, _sampled_level, at_sample_time, max_sample_time
 from .loopdata import loop_data
 from .rounding import ROUNDING_PRECISIONS
@@ -36,10 +36,10 @@ def _level_record(P: np.ndarray, lv: LoopLevel) -> dict:
     ok = lv.holds
     return {"sample_time": lv.dt, "holds": ok, "s_max": _finite(lv.s_max),
             "rho": _finite(lv.rho), "level": lv.level,
-            "extent": _half_widths(P, lv.level) if ok else None,
+            "extent": set_extent(P, lv.level) if ok else None,
             "axis_intercepts": _axis_widths(P, lv.level) if ok else None,
             "ultimate_level": _finite(lv.ultimate) if ok else None,
-            "ultimate_extent": _half_widths(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
+            "ultimate_extent": set_extent(P, (math.sqrt(lv.ultimate) + lv.rho) ** 2)
             if ok else None,
             "reason": lv.reason}
 
@@ -71,7 +71,7 @@ def certificate(data: dict, precision: str = "single") -> dict:
                       "sampled_decay": None if isinstance(nums, str) else [
                           r.mu_d for r in nums.rates],
                       "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
-                      "enclosed_on": _half_widths(k.P, k.c),
+                      "enclosed_on": set_extent(k.P, k.c),
                       "s_sampling": None if sb is None else sb.d,
                       "rounding_unit": rd.unit, "rounding_chain": rd.chain,
                       "rounding_gamma": rd.gamma_k,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import prove
-from .ellipsoid import _abs_sup, _half_widths, _lin_sup, _norm
+from .ellipsoid import _abs_sup, _lin_sup, _norm, set_extent
 
 #: Unit roundoff of each precision the generated step is rendered in (round to nearest).
 ROUNDING_PRECISIONS = {"single": 2.0 ** -24, "double": 2.0 ** -53}
@@ -88,7 +88,7 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
     chain = max(N + 2 * m + 14, reference.chain_length(n, m))
     gk = _gamma(chain, unit)
     gd = _gamma(N + 1, ROUNDING_PRECISIONS["double"])       # the render-time dot products
-    ext = np.asarray(_half_widths(P, c)) * (1.0 + 1e-9)
+    ext = np.asarray(set_extent(P, c)) * (1.0 + 1e-9)
     ua = gk * ext[n:]
     aS = np.abs(S)
     ub, ib = [], []

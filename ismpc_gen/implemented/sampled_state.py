@@ -49,7 +49,27 @@ class _Step:
     nA: float
 
 
-def _step(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
+def one_sample_map(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
+    """Slab ``i``'s exact map of ``z`` over one sample of ``dt`` (step 3' of
+    :mod:`ismpc_gen.implemented`): ``z_{k+1} = Phi xbar_k + phi + PiG e(xbar_k) - R2 S_u^-1
+    s_k + eps_k``, from the zero-order hold of ``A_i`` over the sample.
+
+    Parameters
+    ----------
+    sd : _Sampled
+        The sampled-data part of the loop data (``LoopData.sampled``: ``Pi``, ``S``,
+        ``S_u^-1``, ``Pz``).
+    m : _SlabModel
+        The slab's model (``A_i``, ``B_i``, ``C_i``, ``K_i``, ``D_i``), one of ``sd.models``.
+    dt : float
+        The sample time, > 0.
+
+    Returns
+    -------
+    _Step
+        ``Phi``, ``phi``, ``PiG = Pi Gamma``, ``PiGB = Pi Gamma B`` and ``nA = ||A_i||``, as
+        :func:`discrete_decay` reads them.
+    """
     n, N = m.A.shape[0], sd.Pz.shape[0]
     eA, Gam = _zoh(m.A, dt)
     R1T, R2T = np.eye(N)[:n], np.eye(N)[n:]
@@ -187,9 +207,9 @@ def _pi_kernel(sd: _Sampled, m: _SlabModel, dt: float) -> float:
 
 @functools.lru_cache(maxsize=4096)
 def _step_decay(sd: _Sampled, m: _SlabModel, dt: float) -> tuple[_Step, float]:
-    """:func:`_step` and :func:`discrete_decay` of one slab at ``dt`` (neither depends on gamma,
-    delta or the rounding: cached for the switching search)."""
-    st = _step(sd, m, dt)
+    """:func:`one_sample_map` and :func:`discrete_decay` of one slab at ``dt`` (neither depends
+    on gamma, delta or the rounding: cached for the switching search)."""
+    st = one_sample_map(sd, m, dt)
     return st, discrete_decay(sd, m, st, dt)
 
 
