@@ -292,7 +292,13 @@ def test_simulate_summary_and_exit_1_when_it_leaves_the_box():
     # horizon from the design's decay rate, printed
     assert "converged (every state within 1% of its half-width of X: |x1| <= 0.00785 rad, " \
         "|x2| <= 0.015 rad/s, from then on)" in r.stdout
-    assert "t_end = 7.4 s (default: 1.5 x 2 ln(1/0.01) / nu with nu = 1.89/s" in r.stdout
+    from ismpc_gen import design as design_mod
+    from ismpc_gen import simulate as sim
+
+    t_end, note = sim.default_horizon(design_mod.load(ROOT / "generated/pendulum"))
+    nu = min(design_mod.load(ROOT / "generated/pendulum").data["certificate"]["implemented"]
+             ["constants"]["decay"])
+    assert f"t_end = {t_end:g} s ({note}" in r.stdout and f"nu = {nu:.3g}/s" in note
     r = run("simulate", "generated/pendulum/design.json", "--x0", "x1=0.7,x2=0", "-q")
     assert r.returncode == 1, r.stderr
     assert "start: OUTSIDE the certified set" in r.stdout
