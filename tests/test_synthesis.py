@@ -414,7 +414,7 @@ def test_refinement_splits_where_theorem2_binds_and_the_error_is_largest():
     eps = synthesis.search.eps_candidates(b, o)[0][1]
     best = synthesis.records.ClosestMiss(table=[("theorem2.slab", i, 0.1) for i in range(5)],
                                          eps=eps)
-    new = synthesis.search.refine(b, best, SILENT)
+    new = synthesis.search.refine(b, best, SILENT, pipeline.repartition)
     L = len(new.palm.slabs)
     assert 5 < L < 5 * 2 + 1                 # not every slab: the largest errors only
     assert new.palm.breakpoints[0] == b.palm.breakpoints[0]
@@ -427,7 +427,7 @@ def test_escalated_refinement_splits_every_slab():
     (the origin slab into three, keeping one slab on the origin) before it gives up."""
     b = _spec_bounds(VDP)
     best = synthesis.records.ClosestMiss(table=[("theorem2.slab", 0, 0.1)], eps=None)
-    new = synthesis.search.refine(b, best, SILENT, split_all=True)
+    new = synthesis.search.refine(b, best, SILENT, pipeline.repartition, split_all=True)
     assert len(new.palm.slabs) == 2 * (len(b.palm.slabs) - 1) + 3
     assert sum(s.contains_origin for s in new.palm.slabs) == 1
     old_bps = set(np.round(b.palm.breakpoints, 12))
