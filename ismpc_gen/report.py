@@ -549,7 +549,7 @@ def _implemented_section(d: Design) -> list[str]:
 
     lines = ["### The implemented loop", "",
              "The loop the generated step closes: the smoothed sign, u integrated by forward "
-             "Euler, the plant input held between samples. Proof (ismpc_gen/implemented.py): "
+             "Euler, the plant input held between samples. Proof (ismpc_gen/implemented/): "
              "a bound on ||s|| from Theorem 1's reaching condition, then a sampled-data "
              "Lyapunov argument on V = xbar^T P xbar in which each slab's one-sample linear "
              "map is exact (matrix exponential of its PALM, the Euler update of u) and only "
