@@ -167,6 +167,10 @@ DISASM = """\
      400:\tpush\t{lr}
      402:\tblx\tr3
      404:\tpop\t{pc}
+
+00000500 <ctl_ismpc_vec_s_scale>:
+     500:\tB .<.$&<..T<...<
+     510:\tbl.<.. <a.<
 """
 
 
@@ -185,6 +189,9 @@ def test_image_stack_from_disassembly():
     # an indirect call cannot be bounded
     assert funcs["ctl_ismpc_region"][3] is True
     assert verify.image_stack(funcs, "ctl_ismpc_region")[2] is False
+    # a constant table objdump prints as bytes-as-text: rows that read like a branch but name
+    # no target are neither calls nor tail calls (a chua vector table once read "B .<.$&<")
+    assert funcs["ctl_ismpc_vec_s_scale"] == (0, (), (), False)
 
 
 def test_foreign_symbols_need_the_full_prefix():

@@ -317,6 +317,10 @@ def worst_stack(frames: dict[str, tuple[int, str]], calls: dict[str, tuple[str, 
 
 _FN_HEAD = re.compile(r"^([0-9a-f]+) <([^>]+)>:$")
 _INSN = re.compile(r"^\s*[0-9a-f]+:\s+(\S+)\s*(.*)$")
+#: A branch's symbolic target ``<name>`` or ``<name+0x12>``. objdump also "disassembles" the
+#: constant tables linked into the image (the test vectors) as text, where a row of bytes can
+#: read ``B .<.$&<..``: without the closing ``>`` it is no branch.
+_TARGET = re.compile(r"<([^<>\s]+)>")
 _REG_RANGE = re.compile(r"([rsd])(\d+)-[rsd]?(\d+)")
 
 
@@ -370,14 +374,14 @@ def parse_disassembly(text: str) -> dict[str, tuple[int, tuple[str, ...], tuple[
             rec[3] = True
         elif op.startswith("str") and re.search(r"\[sp, #-(\d+)\]!", args):
             rec[0] += int(re.search(r"\[sp, #-(\d+)\]!", args)[1])
-        elif op in ("bl", "blx") and "<" in args:
-            target = args[args.index("<") + 1:args.index(">")]
+        elif op in ("bl", "blx") and _TARGET.search(args):
+            target = _TARGET.search(args)[1]
             if "+" not in target:
                 rec[1].add(target)
         elif op in ("blx",) or (op == "bx" and args != "lr"):
             rec[3] = True
-        elif op.split(".")[0] == "b" and "<" in args:
-            target = args[args.index("<") + 1:args.index(">")]
+        elif op.split(".")[0] == "b" and _TARGET.search(args):
+            target = _TARGET.search(args)[1]
             if "+" not in target and target != current:
                 rec[2].add(target)
     return {k: (v[0], tuple(sorted(v[1])), tuple(sorted(v[2])), v[3])
