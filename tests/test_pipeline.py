@@ -46,28 +46,13 @@ def test_no_stage_reruns_the_earlier_stages():
 def test_synthesis_without_the_driver_does_not_refine():
     """Called on its own (no ``repartition``), synthesis keeps the bounds' partition: the
     refinement needs the earlier stages, which only the driver runs."""
+    from test_synthesis import OFF_THETA
+
     from ismpc_gen import model, synthesis
     from ismpc_gen.bounds import compute_bounds
     from ismpc_gen.errors import InfeasibleError
 
-    text = """
-name = "offtheta"
-states = ["x1", "x2"]
-inputs = ["u"]
-[dynamics]
-x1 = "x2"
-x2 = "x1 + 2*x2**2*cos(x1) + u"
-[region]
-x1 = [-1, 1]
-x2 = [-3, 3]
-u = [-5, 5]
-[partition]
-theta = { x1 = 1 }
-slabs = 3
-[design]
-refine_limit = 2
-region = "given"
-"""
+    text = OFF_THETA.replace("refine_limit = 0", 'refine_limit = 2\nregion = "given"')
     b = compute_bounds(model.build_palm(spec.parse_spec(text, origin="test")), workers=1)
     with pytest.raises(InfeasibleError) as alone:
         synthesis.synthesize(b)

@@ -56,6 +56,8 @@ def closest(bounds: Bounds, best: ClosestMiss, solver: Solver) -> ClosestMiss:
 #: The result of an attempt row whose Theorem 2 was feasible but whose final solve did not
 #: pass the re-check (``search._try_variant``).
 RECHECK_FAILED = "final Theorem 2 solve failed its re-check"
+#: The result of the row with which the search declines to refine further (``search.search``).
+REFINEMENT_STOPPED = "refinement stopped"
 
 
 def _rechecks(rows: list[Attempt]) -> int:
@@ -65,7 +67,7 @@ def _rechecks(rows: list[Attempt]) -> int:
 
 def _refinement_declined(rows: list[Attempt]) -> bool:
     """The search already judged more slabs futile (a "refinement stopped" row)."""
-    return any(str(r.result).startswith("refinement stopped") for r in rows)
+    return any(str(r.result).startswith(REFINEMENT_STOPPED) for r in rows)
 
 
 def refinement_futile(bounds: Bounds, k: float, prev_k: float | None,

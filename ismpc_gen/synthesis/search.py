@@ -19,6 +19,7 @@ from . import lemma1, theorem2
 from .certificate import assemble
 from .diagnostics import (
     RECHECK_FAILED,
+    REFINEMENT_STOPPED,
     closest,
     escalation,
     infeasible,
@@ -344,7 +345,7 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
             prev_k = miss.k if prev_k is None else max(prev_k, miss.k)
             if why:
                 rows.append(Attempt(len(current.palm.slabs), "-", "-",
-                                    f"refinement stopped: {why}", miss.max_eig, miss.k))
+                                    f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
                 progress.log("attempt: " + rows[-1].line())
                 break
         current = refine(current, miss, progress, repartition, split_all=split_all)
