@@ -82,6 +82,8 @@ def from_synthesis(syn) -> Design:
                          "eps": [list(e) for e in syn.theorem2.eps]},
             "verdict": {"value": verdict_mod.at_design(bounds.mode).value},
             "invariant_set": None if inv is None else {},
+            **({"sampled_lyapunov": syn.sampled_lyapunov.record()}
+               if getattr(syn, "sampled_lyapunov", None) is not None else {}),
         },
         "provenance": {
             "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,

@@ -75,6 +75,7 @@ PRIMARY = (
     rf"certificate\.lemma1\.(W{_I}{_I}|H{_I}{_I}{_I}|lambda{_I}|decay_rate)",
     rf"certificate\.theorem2\.(P{_I}{_I}|eta0|eta({_I})*|eps{_I}{_I}|form|rows({_I})?"
     r"|young_weight)",
+    rf"certificate\.sampled_lyapunov\.(P{_I}{_I}|eta{_I}{_I}|sample_time|decay)",
     r"certificate\.verdict\.value",
     r"certificate\.(invariant_set|implemented|lemma1\.max_eig|theorem2\.max_eig)",
     r"certificate",

@@ -247,6 +247,7 @@ class ImplementedLoop:
     sampled: LoopLevel | None = None
     continuous: LoopLevel | None = None
     max_sample_time: float | None = None
+    lyapunov: str = "theorem2"                   # the sampled argument's P: "theorem2" | "sampled"
 
 
 @dataclass(frozen=True, eq=False)
@@ -537,7 +538,8 @@ def _implemented_view(raw: Any) -> ImplementedLoop | None:
                            reason=str(raw.get("reason", "")),
                            sampled=_loop_level_view(raw.get("sampled")),
                            continuous=_loop_level_view(raw.get("continuous")),
-                           max_sample_time=_number_or_none(raw.get("max_sample_time")))
+                           max_sample_time=_number_or_none(raw.get("max_sample_time")),
+                           lyapunov=str(raw.get("lyapunov", "theorem2")))
 
 
 def _stored_checks(cert: dict) -> tuple[StoredCheck, ...]:

@@ -608,14 +608,17 @@ def implemented_text(design: Design) -> str:
     top = imp.max_sample_time or 0.0
     cont = imp.continuous
     if imp.holds and imp.sampled is not None:
+        form = ("xbar^T P_d xbar (P_d: design.json certificate.sampled_lyapunov.P)"
+                if imp.lyapunov == "sampled" else "xbar^T P xbar")
         head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): certified at "
-                f"SAMPLE_TIME = {dt:g} {unit} for xbar^T P xbar <= {imp.sampled.level:.6g}")
+                f"SAMPLE_TIME = {dt:g} {unit} for {form} <= {imp.sampled.level:.6g}")
     else:
         head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): NOT certified "
                 f"at SAMPLE_TIME = {dt:g} {unit}")
-        if cont is not None and cont.holds:
-            head += f" (only for sample times <= {top:.3g} {unit})" if top > 0 else \
-                " (only in the continuous-time limit)"
+        if top > 0:
+            head += f" (only for sample times <= {top:.3g} {unit})"
+        elif cont is not None and cont.holds:
+            head += " (only in the continuous-time limit)"
     from .implemented import rounding_text
 
     return head + "; " + rounding_text(design.data["certificate"]["implemented"]) + "."

@@ -41,6 +41,10 @@ DELTA_EXPONENTS = tuple(range(-16, 3))
 GAMMA_EXPONENTS = tuple(range(-14, 2))
 #: The ladder of smaller sample times dt / LADDER^j, j = 1 .. LADDER_STEPS (down to ~1e-12 dt).
 LADDER, LADDER_STEPS = 4.0, 20
+#: Rungs of that ladder for the sampled-data ``P_d``: its multipliers were solved at the spec's
+#: sample time, and every rung compares every candidate (measured: 20 rungs of 320 pairs took
+#: most of attitude_tanh's 25-slab design, none holding).
+LADDER_STEPS_SAMPLED = 3
 #: Pattern-search steps (log10 units) after the grid.
 REFINE_STEPS = (0.25, 0.125, 0.0625)
 
@@ -60,6 +64,7 @@ class Choice:
     tried: int                 # (gamma, delta) pairs evaluated
     held: int                  # of which held at dt
     searched: tuple[str, ...]  # the keys searched ("gamma", "delta"); the others were given
+    lyapunov: str = "theorem2"  # the argument's Lyapunov matrix (implemented.LYAPUNOV)
 
     @property
     def sampling_limited(self) -> bool:
@@ -69,7 +74,8 @@ class Choice:
 
     def text(self) -> str:
         """The attempt row's result column."""
-        pair = f"gamma {self.gamma:.4g}, delta {self.delta:.4g}"
+        pair = f"gamma {self.gamma:.4g}, delta {self.delta:.4g}" + (
+            ", sampled-data P_d" if self.lyapunov == "sampled" else "")
         how = (f"{'searched ' + ' and '.join(self.searched) if self.searched else 'given'}: "
                f"{self.tried} tries, {self.held} hold at dt")
         if self.holds:
@@ -176,13 +182,15 @@ def choose(k: implemented.LoopData, dt: float, *, gamma: float | None = None,
         return Choice(g, d, dt, True, lv.level, ev.max_dt(g, d, dt), True, "", len(ev.pairs),
                       ev.held(dt), searched)
     # nothing holds at dt: the largest certified sample time instead
-    cont = [p for p in cands if ev(*p, 0.0).holds]
+    # Theorem 2's P: the ladder needs the limit dt -> 0; the sampled-data P_d says nothing of
+    # that limit (implemented.at_sample_time), so every candidate is compared on the ladder
+    cont = cands if k.solved_at is not None else [p for p in cands if ev(*p, 0.0).holds]
     if not cont:
         g, d = _fallback(k, gamma, delta, cands)
         lv = ev(g, d, dt)
         return Choice(g, d, dt, False, 0.0, 0.0, False, lv.reason, len(ev.pairs), 0, searched)
     top, t_top = cont[0], 0.0
-    for j in range(1, LADDER_STEPS + 1):
+    for j in range(1, (LADDER_STEPS if k.solved_at is None else LADDER_STEPS_SAMPLED) + 1):
         t = dt / LADDER ** j
         ok = [p for p in cont if ev(*p, t).holds]
         if ok:
@@ -196,7 +204,8 @@ def choose(k: implemented.LoopData, dt: float, *, gamma: float | None = None,
         # layer of rate 3e11/s that no simulation of the report integrates; keep the record's
         g, d = _fallback(k, gamma, delta, cands)
         lv = ev(g, d, dt)
-        return Choice(g, d, dt, False, 0.0, 0.0, True, lv.reason, len(ev.pairs), 0, searched)
+        return Choice(g, d, dt, False, 0.0, 0.0, k.solved_at is None, lv.reason, len(ev.pairs),
+                      0, searched)
     memo_dt: dict[tuple[float, float], float] = {}
 
     def reach(g, d):
@@ -216,21 +225,30 @@ def _fallback(k, gamma, delta, cands) -> tuple[float, float]:
             float(k.delta) if delta is None else float(delta))
 
 
-def for_record(tree: dict, given: tuple[str, ...] = ()) -> Choice:
-    """:func:`choose` on a design.json tree; the keys in ``given`` keep the tree's value."""
-    k = implemented.loop_data(tree)
+def for_record(tree: dict, given: tuple[str, ...] = (), lyapunov: str = "theorem2") -> Choice:
+    """:func:`choose` on a design.json tree; the keys in ``given`` keep the tree's value.
+    ``lyapunov``: the argument's Lyapunov matrix (``"sampled"``: the tree's
+    ``certificate.sampled_lyapunov``)."""
+    k = implemented.loop_data(tree, lyapunov=lyapunov)
     gains = tree["gains"]
-    return choose(k, float(gains["sample_time"]),
-                  gamma=float(gains["gamma"]) if "gamma" in given else None,
-                  delta=float(gains["delta"]) if "delta" in given else None)
+    got = choose(k, float(gains["sample_time"]),
+                 gamma=float(gains["gamma"]) if "gamma" in given else None,
+                 delta=float(gains["delta"]) if "delta" in given else None)
+    return replace(got, lyapunov=lyapunov)
 
 
-def tune(syn, given: tuple[str, ...] = ()):
+def tune(syn, given: tuple[str, ...] = (), lyapunov=None):
     """``(synthesis with the chosen gamma/delta, Choice)`` for a
     :class:`~ismpc_gen.synthesis.Synthesis`; its record is built as the design stage builds it
     (:func:`ismpc_gen.assemble.from_synthesis`), so the certificate chosen for is the one stored.
     A design without a certified set, or whose record cannot be derived, is returned unchanged
-    with ``None``."""
+    with ``None``.
+
+    ``lyapunov(tree)``: when Theorem 2's ``P`` does not certify the implemented loop at the
+    spec's sample time, candidate sampled-data ``P_d`` for the record (the synthesis stage's
+    solve, :mod:`ismpc_gen.synthesis.sampled`; empty when there is none). The design keeps the
+    first whose argument holds at that sample time, else the one that certifies the largest
+    sample time if that beats Theorem 2's."""
     from .assemble import from_synthesis  # lazily: it needs the checker's derivations
 
     if syn.invariant_set is None:
@@ -240,7 +258,21 @@ def tune(syn, given: tuple[str, ...] = ()):
         choice = for_record(tree, given)
     except (KeyError, ValueError, TypeError, IndexError, np.linalg.LinAlgError):
         return syn, None
-    return replace(syn, gamma=choice.gamma, delta=choice.delta), choice
+    base = replace(syn, gamma=choice.gamma, delta=choice.delta)
+    if choice.holds or lyapunov is None:
+        return base, choice
+    best, best_choice = base, choice
+    for sl in lyapunov(tree):           # candidates, in the solver's order
+        with_pd = replace(syn, sampled_lyapunov=sl)
+        try:
+            got = for_record(from_synthesis(with_pd).data, given, lyapunov="sampled")
+        except (KeyError, ValueError, TypeError, IndexError, np.linalg.LinAlgError):
+            continue
+        if got.holds:
+            return replace(with_pd, gamma=got.gamma, delta=got.delta), got
+        if got.max_dt > best_choice.max_dt:
+            best, best_choice = replace(with_pd, gamma=got.gamma, delta=got.delta), got
+    return best, best_choice
 
 
 # ----------------------------------------------------------------------------- in the search
@@ -260,7 +292,7 @@ def speed_limits(fastest: float, dt: float) -> list[float]:
     return [r for r in out if r < fastest][:SPEED_TRIES]
 
 
-def settle(designs, *, size, given: tuple[str, ...], note, retry=None):
+def settle(designs, *, size, given: tuple[str, ...], note, retry=None, lyapunov=None):
     """The design the search returns, chosen for the implemented loop.
 
     ``designs``: the ideal-loop designs found (each is tuned by :func:`tune`, one ``note(syn,
@@ -278,7 +310,7 @@ def settle(designs, *, size, given: tuple[str, ...], note, retry=None):
         out = []
         for syn in batch:
             t0 = time.perf_counter()
-            syn2, ch = tune(syn, given)
+            syn2, ch = tune(syn, given, lyapunov)
             note(syn2, ch, time.perf_counter() - t0)
             out.append((syn2, ch))
         return out
@@ -292,7 +324,10 @@ def settle(designs, *, size, given: tuple[str, ...], note, retry=None):
     if got is not None:
         return got
     best, ch = max(pairs, key=lambda p: size(p[0]))
-    if retry is None or ch is None or not ch.sampling_limited:
+    # the nominal loop's Euler step unstable at dt is a loop too fast for it, however the
+    # argument fails
+    fast = ch is not None and 0.0 < float(best.euler_dt) < ch.dt
+    if retry is None or ch is None or not (ch.sampling_limited or fast):
         return best
     for speed in speed_limits(float(best.max_speed), ch.dt):
         got = pick(tuned(retry(best, speed)))

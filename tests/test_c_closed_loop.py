@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from ismpc_gen import design as design_mod
-from ismpc_gen import render, simulate
+from ismpc_gen import implemented, render, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Committed designs (generated/*/); each is checked when its certificate holds at its dt.
@@ -112,8 +112,7 @@ def check_single_precision_loop(d: design_mod.Design, tmp_path: Path) -> int:
     lib = _compile(d, tmp_path)
     ctrl = _controller_class(lib, f"{d.name}_ismpc", n, d.m, N, len(data["slabs"]))
     dt = float(data["gains"]["sample_time"])
-    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
-    c = float(data["certificate"]["invariant_set"]["level"])
+    P, c = implemented.loop_set(data)        # Theorem 2's P, or the sampled-data P_d
     level = float(imp["sampled"]["level"])
     ult = float(imp["sampled"]["ultimate_level"])
     S = np.asarray(data["gains"]["S"], float)

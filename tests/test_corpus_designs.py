@@ -64,7 +64,8 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
             run = simulate.simulate(d, x0, t_end=2.0, mode="sampled", sample_time=dt)
             assert run.left_region is None, (name, k, run.left_region)
             xb = np.hstack([run.x, run.u])
-            assert float(np.max(np.einsum("ij,jk,ik->i", xb, inv.P, xb))) <= inv.level
+            P, c = implemented.loop_set(d.data)      # Theorem 2's P, or the sampled-data P_d
+            assert float(np.max(np.einsum("ij,jk,ik->i", xb, P, xb))) <= c
         # the loop the firmware runs: the single-precision C step, compiled on the host
         check_single_precision_loop(d, tmp_path)
 

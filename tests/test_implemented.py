@@ -189,7 +189,7 @@ def test_failures_begin_beyond_the_certified_sample_time(name, t_end, ladder):
     assert first_fail is not None, f"no failure up to {ladder[-1]} s: the ladder is too short"
     assert first_fail > top
 
-def _one_sample(data: dict, name: str, starts: int, seed: int):
+def _one_sample(data: dict, name: str, starts: int, seed: int, lyapunov: str = "theorem2"):
     """Step 3' checked on the true plant: from x_bar_k on a slab inside {V <= vmax^2} and any
     ||s_k|| <= s_bar, one sample of the generated Python step and the plant under zero-order
     hold (integrated to 1e-11) obeys (W_k+1 - W_k) / dt <= -qa v^2 + qb v + qc and
@@ -201,12 +201,12 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
     ctrl = sim.load_generated_controller(root / "python" / f"{d.name}_ismpc.py")([0.0] * d.n)
     rp = prove.palm_from_record(data)
     f = sp.lambdify(rp.symbols, list(rp.f), "math")
-    k = implemented.loop_data(data)
+    k = implemented.loop_data(data, lyapunov=lyapunov)
     dt = float(data["gains"]["sample_time"])
     b = implemented.sampled_bounds(k, dt)
     assert not isinstance(b, str), b
     n, N = rp.n, rp.N
-    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
+    P = k.P                                      # Theorem 2's, or the sampled-data P_d
     S = np.asarray(data["gains"]["S"], float)
     lift = np.zeros((N, N - n))
     lift[n:] = np.linalg.inv(S[:, n:])                   # R2 S_u^-1
@@ -241,7 +241,7 @@ def _one_sample(data: dict, name: str, starts: int, seed: int):
         z0 = xb - lift @ s_k
         z1 = np.concatenate([x1, u_new]) - lift @ s1
         dW = (float(z1 @ P @ z1) - float(z0 @ P @ z0)) / dt
-        r = b.rates[slab]
+        r = b.rate(slab)
         v = v2 ** 0.5
         bound = -r.qa * v * v + r.qb * v + r.qc
         assert dW <= bound + 1e-9 * (1.0 + abs(bound)), (slab, xb, s_k, dW, bound)
@@ -257,6 +257,86 @@ def test_one_sample_obeys_the_sampled_bound(name):
     _one_sample(data, name, starts=150, seed=7)
 
 
+@pytest.fixture(scope="module")
+def pendulum_pd():
+    """The committed pendulum record with a sampled-data P_d solved for it (the synthesis
+    stage's solve) and its implemented-loop certificate re-derived with it."""
+    from ismpc_gen.synthesis import sampled
+    from ismpc_gen.synthesis.sdp import Solver
+
+    data = json.loads((ROOT / "generated" / "pendulum" / "design.json").read_text())
+    got = list(sampled.solve(data, Solver()))
+    assert got, "no sampled-data P_d for the pendulum at its sample time"
+    data["certificate"]["sampled_lyapunov"] = got[0].record()
+    data["certificate"]["implemented"] = implemented.certificate(data)
+    return data, got
+
+
+def test_sampled_lyapunov_decreases_over_one_sample(pendulum_pd):
+    """P_d's S-procedure means what it says: on each slab that meets its set, for xbar on the
+    slab in the box and every PALM error the slab's eps admit, V_d(Phi xbar + phi + Pi Gamma
+    e) <= (1 - nu dt) V_d(xbar), nu the decrease re-derived from the stored multipliers; the
+    solver's candidates are in decreasing decay."""
+    data, got = pendulum_pd
+    assert [g.decay for g in got] == sorted((g.decay for g in got), reverse=True)
+    k = implemented.loop_data(data, lyapunov="sampled")
+    assert k.solved_at == float(data["gains"]["sample_time"]) and np.allclose(
+        k.P, data["certificate"]["sampled_lyapunov"]["P"])
+    sd, dt = k.sampled, k.solved_at
+    lower = np.asarray(data["region"]["lower"], float)
+    upper = np.asarray(data["region"]["upper"], float)
+    assert k.in_set and all(k.slabs[i].mu > 0.0 for i in k.in_set)
+    rng = np.random.default_rng(3)
+    r = sd.E.shape[1]
+    checked = 0
+    for i in k.in_set:
+        m = sd.models[i]
+        st = implemented.one_sample_map(sd, m, dt)
+        pts = rng.uniform(lower, upper, size=(4000, lower.size))
+        pts = pts[np.abs(pts @ m.Q + m.f) <= 1.0][:200]
+        for xb in pts:
+            nx = float(np.linalg.norm(xb))
+            e1, e2 = rng.normal(size=r), rng.normal(size=r)
+            e1 *= m.ef * nx * rng.uniform() ** 0.5 / np.linalg.norm(e1)
+            e2 *= (0.0 if m.origin else m.eg) * rng.uniform() ** 0.5 / np.linalg.norm(e2)
+            nxt = st.Phi @ xb + st.phi + st.PiG @ (sd.E @ (e1 + e2))
+            V0, V1 = float(xb @ k.P @ xb), float(nxt @ k.P @ nxt)
+            assert V1 <= (1.0 - dt * k.slabs[i].mu) * V0 * (1 + 1e-9) + 1e-15, (i, xb)
+            checked += 1
+    assert checked > 100
+
+
+def test_sampled_lyapunov_record_is_one_truth(pendulum_pd):
+    """The P_d record re-checks (``implemented.checks``, every derived field); P_d or a
+    multiplier changed after the fact changes the re-derived certificate, so the stored one
+    no longer matches; a P_d that is not positive definite is refused by name."""
+    from ismpc_gen import derived
+
+    data, _ = pendulum_pd
+    imp = data["certificate"]["implemented"]
+    assert imp["lyapunov"] == "sampled"
+    assert all(c.ok for c in implemented.checks(data))
+    assert all(c.ok for c in derived.compare(data) if c.label == "record.derived")
+    P, c = implemented.loop_set(data)
+    assert np.allclose(P, data["certificate"]["sampled_lyapunov"]["P"]) and c > 0.0
+    for path, edit in (("P", lambda sl: sl["P"][0].__setitem__(0, 0.7 * sl["P"][0][0])),
+                       ("eta", lambda sl: sl["eta"][0].__setitem__(0, 0.0))):
+        bad = copy.deepcopy(data)
+        edit(bad["certificate"]["sampled_lyapunov"])
+        rows = derived.compare(bad)
+        assert any(not c.ok and "certificate.implemented" in str(c.detail) for c in rows), path
+    bad = copy.deepcopy(data)
+    bad["certificate"]["sampled_lyapunov"]["P"][0][0] = -1.0
+    with pytest.raises(ValueError, match="sampled_lyapunov.P"):
+        implemented.loop_data(bad, lyapunov="sampled")
+
+
+def test_one_sample_obeys_the_sampled_bound_with_p_d(pendulum_pd):
+    """Step 3' with the sampled-data P_d in place of Theorem 2's P, on the true plant."""
+    data, _ = pendulum_pd
+    _one_sample(data, "pendulum", starts=100, seed=9, lyapunov="sampled")
+
+
 def test_sampled_decay_tends_to_at_least_the_continuous_one(chua):
     """As dt -> 0 the sampled S-procedure (the exact sliding motion, Theorem 2's multipliers)
     is implied by the paper's bound, so mu_d >= mu; at the spec's dt it is still positive."""
@@ -268,8 +348,8 @@ def test_sampled_decay_tends_to_at_least_the_continuous_one(chua):
     dt = float(chua["gains"]["sample_time"])
     assert min(chua["certificate"]["implemented"]["constants"]["sampled_decay"]) > 0.0
     assert_same_record(
-        [implemented.discrete_decay(sd, m, implemented.one_sample_map(sd, m, dt), dt)
-         for m in sd.models],
+        [implemented.discrete_decay(sd, sd.models[i], implemented.one_sample_map(
+            sd, sd.models[i], dt), dt) for i in k.in_set],
         chua["certificate"]["implemented"]["constants"]["sampled_decay"], "sampled_decay")
 
 
@@ -371,7 +451,7 @@ def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
     reach = np.array(implemented.set_extent(P, k.c))
     steps = [implemented.s_step(k, i, dt, sb.sigma, sb.eu) for i in range(len(data["slabs"]))]
     rng = np.random.default_rng(seed)
-    worst = dict.fromkeys(("gain", "lin", "err", "sw", "rest", "d", "s"), 0.0)
+    worst = dict.fromkeys(("gain", "matched", "lin", "err", "sw", "rest", "d", "s"), 0.0)
     done = 0
     while done < starts:
         xb = rng.uniform(-reach, reach)
@@ -416,7 +496,9 @@ def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
         assert gap <= room, (i, xb, gap, room, scale)
         rest = w - Sx @ e - lin - err - sw
         tol = 1e-9
+        assert k.meets(i), (i, xb)          # a state of the set is on a slab that meets it
         got = {"gain": (np.linalg.norm(Sx @ e), a_k),
+               "matched": (np.linalg.norm(Sx @ e), k.a_e),
                "lin": (np.linalg.norm(lin), st.lin1 * v + st.lin0),
                "err": (np.linalg.norm(err), st.err1 * v + st.err0),
                "sw": (np.linalg.norm(sw), st.sw),
@@ -538,3 +620,25 @@ def test_rounding_bounds_hold_for_the_single_precision_step(name):
         assert np.all(got <= bound), (name, xb, got, bound)
         worst = np.maximum(worst, got / bound)
     assert np.all(worst > 1e-3), worst         # the bounds are not absurdly loose
+
+
+def test_slabs_meeting_the_set_are_exactly_those_it_reaches():
+    """A slab |q^T xbar + f| <= 1 meets {xbar^T P xbar <= c} iff |f| <= 1 + sqrt(c q^T P^-1 q):
+    the unit disc meets the slab x in [-2.9, -0.9] and not x in [-3.5, -1.5]; a stretched P
+    moves the answer with its own axis; and on a committed design every sampled state of the
+    set lies on a slab the argument keeps."""
+    from ismpc_gen.implemented.loopdata import slabs_meeting
+
+    q = np.array([1.0, 0.0])
+    assert slabs_meeting(np.eye(2), 1.0, [(q, 1.9), (q, 2.5), (q, -1.9), (q, 0.0)]) == (
+        True, False, True, True)
+    assert slabs_meeting(np.diag([0.25, 1.0]), 1.0, [(q, 2.5), (q, 3.1)]) == (True, False)
+    data = json.loads((ROOT / "generated" / "pendulum" / "design.json").read_text())
+    k = implemented.loop_data(data)
+    P = np.asarray(data["certificate"]["theorem2"]["P"], float)
+    reach = np.array(implemented.set_extent(P, k.c))
+    pts = np.random.default_rng(2).uniform(-reach, reach, size=(20000, reach.size))
+    pts = pts[np.einsum("ij,jk,ik->i", pts, P, pts) <= k.c]
+    for m, on in zip(k.sampled.models, k.active):
+        hit = np.abs(pts @ m.Q + m.f) <= 1.0
+        assert on or not hit.any()

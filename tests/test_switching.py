@@ -87,9 +87,9 @@ def _choice(holds: bool, continuous: bool = True, dt: float = 1e-3) -> switching
 
 def test_settle_prefers_a_design_whose_loop_holds(monkeypatch):
     verdict = {"big": _choice(False), "small": _choice(True)}
-    monkeypatch.setattr(switching, "tune", lambda syn, given: (syn, verdict[syn.name]))
-    designs = [SimpleNamespace(name="big", size=2.0, max_speed=1e4),
-               SimpleNamespace(name="small", size=1.0, max_speed=1e4)]
+    monkeypatch.setattr(switching, "tune", lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
+    designs = [SimpleNamespace(name="big", size=2.0, max_speed=1e4, euler_dt=1.0),
+               SimpleNamespace(name="small", size=1.0, max_speed=1e4, euler_dt=1.0)]
     notes = []
     got = switching.settle(designs, size=lambda s: s.size, given=(),
                            note=lambda s, c, t: notes.append(s.name), retry=None)
@@ -98,23 +98,29 @@ def test_settle_prefers_a_design_whose_loop_holds(monkeypatch):
 
 def test_settle_retries_slower_loops_only_when_sampling_limits(monkeypatch):
     verdict = {"fast": _choice(False), "slow": _choice(True), "stuck": _choice(False, False)}
-    monkeypatch.setattr(switching, "tune", lambda syn, given: (syn, verdict[syn.name]))
+    monkeypatch.setattr(switching, "tune", lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
     asked = []
 
     def retry(syn, speed):
         asked.append(speed)
-        return [SimpleNamespace(name="slow", size=0.5, max_speed=speed)] if speed < 300 else []
+        return [SimpleNamespace(name="slow", size=0.5, max_speed=speed, euler_dt=1.0)] if speed < 300 else []
 
-    fast = SimpleNamespace(name="fast", size=2.0, max_speed=1e4)
+    fast = SimpleNamespace(name="fast", size=2.0, max_speed=1e4, euler_dt=1.0)
     got = switching.settle([fast], size=lambda s: s.size, given=(), note=lambda *a: None,
                            retry=retry)
     assert got.name == "slow" and asked == [500.0, 200.0]
     # not limited by the sample time (fails even as dt -> 0): no retry, the design as found
     asked.clear()
-    stuck = SimpleNamespace(name="stuck", size=2.0, max_speed=1e4)
+    stuck = SimpleNamespace(name="stuck", size=2.0, max_speed=1e4, euler_dt=1.0)
     got = switching.settle([stuck], size=lambda s: s.size, given=(), note=lambda *a: None,
                            retry=retry)
     assert got is stuck and asked == []
+    # ... unless its nominal loop's Euler step is unstable at the sample time (dc_motor, boost):
+    # that loop is too fast for dt however the argument fails
+    unstable = SimpleNamespace(name="stuck", size=2.0, max_speed=1e4, euler_dt=3e-4)
+    got = switching.settle([unstable], size=lambda s: s.size, given=(), note=lambda *a: None,
+                           retry=retry)
+    assert asked == [500.0, 200.0] and got.name == "slow"
 
 
 @pytest.mark.slow

@@ -11,7 +11,8 @@ certified_extent, eps_margin, implemented, reason}``
 ``sqrt(level (P^-1)_kk)``, a bound on ``|xbar_k|`` over the set, attained.
 
 ``implemented`` is, for a designed plant, the implemented-loop certificate at the spec's sample
-time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, level}``.
+time (:mod:`ismpc_gen.implemented`): ``{holds, sample_time, max_sample_time, level, rounding,
+lyapunov}`` (``lyapunov``: "theorem2" or "sampled", the P its argument uses).
 
 ``designed`` is true only for a certified ISMPC in the paper's form (S = R2^T P) on certified
 eps **on the spec's own box**; ``reason`` says why not otherwise. ``box_scale`` is the scale of
@@ -106,7 +107,7 @@ def _implemented(syn, rec: dict) -> dict | None:
     return {"holds": bool(imp.get("holds")), "sample_time": syn.bounds.palm.spec.design.sample_time,
             "max_sample_time": float(imp.get("max_sample_time") or 0.0),
             "level": float((imp.get("sampled") or {}).get("level") or 0.0),
-            "rounding": imp.get("rounding")}
+            "rounding": imp.get("rounding"), "lyapunov": imp.get("lyapunov", "theorem2")}
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:
@@ -156,6 +157,8 @@ def table(records: list[dict]) -> str:
     for r in records:
         imp = r.get("implemented")
         prec = f", {imp['rounding']}" if imp and imp.get("rounding") else ""
+        if imp and imp.get("lyapunov") == "sampled":
+            prec += ", P_d"                 # the sampled-data Lyapunov matrix, not Theorem 2's
         loop = "-" if not imp else (
             f"{'yes' if imp['holds'] else 'no'}{prec} (dt {imp['sample_time']:g} s, max "
             f"{imp['max_sample_time']:.3g} s)")

@@ -119,6 +119,32 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
      with the smaller edge is kept.
    ``c_ult = max edge^2`` and ``c_impl = (vmax - rho)^2``. ``tests/test_implemented.py`` checks
    the one-sample inequality on the true plant with the generated step.
+**Only the slabs that meet the set.** Every state the argument follows stays in ``{V <= c}``
+(step 4), so each per-slab bound above is taken over the slabs that meet it (``q^T xbar`` ranges
+over ``+-sqrt(c q^T P^-1 q)`` on the set, :func:`~ismpc_gen.implemented.loopdata.slabs_meeting`;
+``LoopData.in_set``), ``a_max`` included; a slab outside it cannot hold a sample. **The matched
+error's own sup.** The disturbance the switching must dominate, ``||S_x e_i(xbar)||``, is
+bounded by ``a_e = max_i min(sup ||S_x e_i||, alpha_i + upsilon_i r)`` over those slabs, the sup
+a mean-value enclosure on the grid boxes of the set's bounding box
+(:func:`~ismpc_gen.implemented.enclosure.error_sup`): in the s recursion the disturbance is
+``min(a_k, a_e)`` while the gain stays ``gamma + a_k`` (Theorem 1's, what the step applies), so
+the fixed point is checked at ``a_k in {0, a_e}`` and the overshoot at ``a_max``. Measured:
+``a_max`` 0.434 on vanderpol (its outer slabs), 0.096 on the one slab in its set, ``a_e``
+0.013 (sampled sup 0.009).
+
+**The Lyapunov matrix** (``certificate.implemented.lyapunov``). Steps 2-4 hold for any ``P > 0``
+whose one-sample decrease (step 3') is proved: ``V``, ``c``, ``rho``, ``vmax`` and the set are
+then that matrix's. Theorem 2's ``P`` is tied to the surface (``S = R2^T P``), and its decrease
+can be tiny (1e-5/s measured on dc_motor, three_tank and attitude_tanh); when it does not
+certify the loop at the spec's sample time, the search solves a sampled-data ``P_d`` for the
+fixed gains and ``S`` (:mod:`ismpc_gen.synthesis.sampled`: the S-procedure of
+:func:`decay_terms` on every slab with multipliers of its own, the largest one-sample decay,
+the box-inscribed level :func:`~ismpc_gen.implemented.loopdata.box_level`) and stores it as
+``certificate.sampled_lyapunov``; ``loop_data(..., lyapunov="sampled")`` re-derives every
+decrease from the stored ``P_d`` and multipliers by eigenvalues. ``P_d`` proves the sample time
+it was solved at (and, with the same multipliers, the others :func:`max_sample_time` finds); the
+limit ``dt -> 0`` (``continuous``) stays Theorem 2's.
+
 4. **Conclusion.** If ``c_ult < c_impl``, every start with ``V(xbar(0)) <= c_impl`` (and the step's
    ``init``, so ``s(0) = 0``) keeps ``W <= c_impl``, hence ``V(xbar(t)) <= c`` and ``xbar(t)``
    in X x U for all t (between samples too), and ``z`` enters ``{W <= c_ult}``: practical, not
@@ -137,8 +163,17 @@ from __future__ import annotations
 from .ellipsoid import set_extent
 from .enclosure import GRID_BOXES, Enclosure, enclose
 from .levels import LoopLevel, at_sample_time, max_sample_time
-from .loopdata import LoopData, SlabRates, decay_rate, loop_data
-from .record import LOOP, NOT_COVERED, ROUNDING, certificate, checks, rounding_text, summary
+from .loopdata import LYAPUNOV, LoopData, SlabRates, box_level, decay_rate, loop_data
+from .record import (
+    LOOP,
+    NOT_COVERED,
+    ROUNDING,
+    certificate,
+    checks,
+    loop_set,
+    rounding_text,
+    summary,
+)
 from .rounding import ROUNDING_PRECISIONS, RoundingData, rounding_data
 from .s_recursion import (
     KERNEL_MAX,
@@ -155,6 +190,7 @@ from .sampled_state import (
     SampledBounds,
     SampledRate,
     box_reach,
+    decay_terms,
     discrete_decay,
     one_sample_map,
     sampled_bounds,
@@ -166,6 +202,7 @@ __all__ = [
     "KERNEL_MIN",
     "KERNEL_STEP",
     "LOOP",
+    "LYAPUNOV",
     "NOT_COVERED",
     "ROUNDING",
     "ROUNDING_ASSUMPTIONS",
@@ -181,13 +218,16 @@ __all__ = [
     "SlabRates",
     "at_sample_time",
     "box_reach",
+    "box_level",
     "certificate",
     "checks",
     "decay_rate",
+    "decay_terms",
     "discrete_decay",
     "enclose",
     "kernel_sup",
     "loop_data",
+    "loop_set",
     "max_sample_time",
     "one_sample_map",
     "rounding_data",

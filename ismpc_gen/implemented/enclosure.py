@@ -37,6 +37,9 @@ class Enclosure:
     hi: np.ndarray
     jlo: np.ndarray
     jhi: np.ndarray
+    mid: np.ndarray | None = None      # a point of each box (its float midpoint)
+    fm_lo: np.ndarray | None = None    # outward bounds of f at that point, (boxes, n)
+    fm_hi: np.ndarray | None = None
 
     def error_lipschitz(self, n: int, A: np.ndarray, B: np.ndarray, Q: np.ndarray, f: float,
                         pad: float) -> tuple[float, float]:
@@ -51,6 +54,50 @@ class Enclosure:
         same boxes (so ``||e(x + y, u) - e(x, u)|| <= sum_j cols_j |y_j|`` on a segment there)."""
         return _near_query(*_slab_profile(self, n, _Key(A), _Key(B), _Key(Q),
                                           float(f)), n, pad)
+
+
+def error_sup(enc: Enclosure, M: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray,
+              Q: np.ndarray, f: float) -> float:
+    """An upper bound of ``sup ||M e(xbar)||`` (``e = f(x, u) - A x - B u - C`` the slab's PALM
+    error) over the grid boxes that meet the slab ``|Q xbar + f| <= 1``: ``inf`` without the
+    midpoint values.
+
+    On each box, by the mean-value theorem row by row, ``M e(xbar) = M e(c) + sum_j M (J(xi) -
+    [A B])[:, j] (xbar_j - c_j)`` with ``c`` the box's point and ``J`` the Jacobian of ``f``
+    somewhere in the box; ``|row . (J - [A B])[:, j]|`` is bounded from the Jacobian's interval
+    enclosure (centre and radius), ``M e(c)`` from the interval of ``f(c)``, and every float
+    operation is covered by a relative ``1e-12`` outward (the terms are few and of one
+    magnitude). The boxes cover the certified set's bounding box, so the bound holds on the
+    slab inside the set."""
+    if enc.mid is None or enc.fm_lo is None or enc.fm_hi is None:
+        return math.inf
+    n = A.shape[0]
+    Qv = np.asarray(Q, float).reshape(-1)
+    lo_s = enc.lo @ np.where(Qv > 0, Qv, 0.0) + enc.hi @ np.where(Qv < 0, Qv, 0.0) + f
+    hi_s = enc.hi @ np.where(Qv > 0, Qv, 0.0) + enc.lo @ np.where(Qv < 0, Qv, 0.0) + f
+    slack = 1e-12 * (1.0 + np.abs(lo_s) + np.abs(hi_s))
+    on = (hi_s + slack >= -1.0) & (lo_s - slack <= 1.0)
+    if not np.any(on):
+        return 0.0
+    M = np.asarray(M, float).reshape(-1, n)
+    AB = np.hstack([A, B])
+    c = enc.mid[on]
+    fc, fr = 0.5 * (enc.fm_lo[on] + enc.fm_hi[on]), 0.5 * (enc.fm_hi[on] - enc.fm_lo[on])
+    lin = c @ AB.T + C
+    ec = fc - lin                                               # (boxes, n)
+    scale = np.abs(fc) + np.abs(c) @ np.abs(AB).T + np.abs(C)
+    at_c = np.abs(ec @ M.T) + (fr + 1e-12 * scale) @ np.abs(M).T    # |M e(c)|, (boxes, m)
+    rad = np.maximum(c - enc.lo[on], enc.hi[on] - c) * (1.0 + 1e-15)   # |xbar - c| per axis
+    jc = 0.5 * (enc.jlo[on] + enc.jhi[on]) - AB                 # (boxes, n, N)
+    jr = 0.5 * (enc.jhi[on] - enc.jlo[on])
+    Ma = np.abs(M)
+    # per output row i and column j: |M_i . jc[:, :, j]| + |M_i| . jr[:, :, j]
+    cen = np.abs(np.einsum("in,bnj->bij", M, jc))
+    wid = np.einsum("in,bnj->bij", Ma, jr)
+    rest = np.einsum("bij,bj->bi", (cen + wid) * (1.0 + 1e-12), rad)
+    rows = (at_c + rest) * (1.0 + 1e-12)
+    top = float(np.max(np.sqrt(np.sum(rows * rows, axis=1)))) * (1.0 + 1e-12)
+    return top if math.isfinite(top) else math.inf       # an unbounded (nan) enclosure
 
 
 def _near_query(lo_s, hi_s, lx_box, lu_box, col_box, n: int,
@@ -110,6 +157,8 @@ def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES, lower=None, upper=Non
     per = max(1, int(math.floor(boxes ** (1.0 / N) + 1e-9)))
     exprs = list(rp.f) + [e for row in rp.jacobian for e in row]
     tape = prove._Tape(exprs, rp.symbols)
+    point = prove._Tape(list(rp.f), rp.symbols)
+    mids, fmlo, fmhi = [], [], []
     edges = [np.linspace(lower[k], upper[k], per + 1) for k in range(N)]
     f_max = lx = lu = 0.0
     f_abs = np.zeros(n)
@@ -127,7 +176,13 @@ def enclose(rp: prove.RecordPalm, boxes: int = GRID_BOXES, lower=None, upper=Non
         lu = max(lu, prove._hi(prove._norm_up(ju)))
         los.append(bl)
         his.append(bh)
+        mid = [min(max(0.5 * (a + b), a), b) for a, b in zip(bl, bh)]
+        fm = point([prove._ball(v, v) for v in mid])
+        mids.append(mid)
+        fmlo.append([prove._lo(v) for v in fm])
+        fmhi.append([prove._hi(v) for v in fm])
         jlos.append([prove._lo(v) for v in jv])
         jhis.append([prove._hi(v) for v in jv])
     return Enclosure(f_max, lx, lu, len(los), f_abs, np.asarray(los), np.asarray(his),
-                     np.asarray(jlos).reshape(-1, n, N), np.asarray(jhis).reshape(-1, n, N))
+                     np.asarray(jlos).reshape(-1, n, N), np.asarray(jhis).reshape(-1, n, N),
+                     np.asarray(mids), np.asarray(fmlo), np.asarray(fmhi))

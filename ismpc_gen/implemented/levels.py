@@ -36,6 +36,9 @@ def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
     (step 3'), which keeps the one-sample linear map of every slab exact.
     """
     if dt == 0.0:
+        if k.solved_at is not None:
+            return _fail(dt, "the sampled-data Lyapunov matrix (certificate.sampled_lyapunov) "
+                             "proves sample times > 0 only; the limit dt -> 0 is Theorem 2's")
         why = _unusable(k)
         return _fail(dt, why) if why else _continuous_level(k, dt)
     return _sampled_level(dt, _sampled(k, dt))
@@ -43,7 +46,7 @@ def at_sample_time(k: LoopData, dt: float) -> LoopLevel:
 
 def _unusable(k: LoopData) -> str:
     """Why no implemented-loop argument applies at all ('' when one may)."""
-    if min(k.mu) <= 0.0:
+    if min(k.slabs[i].mu for i in k.in_set) <= 0.0:
         return "Theorem 2 has no decrease margin on some slab"
     if k.gamma <= 0.0 or k.delta <= 0.0:
         return "gamma and delta must be positive"
@@ -78,7 +81,7 @@ def _continuous_level(k: LoopData, dt: float) -> LoopLevel:
     rho = k.e_norm * s_bar
     # Wdot <= -mu v^2 + 2 s_bar (G v + g) on the slab: negative once v > vstar
     edge = max((s_bar * r.G + math.sqrt((s_bar * r.G) ** 2 + 2.0 * r.mu * s_bar * r.g)) / r.mu
-               for r in k.slabs)
+               for r in (k.slabs[i] for i in k.in_set))
     ultimate = (edge + rho) ** 2
     room = math.sqrt(k.c) - rho
     level = room * room if room > 0.0 else 0.0
@@ -92,8 +95,21 @@ def _continuous_level(k: LoopData, dt: float) -> LoopLevel:
 def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
     """The largest ``dt`` at which :func:`at_sample_time` holds, found by doubling from ``start``
     and bisecting to a relative 1e-6 (it holds at the returned ``dt``; monotonicity in ``dt`` is
-    not proved, so it is the largest *found*); 0 if it fails even as ``dt -> 0``."""
-    if not at_sample_time(k, 0.0).holds:
+    not proved, so it is the largest *found*); 0 if it fails even as ``dt -> 0`` (for the
+    sampled-data ``P_d``, which says nothing of that limit: 0 if it fails at ``start`` and at
+    every ``start / 2^j`` tried)."""
+    if k.solved_at is not None:
+        lo = 0.0
+        t = max(float(start), 1e-12)
+        for _ in range(40):                 # the largest start / 2^j that holds, if any
+            if at_sample_time(k, t).holds:
+                lo = t
+                break
+            t *= 0.5
+        if lo == 0.0:
+            return 0.0
+        start = lo
+    elif not at_sample_time(k, 0.0).holds:
         return 0.0
     lo, hi = 0.0, max(float(start), 1e-12)
     for _ in range(200):

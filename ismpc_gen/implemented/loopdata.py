@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from dataclasses import replace as _replace
 
 import numpy as np
 
 from .. import certify, prove
 from .ellipsoid import _norm, _sqrt_p, set_extent
-from .enclosure import Enclosure, enclose
+from .enclosure import Enclosure, enclose, error_sup
 from .rounding import RoundingData, rounding_data
 
 
@@ -122,17 +123,102 @@ class LoopData:
     Su_norm: float = 0.0     # ||S_u||
     r2_norm: float = 0.0     # ||P^1/2 R2||
     rounding: RoundingData | None = None     # step 2' (None: exact arithmetic)
+    active: tuple[bool, ...] = ()   # per slab: it meets {V <= c} (empty: every slab does)
+    a_err: float | None = None      # sup ||S_x e_i|| on the set, <= a_max (None: a_max)
+    solved_at: float | None = None  # P is the sampled-data P_d solved at this dt (None: P)
+
+    @property
+    def a_e(self) -> float:
+        """The bound of the matched error ``||S_x e_i(xbar)||`` the switching must dominate: the
+        enclosed sup on the set (:func:`~ismpc_gen.implemented.enclosure.error_sup`) where it is
+        below Theorem 1's ``a_max``."""
+        return self.a_max if self.a_err is None else min(self.a_max, self.a_err)
 
     @property
     def mu(self) -> tuple[float, ...]:
         return tuple(r.mu for r in self.slabs)
 
+    def meets(self, i: int) -> bool:
+        """Slab ``i`` meets the ideal-loop set ``{V <= c}`` (:func:`slabs_meeting`): the only
+        slabs a state of the implemented loop can be on."""
+        return not self.active or self.active[i]
+
+    @property
+    def in_set(self) -> tuple[int, ...]:
+        """The indices of the slabs that meet ``{V <= c}``."""
+        return tuple(i for i in range(len(self.slabs)) if self.meets(i))
+
+
+def slabs_meeting(P: np.ndarray, c: float, rows) -> tuple[bool, ...]:
+    """Per slab ``|q^T xbar + f| <= 1`` (``rows`` the pairs ``(q, f)``): whether it meets
+    ``{xbar^T P xbar <= c}``, where ``q^T xbar`` ranges over exactly ``+-sqrt(c q^T P^-1 q)``.
+    The half-width is widened by a relative 1e-9 (and 1e-12) so a slab that touches the set
+    within the rounding of this test counts as meeting it: more slabs is always sound."""
+    Pinv = np.linalg.inv(0.5 * (P + P.T))
+    out = []
+    for q, f in rows:
+        q = np.asarray(q, float).reshape(-1)
+        w = math.sqrt(max(0.0, c * float(q @ Pinv @ q))) * (1.0 + 1e-9) + 1e-12
+        out.append(abs(float(f)) <= 1.0 + w)
+    return tuple(out)
+
+
+#: The Lyapunov matrices the implemented-loop argument may use: Theorem 2's ``P`` (the ideal
+#: loop's, every sample time and the limit dt -> 0) or the sampled-data ``P_d`` of
+#: ``certificate.sampled_lyapunov`` (solved at the spec's sample time with its own S-procedure
+#: multipliers, :mod:`ismpc_gen.synthesis.sampled`; sample times > 0 only).
+LYAPUNOV = ("theorem2", "sampled")
+
+
+def box_level(P: np.ndarray, lower, upper) -> float:
+    """The largest ``c`` with ``{xbar^T P xbar <= c}`` inside the box: ``min_k h_k^2 /
+    (P^-1)_kk`` with ``h_k`` the smaller distance from 0 to a face of axis ``k``, rounded down
+    by a relative 1e-9 (the ideal loop's rule, ``certificate.invariant_set``)."""
+    Pinv = np.linalg.inv(0.5 * (P + P.T))
+    h = np.minimum(-np.asarray(lower, float), np.asarray(upper, float))
+    return float(min(h[k] ** 2 / Pinv[k, k] for k in range(h.size))) * (1.0 - 1e-9)
+
+
+def _theorem2_decays(t2: dict, h, n: int, slabs, P, S, Pz, rows) -> dict[int, float]:
+    """Per slab, the decrease of the sliding motion its Theorem 2 block proves (step 1)."""
+    blocks = certify.theorem2_blocks(h, n, slabs, P, S, t2["eta0"], t2["eta"], list(t2["eps"]),
+                                     form=str(t2.get("form", "paper")), rows=rows,
+                                     young=certify.young_weight(t2))
+    r_aux = n if rows is None else len(rows)
+    return {b.slab: decay_rate(b.matrix, Pz, b.label == "theorem2.origin", r_aux)
+            for b in blocks if b.label in ("theorem2.origin", "theorem2.slab")}
+
+
+def _sampled_lyapunov(cert: dict, N: int, lower, upper) -> tuple[dict, np.ndarray, float]:
+    """``(record, P_d, its box-inscribed level)`` of ``certificate.sampled_lyapunov``."""
+    sl = cert.get("sampled_lyapunov")
+    if not sl:
+        raise ValueError("the record has no sampled-data Lyapunov matrix "
+                         "(certificate.sampled_lyapunov)")
+    P = np.asarray(sl["P"], float)
+    if P.shape != (N, N) or np.min(np.linalg.eigvalsh(0.5 * (P + P.T))) <= 0.0:
+        raise ValueError("certificate.sampled_lyapunov.P is not positive definite")
+    return sl, P, box_level(P, lower, upper)
+
+
+def _with_multipliers(models: tuple[_SlabModel, ...], eta) -> tuple[_SlabModel, ...]:
+    """The slab models with ``certificate.sampled_lyapunov.eta`` as their multipliers."""
+    etas = [tuple(float(v) for v in e) for e in eta]
+    if len(etas) != len(models) or any(len(e) != len(m.eta) or min(e) < 0.0
+                                       for e, m in zip(etas, models)):
+        raise ValueError("certificate.sampled_lyapunov.eta: one tuple of nonnegative "
+                         "multipliers per slab, as many as the slab's constraints")
+    return tuple(_replace(m, eta=e) for m, e in zip(models, etas))
+
 
 def loop_data(data: dict, enc: Enclosure | None = None,
-              precision: str | None = "single") -> LoopData:
+              precision: str | None = "single", lyapunov: str = "theorem2") -> LoopData:
     """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed).
 
-    ``precision``: the rounding of the step covered (step 2'; ``None``: exact arithmetic)."""
+    ``precision``: the rounding of the step covered (step 2'; ``None``: exact arithmetic).
+    ``lyapunov``: one of :data:`LYAPUNOV`; ``"sampled"`` reads ``certificate.sampled_lyapunov``
+    (its ``P``, the largest box-inscribed level of it, and its multipliers per slab, whose
+    decrease of ``V`` over one sample is re-derived by eigenvalues, :func:`discrete_decay`)."""
     rp = prove.palm_from_record(data)
     n, N = rp.n, rp.N
     cert = data["certificate"]
@@ -140,9 +226,14 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     inv = cert["invariant_set"]
     if inv is None:
         raise ValueError("the design has no certified set (certificate.invariant_set)")
+    if lyapunov not in LYAPUNOV:
+        raise ValueError(f"lyapunov must be one of {LYAPUNOV}, not {lyapunov!r}")
     h = np.asarray(cert["scaling"], float)
     P = np.asarray(t2["P"], float)
     c = float(inv["level"])
+    sl = None
+    if lyapunov == "sampled":
+        sl, P, c = _sampled_lyapunov(cert, N, rp.lower, rp.upper)
     if enc is None:          # every bound is needed only on {V <= c}: its bounding box
         reach = np.array(set_extent(P, c)) * (1.0 + 1e-9)
         enc = enclose(rp, lower=np.maximum(rp.lower, -reach), upper=np.minimum(rp.upper, reach))
@@ -156,20 +247,19 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
               "contains_origin": bool(s["contains_origin"]),
               "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
-    blocks = certify.theorem2_blocks(h, n, slabs, P, S, t2["eta0"], t2["eta"], list(t2["eps"]),
-                                     form=str(t2.get("form", "paper")), rows=rows,
-                                     young=certify.young_weight(t2))
     Pz = P * np.outer(h, h)
-    r_aux = n if rows is None else len(rows)
-    mu_of = {b.slab: decay_rate(b.matrix, Pz, b.label == "theorem2.origin", r_aux)
-             for b in blocks if b.label in ("theorem2.origin", "theorem2.slab")}
+    # P_d: the one-sample decrease, below
+    mu_of = dict.fromkeys(range(len(slabs)), 0.0) if sl is not None else \
+        _theorem2_decays(t2, h, n, slabs, P, S, Pz, rows)
     Ph, Pih = _sqrt_p(P)
     p_inv = _norm(Pih)                                   # ||xbar|| <= p_inv v
     reach = np.maximum(np.abs(rp.lower), np.abs(rp.upper))
     r = min(float(np.linalg.norm(reach)), p_inv * math.sqrt(c))     # sup ||xbar|| on the set
     alpha = [float(v) for v in gains["alpha"]]
     ups = [float(v) for v in gains["upsilon_coeff"]]
-    a_max = max(a + u * r for a, u in zip(alpha, ups))
+    # the implemented loop's states stay in {V <= c} (step 4): only the slabs meeting it count
+    active = slabs_meeting(P, c, [(s["Q"], s["f"]) for s in slabs])
+    a_max = max(a + u * r for a, u, on in zip(alpha, ups, active) if on)
     R1 = np.eye(N)[:, :n]
     R2 = np.eye(N)[:, n:]
     Pi = R1 - R2 @ Su_inv @ Sx
@@ -182,6 +272,12 @@ def loop_data(data: dict, enc: Enclosure | None = None,
         eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
                                                                      t2["eta"][i]))
         for i, s in enumerate(slabs))
+    if sl is not None:          # the sampled-data multipliers, one tuple per slab
+        models = _with_multipliers(models, sl["eta"])
+    # the matched error's own sup on each slab that meets the set (mean-value enclosure on
+    # the grid), never above that slab's switching magnitude alpha_i + upsilon_i r
+    a_err = max(min(error_sup(enc, Sx, m.A, m.B, m.C, m.Q, m.f), a + u * r)
+                for m, a, u, on in zip(models, alpha, ups, active) if on)
     rates = []
     for i, m in enumerate(models):
         Abar = np.hstack([m.A, m.B])
@@ -196,6 +292,13 @@ def loop_data(data: dict, enc: Enclosure | None = None,
             p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * m.eg))
     sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
                        R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
+    if sl is not None:
+        # no Theorem 2 block is about P_d: its decrease is the one-sample one at the sample
+        # time it was solved for (re-derived here from the stored multipliers)
+        from .sampled_state import discrete_decay, one_sample_map
+        at = float(sl["sample_time"])
+        rates = [_replace(r, mu=discrete_decay(sampled, m, one_sample_map(sampled, m, at), at))
+                 for r, m in zip(rates, models)]
     rounding = None if precision is None else rounding_data(data, precision, P, c,
                                                             float(a_max), _norm(Su_inv))
     return LoopData(
@@ -204,4 +307,5 @@ def loop_data(data: dict, enc: Enclosure | None = None,
         slabs=tuple(rates), a_max=float(a_max), Su_inv=_norm(Su_inv), f_max=enc.f_max,
         L_x=enc.L_x, L_u=enc.L_u, Sx_norm=_norm(Sx),
         e_norm=_norm(Ph @ R2 @ Su_inv), r1_norm=_norm(Ph @ R1), sampled=sampled,
-        Su_norm=_norm(Su), r2_norm=_norm(Ph @ R2), rounding=rounding)
+        Su_norm=_norm(Su), r2_norm=_norm(Ph @ R2), rounding=rounding, active=active,
+        a_err=float(a_err), solved_at=None if sl is None else float(sl["sample_time"]))

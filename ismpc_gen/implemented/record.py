@@ -11,7 +11,7 @@ import numpy as np
 from ..certify import LmiCheck
 from .ellipsoid import _axis_widths, set_extent
 from .levels import LoopLevel, _sampled, _sampled_level, at_sample_time, max_sample_time
-from .loopdata import loop_data
+from .loopdata import box_level, loop_data
 from .rounding import ROUNDING_PRECISIONS
 
 #: What the certificate covers, word for word in design.json, report.md and the headers.
@@ -25,6 +25,20 @@ NOT_COVERED = ("not covered: the conversion of the sensor value to that precisio
                "lookup when theta^T xbar is within rounding of a breakpoint, subnormal or "
                "flushed-to-zero intermediate results, the continuous-time limit (exact "
                "arithmetic)")
+
+
+def loop_set(data: dict) -> tuple[np.ndarray, float]:
+    """``(P, c)`` of the set ``{xbar^T P xbar <= c}`` the implemented-loop argument at the
+    spec's sample time keeps the loop in (between samples too): Theorem 2's ``P`` and the ideal
+    level, or, where ``certificate.implemented.lyapunov`` is ``"sampled"``, the record's
+    ``P_d`` and its box-inscribed level. The start set and the ultimate set
+    (``certificate.implemented.sampled``) are level sets of the same ``P``."""
+    cert = data["certificate"]
+    if (cert.get("implemented") or {}).get("lyapunov") == "sampled":
+        P = np.asarray(cert["sampled_lyapunov"]["P"], float)
+        lower, upper = data["region"]["lower"], data["region"]["upper"]
+        return P, box_level(P, lower, upper)
+    return (np.asarray(cert["theorem2"]["P"], float), float(cert["invariant_set"]["level"]))
 
 
 def _finite(v: float) -> float | None:
@@ -47,13 +61,17 @@ def _level_record(P: np.ndarray, lv: LoopLevel) -> dict:
 def certificate(data: dict, precision: str = "single") -> dict:
     """``certificate.implemented`` of a design.json tree (see the module docstring), the
     rounding of the step rendered in ``precision`` (single: the firmware build) covered."""
+    lyap = "sampled" if (data.get("certificate") or {}).get("sampled_lyapunov") else "theorem2"
     try:
-        k = loop_data(data, precision=precision)
+        k0 = loop_data(data, precision=precision)
+        # the sampled-data argument uses the record's P_d where it has one (module docstring
+        # of ismpc_gen.implemented, "Lyapunov matrix"); the limit dt -> 0 is Theorem 2's P
+        k = k0 if lyap == "theorem2" else loop_data(data, precision=precision, lyapunov=lyap)
     except (KeyError, ValueError, TypeError, IndexError, np.linalg.LinAlgError) as exc:
         return {"loop": LOOP, "rounding": ROUNDING, "holds": False,
                 "reason": f"cannot be derived from the record: {exc}"}
     dt = float(data["gains"]["sample_time"])
-    cont = at_sample_time(k, 0.0)
+    cont = at_sample_time(k0, 0.0)
     nums = _sampled(k, dt)
     samp = _sampled_level(dt, nums)
     sb = None if isinstance(nums, str) else nums.s
@@ -62,12 +80,14 @@ def certificate(data: dict, precision: str = "single") -> dict:
         "loop": LOOP, "rounding": rd.precision, "holds": samp.holds,
         "reason": samp.reason,
         "form": "paper" if k.paper_form else "exact",
-        "continuous": _level_record(k.P, cont),
+        "lyapunov": lyap,
+        "continuous": _level_record(k0.P, cont),
         "sampled": _level_record(k.P, samp),
         "max_sample_time": max_sample_time(k, dt),
         "argument": ("sampled-data (steps 2, 3'): each slab's one-sample linear map of s and "
                      "of the state exact; rounding (step 2') as bounded disturbances"),
-        "constants": {"a_max": k.a_max, "decay": list(k.mu),
+        "constants": {"a_max": k.a_max, "matched_error": k.a_e, "decay": list(k.mu),
+                      "slabs_in_set": list(k.in_set),
                       "sampled_decay": None if isinstance(nums, str) else [
                           r.mu_d for r in nums.rates],
                       "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
@@ -138,33 +158,48 @@ def summary(data: dict) -> list[str]:
     cond = "" if mode == "certified" else f", for the stored {mode} eps only"
     lines = [f"implemented loop ({imp['loop']}{cond}):"]
     samp, cont = imp.get("sampled") or {}, imp.get("continuous") or {}
+    sampled_p = imp.get("lyapunov") == "sampled"
+    V = ("V_d(xbar) <= {lv:.6g} (V_d = xbar^T P_d xbar, P_d = certificate.sampled_lyapunov.P "
+         "solved for the sampled loop, s(0) = 0)" if sampled_p else
+         "V(xbar) <= {lv:.6g} (V = xbar^T P xbar, s(0) = 0)")
     if imp.get("holds"):
         lines.append(f"  certified at the spec's sample time {dt:g} s: starts with "
-                     f"V(xbar) <= {samp['level']:.6g} (V = xbar^T P xbar, s(0) = 0) stay in "
+                     f"{V.format(lv=samp['level'])} stay in "
                      f"X x U; that start set has extent (others free) "
                      f"{_axes(names, samp['extent'])} and meets each axis (others 0) at "
                      + ", ".join(f"{k} {v:.4g}" for k, v in zip(names,
                                                                samp['axis_intercepts'])))
         ult, rho = samp.get("ultimate_level"), samp.get("rho")
-        line = (f"  ultimate set, proved for W = V(xbar - R2 S_u^-1 s), not V(xbar): W at the "
-                f"samples enters W <= {ult:.3g}")
+        vd = "V_d" if sampled_p else "V"
+        line = (f"  ultimate set, proved for W = {vd}(xbar - R2 S_u^-1 s), not {vd}(xbar): W "
+                f"at the samples enters W <= {ult:.3g}")
         if rho is not None and samp.get("ultimate_extent"):
-            line += (f"; with ||R2 S_u^-1 s||_P <= rho = {rho:.3g}, then V(xbar) <= "
+            line += (f"; with ||R2 S_u^-1 s||_P <= rho = {rho:.3g}, then {vd}(xbar) <= "
                      f"(sqrt({ult:.3g}) + rho)^2 = {(math.sqrt(ult) + rho) ** 2:.3g} at the "
                      f"samples: {_axes(names, samp['ultimate_extent'])}")
         lines.append(line)
     else:
         lines.append(f"  NOT certified at the spec's sample time {dt:g} s: "
                      f"{samp.get('reason') or imp.get('reason', '')}")
-    dec = (imp.get("constants") or {}).get("sampled_decay")
+    consts = imp.get("constants") or {}
+    dec = consts.get("sampled_decay")
     if dec:
-        lines.append(f"  decay of V per slab at {dt:g} s: at least {min(dec):.3g}/s (continuous "
-                     f"time: at least {min(imp['constants']['decay']):.3g}/s)")
+        on = consts.get("slabs_in_set")
+        cont_dec = consts["decay"] if on is None else [consts["decay"][i] for i in on]
+        where = "" if on is None or len(on) == len(consts["decay"]) else (
+            f" (the {len(on)} of {len(consts['decay'])} slabs that meet the set)")
+        if sampled_p:
+            lines.append(f"  decay of V_d per slab over one sample of {dt:g} s: at least "
+                         f"{min(dec):.3g}/s{where}")
+        else:
+            lines.append(f"  decay of V per slab at {dt:g} s: at least {min(dec):.3g}/s "
+                         f"(continuous time: at least {min(cont_dec):.3g}/s){where}")
     top = float(imp.get("max_sample_time") or 0.0)
     if top > 0.0:
         lines.append(f"  largest certified sample time {top:.3g} s ({top / dt:.3g} x the spec's)")
     if cont.get("holds"):
-        lines.append(f"  continuous-time limit (dt -> 0): V <= {cont['level']:.6g}, "
+        which = ", Theorem 2's P" if sampled_p else ""
+        lines.append(f"  continuous-time limit (dt -> 0{which}): V <= {cont['level']:.6g}, "
                      f"|s| <= {cont['s_max']:.3g}")
     elif cont:
         lines.append(f"  not certified even as dt -> 0: {cont.get('reason', '')}")

@@ -42,7 +42,7 @@ def _motion(k: LoopData, r: SlabRates, dt: float, sigma: float, eu: float = 0.0)
     x0 = k.L_x * fx0 + k.L_u * k0
     # xbar' = F_i(xbar_k) + R1 (f(x(t), u_k+1) - f(xbar_k)) + R2 S_u^-1 (S_x e_i - (gamma + a) sgn)
     w1 = r.p1 + k.r1_norm * dt * x1
-    w0 = (r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_max + (k.gamma + k.a_max) * sigma)
+    w0 = (r.p0 + k.r1_norm * dt * x0 + k.e_norm * (k.a_e + (k.gamma + k.a_max) * sigma)
           + k.r2_norm * extra)
     return _Motion(w1, w0, x1, x0, fx1, fx0)
 
@@ -105,7 +105,8 @@ def _near_columns(k: LoopData, m: _SlabModel, dt: float,
     sd = k.sampled
     n = sd.E.shape[0]
     vc = math.sqrt(k.c)
-    nu_max = max(r.k1 * vc + r.k0 for r in k.slabs) + omega       # ||u_k+1 - u_k|| / dt
+    # ||u_k+1 - u_k|| / dt
+    nu_max = max(k.slabs[i].k1 * vc + k.slabs[i].k0 for i in k.in_set) + omega
     pad = dt * (float(np.abs(m.Q[:n]) @ sd.enc.f_abs) + float(np.linalg.norm(m.Q[n:])) * nu_max)
     lo_s, hi_s, lx_box, lu_box, col_box = _model_profile(sd.enc, m, n)
     return _near_query(lo_s, hi_s, lx_box, lu_box, col_box, n, pad)
@@ -255,7 +256,8 @@ def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float,
     vc = math.sqrt(k.c)
     share = (k.Su_norm * eu + eI) / dt
     out = []
-    for i, r in enumerate(k.slabs):
+    for i in k.in_set:
+        r = k.slabs[i]
         mo = _motion(k, r, dt, sigma, eu)
         old = k.Sx_norm * dt * (mo.x1 * vc + mo.x0)
         st = s_step(k, i, dt, sigma, eu)
@@ -282,13 +284,15 @@ def _invariant_s(k: LoopData, dt: float, b: float, d: float) -> float:
     if b <= 0.0:
         return math.inf
     worst = 0.0
-    for a in (0.0, k.a_max):
+    # the gain is gamma + a_k, the matched error at most min(a_k, a_e): for a_k >= a_e the
+    # ratio falls with a_k, below it is a ratio of affine functions; extreme at 0 or a_e
+    for a in (0.0, k.a_e):
         den = (k.gamma + a) * b - a - d
         if den <= 0.0:
             return math.inf
         worst = max(worst, k.delta * (a + d) / den)
     over = _overshoot(dt * (k.gamma + k.a_max) * b, k.delta)
-    return max(worst, over + dt * (k.a_max + d))
+    return max(worst, over + dt * (k.a_e + d))
 
 
 def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
@@ -319,7 +323,8 @@ def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
             return (f"the bound of s with rounding ({s_new:.3g}) exceeds the bound it "
                     f"assumes ({s_bar:.3g})")
         s_bar = min(s_bar, s_new)
-        through = tuple(picks)
+        at = dict(zip(k.in_set, picks))          # per slab (a slab off the set: False)
+        through = tuple(at.get(i, False) for i in range(len(k.slabs)))
         sigma = min(sigma, s_bar / (s_bar + k.delta))
         if rd is not None:
             eu, eI, ds = rd.at(dt, s_bar)
@@ -334,7 +339,7 @@ ROUNDING_ASSUMPTIONS = (2.0, 4.0, 16.0)
 def _s_bound(k: LoopData, dt: float) -> SBound | str:
     """The bound of ``||s_k||`` at the samples and of ``||sgn_delta(s_k)||`` (step 2, 2')."""
     if dt == 0.0:
-        s_bar = k.delta * k.a_max / k.gamma
+        s_bar = k.delta * k.a_e / k.gamma
         return SBound(s_bar, s_bar / (s_bar + k.delta))
     exact = _s_passes(k, dt, math.inf)
     if isinstance(exact, str) or k.rounding is None:

@@ -82,46 +82,69 @@ def one_sample_map(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
     return _Step(Phi, phi, sd.Pi @ Gam, sd.Pi @ Gam @ m.B, _norm(m.A))
 
 
-def discrete_decay(sd: _Sampled, m: _SlabModel, st: _Step, dt: float) -> float:
-    """The largest ``nu`` with ``V(Phi xbar + phi + PiG e) <= (1 - nu dt) V(xbar)`` on the slab.
+def decay_terms(sd: _Sampled, m: _SlabModel, st: _Step,
+                dt: float) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]] | None:
+    """The pieces of slab ``i``'s one-sample S-procedure (box-scaled ``xbar_z``), on
+    ``[xbar_z; e_1; e_2; 1]`` (``[xbar_z; e]`` on the origin slab): ``(L, J, Ms)`` with
 
-    The S-procedure of the slab's Theorem 2 block with its stored multipliers times ``dt``
-    (the same constraints: ``||e_1|| <= eps_f ||xbar||``, ``||e_2|| <= eps_g``, the slab), on
-    ``[xbar_z; e_1; e_2; 1]`` (``[xbar_z; e]`` on the origin slab); 0 if none.
-    """
+    ``V(Phi xbar + phi + PiG e) - (1 - nu dt) V(xbar) + dt sum_j eta_j q_j(xbar, e) =
+    y^T (L^T P_z L - (1 - nu dt) J^T P_z J + dt sum_j eta_j M_j) y``
+
+    and ``q_j >= 0`` the slab's constraints (``||e_1|| <= eps_f ||xbar||``, ``||e_2|| <= eps_g``,
+    the slab; the origin slab: ``||e|| <= eps_f0 ||xbar||``), so a negative semidefinite matrix
+    for some ``eta >= 0`` proves the decrease. ``None`` for an origin slab whose offset is not 0
+    (no decrease of a homogeneous V). Shared by :func:`discrete_decay` (the record's
+    multipliers) and the sampled-data Lyapunov solve (:mod:`ismpc_gen.synthesis.sampled`)."""
     h = sd.h
     n, N = m.A.shape[0], h.size
     E = sd.E
     r = E.shape[1]
     T, Ti = np.diag(h), np.diag(1.0 / h)
-    Pz = 0.5 * (sd.Pz + sd.Pz.T)
     T2 = np.diag(h ** 2)
     Ur2 = np.diag((E.T @ h[:n]) ** 2)
     Lx = Ti @ st.Phi @ T
     Le = Ti @ st.PiG @ np.diag(h[:n]) @ E
     if m.origin:
         if float(np.linalg.norm(st.phi)) > 0.0:
-            return 0.0
-        L = np.hstack([Lx, Le])
-        D = L.T @ Pz @ L
-        D[:N, :N] -= Pz
-        (e0,) = m.eta
-        D[:N, :N] += dt * e0 * m.ef ** 2 * T2
-        D[N:, N:] -= dt * e0 * Ur2
-        return decay_rate(D / dt, Pz, True, r)
-    L = np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)])
-    D = L.T @ Pz @ L
-    D[:N, :N] -= Pz
-    e1, e2, e3 = m.eta
-    q = (m.Q.reshape(1, -1) @ T).reshape(-1)
+            return None
+        K = N + r
+        M0 = np.zeros((K, K))
+        M0[:N, :N] = m.ef ** 2 * T2
+        M0[N:, N:] = -Ur2
+        return np.hstack([Lx, Le]), np.eye(N, K), (M0,)
+    K = N + 2 * r + 1
     one = N + 2 * r
-    D[:N, :N] += dt * (e1 * m.ef ** 2 * T2 - e3 * np.outer(q, q))
-    D[N:N + r, N:N + r] -= dt * e1 * Ur2
-    D[N + r:one, N + r:one] -= dt * e2 * Ur2
-    D[:N, one] -= dt * e3 * q * m.f
-    D[one, :N] -= dt * e3 * q * m.f
-    D[one, one] += dt * (e2 * m.eg ** 2 - e3 * (m.f ** 2 - 1.0))
-    return decay_rate(D / dt, Pz, False, r)
+    q = (m.Q.reshape(1, -1) @ T).reshape(-1)
+    M1 = np.zeros((K, K))
+    M1[:N, :N] = m.ef ** 2 * T2
+    M1[N:N + r, N:N + r] = -Ur2
+    M2 = np.zeros((K, K))
+    M2[N + r:one, N + r:one] = -Ur2
+    M2[one, one] = m.eg ** 2
+    M3 = np.zeros((K, K))
+    M3[:N, :N] = -np.outer(q, q)
+    M3[:N, one] = -q * m.f
+    M3[one, :N] = -q * m.f
+    M3[one, one] = -(m.f ** 2 - 1.0)
+    return np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)]), np.eye(N, K), (M1, M2, M3)
+
+
+def discrete_decay(sd: _Sampled, m: _SlabModel, st: _Step, dt: float) -> float:
+    """The largest ``nu`` with ``V(Phi xbar + phi + PiG e) <= (1 - nu dt) V(xbar)`` on the slab.
+
+    The S-procedure of :func:`decay_terms` with the slab's stored multipliers: Theorem 2's
+    times ``dt`` (its constraints are the same), or those the sampled-data Lyapunov matrix was
+    solved with (:func:`~ismpc_gen.implemented.loop_data`, ``lyapunov="sampled"``); 0 if none.
+    """
+    terms = decay_terms(sd, m, st, dt)
+    if terms is None:
+        return 0.0
+    L, J, Ms = terms
+    Pz = 0.5 * (sd.Pz + sd.Pz.T)
+    D = L.T @ Pz @ L - J.T @ Pz @ J
+    for eta, M in zip(m.eta, Ms):
+        D = D + dt * eta * M
+    return decay_rate(D / dt, Pz, m.origin, sd.E.shape[1])
 
 
 @dataclass(frozen=True)
@@ -147,8 +170,15 @@ class SampledBounds:
     sigma: float
     rho: float
     vmax: float          # sqrt(V(xbar_k)) <= vmax keeps xbar(t) in {V <= c} between samples
-    rates: tuple[SampledRate, ...]
+    rates: tuple[SampledRate, ...]     # one per slab that meets {V <= c}, in ``slabs``
     s: SBound | None = None     # step 2 and 2': the sampling and rounding numbers of s
+    slabs: tuple[int, ...] = ()        # the slab of each rate (LoopData.in_set)
+
+    def rate(self, i: int) -> SampledRate:
+        """Slab ``i``'s rate (KeyError for a slab that does not meet the set)."""
+        if i not in self.slabs:
+            raise KeyError(f"slab {i} does not meet the certified set")
+        return self.rates[self.slabs.index(i)]
 
 
 @functools.lru_cache(maxsize=256)
@@ -187,15 +217,29 @@ def _held_room(k: LoopData, dt: float, sb: SBound, motions) -> float:
     n, N = sd.E.shape[0], sd.Pz.shape[0]
     R2 = np.eye(N)[:, n:]
     room = math.inf
-    for m, mo in zip(sd.models, motions):
-        k1, k0 = _norm(sd.Ph @ R2 @ m.K @ sd.Pih), float(np.linalg.norm(sd.Ph @ R2 @ m.D))
-        fixed = vc - rho_t - dt * (k1 * rho + k0) - k.r2_norm * sb.eu
-        # the within-sample motion bound, affine (fx) or constant (f_max) in v = y + rho
+    for m, mo in zip((sd.models[i] for i in k.in_set), motions):
+        k0 = float(np.linalg.norm(sd.Ph @ R2 @ m.D))
+        # [x_k; u_k+1] = (I + dt R2 K_i) z_k + R2 S_u^-1 s~_k + dt R2 K_i R2 S_u^-1 s_k
+        # + dt R2 D_i + R2 eu_k: the Euler update of u through its exact linear map (its P-norm
+        # gain g, not 1 + dt ||K_i||_P), the offset of s through K_i's own gain on it
+        gain = _gain(sd, m, float(dt))
+        ks = _norm(sd.Ph @ R2 @ m.K @ R2 @ sd.Su_inv)
+        fixed = vc - rho_t - dt * (ks * R + k0) - k.r2_norm * sb.eu
+        # the within-sample motion bound, affine (fx) or constant (f_max) in v <= y + rho
         by_rate = (fixed - k.r1_norm * dt * (mo.fx1 * rho + mo.fx0)) / (
-            1.0 + dt * k1 + k.r1_norm * dt * mo.fx1)
-        by_sup = (fixed - dt * box_reach(sd)) / (1.0 + dt * k1)
+            gain + k.r1_norm * dt * mo.fx1)
+        by_sup = (fixed - dt * box_reach(sd)) / gain
         room = min(room, max(by_rate, by_sup))
     return min(room, vc - rho)
+
+
+@functools.lru_cache(maxsize=4096)
+def _gain(sd: _Sampled, m: _SlabModel, dt: float) -> float:
+    """``||P^1/2 (I + dt R2 K_i) P^-1/2||``: how far the Euler update of ``u`` moves a state in
+    P-norm, as a map (at most ``1 + dt ||P^1/2 R2 K_i P^-1/2||``, the triangle inequality's)."""
+    N, n = sd.Pz.shape[0], sd.E.shape[0]
+    R2 = np.eye(N)[:, n:]
+    return _norm(sd.Ph @ (np.eye(N) + dt * R2 @ m.K) @ sd.Pih)
 
 
 @functools.lru_cache(maxsize=4096)
@@ -224,14 +268,15 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
     vc = math.sqrt(k.c)
     # ||S_u^-1 (gamma + a) sgn(s)|| and the input's rounding (step 2')
     omega = _omega(k, dt, sigma, eu)
-    motions = [_motion(k, r, dt, sigma, eu) for r in k.slabs]
+    on = k.in_set                       # the slabs a state of the loop can be on
+    motions = [_motion(k, k.slabs[i], dt, sigma, eu) for i in on]
     vmax = max(min((vc - dt * mo.w0) / (1.0 + dt * mo.w1) for mo in motions),
                rho + _held_room(k, dt, got, motions))
     if vmax <= rho:
         return "the motion within one sample leaves no room in the ideal-loop set"
     Su_T = sd.Su_inv.T @ sd.R2P
     rates = []
-    for r, m, mo in zip(k.slabs, sd.models, motions):
+    for r, m, mo in zip((k.slabs[i] for i in on), (sd.models[i] for i in on), motions):
         st, mu_d = _step_decay(sd, m, float(dt))
         if mu_d <= 0.0:
             return (f"the sampled loop loses the decrease of V at this sample time "
@@ -268,4 +313,4 @@ def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
             return (f"the within-sample error outgrows the sampled decrease of V "
                     f"(rate {mu_d:.3g}) at this sample time")
         rates.append(best)
-    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates), got)
+    return SampledBounds(s_bar, sigma, rho, vmax, tuple(rates), got, on)

@@ -50,6 +50,24 @@ class InvariantSet:
 
 
 @dataclass(frozen=True, eq=False)
+class SampledLyapunov:
+    """``certificate.sampled_lyapunov``: the implemented loop's Lyapunov matrix ``P_d``
+    (physical coordinates) and its S-procedure multipliers per slab, solved at ``sample_time``
+    for the one-sample decay ``decay`` (:mod:`ismpc_gen.synthesis.sampled`). Not trusted:
+    ``certify`` re-derives every decrease from them."""
+
+    P: np.ndarray
+    eta: tuple[tuple[float, ...], ...]
+    sample_time: float
+    decay: float
+
+    def record(self) -> dict:
+        return {"P": [[float(v) for v in row] for row in self.P],
+                "eta": [list(e) for e in self.eta], "sample_time": self.sample_time,
+                "decay": self.decay}
+
+
+@dataclass(frozen=True, eq=False)
 class Synthesis:
     bounds: Bounds
     K: tuple[np.ndarray, ...]              # per slab (m, N) = [F_i, G_i]
@@ -77,6 +95,7 @@ class Synthesis:
     region_rows: tuple = ()                # region search probes (ismpc_gen.region)
     region_scale: float | None = None      # the scale of the spec's box the design is on
     variant: tuple | None = None           # the search's Lemma 1 (condition_bound, decay_rate)
+    sampled_lyapunov: SampledLyapunov | None = None   # P_d of the implemented loop, if solved
 
 
 _FORMS = _opt.choices("sliding_form")

@@ -388,8 +388,11 @@ def _settle(designs: list[Synthesis], o: Options, solver: Solver, progress: Prog
 
     fixed = (o.speed_limit is not None or o.input_speed is not None
              or "speed_limit" in o.given or o.coupling == _opt.COUPLING_NONE)
+    from . import sampled
+
     chosen = switching.settle(designs, size=_set_size, given=o.given, note=note,
-                              retry=None if fixed else retry)
+                              retry=None if fixed else retry,
+                              lyapunov=lambda tree: sampled.solve(tree, solver))
     _chosen_last(rows, chosen)
     return chosen
 
