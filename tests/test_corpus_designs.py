@@ -58,6 +58,9 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
     imp = d.data["certificate"]["implemented"]
     if imp["holds"]:
         dt = float(d.data["gains"]["sample_time"])
+        # a sample time that holds is never reported above the largest certified one (heater
+        # held at 0.1 s with its largest recorded as 0: its limit dt -> 0 is not certified)
+        assert imp["max_sample_time"] >= dt * (1 - 1e-9), (name, imp["max_sample_time"])
         for k in range(n):
             x0 = np.zeros(n)
             x0[k] = 0.95 * imp["sampled"]["axis_intercepts"][k]

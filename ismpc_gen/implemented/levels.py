@@ -95,10 +95,11 @@ def _continuous_level(k: LoopData, dt: float) -> LoopLevel:
 def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
     """The largest ``dt`` at which :func:`at_sample_time` holds, found by doubling from ``start``
     and bisecting to a relative 1e-6 (it holds at the returned ``dt``; monotonicity in ``dt`` is
-    not proved, so it is the largest *found*); 0 if it fails even as ``dt -> 0`` (for the
-    sampled-data ``P_d``, which says nothing of that limit: 0 if it fails at ``start`` and at
-    every ``start / 2^j`` tried)."""
-    if k.solved_at is not None:
+    not proved, so it is the largest *found*). Where the limit ``dt -> 0`` is not certified
+    (always for the sampled-data ``P_d``, which says nothing of it), the search starts from the
+    largest ``start / 2^j`` that holds, and gives 0 when none does; a sample time that holds
+    is never reported as 0 (measured: heater held at its 0.1 s with max 0 recorded)."""
+    if k.solved_at is not None or not at_sample_time(k, 0.0).holds:
         lo = 0.0
         t = max(float(start), 1e-12)
         for _ in range(40):                 # the largest start / 2^j that holds, if any
@@ -109,8 +110,6 @@ def max_sample_time(k: LoopData, start: float, iters: int = 60) -> float:
         if lo == 0.0:
             return 0.0
         start = lo
-    elif not at_sample_time(k, 0.0).holds:
-        return 0.0
     lo, hi = 0.0, max(float(start), 1e-12)
     for _ in range(200):
         if not at_sample_time(k, hi).holds:
