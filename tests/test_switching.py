@@ -87,7 +87,8 @@ def _choice(holds: bool, continuous: bool = True, dt: float = 1e-3) -> switching
 
 def test_settle_prefers_a_design_whose_loop_holds(monkeypatch):
     verdict = {"big": _choice(False), "small": _choice(True)}
-    monkeypatch.setattr(switching, "tune", lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
+    monkeypatch.setattr(switching, "tune",
+                        lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
     designs = [SimpleNamespace(name="big", size=2.0, max_speed=1e4, euler_dt=1.0),
                SimpleNamespace(name="small", size=1.0, max_speed=1e4, euler_dt=1.0)]
     notes = []
@@ -98,12 +99,14 @@ def test_settle_prefers_a_design_whose_loop_holds(monkeypatch):
 
 def test_settle_retries_slower_loops_only_when_sampling_limits(monkeypatch):
     verdict = {"fast": _choice(False), "slow": _choice(True), "stuck": _choice(False, False)}
-    monkeypatch.setattr(switching, "tune", lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
+    monkeypatch.setattr(switching, "tune",
+                        lambda syn, given, lyapunov=None: (syn, verdict[syn.name]))
     asked = []
 
     def retry(syn, speed):
         asked.append(speed)
-        return [SimpleNamespace(name="slow", size=0.5, max_speed=speed, euler_dt=1.0)] if speed < 300 else []
+        slow = SimpleNamespace(name="slow", size=0.5, max_speed=speed, euler_dt=1.0)
+        return [slow] if speed < 300 else []
 
     fast = SimpleNamespace(name="fast", size=2.0, max_speed=1e4, euler_dt=1.0)
     got = switching.settle([fast], size=lambda s: s.size, given=(), note=lambda *a: None,
