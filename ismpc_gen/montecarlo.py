@@ -50,6 +50,12 @@ REPORT_SAMPLES = 200
 #: ... within this many integrator steps summed over its starts (about 25 s of the batch
 #: integrator on two cores; ``ismpc-gen bench --only simulate`` measures the rate).
 REPORT_BUDGET = 2_000_000
+#: The work one sample of the sampled loop counts as, in the budget's integrator steps (the
+#: budget's 25 s: 12.5 us of two cores a step). A sample (the reference step, the plant's
+#: CVODES interval, the exit check) costs about the same on every plant, 295 us of two shared
+#: cores measured on three_tank (200 starts of 2201 samples in 130 s), about 24 steps; a
+#: sampled run's work is its samples times this (:func:`run_work`).
+SAMPLE_WORK = 25
 #: The confidence of the printed upper bound on the leave probability.
 CONFIDENCE = 0.95
 
@@ -95,7 +101,8 @@ class MonteCarloResult:
     requested: int | None = None         # the starts drawn (``samples`` ran: a budget's cut)
     budget: int | None = None            # the step budget of the count rule, if any
     method: str = BATCH
-    work: int = 0                        # integrator steps summed over the starts
+    work: int = 0                        # integrator steps summed over the starts (run_work)
+    pilot: int | None = None             # the budget's first round (pilot_count), if any
 
     def leave_bound(self, confidence: float = CONFIDENCE) -> dict | None:
         """How often a start drawn uniformly in the certified set may leave X x U (or fail).
@@ -195,11 +202,19 @@ class MonteCarloResult:
         text = (f"{self.samples} starts ran: converged {oc['converged']}, stayed (not settled) "
                 f"{oc['stayed']}, left X x U {oc['left']}, failed {oc['failed']}.")
         if self.budget is not None and self.requested is not None:
+            pilot = min(PILOT, self.requested) if self.pilot is None else self.pilot
+            sampled = self.mode == "sampled"
             text += (f" Count rule: at most {self.requested} starts within {self.budget:,} "
-                     f"integrator steps; the first {min(PILOT, self.requested)} set the mean "
-                     f"steps per start, and the count is what the budget allows at that mean, "
-                     f"a multiple of {COUNT_STEP} (steps are counted, not timed, so the "
-                     "count is the same on every machine).")
+                     "integrator steps"
+                     + (f" (a sample of the sampled loop counts as {SAMPLE_WORK} steps)"
+                        if sampled else "")
+                     + f"; the first {pilot} "
+                     + (f"(not {min(PILOT, self.requested)}: that many sampled starts of the "
+                        "whole horizon would exceed the budget) " if pilot < min(
+                            PILOT, self.requested) else "")
+                     + "set the mean steps per start, and the count is what the budget "
+                     f"allows at that mean, a multiple of {COUNT_STEP} (steps are counted, "
+                     "not timed, so the count is the same on every machine).")
         return text
 
     def confidence_text(self) -> str:
@@ -384,7 +399,27 @@ def _simulate_one(d: Design, plant: Plant, xb: np.ndarray, opts: dict, method: s
     lb = r.left_region["bound"] if r.left_region else ""
     ct = math.nan if r.converged_time is None else r.converged_time
     st = math.nan if r.sliding_time is None else r.sliding_time
-    return (oc, lt, lb, ct, st, r.message, int(r.stats.get("steps", 0)))
+    return (oc, lt, lb, ct, st, r.message, run_work(r.stats))
+
+
+def run_work(stats: dict) -> int:
+    """The work of one run, in the budget's integrator steps: a continuous run's steps, a
+    sampled run's samples times :data:`SAMPLE_WORK` (counts, the same on every machine)."""
+    return int(stats.get("steps", 0)) + SAMPLE_WORK * int(stats.get("samples", 0))
+
+
+def predicted_work(design: Design, mode: str, t_end: float,
+                   sample_time: float | None = None) -> int | None:
+    """A run's work before it runs, where it is known: a sampled run of ``t_end`` takes at
+    most ``round(t_end / dt) + 1`` samples (it stops earlier only when it leaves X x U), so at
+    most that times :data:`SAMPLE_WORK`; None for the continuous mode (its steps depend on
+    the trajectory)."""
+    if mode != "sampled":
+        return None
+    dt = float(design.sample_time if sample_time is None else sample_time)
+    if not (math.isfinite(dt) and dt > 0 and math.isfinite(t_end)):
+        return None
+    return (int(round(float(t_end) / dt)) + 1) * SAMPLE_WORK
 
 
 def default_workers() -> int:
@@ -393,6 +428,28 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def pilot_count(requested: int, budget: int, per_start: int | None = None) -> int:
+    """The first round of a budgeted study: :data:`PILOT` starts (all ``requested`` when
+    fewer), or, when a start's predicted work ``per_start`` (:func:`predicted_work`, an upper
+    bound) says that many would take more than the ``budget``, as many as it allows, a
+    multiple of :data:`COUNT_STEP` and at least one step of it.
+
+    Examples
+    --------
+    >>> pilot_count(200, 2_000_000)
+    40
+    >>> pilot_count(200, 2_000_000, 1001 * 25)
+    40
+    >>> pilot_count(200, 2_000_000, 2201 * 25)
+    20
+    """
+    first = min(PILOT, requested)
+    if per_start is None or per_start <= 0:
+        return first
+    fits = int(budget // per_start) // COUNT_STEP * COUNT_STEP
+    return min(first, max(COUNT_STEP, fits))
 
 
 def plan_count(pilot_work: int, pilot_count: int, requested: int, budget: int) -> int:
@@ -449,9 +506,11 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         :func:`ismpc_gen.simulate.simulate` method (LSODA, Radau, BDF) per start.
         ``tests/test_montecarlo.py`` checks that batch and per-start outcomes agree.
     budget : int, optional
-        Integrator steps (summed over the starts) the study may take: the first
-        :data:`PILOT` starts run, then :func:`plan_count` sets the count from their steps. A
-        count of steps, not of seconds, so the count is the same on every machine.
+        Integrator steps (summed over the starts; a sample of the sampled mode counts as
+        :data:`SAMPLE_WORK`, :func:`run_work`) the study may take: the first
+        :func:`pilot_count` starts run (:data:`PILOT`, fewer when a sampled start's predicted
+        work would not fit), then :func:`plan_count` sets the count from their steps. A count
+        of steps, not of seconds, so the count is the same on every machine.
     starts : array (K, N), optional
         Explicit starts ``[x0; u0]`` instead of drawn ones (source ``"given"``).
     progress : Progress
@@ -484,7 +543,8 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
     rows: dict[int, tuple] = {}
     plan = K
     with progress.task(f"Monte Carlo {design.name}: {K} starts", total=K) as task:
-        first = K if budget is None else min(K, PILOT)
+        first = K if budget is None else pilot_count(
+            K, int(budget), predicted_work(design, mode, float(t_end), sample_time))
         for part in (tasks[:first], tasks[first:]):
             if budget is not None and part and part[0][0] == first:
                 plan = plan_count(sum(r[7] for r in rows.values()), first, K, int(budget))
@@ -511,7 +571,7 @@ def run(design: Design, *, samples: int = 1000, seed: int = 0, workers: int | No
         messages=tuple(r[6] for r in ordered),
         has_certified_set=design.invariant_set is not None,
         workers=slots, seconds=seconds, requested=K, budget=budget, method=method,
-        work=int(sum(r[7] for r in ordered)),
+        work=int(sum(r[7] for r in ordered)), pilot=None if budget is None else first,
     )
 
 

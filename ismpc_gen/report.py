@@ -104,6 +104,15 @@ def largest_certified(design: Design) -> dict | None:
 #: implicit one fewer but no fewer than the layer's crossings); above it, the loop the
 #: firmware runs, sampled at the spec's dt (:func:`loop_mode`).
 STIFF_WORK = 1e6
+#: ... and while a start takes at most this many steps (that rate times the horizon over 3.3)
+#: or no more than the sampled loop's samples: the Monte Carlo's batch integrator takes one
+#: iteration per step of its slowest start, about a millisecond each whatever the batch's
+#: width (measured: quadtank, 38,000 steps a start, 243 s for 60 starts on two shared cores;
+#: its sampled loop, 2501 samples a start, 6 starts in 19 s on one), so beyond this many a
+#: round of the batch outlasts the report's share, and the sampled loop is the cheaper one.
+BATCH_STEPS = 1e4
+#: An explicit integrator's steps per unit of (boundary-layer rate x time).
+LAYER_STEPS = 1.0 / 3.3
 
 
 def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
@@ -111,23 +120,28 @@ def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
 
     The smoothed sign's boundary layer makes ``s`` decay at the rate ``(gamma + a_max) /
     delta`` (``a_max`` the implemented-loop certificate's sup of ``||S_x e||``, 0 without
-    one). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max = 268 (a rate of
-    1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4 starts). When the
-    rate times the horizon exceeds :data:`STIFF_WORK`, the runs use ``mode = "sampled"`` at the
-    spec's sample time, the loop the generated code closes (the plant between samples is as
-    cheap to integrate as the plant), and ``why`` says so; otherwise ``("continuous", None,
-    "")``.
+    one); an explicit integrator takes about that rate times ``t_end`` over 3.3 steps per
+    start (:data:`LAYER_STEPS`). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max
+    = 268 (a rate of 1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4
+    starts). When the rate times the horizon exceeds :data:`STIFF_WORK`, or the steps per
+    start exceed :data:`BATCH_STEPS` and the sampled loop's samples over the horizon, the
+    runs use ``mode = "sampled"`` at the spec's sample time, the loop the generated code
+    closes (the plant between samples is as cheap to integrate as the plant), and ``why``
+    says so; otherwise ``("continuous", None, "")``.
     """
     a_max = lookup_or(design.data, "certificate.implemented.constants.a_max")
     a = float(a_max) if isinstance(a_max, (int, float)) and math.isfinite(a_max) else 0.0
     rate = (float(design.gamma) + a) / float(design.delta)
-    if not rate * t_end > STIFF_WORK:
-        return "continuous", None, ""
     dt = float(design.sample_time)
+    steps, samples = rate * t_end * LAYER_STEPS, t_end / dt
+    stiff = rate * t_end > STIFF_WORK
+    if not (stiff or steps > BATCH_STEPS and samples < steps):
+        return "continuous", None, ""
     return "sampled", dt, (
         f"sampled at the spec's dt = {dt:g} {design.time}: the continuous loop's boundary "
         f"layer decays at (gamma + a_max)/delta = {rate:.3g}/{design.time}, about "
-        f"{rate * t_end / 3.3:.2g} integrator steps per start over {fnum(t_end)} {design.time}")
+        f"{steps:.2g} integrator steps per start over {fnum(t_end)} {design.time}"
+        + ("" if stiff else f", more than the sampled loop's {samples:.3g} samples"))
 
 
 def default_runs(design: Design) -> list[tuple[str, dict, float]]:

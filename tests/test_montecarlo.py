@@ -174,6 +174,57 @@ def test_the_count_rule_is_a_function_of_step_counts():
     assert all(c % mc.COUNT_STEP == 0 for c in counts)
 
 
+def test_a_sampled_run_counts_its_samples():
+    """The work of a sampled run is its samples times SAMPLE_WORK (it was 0: the count rule
+    saw no work and ran every start); a continuous run's is its steps."""
+    assert mc.run_work({"steps": 812, "nfev": 5000}) == 812
+    assert mc.run_work({"samples": 2201}) == 2201 * mc.SAMPLE_WORK
+    d = pendulum()
+    assert mc.predicted_work(d, "continuous", 10.0) is None
+    assert mc.predicted_work(d, "sampled", 0.5) == 501 * mc.SAMPLE_WORK          # dt 1e-3
+    assert mc.predicted_work(d, "sampled", 0.5, sample_time=0.01) == 51 * mc.SAMPLE_WORK
+
+
+def test_the_pilot_of_a_sampled_study_fits_the_budget():
+    """A sampled start's work is known before it runs (at most its horizon's samples): the
+    pilot is cut to what the budget allows, never below one count step, so a study of long
+    sampled starts takes a bounded share of the budget (three_tank ran all 200 starts)."""
+    budget = mc.REPORT_BUDGET
+    assert mc.pilot_count(200, budget) == mc.PILOT
+    assert mc.pilot_count(30, budget) == 30
+    for samples in (11, 201, 2201, 5001, 20001, 10 ** 6):
+        per = samples * mc.SAMPLE_WORK
+        first = mc.pilot_count(mc.REPORT_SAMPLES, budget, per)
+        assert first % mc.COUNT_STEP == 0 and mc.COUNT_STEP <= first <= mc.PILOT
+        assert first * per <= budget or first == mc.COUNT_STEP
+        # the count the pilot's work allows: within the budget (or the pilot itself)
+        count = mc.plan_count(first * per, first, mc.REPORT_SAMPLES, budget)
+        assert count * per <= budget or count == first
+        assert count == mc.plan_count(first * per, first, mc.REPORT_SAMPLES, budget)
+
+
+def test_a_budgeted_sampled_study_stays_within_its_budget():
+    """The planned count of a sampled study is bounded by the budget, from counts only: the
+    same starts and outcomes on every run, the first ones of the draw."""
+    d = pendulum()
+    t_end = 0.2                                            # 201 samples of 1 ms per start
+    per = mc.predicted_work(d, "sampled", t_end)
+    budget = 30 * per
+    res = mc.run(d, samples=60, seed=4, workers=1, t_end=t_end, mode="sampled",
+                 method="LSODA", budget=budget)
+    assert res.pilot == mc.COUNT_STEP and res.samples == mc.COUNT_STEP
+    assert 0 < res.work <= budget and res.work <= res.samples * per
+    again = mc.run(d, samples=60, seed=4, workers=1, t_end=t_end, mode="sampled",
+                   method="LSODA", budget=budget)
+    assert mc.summary_bytes(again) == mc.summary_bytes(res) and again.work == res.work
+    full = mc.draw_starts(d, 60, seed=4)[0]
+    assert np.array_equal(res.starts, full[:res.samples])
+    text = res.count_text()
+    assert f"a sample of the sampled loop counts as {mc.SAMPLE_WORK} steps" in text
+    assert f"the first {mc.COUNT_STEP} (not {mc.PILOT}:" in text
+    assert res.leave_bound()["count"] == mc.COUNT_STEP // 2
+
+
 def test_a_budgeted_study_runs_the_first_starts_of_its_draw():
     d = pendulum()
     full = mc.run(d, samples=60, seed=4, workers=1, t_end=3.0)

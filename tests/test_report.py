@@ -197,3 +197,28 @@ def test_a_stiff_boundary_layer_is_reported_in_the_sampled_loop():
     a_max = tree["certificate"]["implemented"]["constants"]["a_max"]
     assert (mode, dt) == ("sampled", d.sample_time)
     assert f"{(d.gamma + a_max) / 1e-9:.3g}/s" in why and "steps per start" in why
+
+
+def test_a_long_batch_round_is_reported_in_the_cheaper_sampled_loop():
+    """Below STIFF_WORK, a start that takes more than BATCH_STEPS steps of the batch
+    integrator, and more than the sampled loop's samples over the horizon, is run sampled
+    (quadtank: 38,000 steps a start, a batch round per pilot); with more samples than steps
+    the continuous loop stays."""
+    import json
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "pendulum")
+    tree = copy.deepcopy(json.loads(d.to_json()))
+    a_max = tree["certificate"]["implemented"]["constants"]["a_max"]
+    rate = 2e4                                   # 6.1e4 steps over 10 s; rate x 10 < 1e6
+    tree["gains"]["delta"] = (d.gamma + a_max) / rate
+    slow = design_mod.from_dict(tree)
+    steps = rate * 10.0 * report.LAYER_STEPS
+    assert report.BATCH_STEPS < steps and rate * 10.0 < report.STIFF_WORK
+    mode, dt, why = report.loop_mode(slow, 10.0)         # 1e4 samples of 1 ms < 6.1e4 steps
+    assert (mode, dt) == ("sampled", d.sample_time)
+    assert f"about {steps:.2g} integrator steps per start" in why
+    assert "more than the sampled loop's 1e+04 samples" in why
+    tree["gains"]["sample_time"] = 1e-4                  # 1e5 samples: the batch is cheaper
+    fine = design_mod.from_dict(tree)
+    assert report.loop_mode(fine, 10.0) == ("continuous", None, "")
