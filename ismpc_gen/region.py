@@ -19,9 +19,10 @@ Measured on the corpus: most plants designed at 2^ceil(log2 k), but k does not p
 scale smoothly (:func:`fallback_scales`), and a search that re-probes s = 1 and bisects spent
 its time on failing probes. Below the floor the certified set is a linearisation-sized
 neighbourhood of the origin, so the fallback does not go there on its own (a smaller box in the
-spec, or ``region = "search"``, does). A designed scale is then doubled (up to 1/2, never to a
+spec, or ``region = "search"``, does). A designed scale then grows (up to 1/2, never to a
 scale already probed) while the last design holds at :data:`GROW_MARGIN` times its eps or, with
-``design.budget`` > 0, while time is left; of the designed probes, the one whose certified set
+``design.budget`` > 0, while time is left, straight to the largest scale its margin allows
+(:func:`grow_scale`); of the designed probes, the one whose certified set
 meets the states' axes furthest out is kept (the largest product of the states' axis intercepts
 ``sqrt(level / P_kk)``, a proxy of the set's size, not its volume).
 Deterministic for a given spec; every probe, the spec's box first, is one row.
@@ -197,6 +198,47 @@ def fallback_scales(k: float | None) -> tuple[float, ...]:
     return tuple(out)
 
 
+def grow_scale(s: float, k: float, probed: dict, spare: bool = False) -> float | None:
+    """The next scale the fallback probes above a design at scale ``s`` with eps margin
+    ``k``, or None (the growth ends). ``probed`` maps every scale probed so far to whether
+    it designed.
+
+    The errors grow at least linearly with the box, so at ``2^j s`` the margin is at most
+    ``k / 2^j``: a scale with ``k / 2^j < 1`` cannot succeed and is not probed. The growth
+    jumps to the largest scale that can, ``s 2^floor(log2 k)`` (ball_beam: 0.125 at margin
+    8.03 -> 0.5, not 0.25 then 0.5), at most 1/2 and below every scale above ``s`` that
+    failed (after a failed jump, the next one down, never below ``2 s``); with ``k`` under
+    :data:`GROW_MARGIN`, ``2 s`` only while ``spare`` (budget time left). A scale probed
+    already ends the growth.
+
+    Examples
+    --------
+    >>> grow_scale(0.125, 8.03, {1.0: False, 0.125: True})
+    0.5
+    >>> grow_scale(0.125, 8.03, {1.0: False, 0.125: True, 0.5: False})
+    0.25
+    >>> grow_scale(0.125, 3.1, {1.0: False, 0.125: True})
+    0.25
+    >>> grow_scale(0.0625, 8.0, {1.0: False, 0.125: False, 0.0625: True}) is None
+    True
+    >>> grow_scale(0.125, 1.23, {1.0: False, 0.125: True}) is None
+    True
+    """
+    if k >= GROW_MARGIN:
+        j = int(math.floor(math.log2(k)))
+    elif spare:
+        j = 1
+    else:
+        return None
+    ceiling = min([t for t, ok in probed.items() if not ok and t > s], default=math.inf)
+    for i in range(j, 0, -1):
+        t = min(0.5, s * 2.0 ** i)
+        if t <= s or t >= ceiling:
+            continue
+        return None if t in probed else t
+    return None
+
+
 def fallback(spec, exc: InfeasibleError, *, design_box, seconds: float,
              progress: Progress = SILENT):
     """A design on a uniformly scaled box after the spec's box had none (``exc``).
@@ -242,13 +284,14 @@ def fallback(spec, exc: InfeasibleError, *, design_box, seconds: float,
     for s in scales:
         if probe(s, "the spec's box has no design"):
             break
-    while designed and designed[-1][0] < 0.5 and \
-            all(r.scale != 2.0 * designed[-1][0] for r in rows) and (
-            (designed[-1][1].eps_scale or 0.0) >= GROW_MARGIN
-            or budget > 0 and time.perf_counter() - t_start < budget):
+    while designed:
         s, syn = designed[-1]
-        if not probe(2.0 * s, f"the design at {s:.4g} has eps margin {syn.eps_scale or 0.0:.3g}"):
+        k_s = syn.eps_scale or 0.0
+        spare = budget > 0 and time.perf_counter() - t_start < budget
+        t = grow_scale(s, k_s, {r.scale: r.result == "designed" for r in rows}, spare)
+        if t is None:
             break
+        probe(t, f"the design at {s:.4g} has eps margin {k_s:.3g}")
     if not designed:
         if scales:
             why = ("; the region fallback probed the box scaled by "

@@ -74,6 +74,28 @@ def test_fallback_scales_follow_the_closest_miss(k, scales):
     assert all(region.FALLBACK_FLOOR <= s <= 0.5 for s in scales)
 
 
+@pytest.mark.parametrize("s, k, probed, spare, nxt", [
+    (0.125, 8.03, {1.0: False, 0.125: True}, False, 0.5),     # ball_beam: 0.125 -> 0.5
+    (0.125, 8.03, {1.0: False, 0.125: True, 0.5: False}, False, 0.25),   # the jump failed
+    (0.125, 8.03, {1.0: False, 0.125: True, 0.5: False, 0.25: False}, False, None),
+    (0.125, 3.11, {1.0: False, 0.125: True}, False, 0.25),    # 2^floor(log2 3.11) = 2
+    (0.25, 3.11, {1.0: False, 0.5: False, 0.25: True}, False, None),  # 0.5 failed before
+    (0.0625, 8.0, {1.0: False, 0.125: False, 0.0625: True}, False, None),  # none above a fail
+    (0.125, 1.23, {1.0: False, 0.125: True}, False, None),    # under GROW_MARGIN
+    (0.125, 1.23, {1.0: False, 0.125: True}, True, 0.25),     # ... but budget time is left
+    (0.5, 16.0, {1.0: False, 0.5: True}, False, None),        # never above 1/2
+])
+def test_the_growth_skips_scales_that_cannot_succeed(s, k, probed, spare, nxt):
+    """At 2^j s the margin is at most k / 2^j (the errors grow at least linearly with the
+    box): the growth probes the largest scale that can succeed, below every failed one."""
+    t = region.grow_scale(s, k, probed, spare)
+    assert t == nxt
+    if t is not None:
+        assert s < t <= 0.5 and t not in probed
+        assert all(t < f for f, ok in probed.items() if not ok and f > s)
+        assert spare or k / (t / s) >= 1.0
+
+
 def _fallback_spec(**design):
     text = OFF_THETA.replace('region = "search"\n', "".join(
         f"{k} = {v!r}\n".replace("'", '"') for k, v in design.items()))
