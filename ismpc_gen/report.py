@@ -144,20 +144,48 @@ def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
         + ("" if stiff else f", more than the sampled loop's {samples:.3g} samples"))
 
 
+#: The report's horizon is at least this many time units ...
+MIN_HORIZON = 10.0
+#: ... unless the default horizon times this is shorter (a plant far faster than its time unit:
+#: boost's horizon is 0.087 s, and 10 s of it were 10^6 samples or 6.6e5 steps a start).
+HORIZON_FACTOR = 4.0
+
+
+def report_horizon(design: Design) -> float:
+    """The horizon of the report's certified-set run and Monte Carlo: the default horizon
+    (:func:`ismpc_gen.simulate.default_horizon`), lengthened to :data:`MIN_HORIZON` time
+    units but to no more than :data:`HORIZON_FACTOR` times itself (pendulum: 7.6 -> 10;
+    boost: 0.087 s -> 0.348 s)."""
+    h = float(sim_mod.default_horizon(design)[0])
+    return max(h, min(MIN_HORIZON, HORIZON_FACTOR * h))
+
+
+def mc_method(design: Design, t_end: float, mode: str) -> str:
+    """The Monte Carlo's integrator: the batch (:mod:`ismpc_gen.batchsim`), or per-start
+    LSODA for a continuous loop whose starts would take more than :data:`BATCH_STEPS` steps
+    of it (:func:`loop_mode` kept it continuous: the sampled loop has even more samples).
+    The batch takes one iteration per step of its slowest start; LSODA, stiff-capable,
+    takes a few thousand (boost: 3461 steps over 0.1 s against the batch's 6.5e3)."""
+    if mode != "continuous":
+        return mc_mod.BATCH
+    a_max = lookup_or(design.data, "certificate.implemented.constants.a_max")
+    a = float(a_max) if isinstance(a_max, (int, float)) and math.isfinite(a_max) else 0.0
+    rate = (float(design.gamma) + a) / float(design.delta)
+    return "LSODA" if rate * t_end * LAYER_STEPS > BATCH_STEPS else mc_mod.BATCH
+
+
 def default_runs(design: Design) -> list[tuple[str, dict, float]]:
     """The report's simulations: a start inside the certified set, then the paper's starts.
 
     The certified start lies on the x1 axis at 90% of the largest certified ``|x1(0)|`` (other
-    coordinates 0; deviations from the equilibrium of a design that has one), run for 10 time
-    units or the default horizon (:func:`ismpc_gen.simulate.default_horizon`) if longer; it is
-    omitted when the design has no certified set.
+    coordinates 0; deviations from the equilibrium of a design that has one), run for
+    :func:`report_horizon`; it is omitted when the design has no certified set.
     """
     runs = []
     lc = largest_certified(design)
     if lc is not None:
-        horizon = sim_mod.default_horizon(design)[0]     # a slow plant runs longer than 10
         runs.append(("certified-x1", {design.states[0]: 0.9 * float(lc["alone"][0])},
-                     max(10.0, horizon)))
+                     report_horizon(design)))
     for label, x0, t_end in PAPER_STARTS.get(design.name, []):
         if set(x0) <= set(design.states):
             runs.append((label, x0, t_end))
@@ -230,10 +258,11 @@ def write_report(design: Design, outdir: str | Path, *,
                 times[f"simulate {label} ({mode})"] = time.perf_counter() - t0
                 task.advance()
     if mc is None and run_defaults and mc_samples > 0:
-        t_mc = max(10.0, sim_mod.default_horizon(design)[0])
+        t_mc = report_horizon(design)
         mode, dt, _ = loop_mode(design, t_mc)
         mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress,
-                        t_end=t_mc, budget=mc_budget, mode=mode, sample_time=dt)
+                        t_end=t_mc, budget=mc_budget, mode=mode, sample_time=dt,
+                        method=mc_method(design, t_mc, mode))
     if mc is not None:
         times[f"montecarlo {mc.samples} starts, {mc.workers} workers"] = mc.seconds
 

@@ -219,6 +219,25 @@ def test_a_long_batch_round_is_reported_in_the_cheaper_sampled_loop():
     assert (mode, dt) == ("sampled", d.sample_time)
     assert f"about {steps:.2g} integrator steps per start" in why
     assert "more than the sampled loop's 1e+04 samples" in why
-    tree["gains"]["sample_time"] = 1e-4                  # 1e5 samples: the batch is cheaper
+    tree["gains"]["sample_time"] = 1e-4                  # 1e5 samples: more than the steps
     fine = design_mod.from_dict(tree)
     assert report.loop_mode(fine, 10.0) == ("continuous", None, "")
+    # ... so its Monte Carlo integrates each start by LSODA, not the batch (one iteration per
+    # step of its slowest start); a start of fewer steps keeps the batch
+    assert report.mc_method(fine, 10.0, "continuous") == "LSODA"
+    assert report.mc_method(d, 10.0, "continuous") == mc.BATCH
+    assert report.mc_method(slow, 10.0, "sampled") == mc.BATCH
+
+
+@pytest.mark.parametrize("h, t", [(7.6, 10.0), (12.0, 12.0), (2500.0, 2500.0),
+                                  (0.087, 0.348), (1.0, 4.0)])
+def test_the_report_horizon_is_in_the_plants_own_time(monkeypatch, h, t):
+    """At least 10 time units, but no more than 4 default horizons: boost's 0.087 s horizon
+    ran 10 s (10^6 samples of 10 us a start); the committed designs keep 10 and 12."""
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "pendulum")
+    monkeypatch.setattr(report.sim_mod, "default_horizon", lambda design: (h, ""))
+    assert report.report_horizon(d) == pytest.approx(t)
+    runs = report.default_runs(d)
+    assert runs[0][0] == "certified-x1" and runs[0][2] == pytest.approx(t)

@@ -81,7 +81,7 @@ def batch_vs_per_start(d, name: str, *, samples: int = 40, workers: int = 1) -> 
     """The report's Monte Carlo settings (its horizon, seed 0) on ``samples`` starts, by the
     batch integrator and by per-start LSODA: seconds per start, steps, the ratio, and whether
     the outcomes agree."""
-    t_end = max(10.0, sim.default_horizon(d)[0])
+    t_end = report.report_horizon(d)
     out, res = [], {}
     for method in ("LSODA", montecarlo.BATCH):
         res[method] = montecarlo.run(d, samples=samples, seed=0, workers=workers, t_end=t_end,
