@@ -124,7 +124,9 @@ def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
     start (:data:`LAYER_STEPS`). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max
     = 268 (a rate of 1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4
     starts). When the rate times the horizon exceeds :data:`STIFF_WORK`, or the steps per
-    start exceed :data:`BATCH_STEPS` and the sampled loop's samples over the horizon, the
+    start exceed :data:`BATCH_STEPS` and the sampled loop's samples over the horizon (and its
+    sampled input loop is stable at dt, :func:`ismpc_gen.simulate.sampled_loop_warnings`:
+    else the runs would measure the sample time, not the certificate), the
     runs use ``mode = "sampled"`` at the spec's sample time, the loop the generated code
     closes (the plant between samples is as cheap to integrate as the plant), and ``why``
     says so; otherwise ``("continuous", None, "")``.
@@ -135,7 +137,11 @@ def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
     dt = float(design.sample_time)
     steps, samples = rate * t_end * LAYER_STEPS, t_end / dt
     stiff = rate * t_end > STIFF_WORK
-    if not (stiff or steps > BATCH_STEPS and samples < steps):
+    cheaper = steps > BATCH_STEPS and samples < steps
+    if cheaper and not stiff and sim_mod.sampled_loop_warnings(design, dt):
+        cheaper = False      # its sampled input loop is unstable at dt: it measures that, not
+        #                      the certificate (dc_motor: every start left at 1 ms)
+    if not (stiff or cheaper):
         return "continuous", None, ""
     return "sampled", dt, (
         f"sampled at the spec's dt = {dt:g} {design.time}: the continuous loop's boundary "
@@ -163,7 +169,8 @@ def report_horizon(design: Design) -> float:
 def mc_method(design: Design, t_end: float, mode: str) -> str:
     """The Monte Carlo's integrator: the batch (:mod:`ismpc_gen.batchsim`), or per-start
     LSODA for a continuous loop whose starts would take more than :data:`BATCH_STEPS` steps
-    of it (:func:`loop_mode` kept it continuous: the sampled loop has even more samples).
+    of it (:func:`loop_mode` kept it continuous: the sampled loop has even more samples, or
+    its sampled input loop is unstable at the spec's dt).
     The batch takes one iteration per step of its slowest start; LSODA, stiff-capable,
     takes a few thousand (boost: 3461 steps over 0.1 s against the batch's 6.5e3)."""
     if mode != "continuous":
@@ -667,8 +674,10 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
               f"{d.time}: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
               "uniformly over X with u(0) = 0, integrated "
-              + ("all at once (ismpc_gen/batchsim.py)" if mc.method == mc_mod.BATCH else
-                 f"one at a time ({mc.method})") + ".", "", mc.count_text(), ""]
+              + ("all at once (ismpc_gen/batchsim.py)" if mc.method == mc_mod.BATCH
+                 and mc.mode == "continuous" else
+                 "one at a time, the plant by CVODES between samples" if mc.mode == "sampled"
+                 else f"one at a time ({mc.method})") + ".", "", mc.count_text(), ""]
     if mc.confidence_text():
         lines += [mc.confidence_text(), ""]
     def pct(x):

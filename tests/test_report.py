@@ -227,6 +227,13 @@ def test_a_long_batch_round_is_reported_in_the_cheaper_sampled_loop():
     assert report.mc_method(fine, 10.0, "continuous") == "LSODA"
     assert report.mc_method(d, 10.0, "continuous") == mc.BATCH
     assert report.mc_method(slow, 10.0, "sampled") == mc.BATCH
+    # a sampled input loop unstable at dt measures the sample time, not the certificate
+    # (dc_motor: every start left at its 1 ms): then the continuous loop stays, by LSODA
+    tree["gains"]["sample_time"] = 0.5
+    coarse = design_mod.from_dict(tree)
+    assert sim.sampled_loop_warnings(coarse, 0.5)
+    assert report.loop_mode(coarse, 10.0) == ("continuous", None, "")
+    assert report.mc_method(coarse, 10.0, "continuous") == "LSODA"
 
 
 @pytest.mark.parametrize("h, t", [(7.6, 10.0), (12.0, 12.0), (2500.0, 2500.0),
