@@ -230,6 +230,7 @@ def test_a_long_batch_round_is_reported_in_the_cheaper_sampled_loop():
     # a sampled input loop unstable at dt measures the sample time, not the certificate
     # (dc_motor: every start left at its 1 ms): then the continuous loop stays, by LSODA
     tree["gains"]["sample_time"] = 0.5
+    tree["certificate"]["implemented"]["holds"] = False     # not certified at that dt
     coarse = design_mod.from_dict(tree)
     assert sim.sampled_loop_warnings(coarse, 0.5)
     assert report.loop_mode(coarse, 10.0) == ("continuous", None, "")
