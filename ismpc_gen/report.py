@@ -104,6 +104,15 @@ def largest_certified(design: Design) -> dict | None:
 #: implicit one fewer but no fewer than the layer's crossings); above it, the loop the
 #: firmware runs, sampled at the spec's dt (:func:`loop_mode`).
 STIFF_WORK = 1e6
+#: ... and while a start takes at most this many steps (that rate times the horizon over 3.3)
+#: or no more than the sampled loop's samples: the Monte Carlo's batch integrator takes one
+#: iteration per step of its slowest start, about a millisecond each whatever the batch's
+#: width (measured: quadtank, 38,000 steps a start, 243 s for 60 starts on two shared cores;
+#: its sampled loop, 2501 samples a start, 6 starts in 19 s on one), so beyond this many a
+#: round of the batch outlasts the report's share, and the sampled loop is the cheaper one.
+BATCH_STEPS = 1e4
+#: An explicit integrator's steps per unit of (boundary-layer rate x time).
+LAYER_STEPS = 1.0 / 3.3
 
 
 def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
@@ -111,39 +120,79 @@ def loop_mode(design: Design, t_end: float) -> tuple[str, float | None, str]:
 
     The smoothed sign's boundary layer makes ``s`` decay at the rate ``(gamma + a_max) /
     delta`` (``a_max`` the implemented-loop certificate's sup of ``||S_x e||``, 0 without
-    one). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max = 268 (a rate of
-    1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4 starts). When the
-    rate times the horizon exceeds :data:`STIFF_WORK`, the runs use ``mode = "sampled"`` at the
-    spec's sample time, the loop the generated code closes (the plant between samples is as
-    cheap to integrate as the plant), and ``why`` says so; otherwise ``("continuous", None,
-    "")``.
+    one); an explicit integrator takes about that rate times ``t_end`` over 3.3 steps per
+    start (:data:`LAYER_STEPS`). Measured: a tank loop with gamma = 1, delta = 0.02 and a_max
+    = 268 (a rate of 1.3e4/s) over its 2200 s horizon took 110 000 steps per start (84 s for 4
+    starts). When the rate times the horizon exceeds :data:`STIFF_WORK`, or the steps per
+    start exceed :data:`BATCH_STEPS` and the sampled loop's samples over the horizon (and its
+    sampled input loop is stable at dt, :func:`ismpc_gen.simulate.sampled_loop_warnings`:
+    else the runs would measure the sample time, not the certificate), the
+    runs use ``mode = "sampled"`` at the spec's sample time, the loop the generated code
+    closes (the plant between samples is as cheap to integrate as the plant), and ``why``
+    says so; otherwise ``("continuous", None, "")``.
     """
     a_max = lookup_or(design.data, "certificate.implemented.constants.a_max")
     a = float(a_max) if isinstance(a_max, (int, float)) and math.isfinite(a_max) else 0.0
     rate = (float(design.gamma) + a) / float(design.delta)
-    if not rate * t_end > STIFF_WORK:
-        return "continuous", None, ""
     dt = float(design.sample_time)
+    steps, samples = rate * t_end * LAYER_STEPS, t_end / dt
+    stiff = rate * t_end > STIFF_WORK
+    cheaper = steps > BATCH_STEPS and samples < steps
+    if cheaper and not stiff and sim_mod.sampled_loop_warnings(design, dt):
+        cheaper = False      # its sampled input loop is unstable at dt: it measures that, not
+        #                      the certificate (dc_motor: every start left at 1 ms)
+    if not (stiff or cheaper):
+        return "continuous", None, ""
     return "sampled", dt, (
         f"sampled at the spec's dt = {dt:g} {design.time}: the continuous loop's boundary "
         f"layer decays at (gamma + a_max)/delta = {rate:.3g}/{design.time}, about "
-        f"{rate * t_end / 3.3:.2g} integrator steps per start over {fnum(t_end)} {design.time}")
+        f"{steps:.2g} integrator steps per start over {fnum(t_end)} {design.time}"
+        + ("" if stiff else f", more than the sampled loop's {samples:.3g} samples"))
+
+
+#: The report's horizon is at least this many time units ...
+MIN_HORIZON = 10.0
+#: ... unless the default horizon times this is shorter (a plant far faster than its time unit:
+#: boost's horizon is 0.087 s, and 10 s of it were 10^6 samples or 6.6e5 steps a start).
+HORIZON_FACTOR = 4.0
+
+
+def report_horizon(design: Design) -> float:
+    """The horizon of the report's certified-set run and Monte Carlo: the default horizon
+    (:func:`ismpc_gen.simulate.default_horizon`), lengthened to :data:`MIN_HORIZON` time
+    units but to no more than :data:`HORIZON_FACTOR` times itself (pendulum: 7.6 -> 10;
+    boost: 0.087 s -> 0.348 s)."""
+    h = float(sim_mod.default_horizon(design)[0])
+    return max(h, min(MIN_HORIZON, HORIZON_FACTOR * h))
+
+
+def mc_method(design: Design, t_end: float, mode: str) -> str:
+    """The Monte Carlo's integrator: the batch (:mod:`ismpc_gen.batchsim`), or per-start
+    LSODA for a continuous loop whose starts would take more than :data:`BATCH_STEPS` steps
+    of it (:func:`loop_mode` kept it continuous: the sampled loop has even more samples, or
+    its sampled input loop is unstable at the spec's dt).
+    The batch takes one iteration per step of its slowest start; LSODA, stiff-capable,
+    takes a few thousand (boost: 3461 steps over 0.1 s against the batch's 6.5e3)."""
+    if mode != "continuous":
+        return mc_mod.BATCH
+    a_max = lookup_or(design.data, "certificate.implemented.constants.a_max")
+    a = float(a_max) if isinstance(a_max, (int, float)) and math.isfinite(a_max) else 0.0
+    rate = (float(design.gamma) + a) / float(design.delta)
+    return "LSODA" if rate * t_end * LAYER_STEPS > BATCH_STEPS else mc_mod.BATCH
 
 
 def default_runs(design: Design) -> list[tuple[str, dict, float]]:
     """The report's simulations: a start inside the certified set, then the paper's starts.
 
     The certified start lies on the x1 axis at 90% of the largest certified ``|x1(0)|`` (other
-    coordinates 0; deviations from the equilibrium of a design that has one), run for 10 time
-    units or the default horizon (:func:`ismpc_gen.simulate.default_horizon`) if longer; it is
-    omitted when the design has no certified set.
+    coordinates 0; deviations from the equilibrium of a design that has one), run for
+    :func:`report_horizon`; it is omitted when the design has no certified set.
     """
     runs = []
     lc = largest_certified(design)
     if lc is not None:
-        horizon = sim_mod.default_horizon(design)[0]     # a slow plant runs longer than 10
         runs.append(("certified-x1", {design.states[0]: 0.9 * float(lc["alone"][0])},
-                     max(10.0, horizon)))
+                     report_horizon(design)))
     for label, x0, t_end in PAPER_STARTS.get(design.name, []):
         if set(x0) <= set(design.states):
             runs.append((label, x0, t_end))
@@ -216,10 +265,11 @@ def write_report(design: Design, outdir: str | Path, *,
                 times[f"simulate {label} ({mode})"] = time.perf_counter() - t0
                 task.advance()
     if mc is None and run_defaults and mc_samples > 0:
-        t_mc = max(10.0, sim_mod.default_horizon(design)[0])
+        t_mc = report_horizon(design)
         mode, dt, _ = loop_mode(design, t_mc)
         mc = mc_mod.run(design, samples=mc_samples, seed=0, workers=workers, progress=progress,
-                        t_end=t_mc, budget=mc_budget, mode=mode, sample_time=dt)
+                        t_end=t_mc, budget=mc_budget, mode=mode, sample_time=dt,
+                        method=mc_method(design, t_mc, mode))
     if mc is not None:
         times[f"montecarlo {mc.samples} starts, {mc.workers} workers"] = mc.seconds
 
@@ -624,8 +674,10 @@ def _mc_section(d: Design, mc: mc_mod.MonteCarloResult | None, out: Path) -> lis
               f"{d.time}: "
               "half drawn uniformly in the certified set (over xbar, so u(0) varies), half "
               "uniformly over X with u(0) = 0, integrated "
-              + ("all at once (ismpc_gen/batchsim.py)" if mc.method == mc_mod.BATCH else
-                 f"one at a time ({mc.method})") + ".", "", mc.count_text(), ""]
+              + ("all at once (ismpc_gen/batchsim.py)" if mc.method == mc_mod.BATCH
+                 and mc.mode == "continuous" else
+                 "one at a time, the plant by CVODES between samples" if mc.mode == "sampled"
+                 else f"one at a time ({mc.method})") + ".", "", mc.count_text(), ""]
     if mc.confidence_text():
         lines += [mc.confidence_text(), ""]
     def pct(x):

@@ -197,3 +197,55 @@ def test_a_stiff_boundary_layer_is_reported_in_the_sampled_loop():
     a_max = tree["certificate"]["implemented"]["constants"]["a_max"]
     assert (mode, dt) == ("sampled", d.sample_time)
     assert f"{(d.gamma + a_max) / 1e-9:.3g}/s" in why and "steps per start" in why
+
+
+def test_a_long_batch_round_is_reported_in_the_cheaper_sampled_loop():
+    """Below STIFF_WORK, a start that takes more than BATCH_STEPS steps of the batch
+    integrator, and more than the sampled loop's samples over the horizon, is run sampled
+    (quadtank: 38,000 steps a start, a batch round per pilot); with more samples than steps
+    the continuous loop stays."""
+    import json
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "pendulum")
+    tree = copy.deepcopy(json.loads(d.to_json()))
+    a_max = tree["certificate"]["implemented"]["constants"]["a_max"]
+    rate = 2e4                                   # 6.1e4 steps over 10 s; rate x 10 < 1e6
+    tree["gains"]["delta"] = (d.gamma + a_max) / rate
+    slow = design_mod.from_dict(tree)
+    steps = rate * 10.0 * report.LAYER_STEPS
+    assert report.BATCH_STEPS < steps and rate * 10.0 < report.STIFF_WORK
+    mode, dt, why = report.loop_mode(slow, 10.0)         # 1e4 samples of 1 ms < 6.1e4 steps
+    assert (mode, dt) == ("sampled", d.sample_time)
+    assert f"about {steps:.2g} integrator steps per start" in why
+    assert "more than the sampled loop's 1e+04 samples" in why
+    tree["gains"]["sample_time"] = 1e-4                  # 1e5 samples: more than the steps
+    fine = design_mod.from_dict(tree)
+    assert report.loop_mode(fine, 10.0) == ("continuous", None, "")
+    # ... so its Monte Carlo integrates each start by LSODA, not the batch (one iteration per
+    # step of its slowest start); a start of fewer steps keeps the batch
+    assert report.mc_method(fine, 10.0, "continuous") == "LSODA"
+    assert report.mc_method(d, 10.0, "continuous") == mc.BATCH
+    assert report.mc_method(slow, 10.0, "sampled") == mc.BATCH
+    # a sampled input loop unstable at dt measures the sample time, not the certificate
+    # (dc_motor: every start left at its 1 ms): then the continuous loop stays, by LSODA
+    tree["gains"]["sample_time"] = 0.5
+    tree["certificate"]["implemented"]["holds"] = False     # not certified at that dt
+    coarse = design_mod.from_dict(tree)
+    assert sim.sampled_loop_warnings(coarse, 0.5)
+    assert report.loop_mode(coarse, 10.0) == ("continuous", None, "")
+    assert report.mc_method(coarse, 10.0, "continuous") == "LSODA"
+
+
+@pytest.mark.parametrize("h, t", [(7.6, 10.0), (12.0, 12.0), (2500.0, 2500.0),
+                                  (0.087, 0.348), (1.0, 4.0)])
+def test_the_report_horizon_is_in_the_plants_own_time(monkeypatch, h, t):
+    """At least 10 time units, but no more than 4 default horizons: boost's 0.087 s horizon
+    ran 10 s (10^6 samples of 10 us a start); the committed designs keep 10 and 12."""
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parent.parent / "generated" / "pendulum")
+    monkeypatch.setattr(report.sim_mod, "default_horizon", lambda design: (h, ""))
+    assert report.report_horizon(d) == pytest.approx(t)
+    runs = report.default_runs(d)
+    assert runs[0][0] == "certified-x1" and runs[0][2] == pytest.approx(t)
