@@ -272,6 +272,10 @@ def tune(syn, given: tuple[str, ...] = (), lyapunov=None):
             return replace(with_pd, gamma=got.gamma, delta=got.delta), got
         if got.max_dt > best_choice.max_dt:
             best, best_choice = replace(with_pd, gamma=got.gamma, delta=got.delta), got
+        if got.max_dt == 0.0:
+            # nothing certified at any sample time tried: the smaller decays are for a loop
+            # at the margin (measured: attitude_tanh's 25 slabs spent minutes on them)
+            break
     return best, best_choice
 
 
