@@ -87,7 +87,7 @@ def from_synthesis(syn) -> Design:
         },
         "provenance": {
             "tool": "ismpc-gen", "tool_version": __version__, "solver": syn.solver,
-            "versions": _versions(), "sdp_count": syn.sdp_count,
+            "versions": _versions(),
             "max_speed": syn.max_speed, "euler_dt": syn.euler_dt,
             "attempts": [a.record() for a in syn.attempt_rows] if syn.attempt_rows
             else list(syn.attempts),

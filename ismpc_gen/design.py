@@ -295,7 +295,6 @@ class Provenance:
     search: SearchInfo | None = None
     attempts: tuple[Attempt, ...] = ()
     solver: str | None = None
-    sdp_count: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -586,7 +585,6 @@ def provenance_view(data: dict) -> Provenance:
     prov = _node(data, "provenance")
     opts = prov.get("options")
     srch = prov.get("search")
-    sdp = prov.get("sdp_count")
     return Provenance(
         options=MappingProxyType(dict(opts) if isinstance(opts, dict) else {}),
         search=None if not isinstance(srch, dict) or not srch else SearchInfo(
@@ -594,8 +592,7 @@ def provenance_view(data: dict) -> Provenance:
             eps_scale=_number_or_none(srch.get("eps_scale"))),
         attempts=tuple(_attempt_view(a) for a in prov.get("attempts") or ()
                        if isinstance(a, dict)),
-        solver=None if prov.get("solver") is None else str(prov["solver"]),
-        sdp_count=sdp if isinstance(sdp, int) and not isinstance(sdp, bool) else None)
+        solver=None if prov.get("solver") is None else str(prov["solver"]))
 
 
 #: What reading a damaged tree may raise besides DesignFileError (a wrong type where the schema

@@ -53,3 +53,20 @@ def test_golden_mechanism_detects_a_stale_tree(pendulum_design, tmp_path):
     _rewrite(root)
     assert (root / "plots" / "x.png").read_bytes() == b"png"
     assert render.check(root) == [] and not (root / "c" / "old_name_ismpc.c").exists()
+
+
+@pytest.mark.skipif(not COMMITTED, reason="no generated/*/design.json committed yet")
+@pytest.mark.parametrize("directory", COMMITTED, ids=[p.name for p in COMMITTED])
+def test_committed_record_carries_no_figure_of_the_solver_path(directory: Path):
+    """How many SDPs the search solved is a figure of its route, not of the design (skipping
+    two P_d candidates gave pendulum_paper's design byte for byte with a different count, and
+    failed CI's `check --redesign`): run figures go to timings.md, so the committed record and
+    everything hashed from it change only when the design does."""
+    import json
+
+    tree = json.loads((directory / "design.json").read_text(encoding="utf-8"))
+    prov = tree["provenance"]
+    run_figures = {"sdp_count", "seconds", "wall_time", "host", "date"}
+    assert not run_figures & set(prov), sorted(run_figures & set(prov))
+    for row in prov.get("attempts") or ():
+        assert not run_figures & set(row), row

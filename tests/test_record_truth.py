@@ -89,7 +89,7 @@ def test_derive_depends_on_the_primary_data_only():
     bad = copy.deepcopy(tree)
     _set(bad, "certificate.implemented.continuous.level", 50.0)
     _set(bad, "certificate.invariant_set.extent[0]", 9.0)
-    _set(bad, "provenance.sdp_count", 1)
+    _set(bad, "provenance.solver", "edited")
     assert derived.derive(bad) == derived.derive(tree)
 
 

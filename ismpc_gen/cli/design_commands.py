@@ -103,8 +103,11 @@ def cmd_design(args, progress: Progress) -> int:
     files = _render_files(design, args.precision)
     outdir = Path(args.output) if args.output else Path("generated") / design.name
     if not args.no_report:
-        files.update(_report_files(design, progress, code=files,
-                                   mc_samples=args.mc_samples))
+        # the SDP count is a figure of the search's route, not of the design (a change that
+        # skipped two SDPs gave the same design, and a solver may route otherwise on
+        # another machine): timings.md, never design.json
+        files.update(_report_files(design, progress, code=files, mc_samples=args.mc_samples,
+                                   timings={f"design ({syn.sdp_count} SDPs)": syn.seconds}))
     written = write_tree(outdir, files)
     if args.json:
         print(json.dumps({"output": str(outdir), "files": written,

@@ -46,12 +46,14 @@ def _render_files(design, precision: str) -> dict[str, bytes]:
     return render(design, precision=precision)
 
 
-def _report_files(design, progress: Progress, code=None, mc_samples=None) -> dict[str, bytes]:
+def _report_files(design, progress: Progress, code=None, mc_samples=None,
+                  timings=None) -> dict[str, bytes]:
     """report.md, plots and summary.json, rendered in a scratch directory.
 
     ``code`` are the rendered files (for the report's code-size table); by default they are
     rendered here. ``mc_samples``: the Monte Carlo's starts, exactly (0: none); by default
-    the report's budgeted count (:func:`ismpc_gen.montecarlo.plan_count`).
+    the report's budgeted count (:func:`ismpc_gen.montecarlo.plan_count`). ``timings``: label
+    -> seconds for ``timings.md`` (the run's own figures, kept out of every compared file).
     """
     import tempfile
 
@@ -63,7 +65,8 @@ def _report_files(design, progress: Progress, code=None, mc_samples=None) -> dic
         if code is None:
             code = _render_files(design, "double")
         count = {} if mc_samples is None else {"mc_samples": mc_samples, "mc_budget": None}
-        report_mod.write_report(design, Path(tmp), progress=progress, code=code, **count)
+        report_mod.write_report(design, Path(tmp), progress=progress, code=code,
+                                timings=timings, **count)
         out = {}
         for p in sorted(Path(tmp).rglob("*")):
             if p.is_file():
