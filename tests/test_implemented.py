@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -154,18 +155,27 @@ def _shipped(name: str):
 def test_monte_carlo_at_the_spec_sample_time(name, t_end):
     """The issue's test: the generated Python controller under zero-order hold at the spec's
     sample time, 100 starts inside the implemented-loop set: every one stays in X x U, with
-    |s| <= s_max and V <= c at every sample (the certificate, re-derived here, holds there)."""
+    |s| <= s_max and V <= c at every sample (the certificate, re-derived here, holds there),
+    and sqrt(V) at most the cap the s bound assumed (proved back by the state argument)."""
     data, d, ctrl, P = _shipped(name)
     dt = float(data["gains"]["sample_time"])
-    lv = implemented.at_sample_time(implemented.loop_data(data), dt)
+    k = implemented.loop_data(data)
+    lv = implemented.at_sample_time(k, dt)
     assert lv.holds, lv.reason
+    b = implemented.sampled_bounds(k, dt)
+    cap = data["certificate"]["implemented"]["constants"]["s_sampling_cap"]
+    assert b.s.v == cap and b.vmax <= cap <= math.sqrt(k.c)
     c = data["certificate"]["invariant_set"]["level"]
+    top = 0.0
     for x0 in _starts(d, P, lv.level, 100, seed=2):
         r = sim.simulate(d, x0, t_end=t_end, mode="sampled", sample_time=dt, controller=ctrl)
         assert r.left_region is None and r.status == "completed", x0
         assert float(np.max(np.linalg.norm(r.s, axis=1))) <= lv.s_max
         xb = np.hstack([r.x, r.u])
-        assert float(np.max(np.einsum("ij,jk,ik->i", xb, P, xb))) <= c
+        V = np.einsum("ij,jk,ik->i", xb, P, xb)
+        assert float(np.max(V)) <= c
+        top = max(top, float(np.sqrt(np.max(V))))
+    assert top <= cap, (top, cap)
 
 
 @pytest.mark.slow
@@ -642,3 +652,27 @@ def test_slabs_meeting_the_set_are_exactly_those_it_reaches():
     for m, on in zip(k.sampled.models, k.active):
         hit = np.abs(pts @ m.Q + m.f) <= 1.0
         assert on or not hit.any()
+
+
+def test_the_cap_on_v_is_proved_back_and_only_tightens(pendulum_pd):
+    """The s bound may assume sqrt(V(xbar_k)) <= cap only where the state argument brings every
+    sample back under it (vmax <= cap); then its sampling error, its bound of s and the
+    ultimate level are no larger than with the cap sqrt(c) the set alone gives, and a cap the
+    argument does not prove back is never the one used."""
+    from ismpc_gen.implemented import sampled_state as ss
+
+    data, _ = pendulum_pd
+    k = implemented.loop_data(data, lyapunov="sampled")
+    dt = float(data["gains"]["sample_time"])
+    vc = math.sqrt(k.c)
+    wide = ss._bounds_at(k, dt, vc)
+    got = implemented.sampled_bounds(k, dt)
+    assert not isinstance(wide, str) and not isinstance(got, str)
+    assert got.vmax <= got.s.v <= vc
+    assert got.s.d <= wide.s.d and got.s_bar <= wide.s_bar
+    assert max(r.edge for r in got.rates) <= max(r.edge for r in wide.rates)
+    if got.s.v < vc:
+        assert got.s.d < wide.s.d, "a smaller cap lowers the v-dependent sampling error"
+        # just below the accepted cap's own vmax, the argument does not prove the cap back
+        low = ss._bounds_at(k, dt, 0.5 * got.vmax)
+        assert isinstance(low, str) or low.vmax > 0.5 * got.vmax

@@ -93,6 +93,10 @@ def certificate(data: dict, precision: str = "single") -> dict:
                       "f_max": k.f_max, "L_x": k.L_x, "L_u": k.L_u,
                       "enclosed_on": set_extent(k.P, k.c),
                       "s_sampling": None if sb is None else sb.d,
+                      # sqrt(V(xbar_k)) <= s_sampling_cap at every sample, proved back by
+                      # the state argument (sampled_bounds, "the cap on v")
+                      "s_sampling_cap": None if sb is None or not math.isfinite(sb.v)
+                      else sb.v,
                       "rounding_unit": rd.unit, "rounding_chain": rd.chain,
                       "rounding_gamma": rd.gamma_k,
                       "rounding_u": None if sb is None else sb.eu,
@@ -194,6 +198,11 @@ def summary(data: dict) -> list[str]:
         else:
             lines.append(f"  decay of V per slab at {dt:g} s: at least {min(dec):.3g}/s "
                          f"(continuous time: at least {min(cont_dec):.3g}/s){where}")
+    d, cap = consts.get("s_sampling"), consts.get("s_sampling_cap")
+    if imp.get("holds") and d is not None and cap is not None:
+        vd = "V_d" if sampled_p else "V"
+        lines.append(f"  sampling error of s per sample <= {d:.3g}, bounded on sqrt({vd}(xbar_k))"
+                     f" <= {cap:.4g} at the samples, which the state argument proves back")
     top = float(imp.get("max_sample_time") or 0.0)
     if top > 0.0:
         lines.append(f"  largest certified sample time {top:.3g} s ({top / dt:.3g} x the spec's)")

@@ -223,6 +223,7 @@ class SBound:
     eI: float = 0.0
     ds: float = 0.0
     through: tuple[bool, ...] = ()
+    v: float = math.inf   # the bound of sqrt(V(xbar_k)) at the samples it assumes
 
 
 def switching_gain(k: LoopData, i: int, dt: float) -> tuple[float, float]:
@@ -242,8 +243,8 @@ def _gain_of(sd: _Sampled, i: int, dt: float) -> tuple[float, float]:
     return b, math.sqrt(max(0.0, top * top - b * b))
 
 
-def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float,
-                   eI: float) -> tuple[tuple[tuple[float, float, float, float], ...], float]:
+def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float, eI: float,
+                   v: float) -> tuple[tuple[tuple[float, float, float, float], ...], float]:
     """Per slab, the sound options ``(b, d, kappa_term, exact)`` of the recursion
     ``s_k+1 = s_k - dt (gamma + a_k) M sgn_delta(s_k) + dt w'_k`` with ``||w'_k - S_x e_i|| <= d``:
 
@@ -252,8 +253,10 @@ def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float,
     - ``M = I + Q_i`` (:func:`switching_gain`), ``d`` the exact-map bound without the switching
       term ``Q_i (gamma + a_k) sgn_delta`` plus ``kappa (gamma + a_max) sigma``.
 
-    ``share`` is the part of every ``d`` from the integral's and the input's rounding."""
-    vc = math.sqrt(k.c)
+    ``share`` is the part of every ``d`` from the integral's and the input's rounding; ``v``
+    bounds ``sqrt(V(xbar_k))`` at the samples (``sqrt(c)``, or the smaller cap of
+    :func:`~ismpc_gen.implemented.sampled_state.sampled_bounds`)."""
+    vc = v
     share = (k.Su_norm * eu + eI) / dt
     out = []
     for i in k.in_set:
@@ -295,10 +298,11 @@ def _invariant_s(k: LoopData, dt: float, b: float, d: float) -> float:
     return max(worst, over + dt * (k.a_e + d))
 
 
-def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
+def _s_passes(k: LoopData, dt: float, R: float, v: float) -> SBound | str:
     """The recursion of step 2 under ``||s_k|| <= R`` (``inf``: no assumption, exact
-    arithmetic); each pass assumes only what the previous one proved. Per slab the option of
-    :func:`_s_disturbance` with the smaller invariant bound is used (each is sound)."""
+    arithmetic) and ``sqrt(V(xbar_k)) <= v``; each pass assumes only what the previous one
+    proved. Per slab the option of :func:`_s_disturbance` with the smaller invariant bound is
+    used (each is sound)."""
     rd = k.rounding if math.isfinite(R) else None
     eu = eI = ds = 0.0
     if rd is not None:
@@ -308,7 +312,7 @@ def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
     d = share = 0.0
     through: tuple[bool, ...] = ()
     for p in range(4):                  # each pass is sound; sigma shrinks with s_bar
-        opts, share = _s_disturbance(k, dt, sigma, eu, eI)
+        opts, share = _s_disturbance(k, dt, sigma, eu, eI, v)
         s_new, d, picks = 0.0, 0.0, []
         for plain, exact in opts:
             best = min((plain, exact), key=lambda o: _invariant_s(k, dt, o[0], o[1]))
@@ -328,7 +332,7 @@ def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
         sigma = min(sigma, s_bar / (s_bar + k.delta))
         if rd is not None:
             eu, eI, ds = rd.at(dt, s_bar)
-    return SBound(s_bar, sigma, d, share, eu, eI, ds, through)
+    return SBound(s_bar, sigma, d, share, eu, eI, ds, through, v)
 
 
 #: The bounds of ``||s_k||`` the rounding pass assumes, as multiples of the exact-arithmetic
@@ -336,19 +340,23 @@ def _s_passes(k: LoopData, dt: float, R: float) -> SBound | str:
 ROUNDING_ASSUMPTIONS = (2.0, 4.0, 16.0)
 
 
-def _s_bound(k: LoopData, dt: float) -> SBound | str:
-    """The bound of ``||s_k||`` at the samples and of ``||sgn_delta(s_k)||`` (step 2, 2')."""
+def _s_bound(k: LoopData, dt: float, v: float | None = None) -> SBound | str:
+    """The bound of ``||s_k||`` at the samples and of ``||sgn_delta(s_k)||`` (step 2, 2'),
+    assuming ``sqrt(V(xbar_k)) <= v`` at every sample (default ``sqrt(c)``, what the set
+    gives; a smaller ``v`` is sound only where the caller proves it back, as
+    :func:`~ismpc_gen.implemented.sampled_state.sampled_bounds` does)."""
+    v = math.sqrt(k.c) if v is None else float(v)
     if dt == 0.0:
         s_bar = k.delta * k.a_e / k.gamma
         return SBound(s_bar, s_bar / (s_bar + k.delta))
-    exact = _s_passes(k, dt, math.inf)
+    exact = _s_passes(k, dt, math.inf, v)
     if isinstance(exact, str) or k.rounding is None:
         return exact
     # the rounding bounds need a bound of ||s_k||: assume a multiple of the exact-arithmetic
     # one, and the first pass proves it (or the next, larger, assumption is tried)
     got: SBound | str = ""
     for grow in ROUNDING_ASSUMPTIONS:
-        got = _s_passes(k, dt, grow * exact.s_bar + k.delta)
+        got = _s_passes(k, dt, grow * exact.s_bar + k.delta, v)
         if not isinstance(got, str):
             return got
     return got

@@ -257,9 +257,45 @@ def _step_decay(sd: _Sampled, m: _SlabModel, dt: float) -> tuple[_Step, float]:
     return st, discrete_decay(sd, m, st, dt)
 
 
+#: Bisection steps of the cap on ``sqrt(V(xbar_k))`` the s bound assumes (:func:`sampled_bounds`).
+CAP_STEPS = 6
+
+
 def sampled_bounds(k: LoopData, dt: float) -> SampledBounds | str:
-    """The numbers of the sampled-data argument at ``dt > 0`` (a reason string if it fails)."""
-    got = _s_bound(k, dt)
+    """The numbers of the sampled-data argument at ``dt > 0`` (a reason string if it fails).
+
+    **The cap on v.** The sampling error of ``s`` grows with ``v = sqrt(V(xbar_k))`` (its
+    exact linear part ``L_i xbar_k``, measured: 90 % of it on pendulum_actuator), and the
+    state argument keeps every sample in ``{v <= vmax}`` (``W_k <= (vmax - rho)^2`` and
+    ``v <= sqrt(W) + rho``). So the s bound may assume ``v <= v_hat`` for any ``v_hat`` whose
+    own ``vmax`` comes back at most ``v_hat`` (induction over the samples: ``v_0 <= vmax`` from
+    the start set with ``s_0 = 0``; ``v_k <= v_hat`` and ``||s_k|| <= s_bar(v_hat)`` give
+    ``||s_k+1|| <= s_bar`` and ``W_k+1 <= (vmax - rho)^2``, so ``v_k+1 <= vmax <= v_hat``).
+    ``vmax`` falls as ``v_hat`` grows, so the least such ``v_hat`` is found by bisection
+    between ``vmax(sqrt(c))`` and ``sqrt(c)`` (which always qualifies); the result is the one
+    at the least cap that qualified (``SBound.v``)."""
+    vc = math.sqrt(k.c)
+    best = _bounds_at(k, dt, vc)
+    if isinstance(best, str):
+        return best
+    lo, hi = min(best.vmax, vc), vc
+    if lo >= hi:
+        return best
+    for step in range(CAP_STEPS):
+        cap = lo if step == 0 else 0.5 * (lo + hi)     # the least candidate first
+        got = _bounds_at(k, dt, cap)
+        if not isinstance(got, str) and got.vmax <= cap:
+            best, hi = got, cap
+            if step == 0:
+                break
+        else:
+            lo = cap
+    return best
+
+
+def _bounds_at(k: LoopData, dt: float, cap: float) -> SampledBounds | str:
+    """:func:`sampled_bounds` with the s bound assuming ``sqrt(V(xbar_k)) <= cap``."""
+    got = _s_bound(k, dt, cap)
     if isinstance(got, str):
         return got
     s_bar, sigma, eu, eI = got.s_bar, got.sigma, got.eu, got.eI
