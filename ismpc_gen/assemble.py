@@ -33,6 +33,33 @@ def _versions() -> dict:
     return out
 
 
+def _integrand(slabs: list, syn, n: int, dt: float) -> dict:
+    """``gains.integrand_dM`` / ``integrand_dc``: per slab, the drift of ``s`` per unit time
+    over one sample of the PALM under the step's law (:func:`ismpc_gen.implemented.
+    one_sample_drift`), which the step's integral term then integrates along with ``M_i xbar +
+    c_i``: on each slab's PALM without error, ``s`` stays where it was over a sample, instead
+    of drifting by ``O(dt^2)`` under the rectangle rule (measured on three_tank at its 1 s:
+    the sampling error of ``s`` 162 -> 8.8, the implemented loop's edge/room 1.24 -> 0.17).
+    Empty at ``dt = 0``."""
+    import numpy as np
+
+    from .implemented import one_sample_drift
+
+    if not dt > 0.0:
+        return {}
+    S = np.asarray(syn.S, float)
+    dM, dc = [], []
+    for i, sl in enumerate(slabs):
+        A = np.asarray(sl["A"], float)
+        B = np.asarray(sl["B"], float).reshape(n, -1)
+        L, l = one_sample_drift(A.reshape(n, n), B, np.asarray(sl["C"], float).reshape(n),
+                                np.asarray(syn.K[i], float), np.asarray(syn.D[i], float),
+                                S[:, :n], dt)
+        dM.append(L.tolist())
+        dc.append(l.tolist())
+    return {"integrand_dM": dM, "integrand_dc": dc}
+
+
 def from_synthesis(syn) -> Design:
     """Assemble the design record from a :class:`~ismpc_gen.synthesis.Synthesis`: its primary
     data from the synthesis, then its derived part by :func:`ismpc_gen.derived.fill` (what
@@ -69,7 +96,8 @@ def from_synthesis(syn) -> Design:
                    "tolerance": getattr(bounds, "tolerance", None),
                    "tradeoff": [list(p) for p in bounds.tradeoff]},
         "gains": {"K": list(syn.K), "D": list(syn.D), "S": syn.S, "gamma": syn.gamma,
-                  "delta": syn.delta, "sample_time": opts.sample_time},
+                  "delta": syn.delta, "sample_time": opts.sample_time,
+                  **_integrand(slabs, syn, len(spec.states), float(opts.sample_time))},
         "certificate": {
             "scaling": syn.scaling, "margin": syn.margin,
             "lemma1": {"W": syn.lemma1.W, "H": list(syn.lemma1.H),

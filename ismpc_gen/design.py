@@ -172,6 +172,10 @@ class DesignSlab:
     error_ratio: Bracket | None = None   # sup ||e_i|| / ||xbar|| on the slab
     error_abs: Bracket | None = None     # sup ||e_i|| on the slab
     eps: tuple[float | None, float | None] | None = None   # (eps_f, eps_g) Theorem 2 used
+    # the step integrates (M_i + dM) xbar + c_i + dc (gains.integrand_dM / integrand_dc):
+    # the one-sample drift of s on the slab's PALM taken out; zeros: the rectangle rule
+    dM: np.ndarray | None = None     # (m, N)
+    dc: np.ndarray | None = None     # (m,)
 
 
 @dataclass(frozen=True)
@@ -649,8 +653,15 @@ def _from_dict(data: dict) -> Design:
     D = _get(data, "gains.D")
     alpha = _get(data, "gains.alpha")
     ups = _get(data, "gains.upsilon_coeff")
+    gains = _get(data, "gains")
+    dM = gains.get("integrand_dM") if isinstance(gains, dict) else None
+    dc = gains.get("integrand_dc") if isinstance(gains, dict) else None
+    if (dM is None) != (dc is None):
+        raise DesignFileError("gains.integrand_dM and gains.integrand_dc come together (or "
+                              "neither: the rectangle rule)", field="design.json")
     for key, seq in (("gains.K", K), ("gains.D", D), ("gains.alpha", alpha),
-                     ("gains.upsilon_coeff", ups)):
+                     ("gains.upsilon_coeff", ups)) + (
+            (("gains.integrand_dM", dM), ("gains.integrand_dc", dc)) if dM is not None else ()):
         if not isinstance(seq, list) or len(seq) != len(raw_slabs):
             raise DesignFileError(f"{key} must have one entry per slab ({len(raw_slabs)})",
                                   field="design.json")
@@ -674,6 +685,10 @@ def _from_dict(data: dict) -> Design:
                 error_ratio=_bracket_view(s.get("error_ratio")),
                 error_abs=_bracket_view(s.get("error_abs")),
                 eps=_slab_eps_view(s.get("eps")),
+                dM=None if dM is None else _array(data, f"gains.integrand_dM[{i}]", (m, N),
+                                                  dM[i]),
+                dc=None if dc is None else _array(data, f"gains.integrand_dc[{i}]", (m,),
+                                                  dc[i]),
             ))
         except DesignFileError as exc:
             raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None

@@ -12,8 +12,11 @@ eq. ``surf`` written with ``Sbar``), with ``sgn(s)`` smoothed to ``s / (||s|| + 
    last ``u`` returned; a non-finite or non-positive ``dt``: :data:`BAD_DT`, likewise);
 2. ``s = S (xb - xb0) - I``;
 3. ``udot = K_i xb + D_i - (gamma + alpha_i + upsilon_coeff_i ||xb||) S_u^-1 s / (||s|| + delta)``;
-4. ``I <- I + dt (M_i xb + c_i)`` with ``M_i = S [Abar_i; K_i]``, ``c_i = S [C_i; D_i]``
-   (the integrand of eq. ``resurf``, the nominal closed loop of eq. ``nomi``);
+4. ``I <- I + dt (M_i xb + c_i)`` with ``M_i = S [Abar_i; K_i] + dM_i``, ``c_i = S [C_i; D_i]
+   + dc_i`` (the integrand of eq. ``resurf``, the nominal closed loop of eq. ``nomi``; ``dM_i``,
+   ``dc_i`` the record's ``gains.integrand_dM``/``dc``: the drift of ``s`` per unit time over
+   one sample of the design's ``dt`` on the slab's PALM, so that on it ``s`` does not drift;
+   zero in a record without them, the plain rectangle rule);
 5. ``u <- u + dt udot``; if the new ``u`` or ``I`` is not finite, :data:`NONFINITE` is flagged
    and the state is kept.
 
@@ -200,15 +203,21 @@ def constants(design: Design) -> Constants:
     Returns
     -------
     Constants
-        Read-only arrays; ``M_i = S [A_i B_i; K_i]`` and ``c_i = S [C_i; D_i]`` (eq. ``resurf``).
+        Read-only arrays; ``M_i = S [A_i B_i; K_i] + dM_i`` and ``c_i = S [C_i; D_i] + dc_i``
+        (eq. ``resurf``; ``dM_i``, ``dc_i`` the record's ``gains.integrand_dM``/``dc``, the
+        one-sample drift of ``s`` on slab ``i``'s PALM, 0 in a record without them).
     """
     n, m = design.n, design.m
     S = np.array(design.S, dtype=float)
     M, c = [], []
     for sl in design.slabs:
         top = np.hstack([sl.A, sl.B])                # Abar_i (n, N)
-        M.append(matmul(S, np.vstack([top, sl.K])))
-        c.append(matvec(S, np.concatenate([sl.C, sl.D])))
+        Mi = matmul(S, np.vstack([top, sl.K]))
+        ci = matvec(S, np.concatenate([sl.C, sl.D]))
+        if sl.dM is not None:        # the one-sample drift of s taken out (integrand_dM/dc)
+            Mi, ci = Mi + sl.dM, ci + sl.dc
+        M.append(Mi)
+        c.append(ci)
     return Constants(
         name=design.name, n=n, m=m, sample_time=float(design.sample_time),
         theta=_frozen(design.theta), breakpoints=_frozen(design.breakpoints),

@@ -530,8 +530,18 @@ def _s_one_sample(data: dict, name: str, starts: int, seed: int) -> dict:
 def test_one_sample_of_s_obeys_its_exact_map(name):
     data = json.loads((ROOT / "generated" / name / "design.json").read_text())
     worst = _s_one_sample(data, name, starts=150, seed=11)
-    # the bounds are not vacuous: the linear map and the switching term reach most of theirs
-    assert worst["lin"] > 0.5 and worst["sw"] > 0.5, worst
+    # the bounds are not vacuous: the switching term reaches most of its bound; the linear map
+    # is what the integrand correction (gains.integrand_dM/dc) leaves of the rectangle rule's
+    # drift, rounding-sized (test_the_step_keeps_s_over_a_sample_of_its_slabs_palm)
+    assert worst["sw"] > 0.5, worst
+    kk = implemented.loop_data(data, precision=None)
+    dt = float(data["gains"]["sample_time"])
+    n = len(data["system"]["states"])
+    S = np.asarray(data["gains"]["S"], float)
+    for i, m in enumerate(kk.sampled.models):
+        full, _ = implemented.one_sample_drift(m.A, m.B, m.C, m.K, m.D, S[:, :n], dt)
+        left = implemented.s_step(kk, i, dt, 0.0).lin1
+        assert left <= 1e-6 * np.linalg.norm(full @ kk.sampled.Pih, 2), (i, left)
     # the switching step through the plant is kept exact (gain I + Q_i) on some slab here, so
     # the check above exercises that branch of the recursion
     k = implemented.loop_data(data, precision="double")
@@ -623,7 +633,10 @@ def test_rounding_bounds_hold_for_the_single_precision_step(name):
             * np.linalg.norm(xb)
         udot = K @ xb + D - (k.gamma + a) * Su_inv @ s / (np.linalg.norm(s) + k.delta)
         u_ex = xb[n:] + dt * udot
-        i_ex = integral + dt * (S @ np.concatenate([A @ xb[:n] + B @ xb[n:] + C, K @ xb + D]))
+        dM = np.asarray(data["gains"]["integrand_dM"][i], float).reshape(N - n, N)
+        dc = np.asarray(data["gains"]["integrand_dc"][i], float)
+        i_ex = integral + dt * (S @ np.concatenate([A @ xb[:n] + B @ xb[n:] + C, K @ xb + D])
+                                + dM @ xb + dc)
         got = np.array([np.linalg.norm(s_hat - s), np.linalg.norm(u_hat - u_ex),
                         np.linalg.norm(i_hat - i_ex)])
         bound = np.array([sb.ds, sb.eu, sb.eI])
@@ -676,3 +689,58 @@ def test_the_cap_on_v_is_proved_back_and_only_tightens(pendulum_pd):
         # just below the accepted cap's own vmax, the argument does not prove the cap back
         low = ss._bounds_at(k, dt, 0.5 * got.vmax)
         assert isinstance(low, str) or low.vmax > 0.5 * got.vmax
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum"])
+def test_the_step_keeps_s_over_a_sample_of_its_slabs_palm(name):
+    """gains.integrand_dM/dc take the one-sample drift of s out of the integral term: from
+    s_k = 0 (no switching), one step of the generated Python controller and the exact zero-order
+    hold of the slab's own PALM (no error) leave s_k+1 = 0 to rounding, where the rectangle
+    rule alone drifts by dt ||L_i xbar + l_i|| (one_sample_drift), orders of magnitude more."""
+    from scipy.linalg import expm
+
+    data = json.loads((ROOT / "generated" / name / "design.json").read_text())
+    root = ROOT / "generated" / name
+    d = design_mod.load(root / "design.json")
+    ctrl = sim.load_generated_controller(root / "python" / f"{d.name}_ismpc.py")([0.0] * d.n)
+    n, N = d.n, d.n + d.m
+    dt = float(data["gains"]["sample_time"])
+    S = np.asarray(data["gains"]["S"], float)
+    lower = np.asarray(data["region"]["lower"], float)
+    upper = np.asarray(data["region"]["upper"], float)
+    rng = np.random.default_rng(5)
+    seen = set()
+    for xb in rng.uniform(0.5 * lower, 0.5 * upper, size=(400, N)):
+        ctrl.init(list(xb[:n]), list(xb[n:]))           # xbar0 = xbar, I = 0: s = 0
+        u1 = np.array(ctrl.step(list(xb[:n]), dt))
+        i = ctrl.region
+        sl = d.slabs[i]
+        blk = np.zeros((n + 1, n + 1))
+        blk[:n, :n] = sl.A
+        blk[:n, n] = sl.B @ u1 + sl.C
+        x1 = (expm(blk * dt) @ np.concatenate([xb[:n], [1.0]]))[:n]   # the PALM under ZOH
+        s1 = np.array(ctrl.surface(list(x1)))
+        L, l_ = implemented.one_sample_drift(sl.A, sl.B, sl.C, sl.K, sl.D, S[:, :n], dt)
+        drift = dt * float(np.linalg.norm(L @ xb + l_))
+        moved = np.abs(np.concatenate([x1, u1]) - xb)          # the terms s sums
+        scale = float(np.max(np.abs(S) @ moved))
+        assert float(np.linalg.norm(s1)) <= 1e-11 * (scale + 1.0), (i, s1, drift)
+        if drift > 1e3 * (float(np.linalg.norm(s1)) + 1e-300):
+            seen.add(i)
+    assert len(seen) >= 2, seen          # on several slabs the correction is what keeps s
+
+
+def test_rounding_bounds_follow_the_pair_evaluated_not_the_records():
+    """The search evaluates many (gamma, delta) on one record: the rounding bounds of the
+    switching term must be those of the pair evaluated (measured: the record's initial pair was
+    used, and three_tank's search refused the pair its own record then certified)."""
+    from dataclasses import replace
+
+    data = json.loads((ROOT / "generated" / "chua" / "design.json").read_text())
+    dt = float(data["gains"]["sample_time"])
+    g, dl = 3.0 * float(data["gains"]["gamma"]), 0.5 * float(data["gains"]["delta"])
+    other = copy.deepcopy(data)
+    other["gains"]["gamma"], other["gains"]["delta"] = g, dl
+    a = implemented.at_sample_time(replace(implemented.loop_data(data), gamma=g, delta=dl), dt)
+    b = implemented.at_sample_time(implemented.loop_data(other), dt)
+    assert a.s_max == b.s_max and a.level == b.level and a.ultimate == b.ultimate

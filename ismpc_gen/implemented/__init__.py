@@ -36,7 +36,12 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
    - Q_i (gamma + a_k) sgn_delta(s_k) + S_x r_k / dt`` with the **exact** one-sample linear map
    ``L_i = S_x [(Phi - I - dt A_i) R1^T + (Gamma - dt I) B_i R2^T] / dt + S_x Gamma B_i K_i``,
    ``l_i = S_x (Gamma - dt I) C_i / dt + S_x Gamma B_i D_i``, ``Q_i = S_x Gamma B_i S_u^-1``
-   (:func:`s_step`), and the **bounded** rest: ``||S_x e_i(xbar_k)|| <= a_k`` (what the switching
+   (:func:`s_step`); **the step's integrand takes ``L_i``, ``l_i`` out**: it integrates
+   ``M_i + dM_i``, ``c_i + dc_i`` with the record's ``gains.integrand_dM``/``dc``
+   (:func:`one_sample_drift` at the spec's sample time, stored by the design stage), so the map
+   the argument bounds is ``L_i - dM_i`` (rounding-sized at that sample time, ``O(dt)`` at
+   another) and the state map of step 3' gains ``dt R2 S_u^-1 (dM_i xbar + dc_i)``; a record
+   without them is the plain rectangle rule (zeros). And the **bounded** rest: ``||S_x e_i(xbar_k)|| <= a_k`` (what the switching
    gain dominates); ``||E^T e_i(xbar_k)|| <= eps_f ||xbar_k|| + eps_g`` (the stored PALM-error
    bounds); ``||sgn_delta(s_k)|| <= sigma``; and ``r_k = int_0^dt e^{A_i (dt - t)} (e_i(x(t),
    u_k+1) - e_i(xbar_k)) dt``, ``||r_k|| <= e^{||A_i|| dt} dt^2 (Le_x sup||xdot|| / 2 + Le_u
@@ -183,6 +188,7 @@ from .s_recursion import (
     SampleS,
     SBound,
     kernel_sup,
+    one_sample_drift,
     s_step,
     switching_gain,
 )
@@ -229,6 +235,7 @@ __all__ = [
     "loop_data",
     "loop_set",
     "max_sample_time",
+    "one_sample_drift",
     "one_sample_map",
     "rounding_data",
     "rounding_text",

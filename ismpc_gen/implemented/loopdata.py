@@ -80,6 +80,9 @@ class _SlabModel:
     ef: float
     eg: float
     eta: tuple[float, ...]        # (eta0,) on the origin slab, else (eta1, eta2, eta3)
+    # the step's integrand is M_i + dM, c_i + dc (gains.integrand_dM/dc; 0: the rectangle rule)
+    dM: np.ndarray | None = None
+    dc: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,6 +214,24 @@ def _with_multipliers(models: tuple[_SlabModel, ...], eta) -> tuple[_SlabModel, 
     return tuple(_replace(m, eta=e) for m, e in zip(models, etas))
 
 
+def integrand_correction(gains: dict, count: int, n: int,
+                         N: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per slab, ``(dM_i, dc_i)`` of ``gains.integrand_dM`` / ``gains.integrand_dc``: the step
+    integrates ``M_i + dM_i``, ``c_i + dc_i`` (zeros for a record without them: the rectangle
+    rule of the continuous integrand). The argument holds for whatever the record stores."""
+    m = N - n
+    dM, dc = gains.get("integrand_dM"), gains.get("integrand_dc")
+    if dM is None and dc is None:
+        return [np.zeros((m, N))] * count, [np.zeros(m)] * count
+    if dM is None or dc is None or len(dM) != count or len(dc) != count:
+        raise ValueError("gains.integrand_dM and gains.integrand_dc: one entry per slab each")
+    outM = [np.asarray(v, float).reshape(m, N) for v in dM]
+    outc = [np.asarray(v, float).reshape(m) for v in dc]
+    if not all(np.all(np.isfinite(a)) for a in outM + outc):
+        raise ValueError("gains.integrand_dM / integrand_dc: every entry must be finite")
+    return outM, outc
+
+
 def loop_data(data: dict, enc: Enclosure | None = None,
               precision: str | None = "single", lyapunov: str = "theorem2") -> LoopData:
     """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed).
@@ -247,6 +268,7 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
               "contains_origin": bool(s["contains_origin"]),
               "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
+    dM_all, dc_all = integrand_correction(gains, len(slabs), n, N)
     Pz = P * np.outer(h, h)
     # P_d: the one-sample decrease, below
     mu_of = dict.fromkeys(range(len(slabs)), 0.0) if sl is not None else \
@@ -270,7 +292,8 @@ def loop_data(data: dict, enc: Enclosure | None = None,
         f=float(s["f"]), origin=s["contains_origin"], ef=float(t2["eps"][i][0]),
         eg=0.0 if s["contains_origin"] else float(t2["eps"][i][1]),
         eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
-                                                                     t2["eta"][i]))
+                                                                     t2["eta"][i]),
+        dM=dM_all[i], dc=dc_all[i])
         for i, s in enumerate(slabs))
     if sl is not None:          # the sampled-data multipliers, one tuple per slab
         models = _with_multipliers(models, sl["eta"])

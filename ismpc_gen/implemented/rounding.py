@@ -20,31 +20,36 @@ ROUNDING_PRECISIONS = {"single": 2.0 ** -24, "double": 2.0 ** -53}
 class RoundingData:
     """Step 2' (module docstring): the record-derived magnitudes of the rounding bounds.
 
-    With ``R`` a proved bound of ``||s_k||`` and ``dt`` the sample time (:meth:`at`):
-    ``||ds|| <= || ds_a + gamma_k R ||`` (the computed ``s``), ``||eu_k|| <= max_i || ua + dt
-    ub_i || + dt (sw sigma_hat + ds_gain ||ds||)`` (the applied input) and ``||eI_k|| <= max_i
-    || ia + gamma_k R + dt ib_i ||`` (the integral term, per step)."""
+    With ``R`` a proved bound of ``||s_k||``, ``dt`` the sample time and the switching pair
+    ``(gamma, delta)`` the bounds are taken for (:meth:`at`; the search evaluates many pairs on
+    one record, so they are arguments, never the record's): ``||ds|| <= || ds_a + gamma_k R ||``
+    (the computed ``s``), ``||eu_k|| <= max_i || ua + dt ub_i || + dt (gamma + a_max) (sw
+    sigma_hat + ||S_u^-1|| ||ds|| / delta)`` (the applied input) and ``||eI_k|| <= max_i || ia +
+    gamma_k R + dt ib_i ||`` (the integral term, per step)."""
 
     precision: str
     unit: float              # u
     chain: int               # k: roundings per term, constants included
     gamma_k: float           # k u / (1 - k u)
-    delta: float
+    a_max: float             # the switching magnitude's sup on the set
     ua: np.ndarray           # (m,) gamma_k sup |u| on the set
     ub: np.ndarray           # (L, m) gamma_k (sup |K_i| |xbar| + |D_i|)
-    sw: float                # (gamma + a_max) (gamma_k || |X| || + ||X - S_u^-1||)
-    ds_gain: float           # (gamma + a_max) ||S_u^-1|| / delta
+    sw: float                # gamma_k || |X| || + ||X - S_u^-1|| (per unit gamma + a_max)
+    su_inv: float            # ||S_u^-1||, rounded up
     ds_a: np.ndarray         # (m,) gamma_k (sup |S| |xbar - xbar0| + sup |S (xbar - xbar0)|)
     ia: np.ndarray           # (m,) gamma_k sup |S (xbar - xbar0)|
     ib: np.ndarray           # (L, m) gamma_k (sup |M_i| |xbar| + |c_i|) + render-time error
 
-    def at(self, dt: float, R: float) -> tuple[float, float, float]:
-        """``(eu, eI, ds)``: the bounds of ``||eu_k||``, ``||eI_k||`` and ``||ds||``."""
+    def at(self, dt: float, R: float, gamma: float,
+           delta: float) -> tuple[float, float, float]:
+        """``(eu, eI, ds)``: the bounds of ``||eu_k||``, ``||eI_k||`` and ``||ds||`` of the
+        step with the switching pair ``(gamma, delta)``."""
         up = 1.0 + 1e-12                       # the float evaluation of these sums, outward
         ds = float(np.linalg.norm(self.ds_a + self.gamma_k * R)) * up
-        sig = min(1.0, (R + ds) / (R + ds + self.delta))
+        sig = min(1.0, (R + ds) / (R + ds + delta))
+        g_a = gamma + self.a_max
         eu = (float(np.max(np.linalg.norm(self.ua + dt * self.ub, axis=1)))
-              + dt * (self.sw * sig + self.ds_gain * ds)) * up
+              + dt * g_a * (self.sw * sig + self.su_inv * ds / delta)) * up
         eI = float(np.max(np.linalg.norm(self.ia + self.gamma_k * R + dt * self.ib,
                                          axis=1))) * up
         return eu, eI, ds
@@ -75,6 +80,7 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
                   Su_inv_norm: float) -> RoundingData:
     """Step 2': the magnitudes of the rounding bounds of the step rendered in ``precision``."""
     from .. import reference
+    from .loopdata import integrand_correction  # loopdata imports this module
 
     if precision not in ROUNDING_PRECISIONS:
         raise ValueError(f"unknown precision {precision!r} (single or double)")
@@ -84,7 +90,6 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
     m = N - n
     gains = data["gains"]
     S = np.asarray(gains["S"], float)
-    gamma, delta = float(gains["gamma"]), float(gains["delta"])
     chain = max(N + 2 * m + 14, reference.chain_length(n, m))
     gk = _gamma(chain, unit)
     gd = _gamma(N + 1, ROUNDING_PRECISIONS["double"])       # the render-time dot products
@@ -92,6 +97,8 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
     ua = gk * ext[n:]
     aS = np.abs(S)
     ub, ib = [], []
+    dM_all, dc_all = integrand_correction(gains, len(data["slabs"]), n, N)
+    ud = ROUNDING_PRECISIONS["double"]
     for i, sl in enumerate(data["slabs"]):
         A = np.asarray(sl["A"], float).reshape(n, n)
         B = np.asarray(sl["B"], float).reshape(n, m)
@@ -100,18 +107,18 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
         D = np.asarray(gains["D"][i], float).reshape(m)
         ub.append(gk * (_abs_sup(K, P, c) + np.abs(D)))
         rows = np.vstack([np.hstack([A, B]), K])
-        Md = reference.matmul(S, rows)                      # as reference.constants
-        cd = reference.matvec(S, np.concatenate([C, D]))
-        Mr = gd * (aS @ np.abs(rows))
-        cr = gd * (aS @ np.abs(np.concatenate([C, D])))
+        Md = reference.matmul(S, rows) + dM_all[i]          # as reference.constants
+        cd = reference.matvec(S, np.concatenate([C, D])) + dc_all[i]
+        # the dot products, then the one addition of dM_i / dc_i (relative u of the sum)
+        Mr = gd * (aS @ np.abs(rows)) * (1.0 + ud) + ud * np.abs(Md)
+        cr = gd * (aS @ np.abs(np.concatenate([C, D]))) * (1.0 + ud) + ud * np.abs(cd)
         ib.append(gk * (_abs_sup(Md, P, c) + np.abs(cd)) + _abs_sup(Mr, P, c) + cr)
     S2 = _lin_sup(S, P, 4.0 * c)                  # xbar - xbar0 in {V <= 4 c}
     aS2 = _abs_sup(S, P, 4.0 * c)
     X = reference.inverse(S[:, n:])
     dX = Su_inv_norm * (1.0 + 1e-9) * _inverse_residual(S[:, n:], X)
-    g_a = gamma + a_max
     return RoundingData(
-        precision=precision, unit=unit, chain=chain, gamma_k=gk, delta=delta, ua=ua,
-        ub=np.asarray(ub), sw=g_a * (gk * _norm(np.abs(X)) + dX),
-        ds_gain=g_a * Su_inv_norm * (1.0 + 1e-9) / delta, ds_a=gk * (aS2 + S2), ia=gk * S2,
+        precision=precision, unit=unit, chain=chain, gamma_k=gk, a_max=float(a_max), ua=ua,
+        ub=np.asarray(ub), sw=gk * _norm(np.abs(X)) + dX,
+        su_inv=Su_inv_norm * (1.0 + 1e-9), ds_a=gk * (aS2 + S2), ia=gk * S2,
         ib=np.asarray(ib))

@@ -147,6 +147,25 @@ def _s_map(k: LoopData, i: int, dt: float) -> tuple:
     return _s_map_of(k.sampled, i, float(dt))
 
 
+def one_sample_drift(A: np.ndarray, B: np.ndarray, C: np.ndarray, K: np.ndarray,
+                     D: np.ndarray, Sx: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, l)``: the drift of ``s`` per unit time over one sample of ``dt`` on a slab's
+    PALM ``(A, B, C)`` with the step's law ``(K, D)``, beyond the continuous integrand
+    ``M xbar + c`` the rectangle rule integrates (module docstring of
+    :mod:`ismpc_gen.implemented`, step 2): ``L = S_x [(Phi - I - dt A) R1^T + (Gamma - dt I) B
+    R2^T] / dt + S_x Gamma B K``, ``l = S_x (Gamma - dt I) C / dt + S_x Gamma B D``, both
+    ``O(dt)``. A step that integrates ``M + L``, ``c + l`` (``gains.integrand_dM``,
+    ``integrand_dc``) keeps ``s`` exactly where it was over a sample of the PALM without
+    error and switching."""
+    _, Gam, G2 = _zoh2(A, dt)
+    GmI = A @ G2                            # Gamma - dt I
+    PmI = A @ GmI                           # e^{A dt} - I - dt A
+    GB = Gam @ B
+    L = np.hstack([Sx @ PmI, Sx @ GmI @ B]) / dt + Sx @ GB @ K
+    l = Sx @ GmI @ C / dt + Sx @ GB @ D
+    return L, l
+
+
 @functools.lru_cache(maxsize=4096)
 def _s_map_of(sd: _Sampled, i: int, dt: float) -> tuple:
     m = sd.models[i]
@@ -154,10 +173,10 @@ def _s_map_of(sd: _Sampled, i: int, dt: float) -> tuple:
     Sx = sd.S[:, :n]
     _, Gam, G2 = _zoh2(m.A, dt)
     GmI = m.A @ G2                          # Gamma - dt I
-    PmI = m.A @ GmI                         # e^{A dt} - I - dt A
     GB = Gam @ m.B
-    L = np.hstack([Sx @ PmI, Sx @ GmI @ m.B]) / dt + Sx @ GB @ m.K
-    lv = Sx @ GmI @ m.C / dt + Sx @ GB @ m.D
+    L, lv = one_sample_drift(m.A, m.B, m.C, m.K, m.D, Sx, dt)
+    if m.dM is not None:                    # what the step's integrand already takes out
+        L, lv = L - m.dM, lv - m.dc
     Em = Sx @ GmI @ sd.E / dt
     QB = Sx @ GB
     Q = QB @ sd.Su_inv
@@ -306,7 +325,7 @@ def _s_passes(k: LoopData, dt: float, R: float, v: float) -> SBound | str:
     rd = k.rounding if math.isfinite(R) else None
     eu = eI = ds = 0.0
     if rd is not None:
-        eu, eI, ds = rd.at(dt, R)
+        eu, eI, ds = rd.at(dt, R, k.gamma, k.delta)
     sigma = R / (R + k.delta) if math.isfinite(R) else 1.0
     s_bar = R
     d = share = 0.0
@@ -331,7 +350,7 @@ def _s_passes(k: LoopData, dt: float, R: float, v: float) -> SBound | str:
         through = tuple(at.get(i, False) for i in range(len(k.slabs)))
         sigma = min(sigma, s_bar / (s_bar + k.delta))
         if rd is not None:
-            eu, eI, ds = rd.at(dt, s_bar)
+            eu, eI, ds = rd.at(dt, s_bar, k.gamma, k.delta)
     return SBound(s_bar, sigma, d, share, eu, eI, ds, through, v)
 
 

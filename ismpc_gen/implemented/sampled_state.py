@@ -79,6 +79,9 @@ def one_sample_map(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
     corr = R2T.T @ sd.Su_inv @ sd.S                    # R2 S_u^-1 S: the integral term
     Phi = np.eye(N) + sd.Pi @ (Mx - R1T) + dt * corr @ Acl
     phi = sd.Pi @ phx + dt * corr @ np.concatenate([m.C, m.D])
+    if m.dM is not None:        # the step integrates M_i + dM_i (gains.integrand_dM)
+        Phi = Phi + dt * R2T.T @ sd.Su_inv @ m.dM
+        phi = phi + dt * R2T.T @ sd.Su_inv @ m.dc
     return _Step(Phi, phi, sd.Pi @ Gam, sd.Pi @ Gam @ m.B, _norm(m.A))
 
 
