@@ -41,7 +41,8 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
    (:func:`one_sample_drift` at the spec's sample time, stored by the design stage), so the map
    the argument bounds is ``L_i - dM_i`` (rounding-sized at that sample time, ``O(dt)`` at
    another) and the state map of step 3' gains ``dt R2 S_u^-1 (dM_i xbar + dc_i)``; a record
-   without them is the plain rectangle rule (zeros). And the **bounded** rest: ``||S_x e_i(xbar_k)|| <= a_k`` (what the switching
+   without them is the plain rectangle rule (zeros). And the **bounded** rest:
+   ``||S_x e_i(xbar_k)|| <= a_k`` (what the switching
    gain dominates); ``||E^T e_i(xbar_k)|| <= eps_f ||xbar_k|| + eps_g`` (the stored PALM-error
    bounds); ``||sgn_delta(s_k)|| <= sigma``; and ``r_k = int_0^dt e^{A_i (dt - t)} (e_i(x(t),
    u_k+1) - e_i(xbar_k)) dt``, ``||r_k|| <= e^{||A_i|| dt} dt^2 (Le_x sup||xdot|| / 2 + Le_u
