@@ -16,11 +16,12 @@ from test_c_closed_loop import check_single_precision_loop
 
 from ismpc_gen import assemble, certify, derived, implemented, simulate, verdict
 
-#: Five plants of different kinds: a hardening spring, a state-dependent input gain, a
-#: one-state tank, Van der Pol, and a pendulum with a first-order actuator (its implemented loop
-#: certified at its own 5 ms since the cap on v of the s bound). Measured: each designs in
-#: well under a minute.
-PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol", "pendulum_actuator",
+#: Six plants of different kinds: a hardening spring, a state-dependent input gain, a
+#: one-state tank, Van der Pol, a pendulum with a first-order actuator (its implemented loop
+#: certified at its own 5 ms since the cap on v of the s bound) and three coupled tanks (at its
+#: own 1 s since the step integrates the drift of s). Measured: each designs in under two
+#: minutes.
+PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol", "pendulum_actuator", "three_tank",
           # a user's plant (not in the corpus): its exact row x2' = (x1 - x2)/5 is stored with
           # the double 0.2, which certify's re-proof once refused
           str(Path(__file__).parent / "specs" / "heater.toml"))
@@ -76,10 +77,10 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
 
 
 #: The other corpus plants that design on their own box (test above: duffing, cartpole_reduced,
-#: tank, vanderpol, pendulum_actuator). cstr and maglev get no design; ball_beam and quadtank
-#: design only on a scaled box (ismpc-gen bench --only corpus records design's and certify's
-#: verdicts for all 14).
-AGREE = ("attitude_tanh", "boost", "dc_motor", "flexible_joint", "three_tank")
+#: tank, vanderpol, pendulum_actuator, three_tank). cstr and maglev get no design; ball_beam
+#: and quadtank design only on a scaled box (ismpc-gen bench --only corpus records design's and
+#: certify's verdicts for all 14).
+AGREE = ("attitude_tanh", "boost", "dc_motor", "flexible_joint")
 
 
 @pytest.mark.slow
