@@ -90,14 +90,17 @@ def test_closed_loop_systems_are_the_nominal_loop(name):
         assert g.state_labels == [*d.states, *d.inputs] and g.input_labels == ["one"]
         ev = np.linalg.eigvals(M)
         assert _match(g.poles(), ev) <= 1e-9 * max(1.0, np.abs(ev).max())
-    # the same numbers as the reference step's integrand S [Abar_i; K_i], S [C_i; D_i]
+    # the same numbers as the reference step's integrand S [Abar_i; K_i] + dM_i,
+    # S [C_i; D_i] + dc_i (the one-sample drift of s the step also integrates)
     from ismpc_gen.reference import constants
 
     c = constants(d)
     for i, s in enumerate(d.slabs):
         Acl, cv = interop.closed_loop_matrices(s)
-        np.testing.assert_allclose(np.asarray(d.S) @ Acl, c.M[i], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(d.S) @ cv, c.c[i], rtol=1e-12, atol=1e-12)
+        dM = np.zeros_like(c.M[i]) if s.dM is None else s.dM
+        dc = np.zeros_like(c.c[i]) if s.dc is None else s.dc
+        np.testing.assert_allclose(np.asarray(d.S) @ Acl + dM, c.M[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(d.S) @ cv + dc, c.c[i], rtol=1e-12, atol=1e-12)
 
 
 @needs_control
