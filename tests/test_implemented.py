@@ -77,7 +77,13 @@ def test_levels_shrink_with_the_sample_time(chua):
     levels = [implemented.at_sample_time(k, f * top) for f in (0.0, 0.25, 0.5, 0.99)]
     assert all(lv.holds for lv in levels)
     assert all(a.level >= b.level for a, b in zip(levels, levels[1:]))
-    assert all(a.s_max <= b.s_max for a, b in zip(levels, levels[1:]))
+    # the bound of s is least at the spec's sample time, where the step's integrand takes the
+    # drift of s out exactly (gains.integrand_dM/dc), and grows away from it on both sides
+    dt = float(chua["gains"]["sample_time"])
+    at_dt = implemented.at_sample_time(k, dt)
+    assert 0.25 * top < dt < 0.99 * top
+    assert at_dt.s_max < levels[1].s_max and at_dt.s_max < levels[3].s_max
+    assert levels[2].s_max <= levels[3].s_max
     assert not implemented.at_sample_time(k, 1.01 * top).holds
 
 
