@@ -158,7 +158,12 @@ def one_sample_drift(A: np.ndarray, B: np.ndarray, C: np.ndarray, K: np.ndarray,
     ``integrand_dc``) keeps ``s`` exactly where it was over a sample of the PALM without
     error and switching."""
     _, Gam, G2 = _zoh2(A, dt)
-    GmI = A @ G2                            # Gamma - dt I
+    return _drift(A, B, C, K, D, Sx, dt, Gam, A @ G2)
+
+
+def _drift(A, B, C, K, D, Sx, dt, Gam, GmI) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`one_sample_drift` from the hold's ``Gamma`` and ``Gamma - dt I`` (computed once
+    by the caller's :func:`_zoh2`)."""
     PmI = A @ GmI                           # e^{A dt} - I - dt A
     GB = Gam @ B
     L = np.hstack([Sx @ PmI, Sx @ GmI @ B]) / dt + Sx @ GB @ K
@@ -174,7 +179,7 @@ def _s_map_of(sd: _Sampled, i: int, dt: float) -> tuple:
     _, Gam, G2 = _zoh2(m.A, dt)
     GmI = m.A @ G2                          # Gamma - dt I
     GB = Gam @ m.B
-    L, lv = one_sample_drift(m.A, m.B, m.C, m.K, m.D, Sx, dt)
+    L, lv = _drift(m.A, m.B, m.C, m.K, m.D, Sx, dt, Gam, GmI)
     if m.dM is not None:                    # what the step's integrand already takes out
         L, lv = L - m.dM, lv - m.dc
     Em = Sx @ GmI @ sd.E / dt
@@ -263,7 +268,7 @@ def _gain_of(sd: _Sampled, i: int, dt: float) -> tuple[float, float]:
 
 
 def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float, eI: float,
-                   v: float) -> tuple[tuple[tuple[float, float, float, float], ...], float]:
+                   vc: float) -> tuple[tuple[tuple[float, float, float, float], ...], float]:
     """Per slab, the sound options ``(b, d, kappa_term, exact)`` of the recursion
     ``s_k+1 = s_k - dt (gamma + a_k) M sgn_delta(s_k) + dt w'_k`` with ``||w'_k - S_x e_i|| <= d``:
 
@@ -272,10 +277,9 @@ def _s_disturbance(k: LoopData, dt: float, sigma: float, eu: float, eI: float,
     - ``M = I + Q_i`` (:func:`switching_gain`), ``d`` the exact-map bound without the switching
       term ``Q_i (gamma + a_k) sgn_delta`` plus ``kappa (gamma + a_max) sigma``.
 
-    ``share`` is the part of every ``d`` from the integral's and the input's rounding; ``v``
+    ``share`` is the part of every ``d`` from the integral's and the input's rounding; ``vc``
     bounds ``sqrt(V(xbar_k))`` at the samples (``sqrt(c)``, or the smaller cap of
     :func:`~ismpc_gen.implemented.sampled_state.sampled_bounds`)."""
-    vc = v
     share = (k.Su_norm * eu + eI) / dt
     out = []
     for i in k.in_set:
