@@ -34,30 +34,43 @@ def _versions() -> dict:
 
 
 def _integrand(slabs: list, syn, n: int, dt: float) -> dict:
-    """``gains.integrand_dM`` / ``integrand_dc``: per slab, the drift of ``s`` per unit time
-    over one sample of the PALM under the step's law (:func:`ismpc_gen.implemented.
-    one_sample_drift`), which the step's integral term then integrates along with ``M_i xbar +
-    c_i``: on each slab's PALM without error, ``s`` stays where it was over a sample, instead
-    of drifting by ``O(dt^2)`` under the rectangle rule (measured on three_tank at its 1 s:
-    the sampling error of ``s`` 162 -> 8.8, the implemented loop's edge/room 1.24 -> 0.17).
+    """``gains.input_hold``, ``gains.integrand_dM`` / ``integrand_dc``: per slab, the step's
+    hold of its input loop and the drift of ``s`` it leaves, both at the spec's sample time.
+
+    - ``H_i = phi(G_i dt)`` (:func:`ismpc_gen.implemented.input_hold`): the step updates ``u``
+      by ``dt (H_i (K_i xbar + D_i) - switching)``, the input's own loop ``udot = G_i u + ...``
+      integrated exactly over a sample. Forward Euler (``H = I``) is unstable once ``|1 + dt
+      lambda(G_i)| > 1``: dc_motor's ``G dt`` is -6.1 at its 1 ms, and its Euler loop left
+      the box within 7 samples where this one converges.
+    - ``dM_i``, ``dc_i``: the drift of ``s`` per unit time over one sample of the PALM under
+      that law (:func:`ismpc_gen.implemented.one_sample_drift`), which the step's integral
+      term then integrates along with ``M_i xbar + c_i``: on each slab's PALM without error,
+      ``s`` stays where it was over a sample, instead of drifting by ``O(dt^2)`` under the
+      rectangle rule (measured on three_tank at its 1 s: the sampling error of ``s`` 162 ->
+      8.8, the implemented loop's edge/room 1.24 -> 0.17).
+
     Empty at ``dt = 0``."""
     import numpy as np
 
-    from .implemented import one_sample_drift
+    from .implemented import input_hold, one_sample_drift
+    from .reference import step_gains
 
     if not dt > 0.0:
         return {}
     S = np.asarray(syn.S, float)
-    dM, dc = [], []
+    hold, dM, dc = [], [], []
     for i, sl in enumerate(slabs):
         A = np.asarray(sl["A"], float)
         B = np.asarray(sl["B"], float).reshape(n, -1)
+        K, D = np.asarray(syn.K[i], float), np.asarray(syn.D[i], float)
+        H = input_hold(K[:, n:], dt)
+        Ks, Ds = step_gains(H, K, D)
         L, l = one_sample_drift(A.reshape(n, n), B, np.asarray(sl["C"], float).reshape(n),
-                                np.asarray(syn.K[i], float), np.asarray(syn.D[i], float),
-                                S[:, :n], dt)
+                                K, D, S[:, :n], dt, step=(Ks, Ds, S[:, n:]))
+        hold.append(H.tolist())
         dM.append(L.tolist())
         dc.append(l.tolist())
-    return {"integrand_dM": dM, "integrand_dc": dc}
+    return {"input_hold": hold, "integrand_dM": dM, "integrand_dc": dc}
 
 
 def from_synthesis(syn) -> Design:

@@ -5,13 +5,13 @@ Every leaf of ``design.json`` is of exactly one of three kinds (:func:`classify`
 - **primary**: what the record is made of, and what the checks judge: the spec text and the
   model it defines (``system``), the box (``region``), the partition, each slab's PALM (A, B,
   C at its operating point) and error brackets, the bounds stage's eps records, the gains
-  (K, D, S, gamma, delta, the sample time, and the step's integrand correction dM, dc: part of
-  the controller, chosen at design time; the certificate is derived for the stored one), the
-  solver's certificate data (scaling, margin, W, H, lambda, decay rate, P, eta, the eps
-  Theorem 2 used, its form, rows and Young weight)
-  and the verdict's value. ``certify`` re-checks them: LMIs by eigenvalues, the eps against
-  the bounds and (the interval prover) against ``system.dynamics``, the PALM against the
-  dynamics, and the model and box against the spec text (:func:`spec_rows`).
+  (K, D, S, gamma, delta, the sample time, and the step's integrand correction dM, dc and
+  input hold H: part of the controller, chosen at design time; the certificate is derived for
+  the stored one), the solver's certificate data (scaling, margin, W, H, lambda, decay rate,
+  P, eta, the eps Theorem 2 used, its form, rows and Young weight) and the verdict's value.
+  ``certify`` re-checks them: LMIs by eigenvalues, the eps against the bounds and (the
+  interval prover) against ``system.dynamics``, the PALM against the dynamics, and the model
+  and box against the spec text (:func:`spec_rows`).
 - **derived**: every number the tool computes from the primary data: each slab's index,
   ends, direction, eq. ``par3`` ellipsoid (Q, f), origin flag and eps pair; Theorem 1's
   alpha_i and upsilon_i; the stored eigenvalues of every LMI; the certified invariant set (its
@@ -74,6 +74,7 @@ PRIMARY = (
     r"bounds\.(mode|split|tolerance|weight)", rf"bounds\.tradeoff({_I})*",
     rf"gains\.K{_I}{_I}{_I}", rf"gains\.(D|S){_I}{_I}", r"gains\.(gamma|delta|sample_time)",
     rf"gains\.integrand_dM{_I}{_I}{_I}", rf"gains\.integrand_dc{_I}{_I}",
+    rf"gains\.input_hold{_I}{_I}{_I}",
     rf"certificate\.scaling{_I}", r"certificate\.margin",
     rf"certificate\.lemma1\.(W{_I}{_I}|H{_I}{_I}{_I}|lambda{_I}|decay_rate)",
     rf"certificate\.theorem2\.(P{_I}{_I}|eta0|eta({_I})*|eps{_I}{_I}|form|rows({_I})?"

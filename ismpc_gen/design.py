@@ -176,6 +176,7 @@ class DesignSlab:
     # the one-sample drift of s on the slab's PALM taken out; zeros: the rectangle rule
     dM: np.ndarray | None = None     # (m, N)
     dc: np.ndarray | None = None     # (m,)
+    H: np.ndarray | None = None      # (m, m) gains.input_hold; None: forward Euler
 
 
 @dataclass(frozen=True)
@@ -656,12 +657,14 @@ def _from_dict(data: dict) -> Design:
     gains = _get(data, "gains")
     dM = gains.get("integrand_dM") if isinstance(gains, dict) else None
     dc = gains.get("integrand_dc") if isinstance(gains, dict) else None
+    hold = gains.get("input_hold") if isinstance(gains, dict) else None
     if (dM is None) != (dc is None):
         raise DesignFileError("gains.integrand_dM and gains.integrand_dc come together (or "
                               "neither: the rectangle rule)", field="design.json")
     for key, seq in (("gains.K", K), ("gains.D", D), ("gains.alpha", alpha),
                      ("gains.upsilon_coeff", ups)) + (
-            (("gains.integrand_dM", dM), ("gains.integrand_dc", dc)) if dM is not None else ()):
+            (("gains.integrand_dM", dM), ("gains.integrand_dc", dc)) if dM is not None else ()) + (
+            (("gains.input_hold", hold),) if hold is not None else ()):
         if not isinstance(seq, list) or len(seq) != len(raw_slabs):
             raise DesignFileError(f"{key} must have one entry per slab ({len(raw_slabs)})",
                                   field="design.json")
@@ -689,6 +692,8 @@ def _from_dict(data: dict) -> Design:
                                                   dM[i]),
                 dc=None if dc is None else _array(data, f"gains.integrand_dc[{i}]", (m,),
                                                   dc[i]),
+                H=None if hold is None else _array(data, f"gains.input_hold[{i}]", (m, m),
+                                                   hold[i]),
             ))
         except DesignFileError as exc:
             raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None

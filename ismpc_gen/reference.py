@@ -11,7 +11,10 @@ eq. ``surf`` written with ``Sbar``), with ``sgn(s)`` smoothed to ``s / (||s|| + 
    the :data:`OUTSIDE_REGION` flag; a non-finite input: :data:`NONFINITE`, state unchanged, the
    last ``u`` returned; a non-finite or non-positive ``dt``: :data:`BAD_DT`, likewise);
 2. ``s = S (xb - xb0) - I``;
-3. ``udot = K_i xb + D_i - (gamma + alpha_i + upsilon_coeff_i ||xb||) S_u^-1 s / (||s|| + delta)``;
+3. ``udot = K_i xb + D_i - (gamma + alpha_i + upsilon_coeff_i ||xb||) S_u^-1 s / (||s|| + delta)``
+   with the step's gains ``K_i = H_i Kbar_i``, ``D_i = H_i D_i`` (``H_i`` the record's
+   ``gains.input_hold``, ``phi(G_i dt)``: the input's own loop integrated exactly over one
+   sample of the design's ``dt``; the identity in a record without it, forward Euler);
 4. ``I <- I + dt (M_i xb + c_i)`` with ``M_i = S [Abar_i; K_i] + dM_i``, ``c_i = S [C_i; D_i]
    + dc_i`` (the integrand of eq. ``resurf``, the nominal closed loop of eq. ``nomi``; ``dM_i``,
    ``dc_i`` the record's ``gains.integrand_dM``/``dc``: the drift of ``s`` per unit time over
@@ -105,6 +108,21 @@ def matmul(A, B) -> np.ndarray:
     return acc
 
 
+def step_gains(H, K, D) -> tuple[np.ndarray, np.ndarray]:
+    """``(H K, H D)``, every entry summed left to right in double (the same bits on every
+    machine): the gains of the step's ``u <- u + dt (H (K xbar + D) - switching)``, ``H`` the
+    record's ``gains.input_hold`` (:func:`ismpc_gen.implemented.input_hold`; the products as
+    :func:`matmul`); None: forward Euler, ``(K, D)`` themselves."""
+    K, D = np.asarray(K, dtype=float), np.asarray(D, dtype=float)
+    if H is None:
+        return K, D
+    H = np.asarray(H, dtype=float)
+    Ks, Ds = np.zeros((H.shape[0], K.shape[1])), np.zeros(H.shape[0])
+    for k in range(H.shape[1]):
+        Ks, Ds = Ks + np.outer(H[:, k], K[k, :]), Ds + H[:, k] * D[k]
+    return Ks, Ds
+
+
 def inverse(A) -> np.ndarray:
     """Gauss-Jordan inverse with partial pivoting in Python floats (for the small ``S_u``)."""
     a = [list(map(float, row)) for row in np.asarray(A, dtype=float)]
@@ -137,8 +155,10 @@ def _frozen(a) -> np.ndarray:
 class Constants:
     """Everything the step needs, precomputed once from a :class:`~ismpc_gen.design.Design`.
 
-    Per slab ``i`` (stacked along axis 0): ``K[i]`` (m, N) = ``Kbar_i = [F_i, G_i]``, ``D[i]``
-    (m,), ``M[i] = S [Abar_i; Kbar_i]`` (m, N) and ``c[i] = S [C_i; D_i]`` (m,) (the integrand of
+    Per slab ``i`` (stacked along axis 0): ``K[i]`` (m, N) = ``H_i Kbar_i`` with ``Kbar_i =
+    [F_i, G_i]``, ``D[i]`` = ``H_i D_i`` (m,) (:func:`step_gains`; ``H_i`` the
+    record's ``gains.input_hold``, the identity without it), ``M[i] = S [Abar_i; Kbar_i]``
+    (m, N) and ``c[i] = S [C_i; D_i]`` (m,) (the integrand of
     eq. ``resurf``), ``alpha[i]`` and ``upsilon_coeff[i]`` (eq. ``errd``: ``upsilon_i =
     upsilon_coeff_i ||xbar||``). ``Su_inv`` is ``S_u^-1`` (m, m). The renderer prints these
     very numbers, so every backend uses the same constants.
@@ -224,7 +244,8 @@ def constants(design: Design) -> Constants:
         lower=_frozen(design.lower), upper=_frozen(design.upper),
         S=_frozen(S), Su_inv=_frozen(inverse(S[:, n:])),
         gamma=float(design.gamma), delta=float(design.delta),
-        K=_frozen([sl.K for sl in design.slabs]), D=_frozen([sl.D for sl in design.slabs]),
+        K=_frozen([step_gains(sl.H, sl.K, sl.D)[0] for sl in design.slabs]),
+        D=_frozen([step_gains(sl.H, sl.K, sl.D)[1] for sl in design.slabs]),
         M=_frozen(M), c=_frozen(c),
         alpha=_frozen([sl.alpha for sl in design.slabs]),
         upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),

@@ -601,8 +601,8 @@ def implemented_text(design: Design) -> str:
     """One sentence on the loop the generated code closes (``certificate.implemented``)."""
     imp = None if design.certificate is None else design.certificate.implemented
     if imp is None:
-        return ("The implemented loop (smoothed sign, Euler steps at SAMPLE_TIME, zero-order "
-                "hold, rounding) is not covered.")
+        return ("The implemented loop (smoothed sign, steps at SAMPLE_TIME, zero-order hold, "
+                "rounding) is not covered.")
     dt = design.sample_time
     unit = getattr(design, "time", "s")          # the spec's time unit ([units] time)
     top = imp.max_sample_time or 0.0
@@ -610,11 +610,11 @@ def implemented_text(design: Design) -> str:
     if imp.holds and imp.sampled is not None:
         form = ("xbar^T P_d xbar (P_d: design.json certificate.sampled_lyapunov.P)"
                 if imp.lyapunov == "sampled" else "xbar^T P xbar")
-        head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): certified at "
+        head = (f"Implemented loop (smoothed sign, held input loop, zero-order hold): certified at "
                 f"SAMPLE_TIME = {dt:g} {unit} for {form} <= {imp.sampled.level:.6g}")
     else:
-        head = (f"Implemented loop (smoothed sign, Euler steps, zero-order hold): NOT certified "
-                f"at SAMPLE_TIME = {dt:g} {unit}")
+        head = (f"Implemented loop (smoothed sign, held input loop, zero-order hold): NOT "
+                f"certified at SAMPLE_TIME = {dt:g} {unit}")
         if top > 0:
             head += f" (only for sample times <= {top:.3g} {unit})"
         elif cont is not None and cont.holds:

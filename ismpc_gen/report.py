@@ -598,11 +598,12 @@ def _implemented_section(d: Design) -> list[str]:
     from . import implemented
 
     lines = ["### The implemented loop", "",
-             "The loop the generated step closes: the smoothed sign, u integrated by forward "
-             "Euler, the plant input held between samples. Proof (ismpc_gen/implemented/): "
+             "The loop the generated step closes: the smoothed sign, u integrated with its own "
+             "loop held exactly over a sample (gains.input_hold), the plant input held "
+             "between samples. Proof (ismpc_gen/implemented/): "
              "a bound on ||s|| from Theorem 1's reaching condition, then a sampled-data "
              "Lyapunov argument on V = xbar^T P xbar in which each slab's one-sample linear "
-             "map is exact (matrix exponential of its PALM, the Euler update of u) and only "
+             "map is exact (matrix exponential of its PALM, the step's update of u) and only "
              "the PALM error's change within a sample, the switching term and the motion "
              "between samples are bounded (interval enclosures on the certified set). "
              "`ismpc-gen certify` re-derives every number.", ""]

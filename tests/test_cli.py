@@ -226,7 +226,7 @@ def test_design_prints_the_verdict_and_every_attempt(tmp_path):
 
     imp = json.loads((tmp_path / "d" / "design.json").read_text())["certificate"]["implemented"]
     said = "certified at" if imp["holds"] else "NOT certified at"
-    assert f"Implemented loop (smoothed sign, Euler steps, zero-order hold): {said}" in r.stdout
+    assert f"Implemented loop (smoothed sign, held input loop, zero-order hold): {said}" in r.stdout
     flat = " ".join(h.replace(" * ", " ").split())       # the header comment, unwrapped
     assert "Implemented loop" in flat
     # rounding: what the certificate covers, and what it does not, in the header too

@@ -97,3 +97,35 @@ def test_design_and_certify_give_the_same_verdict(name, tmp_path):
     assert d.data["certificate"]["verdict"]["value"] == again.value, again.reason
     if d.data["certificate"]["implemented"]["holds"]:
         check_single_precision_loop(d, tmp_path)
+
+
+@pytest.mark.slow
+def test_the_step_holds_a_fast_input_loop_where_euler_leaves_the_box():
+    """dc_motor's input loop is fast for its 1 ms (G_i dt = -2.3 .. -6.1): the step's update of
+    u weighted by gains.input_hold (H_i = phi(G_i dt)) keeps sampled runs from the ideal
+    certified set's axes in X x U, while the same record with forward Euler (no input_hold)
+    leaves the box (measured: within 7 samples)."""
+    import copy
+
+    import ismpc_gen
+    from ismpc_gen import design as design_mod
+
+    d = ismpc_gen.design("dc_motor").record
+    dt = float(d.data["gains"]["sample_time"])
+    fast = [float(np.min(np.linalg.eigvals(np.asarray(K, float)[:, len(d.states):]).real)) * dt
+            for K in d.data["gains"]["K"]]
+    assert min(fast) < -2.0, fast                      # Euler's |1 + dt G| > 1 on some slab
+    euler = copy.deepcopy(d.data)
+    del euler["gains"]["input_hold"]
+    plain = design_mod.from_dict(euler)
+    left = 0
+    for k in range(len(d.states)):
+        x0 = np.zeros(len(d.states))
+        x0[k] = 0.9 * d.invariant_set.axis_intercepts[k]
+        run = simulate.simulate(d, x0, t_end=0.2, mode="sampled", sample_time=dt)
+        assert run.left_region is None, (k, run.left_region)
+        assert float(np.max(np.abs(run.x[-1]) / np.asarray(d.data["region"]["upper"][:len(
+            d.states)], float))) < 0.05, run.x[-1]
+        left += simulate.simulate(plain, x0, t_end=0.2, mode="sampled",
+                                  sample_time=dt).left_region is not None
+    assert left >= 1, "forward Euler stayed in the box: the test shows nothing"

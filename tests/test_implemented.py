@@ -12,7 +12,7 @@ import pytest
 import sympy as sp
 
 from ismpc_gen import design as design_mod
-from ismpc_gen import implemented, prove
+from ismpc_gen import implemented, prove, reference
 from ismpc_gen import simulate as sim
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -545,7 +545,8 @@ def test_one_sample_of_s_obeys_its_exact_map(name):
     n = len(data["system"]["states"])
     S = np.asarray(data["gains"]["S"], float)
     for i, m in enumerate(kk.sampled.models):
-        full, _ = implemented.one_sample_drift(m.A, m.B, m.C, m.K, m.D, S[:, :n], dt)
+        full, _ = implemented.one_sample_drift(m.A, m.B, m.C, m.K, m.D, S[:, :n], dt,
+                                               step=(m.Ks, m.Ds, S[:, n:]))
         left = implemented.s_step(kk, i, dt, 0.0).lin1
         assert left <= 1e-6 * np.linalg.norm(full @ kk.sampled.Pih, 2), (i, left)
     # the switching step through the plant is kept exact (gain I + Q_i) on some slab here, so
@@ -637,7 +638,8 @@ def test_rounding_bounds_hold_for_the_single_precision_step(name):
         s = S @ (xb - xb0) - integral                        # the exact s of the stored state
         a = float(data["gains"]["alpha"][i]) + float(data["gains"]["upsilon_coeff"][i]) \
             * np.linalg.norm(xb)
-        udot = K @ xb + D - (k.gamma + a) * Su_inv @ s / (np.linalg.norm(s) + k.delta)
+        Ks, Ds = c.K[i], c.D[i]            # the step's gains H_i K_i, H_i D_i
+        udot = Ks @ xb + Ds - (k.gamma + a) * Su_inv @ s / (np.linalg.norm(s) + k.delta)
         u_ex = xb[n:] + dt * udot
         dM = np.asarray(data["gains"]["integrand_dM"][i], float).reshape(N - n, N)
         dc = np.asarray(data["gains"]["integrand_dc"][i], float)
@@ -726,7 +728,9 @@ def test_the_step_keeps_s_over_a_sample_of_its_slabs_palm(name):
         blk[:n, n] = sl.B @ u1 + sl.C
         x1 = (expm(blk * dt) @ np.concatenate([xb[:n], [1.0]]))[:n]   # the PALM under ZOH
         s1 = np.array(ctrl.surface(list(x1)))
-        L, l_ = implemented.one_sample_drift(sl.A, sl.B, sl.C, sl.K, sl.D, S[:, :n], dt)
+        Ks, Ds = reference.step_gains(sl.H, sl.K, sl.D)
+        L, l_ = implemented.one_sample_drift(sl.A, sl.B, sl.C, sl.K, sl.D, S[:, :n], dt,
+                                             step=(Ks, Ds, S[:, n:]))
         drift = dt * float(np.linalg.norm(L @ xb + l_))
         moved = np.abs(np.concatenate([x1, u1]) - xb)          # the terms s sums
         scale = float(np.max(np.abs(S) @ moved))
@@ -734,6 +738,49 @@ def test_the_step_keeps_s_over_a_sample_of_its_slabs_palm(name):
         if drift > 1e3 * (float(np.linalg.norm(s1)) + 1e-300):
             seen.add(i)
     assert len(seen) >= 2, seen          # on several slabs the correction is what keeps s
+
+
+def test_input_hold_is_the_exact_hold_of_the_input_loop():
+    """H = phi(G dt): I + dt H G = e^{G dt} (the input's own loop over a sample, exactly), also
+    for a singular or unstable G; H -> I as dt -> 0 (forward Euler's limit)."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 3):
+        for scale in (0.1, 3.0, 40.0):          # |G dt| from well below to far above Euler's 2
+            G = rng.normal(size=(m, m)) * scale
+            dt = 0.1
+            H = implemented.input_hold(G, dt)
+            np.testing.assert_allclose(np.eye(m) + dt * H @ G, expm(G * dt),
+                                       rtol=1e-10, atol=1e-12 * np.exp(scale))
+    Z = np.zeros((2, 2))
+    np.testing.assert_allclose(implemented.input_hold(Z, 0.5), np.eye(2), atol=1e-15)
+    G = np.array([[-6126.0]])
+    assert abs(float(implemented.input_hold(G, 1e-9)[0, 0]) - 1.0) < 1e-5
+    assert float(implemented.input_hold(G, 1e-3)[0, 0]) == pytest.approx(
+        (1.0 - np.exp(-6.126)) / 6.126, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["chua", "pendulum", "pendulum_paper"])
+def test_the_record_holds_its_input_loop_at_its_sample_time(name):
+    """The design stage stores H_i = phi(G_i dt) at the spec's dt, and the generated step's
+    gains are H_i K_i, H_i D_i: its input loop is e^{G_i dt}, whose spectral radius is below 1
+    on every slab (the nominal loop's G_i is Hurwitz), while the step's update of u in the
+    generated Python is u + dt (H_i (K_i xbar + D_i) - switching)."""
+    from scipy.linalg import expm
+
+    root = ROOT / "generated" / name
+    d = design_mod.load(root / "design.json")
+    dt = d.sample_time
+    c = reference.constants(d)
+    for i, sl in enumerate(d.slabs):
+        G = sl.K[:, d.n:]
+        assert sl.H is not None
+        np.testing.assert_allclose(sl.H, implemented.input_hold(G, dt), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(np.eye(d.m) + dt * c.K[i][:, d.n:], expm(G * dt),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(c.K[i], sl.H @ sl.K, rtol=1e-13, atol=1e-15)
+        assert max(abs(np.linalg.eigvals(expm(G * dt)))) < 1.0
 
 
 def test_rounding_bounds_follow_the_pair_evaluated_not_the_records():

@@ -526,5 +526,5 @@ def test_infeasible_names_rechecks_and_never_suggests_a_declined_refinement():
     err = diagnostics.infeasible(b, o, miss, rows, None, 3)
     assert "1 of the 2 rows ended in the final solve's numerical re-check" in err.message
     assert "tolerates 100% of its eps" in err.message
-    assert "the eps are not what stops it" in err.hint
+    assert "the eps are not what stops it: 1 row found Theorem 2 feasible" in err.hint
     assert "--refine" not in err.hint and "a smaller region" not in err.hint   # k = 1

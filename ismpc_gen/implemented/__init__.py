@@ -6,10 +6,17 @@ sliding motion, ``s == 0``. The generated controller differs from it in two ways
 proves a level set of the same ``V = xbar^T P xbar`` for the loop it really closes:
 
 - ``sgn(s)`` is smoothed to ``s / (||s|| + delta)``;
-- ``u`` is integrated by forward Euler at ``dt``: at ``t_k`` the step reads ``x_k``, computes
-  ``udot_k`` from ``xbar_k = [x_k; u_k]`` and ``u_{k+1} = u_k + dt udot_k``, and the plant runs
-  with ``u_{k+1}`` held until ``t_{k+1}`` (zero-order hold, as ``simulate --sampled`` and a
-  firmware loop that applies the step's output at once).
+- ``u`` is integrated at ``dt``: at ``t_k`` the step reads ``x_k``, computes ``udot_k`` from
+  ``xbar_k = [x_k; u_k]`` and ``u_{k+1} = u_k + dt udot_k``, and the plant runs with
+  ``u_{k+1}`` held until ``t_{k+1}`` (zero-order hold, as ``simulate --sampled`` and a
+  firmware loop that applies the step's output at once). ``udot_k``'s linear part is
+  ``H_i (K_i xbar_k + D_i)`` with the record's ``gains.input_hold`` ``H_i = phi(G_i dt)``
+  (:func:`input_hold`: the input's own loop integrated exactly over a sample, where forward
+  Euler, ``H = I``, diverges once ``|1 + dt lambda(G_i)| > 1``); below, wherever the step's
+  update of ``u`` enters (the held input, the motion between samples, the rounding of ``u``),
+  ``K_i``, ``D_i`` stand for these gains ``H_i K_i``, ``H_i D_i``, and the one-sample map of
+  ``s`` gains ``S_u (H_i - I)(K_i xbar + D_i)`` (:func:`one_sample_drift`), which the stored
+  ``dM_i``, ``dc_i`` take out with the rest.
 
 Rounding of the step in the precision it is rendered in (single by default: the firmware
 build) is covered as bounded disturbances of the sampled recursion (step 2'); what is not
@@ -104,7 +111,7 @@ The argument (paper form, ``S = R2^T P``; ``T = diag(h)`` the box scaling, ``xba
    xbar_k + Cbar_i)`` (``Pi = R1 - R2 S_u^-1 S_x``). Variation of constants on slab ``i``'s PALM
    over the held input gives ``z_{k+1} = Psi_i(xbar_k) - R2 S_u^-1 s_k + eps_k`` with
    ``Psi_i(xbar) = Phi_i xbar + phi_i + Pi Gamma_i e_i(xbar)``: the one-sample linear map
-   ``Phi_i`` (``e^{A_i dt}``, ``Gamma_i = int_0^dt e^{A_i t} dt``, the Euler update of u) is
+   ``Phi_i`` (``e^{A_i dt}``, ``Gamma_i = int_0^dt e^{A_i t} dt``, the step's update of u) is
    exact, and ``eps_k`` holds only what is not: the change of the PALM error within the sample
    (``||e_i(x(t), u_k+1) - e_i(xbar_k)|| <= Le_x ||x(t) - x_k|| + Le_u ||u_k+1 - u_k||``, the
    sups of ``||df/dx - A_i||`` and ``||df/du - B_i||`` near the slab) and the switching term
@@ -188,6 +195,7 @@ from .s_recursion import (
     ROUNDING_ASSUMPTIONS,
     SampleS,
     SBound,
+    input_hold,
     kernel_sup,
     one_sample_drift,
     s_step,
@@ -232,6 +240,7 @@ __all__ = [
     "decay_terms",
     "discrete_decay",
     "enclose",
+    "input_hold",
     "kernel_sup",
     "loop_data",
     "loop_set",

@@ -11,6 +11,7 @@ from dataclasses import replace as _replace
 import numpy as np
 
 from .. import certify, prove
+from ..reference import step_gains
 from .ellipsoid import _norm, _sqrt_p, set_extent
 from .enclosure import Enclosure, enclose, error_sup
 from .rounding import RoundingData, rounding_data
@@ -50,8 +51,9 @@ class SlabRates:
     """Per slab, the coefficients of the bounds (``v = sqrt(V(xbar))`` on the slab, in the set).
 
     ``Vdot_slide <= -mu v^2``; ``||S_u^-T (M_i xbar + c_i)|| <= G v + g``;
-    ``||f(xbar)|| <= f1 v + f0``; ``||K_i xbar + D_i|| <= k1 v + k0``;
-    ``||P^1/2 F_i(xbar)|| <= p1 v + p0`` (``F_i`` the sliding-motion field).
+    ``||f(xbar)|| <= f1 v + f0``; ``||Ks_i xbar + Ds_i|| <= k1 v + k0`` (the step's gains
+    ``H_i K_i``, ``H_i D_i``); ``||P^1/2 F_i(xbar)|| <= p1 v + p0`` (``F_i`` the sliding-motion
+    field with the step's gains in the row of ``u``: what moves ``xbar`` between samples).
     """
 
     mu: float
@@ -83,6 +85,17 @@ class _SlabModel:
     # the step's integrand is M_i + dM, c_i + dc (gains.integrand_dM/dc; 0: the rectangle rule)
     dM: np.ndarray | None = None
     dc: np.ndarray | None = None
+    # the step updates u by dt (Ks xbar + Ds - switching), (Ks, Ds) = (H K, H D) with the
+    # record's gains.input_hold H (None: H = I, forward Euler, Ks = K, Ds = D)
+    H: np.ndarray | None = None
+    Ks: np.ndarray | None = None
+    Ds: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.Ks is None:
+            ks, ds = step_gains(self.H, self.K, self.D)
+            object.__setattr__(self, "Ks", ks)
+            object.__setattr__(self, "Ds", ds)
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,6 +245,41 @@ def integrand_correction(gains: dict, count: int, n: int,
     return outM, outc
 
 
+def _slab_rates(sd: _Sampled, m: _SlabModel, mu: float) -> SlabRates:
+    """Slab ``m``'s :class:`SlabRates` (``mu`` its decay): the continuous integrand and sliding
+    motion with the design's gains, the step's own field between samples (``u`` moves by
+    ``dt (Ks xbar + Ds - switching)``) with the step's gains."""
+    N, n = sd.Pz.shape[0], sd.E.shape[0]
+    R1, R2 = np.eye(N)[:, :n], np.eye(N)[:, n:]
+    Abar = np.hstack([m.A, m.B])
+    Acl = R1 @ Abar + R2 @ m.K
+    Cbar = np.concatenate([m.C, m.D])
+    Acl_s = R1 @ Abar + R2 @ m.Ks
+    Cbar_s = np.concatenate([m.C, m.Ds])
+    PiE = _norm(sd.Ph @ sd.Pi @ sd.E)
+    return SlabRates(
+        mu=mu, G=_norm(sd.Su_inv.T @ sd.S @ Acl @ sd.Pih),
+        g=float(np.linalg.norm(sd.Su_inv.T @ sd.S @ Cbar)),
+        f1=_norm(Abar @ sd.Pih) + m.ef * sd.p_inv, f0=float(np.linalg.norm(m.C)) + m.eg,
+        k1=_norm(m.Ks @ sd.Pih), k0=float(np.linalg.norm(m.Ds)),
+        p1=_norm(sd.Ph @ Acl_s @ sd.Pih) + PiE * m.ef * sd.p_inv,
+        p0=float(np.linalg.norm(sd.Ph @ Cbar_s)) + PiE * m.eg)
+
+
+def input_hold(gains: dict, count: int, m: int) -> list[np.ndarray | None]:
+    """Per slab, ``H_i`` of ``gains.input_hold`` (``None`` each for a record without it: forward
+    Euler). The argument holds for whatever the record stores."""
+    hold = gains.get("input_hold")
+    if hold is None:
+        return [None] * count
+    if len(hold) != count:
+        raise ValueError("gains.input_hold: one entry per slab")
+    out = [np.asarray(v, float).reshape(m, m) for v in hold]
+    if not all(np.all(np.isfinite(a)) for a in out):
+        raise ValueError("gains.input_hold: every entry must be finite")
+    return out
+
+
 def loop_data(data: dict, enc: Enclosure | None = None,
               precision: str | None = "single", lyapunov: str = "theorem2") -> LoopData:
     """Collect :class:`LoopData` from a design.json tree (KeyError/ValueError if malformed).
@@ -269,6 +317,7 @@ def loop_data(data: dict, enc: Enclosure | None = None,
               "contains_origin": bool(s["contains_origin"]),
               "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
     dM_all, dc_all = integrand_correction(gains, len(slabs), n, N)
+    H_all = input_hold(gains, len(slabs), N - n)
     Pz = P * np.outer(h, h)
     # P_d: the one-sample decrease, below
     mu_of = dict.fromkeys(range(len(slabs)), 0.0) if sl is not None else \
@@ -293,7 +342,7 @@ def loop_data(data: dict, enc: Enclosure | None = None,
         eg=0.0 if s["contains_origin"] else float(t2["eps"][i][1]),
         eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
                                                                      t2["eta"][i]),
-        dM=dM_all[i], dc=dc_all[i])
+        dM=dM_all[i], dc=dc_all[i], H=H_all[i])
         for i, s in enumerate(slabs))
     if sl is not None:          # the sampled-data multipliers, one tuple per slab
         models = _with_multipliers(models, sl["eta"])
@@ -301,20 +350,9 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     # the grid), never above that slab's switching magnitude alpha_i + upsilon_i r
     a_err = max(min(error_sup(enc, Sx, m.A, m.B, m.C, m.Q, m.f), a + u * r)
                 for m, a, u, on in zip(models, alpha, ups, active) if on)
-    rates = []
-    for i, m in enumerate(models):
-        Abar = np.hstack([m.A, m.B])
-        Acl = R1 @ Abar + R2 @ m.K
-        Cbar = np.concatenate([m.C, m.D])
-        rates.append(SlabRates(
-            mu=float(mu_of[i]),
-            G=_norm(Su_inv.T @ S @ Acl @ Pih), g=float(np.linalg.norm(Su_inv.T @ S @ Cbar)),
-            f1=_norm(Abar @ Pih) + m.ef * p_inv, f0=float(np.linalg.norm(m.C)) + m.eg,
-            k1=_norm(m.K @ Pih), k0=float(np.linalg.norm(m.D)),
-            p1=_norm(Ph @ Acl @ Pih) + _norm(Ph @ Pi @ E) * m.ef * p_inv,
-            p0=float(np.linalg.norm(Ph @ Cbar)) + _norm(Ph @ Pi @ E) * m.eg))
     sampled = _Sampled(h=h, Pz=Pz, Pi=Pi, E=E, Ph=Ph, Pih=Pih, S=S, Su_inv=Su_inv,
                        R2P=R2.T @ P, p_inv=p_inv, models=models, enc=enc)
+    rates = [_slab_rates(sampled, m, float(mu_of[i])) for i, m in enumerate(models)]
     if sl is not None:
         # no Theorem 2 block is about P_d: its decrease is the one-sample one at the sample
         # time it was solved for (re-derived here from the stored multipliers)

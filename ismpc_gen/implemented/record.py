@@ -15,8 +15,9 @@ from .loopdata import box_level, loop_data
 from .rounding import ROUNDING_PRECISIONS
 
 #: What the certificate covers, word for word in design.json, report.md and the headers.
-LOOP = ("the generated step: sgn(s) smoothed to s/(||s|| + delta), u by forward Euler, the "
-        "plant input held between samples (zero-order hold)")
+LOOP = ("the generated step: sgn(s) smoothed to s/(||s|| + delta), u += dt H_i udot (H_i: the "
+        "input's own loop held exactly over the design's dt, gains.input_hold; I: forward "
+        "Euler), the plant input held between samples (zero-order hold)")
 #: The record's text when the precision is not known (no certificate could be derived).
 ROUNDING = ("rounding is not covered: neither of the step's single- or double-precision "
             "operations nor of its precomputed constants (M_i = S [A_i B_i; K_i], c_i, S_u^-1)")

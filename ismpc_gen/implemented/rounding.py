@@ -80,7 +80,7 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
                   Su_inv_norm: float) -> RoundingData:
     """Step 2': the magnitudes of the rounding bounds of the step rendered in ``precision``."""
     from .. import reference
-    from .loopdata import integrand_correction  # loopdata imports this module
+    from .loopdata import input_hold, integrand_correction  # loopdata imports this module
 
     if precision not in ROUNDING_PRECISIONS:
         raise ValueError(f"unknown precision {precision!r} (single or double)")
@@ -98,6 +98,7 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
     aS = np.abs(S)
     ub, ib = [], []
     dM_all, dc_all = integrand_correction(gains, len(data["slabs"]), n, N)
+    H_all = input_hold(gains, len(data["slabs"]), m)
     ud = ROUNDING_PRECISIONS["double"]
     for i, sl in enumerate(data["slabs"]):
         A = np.asarray(sl["A"], float).reshape(n, n)
@@ -105,7 +106,8 @@ def rounding_data(data: dict, precision: str, P: np.ndarray, c: float, a_max: fl
         C = np.asarray(sl["C"], float).reshape(n)
         K = np.asarray(gains["K"][i], float).reshape(m, N)
         D = np.asarray(gains["D"][i], float).reshape(m)
-        ub.append(gk * (_abs_sup(K, P, c) + np.abs(D)))
+        Ks, Ds = reference.step_gains(H_all[i], K, D)     # the step's gains, as rendered
+        ub.append(gk * (_abs_sup(Ks, P, c) + np.abs(Ds)))
         rows = np.vstack([np.hstack([A, B]), K])
         Md = reference.matmul(S, rows) + dM_all[i]          # as reference.constants
         cd = reference.matvec(S, np.concatenate([C, D])) + dc_all[i]

@@ -147,27 +147,50 @@ def _s_map(k: LoopData, i: int, dt: float) -> tuple:
     return _s_map_of(k.sampled, i, float(dt))
 
 
+def input_hold(G: np.ndarray, dt: float) -> np.ndarray:
+    """``H = phi(G dt) = (G dt)^-1 (e^{G dt} - I)`` (``= (1/dt) int_0^dt e^{G t} dt``, from one
+    block exponential, so a singular ``G`` is no special case): the weight of the step's update
+    ``u <- u + dt H (K xbar + D) - dt (switching)`` (design.json ``gains.input_hold``). With
+    ``x`` held, it is the exact solution of the input's own loop ``udot = G u + F x + D`` over
+    the sample, ``u_{k+1} = e^{G dt} u_k + dt H (F x_k + D)``: stable for every ``dt`` when
+    ``G`` is, where forward Euler (``H = I``) needs ``|1 + dt lambda(G)| < 1`` (dc_motor's
+    ``G dt = -6.1`` at its 1 ms: Euler left the box within 7 samples)."""
+    G = np.asarray(G, float)
+    if not dt > 0.0:
+        return np.eye(G.shape[0])
+    return _zoh2(G, dt)[1] / dt
+
+
 def one_sample_drift(A: np.ndarray, B: np.ndarray, C: np.ndarray, K: np.ndarray,
-                     D: np.ndarray, Sx: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+                     D: np.ndarray, Sx: np.ndarray, dt: float, *,
+                     step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """``(L, l)``: the drift of ``s`` per unit time over one sample of ``dt`` on a slab's
-    PALM ``(A, B, C)`` with the step's law ``(K, D)``, beyond the continuous integrand
-    ``M xbar + c`` the rectangle rule integrates (module docstring of
+    PALM ``(A, B, C)`` with the step's law, beyond the continuous integrand ``M xbar + c``
+    (``M = S [Abar; K]``, ``c = S [C; D]``) the rectangle rule integrates (module docstring of
     :mod:`ismpc_gen.implemented`, step 2): ``L = S_x [(Phi - I - dt A) R1^T + (Gamma - dt I) B
-    R2^T] / dt + S_x Gamma B K``, ``l = S_x (Gamma - dt I) C / dt + S_x Gamma B D``, both
-    ``O(dt)``. A step that integrates ``M + L``, ``c + l`` (``gains.integrand_dM``,
-    ``integrand_dc``) keeps ``s`` exactly where it was over a sample of the PALM without
-    error and switching."""
+    R2^T] / dt + S_x Gamma B K_s + S_u (K_s - K)``, ``l = S_x (Gamma - dt I) C / dt + S_x Gamma
+    B D_s + S_u (D_s - D)``, with ``(K_s, D_s, S_u) = step`` the gains of the step's update of
+    ``u`` (``H K``, ``H D``: :func:`ismpc_gen.reference.step_gains`) and ``S_u``; without
+    ``step``, ``K_s = K``, ``D_s = D`` (forward Euler) and the last terms vanish. ``O(dt)`` for
+    Euler; ``H - I`` is ``O(dt)`` too. A step that integrates ``M + L``, ``c + l``
+    (``gains.integrand_dM``, ``integrand_dc``) keeps ``s`` exactly where it was over a sample of
+    the PALM without error and switching."""
     _, Gam, G2 = _zoh2(A, dt)
-    return _drift(A, B, C, K, D, Sx, dt, Gam, A @ G2)
+    Ks, Ds, Su = (K, D, None) if step is None else step
+    return _drift(A, B, C, K, D, Sx, dt, Gam, A @ G2, Ks, Ds, Su)
 
 
-def _drift(A, B, C, K, D, Sx, dt, Gam, GmI) -> tuple[np.ndarray, np.ndarray]:
+def _drift(A, B, C, K, D, Sx, dt, Gam, GmI, Ks, Ds, Su) -> tuple[np.ndarray, np.ndarray]:
     """:func:`one_sample_drift` from the hold's ``Gamma`` and ``Gamma - dt I`` (computed once
-    by the caller's :func:`_zoh2`)."""
+    by the caller's :func:`_zoh2`), the step's gains ``Ks``, ``Ds`` and ``Su`` (None: Euler)."""
     PmI = A @ GmI                           # e^{A dt} - I - dt A
     GB = Gam @ B
-    L = np.hstack([Sx @ PmI, Sx @ GmI @ B]) / dt + Sx @ GB @ K
-    l = Sx @ GmI @ C / dt + Sx @ GB @ D
+    L = np.hstack([Sx @ PmI, Sx @ GmI @ B]) / dt + Sx @ GB @ Ks
+    l = Sx @ GmI @ C / dt + Sx @ GB @ Ds
+    if Su is not None:                      # the input hold's share: S_u (H - I) (K xbar + D)
+        L = L + Su @ (Ks - K)
+        l = l + Su @ (Ds - D)
     return L, l
 
 
@@ -179,7 +202,8 @@ def _s_map_of(sd: _Sampled, i: int, dt: float) -> tuple:
     _, Gam, G2 = _zoh2(m.A, dt)
     GmI = m.A @ G2                          # Gamma - dt I
     GB = Gam @ m.B
-    L, lv = _drift(m.A, m.B, m.C, m.K, m.D, Sx, dt, Gam, GmI)
+    L, lv = _drift(m.A, m.B, m.C, m.K, m.D, Sx, dt, Gam, GmI, m.Ks, m.Ds,
+                   None if m.H is None else sd.S[:, n:])
     if m.dM is not None:                    # what the step's integrand already takes out
         L, lv = L - m.dM, lv - m.dc
     Em = Sx @ GmI @ sd.E / dt

@@ -73,8 +73,9 @@ def one_sample_map(sd: _Sampled, m: _SlabModel, dt: float) -> _Step:
     n, N = m.A.shape[0], sd.Pz.shape[0]
     eA, Gam = _zoh(m.A, dt)
     R1T, R2T = np.eye(N)[:n], np.eye(N)[n:]
-    Mx = np.hstack([eA, np.zeros((n, N - n))]) + Gam @ m.B @ (R2T + dt * m.K)
-    phx = Gam @ (m.B @ (dt * m.D) + m.C)
+    # the plant holds u_k+1 = u_k + dt (Ks xbar_k + Ds) - switching (the step's gains)
+    Mx = np.hstack([eA, np.zeros((n, N - n))]) + Gam @ m.B @ (R2T + dt * m.Ks)
+    phx = Gam @ (m.B @ (dt * m.Ds) + m.C)
     Acl = R1T.T @ np.hstack([m.A, m.B]) + R2T.T @ m.K
     corr = R2T.T @ sd.Su_inv @ sd.S                    # R2 S_u^-1 S: the integral term
     Phi = np.eye(N) + sd.Pi @ (Mx - R1T) + dt * corr @ Acl
@@ -221,12 +222,13 @@ def _held_room(k: LoopData, dt: float, sb: SBound, motions) -> float:
     R2 = np.eye(N)[:, n:]
     room = math.inf
     for m, mo in zip((sd.models[i] for i in k.in_set), motions):
-        k0 = float(np.linalg.norm(sd.Ph @ R2 @ m.D))
+        k0 = float(np.linalg.norm(sd.Ph @ R2 @ m.Ds))
         # [x_k; u_k+1] = (I + dt R2 K_i) z_k + R2 S_u^-1 s~_k + dt R2 K_i R2 S_u^-1 s_k
-        # + dt R2 D_i + R2 eu_k: the Euler update of u through its exact linear map (its P-norm
-        # gain g, not 1 + dt ||K_i||_P), the offset of s through K_i's own gain on it
+        # + dt R2 D_i + R2 eu_k (K_i, D_i the step's gains H_i K_i, H_i D_i): the update of u
+        # through its exact linear map (its P-norm gain g, not 1 + dt ||K_i||_P), the offset
+        # of s through K_i's own gain on it
         gain = _gain(sd, m, float(dt))
-        ks = _norm(sd.Ph @ R2 @ m.K @ R2 @ sd.Su_inv)
+        ks = _norm(sd.Ph @ R2 @ m.Ks @ R2 @ sd.Su_inv)
         fixed = vc - rho_t - dt * (ks * R + k0) - k.r2_norm * sb.eu
         # the within-sample motion bound, affine (fx) or constant (f_max) in v <= y + rho
         by_rate = (fixed - k.r1_norm * dt * (mo.fx1 * rho + mo.fx0)) / (
@@ -238,11 +240,12 @@ def _held_room(k: LoopData, dt: float, sb: SBound, motions) -> float:
 
 @functools.lru_cache(maxsize=4096)
 def _gain(sd: _Sampled, m: _SlabModel, dt: float) -> float:
-    """``||P^1/2 (I + dt R2 K_i) P^-1/2||``: how far the Euler update of ``u`` moves a state in
-    P-norm, as a map (at most ``1 + dt ||P^1/2 R2 K_i P^-1/2||``, the triangle inequality's)."""
+    """``||P^1/2 (I + dt R2 K_i) P^-1/2||``: how far the step's update of ``u`` (``K_i`` its
+    gains ``H_i K_i``) moves a state in P-norm, as a map (at most ``1 + dt ||P^1/2 R2 K_i
+    P^-1/2||``, the triangle inequality's)."""
     N, n = sd.Pz.shape[0], sd.E.shape[0]
     R2 = np.eye(N)[:, n:]
-    return _norm(sd.Ph @ (np.eye(N) + dt * R2 @ m.K) @ sd.Pih)
+    return _norm(sd.Ph @ (np.eye(N) + dt * R2 @ m.Ks) @ sd.Pih)
 
 
 @functools.lru_cache(maxsize=4096)

@@ -15,14 +15,18 @@ from .trace import _box_bound, _finish, _Trace, _x_measure
 
 def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None = None
                           ) -> list[str]:
-    """Stability of the sampled input loop: ``u_{k+1} = (I + dt G_i) u_k + ...``.
+    """Stability of the sampled input loop: ``u_{k+1} = (I + dt H_i G_i) u_k + ...``.
 
-    Forward Euler on ``udot = G_i u + ...`` is unstable when ``|1 + dt lambda(G_i)| > 1``
-    (``dt |G_i| > 2`` for a real negative ``G_i``). The smoothed switching term adds a gain up to
-    ``(gamma + alpha_i + upsilon_coeff_i ||xbar||) / delta`` on ``s``; ``dt`` times it above 2
-    makes ``s`` oscillate inside the boundary layer. Returns one warning per offending slab,
-    each with what to do; none when the implemented-loop certificate covers ``dt`` (up to its
-    largest certified sample time): then the loop is proved, whatever these factors say.
+    The step updates ``u`` by ``dt H_i udot`` (``H_i`` the record's ``gains.input_hold``, the
+    identity without it). Its input loop contracts when ``|1 + dt lambda(H_i G_i)| < 1``: with
+    the hold ``phi(G_i dt)`` at the same ``dt`` this is ``e^{G_i dt}``, stable whenever ``G_i``
+    is; forward Euler (``H = I``) is unstable when ``|1 + dt lambda(G_i)| > 1`` (``dt |G_i| >
+    2`` for a real negative ``G_i``), and so is a hold made for another ``dt``. The smoothed
+    switching term adds a gain up to ``(gamma + alpha_i + upsilon_coeff_i ||xbar||) / delta``
+    on ``s``; ``dt`` times it above 2 makes ``s`` oscillate inside the boundary layer. Returns
+    one warning per offending slab, each with what to do; none when the implemented-loop
+    certificate covers ``dt`` (up to its largest certified sample time): then the loop is
+    proved, whatever these factors say.
     """
     n = design.n
     imp = None if design.certificate is None else design.certificate.implemented
@@ -31,7 +35,7 @@ def sampled_loop_warnings(design: Design, dt: float, max_norm_xbar: float | None
         return []
     out = []
     for sl in design.slabs:
-        G = sl.K[:, n:]
+        G = reference.step_gains(sl.H, sl.K, sl.D)[0][:, n:]    # H_i G_i: the step's input loop
         lam = np.linalg.eigvals(G)
         rho = float(np.max(np.abs(1.0 + dt * lam)))
         if rho > 1.0:

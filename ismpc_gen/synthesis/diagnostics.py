@@ -151,8 +151,9 @@ def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt
     tips: list[tuple[float, str]] = []
     rechecks = _rechecks(rows)
     if rechecks and k >= 1.0:
-        tips.append((2.0, f"the eps are not what stops it: {rechecks} rows found Theorem 2 "
-                          "feasible but their final solve failed the re-check (numerical "
+        rows_found = "1 row found" if rechecks == 1 else f"{rechecks} rows found"
+        tips.append((2.0, f"the eps are not what stops it: {rows_found} Theorem 2 "
+                          "feasible but the final solve failed the re-check (numerical "
                           "accuracy); a smaller design.margin, or another partition (its "
                           "conditioning), may pass"))
     if bounds.mode == _opt.EXPLICIT:   # more slabs cannot shrink eps the spec fixes

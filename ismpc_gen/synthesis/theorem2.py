@@ -242,7 +242,7 @@ def with_decay(ctx: Context, Kz, cz, eps, o: Options, solver: Solver, found):
     """Re-solve the final Theorem 2 with half the largest sliding-motion decay rate it admits.
 
     Theorem 2 alone proves ``Vdot < 0`` of the ideal sliding motion with no rate; the loop the
-    generated code closes (smoothed sign, Euler steps) is a perturbation of it and needs one
+    generated code closes (smoothed sign, sampled steps) is a perturbation of it and needs one
     (:mod:`ismpc_gen.implemented`). The largest ``a`` with ``Lambda_i + 2 a P`` feasible is
     bracketed by growing ``a`` fourfold from 1e-3 until it fails, then bisected
     (``DECAY_STEPS``); half of it is kept, so the trace objective (the certified set) keeps room.
