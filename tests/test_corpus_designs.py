@@ -24,7 +24,10 @@ from ismpc_gen import assemble, certify, derived, implemented, simulate, verdict
 PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol", "pendulum_actuator", "three_tank",
           # a user's plant (not in the corpus): its exact row x2' = (x1 - x2)/5 is stored with
           # the double 0.2, which certify's re-proof once refused
-          str(Path(__file__).parent / "specs" / "heater.toml"))
+          str(Path(__file__).parent / "specs" / "heater.toml"),
+          # a user's slow plant (a Norrbin ship, T = 40 s): designs only with the Lemma 1
+          # decay in units of its own rate (omega ~ 0.08 per s)
+          str(Path(__file__).parent / "specs" / "ship_norrbin.toml"))
 
 
 @pytest.mark.slow

@@ -385,6 +385,32 @@ def test_search_respects_options_the_spec_sets():
     assert [c[0] for c in cands] == ["t = 0.5 (paper split)"]
 
 
+def test_a_slow_plant_is_also_tried_with_decays_in_its_own_time():
+    """The Lemma 1 variants' decay rates are per time unit; a plant whose rate omega (the
+    box-scaled origin linearisation's norm) is below SLOW_RATE also gets them in units of
+    omega, after the fixed ones; a faster plant, or a decay the spec sets, does not."""
+    from pathlib import Path
+
+    from ismpc_gen.synthesis.scaling import context
+
+    o = synthesis.records.read_options(spec.parse_spec(VDP, origin="test").design)
+    fixed = synthesis.lemma1.variants(o)
+    ship = spec.load_spec(str(Path(__file__).parent / "specs" / "ship_norrbin.toml"))
+    w = synthesis.lemma1.plant_rate(context(model.build_palm(ship), o.rows_mode))
+    assert 0.05 < w < synthesis.lemma1.SLOW_RATE             # T = 40 s: omega ~ 0.08 per s
+    slow = synthesis.lemma1.variants(o, w)
+    assert slow[:len(fixed)] == fixed                        # the fixed ones first, unchanged
+    extra = [v.decay_rate for v in slow[len(fixed):]]
+    assert extra == [float(f"{d * w:.2g}") for _, d in synthesis.lemma1.LEMMA1_VARIANTS if d > 0]
+    assert synthesis.lemma1.variants(o, synthesis.lemma1.SLOW_RATE) == fixed
+    vdp = synthesis.lemma1.plant_rate(context(model.build_palm(spec.parse_spec(
+        VDP, origin="test")), o.rows_mode))
+    assert synthesis.lemma1.variants(o, vdp) == fixed        # Van der Pol: omega ~ 3.6
+    given = synthesis.records.read_options(spec.parse_spec(
+        VDP + "[design]\ndecay_rate = 0.25\n", origin="test").design)
+    assert all(v.decay_rate == 0.25 for v in synthesis.lemma1.variants(given, w))
+
+
 @pytest.mark.slow
 def test_infeasible_search_ranks_next_steps_from_what_it_measured():
     b = _spec_bounds(OFF_THETA)

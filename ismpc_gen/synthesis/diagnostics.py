@@ -136,7 +136,8 @@ def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt
     if best.lemma1_failed:
         return InfeasibleError(
             f"Lemma 1 (eq. lemmaf) has no certified solution on {L} slabs for any of "
-            f"{len(lemma1.variants(o))} variants", table=table,
+            f"{len(lemma1.variants(o, lemma1.plant_rate(context(palm, o.rows_mode))))} "
+            "variants", table=table,
             hint="The PALM has no common quadratic Lyapunov function with these slabs and "
                  "offsets. Consider: a smaller region; checking that every slab's (A_i, B_i) "
                  "is stabilisable; fixed `offsets`", attempts=attempts,

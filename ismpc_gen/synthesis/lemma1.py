@@ -230,6 +230,21 @@ def fixed_gain(ctx: Context, Kz, Dz, o: Options, solver: Solver):
 #: entry is the first release's normalisation.
 LEMMA1_VARIANTS: tuple[tuple[float | None, float], ...] = (
     (0.01, 0.5), (0.01, 0.0), (None, 0.0), (0.001, 2.0))
+#: A plant slower than this (its rate omega, :func:`plant_rate`, in 1/time unit) is also tried
+#: with the variants' non-zero decay rates in units of omega, after the fixed ones: a decay of
+#: 0.5 per second asks a ship's yaw (omega = 0.08) to settle 6x faster than it moves.
+#: Measured on a Norrbin ship (tests/specs/ship_norrbin.toml): no fixed variant designs it on
+#: its box, decay 0.5 omega = 0.04 does (certified, its implemented loop at its own 1 s).
+SLOW_RATE = 0.25
+
+
+def plant_rate(ctx: Context) -> float:
+    """The plant's rate omega (1/time unit): the 2-norm of the origin slab's box-scaled
+    ``T_x^-1 [A_0, B_0] T``, how fast the linearisation at the origin moves a box-sized state
+    and input across the box. It scales with the plant's time unit and not with a uniform
+    scaling of the box; 1 when it is 0 or not finite."""
+    w = float(np.linalg.norm(np.asarray(ctx.Abar[ctx.origin], float), 2))
+    return w if np.isfinite(w) and w > 0.0 else 1.0
 
 
 def label(o: Options) -> str:
@@ -242,12 +257,16 @@ def label(o: Options) -> str:
     return ", ".join(parts)
 
 
-def variants(o: Options) -> list[Options]:
-    """The Lemma 1 variants to try; a key the spec set explicitly is never overridden."""
+def variants(o: Options, rate: float | None = None) -> list[Options]:
+    """The Lemma 1 variants to try; a key the spec set explicitly is never overridden. With the
+    plant's ``rate`` (:func:`plant_rate`) below :data:`SLOW_RATE`, the variants with a decay
+    rate follow again with it in units of ``rate``."""
     if not o.search:
         return [o]
+    scaled = () if rate is None or not rate < SLOW_RATE else tuple(   # 2 digits: no last bits
+        (cb, float(f"{dr * rate:.2g}")) for cb, dr in LEMMA1_VARIANTS if dr > 0.0)
     out: list[Options] = []
-    for cb, dr in LEMMA1_VARIANTS:
+    for cb, dr in LEMMA1_VARIANTS + scaled:
         v = replace(o, condition_bound=o.condition_bound if "condition_bound" in o.given else cb,
                     decay_rate=o.decay_rate if "decay_rate" in o.given else dr)
         if v not in out:

@@ -247,7 +247,7 @@ def search_partition(bounds: Bounds, o: Options, solver: Solver, progress: Progr
     found: list[Synthesis] = []
     fixed_speed = (o.speed_limit is not None or o.input_speed is not None
                    or "speed_limit" in o.given or o.coupling == "none")
-    for v in lemma1.variants(o):
+    for v in lemma1.variants(o, lemma1.plant_rate(ctx)):
         if found and (deadline is None or time.perf_counter() > deadline):
             break
         if fixed_speed:
