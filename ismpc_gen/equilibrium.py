@@ -52,11 +52,18 @@ def _parses(text: str) -> bool:
 _UNIT = re.compile(r"[A-Za-z0-9 ./^()%+-]{1,16}")
 
 
+#: The exponent of a decimal literal (``1.4e-3``): no unit starts there.
+_EXPONENT = re.compile(r"[eE][-+]?\d")
+
+
 def _unit_splits(text: str):
     """``(head, unit)`` candidates of ``"<expression> <unit>"``: at each space, and where a
-    letter follows a digit, ``)`` or ``.`` (``"82deg"``); leftmost (longest unit) first."""
+    letter follows a digit, ``)`` or ``.`` (``"82deg"``) but is not a literal's exponent
+    (``"1.4e-3 m^3/s"`` is 1.4e-3 in m^3/s); leftmost (longest unit) first."""
     for k in range(1, len(text)):
         a, b = text[k - 1], text[k]
+        if (a.isdigit() or a == ".") and _EXPONENT.match(text, k):
+            continue
         if (a.isspace() and not b.isspace()) or (b.isalpha() and (a.isdigit() or a in ").")):
             head, tail = text[:k].strip(), text[k:].strip()
             if head and tail and _parses(head) and _UNIT.fullmatch(tail):

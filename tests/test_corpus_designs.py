@@ -27,7 +27,13 @@ PLANTS = ("duffing", "cartpole_reduced", "tank", "vanderpol", "pendulum_actuator
           str(Path(__file__).parent / "specs" / "heater.toml"),
           # a user's slow plant (a Norrbin ship, T = 40 s): designs only with the Lemma 1
           # decay in units of its own rate (omega ~ 0.08 per s)
-          str(Path(__file__).parent / "specs" / "ship_norrbin.toml"))
+          str(Path(__file__).parent / "specs" / "ship_norrbin.toml"),
+          # a conical tank (the area grows with the level squared): its eps point t = 0.97 is
+          # attained at a box vertex, and certify's proof refused it until the points of the
+          # eps line were taken EPS_ROOM above the certified sups
+          str(Path(__file__).parent / "specs" / "conical_tank.toml"),
+          # a quadrotor's altitude with drag and a rotor lag (3 states)
+          str(Path(__file__).parent / "specs" / "quad_altitude.toml"))
 
 
 @pytest.mark.slow
@@ -54,7 +60,7 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
     for k in range(n):                     # along each state axis, on the set's edge
         x0 = np.zeros(n)
         x0[k] = 0.95 * d.invariant_set.axis_intercepts[k]    # on the axis, inside the set
-        run = simulate.simulate(d, x0, t_end=10.0)
+        run = simulate.simulate(d, x0, t_end=10.0, physical=False)   # x0 in deviations
         assert run.left_region is None, (name, k, run.left_region)
         xbar = np.concatenate([run.final_state, run.final_input])
         assert xbar @ inv.P @ xbar < inv.level
@@ -70,7 +76,8 @@ def test_corpus_plant_designs_as_certified_ismpc_with_defaults(name, tmp_path):
         for k in range(n):
             x0 = np.zeros(n)
             x0[k] = 0.95 * imp["sampled"]["axis_intercepts"][k]
-            run = simulate.simulate(d, x0, t_end=2.0, mode="sampled", sample_time=dt)
+            run = simulate.simulate(d, x0, t_end=2.0, mode="sampled", sample_time=dt,
+                                    physical=False)
             assert run.left_region is None, (name, k, run.left_region)
             xb = np.hstack([run.x, run.u])
             P, c = implemented.loop_set(d.data)      # Theorem 2's P, or the sampled-data P_d

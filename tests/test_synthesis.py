@@ -381,8 +381,15 @@ def test_search_respects_options_the_spec_sets():
     assert all(v.form == "paper" for v in variants)          # never the exact form
     o = synthesis.records.read_options(spec.parse_spec(VDP + '[design]\neps_split = "paper"\n',
                                                        origin="test").design)
-    cands = synthesis.search.eps_candidates(_spec_bounds(VDP), o)
+    b = _spec_bounds(VDP)
+    cands = synthesis.search.eps_candidates(b, o)
     assert [c[0] for c in cands] == ["t = 0.5 (paper split)"]
+    room = 1.0 + synthesis.search.EPS_ROOM        # above the line, so certify can re-prove it
+    for s, (ef, eg) in zip(b.palm.slabs, cands[0][1]):
+        if not s.contains_origin:
+            sb = b.slabs[s.index]
+            assert ef == 0.5 * sb.error_ratio.upper * room
+            assert eg == 0.5 * sb.error_abs.upper * room
 
 
 def test_a_slow_plant_is_also_tried_with_decays_in_its_own_time():

@@ -49,6 +49,9 @@ def test_a_bound_in_deg_for_a_variable_in_rad_is_converted_exactly():
     # the declared unit itself is accepted (and changes nothing)
     s = parse_spec(_pendulum("x2 = [-1.5, 1.5]", 'x2 = ["-1.5 rad/s", "1.5 rad/s"]'))
     assert (s.lower[1], s.upper[1]) == (-1.5, 1.5)
+    # a literal's exponent is not a unit ("1.4e-3 m^3/s" was read as 1.4 in 'e-3 m^3/s')
+    s = parse_spec(_pendulum("x2 = [-1.5, 1.5]", 'x2 = ["-15e-1 rad/s", "1.5E+0rad/s"]'))
+    assert (s.lower[1], s.upper[1]) == (-1.5, 1.5)
 
 
 @pytest.mark.parametrize("bound, message", [

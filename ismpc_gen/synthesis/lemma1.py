@@ -231,7 +231,8 @@ def fixed_gain(ctx: Context, Kz, Dz, o: Options, solver: Solver):
 LEMMA1_VARIANTS: tuple[tuple[float | None, float], ...] = (
     (0.01, 0.5), (0.01, 0.0), (None, 0.0), (0.001, 2.0))
 #: A plant slower than this (its rate omega, :func:`plant_rate`, in 1/time unit) is also tried
-#: with the variants' non-zero decay rates in units of omega, after the fixed ones: a decay of
+#: with the variants' non-zero decay rates in units of omega, after the fixed ones (on the
+#: spec's own partition: ``search_partition(own_time=...)``): a decay of
 #: 0.5 per second asks a ship's yaw (omega = 0.08) to settle 6x faster than it moves.
 #: Measured on a Norrbin ship (tests/specs/ship_norrbin.toml): no fixed variant designs it on
 #: its box, decay 0.5 omega = 0.04 does (certified, its implemented loop at its own 1 s).

@@ -46,6 +46,14 @@ EPS_POINTS: tuple[float, ...] = (0.5, 0.25, 0.75, 0.1, 0.9, 0.03, 0.97)
 YOUNG_GRID: tuple[float, ...] = (4.0, 16.0, 64.0, 256.0, 1024.0, 0.25)
 
 
+#: Relative room above the certified sups in the points of the eps line: ``t R ||xbar|| + (1 -
+#: t) A`` equals ``||e||`` wherever both sups are attained at one point (a box vertex, as on a
+#: conical tank's bottom slab), and certify's independent interval proof cannot decide a bound
+#: that is tight to rounding there (measured: 2.6e-15 relative over, "a box too small to
+#: split"). One part per million is far below any eps margin the search resolves.
+EPS_ROOM = 1e-6
+
+
 def _slab_sups(bounds: Bounds, j: int) -> tuple[float, float]:
     """(R_j, A_j): the sups of ||e||/||xbar|| and ||e|| the eps of slab j must cover."""
     sb = bounds.slabs[j]
@@ -57,7 +65,8 @@ def _slab_sups(bounds: Bounds, j: int) -> tuple[float, float]:
 def eps_candidates(bounds: Bounds, o: Options) -> list[tuple[str, tuple]]:
     """Per-slab eps pairs to try: points of the certified line, or the bounds stage's pair.
 
-    Every point is valid: ||e_j|| <= min(R_j ||xbar||, A_j) <= t R_j ||xbar|| + (1 - t) A_j.
+    Every point is valid: ||e_j|| <= min(R_j ||xbar||, A_j) <= t R_j ||xbar|| + (1 - t) A_j,
+    and is taken :data:`EPS_ROOM` above that, so that ``certify`` can re-prove it.
     """
     name = "the spec's explicit eps" if bounds.mode == _opt.EXPLICIT else \
         f"{bounds.split} split ({bounds.mode})"
@@ -76,7 +85,7 @@ def eps_candidates(bounds: Bounds, o: Options) -> list[tuple[str, tuple]]:
                 eps.append((float(bounds.slabs[s.index].eps_f), 0.0))
             else:
                 R, A = _slab_sups(bounds, s.index)
-                eps.append((t * R, (1.0 - t) * A))
+                eps.append((t * R * (1.0 + EPS_ROOM), (1.0 - t) * A * (1.0 + EPS_ROOM)))
         out.append(("t = 0.5 (paper split)" if t == 0.5 else f"t = {t:g}", tuple(eps)))
     return out
 
@@ -231,7 +240,8 @@ def young_search(ctx: Context, palm, Kz, Dz, v: Options, cands, scored, solver: 
 
 
 def search_partition(bounds: Bounds, o: Options, solver: Solver, progress: Progress,
-                      rows: list[Attempt], best: ClosestMiss, deadline: float | None):
+                      rows: list[Attempt], best: ClosestMiss, deadline: float | None,
+                      own_time: bool = True):
     """The Lemma 1 variants x the eps points on one partition.
 
     Per normalisation variant, Lemma 1 is solved once with free gains; its fastest closed-loop
@@ -239,7 +249,10 @@ def search_partition(bounds: Bounds, o: Options, solver: Solver, progress: Progr
     first (slower nominal loops were measured to enlarge the certified set 2-4x and the eps
     margin 3-5x on Chua), then with the free gains, then with F/16. A ``speed_limit`` or
     ``input_speed`` the spec sets is used as given. Without a budget (``deadline`` None) it
-    returns at the first certified design.
+    returns at the first certified design. ``own_time``: a slow plant's variants with decays
+    in units of its rate are tried too (:func:`~ismpc_gen.synthesis.lemma1.variants`; the
+    driver asks for them on the spec's own partition only: on quadtank's refinements they
+    cost a quarter more time and designed nothing).
     """
     palm = bounds.palm
     ctx = context(palm, o.rows_mode)
@@ -247,7 +260,7 @@ def search_partition(bounds: Bounds, o: Options, solver: Solver, progress: Progr
     found: list[Synthesis] = []
     fixed_speed = (o.speed_limit is not None or o.input_speed is not None
                    or "speed_limit" in o.given or o.coupling == "none")
-    for v in lemma1.variants(o, lemma1.plant_rate(ctx)):
+    for v in lemma1.variants(o, lemma1.plant_rate(ctx) if own_time else None):
         if found and (deadline is None or time.perf_counter() > deadline):
             break
         if fixed_speed:
@@ -321,7 +334,8 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
     for attempt in range(limit + 1):
         best = ClosestMiss()
         with progress.task(f"design search: {len(current.palm.slabs)} slabs", total=None):
-            designs += search_partition(current, o, solver, progress, rows, best, deadline)
+            designs += search_partition(current, o, solver, progress, rows, best, deadline,
+                                        own_time=attempt == 0)
         if designs and (deadline is None or time.perf_counter() > deadline):
             break
         if attempt == limit:
