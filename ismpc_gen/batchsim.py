@@ -73,7 +73,7 @@ class VectorLoop:
     """
 
     def __init__(self, design: Design, plant, tol: dict):
-        c = reference.constants(design)
+        c = reference.constants(design, step=False)     # the continuous law, not the step
         self.c, self.plant, self.tol = c, plant, tol
         self.n, self.m, self.N = design.n, design.m, design.N
         self.names = list(design.states) + list(design.inputs)

@@ -212,13 +212,19 @@ class Constants:
         return int(self.K.shape[0])
 
 
-def constants(design: Design) -> Constants:
+def constants(design: Design, step: bool = True) -> Constants:
     """Precompute the step's constants from a design (``M_i``, ``c_i``, ``S_u^-1``, ...).
 
     Parameters
     ----------
     design : Design
         A validated design (see :func:`ismpc_gen.design.from_dict`).
+    step : bool
+        True (default): the sampled step's constants, what the generated code prints (the
+        input hold ``H_i`` and the drift ``dM_i``, ``dc_i`` of the record applied). False:
+        the continuous-time law of eqs. ``cont`` and ``resurf`` itself (``K_i``, ``D_i``,
+        ``M_i = S [Abar_i; K_i]``, ``c_i = S [C_i; D_i]``), which the continuous simulation
+        integrates: ``H_i`` and ``dM_i`` are corrections for one sample of the design's dt.
 
     Returns
     -------
@@ -234,7 +240,7 @@ def constants(design: Design) -> Constants:
         top = np.hstack([sl.A, sl.B])                # Abar_i (n, N)
         Mi = matmul(S, np.vstack([top, sl.K]))
         ci = matvec(S, np.concatenate([sl.C, sl.D]))
-        if sl.dM is not None:        # the one-sample drift of s taken out (integrand_dM/dc)
+        if step and sl.dM is not None:   # the one-sample drift of s taken out (integrand_dM)
             Mi, ci = Mi + sl.dM, ci + sl.dc
         M.append(Mi)
         c.append(ci)
@@ -244,8 +250,8 @@ def constants(design: Design) -> Constants:
         lower=_frozen(design.lower), upper=_frozen(design.upper),
         S=_frozen(S), Su_inv=_frozen(inverse(S[:, n:])),
         gamma=float(design.gamma), delta=float(design.delta),
-        K=_frozen([step_gains(sl.H, sl.K, sl.D)[0] for sl in design.slabs]),
-        D=_frozen([step_gains(sl.H, sl.K, sl.D)[1] for sl in design.slabs]),
+        K=_frozen([step_gains(sl.H if step else None, sl.K, sl.D)[0] for sl in design.slabs]),
+        D=_frozen([step_gains(sl.H if step else None, sl.K, sl.D)[1] for sl in design.slabs]),
         M=_frozen(M), c=_frozen(c),
         alpha=_frozen([sl.alpha for sl in design.slabs]),
         upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),

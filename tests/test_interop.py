@@ -95,8 +95,10 @@ def test_closed_loop_systems_are_the_nominal_loop(name):
     from ismpc_gen.reference import constants
 
     c = constants(d)
+    law = constants(d, step=False)           # the continuous law: no one-sample corrections
     for i, s in enumerate(d.slabs):
         Acl, cv = interop.closed_loop_matrices(s)
+        np.testing.assert_allclose(np.asarray(d.S) @ Acl, law.M[i], rtol=1e-12, atol=1e-12)
         dM = np.zeros_like(c.M[i]) if s.dM is None else s.dM
         dc = np.zeros_like(c.c[i]) if s.dc is None else s.dc
         np.testing.assert_allclose(np.asarray(d.S) @ Acl + dM, c.M[i], rtol=1e-12, atol=1e-12)

@@ -232,13 +232,55 @@ def test_start_inside_the_certified_set_stays_converges_and_slides():
     # s(0) = 0 and the smoothed sign keeps it inside the boundary layer throughout.
     assert r.s[0] == pytest.approx(0.0, abs=1e-15)
     assert r.max_abs_s < r.tolerances["s"] and r.sliding_time == 0.0
-    # s as recorded is S (xbar - xbar0) - I: re-derive I by integrating surface_rate.
-    c = reference.constants(d)
+    # s as recorded is S (xbar - xbar0) - I: re-derive I by integrating surface_rate (of the
+    # continuous law: the step's one-sample corrections are not in a continuous run)
+    c = reference.constants(d, step=False)
     rates = np.array([reference.surface_rate(c, int(i), z) for i, z in zip(r.region, xb)])
     integral = np.concatenate([[0.0], np.cumsum(0.5 * (rates[1:] + rates[:-1]).ravel()
                                                 * np.diff(r.t))])
     s_again = (xb - xb[0]) @ d.S.ravel() - integral
     assert np.max(np.abs(s_again - r.s.ravel())) < 0.02 * r.max_abs_s  # trapezoid error
+
+
+def test_continuous_mode_integrates_the_law_not_the_sampled_step():
+    """The continuous run is eqs. nonl + cont + resurf with the design's K_i, D_i and the
+    integrand S [Abar_i; K_i], S [C_i; D_i]: not the step's gains H_i K_i (gains.input_hold)
+    nor its one-sample drift dM_i, which belong to a sample of the design's dt. Checked
+    against an independent integration of the law on the origin slab."""
+    from scipy.integrate import solve_ivp
+
+    d = design_mod.load(Path(__file__).parent.parent / "generated" / "pendulum" / "design.json")
+    law, step = reference.constants(d, step=False), reference.constants(d)
+    S = np.asarray(d.S, float)
+    for i, sl in enumerate(d.slabs):
+        assert np.array_equal(law.K[i], sl.K) and np.array_equal(law.D[i], sl.D)
+        rows = np.vstack([np.hstack([sl.A, sl.B]), sl.K])
+        assert np.array_equal(law.M[i], reference.matmul(S, rows))
+    assert any(not np.array_equal(a, b) for a, b in zip(law.K, step.K))   # H_i != I here
+    x0 = np.zeros(d.n)
+    x0[0] = 0.1 * d.invariant_set.axis_intercepts[0]
+    t_end = 0.05
+    r = sim.simulate(d, x0, t_end=t_end, rtol=1e-11, atol=1e-13)
+    assert r.status == "completed" and set(np.asarray(r.region).tolist()) == {d.origin_slab}
+    plant = sim.Plant(d)
+    n, m = d.n, d.m
+    xb0 = np.concatenate([x0, np.zeros(m)])
+
+    def rhs(c):
+        def f(t, z):
+            xb, integral = z[:n + m], z[n + m:]
+            sv = S @ (xb - xb0) - integral
+            return np.concatenate([plant.f(xb), reference.udot(c, d.origin_slab, xb, sv),
+                                   reference.surface_rate(c, d.origin_slab, xb)])
+        return f
+
+    z0 = np.concatenate([xb0, np.zeros(m)])
+    ends = {name: solve_ivp(rhs(c), (0.0, t_end), z0, method="Radau", rtol=1e-11,
+                            atol=1e-13).y[:n + m, -1] for name, c in (("law", law), ("step", step))}
+    got = np.concatenate([r.final_state, r.final_input])
+    off_law = float(np.max(np.abs(got - ends["law"])))
+    off_step = float(np.max(np.abs(got - ends["step"])))
+    assert off_law < 1e-7 and off_step > 100 * off_law, (off_law, off_step)
 
 
 @pytest.mark.parametrize("deg", [82.0, 88.0])

@@ -95,7 +95,8 @@ def simulate(design: Design, x0, *, u0=None, t_end: float | None = None,
     if controller is not None and design.equilibrium:
         controller = _physical_controller(controller, design.xbar_eq, n)
     plant = plant if plant is not None else Plant(design)
-    c = reference.constants(design)
+    # continuous: the law of eqs. cont + resurf itself; sampled: the generated step's constants
+    c = reference.constants(design, step=mode != "continuous")
     if mode == "continuous":
         res = _continuous(design, c, plant, x0v, u0v, float(t_end), tol, method, t_eval,
                           max_switches)
