@@ -235,6 +235,7 @@ def constants(design: Design, step: bool = True) -> Constants:
     """
     n, m = design.n, design.m
     S = np.array(design.S, dtype=float)
+    gains = [step_gains(sl.H if step else None, sl.K, sl.D) for sl in design.slabs]
     M, c = [], []
     for sl in design.slabs:
         top = np.hstack([sl.A, sl.B])                # Abar_i (n, N)
@@ -250,8 +251,7 @@ def constants(design: Design, step: bool = True) -> Constants:
         lower=_frozen(design.lower), upper=_frozen(design.upper),
         S=_frozen(S), Su_inv=_frozen(inverse(S[:, n:])),
         gamma=float(design.gamma), delta=float(design.delta),
-        K=_frozen([step_gains(sl.H if step else None, sl.K, sl.D)[0] for sl in design.slabs]),
-        D=_frozen([step_gains(sl.H if step else None, sl.K, sl.D)[1] for sl in design.slabs]),
+        K=_frozen([kd[0] for kd in gains]), D=_frozen([kd[1] for kd in gains]),
         M=_frozen(M), c=_frozen(c),
         alpha=_frozen([sl.alpha for sl in design.slabs]),
         upsilon_coeff=_frozen([sl.upsilon_coeff for sl in design.slabs]),
