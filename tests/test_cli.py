@@ -398,3 +398,44 @@ def test_simulate_a_spec_says_it_designs_first(tmp_path):
     assert "ismpc-gen design" in first and "ismpc-gen simulate DIR" in first
     assert "simulation from h=14 cm" in r.stdout
     assert not (tmp_path / "generated").exists(), "nothing written"
+
+
+_NATIVE = """
+import os, sys
+import ismpc_gen.cli as cli
+def noisy(args, progress):
+    os.write(1, b"WARNING - large complementary slackness residual\\n")  # as SCS's printf
+    print('{"ok": true}')
+    return 0
+cli.cmd_examples = noisy
+raise SystemExit(cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("as_json", [True, False])
+def test_json_stdout_is_one_document_whatever_native_code_prints(as_json):
+    """A solver's C code writing to file descriptor 1 (SCS warns with printf) goes to stderr
+    under --json, so stdout parses; without --json it stays where the solver wrote it."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    args = ["examples"] + (["--json"] if as_json else [])
+    r = subprocess.run([sys.executable, "-c", _NATIVE, *args], capture_output=True,
+                       text=True, cwd=ROOT, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    if as_json:
+        assert json.loads(r.stdout) == {"ok": True}
+        assert "complementary slackness" in r.stderr
+    else:
+        assert "complementary slackness" in r.stdout and "ok" in r.stdout
+
+
+def test_native_output_redirect_leaves_a_captured_stdout_alone(capfd):
+    """Inside the redirect, Python's print still reaches the caller's stdout (here pytest's
+    capture, not descriptor 1) and a native write reaches stderr; afterwards both are back."""
+    from ismpc_gen.cli.console import native_output_to_stderr
+
+    with native_output_to_stderr():
+        os.write(1, b"native\n")
+        print("python")
+    os.write(1, b"after\n")
+    out, err = capfd.readouterr()
+    assert out == "python\nafter\n" and err == "native\n"

@@ -35,7 +35,14 @@ from .. import options as opt_table
 from ..errors import EXIT_CODES, InfeasibleError, IsmpcError
 from ..progress import default
 from .code_commands import cmd_check, cmd_render, cmd_verify
-from .console import ATTEMPT_COLUMNS, _console, _err, _lmi_rows, _print_table
+from .console import (
+    ATTEMPT_COLUMNS,
+    _console,
+    _err,
+    _lmi_rows,
+    _print_table,
+    native_output_to_stderr,
+)
 from .design_commands import cmd_bounds, cmd_certify, cmd_design
 from .run_commands import cmd_bench, cmd_examples, cmd_montecarlo, cmd_report, cmd_simulate
 
@@ -234,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     progress = default(quiet=args.quiet or args.json)
     try:
+        if args.json:               # stdout carries one JSON document, nothing a solver prints
+            with native_output_to_stderr():
+                return int(args.func(args, progress) or 0)
         return int(args.func(args, progress) or 0)
     except IsmpcError as exc:
         if args.debug:

@@ -3,7 +3,44 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
 import sys
+
+
+@contextlib.contextmanager
+def native_output_to_stderr():
+    """Send what native code writes to file descriptor 1 (SCS prints "WARNING - large
+    complementary slackness residual" with ``printf``, whatever its ``verbose``) to stderr
+    for the duration, so that ``--json`` output on stdout stays one JSON document. Python's
+    own ``sys.stdout`` keeps writing where it did: when it is file descriptor 1, to a duplicate
+    of it; when it is something else (a pipe the caller set, a test's capture), untouched. Pool
+    workers started inside inherit the redirected descriptor."""
+    try:
+        sys.stdout.flush()
+        real = sys.stdout.fileno() == 1
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        real = False
+    try:
+        saved = os.dup(1)
+    except OSError:                     # no descriptor 1 at all: nothing to protect
+        yield
+        return
+    os.dup2(2, 1)
+    old = sys.stdout
+    if real:
+        sys.stdout = io.TextIOWrapper(os.fdopen(os.dup(saved), "wb"), encoding=old.encoding,
+                                      errors=old.errors, line_buffering=True)
+    try:
+        yield
+    finally:
+        if real:
+            sys.stdout.flush()
+            sys.stdout.close()
+            sys.stdout = old
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _console(stderr: bool = False):
