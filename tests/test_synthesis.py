@@ -561,3 +561,33 @@ def test_infeasible_names_rechecks_and_never_suggests_a_declined_refinement():
     assert "tolerates 100% of its eps" in err.message
     assert "the eps are not what stops it: 1 row found Theorem 2 feasible" in err.hint
     assert "--refine" not in err.hint and "a smaller region" not in err.hint   # k = 1
+
+
+@pytest.mark.slow
+def test_refinement_trial_reproduces_the_search_and_predicts_a_futile_split():
+    """The trial of a refinement (one Lemma 1 variant, its best eps point, the margin's
+    bisection) measures on the searched partition exactly the eps margin the full search's
+    closest miss has; on the refined partition of a plant whose error comes from x2, which
+    theta = x1 does not split, that margin does not rise, and the refinement is reported
+    futile before its full search."""
+    from ismpc_gen.synthesis import search as srch
+    from ismpc_gen.synthesis.records import ClosestMiss, read_options
+    from ismpc_gen.synthesis.sdp import Solver
+
+    b = _spec_bounds(OFF_THETA)
+    o = read_options(b.palm.spec.design)
+    solver, best = Solver(), ClosestMiss()
+    assert not srch.search_partition(b, o, solver, SILENT, [], best, None)
+    miss = synthesis.diagnostics.closest(b, best, solver)
+    assert 0.0 < miss.k < 1.0
+    assert srch.trial_margin(b, miss.o, solver) == miss.k       # the same solves, the same k
+    refined = srch.refine(b, miss, SILENT, pipeline.repartition)
+    k_refined = srch.trial_margin(refined, miss.o, solver)
+    why = srch._refinement_predicted_futile(b, refined, miss, solver, SILENT)
+    assert k_refined is None or k_refined <= miss.k
+    assert why.startswith(f"on {len(refined.palm.slabs)} slabs the closest miss's Lemma 1")
+    assert "x2, which theta does not split" in why
+    # a partition whose direction splits every nonlinear variable is never judged so
+    split = _spec_bounds(OFF_THETA.replace("2*x2**2*cos(x1)", "2*sin(x1)"))
+    assert synthesis.diagnostics.off_theta(split.palm) == []
+    assert srch._refinement_predicted_futile(split, split, miss, solver, SILENT) == ""

@@ -362,12 +362,61 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
                                     f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
                 progress.log("attempt: " + rows[-1].line())
                 break
-        current = refine(current, miss, progress, repartition, split_all=split_all)
+        nxt = refine(current, miss, progress, repartition, split_all=split_all)
+        why = "" if designs or split_all else _refinement_predicted_futile(
+            current, nxt, miss, solver, progress)
+        if why:
+            rows.append(Attempt(len(nxt.palm.slabs), "-", "-",
+                                f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
+            progress.log("attempt: " + rows[-1].line())
+            break
+        current = nxt
     if not designs:
         raise infeasible(current, o, best, rows, solver, limit)
     syn = _settle(designs, o, solver, progress, rows)
     return replace(syn, attempts=tuple(r.line() for r in rows),
                    attempt_rows=tuple(rows))
+
+
+def trial_margin(bounds: Bounds, o: Options, solver: Solver) -> float | None:
+    """The eps margin k on ``bounds``' partition of one Lemma 1 variant (``o``: its
+    normalisation, decay, speed and Young weight), at its best eps point by Theorem 2's phase 1
+    (:func:`theorem2.eps_bracket`); None when that Lemma 1 is infeasible there. About a tenth
+    of the solves of the full :func:`search_partition`."""
+    palm = bounds.palm
+    ctx = context(palm, o.rows_mode)
+    ok, _, Wz, Hz, _, Dz = lemma1.stage(ctx, palm, o, solver)
+    if not ok:
+        return None
+    Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(len(palm.slabs))]
+    scored = [(theorem2.phase1(ctx, palm, Kz, Dz, eps, o, solver)[0], i, eps)
+              for i, (_, eps) in enumerate(eps_candidates(bounds, o))]
+    tp, _, eps = min(scored, key=lambda r: (r[0], r[1]))
+    if tp < 0:
+        return 1.0
+    return theorem2.eps_bracket(ctx, palm, Kz, Dz, eps, o, solver, 0.0, 1.0)[0]
+
+
+def _refinement_predicted_futile(old: Bounds, new: Bounds, miss: ClosestMiss, solver: Solver,
+                                 progress: Progress) -> str:
+    """Before the full search on a refinement of a partition whose direction leaves some of
+    f's nonlinear variables unsplit (:func:`off_theta`): the closest miss's own Lemma 1 variant
+    and Young weight on the refined partition (:func:`trial_margin`). When its eps margin does
+    not rise above the miss's, the refinement is reported futile and its search skipped ("" to
+    go on). Measured on quadtank, whose own box and two fallback probes each spent ~250
+    attempts on a refinement that raised nothing (0.344 -> 0.32, 0.484 -> 0.484, 0.812 ->
+    0.766). A partition whose direction splits every nonlinear variable is always searched."""
+    off = off_theta(old.palm)
+    if not off or miss.o is None or miss.k is None:
+        return ""
+    with progress.task(f"trial of the refinement: {len(new.palm.slabs)} slabs", total=None):
+        k = trial_margin(new, miss.o, solver)
+    if k is not None and k > miss.k:
+        return ""
+    got = "Lemma 1 infeasible" if k is None else f"eps margin {k:.3g}"
+    return (f"on {len(new.palm.slabs)} slabs the closest miss's Lemma 1 variant gives {got} "
+            f"(was {miss.k:.3g} on {len(old.palm.slabs)}), and f is nonlinear in "
+            f"{', '.join(off)}, which theta does not split")
 
 
 def _settle(designs: list[Synthesis], o: Options, solver: Solver, progress: Progress,
