@@ -54,3 +54,14 @@ def test_table_names_a_young_weight_other_than_the_printed_one():
     assert ("2 of 2 designed as certified ISMPC (paper form, certified eps) on the spec's box "
             "with default options (1 of them at a Young weight mu other than the printed 1: b)"
             ) in text
+
+
+def test_budget_line_names_the_plants_over_issue_26s_budgets():
+    a, b, c = _rec("a", True, 1.0), _rec("b", False, 0.125), _rec("c", False, None)
+    a["report_s"], b["report_s"] = 12.0, 31.5
+    b["design_s"] = 119.5                      # 1 + 119.5 > 120: over
+    line = corpus.budget_line([a, b, c])
+    assert line == ("Bounds + design within 120 s: 2 of 3 (over: b 120 s); report within 30 s: "
+                    "1 of 2 designs (over: b 32 s).")
+    assert line in corpus.table([a, b, c])
+    assert "| a | yes | 7 | 1.0 | 2.0 | 12.0 | 3 |" in corpus.table([a])

@@ -4,8 +4,11 @@ Every plant of ``ismpc_gen/examples/corpus/`` (written from its physics, never t
 goes through bounds and the design search exactly as ``ismpc-gen design NAME`` runs it. One
 record per plant:
 
-``{name, designed, box_scale, form, eps_method, bounds_s, design_s, attempts, slabs,
+``{name, designed, box_scale, form, eps_method, bounds_s, design_s, report_s, attempts, slabs,
 certified_extent, eps_margin, implemented, reason}``
+
+``report_s`` is the time of the design's report (``report.md``, its plots, its simulations and
+its budgeted Monte Carlo, as ``ismpc-gen design`` writes them), None without a design.
 
 ``certified_extent`` is, per variable, the certified set's extent (the other variables free):
 ``sqrt(level (P^-1)_kk)``, a bound on ``|xbar_k|`` over the set, attained.
@@ -38,7 +41,8 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     from ..spec import load_spec
 
     rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
-                 "eps_method": None, "bounds_s": None, "design_s": None, "attempts": 0,
+                 "eps_method": None, "bounds_s": None, "design_s": None, "report_s": None,
+                 "attempts": 0,
                  "slabs": None, "young_weight": None,
                  "certified_extent": None, "eps_margin": None, "implemented": None,
                  "reason": ""}
@@ -75,7 +79,8 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     rec["box_scale"] = scale
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok and scale == 1.0
-    rec["implemented"] = _implemented(syn, rec)
+    rec["implemented"], d = _implemented(syn, rec)
+    rec["report_s"] = _report_seconds(d)
     # counted only when certify agrees: the eps of the stored design are proved again
     rec["designed"] = rec["designed"] and rec.get("certify_verdict") == "certified for the plant"
     if ok and rec.get("verdict") != "certified for the plant":
@@ -90,10 +95,24 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     return rec
 
 
-def _implemented(syn, rec: dict) -> dict | None:
-    """The implemented-loop certificate of a synthesis, as the design record holds it; and in
-    ``rec`` the verdict ``design`` stores (``verdict``, after its interval proof) beside the one
-    ``certify`` gives the same record (``certify_verdict``): they must agree."""
+def _report_seconds(d) -> float:
+    """Wall time of the report ``ismpc-gen design`` writes for the record ``d`` (in a scratch
+    directory)."""
+    import tempfile
+
+    from ..report import write_report
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        write_report(d, tmp)
+    return round(time.perf_counter() - t0, 2)
+
+
+def _implemented(syn, rec: dict):
+    """``(certificate, record)``: the implemented-loop certificate of a synthesis, as the design
+    record holds it, and that record; and in ``rec`` the verdict ``design`` stores
+    (``verdict``, after its interval proof) beside the one ``certify`` gives the same record
+    (``certify_verdict``): they must agree."""
     from .. import certify, derived, verdict
     from ..pipeline import record
 
@@ -103,11 +122,11 @@ def _implemented(syn, rec: dict) -> dict | None:
                                             certify.prove(d.data)).value
     imp = (d.data.get("certificate") or {}).get("implemented")
     if not imp:
-        return None
+        return None, d
     return {"holds": bool(imp.get("holds")), "sample_time": syn.bounds.palm.spec.design.sample_time,
             "max_sample_time": float(imp.get("max_sample_time") or 0.0),
             "level": float((imp.get("sampled") or {}).get("level") or 0.0),
-            "rounding": imp.get("rounding"), "lyapunov": imp.get("lyapunov", "theorem2")}
+            "rounding": imp.get("rounding"), "lyapunov": imp.get("lyapunov", "theorem2")}, d
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:
@@ -151,9 +170,9 @@ def short_reason(reason: str) -> str:
 
 def table(records: list[dict]) -> str:
     """A Markdown table of the records (for bench.md and the README)."""
-    lines = ["| plant | designed | slabs | bounds s | design s | attempts | eps margin k | "
-             "certified set's extent | implemented loop at the spec's dt | reason |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| plant | designed | slabs | bounds s | design s | report s | attempts | "
+             "eps margin k | certified set's extent | implemented loop at the spec's dt | reason |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         imp = r.get("implemented")
         prec = f", {imp['rounding']}" if imp and imp.get("rounding") else ""
@@ -174,7 +193,8 @@ def table(records: list[dict]) -> str:
             des += f" (mu = {mu:g})"        # Theorem 2 at a Young weight other than the printed 1
         lines.append(f"| {r['name']} | {des} | "
                      f"{r['slabs'] or '-'} | {r['bounds_s']} | {r['design_s'] or '-'} | "
-                     f"{r['attempts']} | {k} | {hw or '-'} | {loop} | {reason} |")
+                     f"{r.get('report_s') or '-'} | {r['attempts']} | {k} | {hw or '-'} | "
+                     f"{loop} | {reason} |")
     n = sum(r["designed"] for r in records)
     fb = [r for r in records if not r["designed"] and (r.get("box_scale") or 1.0) < 1.0]
     lines.append("")
@@ -193,7 +213,32 @@ def table(records: list[dict]) -> str:
     lines.append(f"{len(at_dt)} of {len(records)} also certified for the implemented loop at the "
                  "spec's own sample time, single-precision rounding covered"
                  + (f" ({', '.join(at_dt)})" if at_dt else "") + ".")
+    lines.append("")
+    lines.append(budget_line(records))
     return "\n".join(lines) + "\n"
+
+
+#: Issue 26's budgets: bounds + design search of every plant (designed, fallback or failed),
+#: and the report of every design, in seconds.
+DESIGN_BUDGET, REPORT_BUDGET = 120.0, 30.0
+
+
+def budget_line(records: list[dict]) -> str:
+    """How many plants kept to :data:`DESIGN_BUDGET` and :data:`REPORT_BUDGET`, naming the
+    others with their figures."""
+    def total(r):
+        return (r["bounds_s"] or 0) + (r["design_s"] or 0)
+
+    over = [r for r in records if total(r) > DESIGN_BUDGET]
+    reps = [r for r in records if r.get("report_s") is not None]
+    slow = [r for r in reps if r["report_s"] > REPORT_BUDGET]
+    text = (f"Bounds + design within {DESIGN_BUDGET:g} s: {len(records) - len(over)} of "
+            f"{len(records)}" + (" (over: " + ", ".join(
+                f"{r['name']} {total(r):.0f} s" for r in over) + ")" if over else ""))
+    text += (f"; report within {REPORT_BUDGET:g} s: {len(reps) - len(slow)} of {len(reps)} "
+             "designs" + (" (over: " + ", ".join(f"{r['name']} {r['report_s']:.0f} s"
+                                                 for r in slow) + ")" if slow else "") + ".")
+    return text
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -207,6 +252,8 @@ def run(quick: bool = False) -> list[dict]:
         total = (r["bounds_s"] or 0) + (r["design_s"] or 0)
         note = ("designed, " + f"{r['slabs']} slabs, k = {r['eps_margin']:.3g}"
                 if r["designed"] else short_reason(r["reason"]).replace("|", "/"))
+        if r.get("report_s") is not None:
+            note += f"; report {r['report_s']:g} s"
         rows.append({"benchmark": f"corpus {r['name']}", "value": round(total, 1), "unit": "s",
                      "note": note})
     n = sum(r["designed"] for r in recs)
