@@ -61,7 +61,7 @@ def test_budget_line_names_the_plants_over_issue_26s_budgets():
     a["report_s"], b["report_s"] = 12.0, 31.5
     b["design_s"] = 119.5                      # 1 + 119.5 > 120: over
     line = corpus.budget_line([a, b, c])
-    assert line == ("Bounds + design within 120 s: 2 of 3 (over: b 120 s); report within 30 s: "
-                    "1 of 2 designs (over: b 32 s).")
+    assert line == ("Bounds + design within 120 s: 2 of 3 (over: b 120.5 s); report within 30 s: "
+                    "1 of 2 designs (over: b 31.5 s).")
     assert line in corpus.table([a, b, c])
     assert "| a | yes | 7 | 1.0 | 2.0 | 12.0 | 3 |" in corpus.table([a])

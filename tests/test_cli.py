@@ -400,42 +400,50 @@ def test_simulate_a_spec_says_it_designs_first(tmp_path):
     assert not (tmp_path / "generated").exists(), "nothing written"
 
 
-_NATIVE = """
-import os, sys
+_NOISY = """
+import ctypes, os, sys
 import ismpc_gen.cli as cli
+from ismpc_gen.cli.console import emit_json, emits_json
+@emits_json
 def noisy(args, progress):
-    os.write(1, b"WARNING - large complementary slackness residual\\n")  # as SCS's printf
-    print('{"ok": true}')
+    ctypes.pythonapi.PySys_WriteStdout(b"WARNING - large complementary slackness residual\\n")
+    os.write(1, b"a C library's printf\\n")
+    print("a stray print")
+    emit_json('{"ok": true}')
     return 0
 cli.cmd_examples = noisy
 raise SystemExit(cli.main(sys.argv[1:]))
 """
+NOISE = ("complementary slackness", "printf", "stray print")
 
 
 @pytest.mark.parametrize("as_json", [True, False])
-def test_json_stdout_is_one_document_whatever_native_code_prints(as_json):
-    """A solver's C code writing to file descriptor 1 (SCS warns with printf) goes to stderr
-    under --json, so stdout parses; without --json it stays where the solver wrote it."""
+def test_json_stdout_is_one_document_whatever_a_solver_prints(as_json):
+    """Under --json, what a solver writes (SCS warns through PySys_WriteStdout, a C library
+    through descriptor 1) and any stray print go to stderr, so stdout parses; without --json
+    they stay on stdout."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     args = ["examples"] + (["--json"] if as_json else [])
-    r = subprocess.run([sys.executable, "-c", _NATIVE, *args], capture_output=True,
+    r = subprocess.run([sys.executable, "-c", _NOISY, *args], capture_output=True,
                        text=True, cwd=ROOT, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     if as_json:
         assert json.loads(r.stdout) == {"ok": True}
-        assert "complementary slackness" in r.stderr
+        assert all(n in r.stderr for n in NOISE), r.stderr
     else:
-        assert "complementary slackness" in r.stdout and "ok" in r.stdout
+        assert all(n in r.stdout for n in NOISE) and '{"ok": true}' in r.stdout
 
 
-def test_native_output_redirect_leaves_a_captured_stdout_alone(capfd):
-    """Inside the redirect, Python's print still reaches the caller's stdout (here pytest's
-    capture, not descriptor 1) and a native write reaches stderr; afterwards both are back."""
-    from ismpc_gen.cli.console import native_output_to_stderr
+def test_json_stdout_leaves_a_captured_stdout_the_document(capfd):
+    """With the caller's own stdout (here pytest's capture, not descriptor 1), the document
+    reaches it and everything else reaches stderr; afterwards both are back."""
+    from ismpc_gen.cli.console import emit_json, json_stdout
 
-    with native_output_to_stderr():
+    with json_stdout():
         os.write(1, b"native\n")
         print("python")
+        emit_json("{}")
     os.write(1, b"after\n")
+    print("again")
     out, err = capfd.readouterr()
-    assert out == "python\nafter\n" and err == "native\n"
+    assert out == "{}\nafter\nagain\n" and err == "native\npython\n"

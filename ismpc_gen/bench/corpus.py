@@ -7,8 +7,9 @@ record per plant:
 ``{name, designed, box_scale, form, eps_method, bounds_s, design_s, report_s, attempts, slabs,
 certified_extent, eps_margin, implemented, reason}``
 
-``report_s`` is the time of the design's report (``report.md``, its plots, its simulations and
-its budgeted Monte Carlo, as ``ismpc-gen design`` writes them), None without a design.
+``report_s`` is the time of the report of the design the run found (``report.md``, its plots,
+its simulations and its budgeted Monte Carlo, as ``ismpc-gen design`` writes them; a fallback
+design's too), None without a design or when the report failed (``report_error`` says why).
 
 ``certified_extent`` is, per variable, the certified set's extent (the other variables free):
 ``sqrt(level (P^-1)_kk)``, a bound on ``|xbar_k|`` over the set, attained.
@@ -42,7 +43,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
 
     rec: dict = {"name": name, "designed": False, "box_scale": None, "form": None,
                  "eps_method": None, "bounds_s": None, "design_s": None, "report_s": None,
-                 "attempts": 0,
+                 "report_error": "", "attempts": 0,
                  "slabs": None, "young_weight": None,
                  "certified_extent": None, "eps_margin": None, "implemented": None,
                  "reason": ""}
@@ -80,7 +81,7 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok and scale == 1.0
     rec["implemented"], d = _implemented(syn, rec)
-    rec["report_s"] = _report_seconds(d)
+    rec["report_s"], rec["report_error"] = _report_seconds(d)
     # counted only when certify agrees: the eps of the stored design are proved again
     rec["designed"] = rec["designed"] and rec.get("certify_verdict") == "certified for the plant"
     if ok and rec.get("verdict") != "certified for the plant":
@@ -95,17 +96,22 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     return rec
 
 
-def _report_seconds(d) -> float:
-    """Wall time of the report ``ismpc-gen design`` writes for the record ``d`` (in a scratch
-    directory)."""
+def _report_seconds(d) -> tuple[float | None, str]:
+    """``(seconds, "")``: the wall time of the report ``ismpc-gen design`` writes for the record
+    ``d`` (report.md, its simulations, budgeted Monte Carlo and plots; in a scratch directory,
+    without the generated code's size table); ``(None, why)`` when writing it failed (the
+    corpus run goes on)."""
     import tempfile
 
     from ..report import write_report
 
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        write_report(d, tmp)
-    return round(time.perf_counter() - t0, 2)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            write_report(d, tmp)
+    except Exception as exc:  # noqa: BLE001 - a failed report is a field, not a lost corpus run
+        return None, f"{type(exc).__name__}: {exc}"
+    return round(time.perf_counter() - t0, 2), ""
 
 
 def _implemented(syn, rec: dict):
@@ -224,8 +230,8 @@ DESIGN_BUDGET, REPORT_BUDGET = 120.0, 30.0
 
 
 def budget_line(records: list[dict]) -> str:
-    """How many plants kept to :data:`DESIGN_BUDGET` and :data:`REPORT_BUDGET`, naming the
-    others with their figures."""
+    """How many plants kept to :data:`DESIGN_BUDGET` and :data:`REPORT_BUDGET` (the reports of
+    every design found, fallback designs included), naming the others with their figures."""
     def total(r):
         return (r["bounds_s"] or 0) + (r["design_s"] or 0)
 
@@ -234,9 +240,9 @@ def budget_line(records: list[dict]) -> str:
     slow = [r for r in reps if r["report_s"] > REPORT_BUDGET]
     text = (f"Bounds + design within {DESIGN_BUDGET:g} s: {len(records) - len(over)} of "
             f"{len(records)}" + (" (over: " + ", ".join(
-                f"{r['name']} {total(r):.0f} s" for r in over) + ")" if over else ""))
+                f"{r['name']} {total(r):.1f} s" for r in over) + ")" if over else ""))
     text += (f"; report within {REPORT_BUDGET:g} s: {len(reps) - len(slow)} of {len(reps)} "
-             "designs" + (" (over: " + ", ".join(f"{r['name']} {r['report_s']:.0f} s"
+             "designs" + (" (over: " + ", ".join(f"{r['name']} {r['report_s']:.1f} s"
                                                  for r in slow) + ")" if slow else "") + ".")
     return text
 

@@ -41,7 +41,7 @@ from .console import (
     _err,
     _lmi_rows,
     _print_table,
-    native_output_to_stderr,
+    json_stdout,
 )
 from .design_commands import cmd_bounds, cmd_certify, cmd_design
 from .run_commands import cmd_bench, cmd_examples, cmd_montecarlo, cmd_report, cmd_simulate
@@ -241,8 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     progress = default(quiet=args.quiet or args.json)
     try:
-        if args.json:               # stdout carries one JSON document, nothing a solver prints
-            with native_output_to_stderr():
+        if args.json and getattr(args.func, "emits_json", False):
+            with json_stdout():     # stdout carries the one document, nothing a solver prints
                 return int(args.func(args, progress) or 0)
         return int(args.func(args, progress) or 0)
     except IsmpcError as exc:

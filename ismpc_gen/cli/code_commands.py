@@ -9,11 +9,12 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..progress import Progress
-from .console import _err
+from .console import _err, emit_json, emits_json
 from .inputs import _check_output, _design_dir, _load_design
 from .stages import _design_from_spec, _render_files, _report_files
 
 
+@emits_json
 def cmd_render(args, progress: Progress) -> int:
     from ..output import write_tree
 
@@ -22,7 +23,7 @@ def cmd_render(args, progress: Progress) -> int:
     outdir = Path(args.output)
     written = write_tree(outdir, _render_files(design, args.precision))
     if args.json:
-        print(json.dumps({"output": str(outdir), "files": written}, sort_keys=True))
+        emit_json(json.dumps({"output": str(outdir), "files": written}, sort_keys=True))
     elif not args.quiet:
         print(f"{design.name}: rendered {len(written)} files into {outdir}/")
     return 0

@@ -8,39 +8,66 @@ import io
 import os
 import sys
 
+#: Where :func:`emit_json` writes while :func:`json_stdout` is active (None: ``sys.stdout``).
+_JSON_STREAM = None
+
+
+def emit_json(text: str) -> None:
+    """Write one JSON document (``text``) and a newline to the command's real stdout."""
+    stream = _JSON_STREAM if _JSON_STREAM is not None else sys.stdout
+    stream.write(text + "\n")
+    stream.flush()
+
+
+def emits_json(fn):
+    """Mark a command function whose ``--json`` output is one document (:func:`json_stdout`)."""
+    fn.emits_json = True
+    return fn
+
 
 @contextlib.contextmanager
-def native_output_to_stderr():
-    """Send what native code writes to file descriptor 1 (SCS prints "WARNING - large
-    complementary slackness residual" with ``printf``, whatever its ``verbose``) to stderr
-    for the duration, so that ``--json`` output on stdout stays one JSON document. Python's
-    own ``sys.stdout`` keeps writing where it did: when it is file descriptor 1, to a duplicate
-    of it; when it is something else (a pipe the caller set, a test's capture), untouched. Pool
-    workers started inside inherit the redirected descriptor."""
+def json_stdout():
+    """While a ``--json`` command runs, everything but its one document goes to stderr: Python's
+    ``sys.stdout`` (SCS prints "WARNING - large complementary slackness residual" through
+    ``PySys_WriteStdout``, whatever its ``verbose``) and file descriptor 1 (a C library's
+    ``printf``; pool workers started inside inherit it). :func:`emit_json` writes to the real
+    stdout: a duplicate of descriptor 1 when ``sys.stdout`` was on it, else the object
+    ``sys.stdout`` was (a pipe the caller set, a test's capture)."""
+    global _JSON_STREAM
+    old = sys.stdout
     try:
-        sys.stdout.flush()
-        real = sys.stdout.fileno() == 1
+        old.flush()
+        real = old.fileno() == 1
     except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
         real = False
     try:
         saved = os.dup(1)
-    except OSError:                     # no descriptor 1 at all: nothing to protect
-        yield
-        return
-    os.dup2(2, 1)
-    old = sys.stdout
-    if real:
-        sys.stdout = io.TextIOWrapper(os.fdopen(os.dup(saved), "wb"), encoding=old.encoding,
-                                      errors=old.errors, line_buffering=True)
+    except OSError:                     # no descriptor 1: only Python's stream is moved
+        saved = None
+    out = old
+    if saved is not None:
+        try:
+            if real:
+                out = io.TextIOWrapper(os.fdopen(os.dup(saved), "wb"), encoding=old.encoding,
+                                       errors=old.errors)
+            os.dup2(2, 1)
+        except OSError:                 # no descriptor 2 to point at: leave descriptor 1
+            if out is not old:
+                out.close()
+            out = old
+            os.close(saved)
+            saved = None
+    sys.stdout, _JSON_STREAM = sys.stderr, out
     try:
-        yield
+        yield out
     finally:
-        if real:
-            sys.stdout.flush()
-            sys.stdout.close()
-            sys.stdout = old
-        os.dup2(saved, 1)
-        os.close(saved)
+        sys.stdout, _JSON_STREAM = old, None
+        if out is not old:
+            out.flush()
+            out.close()
+        if saved is not None:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def _console(stderr: bool = False):

@@ -20,12 +20,15 @@ from .console import (
     _lmi_rows,
     _print_table,
     _why,
+    emit_json,
+    emits_json,
 )
 from .failure import _failure_dir, _failure_files
 from .inputs import _check_output, _palm
 from .stages import _design_from_spec, _render_files, _report_files
 
 
+@emits_json
 def cmd_bounds(args, progress: Progress) -> int:
     """The brackets and eps; ``--json`` writes the bounds file ``design --bounds`` reads."""
     from dataclasses import replace
@@ -44,7 +47,7 @@ def cmd_bounds(args, progress: Progress) -> int:
     for w in scale_warnings(b):
         _err(f"warning: eps too large: {w}")
     if args.json:
-        print(json.dumps(bounds_file_dict(b), sort_keys=True, indent=1))
+        emit_json(json.dumps(bounds_file_dict(b), sort_keys=True, indent=1))
         return 0
     con = _console()
     rows = []
@@ -73,6 +76,7 @@ def cmd_bounds(args, progress: Progress) -> int:
     return 0
 
 
+@emits_json
 def cmd_design(args, progress: Progress) -> int:
     from ..output import write_tree
 
@@ -110,7 +114,7 @@ def cmd_design(args, progress: Progress) -> int:
                                    timings={f"design ({syn.sdp_count} SDPs)": syn.seconds}))
     written = write_tree(outdir, files)
     if args.json:
-        print(json.dumps({"output": str(outdir), "files": written,
+        emit_json(json.dumps({"output": str(outdir), "files": written,
                           "sdp_count": syn.sdp_count, "design_sha256": design.sha256,
                           "notes": notes}, sort_keys=True))
     elif not args.quiet:
@@ -180,6 +184,7 @@ def _print_design(con, design, syn, outdir: Path, written, notes) -> None:
     con.print(implemented_text(design).replace("SAMPLE_TIME = ", "the sample time "))
 
 
+@emits_json
 def cmd_certify(args, progress: Progress) -> int:
     """``certify``; a record too damaged to be read by a check is refused (exit 2, one line)
     with what was found, never an internal error."""
@@ -231,7 +236,7 @@ def _certify(args, progress: Progress) -> int:
     bad = [c for c in rows if not c.ok]
     form = None if cert is None else cert.form
     if args.json:
-        print(json.dumps({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
+        emit_json(json.dumps({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
                           "proved": v.proved, "checks": [
             {"label": c.label, "slab": c.slab, "max_eig": c.max_eig, "ok": c.ok,
              "warning": getattr(c, "warning", None), "detail": getattr(c, "detail", "")}

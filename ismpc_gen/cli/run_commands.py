@@ -8,6 +8,7 @@ from pathlib import Path
 from ..errors import InputError
 from ..executor import engine
 from ..progress import Progress
+from .console import emit_json, emits_json
 from .inputs import _check_output, _design_dir, _load_design
 from .stages import _design_or_spec, _report_files
 
@@ -25,6 +26,7 @@ def cmd_report(args, progress: Progress) -> int:
     return 0
 
 
+@emits_json
 def cmd_simulate(args, progress: Progress) -> int:
     """Simulate; a human summary (``--json``: the summary tree). Exit 1 when the trajectory
     left X x U (or the integrator failed)."""
@@ -50,7 +52,7 @@ def cmd_simulate(args, progress: Progress) -> int:
                      for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
         write_tree(outdir, files)
     if args.json:
-        print(json.dumps(res.summary(), sort_keys=True))
+        emit_json(json.dumps(res.summary(), sort_keys=True))
     else:
         for line in sim.summary_lines(res, design):
             print(line)
@@ -75,6 +77,7 @@ def cmd_montecarlo(args, progress: Progress) -> int:
     return 0 if res.sound else 1
 
 
+@emits_json
 def cmd_bench(args, progress: Progress) -> int:
     from ..bench import run_all
 
@@ -83,7 +86,7 @@ def cmd_bench(args, progress: Progress) -> int:
             raise InputError("--json is available for `--only corpus`", field="--json")
         from ..bench.corpus import corpus_records
 
-        print(json.dumps(corpus_records(progress=progress), sort_keys=True, indent=1))
+        emit_json(json.dumps(corpus_records(progress=progress), sort_keys=True, indent=1))
         return 0
     _check_output(args.output, kind="file")
     text = run_all(quick=args.quick, only=args.only, progress=progress)

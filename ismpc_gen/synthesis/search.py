@@ -366,7 +366,7 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
         why = "" if designs or split_all else _refinement_predicted_futile(
             current, nxt, miss, solver, progress)
         if why:
-            rows.append(Attempt(len(nxt.palm.slabs), "-", "-",
+            rows.append(Attempt(len(current.palm.slabs), "-", "-",
                                 f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
             progress.log("attempt: " + rows[-1].line())
             break
@@ -380,18 +380,20 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
 
 def trial_margin(bounds: Bounds, o: Options, solver: Solver) -> float | None:
     """The eps margin k on ``bounds``' partition of one Lemma 1 variant (``o``: its
-    normalisation, decay, speed and Young weight), at its best eps point by Theorem 2's phase 1
-    (:func:`theorem2.eps_bracket`); None when that Lemma 1 is infeasible there. About a tenth
-    of the solves of the full :func:`search_partition`."""
+    normalisation, decay, speed and Young weight), at the best by Theorem 2's phase 1 of the
+    eps points the search scores (:func:`_scan`), bisected (:func:`theorem2.eps_bracket`);
+    None when that Lemma 1 is infeasible there. About a tenth of the solves of the full
+    :func:`search_partition`."""
     palm = bounds.palm
     ctx = context(palm, o.rows_mode)
     ok, _, Wz, Hz, _, Dz = lemma1.stage(ctx, palm, o, solver)
     if not ok:
         return None
     Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(len(palm.slabs))]
-    scored = [(theorem2.phase1(ctx, palm, Kz, Dz, eps, o, solver)[0], i, eps)
-              for i, (_, eps) in enumerate(eps_candidates(bounds, o))]
-    tp, _, eps = min(scored, key=lambda r: (r[0], r[1]))
+    scored: list[tuple] = []
+    for name, eps in _scan(eps_candidates(bounds, o), scored):   # the points the search scores
+        scored.append((theorem2.phase1(ctx, palm, Kz, Dz, eps, o, solver)[0], name, eps))
+    tp, _, eps = min(scored, key=lambda r: r[0])
     if tp < 0:
         return 1.0
     return theorem2.eps_bracket(ctx, palm, Kz, Dz, eps, o, solver, 0.0, 1.0)[0]
@@ -403,20 +405,21 @@ def _refinement_predicted_futile(old: Bounds, new: Bounds, miss: ClosestMiss, so
     f's nonlinear variables unsplit (:func:`off_theta`): the closest miss's own Lemma 1 variant
     and Young weight on the refined partition (:func:`trial_margin`). When its eps margin does
     not rise above the miss's, the refinement is reported futile and its search skipped ("" to
-    go on). Measured on quadtank, whose own box and two fallback probes each spent ~250
-    attempts on a refinement that raised nothing (0.344 -> 0.32, 0.484 -> 0.484, 0.812 ->
-    0.766). A partition whose direction splits every nonlinear variable is always searched."""
+    go on: also when that variant's Lemma 1 fails on the refined partition, and when the miss
+    held at the full eps, k = 1, and a numerical re-check ended it). Measured on quadtank,
+    whose own box and two fallback probes each spent ~250 attempts on a refinement that raised
+    nothing (0.344 -> 0.32, 0.484 -> 0.484, 0.812 -> 0.766). A partition whose direction
+    splits every nonlinear variable is always searched."""
     off = off_theta(old.palm)
-    if not off or miss.o is None or miss.k is None:
-        return ""
+    if not off or miss.o is None or miss.k is None or miss.k >= 1.0:
+        return ""       # (k = 1: Theorem 2 held and a re-check failed; the eps are not it)
     with progress.task(f"trial of the refinement: {len(new.palm.slabs)} slabs", total=None):
         k = trial_margin(new, miss.o, solver)
-    if k is not None and k > miss.k:
-        return ""
-    got = "Lemma 1 infeasible" if k is None else f"eps margin {k:.3g}"
-    return (f"on {len(new.palm.slabs)} slabs the closest miss's Lemma 1 variant gives {got} "
-            f"(was {miss.k:.3g} on {len(old.palm.slabs)}), and f is nonlinear in "
-            f"{', '.join(off)}, which theta does not split")
+    if k is None or k > miss.k:
+        return ""       # (that variant's Lemma 1 fails there: the others are for the search)
+    return (f"on {len(new.palm.slabs)} slabs the closest miss's Lemma 1 variant gives eps "
+            f"margin {k:.3g} (was {miss.k:.3g} on {len(old.palm.slabs)}), and f is nonlinear "
+            f"in {', '.join(off)}, which theta does not split")
 
 
 def _settle(designs: list[Synthesis], o: Options, solver: Solver, progress: Progress,
