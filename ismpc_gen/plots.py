@@ -104,10 +104,14 @@ def _decorate_plane(ax, design, point, *, label_sets=True):
     (a, b), (la, lb) = _plane(design)
     lo, hi = design.lower, design.upper
     ax.add_patch(_rect(lo[a], lo[b], hi[a] - lo[a], hi[b] - lo[b]))
-    # Slab boundaries theta^T xbar = b_k with the other coordinates at ``point``.
+    # Slab boundaries theta^T xbar = b_k with the other coordinates at ``point``; none when
+    # theta does not involve the plane's axes (attitude_tanh's slabs along u on the (ang, w)
+    # plane: the whole plane is one slab's)
     th = design.theta
     rest = float(sum(th[k] * point[k] for k in range(design.N) if k not in (a, b)))
-    for k, bp in enumerate(design.breakpoints[1:-1]):
+    scale = max(abs(float(t)) for t in th)
+    on_plane = max(abs(th[a]), abs(th[b])) > 1e-12 * scale
+    for k, bp in enumerate(design.breakpoints[1:-1] if on_plane else ()):
         lab = "slab boundaries" if k == 0 else None
         if abs(th[b]) < 1e-12 * max(1.0, abs(th[a])):
             ax.axvline((bp - rest) / th[a], color="0.55", lw=0.8, ls=":", label=lab)

@@ -249,3 +249,33 @@ def test_the_report_horizon_is_in_the_plants_own_time(monkeypatch, h, t):
     assert report.report_horizon(d) == pytest.approx(t)
     runs = report.default_runs(d)
     assert runs[0][0] == "certified-x1" and runs[0][2] == pytest.approx(t)
+
+
+def test_phase_plane_draws_slab_boundaries_only_where_theta_meets_the_plane(recwarn):
+    """Slabs along a variable off the phase plane (attitude_tanh's theta = u on the (ang, w)
+    plane) have no boundary on it: none is drawn, and nothing is divided by theta's zeros;
+    along x1 (pendulum) every interior breakpoint is one vertical line."""
+    import types
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ismpc_gen import plots
+
+    from pathlib import Path
+
+    d = design_mod.load(Path(__file__).resolve().parents[1] / "generated" / "pendulum" /
+                        "design.json")
+    point = np.zeros(d.N)
+    for theta, lines in (((1.0, 0.0, 0.0), len(d.breakpoints) - 2), ((0.0, 0.0, 1.0), 0)):
+        view = types.SimpleNamespace(**{k: getattr(d, k) for k in (
+            "lower", "upper", "breakpoints", "N", "states", "inputs", "invariant_set")},
+            theta=np.asarray(theta))
+        fig, ax = plt.subplots()
+        plots._decorate_plane(ax, view, point)
+        dotted = [ln for ln in ax.get_lines() if ln.get_linestyle() == ":"]
+        plt.close(fig)
+        assert len(dotted) == lines, (theta, len(dotted))
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
