@@ -260,11 +260,11 @@ def test_phase_plane_draws_slab_boundaries_only_where_theta_meets_the_plane(recw
     import matplotlib
 
     matplotlib.use("Agg")
+    from pathlib import Path
+
     import matplotlib.pyplot as plt
 
     from ismpc_gen import plots
-
-    from pathlib import Path
 
     d = design_mod.load(Path(__file__).resolve().parents[1] / "generated" / "pendulum" /
                         "design.json")
