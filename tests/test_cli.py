@@ -409,7 +409,7 @@ def noisy(args, progress):
     ctypes.pythonapi.PySys_WriteStdout(b"WARNING - large complementary slackness residual\\n")
     os.write(1, b"a C library's printf\\n")
     print("a stray print")
-    emit_json('{"ok": true}')
+    emit_json({"ok": True})
     return 0
 cli.cmd_examples = noisy
 raise SystemExit(cli.main(sys.argv[1:]))
@@ -442,7 +442,7 @@ def test_json_stdout_leaves_a_captured_stdout_the_document(capfd):
     with json_stdout():
         os.write(1, b"native\n")
         print("python")
-        emit_json("{}")
+        emit_json({})
     os.write(1, b"after\n")
     print("again")
     out, err = capfd.readouterr()

@@ -80,7 +80,10 @@ def design_plant(name: str, progress: Progress = SILENT) -> dict:
     rec["box_scale"] = scale
     ok = syn.theorem2.form == "paper" and syn.bounds.mode == "certified"
     rec["designed"] = ok and scale == 1.0
-    rec["implemented"], d = _implemented(syn, rec)
+    from ..pipeline import record
+
+    d = record(syn)
+    rec["implemented"] = _implemented(syn, d, rec)
     rec["report_s"], rec["report_error"] = _report_seconds(d)
     # counted only when certify agrees: the eps of the stored design are proved again
     rec["designed"] = rec["designed"] and rec.get("certify_verdict") == "certified for the plant"
@@ -114,25 +117,22 @@ def _report_seconds(d) -> tuple[float | None, str]:
     return round(time.perf_counter() - t0, 2), ""
 
 
-def _implemented(syn, rec: dict):
-    """``(certificate, record)``: the implemented-loop certificate of a synthesis, as the design
-    record holds it, and that record; and in ``rec`` the verdict ``design`` stores
-    (``verdict``, after its interval proof) beside the one ``certify`` gives the same record
-    (``certify_verdict``): they must agree."""
+def _implemented(syn, d, rec: dict) -> dict | None:
+    """The implemented-loop certificate of a synthesis, as its design record ``d`` holds it;
+    and in ``rec`` the verdict ``design`` stores (``verdict``, after its interval proof) beside
+    the one ``certify`` gives the same record (``certify_verdict``): they must agree."""
     from .. import certify, derived, verdict
-    from ..pipeline import record
 
-    d = record(syn)
     rec["verdict"] = (d.data["certificate"].get("verdict") or {}).get("value")
     rec["certify_verdict"] = verdict.decide(d.data, derived.check_record(d.data),
                                             certify.prove(d.data)).value
     imp = (d.data.get("certificate") or {}).get("implemented")
     if not imp:
-        return None, d
+        return None
     return {"holds": bool(imp.get("holds")), "sample_time": syn.bounds.palm.spec.design.sample_time,
             "max_sample_time": float(imp.get("max_sample_time") or 0.0),
             "level": float((imp.get("sampled") or {}).get("level") or 0.0),
-            "rounding": imp.get("rounding"), "lyapunov": imp.get("lyapunov", "theorem2")}, d
+            "rounding": imp.get("rounding"), "lyapunov": imp.get("lyapunov", "theorem2")}
 
 
 def corpus_records(names=None, progress: Progress = SILENT) -> list[dict]:

@@ -23,7 +23,7 @@ def cmd_render(args, progress: Progress) -> int:
     outdir = Path(args.output)
     written = write_tree(outdir, _render_files(design, args.precision))
     if args.json:
-        emit_json(json.dumps({"output": str(outdir), "files": written}, sort_keys=True))
+        emit_json({"output": str(outdir), "files": written})
     elif not args.quiet:
         print(f"{design.name}: rendered {len(written)} files into {outdir}/")
     return 0

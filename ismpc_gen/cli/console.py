@@ -12,10 +12,13 @@ import sys
 _JSON_STREAM = None
 
 
-def emit_json(text: str) -> None:
-    """Write one JSON document (``text``) and a newline to the command's real stdout."""
+def emit_json(doc, indent: int | None = None) -> None:
+    """Write ``doc`` as one JSON document (sorted keys) and a newline to the command's real
+    stdout."""
+    import json
+
     stream = _JSON_STREAM if _JSON_STREAM is not None else sys.stdout
-    stream.write(text + "\n")
+    stream.write(json.dumps(doc, sort_keys=True, indent=indent) + "\n")
     stream.flush()
 
 

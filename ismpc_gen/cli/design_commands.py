@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -47,7 +46,7 @@ def cmd_bounds(args, progress: Progress) -> int:
     for w in scale_warnings(b):
         _err(f"warning: eps too large: {w}")
     if args.json:
-        emit_json(json.dumps(bounds_file_dict(b), sort_keys=True, indent=1))
+        emit_json(bounds_file_dict(b), indent=1)
         return 0
     con = _console()
     rows = []
@@ -114,9 +113,8 @@ def cmd_design(args, progress: Progress) -> int:
                                    timings={f"design ({syn.sdp_count} SDPs)": syn.seconds}))
     written = write_tree(outdir, files)
     if args.json:
-        emit_json(json.dumps({"output": str(outdir), "files": written,
-                          "sdp_count": syn.sdp_count, "design_sha256": design.sha256,
-                          "notes": notes}, sort_keys=True))
+        emit_json({"output": str(outdir), "files": written, "sdp_count": syn.sdp_count,
+                   "design_sha256": design.sha256, "notes": notes})
     elif not args.quiet:
         _print_design(_console(), design, syn, outdir, written, notes)
     return 0
@@ -236,11 +234,11 @@ def _certify(args, progress: Progress) -> int:
     bad = [c for c in rows if not c.ok]
     form = None if cert is None else cert.form
     if args.json:
-        emit_json(json.dumps({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
-                          "proved": v.proved, "checks": [
+        emit_json({"ok": v.value != verdict_mod.NOT_CERTIFIED, "verdict": v.record(),
+                   "proved": v.proved, "checks": [
             {"label": c.label, "slab": c.slab, "max_eig": c.max_eig, "ok": c.ok,
              "warning": getattr(c, "warning", None), "detail": getattr(c, "detail", "")}
-            for c in rows]}, sort_keys=True, indent=1))
+            for c in rows]}, indent=1)
         if v.value == verdict_mod.NOT_CERTIFIED:
             _err("certificate does not hold: " + (_why(bad[0]) if bad else v.reason))
         return v.exit_code

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ..errors import InputError
@@ -52,7 +51,7 @@ def cmd_simulate(args, progress: Progress) -> int:
                      for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
         write_tree(outdir, files)
     if args.json:
-        emit_json(json.dumps(res.summary(), sort_keys=True))
+        emit_json(res.summary())
     else:
         for line in sim.summary_lines(res, design):
             print(line)
@@ -86,7 +85,7 @@ def cmd_bench(args, progress: Progress) -> int:
             raise InputError("--json is available for `--only corpus`", field="--json")
         from ..bench.corpus import corpus_records
 
-        emit_json(json.dumps(corpus_records(progress=progress), sort_keys=True, indent=1))
+        emit_json(corpus_records(progress=progress), indent=1)
         return 0
     _check_output(args.output, kind="file")
     text = run_all(quick=args.quick, only=args.only, progress=progress)

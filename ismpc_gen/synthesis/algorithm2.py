@@ -54,7 +54,7 @@ def _attempt(bounds: Bounds, o: Options, solver: Solver, progress: Progress,
         raise InfeasibleError(
             f"Lemma 1 (eq. lemmaf) has no certified solution on {L} slabs", table=table,
             hint=hint(table, o), attempts=log)
-    Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(L)]
+    Kz = lemma1.gains(Wz, Hz)
     # ---- Theorem 2, with the K/P alternation if needed
     cz = [np.concatenate([ctx.Cz[i], Dz[i]]) for i in range(L)]
     lam1 = lam

@@ -184,6 +184,12 @@ def stage(ctx: Context, palm, o: Options, solver: Solver, tick=lambda: None):
     return ok, status, Wz, Hz, lam, Dz
 
 
+def gains(Wz: np.ndarray, Hz) -> list[np.ndarray]:
+    """The scaled gains ``K_i = H_i W^-1`` of a Lemma 1 solution (eq. ``lemmaf``'s change of
+    variables), one per slab."""
+    return [Hz[i] @ np.linalg.inv(Wz) for i in range(len(Hz))]
+
+
 def phase1_table(ctx: Context, palm, Dz, o: Options, solver: Solver):
     """Phase-1 eigenvalues of Lemma 1 (positive = the LMI that fails), for the diagnosis."""
     _, Wp, Hp, lp, _ = solve(ctx, Dz, o, solver, phase1=True)

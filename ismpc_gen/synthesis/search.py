@@ -140,7 +140,7 @@ def _try_variant(bounds: Bounds, ctx: Context, v: Options, cands, solver: Solver
         if best.lemma1_failed and best.table is None:
             best.table, best.o = lemma1.phase1_table(ctx, palm, Dz, v, solver), v
         return None
-    Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(L)]
+    Kz = lemma1.gains(Wz, Hz)
     scored = []
     for name, eps in _scan(cands, scored):
         tp, table = theorem2.phase1(ctx, palm, Kz, Dz, eps, v, solver)
@@ -270,7 +270,7 @@ def search_partition(bounds: Bounds, o: Options, solver: Solver, progress: Progr
             if not l1[0]:
                 _try_variant(bounds, ctx, v, cands, solver, progress, rows, best, l1)
                 continue
-            Kz = [l1[3][i] @ np.linalg.inv(l1[2]) for i in range(len(palm.slabs))]
+            Kz = lemma1.gains(l1[2], l1[3])
             F = float(euler_dt(phys_K(ctx, Kz), palm)[0])
             tries = [(replace(v, speed_limit=_round_speed(F / 4)), None), (v, l1),
                      (replace(v, speed_limit=_round_speed(F / 16)), None)]
@@ -331,6 +331,12 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
     designs: list[Synthesis] = []
     prev_k: float | None = None
     escalated = False
+
+    def note(result: str) -> None:
+        """A row of the refinement's decision on the current partition (its closest miss)."""
+        rows.append(Attempt(len(current.palm.slabs), "-", "-", result, miss.max_eig, miss.k))
+        progress.log("attempt: " + rows[-1].line())
+
     for attempt in range(limit + 1):
         best = ClosestMiss()
         with progress.task(f"design search: {len(current.palm.slabs)} slabs", total=None):
@@ -351,24 +357,17 @@ def search(bounds: Bounds, o: Options, solver: Solver, progress: Progress, limit
             if escalate:
                 # the targeted split did not help: split every slab once before giving up
                 escalated = split_all = True
-                rows.append(Attempt(len(current.palm.slabs), "-", "-",
-                                    f"refinement escalated to every slab: {why}",
-                                    miss.max_eig, miss.k))
-                progress.log("attempt: " + rows[-1].line())
+                note(f"refinement escalated to every slab: {why}")
                 why = ""
             prev_k = miss.k if prev_k is None else max(prev_k, miss.k)
             if why:
-                rows.append(Attempt(len(current.palm.slabs), "-", "-",
-                                    f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
-                progress.log("attempt: " + rows[-1].line())
+                note(f"{REFINEMENT_STOPPED}: {why}")
                 break
         nxt = refine(current, miss, progress, repartition, split_all=split_all)
         why = "" if designs or split_all else _refinement_predicted_futile(
             current, nxt, miss, solver, progress)
         if why:
-            rows.append(Attempt(len(current.palm.slabs), "-", "-",
-                                f"{REFINEMENT_STOPPED}: {why}", miss.max_eig, miss.k))
-            progress.log("attempt: " + rows[-1].line())
+            note(f"{REFINEMENT_STOPPED}: {why}")
             break
         current = nxt
     if not designs:
@@ -389,7 +388,7 @@ def trial_margin(bounds: Bounds, o: Options, solver: Solver) -> float | None:
     ok, _, Wz, Hz, _, Dz = lemma1.stage(ctx, palm, o, solver)
     if not ok:
         return None
-    Kz = [Hz[i] @ np.linalg.inv(Wz) for i in range(len(palm.slabs))]
+    Kz = lemma1.gains(Wz, Hz)
     scored: list[tuple] = []
     for name, eps in _scan(eps_candidates(bounds, o), scored):   # the points the search scores
         scored.append((theorem2.phase1(ctx, palm, Kz, Dz, eps, o, solver)[0], name, eps))
