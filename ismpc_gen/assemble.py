@@ -101,7 +101,11 @@ def from_synthesis(syn) -> Design:
                else {}),
         },
         "region": tree["region"],
-        "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints},
+        "partition": {"theta": palm.theta, "breakpoints": palm.breakpoints,
+                      **({"directions": [{"index": int(j), "along": palm.names[j],
+                                          "breakpoints": [float(v) for v in b]}
+                                         for j, b in palm.directions]}
+                         if palm.directions else {})},
         "slabs": slabs,
         "bounds": {"mode": bounds.mode, **tree["bounds"],
                    "split": getattr(bounds, "split", None),

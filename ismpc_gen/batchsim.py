@@ -81,10 +81,21 @@ class VectorLoop:
         self.x_scale = np.asarray(tol["x_abs"], float)
         bps = np.asarray(c.breakpoints, float)
         L = c.slab_count
-        # per slab: the lower boundary (none for slab 0) and the upper one (none for the last)
-        self.b_lo = np.array([-np.inf] + [bps[i] for i in range(1, L)])
-        self.b_hi = np.array([bps[i + 1] for i in range(L - 1)] + [np.inf])
-        self.hyst = 1e-10 * (1.0 + abs(bps).max())
+        # the partition's directions: theta (coordinate -1), then a cell's added ones
+        self.dirs = [(-1, bps)] + [(int(j), np.asarray(b, float)) for j, b in c.directions]
+        counts = [len(b) - 1 for _, b in self.dirs]
+        #: per direction, the cell index step of one interval along it (row-major)
+        self.stride = [int(np.prod(counts[d + 1:])) for d in range(len(counts))]
+        # per slab (cell) and direction: the lower boundary (none for the first interval)
+        # and the upper one (none for the last)
+        self.b_lo = np.empty((L, len(self.dirs)))
+        self.b_hi = np.empty((L, len(self.dirs)))
+        for i in range(L):
+            for d, (_, b) in enumerate(self.dirs):
+                r = (i // self.stride[d]) % counts[d]
+                self.b_lo[i, d] = -np.inf if r == 0 else b[r]
+                self.b_hi[i, d] = np.inf if r == counts[d] - 1 else b[r + 1]
+        self.hyst = 1e-10 * (1.0 + max(float(abs(b).max()) for _, b in self.dirs))
         half = (self.upper - self.lower) / 2.0
         iscale = np.abs(c.S) @ half
         self.atol = tol["atol"] * np.concatenate([half, np.maximum(iscale, 1e-300)])
@@ -92,9 +103,11 @@ class VectorLoop:
         self.KM = np.concatenate([c.K, c.M], axis=1)          # (L, 2m, N)
         self.DC = np.concatenate([c.D, c.c], axis=1)          # (L, 2m)
         self.gain0 = c.gamma + np.asarray(c.alpha, float)
-        # event columns: faces (k lower, k upper), the four levels, slab lower, slab upper
-        self.directions = np.array([-1] * (2 * N) + [+1, -1, +1, -1] + [-1, +1])
-        self.terminal = np.array([True] * (2 * N) + [False] * 4 + [True, True])
+        # event columns: faces (k lower, k upper), the four levels, then per direction the
+        # slab's (cell's) lower and upper boundary along it
+        D = len(self.dirs)
+        self.directions = np.array([-1] * (2 * N) + [+1, -1, +1, -1] + [-1, +1] * D)
+        self.terminal = np.array([True] * (2 * N) + [False] * 4 + [True, True] * D)
         self.face_names = [f"{self.names[k]} {side}" for k in range(N)
                            for side in ("lower", "upper")]
 
@@ -120,13 +133,14 @@ class VectorLoop:
 
     def events(self, z: np.ndarray, slab: np.ndarray, xb0: np.ndarray,
                offs: np.ndarray) -> np.ndarray:
-        """Every event function per row, shape (b, 2N + 6), columns as :attr:`directions`.
+        """Every event function per row, shape (b, 2N + 4 + 2D) for D directions (theta and a
+        cell's added ones), columns as :attr:`directions`.
 
-        ``offs`` (b, 2): the hysteresis on the slab's lower and upper boundary.
+        ``offs`` (b, 2D): the hysteresis on the slab's lower and upper boundary per direction.
         """
         N, N2 = self.N, 2 * self.N
         xb = z[:, :N]
-        out = np.empty((len(z), N2 + 6))
+        out = np.empty((len(z), N2 + 4 + 2 * len(self.dirs)))
         out[:, 0:N2:2] = xb - self.lower
         out[:, 1:N2:2] = self.upper - xb
         s = self.surface(z, xb0)
@@ -134,8 +148,10 @@ class VectorLoop:
         out[:, N2 + 2] = (np.abs(z[:, :self.n]) / self.x_scale).max(1) - 1.0
         out[:, N2 + 1], out[:, N2 + 3] = out[:, N2], out[:, N2 + 2]
         sigma = (self.c.theta * xb).sum(1)
-        out[:, N2 + 4] = sigma - self.b_lo[slab] + offs[:, 0]
-        out[:, N2 + 5] = sigma - self.b_hi[slab] - offs[:, 1]
+        for d, (j, _) in enumerate(self.dirs):
+            v = sigma if j < 0 else xb[:, j]
+            out[:, N2 + 4 + 2 * d] = v - self.b_lo[slab, d] + offs[:, 2 * d]
+            out[:, N2 + 5 + 2 * d] = v - self.b_hi[slab, d] - offs[:, 2 * d + 1]
         return out
 
 
@@ -204,7 +220,7 @@ def _initial_state(loop: VectorLoop, starts: np.ndarray, t_end: float) -> _State
     K, N, m = len(starts), loop.N, loop.m
     z = np.concatenate([starts, np.zeros((K, m))], axis=1)
     slab = np.array([reference.locate(loop.c, xb)[0] for xb in starts], int)
-    offs = np.zeros((K, 2))
+    offs = np.zeros((K, 2 * len(loop.dirs)))
     with np.errstate(all="ignore"):
         f = loop.rhs(z, slab, starts)
         g = loop.events(z, slab, starts, offs)
@@ -379,27 +395,34 @@ def _handle_events(loop, st, rows, z_old, z_new, Ks, h, g_new, fired, done, t_en
             st.status[k], st.left[k] = "left_region", (tr, loop.face_names[e])
             st.message[k] = f"left X x U at t={tr:.6g} s ({loop.face_names[e]})"
             continue
-        _switch(loop, st, k, e == N2 + 5, tr, t_end, max_switches)
+        _switch(loop, st, k, (e - N2 - 4) // 2, (e - N2 - 4) % 2 == 1, tr, t_end,
+                max_switches)
 
 
-def _switch(loop: VectorLoop, st: _State, k: int, upward: bool, tr: float, t_end: float,
-            max_switches: int) -> None:
-    """Start ``k`` crossed its slab's upper (``upward``) or lower boundary at ``tr``."""
+def _switch(loop: VectorLoop, st: _State, k: int, d: int, upward: bool, tr: float,
+            t_end: float, max_switches: int) -> None:
+    """Start ``k`` crossed its slab's (cell's) upper (``upward``) or lower boundary along
+    direction ``d`` (0: theta) at ``tr``."""
     old = int(st.slab[k])
-    new = old + 1 if upward else old - 1
+    step = loop.stride[d]
+    new = old + step if upward else old - step
     st.slab[k] = new
-    st.offs[k] = (loop.hyst, 0.0) if upward else (0.0, loop.hyst)
+    st.offs[k] = 0.0
+    st.offs[k, 2 * d:2 * d + 2] = (loop.hyst, 0.0) if upward else (0.0, loop.hyst)
     st.switches[k] += 1
     rows = np.array([k])
     st.f[k] = loop.rhs(st.z[rows], st.slab[rows], st.xb0[rows])[0]
     st.g[k] = loop.events(st.z[rows], st.slab[rows], st.xb0[rows], st.offs[rows])[0]
     _track_high(loop, st, rows)
     if st.switches[k] >= max_switches:
-        bnd = old + 1 if upward else old
+        j, b = loop.dirs[d]
+        r = (old // step) % (len(b) - 1)
+        bnd = r + 1 if upward else r
+        where = "" if j < 0 else f" of {loop.names[j]}"
         st.active[k] = False
         st.status[k] = "failed"
         st.message[k] = (f"{max_switches} region switches by t={tr:.6g} s: the trajectory "
-                         f"chatters across breakpoint {loop.c.breakpoints[bnd]:.6g}. Consider "
+                         f"chatters across breakpoint {b[bnd]:.6g}{where}. Consider "
                          "a larger delta")
     elif tr >= t_end:
         st.active[k] = False

@@ -48,8 +48,10 @@ import numpy as np
 
 from . import certify, implemented
 from . import verdict as verdict_mod
+from .cells import cell_cuts, holds_origin, separating_slab
 from .certify import LmiCheck
-from .design import lookup, lookup_or, record_spec, region_scale, scaled_region, spec_box
+from .design import lookup, lookup_or
+from .spec_text import record_spec, region_scale, scaled_region, spec_box
 
 __all__ = ["DERIVED", "HISTORY", "PRIMARY", "check_record", "classify", "compare", "derive",
            "fill", "leaves", "overrides", "region_scale", "scaled_region", "spec_box",
@@ -68,6 +70,7 @@ PRIMARY = (
     r"system\.equilibrium\.\w+", r"system\.time_unit",
     rf"region\.(lower|upper){_I}",
     rf"partition\.(theta|breakpoints){_I}",
+    rf"partition\.directions{_I}\.(index|along)", rf"partition\.directions{_I}\.breakpoints{_I}",
     rf"slabs{_I}\.(A|B){_I}{_I}", rf"slabs{_I}\.(C|operating_point){_I}",
     rf"slabs{_I}\.error_(ratio|abs)(\.(lower|upper))?",
     r"bounds\.eps_(f0|f|g)\.(value|lower|upper|method)",
@@ -89,6 +92,7 @@ DERIVED = (
     r"system\.spec_sha256",
     rf"slabs{_I}\.(index|lower|upper|f|contains_origin|eps\.(f|g))",
     rf"slabs{_I}\.theta{_I}", rf"slabs{_I}\.Q{_I}{_I}",
+    rf"slabs{_I}\.cuts{_I}\.(index|lower|upper)",
     rf"gains\.(alpha|upsilon_coeff){_I}",
     rf"certificate\.(lemma1|theorem2|invariant_set)\.max_eig{_I}\.(label|slab|value)",
     rf"certificate\.invariant_set\.(P{_I}{_I}|level|axis_intercepts{_I}|extent{_I})",
@@ -229,13 +233,25 @@ def _slab_part(tree: dict) -> dict:
     theta = [float(v) for v in lookup(tree, "partition.theta")]
     bps = [float(v) for v in lookup(tree, "partition.breakpoints")]
     eps = lookup(tree, "certificate.theorem2.eps")
+    dirs = [(int(d["index"]), [float(v) for v in d["breakpoints"]])
+            for d in lookup_or(tree, "partition.directions", None) or ()]
     out = {}
     for i in range(len(lookup(tree, "slabs"))):
-        lo, hi = bps[i], bps[i + 1]
+        if not dirs:
+            lo, hi = bps[i], bps[i + 1]
+            out[f"slabs[{i}]"] = {
+                "index": i, "lower": lo, "upper": hi, "theta": list(theta),
+                "Q": [[2.0 * t / (hi - lo) for t in theta]], "f": -(hi + lo) / (hi - lo),
+                "contains_origin": bool(lo < 0.0 < hi),
+                "eps": {"f": float(eps[i][0]), "g": float(eps[i][1])}}
+            continue
+        kt, cuts = cell_cuts(dirs, i)       # a cell (ismpc_gen.cells)
+        lo, hi = bps[kt], bps[kt + 1]
+        Q, f = separating_slab(theta, lo, hi, cuts)
         out[f"slabs[{i}]"] = {
             "index": i, "lower": lo, "upper": hi, "theta": list(theta),
-            "Q": [[2.0 * t / (hi - lo) for t in theta]], "f": -(hi + lo) / (hi - lo),
-            "contains_origin": bool(lo < 0.0 < hi),
+            "cuts": [{"index": j, "lower": a, "upper": b} for j, a, b in cuts],
+            "Q": Q.tolist(), "f": f, "contains_origin": holds_origin(lo, hi, cuts),
             "eps": {"f": float(eps[i][0]), "g": float(eps[i][1])}}
     return out
 

@@ -13,14 +13,14 @@ views are read leniently (an absent or unreadable part is ``None`` or empty), be
 them is :mod:`ismpc_gen.certify`'s business: it re-checks ``Design.data`` as untrusted input,
 walking it with :func:`lookup` / :func:`lookup_or`, the one accessor of the tree.
 
-This module imports no stage (the spec text a record carries is parsed by :func:`record_spec`,
-which imports the spec stage lazily), so the independent checker can use it. A record is
+This module imports no stage (the spec text a record carries is parsed by
+:func:`ismpc_gen.spec_text.record_spec`, which imports the spec stage lazily), so the
+independent checker can use it. A record is
 assembled from a synthesis by :mod:`ismpc_gen.assemble`.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from .cells import record_directions
 from .errors import DesignFileError
 
 SCHEMA = "ismpc-gen/design/1"
@@ -66,68 +67,6 @@ def lookup_or(tree: Any, path: str, default: Any = None) -> Any:
     except MissingKey:
         return default
     return default if v is None else v
-
-
-# ----------------------------------------------------------------------------- the spec text
-
-@functools.lru_cache(maxsize=16)
-def record_spec(text: str):
-    """The :class:`~ismpc_gen.spec.Spec` of a record's spec text (``system.spec``), parsed
-    once per text (the spec stage is imported here, lazily)."""
-    from .spec import parse_spec
-
-    return parse_spec(text, origin="design.json system.spec")
-
-
-def spec_box(tree: Any):
-    """The spec's own box ``(lower, upper)`` over xbar, from the spec text the record carries
-    (``system.spec``); None when the record carries none or it does not parse."""
-    text = lookup_or(tree, "system.spec")
-    if not isinstance(text, str):
-        return None
-    try:
-        sp = record_spec(text)
-    except Exception:  # noqa: BLE001 - a damaged text is judged by derived.spec_rows
-        return None
-    return np.asarray(sp.lower, float), np.asarray(sp.upper, float), sp
-
-
-def region_scale(tree: Any) -> float | None:
-    """``s`` with region = s x the spec's box (about the origin, one s for every variable),
-    from the record's region and its spec text; None when it is not such a box."""
-    got = spec_box(tree)
-    if got is None:
-        return None
-    lo_s, hi_s, _ = got
-    try:
-        lo = np.asarray(lookup(tree, "region.lower"), float)
-        hi = np.asarray(lookup(tree, "region.upper"), float)
-    except (KeyError, TypeError, ValueError):
-        return None
-    if lo.shape != lo_s.shape or hi.shape != hi_s.shape:
-        return None
-    ratios = np.concatenate([lo / lo_s, hi / hi_s])
-    s = float(np.median(ratios))
-    if not (np.all(np.isfinite(ratios)) and s > 0.0
-            and float(np.max(np.abs(ratios - s))) <= 1e-12 * s):
-        return None
-    return 1.0 if abs(s - 1.0) <= 1e-12 else s
-
-
-def scaled_region(tree: Any) -> tuple[float, str] | None:
-    """``(s, how)`` when the record's box is the spec's scaled by ``s < 1`` (how: "the region
-    fallback" or "the region search", from the spec's own ``design.region``), None when it is
-    the spec's own box or cannot be compared (then :func:`ismpc_gen.derived.spec_rows` refuses
-    the record). Both follow from comparing ``region`` with the spec text the record carries
-    (``system.spec``), never from provenance."""
-    s = region_scale(tree)
-    if s is None or s >= 1.0:
-        return None
-    from .options import REGION_FALLBACK
-
-    sp = spec_box(tree)[2]
-    how = "the region fallback" if sp.design.region == REGION_FALLBACK else "the region search"
-    return s, how
 
 
 # ----------------------------------------------------------------------------- typed records
@@ -177,6 +116,8 @@ class DesignSlab:
     dM: np.ndarray | None = None     # (m, N)
     dc: np.ndarray | None = None     # (m,)
     H: np.ndarray | None = None      # (m, m) gains.input_hold; None: forward Euler
+    #: a cell's added directions: (xbar index, lower, upper) each; () for a slab
+    cuts: tuple[tuple[int, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -336,6 +277,9 @@ class Design:
     #: written in deviations. Every array of the record is in deviations from it.
     equilibrium: tuple[tuple[str, float], ...] = ()
     time_unit: str = ""                       # system.time_unit ("" : not given, seconds)
+    #: partition.directions: a partition into cells, as (xbar index, breakpoints) per added
+    #: direction; the cells are row-major, theta's slab first. () for the paper's slabs
+    directions: tuple[tuple[int, np.ndarray], ...] = ()
 
     @property
     def xbar_eq(self) -> np.ndarray:
@@ -646,7 +590,12 @@ def _from_dict(data: dict) -> Design:
     if not isinstance(name, str) or not name.isidentifier():
         raise DesignFileError(f"system.name {name!r} is not an identifier", field="design.json")
     raw_slabs = _get(data, "slabs")
-    bps = _array(data, "partition.breakpoints", (len(raw_slabs) + 1,))
+    directions = record_directions(lookup_or(data, "partition.directions", None), N)
+    cells = math.prod(len(b) - 1 for _, b in directions)
+    if not isinstance(raw_slabs, list) or len(raw_slabs) % cells:
+        raise DesignFileError(f"slabs must hold one entry per cell, a multiple of {cells}",
+                              field="design.json")
+    bps = _array(data, "partition.breakpoints", (len(raw_slabs) // cells + 1,))
     if not np.all(np.diff(bps) > 0):
         raise DesignFileError("partition.breakpoints are not strictly increasing",
                               field="design.json")
@@ -668,35 +617,8 @@ def _from_dict(data: dict) -> Design:
         if not isinstance(seq, list) or len(seq) != len(raw_slabs):
             raise DesignFileError(f"{key} must have one entry per slab ({len(raw_slabs)})",
                                   field="design.json")
-    slabs = []
-    for i, s in enumerate(raw_slabs):
-        p = f"slabs[{i}]"
-        if not isinstance(s, dict):
-            raise DesignFileError(f"{p} is not an object", field="design.json")
-        try:
-            slabs.append(DesignSlab(
-                index=i, lower=_num(s, "lower"), upper=_num(s, "upper"),
-                theta=_array(s, "theta", (N,)),
-                operating_point=_array(s, "operating_point", (N,)),
-                contains_origin=bool(_get(s, "contains_origin")),
-                A=_array(s, "A", (n, n)), B=_array(s, "B", (n, m)), C=_array(s, "C", (n,)),
-                Q=_array(s, "Q", (1, N)), f=_num(s, "f"),
-                K=_array(data, f"gains.K[{i}]", (m, N), K[i]),
-                D=_array(data, f"gains.D[{i}]", (m,), D[i]),
-                alpha=_num(data, f"gains.alpha[{i}]", alpha[i]),
-                upsilon_coeff=_num(data, f"gains.upsilon_coeff[{i}]", ups[i]),
-                error_ratio=_bracket_view(s.get("error_ratio")),
-                error_abs=_bracket_view(s.get("error_abs")),
-                eps=_slab_eps_view(s.get("eps")),
-                dM=None if dM is None else _array(data, f"gains.integrand_dM[{i}]", (m, N),
-                                                  dM[i]),
-                dc=None if dc is None else _array(data, f"gains.integrand_dc[{i}]", (m,),
-                                                  dc[i]),
-                H=None if hold is None else _array(data, f"gains.input_hold[{i}]", (m, m),
-                                                   hold[i]),
-            ))
-        except DesignFileError as exc:
-            raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None
+    slabs = [_design_slab(data, i, s, (n, m, N), (K, D, alpha, ups, dM, dc, hold))
+             for i, s in enumerate(raw_slabs)]
     if sum(s.contains_origin for s in slabs) != 1:
         raise DesignFileError("exactly one slab must contain the origin", field="design.json")
     S = _array(data, "gains.S", (m, N))
@@ -729,7 +651,44 @@ def _from_dict(data: dict) -> Design:
         provenance=provenance_view(data), units=_units_view(data, states + inputs),
         equilibrium=_equilibrium_view(data, states + inputs),
         time_unit=str(lookup_or(data, "system.time_unit", "") or ""),
+        directions=directions,
     )
+
+
+def _design_slab(data: dict, i: int, s, dims, per_slab) -> DesignSlab:
+    """``slabs[i]`` with its gains (``per_slab``: the gains lists K, D, alpha, upsilon_coeff,
+    integrand_dM, integrand_dc, input_hold, the last three possibly None)."""
+    n, m, N = dims
+    K, D, alpha, ups, dM, dc, hold = per_slab
+    p = f"slabs[{i}]"
+    if not isinstance(s, dict):
+        raise DesignFileError(f"{p} is not an object", field="design.json")
+    try:
+        return DesignSlab(
+            index=i, lower=_num(s, "lower"), upper=_num(s, "upper"),
+            theta=_array(s, "theta", (N,)),
+            operating_point=_array(s, "operating_point", (N,)),
+            contains_origin=bool(_get(s, "contains_origin")),
+            A=_array(s, "A", (n, n)), B=_array(s, "B", (n, m)), C=_array(s, "C", (n,)),
+            Q=_array(s, "Q", (1, N)), f=_num(s, "f"),
+            K=_array(data, f"gains.K[{i}]", (m, N), K[i]),
+            D=_array(data, f"gains.D[{i}]", (m,), D[i]),
+            alpha=_num(data, f"gains.alpha[{i}]", alpha[i]),
+            upsilon_coeff=_num(data, f"gains.upsilon_coeff[{i}]", ups[i]),
+            error_ratio=_bracket_view(s.get("error_ratio")),
+            error_abs=_bracket_view(s.get("error_abs")),
+            eps=_slab_eps_view(s.get("eps")),
+            dM=None if dM is None else _array(data, f"gains.integrand_dM[{i}]", (m, N),
+                                              dM[i]),
+            dc=None if dc is None else _array(data, f"gains.integrand_dc[{i}]", (m,),
+                                              dc[i]),
+            H=None if hold is None else _array(data, f"gains.input_hold[{i}]", (m, m),
+                                               hold[i]),
+            cuts=tuple((int(c["index"]), _num(c, "lower"), _num(c, "upper"))
+                       for c in s.get("cuts") or ()),
+        )
+    except DesignFileError as exc:
+        raise DesignFileError(f"{p}: {exc.message}", field="design.json") from None
 
 
 def _equilibrium_view(data: dict, names) -> tuple[tuple[str, float], ...]:

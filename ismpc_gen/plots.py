@@ -118,6 +118,13 @@ def _decorate_plane(ax, design, point, *, label_sets=True):
         else:
             xs = np.array([lo[a], hi[a]])
             ax.plot(xs, (bp - rest - th[a] * xs) / th[b], color="0.55", lw=0.8, ls=":", label=lab)
+    for j, bj in getattr(design, "directions", ()):    # a partition into cells
+        if j not in (a, b):
+            continue
+        for k, bp in enumerate(bj[1:-1]):
+            lab = f"cell boundaries ({(design.states + design.inputs)[j]})" if k == 0 else None
+            line = ax.axvline if j == a else ax.axhline
+            line(float(bp), color="0.55", lw=0.8, ls="-.", label=lab)
     cs = certified_set(design)
     if cs is not None:
         P, level = cs

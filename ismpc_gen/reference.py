@@ -37,7 +37,9 @@ Region lookup (:func:`locate`): ``sigma = theta^T xb``; the slab is the number o
 breakpoints ``b_1 .. b_l`` with ``b_k <= sigma``. A point on a breakpoint belongs to the slab above
 it (as :meth:`ismpc_gen.model.Palm.slab_of`); ``sigma`` below/above every breakpoint gives the
 first/last slab; a NaN ``sigma`` gives slab 0 (every comparison is false), exactly what the
-generated binary search does.
+generated binary search does. A partition into cells (``directions``) searches each added
+direction's breakpoints the same way on its coordinate and combines the indices row-major,
+theta's slab first: ``cell = (k_theta * M_1 + k_1) * M_2 + k_2 ...``.
 """
 
 from __future__ import annotations
@@ -194,6 +196,8 @@ class Constants:
     #: coordinates (design.json ``system.equilibrium``); None: the model is in deviations.
     #: Everything above is in deviations from it; :class:`PhysicalController` converts.
     xbar_eq: np.ndarray | None = None
+    #: a partition into cells: per added direction (xbar index, breakpoints); () for slabs
+    directions: tuple[tuple[int, np.ndarray], ...] = ()
 
     @property
     def N(self) -> int:
@@ -258,6 +262,8 @@ def constants(design: Design, step: bool = True) -> Constants:
         origin_slab=int(design.origin_slab),
         **_certified_set(design),
         **({"xbar_eq": _frozen(design.xbar_eq)} if getattr(design, "equilibrium", ()) else {}),
+        **({"directions": tuple((int(j), _frozen(b)) for j, b in design.directions)}
+           if getattr(design, "directions", ()) else {}),
     )
 
 
@@ -330,6 +336,8 @@ def locate(c: Constants, xbar) -> tuple[int, bool]:
     xb = np.asarray(xbar, dtype=float)
     sigma = dot(c.theta, xb)
     index = int(np.count_nonzero(c.breakpoints[1:-1] <= sigma))
+    for j, b in c.directions:       # a cell: one more search per added direction, row-major
+        index = index * (len(b) - 1) + int(np.count_nonzero(b[1:-1] <= xb[j]))
     inside = bool(np.all((xb >= c.lower) & (xb <= c.upper)))
     return index, not inside
 

@@ -86,7 +86,9 @@ def scaled_spec(spec, s: float):
     ops = tuple(tuple(float(s * v) for v in op) for op in spec.operating_points)
     des = replace(spec.design, offsets=None if spec.design.offsets is None else tuple(
         tuple(float(s * v) for v in d) for d in spec.design.offsets))
-    return replace(spec, lower=lo, upper=hi, breakpoints=bps, operating_points=ops, design=des)
+    dirs = tuple((j, tuple(float(s * v) for v in b)) for j, b in spec.directions)
+    return replace(spec, lower=lo, upper=hi, breakpoints=bps, operating_points=ops, design=des,
+                   directions=dirs)
 
 
 def _tagged(rows, s: float) -> tuple:

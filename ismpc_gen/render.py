@@ -187,8 +187,8 @@ def vectors(design: Design) -> dict:
     ``VECTOR_MIN_STEPS`` steps in all.
     """
     g = _VectorGen.of(design)
-    for family in (_slab_segments, _sweep_segments, _breakpoint_segments, _box_segments,
-                   _huge_segments, _bad_input_segments, _sample_time_segments):
+    for family in (_slab_segments, _sweep_segments, _breakpoint_segments, _cut_segments,
+                   _box_segments, _huge_segments, _bad_input_segments, _sample_time_segments):
         family(g)
     c = g.c
     physical = {"equilibrium": [float(v) for v in c.xbar_eq]} if c.has_equilibrium else {}
@@ -281,16 +281,57 @@ class _VectorGen:
 
 
 def _slab_segments(g: _VectorGen) -> None:
-    """1. every slab: random points with sigma inside the slab."""
+    """1. every slab: random points with sigma inside the slab (for a cell, also each added
+    state coordinate inside its interval)."""
     c, bps, m = g.c, g.bps, g.m
     for i in range(c.slab_count):
-        a, b = bps[i], bps[i + 1]
-        x0 = _x_at_sigma(c, g.inner(0.3), np.zeros(m), float((a + b) / 2))
+        k, cuts = _cell_intervals(c, i)
+        a, b = bps[k], bps[k + 1]
+        x0 = _x_at_sigma(c, _in_cuts(g, g.inner(0.3), cuts), np.zeros(m), float((a + b) / 2))
         sig = a + (b - a) * (0.05 + 0.9 * g.rng.random(24))
         bases = [g.inner(0.3) for _ in range(24)]
+        if cuts:
+            bases = [_in_cuts(g, bb, cuts) for bb in bases]
         xs = [(lambda ctl, bb=bb, ss=ss: _x_at_sigma(c, bb, ctl.u, float(ss)))
               for bb, ss in zip(bases, sig)]
         g.rec.segment(f"slab {i}", x0, g.uinner(0.1), g.dt_fast, xs)
+
+
+def _cell_intervals(c: reference.Constants, i: int) -> tuple[int, list]:
+    """Cell i's theta slab and its added intervals ``(xbar index, lower, upper)``."""
+    cuts = []
+    for j, b in reversed(c.directions):
+        M = len(b) - 1
+        i, r = divmod(i, M)
+        cuts.append((int(j), float(b[r]), float(b[r + 1])))
+    return i, cuts[::-1]
+
+
+def _in_cuts(g: _VectorGen, base: np.ndarray, cuts: list) -> np.ndarray:
+    """``base`` with each added state coordinate at a seeded point inside its interval (an
+    added input coordinate is the controller's own u: left as it comes)."""
+    x = np.array(base, dtype=float)
+    for j, a, b in cuts:
+        if j < g.n:
+            x[j] = a + (b - a) * (0.05 + 0.9 * float(g.rng.random()))
+    return x
+
+
+def _cut_segments(g: _VectorGen) -> None:
+    """3b. on and around every inner breakpoint of an added state direction (cells)."""
+    for j, b in g.c.directions:
+        if j >= g.n:
+            continue
+        for k, bp in enumerate(b[1:-1], start=1):
+            d = 1e-6 * max(1.0, abs(float(bp)))
+            base = g.inner(0.2)
+            pts = []
+            for v in (bp - d, bp, bp + d, bp, bp - 10 * d, bp + 10 * d):
+                x = np.array(base, dtype=float)
+                x[j] = v
+                pts.append(x)
+            g.rec.segment(f"cut {j} breakpoint {k}", pts[1], np.zeros(g.m), g.dt_fast, pts,
+                          precisions=g.exact_points)
 
 
 def _sweep_segments(g: _VectorGen) -> None:
@@ -468,6 +509,17 @@ def _constants_context(design: Design, c: reference.Constants, p: Printer) -> di
         "input_labels": [_with_unit(design, v) for v in design.inputs],
         "theta": [p.lit(v) for v in c.theta],
         "breakpoints": [p.lit(v) for v in c.breakpoints],
+        # a partition into cells: theta's slab count and, per added direction, its
+        # coordinate, interval count and breakpoints (empty for the paper's slabs)
+        "theta_slabs": len(c.breakpoints) - 1,
+        # "17 slabs of theta^T xbar" or "51 cells: 17 slabs of theta^T xbar times 3 along x2"
+        "partition_words": f"{L} slabs of theta^T xbar" if not c.directions else (
+            f"{L} cells: {len(c.breakpoints) - 1} slabs of theta^T xbar times " + " times ".join(
+                f"{len(b) - 1} along {(list(design.states) + list(design.inputs))[j]}"
+                for j, b in c.directions)),
+        "directions": [{"index": int(j), "name": (list(design.states) + list(design.inputs))[j],
+                        "count": len(b) - 1, "breakpoints": [p.lit(v) for v in b]}
+                       for j, b in c.directions],
         "lower": [p.lit(v) for v in c.lower],
         "upper": [p.lit(v) for v in c.upper],
         "S": _rows(p, c.S),
@@ -580,7 +632,7 @@ def coverage_lines(design: Design) -> list[str]:
     names = list(design.states) + list(design.inputs)
     text = f"Eps: {eps}. Loop: the ideal sliding motion (s = 0, eq. eqslm) of Theorem 2 " \
            f"(form {form})."
-    from .design import scaled_region
+    from .spec_text import scaled_region
 
     scaled = scaled_region(design.data)
     if scaled is not None:
@@ -621,7 +673,8 @@ def implemented_text(design: Design) -> str:
             head += " (only in the continuous-time limit)"
     from .implemented import rounding_text
 
-    return head + "; " + rounding_text(design.data["certificate"]["implemented"]) + "."
+    return head + "; " + rounding_text(design.data["certificate"]["implemented"],
+                                       cells=bool(design.directions)) + "."
 
 
 # ----------------------------------------------------------------------------- render

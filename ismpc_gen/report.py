@@ -357,7 +357,8 @@ def _equilibrium_lines(d: Design) -> list[str]:
 
 def _region_probes(d: Design) -> list[str]:
     """The region search's or fallback's probes, when the region is not the spec's box."""
-    from .design import lookup_or, scaled_region
+    from .design import lookup_or
+    from .spec_text import scaled_region
 
     scaled = scaled_region(d.data)
     if scaled is None:

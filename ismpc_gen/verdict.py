@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import lookup, lookup_or, scaled_region
+from .design import lookup, lookup_or
 from .options import CERTIFIED
+from .spec_text import scaled_region
 
 PLANT = "certified for the plant"
 GIVEN_EPS = "certified for the given eps only"
@@ -79,7 +80,8 @@ def attained_ratio(data: dict) -> float | None:
                     cands.append(float(rl) / a)
             else:
                 rmin, rmax = slab_radii(theta, float(lookup(s, "lower")),
-                                        float(lookup(s, "upper")), lower, upper)
+                                        float(lookup(s, "upper")), lower, upper,
+                                        s.get("cuts") or ())
                 if rl is not None and rmin > 0 and a + b / rmin > 0:
                     cands.append(float(rl) / (a + b / rmin))
                 if al is not None and a * rmax + b > 0:
@@ -146,7 +148,7 @@ def headline(data: dict, value: str | None = None) -> str:
 
 def region_note(scaled: tuple[float, str] | None) -> str:
     """What region a verdict covers when it is not the spec's own box ("" when it is);
-    ``scaled`` is :func:`ismpc_gen.design.scaled_region`'s ``(scale, how)``."""
+    ``scaled`` is :func:`ismpc_gen.spec_text.scaled_region`'s ``(scale, how)``."""
     if scaled is None:
         return ""
     scale, how = scaled

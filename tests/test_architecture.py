@@ -146,14 +146,14 @@ def test_the_graph_is_read():
 LAYERS: tuple[tuple[str, ...], ...] = (
     # leaves: no stage, no solver
     ("errors", "options", "progress", "numerics", "checks", "expr", "walker", "executor",
-     "plots"),
+     "plots", "cells"),
     # the code-generation plug-ins (registry, printers, the C toolchain and checks)
     ("backends",),
     ("spec", "equilibrium"),                    # equilibrium: the spec's units and shift
     ("model", "bounds"),
     # the design record and the independent checker; the record's derived part
-    ("design", "certify", "prove", "verdict", "reference", "implemented", "derived",
-     "interop"),
+    ("design", "spec_text", "certify", "prove", "verdict", "reference", "implemented",
+     "derived", "interop"),
     # the design stage's assembly of a record, and the switching terms chosen on it: below
     # synthesis, whose search tunes gamma and delta on the record it will store
     ("assemble", "switching"),

@@ -154,9 +154,10 @@ def test_certify_does_not_import_later_stages():
     mods -= {p.stem for p in files}                 # its own modules (relative imports)
     # prove: the independent interval prover (sympy + flint, no solver, no CasADi); design: the
     # record's tree accessor (it imports no stage at module level, tests/test_architecture.py);
-    # options: the option table (modes); checks: the row type (a leaf)
+    # options: the option table (modes); checks: the row type (a leaf); cells: a partition's
+    # cells re-derived from the record (pure numpy, a leaf)
     assert copy.copy(mods) <= {"__future__", "collections.abc", "dataclasses", "math", "numpy",
-                               "prove", "design", "options", "checks"}
+                               "prove", "design", "options", "checks", "cells"}
 
 
 # ----------------------------------------------------------------------------- record checks

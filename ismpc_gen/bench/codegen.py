@@ -88,10 +88,15 @@ def casadi_step_function(design: Design):
     XB0 = ca.MX.sym("xbar0", N)
     II = ca.MX.sym("I", m)
     U = ca.MX.sym("u", m)
-    sigma = ca.dot(ca.DM(c.theta), ca.vertcat(X, U))
+    XBAR = ca.vertcat(X, U)
+    sigma = ca.dot(ca.DM(c.theta), XBAR)
     index = 0
     for b in c.breakpoints[1:-1]:
         index = index + ca.if_else(sigma >= float(b), 1, 0)
+    for j, bj in c.directions:      # a partition into cells: row-major, theta's slab first
+        index = index * (len(bj) - 1)
+        for b in bj[1:-1]:
+            index = index + ca.if_else(XBAR[int(j)] >= float(b), 1, 0)
     out = switch(index, X, DT, XB0, II, U)
     return ca.Function("casadi_step", [X, DT, XB0, II, U], list(out),
                        ["x", "dt", "xbar0", "I", "u"], ["u_next", "I_next"])

@@ -34,7 +34,8 @@ def _slab_content(slab: Slab) -> list:
     return [float(slab.lower), float(slab.upper), floats_of(slab.theta),
             floats_of(slab.operating_point), bool(slab.contains_origin), floats_of(slab.A),
             list(np.shape(slab.A)), floats_of(slab.B), list(np.shape(slab.B)),
-            floats_of(slab.C)]
+            floats_of(slab.C)] + ([[[int(j), float(a), float(b)] for j, a, b in slab.cuts]]
+                                  if slab.cuts else [])
 
 
 def _budget() -> list:

@@ -79,8 +79,9 @@ class Region:
 
 
 def slab_region(palm: Palm, slab: Slab) -> Region:
-    """Bounding box of {xbar in box: sigma_lo <= theta^T xbar <= sigma_hi} (closed form)."""
-    lo, hi = palm.lower.astype(float).copy(), palm.upper.astype(float).copy()
+    """Bounding box of {xbar in box: sigma_lo <= theta^T xbar <= sigma_hi} (closed form); for a
+    cell, of that slab on the box cut to the cell's added directions."""
+    lo, hi = slab.box(palm.lower, palm.upper)
     theta = np.asarray(slab.theta, dtype=float)
     nz = np.flatnonzero(theta)
     if len(nz) == 1:

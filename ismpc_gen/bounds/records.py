@@ -129,9 +129,13 @@ def slab_to_dict(slab: Slab, sb: SlabBounds) -> dict:
     dict
         ``lower, upper, theta, operating_point, contains_origin, A, B, C, Q, f`` and
         ``error_ratio``/``error_abs`` as ``{"lower", "upper"}`` (``error_abs`` None on the
-        origin slab); plain Python floats and lists.
+        origin slab); plain Python floats and lists. A cell adds ``cuts``: its added
+        directions' intervals ``{"index", "lower", "upper"}`` (xbar index).
     """
+    cut = {"cuts": [{"index": int(j), "lower": float(a), "upper": float(b)}
+                    for j, a, b in slab.cuts]} if slab.cuts else {}
     return {
+        **cut,
         "lower": float(slab.lower),
         "upper": float(slab.upper),
         "theta": _floats(np.asarray(slab.theta, dtype=float)),

@@ -22,12 +22,19 @@ def _bracket(entry, key: str) -> float | None:
 
 
 def slab_radii(theta: np.ndarray, lo: float, hi: float, lower: np.ndarray,
-           upper: np.ndarray) -> tuple[float, float]:
+           upper: np.ndarray, cuts=()) -> tuple[float, float]:
     """(lower bound of min ||xbar||, upper bound of max ||xbar||) on {lo <= theta^T xbar <= hi}
-    intersected with the box."""
+    intersected with the box; for a cell also with its added intervals ``cuts`` (``(xbar
+    index, lower, upper)`` or the record's ``{"index", "lower", "upper"}``)."""
     tn = float(np.linalg.norm(theta))
     rmin = 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi)) / tn
-    a, b = lower.copy(), upper.copy()
+    a, b = np.array(lower, dtype=float), np.array(upper, dtype=float)
+    for c in cuts:
+        j, cl, ch = (int(c["index"]), float(c["lower"]), float(c["upper"])) \
+            if isinstance(c, dict) else (int(c[0]), float(c[1]), float(c[2]))
+        a[j], b[j] = max(a[j], cl), min(b[j], ch)
+        if not cl <= 0.0 <= ch:         # |xbar_j| >= its distance from 0 on the cell
+            rmin = max(rmin, min(abs(cl), abs(ch)))
     nz = np.flatnonzero(theta)
     if nz.size == 1:                        # a slab on one coordinate: clip that axis
         k = int(nz[0])
@@ -186,7 +193,8 @@ def _certified_needs(ctx: _EpsContext, i: int, s: dict, a: float, b: float, orig
             else:
                 need.append((f"bounds.{key}.upper", up[key], used))
     elif not brackets_cover(s, a, b, *slab_radii(ctx.theta, float(s["lower"]),
-                                                 float(s["upper"]), ctx.lower, ctx.upper)):
+                                                 float(s["upper"]), ctx.lower, ctx.upper,
+                                                 s.get("cuts") or ())):
         return short, PAIR_BY_PROOF
     return short, None
 
@@ -203,7 +211,7 @@ def _attained_row(ctx: _EpsContext, mode: str, i: int, s: dict, pair,
         if lows:
             conds.append(("sup ||e_0||/||xbar||", max(float(v) for v in lows), a))
     else:
-        rmin, rmax = slab_radii(ctx.theta, lo, hi, ctx.lower, ctx.upper)
+        rmin, rmax = slab_radii(ctx.theta, lo, hi, ctx.lower, ctx.upper, s.get("cuts") or ())
         al = _bracket(s, "error_abs")
         if rl is not None and rmin > 0:
             conds.append(("sup ||e||/||xbar|| (vs eps_f + eps_g/r_min)", rl, a + b / rmin))

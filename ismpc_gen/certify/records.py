@@ -9,8 +9,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..cells import cell_count, cell_cuts, holds_origin, separating_slab
 from ..checks import LmiCheck
-from ..design import lookup
+from ..design import lookup, lookup_or
 from .blocks import _selector
 
 MARGIN_FLOOR = 1e-9      # strict LMIs are checked as max_eig <= -margin: margin must be > 0
@@ -51,41 +52,68 @@ def _scalar_checks(margin: float, decay: float) -> list[LmiCheck]:
 
 def _partition_checks(data: dict, raw: list, lower: np.ndarray,
                       upper: np.ndarray) -> list[LmiCheck]:
-    """The partition the controller runs on (``partition.theta``, ``partition.breakpoints``)
-    is the one the LMIs certify: eq. ``par3`` for every slab's (Q_i, f_i)."""
+    """The partition the controller runs on (``partition.theta``, ``partition.breakpoints``
+    and, for cells, ``partition.directions``) is the one the LMIs certify: eq. ``par3`` for
+    every slab's (Q_i, f_i) (a cell's: that of its direction farthest from the origin)."""
     theta = np.asarray(lookup(data, "partition.theta"), float)
     bps = np.asarray(lookup(data, "partition.breakpoints"), float).ravel()
+    dirs = [(int(d["index"]), np.asarray(d["breakpoints"], float).ravel())
+            for d in lookup_or(data, "partition.directions", None) or ()]
+    cells = cell_count(dirs)
     L = len(raw)
+    Lt = L // cells
     out = []
     # the partition covers the box along theta (the bounds were computed slab by slab)
     lo_box = float(np.sum(np.minimum(theta * lower, theta * upper)))
     hi_box = float(np.sum(np.maximum(theta * lower, theta * upper)))
     scale = max(1.0, abs(lo_box), abs(hi_box))
-    ok = (bps.size == L + 1 and bool(np.all(np.isfinite(bps))) and bool(np.all(np.diff(bps) > 0))
+    ok = (L % cells == 0 and bps.size == Lt + 1 and bool(np.all(np.isfinite(bps)))
+          and bool(np.all(np.diff(bps) > 0))
           and theta.shape == lower.shape and bool(np.any(theta != 0)))
     gap = float("inf")
     if ok:
         gap = max(bps[0] - lo_box, hi_box - bps[-1]) / scale
         ok = gap <= RTOL
     out.append(_row("partition.breakpoints", None, gap, ok,
-                    f"{L + 1} strictly increasing breakpoints covering theta^T xbar over the box "
+                    f"{Lt + 1} strictly increasing breakpoints covering theta^T xbar over the box "
                     f"[{lo_box:.6g}, {hi_box:.6g}]"))
-    if bps.size != L + 1:
+    names = list(lookup_or(data, "system.states", [])) + list(lookup_or(data, "system.inputs", []))
+    for k, (j, b) in enumerate(dirs):
+        okd = bool(0 <= j < lower.size and theta[j] == 0 and b.size >= 2
+                   and np.all(np.isfinite(b)) and np.all(np.diff(b) > 0)
+                   and j < len(names) and lookup(data, "partition.directions")[k].get("along")
+                   == names[j])
+        sc = max(1.0, abs(float(lower[j])), abs(float(upper[j]))) if okd else 1.0
+        g = max(b[0] - lower[j], upper[j] - b[-1]) / sc if okd else float("inf")
+        out.append(_row("partition.direction", k, g, okd and g <= RTOL,
+                        f"partition.directions[{k}]: strictly increasing breakpoints covering "
+                        f"xbar[{j}] over the box, a coordinate theta does not involve, named by "
+                        "its along"))
+    if bps.size != Lt + 1 or L % cells:
         return out
     for i, s in enumerate(raw):
-        lo, hi = float(bps[i]), float(bps[i + 1])
+        kt, cuts = cell_cuts(dirs, i)
+        lo, hi = float(bps[kt]), float(bps[kt + 1])
         g = max(_rel_gap(s["lower"], lo), _rel_gap(s["upper"], hi), _rel_gap(s["theta"], theta))
+        stored = [(int(c["index"]), float(c["lower"]), float(c["upper"]))
+                  for c in s.get("cuts") or ()]
+        if len(stored) != len(cuts) or any(a[0] != c[0] for a, c in zip(stored, cuts)):
+            g = float("inf")
+        else:
+            for a, c in zip(stored, cuts):
+                g = max(g, _rel_gap(a[1], c[1]), _rel_gap(a[2], c[2]))
         out.append(_row("partition.slab", i, g, g <= RTOL,
-                        f"slabs[{i}] lower/upper/theta must be breakpoints [{i}], [{i + 1}] and "
-                        "partition.theta"))
-        width = hi - lo
-        Q = (2.0 * theta / width).reshape(1, -1)
-        f = -(hi + lo) / width
+                        f"slabs[{i}] lower/upper/theta must be breakpoints [{kt}], [{kt + 1}] and "
+                        "partition.theta" + (", its cuts the directions' intervals" if dirs
+                                             else "")))
+        Q, f = separating_slab(theta, lo, hi, cuts)
         g = max(_rel_gap(np.asarray(s["Q"], float).reshape(1, -1), Q), _rel_gap(s["f"], f))
         out.append(_row("partition.par3", i, g, g <= RTOL,
                         f"slabs[{i}] Q, f must be 2 theta^T/(hi - lo), -(hi + lo)/(hi - lo) "
-                        "(eq. par3) of the partition"))
-        inside = lo < 0.0 < hi
+                        "(eq. par3) of the partition" + (
+                            " (a cell: of its direction farthest from the origin, which holds "
+                            "it)" if dirs else "")))
+        inside = holds_origin(lo, hi, cuts)
         out.append(_row("partition.origin", i, 0.0 if bool(s["contains_origin"]) == inside
                         else 1.0, bool(s["contains_origin"]) == inside,
                         f"slabs[{i}].contains_origin must be {inside} (lower < 0 < upper)"))

@@ -26,6 +26,8 @@ NOT_COVERED = ("not covered: the conversion of the sensor value to that precisio
                "lookup when theta^T xbar is within rounding of a breakpoint, subnormal or "
                "flushed-to-zero intermediate results, the continuous-time limit (exact "
                "arithmetic)")
+#: A partition into cells: its lookup's part of :data:`NOT_COVERED`.
+CELL_LOOKUP = ("the cell lookup when theta^T xbar or an added direction's coordinate is")
 
 
 def loop_set(data: dict) -> tuple[np.ndarray, float]:
@@ -213,12 +215,14 @@ def summary(data: dict) -> list[str]:
                      f"|s| <= {cont['s_max']:.3g}")
     elif cont:
         lines.append(f"  not certified even as dt -> 0: {cont.get('reason', '')}")
-    lines.append("  " + rounding_text(imp))
+    lines.append("  " + rounding_text(imp, cells=bool(
+        (data.get("partition") or {}).get("directions"))))
     return lines
 
 
-def rounding_text(imp: dict) -> str:
-    """What the record's claim covers of rounding (one line of :func:`summary`)."""
+def rounding_text(imp: dict, cells: bool = False) -> str:
+    """What the record's claim covers of rounding (one line of :func:`summary`); ``cells``: a
+    partition into cells, whose lookup also compares each added coordinate."""
     prec = imp.get("rounding")
     if prec not in ROUNDING_PRECISIONS:
         return str(prec or ROUNDING)
@@ -231,4 +235,5 @@ def rounding_text(imp: dict) -> str:
             f"covered as a bounded disturbance of u, of the integral term and of s{nums}"
             + (" (a double-precision build rounds less: it is covered too)"
                if prec == "single" else "") + "; "
-            f"{NOT_COVERED}")
+            + (NOT_COVERED.replace("the slab lookup when theta^T xbar is", CELL_LOOKUP)
+               if cells else NOT_COVERED))

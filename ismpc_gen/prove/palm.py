@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from ..cells import cell_count, cell_cuts, cut_box, holds_origin, separating_slab
 from ..checks import LmiCheck
 from ..expr import rational_text
 from .tape import _rat, exact
@@ -41,6 +42,13 @@ class RecordPalm:
     eps: tuple[tuple[float, float], ...]
     rows: tuple[int, ...] | None
     mode: str
+    #: partition.directions of a partition into cells ((xbar index, breakpoints)), or ()
+    directions: tuple = ()
+
+    @property
+    def theta_slabs(self) -> int:
+        """The slab count along theta (len(stored) over the cells per slab)."""
+        return len(self.stored) // cell_count(self.directions)
 
     @property
     def n(self) -> int:
@@ -83,6 +91,8 @@ def palm_from_record(data: dict) -> RecordPalm:
     upper = np.asarray(data["region"]["upper"], float)
     theta = np.asarray(data["partition"]["theta"], float)
     bps = np.asarray(data["partition"]["breakpoints"], float).ravel()
+    dirs = tuple((int(d["index"]), np.asarray(d["breakpoints"], float).ravel())
+                 for d in data["partition"].get("directions") or ())
     raw = data["slabs"]
     t2 = data["certificate"]["theorem2"]
     eps = tuple((float(p[0]), float(p[1])) for p in t2["eps"])
@@ -102,11 +112,14 @@ def palm_from_record(data: dict) -> RecordPalm:
               for k in range(n)]
         entry = {"A": J[:, :n], "B": J[:, n:], "C": np.array(Cs), "f(op)": fo,
                  "Jop": J @ op, "op": op}
-        if i + 1 < bps.size:
-            lo, hi = float(bps[i]), float(bps[i + 1])
-            w = hi - lo
-            entry.update({"Q": (2.0 * theta / w).reshape(1, -1), "f": -(hi + lo) / w,
-                          "lower": lo, "upper": hi, "contains_origin": lo < 0.0 < hi})
+        kt, cuts = cell_cuts(dirs, i) if dirs else (i, ())
+        if kt + 1 < bps.size:
+            lo, hi = float(bps[kt]), float(bps[kt + 1])
+            Q, fq = separating_slab(theta, lo, hi, cuts)
+            blo, bhi = cut_box(lower, upper, cuts)
+            entry.update({"Q": Q, "f": fq, "lower": lo, "upper": hi,
+                          "contains_origin": holds_origin(lo, hi, cuts), "cuts": cuts,
+                          "box_lower": blo, "box_upper": bhi})
         derived.append(entry)
         stored.append({"A": np.asarray(s["A"], float).reshape(n, n),
                        "B": np.asarray(s["B"], float).reshape(n, N - n),
@@ -114,10 +127,12 @@ def palm_from_record(data: dict) -> RecordPalm:
                        "Q": np.asarray(s["Q"], float).reshape(1, -1), "f": float(s["f"]),
                        "lower": float(s["lower"]), "upper": float(s["upper"]),
                        "theta": np.asarray(s.get("theta", theta), float).ravel(),
-                       "contains_origin": bool(s["contains_origin"])})
+                       "contains_origin": bool(s["contains_origin"]),
+                       "cuts": tuple((int(c["index"]), float(c["lower"]), float(c["upper"]))
+                                     for c in s.get("cuts") or ())})
     mode = str((data.get("bounds") or {}).get("mode"))
     return RecordPalm(states, inputs, tuple(symbols), f, jac, lower, upper, theta, bps,
-                      tuple(stored), tuple(derived), eps, rows, mode)
+                      tuple(stored), tuple(derived), eps, rows, mode, dirs)
 
 
 def _gap(stored: np.ndarray, derived: np.ndarray, scale: float) -> float:
@@ -135,7 +150,7 @@ def palm_checks(rp: RecordPalm) -> list[LmiCheck]:
     """``proof.partition`` and one ``proof.palm`` row per slab (value: the largest relative
     gap between stored and re-derived numbers; ok when <= PALM_RTOL)."""
     out = []
-    L = len(rp.stored)
+    L = rp.theta_slabs
     bps, theta, lower, upper = rp.breakpoints, rp.theta, rp.lower, rp.upper
     lo_box = float(np.sum(np.minimum(theta * lower, theta * upper)))
     hi_box = float(np.sum(np.maximum(theta * lower, theta * upper)))
@@ -179,6 +194,11 @@ def palm_checks(rp: RecordPalm) -> list[LmiCheck]:
             gaps["theta"] = _gap(s["theta"], theta, max(1.0, float(np.max(np.abs(theta)))))
             gaps["contains_origin"] = 0.0 if s["contains_origin"] == d["contains_origin"] \
                 else math.inf
+            same = len(s["cuts"]) == len(d["cuts"]) and all(
+                a[0] == b[0] for a, b in zip(s["cuts"], d["cuts"]))
+            gaps["cuts"] = max([_gap(np.array(a[1:]), np.array(b[1:]), max(1.0, *map(abs, b[1:])))
+                                for a, b in zip(s["cuts"], d["cuts"])], default=0.0) \
+                if same else math.inf
         else:
             gaps["partition"] = math.inf
         bad = {k: v for k, v in gaps.items() if not v <= PALM_RTOL}

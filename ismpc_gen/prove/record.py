@@ -118,12 +118,13 @@ def _tasks(rp: RecordPalm, budget: int, max_boxes: int) -> list[SlabTask]:
     out = []
     for i, s in enumerate(rp.stored):
         a, b = rp.eps[i]
-        lo = float(rp.breakpoints[i])
-        hi = float(rp.breakpoints[i + 1])
+        d = rp.derived[i]           # the slab (or cell) re-derived from the partition
+        lo, hi = float(d["lower"]), float(d["upper"])
         origin = bool(s["contains_origin"])
         # Theorem 2's origin block uses eps_f0 alone: there the claim is ||e_0|| <= a ||xbar||
+        # (a cell: on theta's slab within the box cut to the cell's added intervals)
         out.append(SlabTask(rp.f, rp.jacobian, rp.symbols, np.hstack([s["A"], s["B"]]),
-                            s["C"], rp.lower, rp.upper, rp.theta, (lo, hi), a,
+                            s["C"], d["box_lower"], d["box_upper"], rp.theta, (lo, hi), a,
                             0.0 if origin else b, origin, int(budget), int(max_boxes)))
     return out
 
@@ -159,7 +160,7 @@ def prove_design(data: dict, *, progress=None, budget: int = DEFAULT_BUDGET,
         rp = palm_from_record(data)
         rows = palm_checks(rp)
         L = len(rp.stored)
-        if len(rp.eps) != L or rp.breakpoints.size != L + 1:
+        if len(rp.eps) != L or rp.breakpoints.size != rp.theta_slabs + 1:
             raise ValueError(f"{len(rp.eps)} eps pairs and {rp.breakpoints.size} breakpoints "
                              f"for {L} slabs")
         if rp.rows is not None and (not rp.rows or any(r < 0 or r >= rp.n for r in rp.rows)):

@@ -147,6 +147,54 @@ def _boundary_events(c, slab: int, came_from: tuple[int, int] | None, N: int
     return evs, bnd_idx
 
 
+def _cell_boundary_events(c, cell: int, came_from, N: int):
+    """:func:`_boundary_events` for a partition into cells: the cell's two faces along theta
+    and along each added direction (its coordinate), each with the cell across it. A
+    boundary is ``(direction, breakpoint index)``, direction -1 for theta."""
+    dirs = [(-1, np.asarray(c.breakpoints, float))] + [(int(j), np.asarray(b, float))
+                                                        for j, b in c.directions]
+    counts = [len(b) - 1 for _, b in dirs]
+    idx, rest = [], cell
+    for M in reversed(counts):
+        rest, r = divmod(rest, M)
+        idx.append(r)
+    idx.reverse()
+    hyst = 1e-10 * (1.0 + max(float(abs(b).max()) for _, b in dirs))
+    evs, bnd_idx = [], []
+
+    def index_with(d: int, r: int) -> int:
+        k = 0
+        for q, M in enumerate(counts):
+            k = k * M + (r if q == d else idx[q])
+        return k
+
+    theta = np.asarray(c.theta, float)
+    for d, (j, b) in enumerate(dirs):
+        r = idx[d]
+
+        def coord(z, j=j):
+            return float(theta @ z[:N]) if j < 0 else float(z[j])
+        if r > 0:
+            off = hyst if came_from == ((d, r), +1) else 0.0
+
+            def lo_ev(t, z, bv=float(b[r]), off=off, coord=coord):
+                return coord(z) - bv + off
+            lo_ev.terminal = True
+            lo_ev.direction = -1
+            evs.append(lo_ev)
+            bnd_idx.append(((d, r), index_with(d, r - 1)))
+        if r < counts[d] - 1:
+            off = hyst if came_from == ((d, r + 1), -1) else 0.0
+
+            def hi_ev(t, z, bv=float(b[r + 1]), off=off, coord=coord):
+                return coord(z) - bv - off
+            hi_ev.terminal = True
+            hi_ev.direction = +1
+            evs.append(hi_ev)
+            bnd_idx.append(((d, r + 1), index_with(d, r + 1)))
+    return evs, bnd_idx
+
+
 def _record_piece(trace: _Trace, sol, te: np.ndarray, n_faces: int, slab: int) -> None:
     """Record one integrated piece: the solver's points, the requested extra times ``te``
     inside it, and the tolerance crossings (the level events after the ``n_faces`` faces)."""
@@ -210,7 +258,8 @@ def _continuous(design, c, plant, x0, u0, t_end, tol, method, t_eval, max_switch
     while True:
         pieces += 1
         slab = i
-        bnd_evs, bnd_idx = _boundary_events(c, slab, came_from, N)
+        bnd_evs, bnd_idx = (_cell_boundary_events if c.directions else _boundary_events)(
+            c, slab, came_from, N)
         evs = list(faces) + level_evs + bnd_evs
         piece = _Piece(loop, slab)
         te = extra_t[(extra_t > t0) & (extra_t < t_end)]
@@ -239,13 +288,21 @@ def _continuous(design, c, plant, x0, u0, t_end, tol, method, t_eval, max_switch
             break
         # Region switch.
         bnd, new = bnd_idx[hit - len(faces) - len(_LEVELS)]
-        came_from = (bnd, +1 if new > slab else -1)
+        if c.directions:        # a cell: the side along the boundary's own direction
+            came_from = (bnd, +1 if bnd_evs[hit - len(faces) - len(_LEVELS)].direction > 0
+                         else -1)
+        else:
+            came_from = (bnd, +1 if new > slab else -1)
         trace.switches.append({"time": t0, "from": int(slab), "to": int(new)})
         i = new
         if len(trace.switches) >= max_switches:
             status = "failed"
+            where = f"breakpoint {bps[bnd]:.6g}" if not c.directions else (
+                f"breakpoint {bps[bnd[1]]:.6g} of theta" if bnd[0] == 0 else
+                f"breakpoint {float(c.directions[bnd[0] - 1][1][bnd[1]]):.6g} of "
+                f"{(design.states + design.inputs)[c.directions[bnd[0] - 1][0]]}")
             message = (f"{max_switches} region switches by t={t0:.6g} s: the trajectory chatters "
-                       f"across breakpoint {bps[bnd]:.6g}. Consider a larger delta")
+                       f"across {where}. Consider a larger delta")
             break
         if t0 >= t_end:
             break

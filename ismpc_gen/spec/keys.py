@@ -33,7 +33,9 @@ TIME_KEY = "time"
 #: A unit string: printable ASCII, short, safe inside a C comment and a Markdown table.
 _UNIT = re.compile(r"[A-Za-z0-9 ./^()%+-]{1,16}")
 #: The keys of the ``[partition]`` section.
-PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs"}
+PARTITION_KEYS = {"theta", "breakpoints", "operating_points", "slabs", "directions"}
+#: The keys of one ``[[partition.directions]]`` table (an added direction of the cells).
+DIRECTION_KEYS = {"along", "slabs", "breakpoints"}
 _DESIGN_NUMBERS = set(_opt.names("number"))
 #: String options and their allowed values.
 _DESIGN_CHOICES = {k: _opt.choices(k) for k in _opt.names("choice")}

@@ -8,7 +8,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import SpecError, did_you_mean
-from .keys import PARTITION_KEYS
+from .keys import DIRECTION_KEYS, PARTITION_KEYS
 
 
 class _PartitionSection:
@@ -17,8 +17,9 @@ class _PartitionSection:
     ``eq_exact``)."""
 
     def partition(self, variables, symmap, pvals, lo, hi):
-        """``[partition]``: (theta, breakpoints, operating points), from ``slabs = N`` (uniform)
-        or from explicit breakpoints and operating points."""
+        """``[partition]``: (theta, breakpoints, operating points, added directions), from
+        ``slabs = N`` (uniform) or from explicit breakpoints and operating points; the added
+        directions of a partition into cells from ``[[partition.directions]]``."""
         part = self.table("partition")
         extra = sorted(set(part) - PARTITION_KEYS)
         if extra:
@@ -39,8 +40,77 @@ class _PartitionSection:
         else:
             bps = self.breakpoints(part, pvals, smin, smax, tol)
             ops = self.operating_points(part, variables, symmap, pvals, theta, bps, lo, hi, tol)
+        added = self.directions(part, variables, theta, pvals, lo, hi)
         return (tuple(map(float, theta)), tuple(map(float, bps)),
-                tuple(tuple(map(float, o)) for o in ops))
+                tuple(tuple(map(float, o)) for o in ops), added)
+
+    def directions(self, part: dict, variables, theta, pvals, lo, hi):
+        """``[[partition.directions]]``: the added directions of a partition into cells, each
+        ``along = "x2"`` (one state or input that theta does not involve) with ``slabs = M``
+        or ``breakpoints``; returns ``((xbar index, breakpoints), ...)``, ``()`` without."""
+        raw = part.get("directions")
+        if raw is None:
+            return ()
+        if not isinstance(raw, list) or not raw or not all(isinstance(d, dict) for d in raw):
+            raise SpecError("must be a list of tables, e.g. [[partition.directions]] with "
+                            'along = "x2" and slabs = 3', field="partition.directions")
+        out, used = [], set()
+        for k, d in enumerate(raw):
+            field = f"partition.directions[{k}]"
+            extra = sorted(set(d) - DIRECTION_KEYS)
+            if extra:
+                raise SpecError(f"unknown key {extra[0]!r}", field=field,
+                                hint=did_you_mean(extra[0], DIRECTION_KEYS, known="Known keys"))
+            var = d.get("along")
+            if not isinstance(var, str) or var not in variables:
+                raise SpecError(f"along must name a state or input, got {var!r}",
+                                field=f"{field}.along",
+                                hint=did_you_mean(str(var), variables,
+                                                  known="States and inputs"))
+            j = variables.index(var)
+            if theta[j] != 0:
+                raise SpecError(f"theta already cuts along {var}", field=f"{field}.along",
+                                hint="An added direction splits a variable theta does not "
+                                     "involve; refine theta's slabs instead")
+            if j in used:
+                raise SpecError(f"{var} is cut twice", field=f"{field}.along")
+            used.add(j)
+            tol = 1e-9 * max(1.0, abs(lo[j]), abs(hi[j]))
+            if ("slabs" in d) == ("breakpoints" in d):
+                raise SpecError("give either slabs or breakpoints", field=field)
+            if "slabs" in d:
+                bps = _uniform_breakpoints(d["slabs"], float(lo[j]), float(hi[j]), tol,
+                                           f"{field}.slabs")
+            else:
+                bps = self.direction_breakpoints(d, var, pvals, float(lo[j]), float(hi[j]),
+                                                 tol, f"{field}.breakpoints")
+            out.append((j, tuple(float(b) for b in bps)))
+        return tuple(sorted(out))
+
+    def direction_breakpoints(self, d: dict, var: str, pvals, lo: float, hi: float,
+                              tol: float, field: str) -> np.ndarray:
+        """An added direction's explicit breakpoints: increasing, covering the variable's
+        range, none at the origin (physical values with an [equilibrium])."""
+        raw = d.get("breakpoints")
+        if not isinstance(raw, list) or len(raw) < 2:
+            raise SpecError("must be a list of at least 2 numbers (or give slabs = M)",
+                            field=field)
+        bps = np.array([self.quantity(v, var, f"{field}[{k}]", pvals)
+                        for k, v in enumerate(raw)])
+        for k in range(1, len(bps)):
+            if not bps[k] > bps[k - 1]:
+                raise SpecError(f"not strictly increasing: {bps[k]:.6g} after "
+                                f"{bps[k - 1]:.6g}", field=f"{field}[{k}]")
+        if bps[0] > lo + tol or bps[-1] < hi - tol:
+            raise SpecError(f"[{bps[0]:.6g}, {bps[-1]:.6g}] does not cover {var}'s range "
+                            f"[{lo:.6g}, {hi:.6g}]", field=field)
+        for k in range(1, len(bps) - 1):
+            if abs(bps[k]) <= tol:
+                raise SpecError("the origin lies on a boundary", field=f"{field}[{k}]",
+                                hint="Move the breakpoint so one interval holds the origin "
+                                     "inside")
+        bps[0], bps[-1] = max(bps[0], lo), min(bps[-1], hi)
+        return bps
 
     def theta(self, part: dict, variables, symmap, pvals) -> np.ndarray:
         """``partition.theta``: the coefficients over xbar, not all zero."""
@@ -148,6 +218,20 @@ def _uniform_slabs(L, theta, smin: float, smax: float, tol: float, lo, hi):
                                 hint="Give breakpoints and operating_points explicitly")
             ops.append(op)
     return bps, ops
+
+
+def _uniform_breakpoints(M, lo: float, hi: float, tol: float, field: str) -> np.ndarray:
+    """``slabs = M`` of an added direction: M equal intervals over [lo, hi] (exactly
+    antisymmetric on a symmetric range); the origin on none of the inner breakpoints."""
+    if not isinstance(M, int) or isinstance(M, bool) or not 1 <= M <= 1000:
+        raise SpecError(f"must be a whole number from 1 to 1000, got {M!r}", field=field)
+    ks = np.arange(M + 1, dtype=float)
+    bps = hi * ((2.0 * ks - M) / M) if abs(lo + hi) <= tol else lo + (hi - lo) * (ks / M)
+    bps[0], bps[-1] = lo, hi
+    if np.any(np.abs(bps[1:-1]) <= tol):
+        raise SpecError(f"with {M} uniform intervals the origin lies on a boundary",
+                        field=field, hint="Consider an odd number")
+    return bps
 
 
 def _check_operating_point(pt, k: int, field: str, variables, theta, bps, lo, hi,

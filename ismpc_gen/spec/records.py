@@ -74,6 +74,9 @@ class Spec:
     equilibrium: tuple[tuple[str, float], ...] = ()
     physical_dynamics_text: tuple[str, ...] = ()    # [dynamics] as written (with [equilibrium])
     time_unit: str = ""                              # [units] time = "..." ("" if not given)
+    #: [[partition.directions]]: the added directions of a partition into cells, as
+    #: ``(xbar index, breakpoints)`` in index order; () for the paper's slabs along theta
+    directions: tuple[tuple[int, tuple[float, ...]], ...] = ()
 
     @property
     def variables(self) -> tuple[str, ...]:

@@ -181,8 +181,8 @@ class Validator(_PartitionSection, _DesignSection):
                         lambda: _eq.suggest(dyn_text, pexprs, states, inputs, lo_a, hi_a, units))
 
         design = self.design_options()
-        theta, bps, ops = self.partition(variables, symmap, pvals, lo_a, hi_a)
-        n_slabs = len(bps) - 1
+        theta, bps, ops, added = self.partition(variables, symmap, pvals, lo_a, hi_a)
+        n_slabs = (len(bps) - 1) * math.prod(len(b) - 1 for _, b in added)
         if design.offsets is not None:
             design = replace(design, offsets=self.offsets(design.offsets, n_slabs, len(inputs),
                                                           bps))
@@ -192,7 +192,8 @@ class Validator(_PartitionSection, _DesignSection):
             parameter_exprs=tuple(pexprs), dynamics=tuple(dynamics),
             dynamics_text=tuple(dyn_text), symbols=symbols, lower=tuple(lower),
             upper=tuple(upper), theta=theta, breakpoints=bps, operating_points=ops,
-            design=design, source=self.text, source_sha256=digest, origin=self.origin,
+            directions=added, design=design, source=self.text, source_sha256=digest,
+            origin=self.origin,
             units=units, time_unit=time_unit, physical_dynamics_text=phys_text,
             equilibrium=() if self.eq_exact is None else tuple(
                 (v, float(sp.N(self.eq_exact[v], 30)) + 0.0) for v in variables),

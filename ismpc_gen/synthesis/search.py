@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import options as _opt
 from ..bounds import Bounds
+from ..cells import cell_count
 from ..progress import Progress
 from . import lemma1, theorem2
 from .certificate import assemble
@@ -513,10 +514,12 @@ def refined_partition(palm, table) -> tuple[list[float], list[tuple[float, ...]]
     """Split the slabs named in the failing rows (and their mirrors) at their midpoints.
 
     The origin slab [a, b] is split into [a, a/2], [a/2, b/2], [b/2, b] so one slab keeps the
-    origin. Operating points: slab centres along theta (0 for the origin slab).
+    origin. Operating points: slab centres along theta (0 for the origin slab). A partition
+    into cells splits the theta slabs of the cells named (each keeps its added directions).
     """
-    L = len(palm.slabs)
-    bad = {r[1] for r in table if r[1] is not None and r[2] > -1e-12}
+    per = cell_count(palm.directions)
+    L = len(palm.breakpoints) - 1
+    bad = {r[1] // per for r in table if r[1] is not None and r[2] > -1e-12}
     if not bad:
         bad = set(range(L))
     bad |= {L - 1 - i for i in bad}
@@ -529,11 +532,12 @@ def refined_partition(palm, table) -> tuple[list[float], list[tuple[float, ...]]
         base = np.asarray(base, float)
         return tuple(float(v) for v in base + (sigma - float(theta @ base)) * theta / tt)
 
-    for s in palm.slabs:
-        a, b = float(s.lower), float(s.upper)
-        if s.index not in bad:
-            pieces = [(a, b, s.operating_point)]
-        elif s.contains_origin:
+    for k in range(L):
+        a, b = float(palm.breakpoints[k]), float(palm.breakpoints[k + 1])
+        point = np.asarray(palm.spec.operating_points[k], float)
+        if k not in bad:
+            pieces = [(a, b, point)]
+        elif a < 0.0 < b:
             pieces = [(a, a / 2, None), (a / 2, b / 2, np.zeros(palm.N)), (b / 2, b, None)]
         else:
             mid = 0.5 * (a + b)
@@ -543,6 +547,6 @@ def refined_partition(palm, table) -> tuple[list[float], list[tuple[float, ...]]
                 bps.append(lo)
             bps.append(hi)
             if op is None:
-                op = op_at(s.operating_point, 0.5 * (lo + hi))
+                op = op_at(point, 0.5 * (lo + hi))
             ops.append(tuple(float(v) for v in op))
     return bps, ops

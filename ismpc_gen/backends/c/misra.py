@@ -33,7 +33,8 @@ MISRA_DEVIATIONS = {
 }
 
 #: File-scope tables of ``ismpc.c.j2`` each read by a single function (rule 8.9), without
-#: ``k_P`` (the certified set's matrix, present only when the record has a set).
+#: ``k_P`` (the certified set's matrix, present only when the record has a set) and a
+#: partition's cell tables ``k_cut<d>`` (one per added direction).
 SINGLE_USE_TABLES = 13
 
 #: MISRA C:2012 through cppcheck's addon (C99); findings are ``misra-c2012-<rule>``.
@@ -62,7 +63,9 @@ def deviation_table(common: dict) -> list[dict]:
     per_variable = 1 + bool(common["axis_intercepts"]) + bool(common["extent"])
     # IDX_*, AXIS_INTERCEPT_*, EXTENT_* per variable + SAMPLE_TIME, VERDICT, HAS_CERTIFIED_SET
     unused_macros = per_variable * len(common["variables"]) + 3
-    tables = SINGLE_USE_TABLES + (1 if common["certified_set"] else 0)
+    # a partition into cells adds one breakpoint table per added direction (k_cut<d>)
+    tables = SINGLE_USE_TABLES + (1 if common["certified_set"] else 0) + \
+        len(common.get("directions") or ())
     counts = {"2.5": unused_macros, "8.9": tables, "19.2": 2}
     return [{"rule": r, "count": counts[r], "reason": why} for r, why in MISRA_DEVIATIONS.items()]
 
