@@ -59,6 +59,27 @@ def separating_slab(theta, lo: float, hi: float, cuts) -> tuple[np.ndarray, floa
     return Q, f
 
 
+def extra_rows(theta, lo: float, hi: float, cuts) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q (p, N), f (p,))``: the ``par3`` rows of a cell's other directions, each a slab
+    that holds the cell besides :func:`separating_slab`'s. Theorem 2 (and the sampled-data
+    argument) give each its own S-procedure multiplier (eq. ``par4`` per direction), so its
+    LMI need hold only on the cell's box, not on the one slab; ``p = 0`` for a slab."""
+    theta = np.asarray(theta, dtype=float)
+    N = theta.size
+    if not cuts:
+        return np.zeros((0, N)), np.zeros(0)
+    rows = [((2.0 * theta / (hi - lo)).reshape(N), -(hi + lo) / (hi - lo) + 0.0)]
+    for j, a, b in cuts:
+        r = np.zeros(N)
+        r[j] = 2.0 / (b - a)
+        rows.append((r, -(b + a) / (b - a) + 0.0))
+    Q, f = separating_slab(theta, lo, hi, cuts)
+    chosen = next(k for k, (r, fr) in enumerate(rows)
+                  if fr == f and np.array_equal(r, Q.reshape(N)))
+    rest = [rw for k, rw in enumerate(rows) if k != chosen]
+    return np.array([r for r, _ in rest]), np.array([fr for _, fr in rest])
+
+
 def holds_origin(lo: float, hi: float, cuts) -> bool:
     """Does the slab (or cell) hold the origin in its interior along every direction?"""
     return lo < 0.0 < hi and all(a < 0.0 < b for _, a, b in cuts)

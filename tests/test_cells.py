@@ -3,6 +3,8 @@ with its own PALM, one degenerate ellipsoid that holds it, and one search per di
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -149,3 +151,66 @@ def test_separating_slab_picks_the_farthest_direction():
     assert f == pytest.approx(-3.0) and Q[0, 0] == pytest.approx(10.0)
     assert cells_mod.holds_origin(-0.1, 0.1, ((1, -0.5, 0.5),))
     assert not cells_mod.holds_origin(-0.1, 0.1, ((1, 0.5, 1.5),))
+
+
+#: The pendulum on half the shipped example's box, 7 slabs of x1 each cut in 3 along x2 (21
+#: cells): the x2**2 term's error shrinks with the x2 intervals, which x1's slabs cannot do.
+#: (On the full box these 21 cells miss: the closest tolerates 19 % of its eps.)
+SMALL_CELLS = PENDULUM_CELLS.replace("slabs = 5", "slabs = 7").replace(
+    '[[partition.directions]]\nalong = "u"\nbreakpoints = [-150, -40, 40, 150]\n', "").replace(
+    'x1 = ["-pi/4", "pi/4"]\nx2 = [-1.5, 1.5]\nu = [-150, 150]',
+    'x1 = ["-pi/8", "pi/8"]\nx2 = [-0.75, 0.75]\nu = [-75, 75]')
+
+
+@pytest.mark.slow
+@pytest.mark.toolchain
+def test_a_cell_design_is_certified_and_its_generated_code_closes_the_loop(tmp_path):
+    """End to end on cells: design with default options; certify's LMI and record checks and
+    its interval re-proof of every cell's eps; closed-loop runs of the real plant from the
+    certified set's edge that cross cell boundaries; the generated C (gcc and clang) against
+    the Python module and the NumPy reference on shared vectors, the cut breakpoints among
+    them; the single-precision C step on the plant at the spec's sample time."""
+    from test_c_closed_loop import check_single_precision_loop
+    from test_verify import HOST, need, render_to
+
+    from ismpc_gen import assemble, certify, derived, implemented, simulate, verdict, verify
+    from ismpc_gen.bounds import compute_bounds
+    from ismpc_gen.pipeline import synthesize
+
+    spec = parse_spec(SMALL_CELLS)
+    assert spec.upper == (np.pi / 8, 0.75, 75.0) and len(spec.directions) == 1
+    syn = synthesize(compute_bounds(build_palm(spec)))
+    d = assemble.proved(assemble.from_synthesis(syn))
+    assert d.directions and len(d.slabs) == len(d.breakpoints[:-1]) * 3
+    assert [c["index"] for c in d.data["slabs"][4]["cuts"]] == [1]
+    v = verdict.decide(d.data, derived.check_record(d.data), certify.prove(d.data))
+    assert v.value == verdict.PLANT, v.reason
+    assert d.data["certificate"]["verdict"]["value"] == v.value
+    # hand edits of the cells are refused by name (the controller would run another
+    # partition than the one the LMIs and the eps cover)
+    bad = copy.deepcopy(d.data)
+    bad["slabs"][0]["cuts"][0]["upper"] *= 1.5
+    assert ("partition.slab", 0) in {(c.label, c.slab) for c in derived.check_record(bad)
+                                     if not c.ok}
+    bad = copy.deepcopy(d.data)
+    bad["partition"]["directions"][0]["along"] = "x1"
+    assert ("partition.direction", 0) in {(c.label, c.slab) for c in derived.check_record(bad)
+                                          if not c.ok}
+    inv = syn.invariant_set
+    switched = 0
+    for k in range(2):                       # along each state axis, on the set's edge
+        x0 = np.zeros(2)
+        x0[k] = 0.95 * d.invariant_set.axis_intercepts[k]
+        run = simulate.simulate(d, x0, t_end=5.0, physical=False)
+        assert run.left_region is None, (k, run.left_region)
+        xbar = np.concatenate([run.final_state, run.final_input])
+        assert xbar @ inv.P @ xbar < inv.level
+        switched += len(run.switches)
+    assert switched > 0                      # the runs crossed cell boundaries
+    need(*HOST)
+    root = render_to(d, tmp_path / "cells")
+    rep = verify.verify(root, target="host", checks=["vectors", "misra"])
+    assert rep.ok, "\n".join(rep.lines())
+    assert all(c.ok for c in implemented.checks(d.data))
+    if d.data["certificate"]["implemented"]["holds"]:
+        check_single_precision_loop(d, tmp_path)

@@ -88,10 +88,12 @@ from .blocks import (  # noqa: F401  (and the private helpers synthesis and impl
     Block,
     _scaled_slab,
     _selector,
+    cell_entry,
     check_blocks,
     invariant_blocks,
     lemma1_blocks,
     max_eig,
+    other_rows,
     theorem2_blocks,
     young_weight,
 )

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..cells import extra_rows
 from ..checks import LmiCheck
 from ..design import lookup_or
 from ..options import EXACT_FORM, PAPER_FORM
@@ -101,6 +102,24 @@ def lemma1_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], W: np.ndarray,
     return blocks
 
 
+def cell_entry(s: dict) -> dict:
+    """A record slab's cell keys (``cuts`` and theta's slab, which :func:`other_rows` reads),
+    for the block builders' slab dicts; empty for a slab."""
+    return {k: s[k] for k in ("cuts", "theta", "lower", "upper")} if s.get("cuts") else {}
+
+
+def other_rows(s: dict, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """A cell's other directions' ``par3`` rows (physical), re-derived from its record entry
+    (``theta``, ``lower``, ``upper``, ``cuts``; :func:`ismpc_gen.cells.extra_rows`); none for
+    a slab."""
+    cuts = s.get("cuts") or ()
+    if not cuts:
+        return np.zeros((0, N)), np.zeros(0)
+    return extra_rows(np.asarray(s["theta"], float).reshape(-1), float(s["lower"]),
+                      float(s["upper"]), [(int(c["index"]), float(c["lower"]),
+                                           float(c["upper"])) for c in cuts])
+
+
 def _selector(n: int, rows: Sequence[int] | None) -> np.ndarray:
     if rows is None:
         return np.eye(n)
@@ -180,15 +199,24 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
             blocks.append(Block("theorem2.origin", i, np.block(parts)))
             blocks.append(Block("theorem2.eta", i, np.array([[-e0]]), strict=False))
             continue
-        e1, e2, e3 = (float(v) for v in eta[i])
+        Qx, fx = other_rows(s, N)        # a cell's other directions, one multiplier each
+        e1, e2, e3, *ex = (float(v) for v in eta[i])
+        if len(ex) != len(fx):
+            blocks.append(Block("theorem2.slab", i, np.full((1, 1), np.inf)))
+            continue
         f = float(s["f"])
         q = Q_z.reshape(-1)
         col = (Pz @ c_z - e3 * q * f).reshape(-1, 1)
         z_rr = np.zeros((r, r))
         z_r1 = np.zeros((r, 1))
         corner = np.array([[e2 * eg * eg - e3 * (f * f - 1.0)]])
+        S3 = e3 * np.outer(q, q)
+        for ek, qk, fk in zip(ex, Qx * h[None, :], fx):
+            col = col - (ek * fk * qk).reshape(-1, 1)
+            corner = corner - ek * (fk * fk - 1.0)
+            S3 = S3 + ek * np.outer(qk, qk)
         rows_ = [
-            [Lam + e1 * ef * ef * T2 - e3 * np.outer(q, q), X, X, col],
+            [Lam + e1 * ef * ef * T2 - S3, X, X, col],
             [X.T, Pee - e1 * Ur2, z_rr, z_r1],
             [X.T, z_rr, Pee - e2 * Ur2, z_r1],
             [col.T, z_r1.T, z_r1.T, corner],
@@ -202,7 +230,7 @@ def theorem2_blocks(h: np.ndarray, n: int, slabs: Sequence[dict], P: np.ndarray,
             rows_.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
                           -R2.T @ Pz @ R2 * (0.5 / young)])
         blocks.append(Block("theorem2.slab", i, np.block(rows_)))
-        blocks.append(Block("theorem2.eta", i, -np.diag([e1, e2, e3]), strict=False))
+        blocks.append(Block("theorem2.eta", i, -np.diag([e1, e2, e3, *ex]), strict=False))
     return blocks
 
 

@@ -9,7 +9,14 @@ import numpy as np
 from ..checks import LmiCheck
 from ..design import lookup, lookup_or
 from ..options import PAPER_FORM
-from .blocks import check_blocks, invariant_blocks, lemma1_blocks, theorem2_blocks, young_weight
+from .blocks import (
+    cell_entry,
+    check_blocks,
+    invariant_blocks,
+    lemma1_blocks,
+    theorem2_blocks,
+    young_weight,
+)
 from .eps import _eps_checks
 from .records import (
     _origin_offset_checks,
@@ -91,8 +98,8 @@ def _slab_dicts(data: dict) -> tuple[int, list, list[dict]]:
     D = lookup(data, "gains.D")
     raw = lookup(data, "slabs")
     slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
-              "contains_origin": bool(s["contains_origin"]), "K": K[i], "D": D[i]}
-             for i, s in enumerate(raw)]
+              "contains_origin": bool(s["contains_origin"]), "K": K[i], "D": D[i],
+              **cell_entry(s)} for i, s in enumerate(raw)]
     return n, raw, slabs
 
 

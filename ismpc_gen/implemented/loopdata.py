@@ -81,7 +81,11 @@ class _SlabModel:
     origin: bool
     ef: float
     eg: float
-    eta: tuple[float, ...]        # (eta0,) on the origin slab, else (eta1, eta2, eta3)
+    eta: tuple[float, ...]        # (eta0,) on the origin slab, else (eta1, eta2, eta3, ...)
+    #: a cell's other directions' rows (physical; ismpc_gen.cells.extra_rows), one multiplier
+    #: each after eta3; none for a slab
+    XQ: np.ndarray | None = None
+    XF: np.ndarray | None = None
     # the step's integrand is M_i + dM, c_i + dc (gains.integrand_dM/dc; 0: the rectangle rule)
     dM: np.ndarray | None = None
     dc: np.ndarray | None = None
@@ -315,7 +319,8 @@ def loop_data(data: dict, enc: Enclosure | None = None,
     E = certify._selector(n, rows)
     slabs = [{"A": s["A"], "B": s["B"], "C": s["C"], "Q": s["Q"], "f": s["f"],
               "contains_origin": bool(s["contains_origin"]),
-              "K": gains["K"][i], "D": gains["D"][i]} for i, s in enumerate(data["slabs"])]
+              "K": gains["K"][i], "D": gains["D"][i], **certify.cell_entry(s)}
+             for i, s in enumerate(data["slabs"])]
     dM_all, dc_all = integrand_correction(gains, len(slabs), n, N)
     H_all = input_hold(gains, len(slabs), N - n)
     Pz = P * np.outer(h, h)
@@ -342,7 +347,8 @@ def loop_data(data: dict, enc: Enclosure | None = None,
         eg=0.0 if s["contains_origin"] else float(t2["eps"][i][1]),
         eta=(float(t2["eta0"]),) if s["contains_origin"] else tuple(float(v) for v in
                                                                      t2["eta"][i]),
-        dM=dM_all[i], dc=dc_all[i], H=H_all[i])
+        dM=dM_all[i], dc=dc_all[i], H=H_all[i],
+        **dict(zip(("XQ", "XF"), certify.other_rows(s, N)) if s.get("cuts") else {}))
         for i, s in enumerate(slabs))
     if sl is not None:          # the sampled-data multipliers, one tuple per slab
         models = _with_multipliers(models, sl["eta"])

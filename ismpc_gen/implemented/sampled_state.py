@@ -130,7 +130,16 @@ def decay_terms(sd: _Sampled, m: _SlabModel, st: _Step,
     M3[:N, one] = -q * m.f
     M3[one, :N] = -q * m.f
     M3[one, one] = -(m.f ** 2 - 1.0)
-    return np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)]), np.eye(N, K), (M1, M2, M3)
+    Ms = [M1, M2, M3]
+    if m.XQ is not None:        # a cell's other directions: one S-procedure term each
+        for qk, fk in zip(m.XQ @ T, m.XF):
+            Mk = np.zeros((K, K))
+            Mk[:N, :N] = -np.outer(qk, qk)
+            Mk[:N, one] = -qk * fk
+            Mk[one, :N] = -qk * fk
+            Mk[one, one] = -(fk ** 2 - 1.0)
+            Ms.append(Mk)
+    return np.hstack([Lx, Le, Le, (Ti @ st.phi).reshape(-1, 1)]), np.eye(N, K), tuple(Ms)
 
 
 def discrete_decay(sd: _Sampled, m: _SlabModel, st: _Step, dt: float) -> float:

@@ -13,6 +13,7 @@ import numpy as np
 from .. import certify
 from .. import options as _opt
 from ..bounds import Bounds
+from ..cells import extra_rows
 from ..errors import InputError
 from .records import Options
 from .sdp import sym
@@ -35,6 +36,10 @@ class Context:
     reach: np.ndarray                  # distance 0 -> nearest face per axis, scaled
     E: np.ndarray                      # (n, r) uncertain-row selector
     rows: tuple[int, ...] | None
+    #: a cell's other directions (ismpc_gen.cells.extra_rows), scaled: Theorem 2's extra
+    #: S-procedure rows, (p_i, N) and (p_i,); p_i = 0 for a slab
+    xq: tuple[np.ndarray, ...] = ()
+    xf: tuple[np.ndarray, ...] = ()
 
 
 def _uncertain_rows(palm, mode: str) -> tuple[int, ...] | None:
@@ -65,13 +70,16 @@ def context(palm, rows_mode: str) -> Context:
         raise InputError("the box X x U must contain the origin with nonzero width",
                          field="region")
     n, m, N = palm.n, palm.m, palm.N
-    Ab, Cz, q, f = [], [], [], []
+    Ab, Cz, q, f, xq, xf = [], [], [], [], [], []
     for s in palm.slabs:
         a, c, Q = certify._scaled_slab(h, n, s.A, s.B, s.C, np.zeros(m), s.Q)
         Ab.append(a)
         Cz.append(c[:n])
         q.append(Q.reshape(-1))
         f.append(float(s.f))
+        Qx, fx = extra_rows(s.theta, s.lower, s.upper, s.cuts)
+        xq.append(Qx * h[None, :])
+        xf.append(fx)
     mirror: list[int | None] = [None] * len(palm.slabs)
     L = len(palm.slabs)
     for s in palm.slabs:
@@ -86,12 +94,16 @@ def context(palm, rows_mode: str) -> Context:
     reach = np.minimum(-lower, upper) / h
     return Context(h=h, n=n, m=m, N=N, R1=np.eye(N)[:, :n], R2=np.eye(N)[:, n:], Abar=tuple(Ab),
                    Cz=tuple(Cz), q=tuple(q), f=tuple(f), origin=palm.origin_slab,
-                   mirror=tuple(mirror), reach=reach, E=E, rows=rows)
+                   mirror=tuple(mirror), reach=reach, E=E, rows=rows, xq=tuple(xq),
+                   xf=tuple(xf))
 
 
 def slab_dicts(palm, K, D):
     return [{"A": s.A, "B": s.B, "C": s.C, "D": D[s.index], "Q": s.Q, "f": s.f,
-             "contains_origin": s.contains_origin, "K": K[s.index]} for s in palm.slabs]
+             "contains_origin": s.contains_origin, "K": K[s.index],
+             **({"cuts": [{"index": j, "lower": a, "upper": b} for j, a, b in s.cuts],
+                 "theta": s.theta, "lower": s.lower, "upper": s.upper} if s.cuts else {})}
+            for s in palm.slabs]
 
 
 def eps_per_slab(bounds: Bounds, o: Options) -> tuple[tuple[float, float], ...]:

@@ -36,7 +36,8 @@ def _block(ctx: Context, i: int, P, Ki, czi, epsi, form: str, decay: float, eta,
            young: float = 1.0):
     """Theorem 2's block of slab i (scaled; eq. ``lmi2`` or the exact extension).
 
-    ``P``, ``Ki`` and the multipliers ``eta`` (one for the origin slab, three otherwise) are
+    ``P``, ``Ki`` and the multipliers ``eta`` (one for the origin slab, three otherwise, and
+    a cell's one more per other direction, :func:`multiplier_count`) are
     numbers or cvxpy expressions; with numbers the block is a numpy array (the affine form of
     :func:`affine_blocks` evaluates it so). ``czi = [C_z; D_z]`` is the slab's affine term.
     ``young`` is the Young weight mu of the proof's two cross-term bounds (eqs. ``lemma11``,
@@ -63,18 +64,23 @@ def _block(ctx: Context, i: int, P, Ki, czi, epsi, form: str, decay: float, eta,
             rows = [rows[0] + [PR2], rows[1] + [np.zeros((r, m))],
                     [PR2.T, np.zeros((m, r)), -(ctx.R2.T @ P @ ctx.R2) * (1.0 / young)]]
         return bmat(rows)
-    e1, e2, e3 = eta
+    e1, e2, e3, *ex = eta
     N = ctx.N
     q = ctx.q[i].reshape(N, 1)
     f = ctx.f[i]
     c = np.asarray(czi, float).reshape(N, 1)
     col = P @ c - e3 * f * q
     corner = e2 * eg * eg - e3 * (f * f - 1.0)
+    S3 = e3 * (q @ q.T)
+    for ek, qk, fk in zip(ex, _xrows(ctx, i), ctx.xf[i] if ctx.xf else ()):  # a cell's other
+        col = col - ek * float(fk) * qk                                    # directions
+        corner = corner - ek * (float(fk) * float(fk) - 1.0)
+        S3 = S3 + ek * (qk @ qk.T)
     corner = np.array([[corner]]) if isinstance(corner, (int, float, np.floating)) else \
         reshape11(corner)
     zr = np.zeros((r, r))
     z1 = np.zeros((r, 1))
-    rows = [[Lam + e1 * ef * ef * T2 - e3 * (q @ q.T), X, X, col],
+    rows = [[Lam + e1 * ef * ef * T2 - S3, X, X, col],
             [X.T, Pee - e1 * Ur2, zr, z1],
             [X.T, zr, Pee - e2 * Ur2, z1],
             [col.T, z1.T, z1.T, corner]]
@@ -86,6 +92,17 @@ def _block(ctx: Context, i: int, P, Ki, czi, epsi, form: str, decay: float, eta,
         rows.append([PR2.T, np.zeros((m, r)), np.zeros((m, r)), np.zeros((m, 1)),
                      -(ctx.R2.T @ P @ ctx.R2) * (0.5 / young)])
     return bmat(rows)
+
+
+def _xrows(ctx: Context, i: int) -> list[np.ndarray]:
+    """Cell i's other directions' scaled rows as (N, 1) columns (none for a slab)."""
+    return [r.reshape(-1, 1) for r in ctx.xq[i]] if ctx.xq else []
+
+
+def multiplier_count(ctx: Context, i: int) -> int:
+    """Theorem 2's multipliers of slab i: eta0 on the origin slab; eta1..3 and one per other
+    direction of a cell (ismpc_gen.cells.extra_rows) elsewhere."""
+    return 1 if i == ctx.origin else 3 + (len(ctx.xf[i]) if ctx.xf else 0)
 
 
 def _cp_blocks(ctx: Context, P, K, cz, eps, form: str, decay: float = 0.0,
@@ -102,7 +119,7 @@ def _cp_blocks(ctx: Context, P, K, cz, eps, form: str, decay: float = 0.0,
     out, etas = [], []
     for i in range(len(ctx.Abar)):
         eta = (cp.Variable(nonneg=True),) if i == ctx.origin else \
-            tuple(cp.Variable(nonneg=True) for _ in range(3))
+            tuple(cp.Variable(nonneg=True) for _ in range(multiplier_count(ctx, i)))
         etas.append(eta[0] if i == ctx.origin else eta)
         out.append(_block(ctx, i, P, K[i], cz[i], eps[i], form, decay, eta, young))
     return out, etas
@@ -116,7 +133,7 @@ def affine_blocks(ctx: Context, Kz, cz, eps, form: str, decay: float, young: flo
     nP = len(basis)
     out = []
     for i in range(len(ctx.Abar)):
-        ne = 1 if i == ctx.origin else 3
+        ne = multiplier_count(ctx, i)
         out.append(affine_map(
             lambda x, i=i: _block(ctx, i, sym_of(x[:nP], basis), Kz[i], cz[i],
                                   eps[i], form, decay, tuple(x[nP:].tolist()),
@@ -142,8 +159,9 @@ class Phase1Program:
         self.t = cp.Variable()
         self.etas, self.params = [], []
         cons = [P >> 0, cp.trace(P) == N]
-        for i, (size, nz) in enumerate(shapes):
-            e = cp.Variable(1 if i == origin else 3, nonneg=True)
+        nP = self.p.size
+        for size, nz in shapes:
+            e = cp.Variable(nz - nP, nonneg=True)   # eta0, or eta1..3 and a cell's others
             F0, F = cp.Parameter(size), cp.Parameter((size, nz))
             blk = affine_block(F0, F, cp.hstack([self.p, e]))
             cons.append(sym(blk) << self.t * np.eye(blk.shape[0]))
@@ -205,7 +223,7 @@ def solve(ctx: Context, Kz, cz, eps, o: Options, solver: Solver, *, mode: str,
         p, P, basis = sym_var(N)
         etas, blocks = [], []
         for i, (F0, F) in enumerate(maps):
-            e = cp.Variable(1 if i == ctx.origin else 3, nonneg=True)
+            e = cp.Variable(multiplier_count(ctx, i), nonneg=True)
             etas.append(e)
             blocks.append(affine_block(F0, F, cp.hstack([p, e])))
         ms = 10.0 * o.margin
