@@ -325,7 +325,12 @@ def spec_section(d: Design) -> list[str]:
     lines += _region_probes(d)
     theta = " + ".join(f"{fnum(t)} {v}" for t, v in zip(d.theta, names) if t != 0) or "0"
     lines += [f"Partition: {len(d.slabs)} slabs on theta^T xbar = {theta}, breakpoints "
-              f"{fmat(d.breakpoints)}.", ""]
+              f"{fmat(d.breakpoints)}.", ""] if not d.directions else [
+        f"Partition: {len(d.slabs)} cells, {len(d.breakpoints) - 1} slabs on theta^T xbar = "
+        f"{theta} (breakpoints {fmat(d.breakpoints)}) times "
+        + " times ".join(f"{len(b) - 1} intervals of {names[j]} (breakpoints {fmat(b)})"
+                         for j, b in d.directions)
+        + "; cell i = (k_theta M_1 + k_1) M_2 + ..., row-major.", ""]
     opts = d.provenance.options
     if opts:
         lines += ["Design options: " + ", ".join(f"{k} = {json.dumps(opts[k], sort_keys=True)}"
@@ -393,11 +398,15 @@ def _palm_section(d: Design) -> list[str]:
              "A_i = df/dx, B_i = df/du at the operating point; C_i = f(xbar*) - A_i x* - B_i u*.",
              ""]
     rows = []
+    names = d.states + d.inputs
     for s in d.slabs:
+        where = f"[{fnum(s.lower)}, {fnum(s.upper)}]" + "".join(
+            f"; {names[j]} in [{fnum(a)}, {fnum(b)}]" for j, a, b in s.cuts)
         rows.append([str(s.index) + (" (origin)" if s.contains_origin else ""),
-                     f"[{fnum(s.lower)}, {fnum(s.upper)}]", fmat(s.operating_point), fmat(s.A),
-                     fmat(s.B), fmat(s.C)])
-    lines += _table(["slab", "theta^T xbar in", "xbar*", "A_i", "B_i", "C_i"], rows)
+                     where, fmat(s.operating_point), fmat(s.A), fmat(s.B), fmat(s.C)])
+    lines += _table(["slab" if not d.directions else "cell",
+                     "theta^T xbar in" if not d.directions else "theta^T xbar in; cuts",
+                     "xbar*", "A_i", "B_i", "C_i"], rows)
     return lines
 
 

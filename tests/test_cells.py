@@ -214,3 +214,29 @@ def test_a_cell_design_is_certified_and_its_generated_code_closes_the_loop(tmp_p
     assert all(c.ok for c in implemented.checks(d.data))
     if d.data["certificate"]["implemented"]["holds"]:
         check_single_precision_loop(d, tmp_path)
+
+
+def test_fixed_offsets_are_one_per_cell_and_the_origin_cells_is_zero():
+    """``design.offsets`` of a cell spec: one entry per cell (row-major); a nonzero offset is
+    accepted on a cell off the origin, even where theta's slab holds it, refused on the
+    origin cell by name."""
+    from ismpc_gen.errors import SpecError
+
+    palm = build_palm(parse_spec(PENDULUM_CELLS))
+    origin, L = palm.origin_slab, len(palm.slabs)
+    beside = next(s.index for s in palm.slabs
+                  if s.lower < 0 < s.upper and not s.contains_origin)
+
+    def with_offsets(values):
+        return PENDULUM_CELLS.replace("sample_time = 0.001", "sample_time = 0.001\noffsets = "
+                                      + "[" + ", ".join(map(str, values)) + "]")
+
+    vals = [0.0] * L
+    vals[beside] = 0.5
+    assert parse_spec(with_offsets(vals)).design.offsets[beside] == (0.5,)
+    vals[origin] = 0.5
+    with pytest.raises(SpecError, match=r"origin slab's offset must be 0") as info:
+        parse_spec(with_offsets(vals))
+    assert info.value.field == f"design.offsets[{origin}]"
+    with pytest.raises(SpecError, match=rf"has {L - 1} entries for {L} slabs"):
+        parse_spec(with_offsets([0.0] * (L - 1)))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 from .. import options as _opt
+from ..cells import cell_cuts, holds_origin
 from ..errors import SpecError, did_you_mean
 from .keys import _DESIGN_CHOICES, _DESIGN_NUMBERS, DESIGN_KEYS
 from .records import DesignOptions
@@ -99,7 +100,9 @@ class _DesignSection:
         kw["given"] = tuple(sorted(des))
         return DesignOptions(**kw)
 
-    def offsets(self, raw, n_slabs: int, m: int, bps):
+    def offsets(self, raw, n_slabs: int, m: int, bps, directions=()):
+        """``design.offsets``: one per slab (per cell, row-major, for a partition into
+        cells), the origin slab's (cell's) 0."""
         field = "design.offsets"
         if not isinstance(raw, list):
             raise SpecError("must be a list with one entry per slab", field=field)
@@ -119,7 +122,8 @@ class _DesignSection:
             for x in vec:
                 if not _is_number(x) or not math.isfinite(x):
                     raise SpecError(f"{x!r} is not a finite number", field=f)
-            if bps[k] < 0 < bps[k + 1] and any(x != 0 for x in vec):
+            kt, cuts = cell_cuts(directions, k) if directions else (k, ())
+            if holds_origin(bps[kt], bps[kt + 1], cuts) and any(x != 0 for x in vec):
                 raise SpecError("the origin slab's offset must be 0 (D_0 = 0)", field=f)
             out.append(tuple(float(x) for x in vec))
         return tuple(out)

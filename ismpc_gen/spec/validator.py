@@ -185,7 +185,7 @@ class Validator(_PartitionSection, _DesignSection):
         n_slabs = (len(bps) - 1) * math.prod(len(b) - 1 for _, b in added)
         if design.offsets is not None:
             design = replace(design, offsets=self.offsets(design.offsets, n_slabs, len(inputs),
-                                                          bps))
+                                                          bps, added))
         digest = hashlib.sha256(self.text.encode("utf-8")).hexdigest()
         return Spec(
             name=name, states=states, inputs=inputs, parameters=tuple(pfloats),

@@ -87,7 +87,10 @@ def context(palm, rows_mode: str) -> Context:
         o = palm.slabs[j]
         if (np.allclose(s.A, o.A, atol=1e-9) and np.allclose(s.B, o.B, atol=1e-9)
                 and np.allclose(s.C, -o.C, atol=1e-9)
-                and np.isclose(s.lower, -o.upper) and j != s.index):
+                and np.isclose(s.lower, -o.upper) and j != s.index
+                and len(s.cuts) == len(o.cuts)          # a cell's mirror: every cut mirrored
+                and all(a[0] == b[0] and np.isclose(a[1], -b[2]) and np.isclose(a[2], -b[1])
+                        for a, b in zip(s.cuts, o.cuts))):
             mirror[s.index] = j
     rows = _uncertain_rows(palm, rows_mode)
     E = np.eye(n) if rows is None else np.eye(n)[:, list(rows)]
