@@ -115,18 +115,17 @@ def _dominant(bounds: Bounds, j: int | None, eps) -> str:
 
 
 def off_theta(palm) -> list[str]:
-    """Variables f depends on nonlinearly that the partition direction theta does not see,
-    nor an added direction of a partition into cells: refining the slabs cannot shrink the
-    error they cause."""
+    """Variables f depends on nonlinearly that the partition direction theta does not see:
+    refining the slabs cannot shrink the error they cause. A cell's added direction counts as
+    unseen too: refinement splits theta's slabs only, never the added intervals, so more
+    slabs cannot shrink that error either."""
     names = list(palm.spec.variables)
     syms = list(palm.spec.symbols)
     free = set()
     for v in palm.jacobian:
         free |= getattr(v, "free_symbols", set())
     theta = np.asarray(palm.theta, float)
-    cut = {int(j) for j, _ in getattr(palm, "directions", ())}
-    return [names[k] for k, sym in enumerate(syms)
-            if sym in free and theta[k] == 0 and k not in cut]
+    return [names[k] for k, sym in enumerate(syms) if sym in free and theta[k] == 0]
 
 
 def infeasible(bounds: Bounds, o: Options, best: ClosestMiss, rows: list[Attempt],
