@@ -44,19 +44,30 @@ def cells(directions, slabs: int):
     return [cell_cuts(directions, i) for i in range(slabs * per)]
 
 
+def _par3_rows(theta, lo: float, hi: float, cuts) -> list[tuple[np.ndarray, float]]:
+    """Eq. ``par3`` of theta's slab and of each cut, ``(row (N,), f)``, in that order."""
+    theta = np.asarray(theta, dtype=float)
+    width = hi - lo
+    rows = [(2.0 * theta / width, -(hi + lo) / width + 0.0)]
+    for j, a, b in cuts:
+        r = np.zeros(theta.size)
+        r[j] = 2.0 / (b - a)
+        rows.append((r, -(b + a) / (b - a) + 0.0))
+    return rows
+
+
+def _farthest(rows) -> int:
+    """The row whose slab lies farthest from the origin: the largest |f|, the first on a tie."""
+    return max(range(len(rows)), key=lambda k: (abs(rows[k][1]), -k))
+
+
 def separating_slab(theta, lo: float, hi: float, cuts) -> tuple[np.ndarray, float]:
     """``(Q (1, N), f)`` of the degenerate ellipsoid the LMIs use for a slab (eq. ``par3``:
     ``Q = 2 theta^T / (hi - lo)``, ``f = -(hi + lo) / (hi - lo)``) or a cell (the slab of its
     direction farthest from the origin, see the module docstring)."""
-    theta = np.asarray(theta, dtype=float)
-    width = hi - lo
-    Q, f = (2.0 * theta / width).reshape(1, theta.size), -(hi + lo) / width + 0.0
-    for j, a, b in cuts:
-        fj = -(b + a) / (b - a) + 0.0
-        if abs(fj) > abs(f):
-            Q, f = np.zeros((1, theta.size)), fj
-            Q[0, j] = 2.0 / (b - a)
-    return Q, f
+    rows = _par3_rows(theta, lo, hi, cuts)
+    r, f = rows[_farthest(rows)]
+    return r.reshape(1, -1), f
 
 
 def extra_rows(theta, lo: float, hi: float, cuts) -> tuple[np.ndarray, np.ndarray]:
@@ -64,20 +75,13 @@ def extra_rows(theta, lo: float, hi: float, cuts) -> tuple[np.ndarray, np.ndarra
     that holds the cell besides :func:`separating_slab`'s. Theorem 2 (and the sampled-data
     argument) give each its own S-procedure multiplier (eq. ``par4`` per direction), so its
     LMI need hold only on the cell's box, not on the one slab; ``p = 0`` for a slab."""
-    theta = np.asarray(theta, dtype=float)
-    N = theta.size
+    N = np.asarray(theta).size
     if not cuts:
         return np.zeros((0, N)), np.zeros(0)
-    rows = [((2.0 * theta / (hi - lo)).reshape(N), -(hi + lo) / (hi - lo) + 0.0)]
-    for j, a, b in cuts:
-        r = np.zeros(N)
-        r[j] = 2.0 / (b - a)
-        rows.append((r, -(b + a) / (b - a) + 0.0))
-    Q, f = separating_slab(theta, lo, hi, cuts)
-    chosen = next(k for k, (r, fr) in enumerate(rows)
-                  if fr == f and np.array_equal(r, Q.reshape(N)))
-    rest = [rw for k, rw in enumerate(rows) if k != chosen]
-    return np.array([r for r, _ in rest]), np.array([fr for _, fr in rest])
+    rows = _par3_rows(theta, lo, hi, cuts)
+    k = _farthest(rows)
+    rest = rows[:k] + rows[k + 1:]
+    return np.array([r for r, _ in rest]), np.array([f for _, f in rest])
 
 
 def holds_origin(lo: float, hi: float, cuts) -> bool:

@@ -29,6 +29,7 @@ from . import reference
 from .backends import registry
 from .backends.base import Backend, Printer, RenderJob, symbol_prefix, template_root
 from .backends.c.printer import CPrinter, double_literal, float_literal
+from .cells import cell_cuts
 from .design import Design
 from .errors import InputError
 
@@ -285,7 +286,7 @@ def _slab_segments(g: _VectorGen) -> None:
     state coordinate inside its interval)."""
     c, bps, m = g.c, g.bps, g.m
     for i in range(c.slab_count):
-        k, cuts = _cell_intervals(c, i)
+        k, cuts = cell_cuts(c.directions, i)
         a, b = bps[k], bps[k + 1]
         x0 = _x_at_sigma(c, _in_cuts(g, g.inner(0.3), cuts), np.zeros(m), float((a + b) / 2))
         sig = a + (b - a) * (0.05 + 0.9 * g.rng.random(24))
@@ -295,16 +296,6 @@ def _slab_segments(g: _VectorGen) -> None:
         xs = [(lambda ctl, bb=bb, ss=ss: _x_at_sigma(c, bb, ctl.u, float(ss)))
               for bb, ss in zip(bases, sig)]
         g.rec.segment(f"slab {i}", x0, g.uinner(0.1), g.dt_fast, xs)
-
-
-def _cell_intervals(c: reference.Constants, i: int) -> tuple[int, list]:
-    """Cell i's theta slab and its added intervals ``(xbar index, lower, upper)``."""
-    cuts = []
-    for j, b in reversed(c.directions):
-        M = len(b) - 1
-        i, r = divmod(i, M)
-        cuts.append((int(j), float(b[r]), float(b[r + 1])))
-    return i, cuts[::-1]
 
 
 def _in_cuts(g: _VectorGen, base: np.ndarray, cuts: list) -> np.ndarray:
